@@ -1,0 +1,67 @@
+//! Atomic file output: write to a temporary file beside the target, then rename.
+
+use crate::FormatError;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+/// Writes `path` through `write`: the bytes go to `path.<pid>.tmp` first, which is renamed onto
+/// `path` only when `write` succeeded and the data is flushed, so readers never see a partial
+/// file. Parent directories are created.
+pub fn write_atomically<F>(path: &Path, write: F) -> Result<(), FormatError>
+where
+    F: FnOnce(&mut dyn Write) -> std::io::Result<()>,
+{
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).map_err(|e| FormatError::io(parent, e))?;
+    }
+    let tmp = temporary_path(path);
+    let result = (|| {
+        let file = std::fs::File::create(&tmp)?;
+        let mut w = BufWriter::new(file);
+        write(&mut w)?;
+        let file = w.into_inner().map_err(|e| e.into_error())?;
+        file.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if let Err(e) = result {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(FormatError::io(path, e));
+    }
+    Ok(())
+}
+
+fn temporary_path(path: &Path) -> PathBuf {
+    let mut name = path
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_default();
+    name.push(format!(".{}.tmp", std::process::id()));
+    path.with_file_name(name)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn failed_write_leaves_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let target = dir.path().join("out.txt");
+        std::fs::write(&target, "old").unwrap();
+        let err = write_atomically(&target, |w| {
+            w.write_all(b"partial")?;
+            Err(std::io::Error::other("boom"))
+        });
+        assert!(err.is_err());
+        assert_eq!(std::fs::read_to_string(&target).unwrap(), "old");
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+
+    #[test]
+    fn creates_parents() {
+        let dir = tempfile::tempdir().unwrap();
+        let target = dir.path().join("a/b/out.txt");
+        write_atomically(&target, |w| w.write_all(b"x")).unwrap();
+        assert_eq!(std::fs::read_to_string(&target).unwrap(), "x");
+    }
+}

@@ -1,0 +1,39 @@
+//! File formats of camera relocalisation, read and written with errors that name the file,
+//! the line and the field.
+//!
+//! | module | format | rotation convention |
+//! |---|---|---|
+//! | [`pose_file`] | HR-APR `name x y z qw qx qy qz` | camera-to-world |
+//! | [`similarity`] | HR-APR `name score` | – |
+//! | [`seven_scenes`] | 7Scenes `frame-XXXXXX.pose.txt` 4×4, `TrainSplit.txt` | camera-to-world |
+//! | [`cambridge`] | Cambridge `dataset_{train,test}.txt` | world-to-camera quaternion, camera centre |
+//! | [`sfm_pgt`] | 7Scenes SfM pseudo GT (Brachmann et al. 2021) | world-to-camera (COLMAP) |
+//! | [`submission`] | visuallocalization.net `name qw qx qy qz tx ty tz` | world-to-camera |
+//! | [`npy`] | NumPy `.npy` feature matrices | – |
+//!
+//! Every writer goes through [`atomic::write_atomically`]: a temporary file that is renamed into
+//! place, so a crash never leaves a half-written output.
+//!
+//! ```
+//! use hrapr_io::pose_file::{parse_pose_file, PoseList};
+//! let text = "seq-03/frame-000000.color.png 0.1 -0.5 0.4 0.2953 0.9532 0.0453 0.0455\n";
+//! let poses: PoseList = parse_pose_file(text, "fire_test_gt.txt".as_ref()).unwrap();
+//! assert_eq!(poses.len(), 1);
+//! assert!((poses.get("seq-03/frame-000000.color.png").unwrap().centre.x - 0.1).abs() < 1e-12);
+//! ```
+#![deny(missing_docs)]
+
+pub mod atomic;
+pub mod cambridge;
+mod error;
+pub mod npy;
+mod parse;
+pub mod pose_file;
+pub mod seven_scenes;
+pub mod sfm_pgt;
+pub mod similarity;
+pub mod submission;
+
+pub use error::FormatError;
+pub use pose_file::{NamedPose, PoseList};
+pub use similarity::SimilarityList;

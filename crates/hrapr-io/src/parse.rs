@@ -1,0 +1,101 @@
+//! Shared helpers for whitespace-separated text formats.
+
+use crate::FormatError;
+use std::path::Path;
+
+/// The fields of one non-empty line, with its 1-based number, for error messages.
+pub(crate) struct Fields<'a> {
+    pub path: &'a Path,
+    pub line: usize,
+    pub fields: Vec<&'a str>,
+}
+
+impl<'a> Fields<'a> {
+    /// Requires exactly `names.len()` fields (or at least, when `at_least`).
+    pub fn expect(&self, names: &[&str], at_least: bool) -> Result<(), FormatError> {
+        let n = self.fields.len();
+        let ok = if at_least {
+            n >= names.len()
+        } else {
+            n == names.len()
+        };
+        if !ok {
+            return Err(FormatError::line(
+                self.path,
+                self.line,
+                format!(
+                    "expected {} fields `{}`, found {n}",
+                    names.len(),
+                    names.join(" ")
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Field `i` as a finite number; `name` is the field's name in the format.
+    pub fn number(&self, i: usize, name: &str) -> Result<f64, FormatError> {
+        let raw = self.fields[i];
+        let v: f64 = raw.parse().map_err(|_| {
+            FormatError::line(
+                self.path,
+                self.line,
+                format!("field `{name}` is not a number: `{raw}`"),
+            )
+        })?;
+        if !v.is_finite() {
+            return Err(FormatError::line(
+                self.path,
+                self.line,
+                format!("field `{name}` is not finite: `{raw}`"),
+            ));
+        }
+        Ok(v)
+    }
+
+    /// Fields `start..start + N` as finite numbers.
+    pub fn numbers<const N: usize>(
+        &self,
+        start: usize,
+        names: [&str; N],
+    ) -> Result<[f64; N], FormatError> {
+        let mut out = [0.0; N];
+        for (k, name) in names.iter().enumerate() {
+            out[k] = self.number(start + k, name)?;
+        }
+        Ok(out)
+    }
+
+    pub fn error(&self, message: impl Into<String>) -> FormatError {
+        FormatError::line(self.path, self.line, message)
+    }
+}
+
+/// Non-empty lines of `text` split on whitespace, skipping the first `skip` lines.
+pub(crate) fn lines<'a>(
+    text: &'a str,
+    path: &'a Path,
+    skip: usize,
+) -> impl Iterator<Item = Fields<'a>> {
+    text.lines()
+        .enumerate()
+        .skip(skip)
+        .filter_map(move |(i, l)| {
+            let fields: Vec<&str> = l.split_whitespace().collect();
+            (!fields.is_empty()).then_some(Fields {
+                path,
+                line: i + 1,
+                fields,
+            })
+        })
+}
+
+/// Reads a whole text file.
+pub(crate) fn read_text(path: &Path) -> Result<String, FormatError> {
+    std::fs::read_to_string(path).map_err(|e| FormatError::io(path, e))
+}
+
+/// Formats a float with the shortest representation that round-trips.
+pub(crate) fn fmt_f64(v: f64) -> String {
+    format!("{v}")
+}
