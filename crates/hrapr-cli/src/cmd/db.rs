@@ -1,0 +1,163 @@
+//! `hrapr db build` and `hrapr db info`.
+
+use crate::cmd::features::read_features;
+use crate::util::skip_done;
+use anyhow::{Context, Result};
+use clap::{Args, Subcommand};
+use hrapr_io::pose_file::read_pose_file;
+use hrapr_uncertainty::{DbMetadata, EmbeddingDtype, FeatureDb};
+use std::path::PathBuf;
+
+/// `hrapr db …`
+#[derive(Subcommand, Debug)]
+pub enum DbCommand {
+    /// Build a feature database from training poses and embeddings.
+    Build(BuildArgs),
+    /// Print what a database holds.
+    Info(InfoArgs),
+}
+
+/// Arguments of `hrapr db build`.
+#[derive(Args, Debug)]
+pub struct BuildArgs {
+    /// Training ground truth (HR-APR pose file).
+    #[arg(long)]
+    pub poses: PathBuf,
+    /// `[N, D]` float32 .npy matrix; row i belongs to line i of --poses.
+    #[arg(long)]
+    pub features: Option<PathBuf>,
+    /// Folder with one .npy per image at DIR/<image name with .png → .npy>.
+    #[arg(long)]
+    pub features_dir: Option<PathBuf>,
+    /// Output database file.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Storage type of the embeddings: f32 or f16 (half the memory).
+    #[arg(long, default_value = "f32")]
+    pub dtype: EmbeddingDtype,
+    /// Name of the feature extractor, recorded in the database.
+    #[arg(long, default_value = "unknown")]
+    pub extractor: String,
+    /// Version of the feature extractor.
+    #[arg(long, default_value = "unknown")]
+    pub extractor_version: String,
+    /// Scene name.
+    #[arg(long)]
+    pub scene: Option<String>,
+    /// Rebuild when --out exists.
+    #[arg(long)]
+    pub overwrite: bool,
+}
+
+/// Arguments of `hrapr db info`.
+#[derive(Args, Debug)]
+pub struct InfoArgs {
+    /// The database file.
+    pub db: PathBuf,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Runs a `db` subcommand.
+pub fn run(c: DbCommand) -> Result<()> {
+    match c {
+        DbCommand::Build(a) => build(a),
+        DbCommand::Info(a) => info(a),
+    }
+}
+
+fn build(a: BuildArgs) -> Result<()> {
+    if skip_done(&[&a.out], a.overwrite) {
+        return Ok(());
+    }
+    let poses = read_pose_file(&a.poses)?;
+    let feats = read_features(
+        a.features.as_deref(),
+        a.features_dir.as_deref(),
+        &poses,
+        &a.poses,
+    )?;
+    let scene = a.scene.unwrap_or_else(|| {
+        a.poses
+            .file_stem()
+            .map(|s| {
+                s.to_string_lossy()
+                    .trim_end_matches("_train_gt")
+                    .to_string()
+            })
+            .unwrap_or_default()
+    });
+    let meta = DbMetadata {
+        extractor: a.extractor,
+        extractor_version: a.extractor_version,
+        scene,
+        ..Default::default()
+    };
+    let db = FeatureDb::from_poses(&poses, &feats, meta, a.dtype).with_context(|| {
+        format!(
+            "building from {} and {}",
+            a.poses.display(),
+            a.features
+                .as_ref()
+                .or(a.features_dir.as_ref())
+                .map(|p| p.display().to_string())
+                .unwrap_or_default()
+        )
+    })?;
+    db.save(&a.out)?;
+    tracing::info!(
+        "wrote {} ({} entries, D = {}, {})",
+        a.out.display(),
+        db.len(),
+        db.dim(),
+        db.dtype()
+    );
+    Ok(())
+}
+
+fn info(a: InfoArgs) -> Result<()> {
+    let db = FeatureDb::load(&a.db)?;
+    let m = db.metadata();
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for p in db.positions() {
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    if a.json {
+        let v = serde_json::json!({
+            "file": a.db, "entries": db.len(), "dim": db.dim(), "dtype": db.dtype(),
+            "embedding_bytes": db.embedding_bytes(), "metadata": m,
+            "format_version": hrapr_uncertainty::db::FORMAT_VERSION,
+            "bounds_min": lo, "bounds_max": hi,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
+    println!("file:        {}", a.db.display());
+    println!(
+        "format:      {} v{}",
+        hrapr_uncertainty::db::FORMAT,
+        hrapr_uncertainty::db::FORMAT_VERSION
+    );
+    println!("scene:       {}", m.scene);
+    println!("extractor:   {} ({})", m.extractor, m.extractor_version);
+    println!("created:     {} (unix seconds)", m.created_unix_s);
+    println!("entries:     {}", db.len());
+    println!("dimension:   {}", db.dim());
+    println!(
+        "dtype:       {} ({:.1} MiB of embeddings)",
+        db.dtype(),
+        db.embedding_bytes() as f64 / (1 << 20) as f64
+    );
+    if !db.is_empty() {
+        println!(
+            "positions:   x {:.3}..{:.3}  y {:.3}..{:.3}  z {:.3}..{:.3} m",
+            lo[0], hi[0], lo[1], hi[1], lo[2], hi[2]
+        );
+        println!("first entry: {}", db.names()[0]);
+    }
+    Ok(())
+}

@@ -1,0 +1,146 @@
+//! `hrapr sweep` and `hrapr iterations`: the paper's Fig. 5 and Fig. 4 for one scene.
+
+use crate::cmd::eval::{load, EvalArgs};
+use crate::util::{parse_refined, skip_done};
+use anyhow::{bail, Result};
+use clap::Args;
+use hrapr_eval::iterations::curves;
+use hrapr_eval::plot::{save, IterationsFigure, SweepFigure};
+use hrapr_eval::sweep::{gamma_grid, sweep, to_csv};
+use std::path::PathBuf;
+
+/// Arguments of `hrapr sweep`.
+#[derive(Args, Debug)]
+pub struct SweepArgs {
+    /// Test ground truth.
+    #[arg(long)]
+    pub gt: PathBuf,
+    /// APR predictions.
+    #[arg(long)]
+    pub predictions: PathBuf,
+    /// Similarity scores.
+    #[arg(long)]
+    pub similarity: PathBuf,
+    /// Number of γ intervals between 0 and 1.
+    #[arg(long, default_value_t = 100)]
+    pub intervals: usize,
+    /// A γ to mark on the plot.
+    #[arg(long)]
+    pub gamma: Option<f64>,
+    /// Output stem: writes STEM.csv, STEM.png and STEM.svg.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Plot title.
+    #[arg(long, default_value = "γ sweep")]
+    pub title: String,
+    /// Redo outputs that already exist.
+    #[arg(long)]
+    pub overwrite: bool,
+}
+
+fn eval_args(
+    gt: PathBuf,
+    predictions: PathBuf,
+    similarity: PathBuf,
+    refined: Vec<(u32, PathBuf)>,
+) -> EvalArgs {
+    EvalArgs {
+        gt,
+        predictions,
+        similarity: Some(similarity),
+        gamma: 0.95,
+        refined,
+        hs_steps: 10,
+        ls_steps: 50,
+        train_gt: None,
+        dth: None,
+        strict: false,
+        json: false,
+    }
+}
+
+/// Runs `hrapr sweep`.
+pub fn run_sweep(a: SweepArgs) -> Result<()> {
+    if a.intervals == 0 {
+        bail!("--intervals must be at least 1");
+    }
+    let csv = a.out.with_extension("csv");
+    let (png, svg) = (a.out.with_extension("png"), a.out.with_extension("svg"));
+    if skip_done(&[&csv, &png, &svg], a.overwrite) {
+        return Ok(());
+    }
+    let scene = load(&eval_args(a.gt, a.predictions, a.similarity, Vec::new()))?;
+    let points = sweep(&scene, &gamma_grid(a.intervals));
+    hrapr_io::atomic::write_atomically(&csv, |w| w.write_all(to_csv(&points).as_bytes()))?;
+    save(
+        &SweepFigure {
+            title: a.title,
+            points: &points,
+            gamma: a.gamma,
+        },
+        &a.out,
+    )?;
+    print!("{}", to_csv(&points));
+    tracing::info!(
+        "wrote {}, {} and {}",
+        csv.display(),
+        png.display(),
+        svg.display()
+    );
+    Ok(())
+}
+
+/// Arguments of `hrapr iterations`.
+#[derive(Args, Debug)]
+pub struct IterationsArgs {
+    /// Test ground truth.
+    #[arg(long)]
+    pub gt: PathBuf,
+    /// APR predictions (iteration 0).
+    #[arg(long)]
+    pub predictions: PathBuf,
+    /// Similarity scores.
+    #[arg(long)]
+    pub similarity: PathBuf,
+    /// γ splitting reliable (S ≥ γ) from unreliable queries.
+    #[arg(long)]
+    pub gamma: f64,
+    /// Refined poses after N steps, as N=FILE (repeatable).
+    #[arg(long = "refined", value_parser = parse_refined, required = true)]
+    pub refined: Vec<(u32, PathBuf)>,
+    /// Output stem: writes STEM.json, STEM.png and STEM.svg.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Plot title prefix (APR · scene).
+    #[arg(long, default_value = "APR")]
+    pub title: String,
+    /// Redo outputs that already exist.
+    #[arg(long)]
+    pub overwrite: bool,
+}
+
+/// Runs `hrapr iterations`.
+pub fn run_iterations(a: IterationsArgs) -> Result<()> {
+    let json = a.out.with_extension("json");
+    if skip_done(
+        &[
+            &json,
+            &a.out.with_extension("png"),
+            &a.out.with_extension("svg"),
+        ],
+        a.overwrite,
+    ) {
+        return Ok(());
+    }
+    let scene = load(&eval_args(a.gt, a.predictions, a.similarity, a.refined))?;
+    let c = curves(&scene, a.gamma);
+    let text = serde_json::to_string_pretty(&c)?;
+    hrapr_io::atomic::write_atomically(&json, |w| w.write_all(text.as_bytes()))?;
+    let title = format!(
+        "{}: median error vs refinement iterations (γ = {})",
+        a.title, a.gamma
+    );
+    save(&IterationsFigure { title, curves: &c }, &a.out)?;
+    println!("{text}");
+    Ok(())
+}

@@ -1,0 +1,8 @@
+//! One module per subcommand.
+
+pub mod db;
+pub mod eval;
+pub mod features;
+pub mod figures;
+pub mod reproduce;
+pub mod score;

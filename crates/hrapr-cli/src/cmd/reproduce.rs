@@ -1,0 +1,133 @@
+//! `hrapr reproduce`: the paper's tables for every scene of one APR.
+
+use crate::util::skip_done;
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use hrapr_eval::plot::{save, IterationsFigure, SweepFigure};
+use hrapr_eval::reproduce::{reproduce, ReproduceConfig};
+use hrapr_eval::sweep::to_csv;
+use std::path::PathBuf;
+
+/// Where the authors' result files are by default: `$HRAPR_SHARED/data/hr-apr-results`, or
+/// `../shared/data/hr-apr-results` beside the project.
+pub fn default_results() -> PathBuf {
+    std::env::var_os("HRAPR_SHARED")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from("../shared"))
+        .join("data/hr-apr-results")
+}
+
+/// Arguments of `hrapr reproduce`.
+#[derive(Args, Debug)]
+pub struct ReproduceArgs {
+    /// Folder holding `APR/{7Scenes,Cambridge,simi_ranking}` [default: $HRAPR_SHARED/data/hr-apr-results or ../shared/data/hr-apr-results].
+    #[arg(long)]
+    pub results: Option<PathBuf>,
+    /// APR folder name inside --results.
+    #[arg(long, default_value = "DFNet")]
+    pub apr: String,
+    /// Settings per scene (γ, d_th, steps) [default: the paper's, shipped with hrapr].
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Write tables.md, tables.json, table_filter.csv, table_medians.csv and, with --figures,
+    /// per-scene sweep and iteration plots into this folder.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Also draw the figures (γ sweep and error vs iterations, per scene).
+    #[arg(long)]
+    pub figures: bool,
+    /// Fail when a similarity file cannot belong to its predictions.
+    #[arg(long)]
+    pub strict: bool,
+    /// Redo outputs that already exist.
+    #[arg(long)]
+    pub overwrite: bool,
+}
+
+/// Runs `hrapr reproduce`.
+pub fn run(args: ReproduceArgs) -> Result<()> {
+    let results = args.results.clone().unwrap_or_else(default_results);
+    let config = match &args.config {
+        Some(p) => ReproduceConfig::parse(
+            &std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
+            p,
+        )?,
+        None => ReproduceConfig::paper(),
+    };
+    if let Some(out) = &args.out {
+        let json = out.join("tables.json");
+        if skip_done(&[&json, &out.join("tables.md")], args.overwrite) {
+            print!("{}", std::fs::read_to_string(out.join("tables.md"))?);
+            return Ok(());
+        }
+    }
+    let report = reproduce(&results, &args.apr, &config)?;
+    let mut bad = Vec::new();
+    for s in &report.scenes {
+        for w in &s.report.warnings {
+            tracing::warn!("{}: {w}", s.settings.name);
+        }
+        if s.consistency.as_ref().is_some_and(|c| !c.consistent()) {
+            bad.push(s.settings.name.clone());
+        }
+    }
+    if args.strict && !bad.is_empty() {
+        bail!(
+            "similarity files inconsistent with their predictions: {}",
+            bad.join(", ")
+        );
+    }
+    let md = report.markdown();
+    print!("{md}");
+    if let Some(out) = &args.out {
+        let w = |name: &str, text: &str| -> Result<()> {
+            hrapr_io::atomic::write_atomically(&out.join(name), |f| f.write_all(text.as_bytes()))?;
+            Ok(())
+        };
+        w("tables.md", &md)?;
+        w("table_filter.csv", &report.table_filter_csv())?;
+        w("table_medians.csv", &report.table_medians_csv())?;
+        let mut json = serde_json::to_value(&report)?;
+        let rows: serde_json::Map<String, serde_json::Value> = report
+            .datasets()
+            .iter()
+            .map(|d| Ok((d.clone(), serde_json::to_value(report.median_rows(d))?)))
+            .collect::<Result<_>>()?;
+        json["median_tables"] = serde_json::Value::Object(rows);
+        w("tables.json", &serde_json::to_string_pretty(&json)?)?;
+        if args.figures {
+            for s in &report.scenes {
+                let stem = out.join(format!("{}_sweep", s.settings.name));
+                w(&format!("{}_sweep.csv", s.settings.name), &to_csv(&s.sweep))?;
+                save(
+                    &SweepFigure {
+                        title: format!(
+                            "{} · {}: γ sweep (d_th {} m)",
+                            report.apr, s.settings.label, s.settings.dth
+                        ),
+                        points: &s.sweep,
+                        gamma: Some(s.settings.schedule.gamma),
+                    },
+                    &stem,
+                )?;
+                let title = format!(
+                    "{} · {}: median error vs refinement iterations (γ = {})",
+                    report.apr, s.settings.label, s.settings.schedule.gamma
+                );
+                save(
+                    &IterationsFigure {
+                        title,
+                        curves: &s.curves,
+                    },
+                    &out.join(format!("{}_iterations", s.settings.name)),
+                )?;
+            }
+        }
+        tracing::info!(
+            "wrote tables{} to {}",
+            if args.figures { " and figures" } else { "" },
+            out.display()
+        );
+    }
+    Ok(())
+}

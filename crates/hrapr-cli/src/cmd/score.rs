@@ -1,0 +1,120 @@
+//! `hrapr score`: the similarity score S of every prediction.
+
+use crate::cmd::features::read_features;
+use crate::util::skip_done;
+use anyhow::{bail, Result};
+use clap::Args;
+use hrapr_io::pose_file::read_pose_file;
+use hrapr_io::similarity::write_similarity_file;
+use hrapr_io::SimilarityList;
+use hrapr_uncertainty::{FeatureDb, ScoreConfig, SimilarityScorer};
+use std::io::Write;
+use std::path::PathBuf;
+
+/// Arguments of `hrapr score`.
+#[derive(Args, Debug)]
+pub struct ScoreArgs {
+    /// The feature database (`hrapr db build`).
+    #[arg(long)]
+    pub db: PathBuf,
+    /// APR predictions (HR-APR pose file).
+    #[arg(long)]
+    pub predictions: PathBuf,
+    /// Query embeddings, `[N, D]` float32 .npy; row i belongs to line i of --predictions.
+    #[arg(long)]
+    pub features: Option<PathBuf>,
+    /// Folder with one .npy per query image (DIR/<name with .png → .npy>).
+    #[arg(long)]
+    pub features_dir: Option<PathBuf>,
+    /// Retrieval radius d_th in metres (paper: 0.2 indoors, 1.5 outdoors).
+    #[arg(long)]
+    pub dth: f64,
+    /// Keep only database entries whose rotation is within DEG of the predicted one.
+    #[arg(long, value_name = "DEG")]
+    pub max_angle: Option<f64>,
+    /// Output similarity file (`name score`).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write a CSV with the neighbour count and best-matching database image per query.
+    #[arg(long)]
+    pub details: Option<PathBuf>,
+    /// Redo outputs that already exist.
+    #[arg(long)]
+    pub overwrite: bool,
+}
+
+/// Runs `hrapr score`.
+pub fn run(a: ScoreArgs) -> Result<()> {
+    if !(a.dth.is_finite() && a.dth > 0.0) {
+        bail!("--dth must be a positive number of metres, got {}", a.dth);
+    }
+    if let Some(m) = a.max_angle {
+        if !(m.is_finite() && m > 0.0) {
+            bail!("--max-angle must be a positive number of degrees, got {m}");
+        }
+    }
+    let mut outputs = vec![a.out.as_path()];
+    if let Some(d) = &a.details {
+        outputs.push(d);
+    }
+    if skip_done(&outputs, a.overwrite) {
+        return Ok(());
+    }
+    let db = FeatureDb::load(&a.db)?;
+    let preds = read_pose_file(&a.predictions)?;
+    let feats = read_features(
+        a.features.as_deref(),
+        a.features_dir.as_deref(),
+        &preds,
+        &a.predictions,
+    )?;
+    if feats.cols != db.dim() {
+        bail!(
+            "query embeddings have dimension {}, the database {} has {}",
+            feats.cols,
+            a.db.display(),
+            db.dim()
+        );
+    }
+    let scorer = SimilarityScorer::new(
+        db,
+        ScoreConfig {
+            dth_m: a.dth,
+            max_angle_deg: a.max_angle,
+        },
+    );
+    let poses: Vec<_> = preds.iter().map(|e| e.pose).collect();
+    let t = std::time::Instant::now();
+    let scores = scorer.score_batch(&feats.data, &poses).map_err(|e| {
+        // Name the query rather than the row number alone.
+        anyhow::anyhow!("{e} (rows follow the lines of {})", a.predictions.display())
+    })?;
+    let elapsed = t.elapsed();
+    let mut list = SimilarityList::new();
+    for (e, s) in preds.iter().zip(&scores) {
+        // Names are unique: the pose file reader rejects duplicates.
+        let _ = list.push(e.name.clone(), s.value as f64);
+    }
+    write_similarity_file(&a.out, &list)?;
+    if let Some(d) = &a.details {
+        let names = scorer.db().names();
+        hrapr_io::atomic::write_atomically(d, |w: &mut dyn Write| {
+            writeln!(w, "name,score,neighbours,best_match")?;
+            for (e, s) in preds.iter().zip(&scores) {
+                let best = s.best_match.map(|i| names[i].as_str()).unwrap_or("");
+                writeln!(w, "{},{},{},{}", e.name, s.value, s.neighbours, best)?;
+            }
+            Ok(())
+        })?;
+    }
+    let none = scores.iter().filter(|s| s.neighbours == 0).count();
+    tracing::info!(
+        "scored {} queries in {:.1} ms ({:.2} µs/query); {} retrieved nothing (S = 0); wrote {}",
+        scores.len(),
+        elapsed.as_secs_f64() * 1e3,
+        elapsed.as_secs_f64() * 1e6 / scores.len().max(1) as f64,
+        none,
+        a.out.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,61 @@
+//! `hrapr`: a thin command line over the hrapr libraries. Each subcommand reads and writes
+//! files; stages that write outputs skip work whose output exists unless `--overwrite`.
+
+mod cmd;
+mod util;
+
+use clap::{Parser, Subcommand};
+
+/// HR-APR: tell which absolute-pose-regressor predictions to trust, and spend refinement
+/// compute where it is needed.
+#[derive(Parser)]
+#[command(name = "hrapr", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Evaluate one scene: the APR alone, the filter, each refinement and the hierarchical schedule.
+    Eval(cmd::eval::EvalArgs),
+    /// Reproduce the paper's Tables I-III from result files in the authors' layout.
+    Reproduce(cmd::reproduce::ReproduceArgs),
+    /// Sweep γ from 0 to 1: retained share and normalised mean errors (paper Fig. 5).
+    Sweep(cmd::figures::SweepArgs),
+    /// Plot median error against refinement iterations for reliable and unreliable queries (Fig. 4).
+    Iterations(cmd::figures::IterationsArgs),
+    /// Build or inspect a feature database.
+    #[command(subcommand)]
+    Db(cmd::db::DbCommand),
+    /// Score APR predictions against a feature database: S per query.
+    Score(cmd::score::ScoreArgs),
+}
+
+fn main() -> std::process::ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_env("HRAPR_LOG")
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .without_time()
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Eval(a) => cmd::eval::run(a),
+        Command::Reproduce(a) => cmd::reproduce::run(a),
+        Command::Sweep(a) => cmd::figures::run_sweep(a),
+        Command::Iterations(a) => cmd::figures::run_iterations(a),
+        Command::Db(c) => cmd::db::run(c),
+        Command::Score(a) => cmd::score::run(a),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,221 @@
+//! Figures, drawn with plotters into PNG and SVG files written atomically.
+
+use crate::iterations::GroupCurve;
+use crate::sweep::SweepPoint;
+use crate::EvalError;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use std::path::{Path, PathBuf};
+
+/// A figure that can be drawn on any plotters backend.
+pub trait Figure {
+    /// Pixel size.
+    fn size(&self) -> (u32, u32);
+    /// Draws the figure on `root` and presents it.
+    fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), String>;
+}
+
+/// Writes `stem.png` and `stem.svg`; returns their paths.
+pub fn save<F: Figure>(fig: &F, stem: &Path) -> Result<Vec<PathBuf>, EvalError> {
+    let (w, h) = fig.size();
+    let png = stem.with_extension("png");
+    let svg = stem.with_extension("svg");
+    let plot_err = |p: &Path, m: String| EvalError::Plot(format!("{}: {m}", p.display()));
+    let mut rgb = vec![0u8; (w * h * 3) as usize];
+    fig.draw(BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area())
+        .map_err(|m| plot_err(&png, m))?;
+    let img = image::RgbImage::from_raw(w, h, rgb).expect("buffer has the image's size");
+    let mut bytes = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut bytes, image::ImageFormat::Png)
+        .map_err(|e| plot_err(&png, e.to_string()))?;
+    hrapr_io::atomic::write_atomically(&png, |out| out.write_all(bytes.get_ref()))?;
+    let mut text = String::new();
+    fig.draw(SVGBackend::with_string(&mut text, (w, h)).into_drawing_area())
+        .map_err(|m| plot_err(&svg, m))?;
+    hrapr_io::atomic::write_atomically(&svg, |out| out.write_all(text.as_bytes()))?;
+    Ok(vec![png, svg])
+}
+
+fn e<E: std::fmt::Display>(err: E) -> String {
+    err.to_string()
+}
+
+const T_COLOR: RGBColor = RGBColor(0x1f, 0x77, 0xb4);
+const R_COLOR: RGBColor = RGBColor(0xd6, 0x27, 0x28);
+const KEEP_COLOR: RGBColor = RGBColor(0x2c, 0xa0, 0x2c);
+
+/// The γ sweep (paper Fig. 5): retained share and normalised mean errors against γ.
+pub struct SweepFigure<'a> {
+    /// Title, e.g. `DFNet · Fire`.
+    pub title: String,
+    /// The sweep.
+    pub points: &'a [SweepPoint],
+    /// The γ the tables use, drawn as a vertical marker.
+    pub gamma: Option<f64>,
+}
+
+impl Figure for SweepFigure<'_> {
+    fn size(&self) -> (u32, u32) {
+        (720, 480)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), String> {
+        root.fill(&WHITE).map_err(e)?;
+        let ymax = self
+            .points
+            .iter()
+            .flat_map(|p| [p.norm_mean_t, p.norm_mean_r])
+            .flatten()
+            .fold(1.0f64, f64::max)
+            * 1.05;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(&self.title, ("sans-serif", 22))
+            .margin(12)
+            .x_label_area_size(48)
+            .y_label_area_size(64)
+            .build_cartesian_2d(0f64..1f64, 0f64..ymax)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc("similarity threshold γ (keep predictions with S ≥ γ)")
+            .y_desc("share / error ÷ unfiltered error")
+            .axis_desc_style(("sans-serif", 16))
+            .draw()
+            .map_err(e)?;
+        let line = |f: fn(&SweepPoint) -> Option<f64>| -> Vec<(f64, f64)> {
+            self.points
+                .iter()
+                .filter_map(|p| f(p).map(|v| (p.gamma, v)))
+                .collect()
+        };
+        let series: [(&str, RGBColor, Vec<(f64, f64)>); 3] = [
+            (
+                "retained share of predictions",
+                KEEP_COLOR,
+                line(|p| Some(p.retained)),
+            ),
+            (
+                "mean translation error (normalised; lower is better)",
+                T_COLOR,
+                line(|p| p.norm_mean_t),
+            ),
+            (
+                "mean rotation error (normalised; lower is better)",
+                R_COLOR,
+                line(|p| p.norm_mean_r),
+            ),
+        ];
+        for (label, color, pts) in series {
+            chart
+                .draw_series(LineSeries::new(pts, color.stroke_width(2)))
+                .map_err(e)?
+                .label(label)
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                });
+        }
+        if let Some(g) = self.gamma {
+            chart
+                .draw_series(LineSeries::new(vec![(g, 0.0), (g, ymax)], BLACK.mix(0.5)))
+                .map_err(e)?
+                .label(format!("γ used in the tables ({g})"))
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.mix(0.5)));
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerLeft)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .draw()
+            .map_err(e)?;
+        root.present().map_err(e)
+    }
+}
+
+/// Median error against refinement iterations for reliable (hs) and unreliable (ls) queries
+/// (paper Fig. 4), translation and rotation side by side.
+pub struct IterationsFigure<'a> {
+    /// Title.
+    pub title: String,
+    /// The curves.
+    pub curves: &'a [GroupCurve],
+}
+
+impl Figure for IterationsFigure<'_> {
+    fn size(&self) -> (u32, u32) {
+        (960, 420)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), String> {
+        root.fill(&WHITE).map_err(e)?;
+        let root = root.titled(&self.title, ("sans-serif", 22)).map_err(e)?;
+        let panels = root.split_evenly((1, 2));
+        let xmax = self
+            .curves
+            .iter()
+            .flat_map(|c| c.steps.iter().copied())
+            .max()
+            .unwrap_or(50)
+            .max(1) as f64;
+        for (k, panel) in panels.iter().enumerate() {
+            let (ydesc, get): (&str, fn(&GroupCurve) -> &[f64]) = if k == 0 {
+                ("median translation error (m)", |c| &c.median_t_m)
+            } else {
+                ("median rotation error (°)", |c| &c.median_r_deg)
+            };
+            let ymax = self
+                .curves
+                .iter()
+                .flat_map(|c| get(c).iter().copied())
+                .fold(0.0, f64::max)
+                .max(1e-6)
+                * 1.1;
+            let mut chart = ChartBuilder::on(panel)
+                .margin(12)
+                .x_label_area_size(44)
+                .y_label_area_size(64)
+                .build_cartesian_2d(0f64..xmax, 0f64..ymax)
+                .map_err(e)?;
+            chart
+                .configure_mesh()
+                .x_desc("refinement iterations")
+                .y_desc(ydesc)
+                .axis_desc_style(("sans-serif", 15))
+                .draw()
+                .map_err(e)?;
+            for c in self.curves {
+                let (color, label) = if c.group == "hs" {
+                    (T_COLOR, format!("reliable, S ≥ γ ({} queries)", c.count))
+                } else {
+                    (R_COLOR, format!("unreliable, S < γ ({} queries)", c.count))
+                };
+                let pts: Vec<(f64, f64)> = c
+                    .steps
+                    .iter()
+                    .zip(get(c))
+                    .map(|(s, v)| (*s as f64, *v))
+                    .collect();
+                chart
+                    .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))
+                    .map_err(e)?
+                    .label(label)
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                    });
+                chart
+                    .draw_series(pts.iter().map(|p| Circle::new(*p, 4, color.filled())))
+                    .map_err(e)?;
+            }
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperRight)
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .label_font(("sans-serif", 14))
+                .draw()
+                .map_err(e)?;
+        }
+        root.present().map_err(e)
+    }
+}

@@ -1,0 +1,333 @@
+//! One scene's evaluation: the APR alone, HR-APR's filter, each refinement budget alone and the
+//! hierarchical schedule (reliable queries take the `hs` refinement, the rest the `ls` one).
+
+use crate::metrics::Metrics;
+use crate::EvalError;
+use hrapr_geometry::{Pose, PoseError};
+use hrapr_io::{PoseList, SimilarityList};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+/// A pose file with the path it came from (for error messages).
+#[derive(Debug, Clone)]
+pub struct Source<T> {
+    /// Where it was read from.
+    pub path: PathBuf,
+    /// The contents.
+    pub data: T,
+}
+
+/// The inputs of one scene.
+#[derive(Debug, Clone)]
+pub struct SceneInputs {
+    /// Test ground truth; its images are the queries, in its order.
+    pub gt: Source<PoseList>,
+    /// APR predictions.
+    pub predictions: Source<PoseList>,
+    /// Similarity scores S of the predictions.
+    pub similarity: Option<Source<SimilarityList>>,
+    /// Refined poses by number of refinement steps.
+    pub refined: BTreeMap<u32, Source<PoseList>>,
+}
+
+/// The schedule parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Schedule {
+    /// Similarity threshold γ: `S ≥ γ` is reliable.
+    pub gamma: f64,
+    /// Steps for reliable (high-similarity) queries.
+    pub hs_steps: u32,
+    /// Steps for unreliable (low-similarity) queries.
+    pub ls_steps: u32,
+}
+
+/// The filter's result: the retained (reliable) queries.
+#[derive(Debug, Clone, Serialize)]
+pub struct FilterReport {
+    /// Share of queries retained, 0..1.
+    pub retained: f64,
+    /// Number retained.
+    pub retained_count: usize,
+    /// Metrics of the retained queries (`None` when none is retained).
+    #[serde(flatten)]
+    pub metrics: Option<Metrics>,
+}
+
+/// The hierarchical schedule's result.
+#[derive(Debug, Clone, Serialize)]
+pub struct HierarchicalReport {
+    /// Metrics over all queries.
+    #[serde(flatten)]
+    pub metrics: Metrics,
+    /// Average refinement steps per query.
+    pub avg_steps: f64,
+    /// Steps spent in all.
+    pub total_steps: u64,
+    /// Number of reliable queries (refined with `hs_steps`).
+    pub hs_count: usize,
+}
+
+/// Everything `hrapr eval` reports for a scene.
+#[derive(Debug, Clone, Serialize)]
+pub struct SceneReport {
+    /// Number of queries.
+    pub queries: usize,
+    /// The APR alone.
+    pub original: Metrics,
+    /// The filter (with a similarity file).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub filter: Option<FilterReport>,
+    /// The hierarchical schedule (with a similarity file and refined files).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub hierarchical: Option<HierarchicalReport>,
+    /// Each refined file alone, by its number of steps.
+    pub refined: BTreeMap<u32, Metrics>,
+    /// The schedule used.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub schedule: Option<Schedule>,
+    /// Non-fatal findings (extra entries in a file, consistency warnings).
+    pub warnings: Vec<String>,
+}
+
+/// Per-query data of a scene, aligned to the ground truth's order.
+#[derive(Debug, Clone)]
+pub struct AlignedScene {
+    /// Query names.
+    pub names: Vec<String>,
+    /// Ground truth.
+    pub gt: Vec<Pose>,
+    /// Predictions.
+    pub predictions: Vec<Pose>,
+    /// Scores, when a similarity file was given.
+    pub scores: Option<Vec<f64>>,
+    /// Refined poses by steps.
+    pub refined: BTreeMap<u32, Vec<Pose>>,
+    /// Extra entries found in the other files.
+    pub warnings: Vec<String>,
+}
+
+fn align_poses(
+    gt: &Source<PoseList>,
+    other: &Source<PoseList>,
+    warnings: &mut Vec<String>,
+) -> Result<Vec<Pose>, EvalError> {
+    let poses = other
+        .data
+        .aligned_to(gt.data.iter().map(|e| e.name.as_str()))
+        .map_err(|name| EvalError::Missing {
+            path: other.path.clone(),
+            name,
+            reference: gt.path.clone(),
+        })?;
+    let extra = other.data.len() - gt.data.len().min(other.data.len());
+    if other.data.len() != gt.data.len() {
+        warnings.push(format!(
+            "{}: {extra} entries are not queries of {} and are ignored",
+            other.path.display(),
+            gt.path.display()
+        ));
+    }
+    Ok(poses)
+}
+
+impl SceneInputs {
+    /// Aligns every file to the ground truth's queries; a query missing anywhere is an error.
+    pub fn align(&self) -> Result<AlignedScene, EvalError> {
+        let mut warnings = Vec::new();
+        let names: Vec<String> = self.gt.data.iter().map(|e| e.name.clone()).collect();
+        let gt: Vec<Pose> = self.gt.data.iter().map(|e| e.pose).collect();
+        if gt.is_empty() {
+            return Err(EvalError::Input(format!(
+                "{}: no queries",
+                self.gt.path.display()
+            )));
+        }
+        let predictions = align_poses(&self.gt, &self.predictions, &mut warnings)?;
+        let scores = match &self.similarity {
+            None => None,
+            Some(s) => {
+                let mut v = Vec::with_capacity(names.len());
+                for n in &names {
+                    v.push(s.data.get(n).ok_or_else(|| EvalError::Missing {
+                        path: s.path.clone(),
+                        name: n.clone(),
+                        reference: self.gt.path.clone(),
+                    })?);
+                }
+                if s.data.len() != names.len() {
+                    warnings.push(format!(
+                        "{}: {} entries are not queries of {} and are ignored",
+                        s.path.display(),
+                        s.data.len().saturating_sub(names.len()),
+                        self.gt.path.display()
+                    ));
+                }
+                Some(v)
+            }
+        };
+        let mut refined = BTreeMap::new();
+        for (steps, src) in &self.refined {
+            refined.insert(*steps, align_poses(&self.gt, src, &mut warnings)?);
+        }
+        Ok(AlignedScene {
+            names,
+            gt,
+            predictions,
+            scores,
+            refined,
+            warnings,
+        })
+    }
+}
+
+/// Errors of `poses` against `gt`.
+pub fn errors(poses: &[Pose], gt: &[Pose]) -> Vec<PoseError> {
+    poses
+        .iter()
+        .zip(gt)
+        .map(|(p, g)| PoseError::between(p, g))
+        .collect()
+}
+
+impl AlignedScene {
+    /// Whether query `i` is reliable (`S ≥ γ`); all are unreliable without scores.
+    pub fn reliable(&self, gamma: f64) -> Vec<bool> {
+        match &self.scores {
+            Some(s) => s.iter().map(|&v| v >= gamma).collect(),
+            None => vec![false; self.names.len()],
+        }
+    }
+
+    /// Evaluates the scene under `schedule` (used where scores/refinements are present).
+    pub fn evaluate(&self, schedule: Option<Schedule>) -> Result<SceneReport, EvalError> {
+        let original_err = errors(&self.predictions, &self.gt);
+        let original = Metrics::from_errors(&original_err).expect("queries are not empty");
+        let mut report = SceneReport {
+            queries: self.names.len(),
+            original,
+            filter: None,
+            hierarchical: None,
+            refined: self
+                .refined
+                .iter()
+                .map(|(s, p)| {
+                    (
+                        *s,
+                        Metrics::from_errors(&errors(p, &self.gt)).expect("not empty"),
+                    )
+                })
+                .collect(),
+            schedule,
+            warnings: self.warnings.clone(),
+        };
+        let (Some(sched), Some(_)) = (schedule, &self.scores) else {
+            return Ok(report);
+        };
+        let reliable = self.reliable(sched.gamma);
+        let kept: Vec<PoseError> = original_err
+            .iter()
+            .zip(&reliable)
+            .filter(|(_, r)| **r)
+            .map(|(e, _)| *e)
+            .collect();
+        report.filter = Some(FilterReport {
+            retained: kept.len() as f64 / self.names.len() as f64,
+            retained_count: kept.len(),
+            metrics: Metrics::from_errors(&kept),
+        });
+        if self.refined.is_empty() {
+            return Ok(report);
+        }
+        let need = |steps: u32| {
+            self.refined.get(&steps).ok_or_else(|| {
+                EvalError::Input(format!(
+                    "the hierarchical schedule needs refined poses after {steps} steps (`--refined {steps}=FILE`)"
+                ))
+            })
+        };
+        let (hs, ls) = (need(sched.hs_steps)?, need(sched.ls_steps)?);
+        let poses: Vec<Pose> = reliable
+            .iter()
+            .enumerate()
+            .map(|(i, &r)| if r { hs[i] } else { ls[i] })
+            .collect();
+        let hs_count = reliable.iter().filter(|r| **r).count();
+        let total_steps = hs_count as u64 * sched.hs_steps as u64
+            + (self.names.len() - hs_count) as u64 * sched.ls_steps as u64;
+        report.hierarchical = Some(HierarchicalReport {
+            metrics: Metrics::from_errors(&errors(&poses, &self.gt)).expect("not empty"),
+            avg_steps: total_steps as f64 / self.names.len() as f64,
+            total_steps,
+            hs_count,
+        });
+        Ok(report)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hrapr_io::pose_file::parse_pose_file;
+    use hrapr_io::similarity::parse_similarity_file;
+    use std::path::Path;
+
+    fn src<T>(p: &str, data: T) -> Source<T> {
+        Source {
+            path: PathBuf::from(p),
+            data,
+        }
+    }
+
+    fn poses(text: &str) -> PoseList {
+        parse_pose_file(text, Path::new("x")).unwrap()
+    }
+
+    #[test]
+    fn hierarchical_picks_by_score() {
+        let gt = poses("a 0 0 0 1 0 0 0\nb 0 0 0 1 0 0 0\n");
+        let pred = poses("a 1 0 0 1 0 0 0\nb 2 0 0 1 0 0 0\n");
+        let r10 = poses("a 0.1 0 0 1 0 0 0\nb 0.2 0 0 1 0 0 0\n");
+        let r50 = poses("a 0.01 0 0 1 0 0 0\nb 0.02 0 0 1 0 0 0\n");
+        let sim = parse_similarity_file("a 0.97\nb 0.5\n", Path::new("s")).unwrap();
+        let inputs = SceneInputs {
+            gt: src("gt", gt),
+            predictions: src("pred", pred),
+            similarity: Some(src("s", sim)),
+            refined: [(10, src("r10", r10)), (50, src("r50", r50))]
+                .into_iter()
+                .collect(),
+        };
+        let rep = inputs
+            .align()
+            .unwrap()
+            .evaluate(Some(Schedule {
+                gamma: 0.97,
+                hs_steps: 10,
+                ls_steps: 50,
+            }))
+            .unwrap();
+        let f = rep.filter.unwrap();
+        assert_eq!((f.retained, f.retained_count), (0.5, 1));
+        assert_eq!(f.metrics.unwrap().median_t_m, 1.0);
+        let h = rep.hierarchical.unwrap();
+        // a (reliable) takes r10: 0.1; b takes r50: 0.02.
+        assert!((h.metrics.median_t_m - 0.06).abs() < 1e-12);
+        assert_eq!((h.avg_steps, h.total_steps, h.hs_count), (30.0, 60, 1));
+        assert_eq!(rep.original.median_t_m, 1.5);
+    }
+
+    #[test]
+    fn missing_query_is_an_error_naming_both_files() {
+        let inputs = SceneInputs {
+            gt: src("test_gt.txt", poses("a 0 0 0 1 0 0 0\nb 0 0 0 1 0 0 0\n")),
+            predictions: src("predict.txt", poses("a 0 0 0 1 0 0 0\nc 0 0 0 1 0 0 0\n")),
+            similarity: None,
+            refined: BTreeMap::new(),
+        };
+        assert_eq!(
+            inputs.align().unwrap_err().to_string(),
+            "predict.txt: image `b` of test_gt.txt is missing"
+        );
+    }
+}
