@@ -1,0 +1,65 @@
+//! Helpers for the end-to-end tests: the hrapr binary and the shared DFNet result files.
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+
+/// The authors' DFNet result files: `$HRAPR_SHARED/data/hr-apr-results/DFNet`, or
+/// `../shared/...` beside the repository. Panics with a clear message when absent, unless
+/// `HRAPR_SKIP_SHARED=1`, in which case it returns `None` and the test says it was skipped.
+pub fn dfnet() -> Option<PathBuf> {
+    let shared = std::env::var_os("HRAPR_SHARED")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared"));
+    let dir = shared.join("data/hr-apr-results/DFNet");
+    if dir.join("7Scenes/fire_test_gt.txt").exists() {
+        return Some(dir);
+    }
+    if std::env::var_os("HRAPR_SKIP_SHARED").is_some_and(|v| v == "1") {
+        eprintln!(
+            "SKIPPED: the shared DFNet result files are not at {} (HRAPR_SKIP_SHARED=1)",
+            dir.display()
+        );
+        return None;
+    }
+    panic!(
+        "the shared DFNet result files are not at {}: set HRAPR_SHARED to the folder holding data/hr-apr-results, \
+         or HRAPR_SKIP_SHARED=1 to skip the tests that need them",
+        dir.display()
+    );
+}
+
+/// The results root (parent of `DFNet`).
+pub fn results_root() -> Option<PathBuf> {
+    dfnet().map(|d| d.parent().unwrap().to_path_buf())
+}
+
+/// The `hrapr` binary.
+pub fn hrapr() -> assert_cmd::Command {
+    assert_cmd::Command::cargo_bin("hrapr").unwrap()
+}
+
+/// Runs hrapr and returns stdout, asserting success.
+pub fn run_ok(args: &[&str]) -> String {
+    let out = hrapr().args(args).output().unwrap();
+    assert!(
+        out.status.success(),
+        "hrapr {args:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+/// Runs hrapr expecting failure; returns stderr.
+pub fn run_err(args: &[&str]) -> String {
+    let out = hrapr().args(args).output().unwrap();
+    assert!(
+        !out.status.success(),
+        "hrapr {args:?} unexpectedly succeeded"
+    );
+    String::from_utf8(out.stderr).unwrap()
+}
+
+/// Scene file path as a string.
+pub fn f(dir: &std::path::Path, rel: &str) -> String {
+    dir.join(rel).display().to_string()
+}

@@ -1,0 +1,500 @@
+//! End-to-end: the paper's DFNet numbers from the authors' result files.
+
+mod common;
+use common::*;
+use serde_json::Value;
+
+/// Paper Table I: DFNet alone and DFNet^hr + Filter, (high, medium, low) %, retained %.
+const TABLE_I: [(&str, [f64; 3], [f64; 3], f64); 11] = [
+    ("chess", [81.1, 97.3, 100.0], [87.6, 99.6, 100.0], 75.0),
+    ("fire", [46.5, 75.7, 94.5], [92.3, 97.1, 100.0], 21.0),
+    ("heads", [44.8, 87.2, 98.1], [56.6, 98.4, 100.0], 44.0),
+    ("office", [63.6, 89.7, 96.6], [82.7, 97.9, 99.9], 31.0),
+    ("pumpkin", [51.6, 77.6, 93.1], [80.5, 99.1, 100.0], 28.0),
+    ("redkitchen", [59.0, 82.1, 94.5], [77.9, 99.6, 100.0], 30.0),
+    ("stairs", [32.9, 79.7, 98.5], [66.0, 100.0, 100.0], 14.0),
+    ("KingsCollege", [4.1, 27.1, 96.5], [5.3, 28.9, 100.0], 55.0),
+    ("OldHospital", [0.0, 1.0, 94.5], [0.0, 4.3, 100.0], 13.0),
+    ("ShopFacade", [7.8, 31.1, 97.1], [19.0, 50.0, 100.0], 16.0),
+    ("StMarysChurch", [0.9, 9.1, 87.9], [1.9, 14.6, 99.1], 40.0),
+];
+
+/// Paper Tables II/III, "Ours" row: DFNet^hr + NeFeS hierarchical medians (m, °).
+const OURS: [(&str, f64, f64); 11] = [
+    ("chess", 0.02, 0.55),
+    ("fire", 0.02, 0.75),
+    ("heads", 0.02, 1.45),
+    ("office", 0.02, 0.64),
+    ("pumpkin", 0.02, 0.62),
+    ("redkitchen", 0.02, 0.67),
+    ("stairs", 0.05, 1.30),
+    ("KingsCollege", 0.36, 0.58),
+    ("OldHospital", 0.53, 0.89),
+    ("ShopFacade", 0.13, 0.51),
+    ("StMarysChurch", 0.38, 1.16),
+];
+
+fn scene<'a>(tables: &'a Value, name: &str) -> &'a Value {
+    tables["scenes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["settings"]["name"] == name)
+        .unwrap()
+}
+
+fn num(v: &Value) -> f64 {
+    v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"))
+}
+
+#[test]
+fn reproduce_matches_the_paper_tables() {
+    let Some(root) = results_root() else { return };
+    let out = tempfile::tempdir().unwrap();
+    let md = run_ok(&[
+        "reproduce",
+        "--results",
+        root.to_str().unwrap(),
+        "--apr",
+        "DFNet",
+        "--out",
+        out.path().to_str().unwrap(),
+        "--strict",
+    ]);
+    assert!(
+        md.contains("| 7Scenes | Fire | 0.95 | 46.5/75.7/94.5 | 92.3/97.1/100 (20.8%) |"),
+        "{md}"
+    );
+    let tables: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.path().join("tables.json")).unwrap())
+            .unwrap();
+    for (name, apr, filt, retained) in TABLE_I {
+        let s = &scene(&tables, name)["report"];
+        let o = &s["original"];
+        let fl = &s["filter"];
+        // Within the paper's rounding: one unit of its last printed digit (it rounds .x5 up,
+        // and prints some shares without a decimal, e.g. Shop's 18.75 % as "19").
+        let tol = |paper: f64| {
+            if paper.fract() == 0.0 {
+                0.5
+            } else {
+                0.1 + 1e-9
+            }
+        };
+        let got_apr = [
+            num(&o["acc_high"]),
+            num(&o["acc_medium"]),
+            num(&o["acc_low"]),
+        ]
+        .map(|v| v * 100.0);
+        let got_f = [
+            num(&fl["acc_high"]),
+            num(&fl["acc_medium"]),
+            num(&fl["acc_low"]),
+        ]
+        .map(|v| v * 100.0);
+        for k in 0..3 {
+            assert!(
+                (got_apr[k] - apr[k]).abs() <= tol(apr[k]),
+                "{name} APR level {k}: {} vs paper {}",
+                got_apr[k],
+                apr[k]
+            );
+            assert!(
+                (got_f[k] - filt[k]).abs() <= tol(filt[k]),
+                "{name} filter level {k}: {} vs paper {}",
+                got_f[k],
+                filt[k]
+            );
+        }
+        // The paper prints the retained share as an integer percentage.
+        let r = num(&fl["retained"]) * 100.0;
+        assert!(
+            (r - retained).abs() <= 0.6,
+            "{name} retained {r} vs paper {retained}"
+        );
+    }
+    for (name, t, r) in OURS {
+        let h = &scene(&tables, name)["report"]["hierarchical"];
+        let (gt, gr) = (num(&h["median_t_m"]), num(&h["median_r_deg"]));
+        assert!(
+            (gt - t).abs() <= 0.0051,
+            "{name} hierarchical t {gt} vs paper {t}"
+        );
+        assert!(
+            (gr - r).abs() <= 0.0101,
+            "{name} hierarchical r {gr} vs paper {r}"
+        );
+    }
+    // Averages and steps (paper: 0.02/0.85 at 36.3 steps on 7Scenes, 0.35/0.78 at 42.4 on Cambridge).
+    let rows = &tables["median_tables"];
+    let ours = |ds: &str| {
+        rows[ds]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["method"].as_str().unwrap().contains("^hr"))
+            .unwrap()
+            .clone()
+    };
+    let s7 = ours("7Scenes");
+    assert!((num(&s7["avg_t_m_printed"]) - 0.02).abs() < 0.005);
+    // Office's median is 0.6451° (printed 0.65; the paper has 0.64), so the mean of printed
+    // values is 0.856 against the paper's 0.85: one unit of the last digit.
+    assert!(
+        (num(&s7["avg_r_deg_printed"]) - 0.85).abs() < 0.0101,
+        "{}",
+        s7["avg_r_deg_printed"]
+    );
+    assert!(
+        (num(&s7["avg_steps"]) - 36.3).abs() < 0.15,
+        "{}",
+        s7["avg_steps"]
+    );
+    let cam = ours("Cambridge");
+    assert!((num(&cam["avg_t_m_printed"]) - 0.35).abs() < 0.005);
+    assert!((num(&cam["avg_r_deg_printed"]) - 0.78).abs() < 0.015);
+    assert!(
+        (num(&cam["avg_steps"]) - 42.4).abs() < 0.05,
+        "{}",
+        cam["avg_steps"]
+    );
+    // The CSV tables are written too, one line per scene.
+    let csv = std::fs::read_to_string(out.path().join("table_filter.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 12);
+    // Skip-if-done: a second run reuses the outputs.
+    let again = run_ok(&[
+        "reproduce",
+        "--results",
+        root.to_str().unwrap(),
+        "--out",
+        out.path().to_str().unwrap(),
+    ]);
+    assert_eq!(again, md);
+}
+
+#[test]
+fn fire_eval_json_has_the_documented_keys_and_figures() {
+    let Some(d) = dfnet() else { return };
+    let out = run_ok(&[
+        "eval",
+        "--gt",
+        &f(&d, "7Scenes/fire_test_gt.txt"),
+        "--predictions",
+        &f(&d, "7Scenes/fire_predict.txt"),
+        "--similarity",
+        &f(&d, "simi_ranking/fire_simi_20.txt"),
+        "--gamma",
+        "0.95",
+        "--refined",
+        &format!("10={}", f(&d, "7Scenes/fire_Nefes_10.txt")),
+        "--refined",
+        &format!("50={}", f(&d, "7Scenes/fire_Nefes_50.txt")),
+        "--hs-steps",
+        "10",
+        "--ls-steps",
+        "50",
+        "--json",
+    ]);
+    let v: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["queries"], 2000);
+    for obj in ["original", "filter", "hierarchical"] {
+        for k in [
+            "median_t_m",
+            "median_r_deg",
+            "mean_t_m",
+            "mean_r_deg",
+            "acc_high",
+            "acc_medium",
+            "acc_low",
+        ] {
+            assert!(v[obj][k].is_number(), "{obj}.{k} missing in {out}");
+        }
+    }
+    // The data README's figures for fire at γ = 0.95.
+    assert!((num(&v["filter"]["retained"]) - 0.2075).abs() < 1e-12);
+    assert!((num(&v["original"]["acc_high"]) - 0.465).abs() < 5e-4);
+    assert!((num(&v["original"]["acc_medium"]) - 0.757).abs() < 5e-4);
+    assert!((num(&v["original"]["acc_low"]) - 0.945).abs() < 5e-4);
+    assert!((num(&v["filter"]["acc_high"]) - 0.923).abs() < 5e-4);
+    assert!((num(&v["filter"]["acc_medium"]) - 0.971).abs() < 5e-4);
+    assert_eq!(num(&v["filter"]["acc_low"]), 1.0);
+    assert!((num(&v["hierarchical"]["median_t_m"]) - 0.020).abs() < 5e-4);
+    assert!((num(&v["hierarchical"]["median_r_deg"]) - 0.750).abs() < 5e-4);
+    assert!((num(&v["hierarchical"]["avg_steps"]) - 41.7).abs() < 1e-9);
+    // Without --json: a readable table.
+    let table = run_ok(&[
+        "eval",
+        "--gt",
+        &f(&d, "7Scenes/fire_test_gt.txt"),
+        "--predictions",
+        &f(&d, "7Scenes/fire_predict.txt"),
+        "--similarity",
+        &f(&d, "simi_ranking/fire_simi_20.txt"),
+    ]);
+    assert!(table.contains("filter S≥0.95 (20.8% kept)"), "{table}");
+}
+
+// --- An independent computation of the upstream formula, straight from the files. ---
+
+fn read_raw(path: &std::path::Path) -> std::collections::HashMap<String, [f64; 7]> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| {
+            let v: Vec<&str> = l.split_whitespace().collect();
+            let n: Vec<f64> = v[1..8].iter().map(|s| s.parse().unwrap()).collect();
+            (v[0].to_string(), [n[0], n[1], n[2], n[3], n[4], n[5], n[6]])
+        })
+        .collect()
+}
+
+/// Rotation matrix of a normalised (w, x, y, z) quaternion.
+fn rotmat(q: &[f64]) -> [[f64; 3]; 3] {
+    let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+    let (w, x, y, z) = (q[0] / n, q[1] / n, q[2] / n, q[3] / n);
+    [
+        [
+            1.0 - 2.0 * (y * y + z * z),
+            2.0 * (x * y - w * z),
+            2.0 * (x * z + w * y),
+        ],
+        [
+            2.0 * (x * y + w * z),
+            1.0 - 2.0 * (x * x + z * z),
+            2.0 * (y * z - w * x),
+        ],
+        [
+            2.0 * (x * z - w * y),
+            2.0 * (y * z + w * x),
+            1.0 - 2.0 * (x * x + y * y),
+        ],
+    ]
+}
+
+fn upstream_medians(gt: &std::path::Path, pred: &std::path::Path) -> (f64, f64) {
+    let (g, p) = (read_raw(gt), read_raw(pred));
+    let (mut t, mut r) = (Vec::new(), Vec::new());
+    for (name, a) in &g {
+        let b = &p[name];
+        t.push(((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt());
+        let (ra, rb) = (rotmat(&b[3..]), rotmat(&a[3..]));
+        // trace(R_estᵀ R_gt) = Σ_ij R_est[i][j] R_gt[i][j]
+        let tr: f64 = (0..3)
+            .flat_map(|i| (0..3).map(move |j| (i, j)))
+            .map(|(i, j)| ra[i][j] * rb[i][j])
+            .sum();
+        r.push(((tr - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees());
+    }
+    let med = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        if n % 2 == 1 {
+            v[n / 2]
+        } else {
+            (v[n / 2 - 1] + v[n / 2]) / 2.0
+        }
+    };
+    (med(&mut t), med(&mut r))
+}
+
+#[test]
+fn medians_equal_the_upstream_formula_on_both_datasets() {
+    let Some(d) = dfnet() else { return };
+    for (ds, scene, file) in [
+        ("7Scenes", "fire", "predict"),
+        ("7Scenes", "chess", "Nefes_50"),
+        ("7Scenes", "stairs", "Nefes_10"),
+        ("Cambridge", "KingsCollege", "predict"),
+        ("Cambridge", "ShopFacade", "Nefes_30"),
+        ("Cambridge", "StMarysChurch", "Nefes_50"),
+    ] {
+        let gt = d.join(format!("{ds}/{scene}_test_gt.txt"));
+        let pred = d.join(format!("{ds}/{scene}_{file}.txt"));
+        let v: Value = serde_json::from_str(&run_ok(&[
+            "eval",
+            "--gt",
+            gt.to_str().unwrap(),
+            "--predictions",
+            pred.to_str().unwrap(),
+            "--json",
+        ]))
+        .unwrap();
+        let (t, r) = upstream_medians(&gt, &pred);
+        assert!(
+            (num(&v["original"]["median_t_m"]) - t).abs() < 1e-9,
+            "{scene} {file}: t"
+        );
+        assert!(
+            (num(&v["original"]["median_r_deg"]) - r).abs() < 1e-5,
+            "{scene} {file}: r {} vs {r}",
+            v["original"]["median_r_deg"]
+        );
+    }
+}
+
+#[test]
+fn consistency_check_catches_the_mixed_up_kitchen_file() {
+    let Some(d) = dfnet() else { return };
+    let args = |sim: &str| {
+        vec![
+            "eval".to_string(),
+            "--gt".into(),
+            f(&d, "7Scenes/redkitchen_test_gt.txt"),
+            "--predictions".into(),
+            f(&d, "7Scenes/redkitchen_predict.txt"),
+            "--similarity".into(),
+            f(&d, &format!("simi_ranking/{sim}")),
+            "--gamma".into(),
+            "0.98".into(),
+            "--train-gt".into(),
+            f(&d, "7Scenes/redkitchen_train_gt.txt"),
+            "--dth".into(),
+            "0.2".into(),
+            "--strict".into(),
+        ]
+    };
+    let a: Vec<String> = args("redkitchen_simi_20.txt");
+    let err = run_err(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(err.contains("cannot belong to these predictions"), "{err}");
+    assert!(
+        err.contains("score 0 although a training pose is within d_th"),
+        "{err}"
+    );
+    let a: Vec<String> = args("kitchen_simi_20.txt");
+    run_ok(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    // Without --strict the mismatch is a warning and the evaluation goes on.
+    let mut a: Vec<String> = args("redkitchen_simi_20.txt");
+    a.pop();
+    let out = hrapr().args(&a).output().unwrap();
+    assert!(out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("WARN"));
+}
+
+#[test]
+fn bad_inputs_name_file_line_and_field() {
+    let Some(d) = dfnet() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let gt = f(&d, "7Scenes/heads_test_gt.txt");
+    let text = std::fs::read_to_string(d.join("7Scenes/heads_predict.txt")).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    let write = |name: &str, body: String| {
+        let p = dir.path().join(name);
+        std::fs::write(&p, body).unwrap();
+        p.display().to_string()
+    };
+    // A query missing from the predictions.
+    let missing = write("missing.txt", lines[1..].join("\n"));
+    let first = lines[0].split_whitespace().next().unwrap();
+    let e = run_err(&["eval", "--gt", &gt, "--predictions", &missing]);
+    assert!(
+        e.contains(&format!("missing.txt: image `{first}` of"))
+            && e.contains("heads_test_gt.txt is missing"),
+        "{e}"
+    );
+    // A short line, a non-number, a NaN, a zero quaternion, a duplicate name.
+    let mut short = lines.clone();
+    let cut = lines[4].rsplit_once(' ').unwrap().0.to_string();
+    short[4] = &cut;
+    let e = run_err(&[
+        "eval",
+        "--gt",
+        &gt,
+        "--predictions",
+        &write("short.txt", short.join("\n")),
+    ]);
+    assert!(
+        e.contains("short.txt:5: expected 8 fields `name x y z qw qx qy qz`, found 7"),
+        "{e}"
+    );
+    let tokens: Vec<&str> = lines[2].split_whitespace().collect();
+    let with_text = format!(
+        "{} {} zz {} {}",
+        tokens[0],
+        tokens[1],
+        tokens[3],
+        tokens[4..].join(" ")
+    );
+    let mut v = lines.clone();
+    v[2] = &with_text;
+    let e = run_err(&[
+        "eval",
+        "--gt",
+        &gt,
+        "--predictions",
+        &write("text.txt", v.join("\n")),
+    ]);
+    assert!(
+        e.contains("text.txt:3: field `y` is not a number: `zz`"),
+        "{e}"
+    );
+    let with_nan = format!(
+        "{} {} {} {} NaN {}",
+        tokens[0],
+        tokens[1],
+        tokens[2],
+        tokens[3],
+        tokens[5..].join(" ")
+    );
+    let mut v = lines.clone();
+    v[2] = &with_nan;
+    let e = run_err(&[
+        "eval",
+        "--gt",
+        &gt,
+        "--predictions",
+        &write("nan.txt", v.join("\n")),
+    ]);
+    assert!(
+        e.contains("nan.txt:3: field `qw` is not finite: `NaN`"),
+        "{e}"
+    );
+    let zero_q = format!(
+        "{} {} {} {} 0 0 0 0",
+        tokens[0], tokens[1], tokens[2], tokens[3]
+    );
+    let mut v = lines.clone();
+    v[2] = &zero_q;
+    let e = run_err(&[
+        "eval",
+        "--gt",
+        &gt,
+        "--predictions",
+        &write("zero.txt", v.join("\n")),
+    ]);
+    assert!(
+        e.contains("zero.txt:3: field `qw qx qy qz`: quaternion has zero or non-finite norm"),
+        "{e}"
+    );
+    let mut v = lines.clone();
+    v.push(lines[0]);
+    let e = run_err(&[
+        "eval",
+        "--gt",
+        &gt,
+        "--predictions",
+        &write("dup.txt", v.join("\n")),
+    ]);
+    assert!(
+        e.contains(&format!(
+            "dup.txt:{}: duplicate image name `{first}` (first on line 1)",
+            lines.len() + 1
+        )),
+        "{e}"
+    );
+    // A similarity file that lacks a query.
+    let sim = std::fs::read_to_string(d.join("simi_ranking/heads_simi_20.txt")).unwrap();
+    let sim_lines: Vec<&str> = sim.lines().collect();
+    let dropped = sim_lines[0].split_whitespace().next().unwrap();
+    let e = run_err(&[
+        "eval",
+        "--gt",
+        &gt,
+        "--predictions",
+        &f(&d, "7Scenes/heads_predict.txt"),
+        "--similarity",
+        &write("sim.txt", sim_lines[1..].join("\n")),
+    ]);
+    assert!(e.contains(&format!("sim.txt: image `{dropped}` of")), "{e}");
+}
