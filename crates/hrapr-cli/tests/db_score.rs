@@ -7,10 +7,14 @@ use std::path::Path;
 
 /// Deterministic pseudo-random embeddings (positive, so a cosine is never exactly 0).
 fn embeddings(rows: usize, cols: usize, seed: u64) -> Matrix {
-    let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+    let mut s = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
     let data = (0..rows * cols)
         .map(|_| {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((s >> 33) as f32 / (1u64 << 31) as f32) + 0.01
         })
         .collect();
@@ -18,7 +22,11 @@ fn embeddings(rows: usize, cols: usize, seed: u64) -> Matrix {
 }
 
 fn lines(p: &Path) -> usize {
-    std::fs::read_to_string(p).unwrap().lines().filter(|l| !l.trim().is_empty()).count()
+    std::fs::read_to_string(p)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .count()
 }
 
 fn zero_pattern(p: &Path) -> std::collections::BTreeMap<String, bool> {
@@ -27,7 +35,10 @@ fn zero_pattern(p: &Path) -> std::collections::BTreeMap<String, bool> {
         .lines()
         .filter_map(|l| {
             let mut it = l.split_whitespace();
-            Some((it.next()?.to_string(), it.next()?.parse::<f64>().unwrap() == 0.0))
+            Some((
+                it.next()?.to_string(),
+                it.next()?.parse::<f64>().unwrap() == 0.0,
+            ))
         })
         .collect()
 }
@@ -44,29 +55,77 @@ fn zero_pattern_equals_the_authors_files_for_every_scene() {
         ("7Scenes", "pumpkin", "pumpkin_simi_20.txt", "0.2"),
         ("7Scenes", "redkitchen", "kitchen_simi_20.txt", "0.2"),
         ("7Scenes", "stairs", "stairs_simi_20.txt", "0.2"),
-        ("Cambridge", "KingsCollege", "KingsCollege_simi_150.txt", "1.5"),
-        ("Cambridge", "OldHospital", "OldHospital_simi_150.txt", "1.5"),
+        (
+            "Cambridge",
+            "KingsCollege",
+            "KingsCollege_simi_150.txt",
+            "1.5",
+        ),
+        (
+            "Cambridge",
+            "OldHospital",
+            "OldHospital_simi_150.txt",
+            "1.5",
+        ),
         ("Cambridge", "ShopFacade", "ShopFacade_simi_150.txt", "1.5"),
-        ("Cambridge", "StMarysChurch", "StMarysChurch_simi_150.txt", "1.5"),
+        (
+            "Cambridge",
+            "StMarysChurch",
+            "StMarysChurch_simi_150.txt",
+            "1.5",
+        ),
     ] {
         let train = d.join(format!("{ds}/{scene}_train_gt.txt"));
         let pred = d.join(format!("{ds}/{scene}_predict.txt"));
-        let (tf, qf) = (dir.path().join(format!("{scene}_train.npy")), dir.path().join(format!("{scene}_query.npy")));
+        let (tf, qf) = (
+            dir.path().join(format!("{scene}_train.npy")),
+            dir.path().join(format!("{scene}_query.npy")),
+        );
         write_npy_matrix(&tf, &embeddings(lines(&train), 16, 1)).unwrap();
         write_npy_matrix(&qf, &embeddings(lines(&pred), 16, 2)).unwrap();
         let db = dir.path().join(format!("{scene}.hrdb"));
         let out = dir.path().join(format!("{scene}_simi.txt"));
-        run_ok(&["db", "build", "--poses", train.to_str().unwrap(), "--features", tf.to_str().unwrap(), "--out", db.to_str().unwrap()]);
         run_ok(&[
-            "score", "--db", db.to_str().unwrap(), "--predictions", pred.to_str().unwrap(), "--features", qf.to_str().unwrap(),
-            "--dth", dth, "--out", out.to_str().unwrap(),
+            "db",
+            "build",
+            "--poses",
+            train.to_str().unwrap(),
+            "--features",
+            tf.to_str().unwrap(),
+            "--out",
+            db.to_str().unwrap(),
+        ]);
+        run_ok(&[
+            "score",
+            "--db",
+            db.to_str().unwrap(),
+            "--predictions",
+            pred.to_str().unwrap(),
+            "--features",
+            qf.to_str().unwrap(),
+            "--dth",
+            dth,
+            "--out",
+            out.to_str().unwrap(),
         ]);
         let ours = zero_pattern(&out);
         let theirs = zero_pattern(&d.join(format!("simi_ranking/{sim}")));
         assert_eq!(ours.len(), theirs.len(), "{scene}");
-        let differ: Vec<_> = ours.iter().filter(|(k, v)| theirs[*k] != **v).map(|(k, _)| k.clone()).collect();
-        assert!(differ.is_empty(), "{scene}: {} queries differ in zero/non-zero, e.g. {:?}", differ.len(), &differ[..differ.len().min(3)]);
-        assert!(ours.values().any(|z| *z) || scene != "fire", "fire has queries with nothing retrieved");
+        let differ: Vec<_> = ours
+            .iter()
+            .filter(|(k, v)| theirs[*k] != **v)
+            .map(|(k, _)| k.clone())
+            .collect();
+        assert!(
+            differ.is_empty(),
+            "{scene}: {} queries differ in zero/non-zero, e.g. {:?}",
+            differ.len(),
+            &differ[..differ.len().min(3)]
+        );
+        assert!(
+            ours.values().any(|z| *z) || scene != "fire",
+            "fire has queries with nothing retrieved"
+        );
     }
 }
 
@@ -79,26 +138,69 @@ fn build_info_score_details_and_skip() {
     // --features-dir layout: DIR/<name with .png → .npy>, arrays of shape [D] and [1, D].
     let fdir = dir.path().join("feats");
     let text = std::fs::read_to_string(&train).unwrap();
-    let names: Vec<&str> = text.lines().map(|l| l.split_whitespace().next().unwrap()).collect();
+    let names: Vec<&str> = text
+        .lines()
+        .map(|l| l.split_whitespace().next().unwrap())
+        .collect();
     let all = embeddings(names.len(), 8, 3);
     for (i, n) in names.iter().enumerate() {
         let p = fdir.join(n).with_extension("npy");
         std::fs::create_dir_all(p.parent().unwrap()).unwrap();
-        write_npy_matrix(&p, &Matrix { rows: 1, cols: 8, data: all.row(i).to_vec() }).unwrap();
+        write_npy_matrix(
+            &p,
+            &Matrix {
+                rows: 1,
+                cols: 8,
+                data: all.row(i).to_vec(),
+            },
+        )
+        .unwrap();
     }
     let db = dir.path().join("heads.hrdb");
-    run_ok(&["db", "build", "--poses", train.to_str().unwrap(), "--features-dir", fdir.to_str().unwrap(), "--out", db.to_str().unwrap(), "--dtype", "f16", "--extractor", "posenet-effb0"]);
+    run_ok(&[
+        "db",
+        "build",
+        "--poses",
+        train.to_str().unwrap(),
+        "--features-dir",
+        fdir.to_str().unwrap(),
+        "--out",
+        db.to_str().unwrap(),
+        "--dtype",
+        "f16",
+        "--extractor",
+        "posenet-effb0",
+    ]);
     let info = run_ok(&["db", "info", db.to_str().unwrap()]);
-    assert!(info.contains("entries:     1000") && info.contains("dimension:   8") && info.contains("dtype:       f16"), "{info}");
-    assert!(info.contains("extractor:   posenet-effb0") && info.contains("scene:       heads"), "{info}");
+    assert!(
+        info.contains("entries:     1000")
+            && info.contains("dimension:   8")
+            && info.contains("dtype:       f16"),
+        "{info}"
+    );
+    assert!(
+        info.contains("extractor:   posenet-effb0") && info.contains("scene:       heads"),
+        "{info}"
+    );
     // Queries: the training embeddings of the nearest-named frames are irrelevant; use the
     // first 1000 rows of another stream.
     let qf = dir.path().join("q.npy");
     write_npy_matrix(&qf, &embeddings(lines(&pred), 8, 4)).unwrap();
     let (out, details) = (dir.path().join("s.txt"), dir.path().join("s.csv"));
     let args = [
-        "score", "--db", db.to_str().unwrap(), "--predictions", pred.to_str().unwrap(), "--features", qf.to_str().unwrap(),
-        "--dth", "0.2", "--out", out.to_str().unwrap(), "--details", details.to_str().unwrap(),
+        "score",
+        "--db",
+        db.to_str().unwrap(),
+        "--predictions",
+        pred.to_str().unwrap(),
+        "--features",
+        qf.to_str().unwrap(),
+        "--dth",
+        "0.2",
+        "--out",
+        out.to_str().unwrap(),
+        "--details",
+        details.to_str().unwrap(),
     ];
     run_ok(&args);
     let csv = std::fs::read_to_string(&details).unwrap();
@@ -125,31 +227,128 @@ fn build_info_score_details_and_skip() {
 fn bad_database_inputs_are_clear_errors() {
     let dir = tempfile::tempdir().unwrap();
     let p = |n: &str| dir.path().join(n).display().to_string();
-    std::fs::write(dir.path().join("train.txt"), "a.png 0 0 0 1 0 0 0\nb.png 1 0 0 1 0 0 0\n").unwrap();
+    std::fs::write(
+        dir.path().join("train.txt"),
+        "a.png 0 0 0 1 0 0 0\nb.png 1 0 0 1 0 0 0\n",
+    )
+    .unwrap();
     let w = |name: &str, m: Matrix| write_npy_matrix(&dir.path().join(name), &m).unwrap();
-    w("three.npy", Matrix { rows: 3, cols: 2, data: vec![1.0; 6] });
-    w("nan.npy", Matrix { rows: 2, cols: 2, data: vec![1.0, 0.0, f32::NAN, 1.0] });
-    w("zero.npy", Matrix { rows: 2, cols: 2, data: vec![1.0, 0.0, 0.0, 0.0] });
-    w("ok.npy", Matrix { rows: 2, cols: 2, data: vec![1.0, 0.0, 0.0, 1.0] });
-    let build = |feats: &str| run_err(&["db", "build", "--poses", &p("train.txt"), "--features", &p(feats), "--out", &p("db.hrdb")]);
-    assert!(build("three.npy").contains("three.npy: 3 rows, but"), "{}", build("three.npy"));
+    w(
+        "three.npy",
+        Matrix {
+            rows: 3,
+            cols: 2,
+            data: vec![1.0; 6],
+        },
+    );
+    w(
+        "nan.npy",
+        Matrix {
+            rows: 2,
+            cols: 2,
+            data: vec![1.0, 0.0, f32::NAN, 1.0],
+        },
+    );
+    w(
+        "zero.npy",
+        Matrix {
+            rows: 2,
+            cols: 2,
+            data: vec![1.0, 0.0, 0.0, 0.0],
+        },
+    );
+    w(
+        "ok.npy",
+        Matrix {
+            rows: 2,
+            cols: 2,
+            data: vec![1.0, 0.0, 0.0, 1.0],
+        },
+    );
+    let build = |feats: &str| {
+        run_err(&[
+            "db",
+            "build",
+            "--poses",
+            &p("train.txt"),
+            "--features",
+            &p(feats),
+            "--out",
+            &p("db.hrdb"),
+        ])
+    };
+    assert!(
+        build("three.npy").contains("three.npy: 3 rows, but"),
+        "{}",
+        build("three.npy")
+    );
     assert!(build("nan.npy").contains("row 1 (`b.png`) has a non-finite value at column 0"));
     assert!(build("zero.npy").contains("row 1 (`b.png`) has zero norm"));
-    std::fs::write(dir.path().join("dup.txt"), "a.png 0 0 0 1 0 0 0\na.png 1 0 0 1 0 0 0\n").unwrap();
-    let e = run_err(&["db", "build", "--poses", &p("dup.txt"), "--features", &p("ok.npy"), "--out", &p("db.hrdb")]);
-    assert!(e.contains("dup.txt:2: duplicate image name `a.png` (first on line 1)"), "{e}");
+    std::fs::write(
+        dir.path().join("dup.txt"),
+        "a.png 0 0 0 1 0 0 0\na.png 1 0 0 1 0 0 0\n",
+    )
+    .unwrap();
+    let e = run_err(&[
+        "db",
+        "build",
+        "--poses",
+        &p("dup.txt"),
+        "--features",
+        &p("ok.npy"),
+        "--out",
+        &p("db.hrdb"),
+    ]);
+    assert!(
+        e.contains("dup.txt:2: duplicate image name `a.png` (first on line 1)"),
+        "{e}"
+    );
     std::fs::write(dir.path().join("int.npy"), b"\x93NUMPY\x01\x00v\x00{'descr': '<i4', 'fortran_order': False, 'shape': (2, 2), }                                                            \n\x01\x00\x00\x00\x01\x00\x00\x00\x01\x00\x00\x00\x01\x00\x00\x00").unwrap();
     let e = build("int.npy");
-    assert!(e.contains("int.npy: expected dtype float32 ('<f4'), found '<i4'"), "{e}");
+    assert!(
+        e.contains("int.npy: expected dtype float32 ('<f4'), found '<i4'"),
+        "{e}"
+    );
     // A truncated database is refused.
-    run_ok(&["db", "build", "--poses", &p("train.txt"), "--features", &p("ok.npy"), "--out", &p("db.hrdb")]);
+    run_ok(&[
+        "db",
+        "build",
+        "--poses",
+        &p("train.txt"),
+        "--features",
+        &p("ok.npy"),
+        "--out",
+        &p("db.hrdb"),
+    ]);
     let bytes = std::fs::read(dir.path().join("db.hrdb")).unwrap();
     std::fs::write(dir.path().join("cut.hrdb"), &bytes[..bytes.len() - 8]).unwrap();
     let e = run_err(&["db", "info", &p("cut.hrdb")]);
-    assert!(e.contains("cut.hrdb: not a readable safetensors file (truncated?)"), "{e}");
+    assert!(
+        e.contains("cut.hrdb: not a readable safetensors file (truncated?)"),
+        "{e}"
+    );
     // Query dimension must match.
     std::fs::write(dir.path().join("pred.txt"), "q.png 0 0 0 1 0 0 0\n").unwrap();
-    w("q3.npy", Matrix { rows: 1, cols: 3, data: vec![1.0; 3] });
-    let e = run_err(&["score", "--db", &p("db.hrdb"), "--predictions", &p("pred.txt"), "--features", &p("q3.npy"), "--dth", "0.2", "--out", &p("s.txt")]);
+    w(
+        "q3.npy",
+        Matrix {
+            rows: 1,
+            cols: 3,
+            data: vec![1.0; 3],
+        },
+    );
+    let e = run_err(&[
+        "score",
+        "--db",
+        &p("db.hrdb"),
+        "--predictions",
+        &p("pred.txt"),
+        "--features",
+        &p("q3.npy"),
+        "--dth",
+        "0.2",
+        "--out",
+        &p("s.txt"),
+    ]);
     assert!(e.contains("query embeddings have dimension 3"), "{e}");
 }

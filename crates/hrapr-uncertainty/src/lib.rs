@@ -22,6 +22,7 @@
 pub mod db;
 pub mod index;
 pub mod score;
+pub mod synthetic;
 
 pub use db::{DbMetadata, EmbeddingDtype, FeatureDb};
 pub use score::{FrameScorer, Score, ScoreConfig, SimilarityScorer};

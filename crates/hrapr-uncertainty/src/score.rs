@@ -112,6 +112,21 @@ impl SimilarityScorer {
         predicted: &Pose,
         buf: &mut Vec<u32>,
     ) -> Result<Score, DbError> {
+        buf.clear();
+        self.index
+            .within(predicted.centre.coords.into(), self.config.dth_m, buf);
+        self.score_retrieved(query, predicted, buf)
+    }
+
+    /// Scores one query against entries already retrieved by any [`RadiusSearch`] (applying
+    /// the orientation gate, which may shrink `retrieved`). This is the scoring half of
+    /// [`SimilarityScorer::score_with`], exposed so other spatial indexes can be compared.
+    pub fn score_retrieved(
+        &self,
+        query: &[f32],
+        predicted: &Pose,
+        retrieved: &mut Vec<u32>,
+    ) -> Result<Score, DbError> {
         if query.len() != self.db.dim() {
             return Err(DbError::Query(format!(
                 "embedding has {} values, the database has dimension {}",
@@ -123,18 +138,16 @@ impl SimilarityScorer {
         if !norm2.is_finite() || norm2 <= 0.0 {
             return Err(DbError::Query("embedding is zero or not finite".into()));
         }
-        buf.clear();
-        self.index
-            .within(predicted.centre.coords.into(), self.config.dth_m, buf);
         if let Some(c) = self.cos_half_gate {
             let q = predicted.wxyz();
             let rots = self.db.rotations();
-            buf.retain(|&i| {
+            retrieved.retain(|&i| {
                 let r = rots[i as usize];
+                // |⟨q, r⟩| = cos(θ/2) for the angle θ between the rotations.
                 (q[0] * r[0] + q[1] * r[1] + q[2] * r[2] + q[3] * r[3]).abs() >= c
             });
         }
-        if buf.is_empty() {
+        if retrieved.is_empty() {
             return Ok(Score::NONE);
         }
         let d = self.db.dim();
@@ -142,7 +155,7 @@ impl SimilarityScorer {
         let mut best_i = 0u32;
         match self.db.embeddings() {
             Embeddings::F32(e) => {
-                for &i in buf.iter() {
+                for &i in retrieved.iter() {
                     let s = dot_f32(query, &e[i as usize * d..(i as usize + 1) * d]);
                     if s > best {
                         best = s;
@@ -151,7 +164,7 @@ impl SimilarityScorer {
                 }
             }
             Embeddings::F16(e) => {
-                for &i in buf.iter() {
+                for &i in retrieved.iter() {
                     let s = dot_f16(query, &e[i as usize * d..(i as usize + 1) * d]);
                     if s > best {
                         best = s;
@@ -162,7 +175,7 @@ impl SimilarityScorer {
         }
         Ok(Score {
             value: best / norm2.sqrt(),
-            neighbours: buf.len(),
+            neighbours: retrieved.len(),
             best_match: Some(best_i as usize),
         })
     }
@@ -213,13 +226,12 @@ impl FrameScorer<'_> {
 }
 
 /// Lanes of independent accumulators: lets the compiler keep them in vector registers
-/// without reassociating (no fast-math needed).
-const LANES: usize = 16;
+/// without reassociating (no fast-math needed); 32 lanes are 4 AVX registers, enough to hide
+/// the latency of the additions.
+const LANES: usize = 32;
 
-/// Dot product over contiguous f32, written so that it vectorises.
-#[inline]
-pub fn dot_f32(a: &[f32], b: &[f32]) -> f32 {
-    debug_assert_eq!(a.len(), b.len());
+#[inline(always)]
+fn dot_lanes(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0.0f32; LANES];
     let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
     let (ra, rb) = (ca.remainder(), cb.remainder());
@@ -233,6 +245,32 @@ pub fn dot_f32(a: &[f32], b: &[f32]) -> f32 {
         s += x * y;
     }
     s
+}
+
+/// The same loop compiled for AVX2 (8 floats per instruction instead of SSE2's 4).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn dot_avx2(a: &[f32], b: &[f32]) -> f32 {
+    dot_lanes(a, b)
+}
+
+/// Dot product over contiguous f32, vectorised: AVX2 when the CPU has it (checked once),
+/// otherwise the baseline SIMD of the target.
+#[inline]
+pub fn dot_f32(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(
+        a.len(),
+        b.len(),
+        "dot product of slices of different lengths"
+    );
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2, checked just above.
+            return unsafe { dot_avx2(a, b) };
+        }
+    }
+    dot_lanes(a, b)
 }
 
 /// Dot product of f32 with f16, converting blocks of the f16 side on the stack.
