@@ -129,7 +129,7 @@ pub fn check_similarity(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::{Point3, UnitQuaternion};
+    use hrapr_geometry::nalgebra::{Point3, UnitQuaternion};
 
     #[test]
     fn detects_both_kinds() {

@@ -88,7 +88,7 @@ impl Figure for SweepFigure<'_> {
                 .filter_map(|p| f(p).map(|v| (p.gamma, v)))
                 .collect()
         };
-        let series: [(&str, RGBColor, Vec<(f64, f64)>); 3] = [
+        let series = [
             (
                 "retained share of predictions",
                 KEEP_COLOR,
@@ -180,6 +180,7 @@ impl Figure for IterationsFigure<'_> {
             chart
                 .configure_mesh()
                 .x_desc("refinement iterations")
+                .x_label_formatter(&|v| format!("{v:.0}"))
                 .y_desc(ydesc)
                 .axis_desc_style(("sans-serif", 15))
                 .draw()

@@ -242,7 +242,7 @@ fn benches(cr: &mut Criterion) {
                             .unsorted()
                             .execute()
                             .iter()
-                            .map(|r| r.item as u32),
+                            .map(|r| r.item),
                     );
                     c.scorer.score_retrieved(q, p, &mut buf).unwrap().value
                 })

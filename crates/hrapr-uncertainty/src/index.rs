@@ -147,7 +147,11 @@ impl GridIndex {
 
 impl RadiusSearch for GridIndex {
     fn within(&self, centre: [f64; 3], radius: f64, out: &mut Vec<u32>) {
-        if self.ids.is_empty() || !(radius >= 0.0) || centre.iter().any(|v| !v.is_finite()) {
+        if self.ids.is_empty()
+            || radius.is_nan()
+            || radius < 0.0
+            || centre.iter().any(|v| !v.is_finite())
+        {
             return;
         }
         let r2 = radius * radius;
