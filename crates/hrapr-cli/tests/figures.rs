@@ -9,10 +9,23 @@ fn sweep_and_iterations_write_figures() {
     let out = tempfile::tempdir().unwrap();
     let stem = out.path().join("fire_sweep");
     let csv = run_ok(&[
-        "sweep", "--gt", &f(&d, "7Scenes/fire_test_gt.txt"), "--predictions", &f(&d, "7Scenes/fire_predict.txt"),
-        "--similarity", &f(&d, "simi_ranking/fire_simi_20.txt"), "--gamma", "0.95", "--out", stem.to_str().unwrap(),
+        "sweep",
+        "--gt",
+        &f(&d, "7Scenes/fire_test_gt.txt"),
+        "--predictions",
+        &f(&d, "7Scenes/fire_predict.txt"),
+        "--similarity",
+        &f(&d, "simi_ranking/fire_simi_20.txt"),
+        "--gamma",
+        "0.95",
+        "--out",
+        stem.to_str().unwrap(),
     ]);
-    let rows: Vec<Vec<String>> = csv.lines().skip(1).map(|l| l.split(',').map(String::from).collect()).collect();
+    let rows: Vec<Vec<String>> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(String::from).collect())
+        .collect();
     assert_eq!(rows.len(), 101);
     // γ = 0 keeps everything, normalised errors are 1; γ = 0.95 keeps 20.75 %.
     assert_eq!(rows[0][1], "1.000000");
@@ -25,26 +38,51 @@ fn sweep_and_iterations_write_figures() {
     assert!(g95[3].parse::<f64>().unwrap() < 0.5);
     for ext in ["csv", "png", "svg"] {
         let p = stem.with_extension(ext);
-        assert!(std::fs::metadata(&p).unwrap().len() > 1000, "{}", p.display());
+        assert!(
+            std::fs::metadata(&p).unwrap().len() > 1000,
+            "{}",
+            p.display()
+        );
     }
     let png = std::fs::read(stem.with_extension("png")).unwrap();
     assert_eq!(&png[1..4], b"PNG");
     let svg = std::fs::read_to_string(stem.with_extension("svg")).unwrap();
-    assert!(svg.contains("similarity threshold γ") && svg.contains("retained share of predictions"));
+    assert!(
+        svg.contains("similarity threshold γ") && svg.contains("retained share of predictions")
+    );
 
     let it = out.path().join("fire_iter");
     let json = run_ok(&[
-        "iterations", "--gt", &f(&d, "7Scenes/fire_test_gt.txt"), "--predictions", &f(&d, "7Scenes/fire_predict.txt"),
-        "--similarity", &f(&d, "simi_ranking/fire_simi_20.txt"), "--gamma", "0.95",
-        "--refined", &format!("10={}", f(&d, "7Scenes/fire_Nefes_10.txt")),
-        "--refined", &format!("30={}", f(&d, "7Scenes/fire_Nefes_30.txt")),
-        "--refined", &format!("50={}", f(&d, "7Scenes/fire_Nefes_50.txt")),
-        "--title", "DFNet · Fire", "--out", it.to_str().unwrap(),
+        "iterations",
+        "--gt",
+        &f(&d, "7Scenes/fire_test_gt.txt"),
+        "--predictions",
+        &f(&d, "7Scenes/fire_predict.txt"),
+        "--similarity",
+        &f(&d, "simi_ranking/fire_simi_20.txt"),
+        "--gamma",
+        "0.95",
+        "--refined",
+        &format!("10={}", f(&d, "7Scenes/fire_Nefes_10.txt")),
+        "--refined",
+        &format!("30={}", f(&d, "7Scenes/fire_Nefes_30.txt")),
+        "--refined",
+        &format!("50={}", f(&d, "7Scenes/fire_Nefes_50.txt")),
+        "--title",
+        "DFNet · Fire",
+        "--out",
+        it.to_str().unwrap(),
     ]);
     let v: serde_json::Value = serde_json::from_str(&json).unwrap();
     let (hs, ls) = (&v[0], &v[1]);
-    assert_eq!((hs["group"].as_str(), hs["count"].as_u64()), (Some("hs"), Some(415)));
-    assert_eq!((ls["group"].as_str(), ls["count"].as_u64()), (Some("ls"), Some(1585)));
+    assert_eq!(
+        (hs["group"].as_str(), hs["count"].as_u64()),
+        (Some("hs"), Some(415))
+    );
+    assert_eq!(
+        (ls["group"].as_str(), ls["count"].as_u64()),
+        (Some("ls"), Some(1585))
+    );
     assert_eq!(hs["steps"], serde_json::json!([0, 10, 30, 50]));
     // The paper's Fig. 4 finding: unreliable queries start worse and gain more from refinement.
     let med = |g: &serde_json::Value, k: usize| g["median_t_m"][k].as_f64().unwrap();
