@@ -30,6 +30,8 @@ enum Command {
     Db(cmd::db::DbCommand),
     /// Score APR predictions against a feature database: S per query.
     Score(cmd::score::ScoreArgs),
+    /// Generate a procedural relocalisation dataset (room or street) in a real layout.
+    Synth(cmd::synth::SynthArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -50,6 +52,7 @@ fn main() -> std::process::ExitCode {
         Command::Iterations(a) => cmd::figures::run_iterations(a),
         Command::Db(c) => cmd::db::run(c),
         Command::Score(a) => cmd::score::run(a),
+        Command::Synth(a) => cmd::synth::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -38,7 +38,4 @@ pub enum EvalError {
     /// Inputs that do not fit together.
     #[error("{0}")]
     Input(String),
-    /// A figure could not be drawn.
-    #[error("plot: {0}")]
-    Plot(String),
 }

@@ -2,39 +2,10 @@
 
 use crate::iterations::GroupCurve;
 use crate::sweep::SweepPoint;
-use crate::EvalError;
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use std::path::{Path, PathBuf};
 
-/// A figure that can be drawn on any plotters backend.
-pub trait Figure {
-    /// Pixel size.
-    fn size(&self) -> (u32, u32);
-    /// Draws the figure on `root` and presents it.
-    fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), String>;
-}
-
-/// Writes `stem.png` and `stem.svg`; returns their paths.
-pub fn save<F: Figure>(fig: &F, stem: &Path) -> Result<Vec<PathBuf>, EvalError> {
-    let (w, h) = fig.size();
-    let png = stem.with_extension("png");
-    let svg = stem.with_extension("svg");
-    let plot_err = |p: &Path, m: String| EvalError::Plot(format!("{}: {m}", p.display()));
-    let mut rgb = vec![0u8; (w * h * 3) as usize];
-    fig.draw(BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area())
-        .map_err(|m| plot_err(&png, m))?;
-    let img = image::RgbImage::from_raw(w, h, rgb).expect("buffer has the image's size");
-    let mut bytes = std::io::Cursor::new(Vec::new());
-    img.write_to(&mut bytes, image::ImageFormat::Png)
-        .map_err(|e| plot_err(&png, e.to_string()))?;
-    hrapr_io::atomic::write_atomically(&png, |out| out.write_all(bytes.get_ref()))?;
-    let mut text = String::new();
-    fig.draw(SVGBackend::with_string(&mut text, (w, h)).into_drawing_area())
-        .map_err(|m| plot_err(&svg, m))?;
-    hrapr_io::atomic::write_atomically(&svg, |out| out.write_all(text.as_bytes()))?;
-    Ok(vec![png, svg])
-}
+pub use hrapr_io::figure::{save, Figure};
 
 fn e<E: std::fmt::Display>(err: E) -> String {
     err.to_string()

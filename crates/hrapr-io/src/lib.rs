@@ -25,7 +25,9 @@
 
 pub mod atomic;
 pub mod cambridge;
+pub mod dataset;
 mod error;
+pub mod figure;
 pub mod npy;
 mod parse;
 pub mod pose_file;

@@ -6,3 +6,4 @@ pub mod features;
 pub mod figures;
 pub mod reproduce;
 pub mod score;
+pub mod synth;

@@ -1,0 +1,188 @@
+//! Pictures of a generated dataset: a contact sheet of frames and a top-down plot of the
+//! trajectories coloured by near/far.
+
+use crate::SynthError;
+use hrapr_io::dataset::{load_rgb, Dataset};
+use hrapr_io::figure::{save, Figure};
+use image::{imageops, RgbImage};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use std::collections::HashMap;
+use std::path::Path;
+
+/// A grid of `cols × rows` frames sampled evenly from the training and test splits.
+pub fn contact_sheet(
+    ds: &Dataset,
+    cols: u32,
+    rows: u32,
+    thumb_w: u32,
+) -> Result<RgbImage, SynthError> {
+    let frames: Vec<_> = ds.train.iter().chain(ds.test.iter()).collect();
+    let n = (cols * rows) as usize;
+    let k = ds.intrinsics;
+    let thumb_h = thumb_w * k.height / k.width;
+    let mut sheet = RgbImage::from_pixel(
+        cols * (thumb_w + 4) + 4,
+        rows * (thumb_h + 4) + 4,
+        image::Rgb([255, 255, 255]),
+    );
+    for i in 0..n.min(frames.len()) {
+        let f = frames[i * frames.len() / n];
+        let img = load_rgb(f)?;
+        let t = imageops::resize(&img, thumb_w, thumb_h, imageops::FilterType::Triangle);
+        let (x, y) = (
+            4 + (i as u32 % cols) * (thumb_w + 4),
+            4 + (i as u32 / cols) * (thumb_h + 4),
+        );
+        imageops::overlay(&mut sheet, &t, x as i64, y as i64);
+    }
+    Ok(sheet)
+}
+
+/// Top-down (x–z) plot of training and test camera positions, test frames coloured by whether
+/// they are near the training coverage (from `scene.json`).
+pub struct TrajectoryFigure {
+    /// Title.
+    pub title: String,
+    /// Training positions (x, z).
+    pub train: Vec<(f64, f64)>,
+    /// Test positions (x, z) with their near flag.
+    pub test: Vec<(f64, f64, bool)>,
+}
+
+impl TrajectoryFigure {
+    /// From a generated dataset (its `scene.json` gives the near/far labels).
+    pub fn from_dataset(ds: &Dataset, title: String) -> Result<Self, SynthError> {
+        let p = ds.root.join("scene.json");
+        let text = std::fs::read_to_string(&p)
+            .map_err(|e| SynthError::Config(format!("{}: {e}", p.display())))?;
+        let v: serde_json::Value = serde_json::from_str(&text)
+            .map_err(|e| SynthError::Config(format!("{}: {e}", p.display())))?;
+        let near: HashMap<String, bool> = v["test_frames"]
+            .as_array()
+            .map(|a| {
+                a.iter()
+                    .filter_map(|t| Some((t["name"].as_str()?.to_string(), t["near"].as_bool()?)))
+                    .collect()
+            })
+            .unwrap_or_default();
+        Ok(Self {
+            title,
+            train: ds
+                .train
+                .iter()
+                .map(|f| (f.pose.centre.x, f.pose.centre.z))
+                .collect(),
+            test: ds
+                .test
+                .iter()
+                .map(|f| {
+                    (
+                        f.pose.centre.x,
+                        f.pose.centre.z,
+                        near.get(&f.name).copied().unwrap_or(false),
+                    )
+                })
+                .collect(),
+        })
+    }
+}
+
+impl Figure for TrajectoryFigure {
+    fn size(&self) -> (u32, u32) {
+        (640, 560)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), String> {
+        let e = |x: &dyn std::fmt::Display| x.to_string();
+        root.fill(&WHITE).map_err(|x| e(&x))?;
+        let all = self
+            .train
+            .iter()
+            .copied()
+            .chain(self.test.iter().map(|t| (t.0, t.1)));
+        let (mut lo, mut hi) = (
+            (f64::INFINITY, f64::INFINITY),
+            (f64::NEG_INFINITY, f64::NEG_INFINITY),
+        );
+        for (x, z) in all {
+            lo = (lo.0.min(x), lo.1.min(z));
+            hi = (hi.0.max(x), hi.1.max(z));
+        }
+        let pad = 0.05 * (hi.0 - lo.0).max(hi.1 - lo.1).max(1e-3);
+        let mut chart = ChartBuilder::on(&root)
+            .caption(&self.title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(44)
+            .y_label_area_size(56)
+            .build_cartesian_2d((lo.0 - pad)..(hi.0 + pad), (lo.1 - pad)..(hi.1 + pad))
+            .map_err(|x| e(&x))?;
+        chart
+            .configure_mesh()
+            .x_desc("x (m)")
+            .y_desc("z (m)")
+            .axis_desc_style(("sans-serif", 15))
+            .draw()
+            .map_err(|x| e(&x))?;
+        let grey = RGBColor(120, 120, 120);
+        chart
+            .draw_series(self.train.iter().map(|p| Circle::new(*p, 2, grey.filled())))
+            .map_err(|x| e(&x))?
+            .label(format!("training cameras ({})", self.train.len()))
+            .legend(move |(x, y)| Circle::new((x + 10, y), 4, grey.filled()));
+        for (near, color, label) in [
+            (
+                true,
+                RGBColor(0x2c, 0xa0, 0x2c),
+                "test, near training views",
+            ),
+            (
+                false,
+                RGBColor(0xd6, 0x27, 0x28),
+                "test, far from training views",
+            ),
+        ] {
+            let pts: Vec<_> = self
+                .test
+                .iter()
+                .filter(|t| t.2 == near)
+                .map(|t| (t.0, t.1))
+                .collect();
+            let n = pts.len();
+            chart
+                .draw_series(
+                    pts.into_iter()
+                        .map(move |p| Circle::new(p, 3, color.filled())),
+                )
+                .map_err(|x| e(&x))?
+                .label(format!("{label} ({n})"))
+                .legend(move |(x, y)| Circle::new((x + 10, y), 4, color.filled()));
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .draw()
+            .map_err(|x| e(&x))?;
+        root.present().map_err(|x| e(&x))
+    }
+}
+
+/// Writes `dir/contact_sheet.png` and `dir/trajectories.{png,svg}` for a dataset.
+pub fn write_previews(ds: &Dataset, dir: &Path, title: &str) -> Result<(), SynthError> {
+    let sheet = contact_sheet(ds, 6, 3, 160)?;
+    let mut bytes = std::io::Cursor::new(Vec::new());
+    sheet
+        .write_to(&mut bytes, image::ImageFormat::Png)
+        .map_err(|e| SynthError::Config(e.to_string()))?;
+    hrapr_io::atomic::write_atomically(&dir.join("contact_sheet.png"), |w| {
+        w.write_all(bytes.get_ref())
+    })?;
+    save(
+        &TrajectoryFigure::from_dataset(ds, format!("{title}: camera positions, top view"))?,
+        &dir.join("trajectories"),
+    )?;
+    Ok(())
+}
