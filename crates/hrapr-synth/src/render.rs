@@ -1,7 +1,7 @@
 //! The CPU ray caster: colour and metric depth of a scene seen from a pose, then the nuisances
 //! of real test sequences (exposure, white balance, sensor noise, motion blur) and sRGB encoding.
 
-use crate::scene::{Light, Scene, V3};
+use crate::scene::{ray_meets_box, Light, Scene, V3};
 use crate::texture::{hash, Rgb};
 use hrapr_geometry::{Intrinsics, Pose};
 use image::{ImageBuffer, Luma, RgbImage};
@@ -64,23 +64,29 @@ impl Nuisance {
     };
 }
 
-/// Frustum culling: the objects whose bounds may be seen from `pose`.
+/// Frustum culling: the groups of objects whose bounds may be seen from `pose`.
+#[cfg(test)]
 fn visible(scene: &Scene, pose: &Pose, k: &Intrinsics) -> Vec<u32> {
+    visible_in(scene, pose, k, [0.0, 0.0, k.width as f64, k.height as f64])
+}
+
+/// Frustum culling for the image rectangle `[u0, v0, u1, v1]` (pixels).
+fn visible_in(scene: &Scene, pose: &Pose, k: &Intrinsics, rect: [f64; 4]) -> Vec<u32> {
     let r = pose.rotation.to_rotation_matrix();
     let c = pose.centre;
     // Inward normals of the four side planes through the camera centre (camera frame):
     // corners go clockwise in the image (x right, y down), so cᵢ × cᵢ₊₁ points inwards.
-    let (w, h) = (k.width as f64, k.height as f64);
-    let corners = [k.ray(0.0, 0.0), k.ray(w, 0.0), k.ray(w, h), k.ray(0.0, h)];
+    let [u0, v0, u1, v1] = rect;
+    let corners = [k.ray(u0, v0), k.ray(u1, v0), k.ray(u1, v1), k.ray(u0, v1)];
     let mut normals = Vec::with_capacity(5);
     for i in 0..4 {
         let n = corners[i].cross(&corners[(i + 1) % 4]);
         normals.push(r * n);
     }
     normals.push(r * nalgebra::Vector3::z());
-    (0..scene.objects.len() as u32)
+    (0..scene.groups.len() as u32)
         .filter(|&i| {
-            let (lo, hi) = scene.bounds[i as usize];
+            let (lo, hi) = scene.groups[i as usize].bounds;
             normals.iter().all(|n| {
                 // Some corner of the box is on the inner side of the plane (with a margin).
                 (0..8).any(|m| {
@@ -107,16 +113,22 @@ struct Sample {
 }
 
 #[inline]
-fn trace(scene: &Scene, objects: &[u32], o: V3, d: V3) -> (Rgb, f32) {
+fn trace(scene: &Scene, groups: &[u32], o: V3, d: V3) -> (Rgb, f32) {
     let mut best_t = f32::INFINITY;
     let mut best = None;
-    for &i in objects {
-        if let Some(h) = scene.objects[i as usize]
-            .shape
-            .intersect(o, d, 1e-4, best_t)
-        {
-            best_t = h.t;
-            best = Some((i, h));
+    for &g in groups {
+        let g = scene.groups[g as usize];
+        if g.end - g.start > 1 && !ray_meets_box(o, d, g.bounds.0, g.bounds.1, best_t) {
+            continue;
+        }
+        for i in g.start..g.end {
+            if let Some(h) = scene.objects[i as usize]
+                .shape
+                .intersect(o, d, 1e-4, best_t)
+            {
+                best_t = h.t;
+                best = Some((i, h));
+            }
         }
     }
     let Some((i, h)) = best else {
@@ -159,7 +171,6 @@ fn trace(scene: &Scene, objects: &[u32], o: V3, d: V3) -> (Rgb, f32) {
 
 /// Renders `scene` from camera-to-world `pose` with intrinsics `k`.
 pub fn render(scene: &Scene, pose: &Pose, k: &Intrinsics, opts: RenderOptions) -> Rendered {
-    let objects = visible(scene, pose, k);
     let r = pose.rotation.to_rotation_matrix();
     let o = [
         pose.centre.x as f32,
@@ -167,47 +178,63 @@ pub fn render(scene: &Scene, pose: &Pose, k: &Intrinsics, opts: RenderOptions) -
         pose.centre.z as f32,
     ];
     let (w, h) = (k.width as usize, k.height as usize);
-    let sample = |u: f64, v: f64| -> Sample {
+    let sample = |groups: &[u32], u: f64, v: f64| -> Sample {
         let dc = k.ray(u, v);
         let norm = dc.norm();
         let dw = r * (dc / norm);
-        let (rgb, t) = trace(scene, &objects, o, [dw.x as f32, dw.y as f32, dw.z as f32]);
+        let (rgb, t) = trace(scene, groups, o, [dw.x as f32, dw.y as f32, dw.z as f32]);
         // The unit ray's parameter t is a distance; depth is its z in the camera frame.
         Sample {
             rgb,
             depth: if t.is_finite() { t / norm as f32 } else { 0.0 },
         }
     };
-    let row = |y: usize, rgb: &mut [Rgb], depth: &mut [f32]| {
-        for x in 0..w {
-            let centre = sample(x as f64 + 0.5, y as f64 + 0.5);
-            depth[x] = centre.depth;
-            rgb[x] = if opts.antialias {
-                let mut acc = [0.0f32; 3];
-                for (dx, dy) in [(0.25, 0.25), (0.75, 0.25), (0.25, 0.75), (0.75, 0.75)] {
-                    let s = sample(x as f64 + dx, y as f64 + dy);
-                    for c in 0..3 {
-                        acc[c] += 0.25 * s.rgb[c];
-                    }
+    // Bands of TILE rows; each TILE×TILE tile traces only the groups its own frustum sees.
+    let band = |by: usize, rgb: &mut [Rgb], depth: &mut [f32]| {
+        let y0 = by * TILE;
+        let rows = rgb.len() / w;
+        for x0 in (0..w).step_by(TILE) {
+            let x1 = (x0 + TILE).min(w);
+            let groups = visible_in(
+                scene,
+                pose,
+                k,
+                [x0 as f64, y0 as f64, x1 as f64, (y0 + rows) as f64],
+            );
+            for dy in 0..rows {
+                let y = y0 + dy;
+                for x in x0..x1 {
+                    let centre = sample(&groups, x as f64 + 0.5, y as f64 + 0.5);
+                    let i = dy * w + x;
+                    depth[i] = centre.depth;
+                    rgb[i] = if opts.antialias {
+                        let mut acc = [0.0f32; 3];
+                        for (dx, dyy) in [(0.25, 0.25), (0.75, 0.25), (0.25, 0.75), (0.75, 0.75)] {
+                            let s = sample(&groups, x as f64 + dx, y as f64 + dyy);
+                            for (a, v) in acc.iter_mut().zip(s.rgb) {
+                                *a += 0.25 * v;
+                            }
+                        }
+                        acc
+                    } else {
+                        centre.rgb
+                    };
                 }
-                acc
-            } else {
-                centre.rgb
-            };
+            }
         }
     };
     let mut rgb = vec![[0.0f32; 3]; w * h];
     let mut depth = vec![0.0f32; w * h];
     if opts.parallel_rows {
-        rgb.par_chunks_mut(w)
-            .zip(depth.par_chunks_mut(w))
+        rgb.par_chunks_mut(w * TILE)
+            .zip(depth.par_chunks_mut(w * TILE))
             .enumerate()
-            .for_each(|(y, (c, d))| row(y, c, d));
+            .for_each(|(b, (c, d))| band(b, c, d));
     } else {
-        rgb.chunks_mut(w)
-            .zip(depth.chunks_mut(w))
+        rgb.chunks_mut(w * TILE)
+            .zip(depth.chunks_mut(w * TILE))
             .enumerate()
-            .for_each(|(y, (c, d))| row(y, c, d));
+            .for_each(|(b, (c, d))| band(b, c, d));
     }
     Rendered {
         width: k.width,
@@ -216,6 +243,9 @@ pub fn render(scene: &Scene, pose: &Pose, k: &Intrinsics, opts: RenderOptions) -
         depth,
     }
 }
+
+/// Side of a culling tile in pixels.
+const TILE: usize = 16;
 
 #[inline]
 fn to_srgb(v: f32) -> f32 {
@@ -252,8 +282,8 @@ pub fn finish(img: &Rendered, n: &Nuisance) -> RgbImage {
                     let sx = (x + f * n.blur_px[0]).round().clamp(0.0, (w - 1) as f32) as usize;
                     let sy = (y + f * n.blur_px[1]).round().clamp(0.0, (h - 1) as f32) as usize;
                     let p = img.rgb[sy * w + sx];
-                    for c in 0..3 {
-                        acc[c] += p[c] / steps as f32;
+                    for (a, v) in acc.iter_mut().zip(p) {
+                        *a += v / steps as f32;
                     }
                 }
                 acc
@@ -314,12 +344,20 @@ mod tests {
             let culled = render(&scene, &pose, &k, RenderOptions::default());
             let kept = visible(&scene, &pose, &k).len();
             assert!(
-                kept > 0 && kept < scene.objects.len(),
+                kept > 0 && kept < scene.groups.len(),
                 "{kept} of {}",
-                scene.objects.len()
+                scene.groups.len()
             );
-            // Render again with every object "visible".
-            let all: Vec<u32> = (0..scene.objects.len() as u32).collect();
+            // Render again with every object "visible", one group per object (no hierarchy).
+            let mut flat = scene.clone();
+            flat.groups = (0..scene.objects.len() as u32)
+                .map(|i| crate::scene::Group {
+                    start: i,
+                    end: i + 1,
+                    bounds: scene.bounds[i as usize],
+                })
+                .collect();
+            let all: Vec<u32> = (0..flat.groups.len() as u32).collect();
             let r = pose.rotation.to_rotation_matrix();
             let o = [
                 pose.centre.x as f32,
@@ -330,7 +368,7 @@ mod tests {
                 for x in 0..48 {
                     let dc = k.ray(x as f64 + 0.5, y as f64 + 0.5);
                     let dw = r * dc.normalize();
-                    let (rgb, _) = trace(&scene, &all, o, [dw.x as f32, dw.y as f32, dw.z as f32]);
+                    let (rgb, _) = trace(&flat, &all, o, [dw.x as f32, dw.y as f32, dw.z as f32]);
                     assert_eq!(rgb, culled.rgb[y * 48 + x], "pixel {x},{y} from {eye:?}");
                 }
             }
@@ -346,7 +384,7 @@ mod tests {
             0.0,
         );
         let img = render(&street(2), &up, &k, RenderOptions::default());
-        assert!(img.depth.iter().any(|&d| d == 0.0));
+        assert!(img.depth.contains(&0.0));
         let pose = look_at(Point3::new(2.0, 1.5, 1.5), Point3::new(2.0, 3.0, 3.0), 0.0);
         let img = render(
             &room(2),

@@ -91,12 +91,19 @@ impl Shape {
         }
     }
 
-    /// The nearest intersection with `t` in `(t_min, t_max)`.
+    /// The nearest intersection with `t` in `(t_min, t_max)` of the ray `o + t·d` (`d` unit).
     pub fn intersect(&self, o: V3, d: V3, t_min: f32, t_max: f32) -> Option<Hit> {
+        self.intersect_inv(o, d, [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]], t_min, t_max)
+    }
+
+    /// [`Shape::intersect`] with the ray's reciprocal direction precomputed (one division per
+    /// ray instead of three per box).
+    #[inline]
+    pub fn intersect_inv(&self, o: V3, d: V3, inv: V3, t_min: f32, t_max: f32) -> Option<Hit> {
         match *self {
             Shape::Box { min, max, yaw } => {
                 if yaw == 0.0 {
-                    return box_hit(o, d, min, max, t_min, t_max);
+                    return box_hit(o, d, inv, min, max, t_min, t_max);
                 }
                 // Into the box's frame: rotate by −yaw about the vertical through its centre.
                 let c = [(min[0] + max[0]) / 2.0, 0.0, (min[2] + max[2]) / 2.0];
@@ -104,9 +111,11 @@ impl Shape {
                 let rot = |v: V3, s: f32| [co * v[0] - s * v[2], v[1], s * v[0] + co * v[2]];
                 let lo = rot(sub(o, c), -s);
                 let ld = rot(d, -s);
+                let inv = [1.0 / ld[0], 1.0 / ld[1], 1.0 / ld[2]];
                 let mut h = box_hit(
                     [lo[0] + c[0], lo[1], lo[2] + c[2]],
                     ld,
+                    inv,
                     min,
                     max,
                     t_min,
@@ -193,14 +202,14 @@ impl Shape {
 }
 
 #[inline]
-fn box_hit(o: V3, d: V3, min: V3, max: V3, t_min: f32, t_max: f32) -> Option<Hit> {
+#[allow(clippy::too_many_arguments)]
+fn box_hit(o: V3, d: V3, inv: V3, min: V3, max: V3, t_min: f32, t_max: f32) -> Option<Hit> {
     let mut t0 = t_min;
     let mut t1 = t_max;
     let mut axis0 = usize::MAX;
     let mut sign0 = 0.0;
     for k in 0..3 {
-        let inv = 1.0 / d[k];
-        let (mut a, mut b) = ((min[k] - o[k]) * inv, (max[k] - o[k]) * inv);
+        let (mut a, mut b) = ((min[k] - o[k]) * inv[k], (max[k] - o[k]) * inv[k]);
         let mut s = -1.0;
         if a > b {
             std::mem::swap(&mut a, &mut b);
@@ -258,6 +267,36 @@ pub enum Light {
     },
 }
 
+/// A run of objects `start..end` and their joint bounding box.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Group {
+    /// First object.
+    pub start: u32,
+    /// One past the last object.
+    pub end: u32,
+    /// Joint bounds.
+    pub bounds: (V3, V3),
+}
+
+/// Whether the ray `o + t·d` meets the box `lo..hi` before `t_max`.
+#[inline]
+pub fn ray_meets_box(o: V3, d: V3, lo: V3, hi: V3, t_max: f32) -> bool {
+    let (mut t0, mut t1) = (0.0f32, t_max);
+    for k in 0..3 {
+        let inv = 1.0 / d[k];
+        let (mut a, mut b) = ((lo[k] - o[k]) * inv, (hi[k] - o[k]) * inv);
+        if a > b {
+            std::mem::swap(&mut a, &mut b);
+        }
+        t0 = t0.max(a);
+        t1 = t1.min(b);
+        if t0 > t1 {
+            return false;
+        }
+    }
+    true
+}
+
 /// Which kind of scene.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -288,6 +327,9 @@ pub struct Scene {
     pub objects: Vec<Object>,
     /// Object bounds, aligned with `objects`.
     pub bounds: Vec<(V3, V3)>,
+    /// Contiguous runs of objects with their joint bounds (a one-level hierarchy: a ray that
+    /// misses a group's box skips its members, e.g. the books of a shelf).
+    pub groups: Vec<Group>,
     /// Lights.
     pub lights: Vec<Light>,
     /// Ambient term.
@@ -296,6 +338,7 @@ pub struct Scene {
     pub sky: Option<(Rgb, Rgb)>,
     /// The region cameras may occupy: `(min, max)` of positions.
     pub walkable: (V3, V3),
+    open_group: bool,
 }
 
 impl Scene {
@@ -308,12 +351,49 @@ impl Scene {
             ambient,
             sky,
             walkable,
+            groups: Vec::new(),
+            open_group: false,
         }
     }
 
+    /// Adds an object: to the open group, or as a group of its own.
     fn add(&mut self, shape: Shape, texture: Texture) {
-        self.bounds.push(shape.bounds());
+        let b = shape.bounds();
+        let i = self.objects.len() as u32;
+        self.bounds.push(b);
         self.objects.push(Object { shape, texture });
+        match self.groups.last_mut() {
+            Some(g) if self.open_group => {
+                g.end = i + 1;
+                g.bounds = (
+                    [0, 1, 2].map(|k| g.bounds.0[k].min(b.0[k])),
+                    [0, 1, 2].map(|k| g.bounds.1[k].max(b.1[k])),
+                );
+            }
+            _ => self.groups.push(Group {
+                start: i,
+                end: i + 1,
+                bounds: b,
+            }),
+        }
+    }
+
+    /// Objects added until [`Scene::end_group`] share one bounding box.
+    fn begin_group(&mut self) {
+        let i = self.objects.len() as u32;
+        self.groups.push(Group {
+            start: i,
+            end: i,
+            bounds: ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]),
+        });
+        self.open_group = true;
+    }
+
+    fn end_group(&mut self) {
+        self.open_group = false;
+        if self.groups.last().is_some_and(|g| g.start == g.end) {
+            self.groups.pop();
+        }
     }
 
     /// The seeded scene of `kind`.
@@ -394,7 +474,7 @@ pub fn room(seed: u64) -> Scene {
         bx([-t, 0.0, -t], [w + t, h, 0.0]),
         Texture::Stripes {
             period: 0.12,
-            angle: 1.5708,
+            angle: std::f32::consts::FRAC_PI_2,
             a: [0.85, 0.8, 0.65],
             b: [0.7, 0.62, 0.45],
         },
@@ -465,6 +545,7 @@ pub fn room(seed: u64) -> Scene {
     );
     // Shelves on the left wall with rows of books (repeated patterns).
     let (sz, sh) = (r.range(1.6, 2.0), 1.9);
+    s.begin_group();
     s.add(bx([0.0, 0.0, sz], [0.35, sh, sz + 0.03]), wood.clone());
     s.add(
         bx([0.0, 0.0, sz + 1.0], [0.35, sh, sz + 1.03]),
@@ -493,6 +574,7 @@ pub fn room(seed: u64) -> Scene {
             }
         }
     }
+    s.end_group();
     // A cabinet, rotated, on the right; a rug (checker); a sofa-like block.
     s.add(
         Shape::Box {
@@ -543,7 +625,7 @@ pub fn room(seed: u64) -> Scene {
         },
         Texture::Stripes {
             period: 0.04,
-            angle: 1.5708,
+            angle: std::f32::consts::FRAC_PI_2,
             a: [0.1, 0.4, 0.7],
             b: [0.9, 0.9, 0.95],
         },
@@ -748,7 +830,7 @@ pub fn street(seed: u64) -> Scene {
         bx([-half - 2.5, 0.15, 52.0], [-half - 0.6, 2.4, 56.0]),
         Texture::Stripes {
             period: 0.5,
-            angle: 1.5708,
+            angle: std::f32::consts::FRAC_PI_2,
             a: [0.2, 0.4, 0.25],
             b: [0.8, 0.85, 0.85],
         },

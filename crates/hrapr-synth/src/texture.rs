@@ -255,7 +255,7 @@ fn poster(u: f32, v: f32, size: [f32; 2], seed: u32) -> Rgb {
     let k = hash((i as u32) ^ ((j as u32) << 8) ^ seed);
     let c = palette(k);
     let (fx, fy) = (x * 4.0 - i as f32, (y - 0.3) * 5.0 - j as f32);
-    if (k >> 5) % 3 == 0 && ((fx - 0.5).powi(2) + (fy - 0.5).powi(2)) < 0.12 {
+    if (k >> 5).is_multiple_of(3) && ((fx - 0.5).powi(2) + (fy - 0.5).powi(2)) < 0.12 {
         palette(k >> 9)
     } else {
         c

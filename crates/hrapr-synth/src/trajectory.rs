@@ -132,7 +132,7 @@ pub fn sequence(
                 let y = lo[1] + (hi[1] - lo[1]) * unit(sd, 12) + jitter(6, 0.02);
                 // Heading along the walk, turned towards one of the facades.
                 // Sequences 1–4 cover both directions and both facades; 5–7 repeat 1–3.
-                let side = if ((number - 1) / 2) % 2 == 0 {
+                let side = if ((number - 1) / 2).is_multiple_of(2) {
                     1.0
                 } else {
                     -1.0
