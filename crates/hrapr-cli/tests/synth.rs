@@ -1,0 +1,105 @@
+//! End-to-end: `hrapr synth` writes a dataset the loaders read, skips finished work, refuses
+//! to write into a foreign folder, and draws its previews.
+
+mod common;
+use common::*;
+
+#[test]
+fn synth_room_and_street() {
+    let dir = tempfile::tempdir().unwrap();
+    let room = dir.path().join("room");
+    let prev = dir.path().join("preview");
+    let args = [
+        "synth",
+        "--scene",
+        "room",
+        "--out",
+        room.to_str().unwrap(),
+        "--train-frames",
+        "16",
+        "--test-frames",
+        "6",
+        "--size",
+        "64x48",
+        "--seed",
+        "3",
+        "--preview",
+        prev.to_str().unwrap(),
+    ];
+    run_ok(&args);
+    let ds = hrapr_io::dataset::Dataset::open(&room).unwrap();
+    assert_eq!((ds.train.len(), ds.test.len()), (16, 6));
+    assert_eq!((ds.intrinsics.width, ds.intrinsics.height), (64, 48));
+    for f in ["contact_sheet.png", "trajectories.png", "trajectories.svg"] {
+        assert!(std::fs::metadata(prev.join(f)).unwrap().len() > 500, "{f}");
+    }
+    let svg = std::fs::read_to_string(prev.join("trajectories.svg")).unwrap();
+    assert!(svg.contains("training cameras (16)") && svg.contains("x (m)"));
+    // Skip-if-done: the dataset is left as it is.
+    let before = std::fs::metadata(room.join("scene.json"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    let out = hrapr().args(args).output().unwrap();
+    assert!(String::from_utf8_lossy(&out.stderr).contains("skipping"));
+    assert_eq!(
+        std::fs::metadata(room.join("scene.json"))
+            .unwrap()
+            .modified()
+            .unwrap(),
+        before
+    );
+    // --overwrite regenerates the same bytes (same seed).
+    let pose = std::fs::read(room.join("seq-05/frame-000001.color.png")).unwrap();
+    let mut again = args.to_vec();
+    again.push("--overwrite");
+    run_ok(&again);
+    assert_eq!(
+        std::fs::read(room.join("seq-05/frame-000001.color.png")).unwrap(),
+        pose
+    );
+    // A folder that is not a generated dataset is never written into.
+    let foreign = dir.path().join("mine");
+    std::fs::create_dir(&foreign).unwrap();
+    std::fs::write(foreign.join("notes.txt"), "keep me").unwrap();
+    let e = run_err(&[
+        "synth",
+        "--scene",
+        "street",
+        "--out",
+        foreign.to_str().unwrap(),
+        "--train-frames",
+        "8",
+        "--test-frames",
+        "3",
+        "--size",
+        "32x24",
+        "--overwrite",
+    ]);
+    assert!(
+        e.contains("is not empty and holds no generated dataset"),
+        "{e}"
+    );
+    // The street in the Cambridge layout.
+    let street = dir.path().join("street");
+    run_ok(&[
+        "synth",
+        "--scene",
+        "street",
+        "--out",
+        street.to_str().unwrap(),
+        "--train-frames",
+        "8",
+        "--test-frames",
+        "3",
+        "--size",
+        "32x24",
+    ]);
+    assert!(
+        street.join("dataset_train.txt").exists() && street.join("seq1/frame00001.png").exists()
+    );
+    let e = run_err(&["synth", "--scene", "garden", "--out", "x"]);
+    assert!(e.contains("unknown scene `garden`"), "{e}");
+    let e = run_err(&["synth", "--scene", "room", "--out", "x", "--size", "64by48"]);
+    assert!(e.contains("expected WIDTHxHEIGHT"), "{e}");
+}
