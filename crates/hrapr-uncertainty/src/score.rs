@@ -151,28 +151,11 @@ impl SimilarityScorer {
             return Ok(Score::NONE);
         }
         let d = self.db.dim();
-        let mut best = f32::NEG_INFINITY;
-        let mut best_i = 0u32;
-        match self.db.embeddings() {
-            Embeddings::F32(e) => {
-                for &i in retrieved.iter() {
-                    let s = dot_f32(query, &e[i as usize * d..(i as usize + 1) * d]);
-                    if s > best {
-                        best = s;
-                        best_i = i;
-                    }
-                }
-            }
-            Embeddings::F16(e) => {
-                for &i in retrieved.iter() {
-                    let s = dot_f16(query, &e[i as usize * d..(i as usize + 1) * d]);
-                    if s > best {
-                        best = s;
-                        best_i = i;
-                    }
-                }
-            }
-        }
+        let row = |i: u32| i as usize * d..(i as usize + 1) * d;
+        let (best, best_i) = match self.db.embeddings() {
+            Embeddings::F32(e) => argmax(retrieved, |i| dot_f32(query, &e[row(i)])),
+            Embeddings::F16(e) => argmax(retrieved, |i| dot_f16(query, &e[row(i)])),
+        };
         Ok(Score {
             value: best / norm2.sqrt(),
             neighbours: retrieved.len(),
@@ -209,6 +192,19 @@ impl SimilarityScorer {
             buf: Vec::with_capacity(self.db.len().min(4096)),
         }
     }
+}
+
+/// The largest `value(i)` over `ids` and the id that has it (`ids` is not empty).
+#[inline]
+fn argmax(ids: &[u32], mut value: impl FnMut(u32) -> f32) -> (f32, u32) {
+    let mut best = (f32::NEG_INFINITY, ids[0]);
+    for &i in ids {
+        let v = value(i);
+        if v > best.0 {
+            best = (v, i);
+        }
+    }
+    best
 }
 
 /// Scores frames one at a time with a reused retrieval buffer.
@@ -273,9 +269,29 @@ pub fn dot_f32(a: &[f32], b: &[f32]) -> f32 {
     dot_lanes(a, b)
 }
 
-/// Dot product of f32 with f16, converting blocks of the f16 side on the stack.
+/// Dot product of f32 with f16: with F16C and AVX2 (checked once at run time) the halves are
+/// widened in registers, so the f16 database is read at half the bytes; otherwise blocks of
+/// the f16 side are converted on the stack.
 #[inline]
 pub fn dot_f16(a: &[f32], b: &[f16]) -> f32 {
+    assert_eq!(
+        a.len(),
+        b.len(),
+        "dot product of slices of different lengths"
+    );
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("f16c")
+            && std::arch::is_x86_feature_detected!("avx2")
+        {
+            // SAFETY: the CPU supports F16C and AVX2, checked just above.
+            return unsafe { dot_f16_f16c(a, b) };
+        }
+    }
+    dot_f16_portable(a, b)
+}
+
+fn dot_f16_portable(a: &[f32], b: &[f16]) -> f32 {
     use half::slice::HalfFloatSliceExt;
     const BLOCK: usize = 256;
     let mut tmp = [0.0f32; BLOCK];
@@ -283,7 +299,39 @@ pub fn dot_f16(a: &[f32], b: &[f16]) -> f32 {
     for (x, y) in a.chunks(BLOCK).zip(b.chunks(BLOCK)) {
         let t = &mut tmp[..y.len()];
         y.convert_to_f32_slice(t);
-        s += dot_f32(x, t);
+        s += dot_lanes(x, t);
+    }
+    s
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,f16c")]
+unsafe fn dot_f16_f16c(a: &[f32], b: &[f16]) -> f32 {
+    use std::arch::x86_64::*;
+    let n = a.len();
+    let mut acc = [_mm256_setzero_ps(); 4];
+    let mut i = 0;
+    while i + 32 <= n {
+        for (k, acc) in acc.iter_mut().enumerate() {
+            let j = i + 8 * k;
+            // SAFETY: j + 8 ≤ n for both slices (equal lengths, checked by the caller).
+            let (x, h) = unsafe {
+                (
+                    _mm256_loadu_ps(a.as_ptr().add(j)),
+                    _mm_loadu_si128(b.as_ptr().add(j) as *const __m128i),
+                )
+            };
+            *acc = _mm256_add_ps(*acc, _mm256_mul_ps(x, _mm256_cvtph_ps(h)));
+        }
+        i += 32;
+    }
+    let sum = _mm256_add_ps(_mm256_add_ps(acc[0], acc[1]), _mm256_add_ps(acc[2], acc[3]));
+    let mut lanes = [0.0f32; 8];
+    // SAFETY: `lanes` holds 8 floats.
+    unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), sum) };
+    let mut s: f32 = lanes.iter().sum();
+    for j in i..n {
+        s += a[j] * b[j].to_f32();
     }
     s
 }
@@ -366,6 +414,41 @@ mod tests {
                     prop_assert!((rb - r).abs() < 1e-5);
                 }
             }
+        }
+    }
+
+    #[test]
+    fn dot_products_agree_across_paths() {
+        for n in [1usize, 7, 31, 32, 33, 100, 1024, 1031] {
+            let a: Vec<f32> = (0..n)
+                .map(|i| ((i * 37 % 101) as f32 - 50.0) / 50.0)
+                .collect();
+            let b: Vec<f32> = (0..n)
+                .map(|i| ((i * 53 % 97) as f32 - 48.0) / 48.0)
+                .collect();
+            let h: Vec<f16> = b.iter().map(|&v| f16::from_f32(v)).collect();
+            let exact: f64 = a.iter().zip(&b).map(|(x, y)| *x as f64 * *y as f64).sum();
+            let exact_h: f64 = a
+                .iter()
+                .zip(&h)
+                .map(|(x, y)| *x as f64 * y.to_f32() as f64)
+                .sum();
+            assert!(
+                (dot_f32(&a, &b) as f64 - exact).abs() < 1e-4 * n as f64,
+                "{n}"
+            );
+            assert!(
+                (dot_lanes(&a, &b) as f64 - exact).abs() < 1e-4 * n as f64,
+                "{n}"
+            );
+            assert!(
+                (dot_f16(&a, &h) as f64 - exact_h).abs() < 1e-4 * n as f64,
+                "{n}"
+            );
+            assert!(
+                (dot_f16_portable(&a, &h) as f64 - exact_h).abs() < 1e-4 * n as f64,
+                "{n}"
+            );
         }
     }
 
