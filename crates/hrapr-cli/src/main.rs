@@ -32,6 +32,8 @@ enum Command {
     Score(cmd::score::ScoreArgs),
     /// Generate a procedural relocalisation dataset (room or street) in a real layout.
     Synth(cmd::synth::SynthArgs),
+    /// Convert pose files between conventions (HR-APR, Cambridge, SfM pseudo-GT, visuallocalization.net).
+    Convert(cmd::convert::ConvertArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -53,6 +55,7 @@ fn main() -> std::process::ExitCode {
         Command::Db(c) => cmd::db::run(c),
         Command::Score(a) => cmd::score::run(a),
         Command::Synth(a) => cmd::synth::run(a),
+        Command::Convert(a) => cmd::convert::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

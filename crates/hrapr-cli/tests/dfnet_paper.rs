@@ -498,3 +498,89 @@ fn bad_inputs_name_file_line_and_field() {
     ]);
     assert!(e.contains(&format!("sim.txt: image `{dropped}` of")), "{e}");
 }
+
+#[test]
+fn convert_round_trips_through_world_to_camera_formats() {
+    let Some(d) = dfnet() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let p = |n: &str| dir.path().join(n).display().to_string();
+    let pred = f(&d, "Cambridge/ShopFacade_predict.txt");
+    run_ok(&[
+        "convert",
+        "--input",
+        &pred,
+        "--to",
+        "submission",
+        "--out",
+        &p("sub.txt"),
+    ]);
+    run_ok(&[
+        "convert",
+        "--input",
+        &p("sub.txt"),
+        "--from",
+        "submission",
+        "--to",
+        "cambridge",
+        "--out",
+        &p("cam.txt"),
+    ]);
+    run_ok(&[
+        "convert",
+        "--input",
+        &p("cam.txt"),
+        "--from",
+        "cambridge",
+        "--to",
+        "hrapr",
+        "--out",
+        &p("back.txt"),
+    ]);
+    // Through two world-to-camera formats and back: zero error against the original.
+    let v: Value = serde_json::from_str(&run_ok(&[
+        "eval",
+        "--gt",
+        &pred,
+        "--predictions",
+        &p("back.txt"),
+        "--json",
+    ]))
+    .unwrap();
+    assert!(
+        num(&v["original"]["mean_t_m"]) < 1e-9 && num(&v["original"]["mean_r_deg"]) < 1e-5,
+        "{v}"
+    );
+    // The submission's translation is −R·c, not the centre.
+    let sub = std::fs::read_to_string(dir.path().join("sub.txt")).unwrap();
+    let first: Vec<f64> = sub
+        .lines()
+        .next()
+        .unwrap()
+        .split_whitespace()
+        .skip(1)
+        .map(|s| s.parse().unwrap())
+        .collect();
+    let orig: Vec<f64> = std::fs::read_to_string(&pred)
+        .unwrap()
+        .lines()
+        .next()
+        .unwrap()
+        .split_whitespace()
+        .skip(1)
+        .map(|s| s.parse().unwrap())
+        .collect();
+    assert!(
+        (first[4] - orig[0]).abs() > 1e-3,
+        "translation must not be the centre"
+    );
+    let e = run_err(&[
+        "convert",
+        "--input",
+        &pred,
+        "--to",
+        "sfm-pgt",
+        "--out",
+        &p("x.txt"),
+    ]);
+    assert!(e.contains("input format only"), "{e}");
+}

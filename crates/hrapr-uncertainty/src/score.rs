@@ -153,7 +153,7 @@ impl SimilarityScorer {
         let d = self.db.dim();
         let row = |i: u32| i as usize * d..(i as usize + 1) * d;
         let (best, best_i) = match self.db.embeddings() {
-            Embeddings::F32(e) => argmax(retrieved, |i| dot_f32(query, &e[row(i)])),
+            Embeddings::F32(e) => max_dot_f32(query, e, d, retrieved),
             Embeddings::F16(e) => argmax(retrieved, |i| dot_f16(query, &e[row(i)])),
         };
         Ok(Score {
@@ -192,6 +192,76 @@ impl SimilarityScorer {
             buf: Vec::with_capacity(self.db.len().min(4096)),
         }
     }
+}
+
+/// The largest dot product of `query` with rows `ids` of the row-major `[N, d]` matrix `rows`,
+/// and its row. With AVX2 and FMA (checked once at run time) rows go four at a time through a
+/// small GEMM kernel that loads each query block once for four rows.
+fn max_dot_f32(query: &[f32], rows: &[f32], d: usize, ids: &[u32]) -> (f32, u32) {
+    let row = |i: u32| &rows[i as usize * d..(i as usize + 1) * d];
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            let mut best = (f32::NEG_INFINITY, ids[0]);
+            let quads = ids.chunks_exact(4);
+            let rest = quads.remainder();
+            for c in quads {
+                // SAFETY: the CPU supports AVX2 and FMA (checked above); rows have length d.
+                let v = unsafe { dots4_fma(query, [row(c[0]), row(c[1]), row(c[2]), row(c[3])]) };
+                for (k, &s) in v.iter().enumerate() {
+                    if s > best.0 {
+                        best = (s, c[k]);
+                    }
+                }
+            }
+            for &i in rest {
+                let s = dot_f32(query, row(i));
+                if s > best.0 {
+                    best = (s, i);
+                }
+            }
+            return best;
+        }
+    }
+    argmax(ids, |i| dot_f32(query, row(i)))
+}
+
+/// Four dot products sharing the query's loads: 8 independent FMA accumulators.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn dots4_fma(q: &[f32], rows: [&[f32]; 4]) -> [f32; 4] {
+    use std::arch::x86_64::*;
+    let n = q.len();
+    debug_assert!(rows.iter().all(|r| r.len() == n));
+    let mut a = [_mm256_setzero_ps(); 4];
+    let mut b = [_mm256_setzero_ps(); 4];
+    let mut i = 0;
+    while i + 16 <= n {
+        // SAFETY: i + 16 ≤ n, and every row has length n.
+        unsafe {
+            let q0 = _mm256_loadu_ps(q.as_ptr().add(i));
+            let q1 = _mm256_loadu_ps(q.as_ptr().add(i + 8));
+            for r in 0..4 {
+                a[r] = _mm256_fmadd_ps(q0, _mm256_loadu_ps(rows[r].as_ptr().add(i)), a[r]);
+                b[r] = _mm256_fmadd_ps(q1, _mm256_loadu_ps(rows[r].as_ptr().add(i + 8)), b[r]);
+            }
+        }
+        i += 16;
+    }
+    let mut out = [0.0f32; 4];
+    for r in 0..4 {
+        let mut lanes = [0.0f32; 8];
+        // SAFETY: `lanes` holds 8 floats.
+        unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), _mm256_add_ps(a[r], b[r])) };
+        out[r] = lanes.iter().sum::<f32>()
+            + q[i..]
+                .iter()
+                .zip(&rows[r][i..])
+                .map(|(x, y)| x * y)
+                .sum::<f32>();
+    }
+    out
 }
 
 /// The largest `value(i)` over `ids` and the id that has it (`ids` is not empty).

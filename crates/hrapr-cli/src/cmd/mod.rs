@@ -1,5 +1,6 @@
 //! One module per subcommand.
 
+pub mod convert;
 pub mod db;
 pub mod eval;
 pub mod features;
