@@ -21,6 +21,8 @@ enum Command {
     Eval(cmd::eval::EvalArgs),
     /// Reproduce the paper's Tables I-III from result files in the authors' layout.
     Reproduce(cmd::reproduce::ReproduceArgs),
+    /// The paper's tables and figures from result files, as one self-contained HTML page.
+    Report(cmd::report::ReportArgs),
     /// Sweep γ from 0 to 1: retained share and normalised mean errors (paper Fig. 5).
     Sweep(cmd::figures::SweepArgs),
     /// Plot median error against refinement iterations for reliable and unreliable queries (Fig. 4).
@@ -50,6 +52,7 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Eval(a) => cmd::eval::run(a),
         Command::Reproduce(a) => cmd::reproduce::run(a),
+        Command::Report(a) => cmd::report::run(a),
         Command::Sweep(a) => cmd::figures::run_sweep(a),
         Command::Iterations(a) => cmd::figures::run_iterations(a),
         Command::Db(c) => cmd::db::run(c),

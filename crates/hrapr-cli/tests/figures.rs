@@ -92,3 +92,36 @@ fn sweep_and_iterations_write_figures() {
     let svg = std::fs::read_to_string(it.with_extension("svg")).unwrap();
     assert!(svg.contains("median translation error (m)") && svg.contains("refinement iterations"));
 }
+
+#[test]
+fn report_is_one_self_contained_page() {
+    let Some(root) = results_root() else { return };
+    let out = tempfile::tempdir().unwrap();
+    run_ok(&[
+        "report",
+        "--results",
+        root.to_str().unwrap(),
+        "--apr",
+        "DFNet",
+        "--out",
+        out.path().to_str().unwrap(),
+    ]);
+    let html = std::fs::read_to_string(out.path().join("report.html")).unwrap();
+    // Tables I-III, 11 sweeps and 11 iteration plots inline, nothing fetched from elsewhere.
+    assert!(
+        html.contains("Filter (paper Table I)")
+            && html.contains("paper Table II")
+            && html.contains("paper Table III")
+    );
+    assert_eq!(html.matches("<svg").count(), 22);
+    assert!(!html.contains("src=\"http") && !html.contains("href=\"http"));
+    assert!(
+        html.contains("<td>Fire</td><td>46.5/75.7/94.5</td><td>92.3/97.1/100 (20.8%)</td>"),
+        "fire row"
+    );
+    assert!(html.contains("DFNet^hr + NeFeS^10_50"));
+    assert!(
+        html.matches("class=\"good\">yes").count() == 11,
+        "every similarity file matches"
+    );
+}

@@ -13,6 +13,7 @@ pub mod consistency;
 pub mod iterations;
 pub mod metrics;
 pub mod plot;
+pub mod report;
 pub mod reproduce;
 pub mod scene;
 pub mod sweep;

@@ -13,6 +13,13 @@ pub trait Figure {
     fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), String>;
 }
 
+/// The figure as an SVG document (for embedding in HTML).
+pub fn render_svg<F: Figure>(fig: &F) -> Result<String, String> {
+    let mut text = String::new();
+    fig.draw(SVGBackend::with_string(&mut text, fig.size()).into_drawing_area())?;
+    Ok(text)
+}
+
 /// Writes `stem.png` and `stem.svg`; returns their paths.
 pub fn save<F: Figure>(fig: &F, stem: &Path) -> Result<Vec<PathBuf>, FormatError> {
     let (w, h) = fig.size();
@@ -27,9 +34,7 @@ pub fn save<F: Figure>(fig: &F, stem: &Path) -> Result<Vec<PathBuf>, FormatError
     img.write_to(&mut bytes, image::ImageFormat::Png)
         .map_err(|e| plot_err(&png, e.to_string()))?;
     crate::atomic::write_atomically(&png, |out| out.write_all(bytes.get_ref()))?;
-    let mut text = String::new();
-    fig.draw(SVGBackend::with_string(&mut text, (w, h)).into_drawing_area())
-        .map_err(|m| plot_err(&svg, m))?;
+    let text = render_svg(fig).map_err(|m| plot_err(&svg, m))?;
     crate::atomic::write_atomically(&svg, |out| out.write_all(text.as_bytes()))?;
     Ok(vec![png, svg])
 }

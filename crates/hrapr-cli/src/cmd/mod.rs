@@ -5,6 +5,7 @@ pub mod db;
 pub mod eval;
 pub mod features;
 pub mod figures;
+pub mod report;
 pub mod reproduce;
 pub mod score;
 pub mod synth;

@@ -1,0 +1,49 @@
+//! `hrapr report`: the paper's tables and figures from result files, as one HTML page.
+
+use crate::cmd::reproduce::default_results;
+use crate::util::skip_done;
+use anyhow::{Context, Result};
+use clap::Args;
+use hrapr_eval::reproduce::{reproduce, ReproduceConfig};
+use std::path::PathBuf;
+
+/// Arguments of `hrapr report`.
+#[derive(Args, Debug)]
+pub struct ReportArgs {
+    /// Folder holding `APR/{7Scenes,Cambridge,simi_ranking}` [default: $HRAPR_SHARED/data/hr-apr-results or ../shared/data/hr-apr-results].
+    #[arg(long)]
+    pub results: Option<PathBuf>,
+    /// APR folder name inside --results.
+    #[arg(long, default_value = "DFNet")]
+    pub apr: String,
+    /// Settings per scene [default: the paper's].
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Output folder: writes report.html (self-contained, figures inline as SVG).
+    #[arg(long, default_value = "results/report")]
+    pub out: PathBuf,
+    /// Redo when the report exists.
+    #[arg(long)]
+    pub overwrite: bool,
+}
+
+/// Runs `hrapr report`.
+pub fn run(a: ReportArgs) -> Result<()> {
+    let page = a.out.join("report.html");
+    if skip_done(&[&page], a.overwrite) {
+        return Ok(());
+    }
+    let config = match &a.config {
+        Some(p) => ReproduceConfig::parse(
+            &std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
+            p,
+        )?,
+        None => ReproduceConfig::paper(),
+    };
+    let report = reproduce(&a.results.unwrap_or_else(default_results), &a.apr, &config)?;
+    let html = hrapr_eval::report::html(&report)
+        .map_err(|e| anyhow::anyhow!("drawing the figures: {e}"))?;
+    hrapr_io::atomic::write_atomically(&page, |w| w.write_all(html.as_bytes()))?;
+    tracing::info!("wrote {} ({} scenes)", page.display(), report.scenes.len());
+    Ok(())
+}
