@@ -318,6 +318,33 @@ mod tests {
     }
 
     #[test]
+    fn hierarchical_needs_both_refinements() {
+        let p = || poses("a 0 0 0 1 0 0 0\n");
+        let inputs = SceneInputs {
+            gt: src("gt", p()),
+            predictions: src("pred", p()),
+            similarity: Some(src(
+                "s",
+                parse_similarity_file("a 0.99\n", Path::new("s")).unwrap(),
+            )),
+            refined: [(10, src("r10", p()))].into_iter().collect(),
+        };
+        let e = inputs
+            .align()
+            .unwrap()
+            .evaluate(Some(Schedule {
+                gamma: 0.9,
+                hs_steps: 10,
+                ls_steps: 50,
+            }))
+            .unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "the hierarchical schedule needs refined poses after 50 steps (`--refined 50=FILE`)"
+        );
+    }
+
+    #[test]
     fn missing_query_is_an_error_naming_both_files() {
         let inputs = SceneInputs {
             gt: src("test_gt.txt", poses("a 0 0 0 1 0 0 0\nb 0 0 0 1 0 0 0\n")),
