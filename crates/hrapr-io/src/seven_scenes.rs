@@ -44,7 +44,7 @@ pub fn parse_frame_pose(text: &str, path: &Path) -> Result<Pose, FormatError> {
     }
     let mut m = Matrix4::zeros();
     for (r, f) in rows.iter().enumerate() {
-        let names = ["m0", "m1", "m2", "m3"].map(|c| c.replace('m', &format!("m{r}")));
+        let names = [0, 1, 2, 3].map(|c| format!("m{r}{c}"));
         let names: Vec<&str> = names.iter().map(String::as_str).collect();
         f.expect(&names, false)?;
         for c in 0..4 {
