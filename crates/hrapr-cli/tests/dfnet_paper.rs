@@ -393,80 +393,43 @@ fn bad_inputs_name_file_line_and_field() {
             && e.contains("heads_test_gt.txt is missing"),
         "{e}"
     );
-    // A short line, a non-number, a NaN, a zero quaternion, a duplicate name.
-    let mut short = lines.clone();
-    let cut = lines[4].rsplit_once(' ').unwrap().0.to_string();
-    short[4] = &cut;
-    let e = run_err(&[
-        "eval",
-        "--gt",
-        &gt,
-        "--predictions",
-        &write("short.txt", short.join("\n")),
-    ]);
-    assert!(
-        e.contains("short.txt:5: expected 8 fields `name x y z qw qx qy qz`, found 7"),
-        "{e}"
-    );
-    let tokens: Vec<&str> = lines[2].split_whitespace().collect();
-    let with_text = format!(
-        "{} {} zz {} {}",
-        tokens[0],
-        tokens[1],
-        tokens[3],
-        tokens[4..].join(" ")
-    );
-    let mut v = lines.clone();
-    v[2] = &with_text;
-    let e = run_err(&[
-        "eval",
-        "--gt",
-        &gt,
-        "--predictions",
-        &write("text.txt", v.join("\n")),
-    ]);
-    assert!(
-        e.contains("text.txt:3: field `y` is not a number: `zz`"),
-        "{e}"
-    );
-    let with_nan = format!(
-        "{} {} {} {} NaN {}",
-        tokens[0],
-        tokens[1],
-        tokens[2],
-        tokens[3],
-        tokens[5..].join(" ")
-    );
-    let mut v = lines.clone();
-    v[2] = &with_nan;
-    let e = run_err(&[
-        "eval",
-        "--gt",
-        &gt,
-        "--predictions",
-        &write("nan.txt", v.join("\n")),
-    ]);
-    assert!(
-        e.contains("nan.txt:3: field `qw` is not finite: `NaN`"),
-        "{e}"
-    );
-    let zero_q = format!(
-        "{} {} {} {} 0 0 0 0",
-        tokens[0], tokens[1], tokens[2], tokens[3]
-    );
-    let mut v = lines.clone();
-    v[2] = &zero_q;
-    let e = run_err(&[
-        "eval",
-        "--gt",
-        &gt,
-        "--predictions",
-        &write("zero.txt", v.join("\n")),
-    ]);
-    assert!(
-        e.contains("zero.txt:3: field `qw qx qy qz`: quaternion has zero or non-finite norm"),
-        "{e}"
-    );
+    // A short line, a non-number, a NaN, a zero quaternion: line 3 replaced, the error names
+    // the file, the line and the field.
+    let t: Vec<&str> = lines[2].split_whitespace().collect();
+    let cases = [
+        (
+            "short.txt",
+            t[..7].join(" "),
+            "short.txt:3: expected 8 fields `name x y z qw qx qy qz`, found 7",
+        ),
+        (
+            "text.txt",
+            format!("{} {} zz {}", t[0], t[1], t[3..].join(" ")),
+            "text.txt:3: field `y` is not a number: `zz`",
+        ),
+        (
+            "nan.txt",
+            format!("{} NaN {}", t[..4].join(" "), t[5..].join(" ")),
+            "nan.txt:3: field `qw` is not finite: `NaN`",
+        ),
+        (
+            "zero.txt",
+            format!("{} 0 0 0 0", t[..4].join(" ")),
+            "zero.txt:3: field `qw qx qy qz`: quaternion has zero or non-finite norm",
+        ),
+    ];
+    for (name, line, expected) in cases {
+        let mut v = lines.clone();
+        v[2] = &line;
+        let e = run_err(&[
+            "eval",
+            "--gt",
+            &gt,
+            "--predictions",
+            &write(name, v.join("\n")),
+        ]);
+        assert!(e.contains(expected), "{name}: {e}");
+    }
     let mut v = lines.clone();
     v.push(lines[0]);
     let e = run_err(&[
