@@ -5,11 +5,8 @@ use crate::sweep::SweepPoint;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
+use hrapr_io::figure::{draw_err as e, draw_legend};
 pub use hrapr_io::figure::{save, Figure};
-
-fn e<E: std::fmt::Display>(err: E) -> String {
-    err.to_string()
-}
 
 const T_COLOR: RGBColor = RGBColor(0x1f, 0x77, 0xb4);
 const R_COLOR: RGBColor = RGBColor(0xd6, 0x27, 0x28);
@@ -92,14 +89,7 @@ impl Figure for SweepFigure<'_> {
                 .label(format!("γ used in the tables ({g})"))
                 .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.mix(0.5)));
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerLeft)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 14))
-            .draw()
-            .map_err(e)?;
+        draw_legend(&mut chart, SeriesLabelPosition::LowerLeft)?;
         root.present().map_err(e)
     }
 }
@@ -179,14 +169,7 @@ impl Figure for IterationsFigure<'_> {
                     .draw_series(pts.iter().map(|p| Circle::new(*p, 4, color.filled())))
                     .map_err(e)?;
             }
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::UpperRight)
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .label_font(("sans-serif", 14))
-                .draw()
-                .map_err(e)?;
+            draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
         }
         root.present().map_err(e)
     }

@@ -13,6 +13,30 @@ pub trait Figure {
     fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), String>;
 }
 
+/// A drawing error as text (what [`Figure::draw`] returns).
+pub fn draw_err<E: std::fmt::Display>(err: E) -> String {
+    err.to_string()
+}
+
+/// Draws the chart's legend in the house style (translucent white box, black border, 14 px).
+pub fn draw_legend<'a, DB, CT>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    position: SeriesLabelPosition,
+) -> Result<(), String>
+where
+    DB: DrawingBackend + 'a,
+    CT: plotters::coord::CoordTranslate,
+{
+    chart
+        .configure_series_labels()
+        .position(position)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 14))
+        .draw()
+        .map_err(draw_err)
+}
+
 /// The figure as an SVG document (for embedding in HTML).
 pub fn render_svg<F: Figure>(fig: &F) -> Result<String, String> {
     let mut text = String::new();

@@ -3,7 +3,7 @@
 
 use crate::SynthError;
 use hrapr_io::dataset::{load_rgb, Dataset};
-use hrapr_io::figure::{save, Figure};
+use hrapr_io::figure::{draw_err as e, draw_legend, save, Figure};
 use image::{imageops, RgbImage};
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -94,8 +94,7 @@ impl Figure for TrajectoryFigure {
     }
 
     fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), String> {
-        let e = |x: &dyn std::fmt::Display| x.to_string();
-        root.fill(&WHITE).map_err(|x| e(&x))?;
+        root.fill(&WHITE).map_err(e)?;
         let all = self
             .train
             .iter()
@@ -116,18 +115,18 @@ impl Figure for TrajectoryFigure {
             .x_label_area_size(44)
             .y_label_area_size(56)
             .build_cartesian_2d((lo.0 - pad)..(hi.0 + pad), (lo.1 - pad)..(hi.1 + pad))
-            .map_err(|x| e(&x))?;
+            .map_err(e)?;
         chart
             .configure_mesh()
             .x_desc("x (m)")
             .y_desc("z (m)")
             .axis_desc_style(("sans-serif", 15))
             .draw()
-            .map_err(|x| e(&x))?;
+            .map_err(e)?;
         let grey = RGBColor(120, 120, 120);
         chart
             .draw_series(self.train.iter().map(|p| Circle::new(*p, 2, grey.filled())))
-            .map_err(|x| e(&x))?
+            .map_err(e)?
             .label(format!("training cameras ({})", self.train.len()))
             .legend(move |(x, y)| Circle::new((x + 10, y), 4, grey.filled()));
         for (near, color, label) in [
@@ -154,19 +153,12 @@ impl Figure for TrajectoryFigure {
                     pts.into_iter()
                         .map(move |p| Circle::new(p, 3, color.filled())),
                 )
-                .map_err(|x| e(&x))?
+                .map_err(e)?
                 .label(format!("{label} ({n})"))
                 .legend(move |(x, y)| Circle::new((x + 10, y), 4, color.filled()));
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 14))
-            .draw()
-            .map_err(|x| e(&x))?;
-        root.present().map_err(|x| e(&x))
+        draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
+        root.present().map_err(e)
     }
 }
 
