@@ -10,7 +10,7 @@ use hrapr_io::atomic::write_atomically;
 use hrapr_io::cambridge::write_cambridge_split;
 use hrapr_io::pose_file::write_pose_file;
 use hrapr_io::seven_scenes::{frame_name, write_frame_pose, write_split_file};
-use hrapr_io::PoseList;
+use hrapr_io::{FormatError, PoseList};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::path::Path;
@@ -246,10 +246,11 @@ pub fn generate(
                     out.join(&j.name).with_extension("depth.png"),
                 ),
             };
-            let enc =
-                |e: image::ImageError| SynthError::Config(format!("PNG encoding failed: {e}"));
-            let c = png_bytes(&color).map_err(enc)?;
-            let d = png_bytes(&depth).map_err(enc)?;
+            let enc = |p: &Path, e: image::ImageError| {
+                FormatError::file(p, format!("PNG encoding failed: {e}"))
+            };
+            let c = png_bytes(&color).map_err(|e| enc(&color_path, e))?;
+            let d = png_bytes(&depth).map_err(|e| enc(&depth_path, e))?;
             write_atomically(&color_path, |w| w.write_all(&c))?;
             write_atomically(&depth_path, |w| w.write_all(&d))?;
             tick();

@@ -4,6 +4,7 @@
 use crate::SynthError;
 use hrapr_io::dataset::{load_rgb, Dataset};
 use hrapr_io::figure::{draw_err as e, draw_legend, save, Figure};
+use hrapr_io::FormatError;
 use image::{imageops, RgbImage};
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -55,9 +56,9 @@ impl TrajectoryFigure {
     pub fn from_dataset(ds: &Dataset, title: String) -> Result<Self, SynthError> {
         let p = ds.root.join("scene.json");
         let text = std::fs::read_to_string(&p)
-            .map_err(|e| SynthError::Config(format!("{}: {e}", p.display())))?;
+            .map_err(|e| FormatError::file(&p, format!("cannot read: {e}")))?;
         let v: serde_json::Value = serde_json::from_str(&text)
-            .map_err(|e| SynthError::Config(format!("{}: {e}", p.display())))?;
+            .map_err(|e| FormatError::file(&p, format!("invalid JSON: {e}")))?;
         let near: HashMap<String, bool> = v["test_frames"]
             .as_array()
             .map(|a| {
@@ -165,13 +166,12 @@ impl Figure for TrajectoryFigure {
 /// Writes `dir/contact_sheet.png` and `dir/trajectories.{png,svg}` for a dataset.
 pub fn write_previews(ds: &Dataset, dir: &Path, title: &str) -> Result<(), SynthError> {
     let sheet = contact_sheet(ds, 6, 3, 160)?;
+    let path = dir.join("contact_sheet.png");
     let mut bytes = std::io::Cursor::new(Vec::new());
     sheet
         .write_to(&mut bytes, image::ImageFormat::Png)
-        .map_err(|e| SynthError::Config(e.to_string()))?;
-    hrapr_io::atomic::write_atomically(&dir.join("contact_sheet.png"), |w| {
-        w.write_all(bytes.get_ref())
-    })?;
+        .map_err(|e| FormatError::file(&path, format!("PNG encoding failed: {e}")))?;
+    hrapr_io::atomic::write_atomically(&path, |w| w.write_all(bytes.get_ref()))?;
     save(
         &TrajectoryFigure::from_dataset(ds, format!("{title}: camera positions, top view"))?,
         &dir.join("trajectories"),
