@@ -34,6 +34,17 @@ enum Command {
     Score(cmd::score::ScoreArgs),
     /// Generate a procedural relocalisation dataset (room or street) in a real layout.
     Synth(cmd::synth::SynthArgs),
+    /// Train the built-in PoseNet (feature extractor E and APR) on a dataset's training split.
+    Train(cmd::learn::TrainArgs),
+    /// Embeddings of a dataset split from a trained model, as an [N, 1024] .npy.
+    Extract(cmd::learn::InferArgs),
+    /// Poses of a dataset split from a trained model (the built-in APR), in HR-APR's format.
+    Predict(cmd::learn::InferArgs),
+    /// Train a feature field for test-time refinement.
+    #[command(subcommand)]
+    Field(cmd::refine::FieldCommand),
+    /// Refine APR poses against a feature field: uniformly, or live with HR-APR's schedule.
+    Refine(cmd::refine::RefineArgs),
     /// Convert pose files between conventions (HR-APR, Cambridge, SfM pseudo-GT, visuallocalization.net).
     Convert(cmd::convert::ConvertArgs),
 }
@@ -59,6 +70,11 @@ fn main() -> std::process::ExitCode {
         Command::Score(a) => cmd::score::run(a),
         Command::Synth(a) => cmd::synth::run(a),
         Command::Convert(a) => cmd::convert::run(a),
+        Command::Train(a) => cmd::learn::run_train(a),
+        Command::Field(c) => cmd::refine::run_field(c),
+        Command::Refine(a) => cmd::refine::run_refine(a),
+        Command::Extract(a) => cmd::learn::run_extract(a),
+        Command::Predict(a) => cmd::learn::run_predict(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

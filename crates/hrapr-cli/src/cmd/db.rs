@@ -4,7 +4,10 @@ use crate::cmd::features::read_features;
 use crate::util::skip_done;
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
-use hrapr_io::pose_file::read_pose_file;
+use hrapr_io::dataset::DatasetSplit;
+use hrapr_io::npy::Matrix;
+use hrapr_io::pose_file::{read_pose_file, NamedPose, PoseList};
+use hrapr_learn::posenet::EMBED_DIM;
 use hrapr_uncertainty::{DbMetadata, EmbeddingDtype, FeatureDb};
 use std::path::PathBuf;
 
@@ -20,9 +23,22 @@ pub enum DbCommand {
 /// Arguments of `hrapr db build`.
 #[derive(Args, Debug)]
 pub struct BuildArgs {
-    /// Training ground truth (HR-APR pose file).
+    /// Training ground truth (HR-APR pose file); with --model the dataset's training poses are used.
+    #[arg(long, required_unless_present = "model")]
+    pub poses: Option<PathBuf>,
+    /// A trained model folder (`hrapr train`): extract the embeddings of --dataset's training
+    /// images and build the database from them in one go.
+    #[arg(long, requires = "dataset", conflicts_with_all = ["poses", "features", "features_dir"])]
+    pub model: Option<PathBuf>,
+    /// Dataset folder for --model.
     #[arg(long)]
-    pub poses: PathBuf,
+    pub dataset: Option<PathBuf>,
+    /// Images per batch with --model.
+    #[arg(long, default_value_t = 16)]
+    pub batch: usize,
+    /// Run --model on GPU 0 (needs the cuda feature).
+    #[arg(long)]
+    pub gpu: bool,
     /// `[N, D]` float32 .npy matrix; row i belongs to line i of --poses.
     #[arg(long)]
     pub features: Option<PathBuf>,
@@ -71,15 +87,19 @@ fn build(a: BuildArgs) -> Result<()> {
     if skip_done(&[&a.out], a.overwrite) {
         return Ok(());
     }
-    let poses = read_pose_file(&a.poses)?;
+    if let (Some(model), Some(dataset)) = (&a.model, &a.dataset) {
+        return build_from_model(&a, model, dataset);
+    }
+    let poses_path = a.poses.clone().context("--poses is required without --model")?;
+    let poses = read_pose_file(&poses_path)?;
     let feats = read_features(
         a.features.as_deref(),
         a.features_dir.as_deref(),
         &poses,
-        &a.poses,
+        &poses_path,
     )?;
     let scene = a.scene.unwrap_or_else(|| {
-        a.poses
+        poses_path
             .file_stem()
             .map(|s| {
                 s.to_string_lossy()
@@ -97,7 +117,7 @@ fn build(a: BuildArgs) -> Result<()> {
     let db = FeatureDb::from_poses(&poses, &feats, meta, a.dtype).with_context(|| {
         format!(
             "building from {} and {}",
-            a.poses.display(),
+            poses_path.display(),
             a.features
                 .as_ref()
                 .or(a.features_dir.as_ref())
@@ -113,6 +133,24 @@ fn build(a: BuildArgs) -> Result<()> {
         db.dim(),
         db.dtype()
     );
+    Ok(())
+}
+
+/// `db build --model MODEL --dataset DIR`: embeddings of the training split, then the database.
+fn build_from_model(a: &BuildArgs, model: &std::path::Path, dataset: &std::path::Path) -> Result<()> {
+    let (frames, inf, cfg) = crate::cmd::learn::infer_split(model, dataset, DatasetSplit::Train, a.batch, a.gpu)?;
+    let poses = PoseList::from_entries(frames.iter().map(|f| NamedPose { name: f.name.clone(), pose: f.pose }))
+        .map_err(|n| anyhow::anyhow!("duplicate image name `{n}` in the training split"))?;
+    let feats = Matrix { rows: frames.len(), cols: EMBED_DIM, data: inf.embeddings };
+    let meta = DbMetadata {
+        extractor: hrapr_learn::model::extractor_name(&cfg),
+        extractor_version: format!("{} {}", env!("CARGO_PKG_VERSION"), model.display()),
+        scene: a.scene.clone().unwrap_or_else(|| dataset.file_name().map(|s| s.to_string_lossy().to_string()).unwrap_or_default()),
+        ..Default::default()
+    };
+    let db = FeatureDb::from_poses(&poses, &feats, meta, a.dtype)?;
+    db.save(&a.out)?;
+    tracing::info!("wrote {} ({} entries, D = {}, {})", a.out.display(), db.len(), db.dim(), db.dtype());
     Ok(())
 }
 

@@ -5,6 +5,8 @@ pub mod db;
 pub mod eval;
 pub mod features;
 pub mod figures;
+pub mod learn;
+pub mod refine;
 pub mod report;
 pub mod reproduce;
 pub mod score;

@@ -1,0 +1,337 @@
+//! `hrapr field train` and `hrapr refine`: the feature field and test-time pose refinement,
+//! uniform or with HR-APR's schedule, live.
+
+use crate::cmd::learn::{resolve_weights, SplitArg};
+use crate::util::{progress, skip_done};
+use anyhow::{bail, Context, Result};
+use clap::{Args, Subcommand};
+use hrapr_io::dataset::{load_rgb, Dataset, DatasetSplit};
+use hrapr_io::pose_file::{read_pose_file, write_pose_file, NamedPose, PoseList};
+use hrapr_io::similarity::read_similarity_file;
+use hrapr_learn::efficientnet::{EfficientNet, EfficientNetKind};
+use hrapr_learn::model::TrainedModel;
+use hrapr_learn::weights::load_backbone;
+use hrapr_refine::dense::DenseExtractor;
+use hrapr_refine::field_dir::{save_field, train_fingerprint, FieldDir, FieldMeta, LoadedField};
+use hrapr_refine::fit::{fit_field, FieldTrainConfig};
+use hrapr_refine::refine::{PoseModeConfig, Query, Refiner};
+use hrapr_refine::schedule::RefineSchedule;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// `hrapr field …`
+#[derive(Subcommand, Debug)]
+pub enum FieldCommand {
+    /// Train a feature field from a dataset's training images and poses.
+    Train(FieldTrainArgs),
+}
+
+/// Arguments of `hrapr field train`.
+#[derive(Args, Debug)]
+pub struct FieldTrainArgs {
+    /// Dataset folder.
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// A trained model folder whose backbone gives G (else --weights).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Backbone weights for G without --model: `pretrained` (Lite0) or a file.
+    #[arg(long, default_value = "pretrained")]
+    pub weights: String,
+    /// Output field folder.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Optimisation steps.
+    #[arg(long, default_value_t = 1500)]
+    pub steps: usize,
+    /// Rays per step.
+    #[arg(long, default_value_t = 1024)]
+    pub rays: usize,
+    /// Render grid HxW.
+    #[arg(long, default_value = "30x40")]
+    pub grid: String,
+    /// Samples per ray.
+    #[arg(long, default_value_t = 48)]
+    pub samples: usize,
+    /// Grid resolutions, coarse to fine.
+    #[arg(long, default_value = "16,32,64", value_delimiter = ',')]
+    pub resolutions: Vec<usize>,
+    /// Feature channels D_f.
+    #[arg(long, default_value_t = 16)]
+    pub feature_dim: usize,
+    /// Ignore the dataset's depth (no depth loss, no warm start).
+    #[arg(long)]
+    pub no_depth: bool,
+    /// Seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Retrain when the field exists.
+    #[arg(long)]
+    pub overwrite: bool,
+}
+
+/// Runs a `field` subcommand.
+pub fn run_field(c: FieldCommand) -> Result<()> {
+    match c {
+        FieldCommand::Train(a) => field_train(a),
+    }
+}
+
+fn parse_grid(s: &str) -> Result<(usize, usize)> {
+    let (h, w) = s.split_once('x').with_context(|| format!("--grid `{s}`: expected HxW, e.g. 30x40"))?;
+    Ok((h.trim().parse().context("--grid height")?, w.trim().parse().context("--grid width")?))
+}
+
+fn field_train(a: FieldTrainArgs) -> Result<()> {
+    let dir = FieldDir(a.out.clone());
+    if !a.overwrite && dir.is_complete() {
+        tracing::info!("{} holds a trained field; skipping (use --overwrite to retrain)", a.out.display());
+        return Ok(());
+    }
+    let (height, width) = parse_grid(&a.grid)?;
+    if a.resolutions.is_empty() || a.resolutions.iter().any(|r| *r < 2) {
+        bail!("--resolutions needs at least one resolution ≥ 2");
+    }
+    let ds = Dataset::open(&a.dataset)?;
+    let device = burn::tensor::Device::flex();
+    let (backbone, kind) = match &a.model {
+        Some(m) => {
+            let model = TrainedModel::load(m, &device)?;
+            let kind = model.config.backbone;
+            (model.into_backbone(), kind)
+        }
+        None => {
+            let kind = EfficientNetKind::Lite0;
+            let w = resolve_weights(&a.weights, kind)?;
+            let mut net = EfficientNet::new(kind, &device);
+            if w != "none" {
+                load_backbone(&mut net, Path::new(&w), kind.name())?;
+            }
+            (net, kind)
+        }
+    };
+    let cfg = FieldTrainConfig {
+        height,
+        width,
+        samples: a.samples,
+        resolutions: a.resolutions.clone(),
+        feature_dim: a.feature_dim,
+        steps: a.steps,
+        rays_per_step: a.rays,
+        use_depth: !a.no_depth,
+        seed: a.seed,
+        ..Default::default()
+    };
+    let mut g = DenseExtractor::new(backbone, &device);
+    let pb = progress(0, "field");
+    let fitted = fit_field(&ds, &mut g, &cfg, &device, &pb)?;
+    pb.finish_and_clear();
+    let tail = &fitted.history[fitted.history.len().saturating_sub(50)..];
+    let mean = |f: fn(&hrapr_refine::fit::FitRecord) -> f64| tail.iter().map(f).sum::<f64>() / tail.len().max(1) as f64;
+    let meta = FieldMeta {
+        format: FieldMeta::FORMAT,
+        dataset: a.dataset.display().to_string(),
+        train_fingerprint: train_fingerprint(&ds),
+        intrinsics: ds.intrinsics,
+        field: fitted.field_config.clone(),
+        render: fitted.render,
+        pca: fitted.pca.clone(),
+        backbone: kind,
+        train: cfg,
+        train_secs: fitted.target_secs + fitted.train_secs,
+        final_psnr: mean(|r| r.psnr),
+        final_feature_l1: mean(|r| r.feature_l1),
+    };
+    save_field(&a.out, &meta, &fitted.field, &g.into_backbone(), &fitted.history)?;
+    let fig = hrapr_refine::fit::CurvesFigure { history: fitted.history.clone() };
+    hrapr_io::figure::save(&fig, &a.out.join("curves"))?;
+    tracing::info!(
+        "field trained in {:.0} s (targets {:.0} s, {} steps {:.0} s): PSNR {:.1} dB, feature L1 {:.3}; wrote {}",
+        meta.train_secs,
+        fitted.target_secs,
+        meta.train.steps,
+        fitted.train_secs,
+        meta.final_psnr,
+        meta.final_feature_l1,
+        a.out.display()
+    );
+    Ok(())
+}
+
+/// Arguments of `hrapr refine`.
+#[derive(Args, Debug)]
+pub struct RefineArgs {
+    /// Trained field folder (`hrapr field train`).
+    #[arg(long)]
+    pub field: PathBuf,
+    /// Dataset folder (the one the field was trained on).
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// Which split the predictions are for.
+    #[arg(long, value_enum, default_value = "test")]
+    pub split: SplitArg,
+    /// APR predictions (HR-APR pose format).
+    #[arg(long)]
+    pub predictions: PathBuf,
+    /// Uniform run: write OUT/refined_N.txt for every N (the run goes to the largest).
+    #[arg(long, value_delimiter = ',', default_value = "10,30,50")]
+    pub steps: Vec<usize>,
+    /// Output folder.
+    #[arg(long)]
+    pub out_dir: PathBuf,
+    /// Similarity scores (`hrapr score`): refine with the hierarchical schedule, live.
+    #[arg(long)]
+    pub similarity: Option<PathBuf>,
+    /// γ of the hierarchical schedule.
+    #[arg(long, default_value_t = 0.95)]
+    pub gamma: f32,
+    /// Steps for reliable queries (S ≥ γ).
+    #[arg(long, default_value_t = 10)]
+    pub hs_steps: usize,
+    /// Steps for the others.
+    #[arg(long, default_value_t = 50)]
+    pub ls_steps: usize,
+    /// With --similarity: a continuous schedule S_LOW,S_HIGH instead (ls steps at S ≤ S_LOW,
+    /// hs at S ≥ S_HIGH, linear between).
+    #[arg(long, value_delimiter = ',')]
+    pub continuous: Option<Vec<f32>>,
+    /// Keep the initial pose when the loss got worse.
+    #[arg(long)]
+    pub verify: bool,
+    /// NeFeS's outdoor learning rates (rotation 0.01, translation 0.1) instead of the indoor ones.
+    #[arg(long)]
+    pub outdoor: bool,
+    /// Refine only the first N queries (a quick look).
+    #[arg(long)]
+    pub limit: Option<usize>,
+    /// Redo when the outputs exist.
+    #[arg(long)]
+    pub overwrite: bool,
+}
+
+/// Runs `hrapr refine`.
+pub fn run_refine(a: RefineArgs) -> Result<()> {
+    let live = a.similarity.is_some();
+    let name = match (&a.similarity, &a.continuous) {
+        (Some(_), Some(_)) => "continuous".to_string(),
+        (Some(_), None) => "hierarchical".to_string(),
+        (None, _) => String::new(),
+    };
+    let outputs: Vec<PathBuf> = if live {
+        vec![a.out_dir.join(format!("{name}.txt")), a.out_dir.join(format!("{name}.json"))]
+    } else {
+        a.steps.iter().map(|n| a.out_dir.join(format!("refined_{n}.txt"))).chain([a.out_dir.join("refine.json")]).collect()
+    };
+    if skip_done(&outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(), a.overwrite) {
+        return Ok(());
+    }
+    if a.steps.is_empty() || a.steps.contains(&0) && !live {
+        bail!("--steps needs positive step counts");
+    }
+    let ds = Dataset::open(&a.dataset)?;
+    let device = burn::tensor::Device::flex();
+    let field = LoadedField::load(&a.field, &device)?;
+    field.check_dataset(&ds)?;
+    let field_cfg = field.meta.field.clone();
+    let refiner = field.refiner(if a.outdoor { PoseModeConfig::outdoor() } else { PoseModeConfig::indoor() });
+    let preds = read_pose_file(&a.predictions)?;
+    let frames: Vec<_> = ds.frames(DatasetSplit::from(a.split)).iter().take(a.limit.unwrap_or(usize::MAX)).cloned().collect();
+    let schedule = match (&a.similarity, &a.continuous) {
+        (None, _) => RefineSchedule::Uniform { steps: *a.steps.iter().max().unwrap_or(&50) },
+        (Some(_), None) => RefineSchedule::Hierarchical { gamma: a.gamma, hs: a.hs_steps, ls: a.ls_steps },
+        (Some(_), Some(c)) => {
+            if c.len() != 2 || !(c[0] < c[1]) {
+                bail!("--continuous S_LOW,S_HIGH with S_LOW < S_HIGH");
+            }
+            RefineSchedule::Continuous { s_low: c[0], s_high: c[1], min: a.hs_steps, max: a.ls_steps }
+        }
+    };
+    let scores = match &a.similarity {
+        Some(p) => Some(read_similarity_file(p)?),
+        None => None,
+    };
+
+    std::fs::create_dir_all(&a.out_dir)?;
+    let pb = progress(frames.len() as u64, "refining");
+    let t0 = Instant::now();
+    let mut per_n: Vec<PoseList> = a.steps.iter().map(|_| PoseList::new()).collect();
+    let mut live_out = PoseList::new();
+    let mut losses_csv = String::from("name,steps,loss_initial,loss_final,similarity\n");
+    let (mut spent, mut outside, mut kept) = (0usize, 0usize, 0usize);
+    for f in &frames {
+        let init = *preds.get(&f.name).with_context(|| format!("{}: no prediction for test image `{}`", a.predictions.display(), f.name))?;
+        let s = match &scores {
+            Some(list) => Some(list.get(&f.name).with_context(|| format!("no similarity score for `{}`", f.name))? as f32),
+            None => None,
+        };
+        let steps = s.map_or(schedule.max_steps(), |s| schedule.steps(s));
+        let push = |list: &mut PoseList, pose| list.push(f.name.clone(), pose).map_err(|_| anyhow::anyhow!("duplicate name `{}`", f.name));
+        if !field_cfg.contains(init.centre.coords.into()) {
+            // Nothing to render there: keep the APR's pose, and say so.
+            tracing::warn!("{}: prediction at {:.2?} lies outside the field's bounds; kept unrefined", f.name, init.centre.coords.as_slice());
+            outside += 1;
+            for list in per_n.iter_mut() {
+                push(list, init)?;
+            }
+            push(&mut live_out, init)?;
+            pb.inc(1);
+            continue;
+        }
+        let img = load_rgb(f)?;
+        let r = refiner.refine(&Query { image: &img, initial: init }, steps).with_context(|| format!("refining {}", f.name))?;
+        spent += r.steps();
+        if a.verify && r.losses[r.steps()] > r.losses[0] {
+            kept += 1;
+        }
+        losses_csv.push_str(&format!("{},{},{:.6},{:.6},{}\n", f.name, r.steps(), r.losses[0], r.losses[r.steps()], s.map_or(String::new(), |v| v.to_string())));
+        if live {
+            push(&mut live_out, r.pose_after(steps, a.verify))?;
+        } else {
+            for (list, &n) in per_n.iter_mut().zip(&a.steps) {
+                push(list, r.pose_after(n, a.verify))?;
+            }
+        }
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    let wall = t0.elapsed().as_secs_f64();
+    let n = frames.len().max(1);
+    let summary = serde_json::json!({
+        "refiner": refiner.name(),
+        "schedule": schedule,
+        "queries": frames.len(),
+        "steps_spent": spent,
+        "avg_steps": spent as f64 / n as f64,
+        "wall_s": wall,
+        "s_per_step": if spent > 0 { wall / spent as f64 } else { 0.0 },
+        "outside_bounds": outside,
+        "verify": a.verify,
+        "kept_initial": kept,
+    });
+    write_text(&a.out_dir.join(if live { format!("{name}_losses.csv") } else { "losses.csv".into() }), &losses_csv)?;
+    if live {
+        write_pose_file(&a.out_dir.join(format!("{name}.txt")), &live_out)?;
+        write_text(&a.out_dir.join(format!("{name}.json")), &serde_json::to_string_pretty(&summary)?)?;
+    } else {
+        for (list, n) in per_n.iter().zip(&a.steps) {
+            write_pose_file(&a.out_dir.join(format!("refined_{n}.txt")), list)?;
+        }
+        write_text(&a.out_dir.join("refine.json"), &serde_json::to_string_pretty(&summary)?)?;
+    }
+    tracing::info!(
+        "refined {} queries with {} steps in all ({:.1} per query) in {:.1} s ({:.3} s per step); wrote {}",
+        frames.len(),
+        spent,
+        spent as f64 / n as f64,
+        wall,
+        if spent > 0 { wall / spent as f64 } else { 0.0 },
+        a.out_dir.display()
+    );
+    Ok(())
+}
+
+fn write_text(path: &Path, text: &str) -> Result<()> {
+    hrapr_io::atomic::write_atomically(path, |w| w.write_all(text.as_bytes()))?;
+    Ok(())
+}

@@ -1,0 +1,420 @@
+//! Training E / PoseNet on a dataset's training split (`hrapr train`).
+//!
+//! Frozen mode (the default, fast on a CPU) passes every training image through the backbone
+//! once — a centred view plus `aug_copies` randomly cropped and jittered ones — and trains the
+//! head on the cached pooled activations. Full mode fine-tunes backbone and head on augmented
+//! images. Both use Adam (lr 1e-4, weight decay 5e-4 by default) on the learnable-weight loss,
+//! checkpoint after every epoch (head or whole network, optimizer state, epoch) and resume from
+//! the checkpoint when the configuration is unchanged.
+
+use std::ops::ControlFlow;
+use std::path::Path;
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::optim::decay::WeightDecayConfig;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor, TensorData};
+use hrapr_geometry::{rotation_error_deg, translation_error_m, Pose};
+use hrapr_io::dataset::{Dataset, DatasetFrame};
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::rngs::StdRng;
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+
+use crate::data::{load_batch, targets, to_vec, PoseNormalizer};
+use crate::efficientnet::{EfficientNet, HEAD_CHANNELS};
+use crate::loss::pose_loss;
+use crate::model::{load_module, save_module, ModelConfig, ModelDir, TrainMode};
+use crate::posenet::{PoseHead, PoseNet};
+use crate::weights::load_backbone;
+use crate::LearnError;
+
+/// One epoch's figures (a row of `history.csv`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EpochRecord {
+    /// Epoch number, from 1.
+    pub epoch: usize,
+    /// Mean weighted loss over the epoch's batches.
+    pub loss: f64,
+    /// Mean position loss `Lx` (normalised units).
+    pub loss_position: f64,
+    /// Mean rotation loss `Lq`.
+    pub loss_rotation: f64,
+    /// `sx` at the end of the epoch.
+    pub sx: f64,
+    /// `sq` at the end of the epoch.
+    pub sq: f64,
+    /// Median translation error on the test split (m), NaN without one.
+    pub val_median_t_m: f64,
+    /// Median rotation error on the test split (°), NaN without one.
+    pub val_median_r_deg: f64,
+}
+
+/// What a finished training run reports.
+#[derive(Debug, Clone)]
+pub struct TrainReport {
+    /// Every epoch's figures, resumed ones included.
+    pub history: Vec<EpochRecord>,
+    /// Seconds spent computing the frozen backbone's activations (0 in full mode).
+    pub cache_secs: f64,
+    /// Seconds spent in the epochs of this run.
+    pub train_secs: f64,
+    /// First epoch of this run (> 1 when resumed).
+    pub resumed_from: usize,
+    /// Whether all epochs ran and the model was saved.
+    pub finished: bool,
+}
+
+/// How training reports progress.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Progress {
+    /// Progress bars on stderr.
+    Bars,
+    /// Nothing.
+    Quiet,
+}
+
+fn bar(len: u64, msg: &str, progress: Progress) -> ProgressBar {
+    if progress == Progress::Quiet {
+        return ProgressBar::hidden();
+    }
+    let pb = ProgressBar::new(len);
+    pb.set_style(
+        ProgressStyle::with_template("{msg:>14} [{bar:30}] {pos}/{len} {per_sec} ETA {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    pb.set_message(msg.to_string());
+    pb
+}
+
+/// Median translation and rotation errors of predictions against ground truth.
+pub fn median_errors(pred: &[Pose], gt: &[Pose]) -> (f64, f64) {
+    let mut t: Vec<f64> = pred.iter().zip(gt).map(|(p, g)| translation_error_m(p, g)).collect();
+    let mut r: Vec<f64> = pred.iter().zip(gt).map(|(p, g)| rotation_error_deg(p, g)).collect();
+    (median(&mut t), median(&mut r))
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// Pooled backbone activations of frames, `[N·views, 1280]` row-major: view 0 is the centred
+/// crop, views 1.. are augmented with seeds derived from `seed`.
+pub fn pooled_activations(
+    backbone: &EfficientNet,
+    frames: &[DatasetFrame],
+    cfg: &ModelConfig,
+    views: usize,
+    device: &Device,
+    pb: &ProgressBar,
+) -> Result<Vec<f32>, LearnError> {
+    let batch = 16;
+    let mut out = Vec::with_capacity(frames.len() * views * HEAD_CHANNELS);
+    for view in 0..views {
+        for (b, chunk) in frames.chunks(batch).enumerate() {
+            let refs: Vec<&DatasetFrame> = chunk.iter().collect();
+            let seed = (view > 0).then(|| cfg.seed ^ ((view as u64) << 40) ^ ((b * batch) as u64));
+            let x = load_batch(&refs, &cfg.transform, seed, device)?;
+            out.extend(to_vec(backbone.pooled(x)));
+            pb.inc(chunk.len() as u64);
+        }
+    }
+    Ok(out)
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+struct CheckpointState {
+    config: ModelConfig,
+    history: Vec<EpochRecord>,
+}
+
+fn rows(data: &[f32], idx: &[usize], width: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(idx.len() * width);
+    for &i in idx {
+        out.extend_from_slice(&data[i * width..(i + 1) * width]);
+    }
+    out
+}
+
+/// Trains a model on `dataset` into `out` (a [`ModelDir`]), resuming from a checkpoint there.
+/// `config.normalizer` is refitted to the training poses.
+///
+/// ```no_run
+/// # use hrapr_learn::{model::ModelConfig, train::{train, Progress}};
+/// # fn f(ds: &hrapr_io::dataset::Dataset, cfg: ModelConfig) {
+/// let report = train(ds, cfg, std::path::Path::new("model"), &burn::tensor::Device::flex(), Progress::Bars).unwrap();
+/// println!("final loss {}", report.history.last().unwrap().loss);
+/// # }
+/// ```
+pub fn train(dataset: &Dataset, cfg: ModelConfig, out: &Path, device: &Device, progress: Progress) -> Result<TrainReport, LearnError> {
+    train_with(dataset, cfg, out, device, progress, &mut |_| ControlFlow::Continue(()))
+}
+
+/// [`train`] with a callback after every epoch; `ControlFlow::Break` stops the run, leaving
+/// the checkpoint for a later call to resume from (the report's `finished` is then false).
+pub fn train_with(
+    dataset: &Dataset,
+    mut cfg: ModelConfig,
+    out: &Path,
+    device: &Device,
+    progress: Progress,
+    on_epoch: &mut dyn FnMut(&EpochRecord) -> ControlFlow<()>,
+) -> Result<TrainReport, LearnError> {
+    if dataset.train.is_empty() {
+        return Err(LearnError::file(&dataset.root, "the training split is empty"));
+    }
+    let dir = ModelDir(out.to_path_buf());
+    std::fs::create_dir_all(dir.checkpoint()).map_err(|e| LearnError::file(out, e.to_string()))?;
+    let train_poses: Vec<Pose> = dataset.train.iter().map(|f| f.pose).collect();
+    cfg.normalizer = PoseNormalizer::fit(&train_poses);
+    device.seed(cfg.seed);
+
+    let mut backbone = EfficientNet::new(cfg.backbone, device);
+    if cfg.weights != "none" {
+        load_backbone(&mut backbone, Path::new(&cfg.weights), cfg.backbone.name())?;
+    }
+    let ad = device.clone().autodiff();
+    let mut optim: ModuleOptimizer = AdamConfig::new().with_weight_decay(Some(WeightDecayConfig::new(cfg.weight_decay as f32))).init();
+
+    // Resume when a checkpoint of the same configuration is there.
+    let ckpt_state = dir.checkpoint().join("state.json");
+    let mut history: Vec<EpochRecord> = Vec::new();
+    let resumable = std::fs::read_to_string(&ckpt_state)
+        .ok()
+        .and_then(|t| serde_json::from_str::<CheckpointState>(&t).ok())
+        .filter(|s| s.config == cfg);
+    let resumed_from;
+    let test_frames = &dataset.test;
+    let test_poses: Vec<Pose> = test_frames.iter().map(|f| f.pose).collect();
+    let mut cache_secs = 0.0;
+    let t_train;
+    let mut stopped = false;
+
+    match cfg.mode {
+        TrainMode::Frozen => {
+            let views = 1 + cfg.aug_copies;
+            let t0 = Instant::now();
+            let pb = bar((dataset.train.len() * views + test_frames.len()) as u64, "backbone", progress);
+            let pooled = pooled_activations(&backbone, &dataset.train, &cfg, views, device, &pb)?;
+            let pooled_test = pooled_activations(&backbone, test_frames, &cfg, 1, device, &pb)?;
+            pb.finish_and_clear();
+            cache_secs = t0.elapsed().as_secs_f64();
+
+            let mut head = PoseHead::new(cfg.sx, cfg.sq, &ad);
+            if let Some(state) = resumable {
+                load_module(&mut head, &dir.checkpoint().join("head.safetensors"))?;
+                optim = optim.load(dir.checkpoint().join("optim")).map_err(|e| LearnError::file(&dir.checkpoint(), format!("optimizer state: {e:?}")))?;
+                history = state.history;
+            }
+            resumed_from = history.len() + 1;
+            let n = dataset.train.len() * views;
+            let all_poses: Vec<Pose> = (0..views).flat_map(|_| train_poses.iter().copied()).collect();
+            let t1 = Instant::now();
+            let pb = bar(cfg.epochs as u64, "head epochs", progress);
+            pb.set_position(history.len() as u64);
+            for epoch in resumed_from..=cfg.epochs {
+                // Seeded per epoch, so a resumed run repeats the straight one exactly.
+                ad.seed(cfg.seed.wrapping_add(1000 + epoch as u64));
+                let mut order: Vec<usize> = (0..n).collect();
+                order.shuffle(&mut StdRng::seed_from_u64(cfg.seed.wrapping_add(epoch as u64)));
+                let (mut sum, mut sum_x, mut sum_q, mut batches) = (0.0, 0.0, 0.0, 0usize);
+                for idx in order.chunks(cfg.batch_size.max(1)) {
+                    let x = Tensor::<2>::from_data(TensorData::new(rows(&pooled, idx, HEAD_CHANNELS), [idx.len(), HEAD_CHANNELS]), &ad);
+                    let poses: Vec<Pose> = idx.iter().map(|&i| all_poses[i]).collect();
+                    let (tx, tq) = targets(&poses, &cfg.normalizer, &ad);
+                    let o = head.forward(x);
+                    let (sx, sq) = weights_of(&head, cfg.learn_weights);
+                    let l = pose_loss(o.position, o.quaternion, tx, tq, sx, sq);
+                    sum += l.total.clone().into_scalar::<f32>() as f64;
+                    sum_x += l.position.into_scalar::<f32>() as f64;
+                    sum_q += l.rotation.into_scalar::<f32>() as f64;
+                    batches += 1;
+                    let grads = GradientsParams::from_grads(l.total.backward(), &head);
+                    head = optim.step(cfg.lr, head, grads);
+                }
+                let (vt, vr) = if test_frames.is_empty() {
+                    (f64::NAN, f64::NAN)
+                } else {
+                    let valid = head.valid();
+                    let x = Tensor::<2>::from_data(TensorData::new(pooled_test.clone(), [test_frames.len(), HEAD_CHANNELS]), &valid.sx.val().device());
+                    let o = valid.forward(x);
+                    let pred = head_poses(&cfg.normalizer, to_vec(o.position), to_vec(o.quaternion));
+                    median_errors(&pred, &test_poses)
+                };
+                let record = epoch_record(epoch, &head, sum, sum_x, sum_q, batches, vt, vr);
+                history.push(record);
+                pb.set_message(format!("loss {:.3} val {:.2} m {:.1}°", record.loss, vt, vr));
+                pb.inc(1);
+                checkpoint(&dir, &head, &optim, &cfg, &history)?;
+                if on_epoch(&record).is_break() {
+                    stopped = true;
+                    break;
+                }
+            }
+            pb.finish_and_clear();
+            t_train = t1.elapsed().as_secs_f64();
+            if !stopped {
+                save_module(&backbone, &dir.backbone())?;
+                save_module(&head.valid(), &dir.head())?;
+            }
+        }
+        TrainMode::Full => {
+            let mut net = PoseNet { backbone: backbone.fork(&ad), head: PoseHead::new(cfg.sx, cfg.sq, &ad) };
+            if let Some(state) = resumable {
+                load_module(&mut net, &dir.checkpoint().join("posenet.safetensors"))?;
+                optim = optim.load(dir.checkpoint().join("optim")).map_err(|e| LearnError::file(&dir.checkpoint(), format!("optimizer state: {e:?}")))?;
+                history = state.history;
+            }
+            resumed_from = history.len() + 1;
+            let t1 = Instant::now();
+            let steps_per_epoch = dataset.train.len().div_ceil(cfg.batch_size.max(1));
+            let pb = bar((cfg.epochs * steps_per_epoch) as u64, "fine-tuning", progress);
+            pb.set_position((history.len() * steps_per_epoch) as u64);
+            for epoch in resumed_from..=cfg.epochs {
+                ad.seed(cfg.seed.wrapping_add(1000 + epoch as u64));
+                let mut order: Vec<usize> = (0..dataset.train.len()).collect();
+                order.shuffle(&mut StdRng::seed_from_u64(cfg.seed.wrapping_add(epoch as u64)));
+                let (mut sum, mut sum_x, mut sum_q, mut batches) = (0.0, 0.0, 0.0, 0usize);
+                for (b, idx) in order.chunks(cfg.batch_size.max(1)).enumerate() {
+                    let frames: Vec<&DatasetFrame> = idx.iter().map(|&i| &dataset.train[i]).collect();
+                    let seed = cfg.seed ^ ((epoch as u64) << 32) ^ (b as u64 * 1_000_003);
+                    let x = load_batch(&frames, &cfg.transform, Some(seed), &ad)?;
+                    let poses: Vec<Pose> = frames.iter().map(|f| f.pose).collect();
+                    let (tx, tq) = targets(&poses, &cfg.normalizer, &ad);
+                    let o = net.forward(x);
+                    let (sx, sq) = weights_of(&net.head, cfg.learn_weights);
+                    let l = pose_loss(o.position, o.quaternion, tx, tq, sx, sq);
+                    sum += l.total.clone().into_scalar::<f32>() as f64;
+                    sum_x += l.position.into_scalar::<f32>() as f64;
+                    sum_q += l.rotation.into_scalar::<f32>() as f64;
+                    batches += 1;
+                    let grads = GradientsParams::from_grads(l.total.backward(), &net);
+                    net = optim.step(cfg.lr, net, grads);
+                    pb.inc(1);
+                }
+                let (vt, vr) = if test_frames.is_empty() {
+                    (f64::NAN, f64::NAN)
+                } else {
+                    let valid = net.valid();
+                    let model = crate::model::TrainedModel::from_parts(cfg.clone(), valid.backbone, valid.head, device);
+                    let inf = model.infer(test_frames, 16, None)?;
+                    median_errors(&inf.poses, &test_poses)
+                };
+                let record = epoch_record(epoch, &net.head, sum, sum_x, sum_q, batches, vt, vr);
+                history.push(record);
+                pb.set_message(format!("loss {:.3}", record.loss));
+                checkpoint(&dir, &net, &optim, &cfg, &history)?;
+                if on_epoch(&record).is_break() {
+                    stopped = true;
+                    break;
+                }
+            }
+            pb.finish_and_clear();
+            t_train = t1.elapsed().as_secs_f64();
+            if !stopped {
+                let valid = net.valid();
+                save_module(&valid.backbone, &dir.backbone())?;
+                save_module(&valid.head, &dir.head())?;
+            }
+        }
+    }
+    if stopped {
+        return Ok(TrainReport { history, cache_secs, train_secs: t_train, resumed_from, finished: false });
+    }
+    write_history(&dir.history(), &history)?;
+    write_config(&dir.config(), &cfg)?;
+    let _ = std::fs::remove_dir_all(dir.checkpoint());
+    Ok(TrainReport { history, cache_secs, train_secs: t_train, resumed_from, finished: true })
+}
+
+fn weights_of(head: &PoseHead, learn: bool) -> (Tensor<1>, Tensor<1>) {
+    let (sx, sq) = (head.sx.val(), head.sq.val());
+    if learn {
+        (sx, sq)
+    } else {
+        (sx.detach(), sq.detach())
+    }
+}
+
+fn head_poses(norm: &PoseNormalizer, xs: Vec<f32>, qs: Vec<f32>) -> Vec<Pose> {
+    (0..xs.len() / 3).map(|i| norm.pose([xs[3 * i], xs[3 * i + 1], xs[3 * i + 2]], [qs[4 * i], qs[4 * i + 1], qs[4 * i + 2], qs[4 * i + 3]])).collect()
+}
+
+#[allow(clippy::too_many_arguments)]
+fn epoch_record(epoch: usize, head: &PoseHead, sum: f64, sum_x: f64, sum_q: f64, batches: usize, vt: f64, vr: f64) -> EpochRecord {
+    let b = batches.max(1) as f64;
+    EpochRecord {
+        epoch,
+        loss: sum / b,
+        loss_position: sum_x / b,
+        loss_rotation: sum_q / b,
+        sx: head.sx.val().into_scalar::<f32>() as f64,
+        sq: head.sq.val().into_scalar::<f32>() as f64,
+        val_median_t_m: vt,
+        val_median_r_deg: vr,
+    }
+}
+
+fn checkpoint<M: Module>(dir: &ModelDir, module: &M, optim: &ModuleOptimizer, cfg: &ModelConfig, history: &[EpochRecord]) -> Result<(), LearnError> {
+    let ck = dir.checkpoint();
+    let name = if cfg.mode == TrainMode::Frozen { "head.safetensors" } else { "posenet.safetensors" };
+    save_module(module, &ck.join(name))?;
+    optim.save(ck.join("optim")).map_err(|e| LearnError::file(&ck, format!("optimizer state: {e:?}")))?;
+    let state = CheckpointState { config: cfg.clone(), history: history.to_vec() };
+    write_atomic(&ck.join("state.json"), serde_json::to_string_pretty(&state).unwrap_or_default().as_bytes())
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), LearnError> {
+    hrapr_io::atomic::write_atomically(path, |w| w.write_all(bytes)).map_err(|e| LearnError::file(path, e.to_string()))
+}
+
+fn write_config(path: &Path, cfg: &ModelConfig) -> Result<(), LearnError> {
+    let text = serde_json::to_string_pretty(cfg).map_err(|e| LearnError::file(path, e.to_string()))?;
+    write_atomic(path, text.as_bytes())
+}
+
+fn write_history(path: &Path, history: &[EpochRecord]) -> Result<(), LearnError> {
+    let mut s = String::from("epoch,loss,loss_position,loss_rotation,sx,sq,val_median_t_m,val_median_r_deg\n");
+    for r in history {
+        s.push_str(&format!(
+            "{},{:.6},{:.6},{:.6},{:.4},{:.4},{:.4},{:.3}\n",
+            r.epoch, r.loss, r.loss_position, r.loss_rotation, r.sx, r.sq, r.val_median_t_m, r.val_median_r_deg
+        ));
+    }
+    write_atomic(path, s.as_bytes())
+}
+
+/// Reads `history.csv` of a model folder.
+pub fn read_history(path: &Path) -> Result<Vec<EpochRecord>, LearnError> {
+    let text = std::fs::read_to_string(path).map_err(|e| LearnError::file(path, format!("cannot read: {e}")))?;
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate().skip(1) {
+        let v: Vec<f64> = line.split(',').map(|s| s.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|e| LearnError::file(path, format!("line {}: {e}", i + 1)))?;
+        if v.len() != 8 {
+            return Err(LearnError::file(path, format!("line {}: expected 8 fields, found {}", i + 1, v.len())));
+        }
+        out.push(EpochRecord {
+            epoch: v[0] as usize,
+            loss: v[1],
+            loss_position: v[2],
+            loss_rotation: v[3],
+            sx: v[4],
+            sq: v[5],
+            val_median_t_m: v[6],
+            val_median_r_deg: v[7],
+        });
+    }
+    Ok(out)
+}

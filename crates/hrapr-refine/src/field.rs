@@ -1,0 +1,201 @@
+//! The neural feature field: density, colour and a D_f-channel feature at every point of the
+//! scene's bounding box, stored as a multiresolution stack of dense voxel grids whose trilinear
+//! interpolations are summed (a hash grid without the hashing: at CPU sizes — 16³ to 64³ — the
+//! dense levels fit in memory, and the coarse levels give the pose optimisation a wide basin).
+//!
+//! Channel layout of every level: `[density, r, g, b, f_1 … f_D]`. Density goes through
+//! softplus, colour through a sigmoid; features are used raw.
+
+use burn::module::{Module, Param};
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use serde::{Deserialize, Serialize};
+
+/// Shape of a field, saved beside its weights.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FieldConfig {
+    /// Grid resolutions per level, coarse to fine (e.g. `[16, 32, 64]`).
+    pub resolutions: Vec<usize>,
+    /// Feature channels D_f.
+    pub feature_dim: usize,
+    /// Lower corner of the bounding box (world, metres).
+    pub bounds_min: [f64; 3],
+    /// Upper corner.
+    pub bounds_max: [f64; 3],
+}
+
+impl FieldConfig {
+    /// Channels per voxel: density, RGB and the features.
+    pub fn channels(&self) -> usize {
+        4 + self.feature_dim
+    }
+
+    /// Whether a world point lies in the bounding box.
+    pub fn contains(&self, p: [f64; 3]) -> bool {
+        (0..3).all(|k| p[k] >= self.bounds_min[k] && p[k] <= self.bounds_max[k])
+    }
+}
+
+/// The field's parameters.
+#[derive(Module, Debug)]
+pub struct FeatureField {
+    /// One `[R³, C]` grid per level (x fastest, then y, then z).
+    pub levels: Vec<Param<Tensor<2>>>,
+    resolutions: Vec<usize>,
+    lo: [f32; 3],
+    hi: [f32; 3],
+}
+
+/// What the field gives at a batch of points.
+#[derive(Debug, Clone)]
+pub struct FieldSample {
+    /// `[M]` density σ ≥ 0 (per metre), zero outside the box.
+    pub density: Tensor<1>,
+    /// `[M, 3]` colour in [0, 1].
+    pub rgb: Tensor<2>,
+    /// `[M, D]` features.
+    pub features: Tensor<2>,
+}
+
+impl FeatureField {
+    /// A field of the given shape with [`initial_levels`].
+    ///
+    /// ```
+    /// use burn::tensor::{Device, Tensor};
+    /// use hrapr_refine::field::{FeatureField, FieldConfig};
+    /// let cfg = FieldConfig { resolutions: vec![4, 8], feature_dim: 2, bounds_min: [0.0; 3], bounds_max: [1.0; 3] };
+    /// let f = FeatureField::new(&cfg, &Device::flex());
+    /// let s = f.query(Tensor::from_floats([[0.5, 0.5, 0.5], [2.0, 0.0, 0.0]], &Device::flex()));
+    /// assert_eq!(s.features.dims(), [2, 2]);
+    /// assert_eq!(hrapr_learn::data::to_vec(s.density)[1], 0.0); // outside the box
+    /// ```
+    pub fn new(cfg: &FieldConfig, device: &Device) -> Self {
+        Self::from_levels(cfg, initial_levels(cfg), device)
+    }
+
+    /// A field from raw level data (`[R³·C]` each, as [`initial_levels`] lays them out).
+    pub fn from_levels(cfg: &FieldConfig, levels: Vec<Vec<f32>>, device: &Device) -> Self {
+        let c = cfg.channels();
+        let levels = levels
+            .into_iter()
+            .zip(&cfg.resolutions)
+            .map(|(v, &r)| Param::from_tensor(Tensor::from_data(TensorData::new(v, [r * r * r, c]), device)))
+            .collect();
+        FeatureField {
+            levels,
+            resolutions: cfg.resolutions.clone(),
+            lo: cfg.bounds_min.map(|v| v as f32),
+            hi: cfg.bounds_max.map(|v| v as f32),
+        }
+    }
+
+    /// Raw channel values `[M, C]` at world points `[M, 3]`: the sum over levels of trilinear
+    /// interpolation, differentiable in the points and in the grids.
+    pub fn raw(&self, points: Tensor<2>) -> Tensor<2> {
+        let device = points.device();
+        let lo = Tensor::<1>::from_floats(self.lo, &device).reshape([1, 3]);
+        let span = Tensor::<1>::from_floats([self.hi[0] - self.lo[0], self.hi[1] - self.lo[1], self.hi[2] - self.lo[2]], &device).reshape([1, 3]);
+        let unit = (points - lo) / span;
+        let mut out: Option<Tensor<2>> = None;
+        for (grid, &res) in self.levels.iter().zip(&self.resolutions) {
+            let v = trilinear(grid.val(), res, unit.clone().mul_scalar((res - 1) as f32));
+            out = Some(match out {
+                None => v,
+                Some(o) => o + v,
+            });
+        }
+        out.expect("a field has at least one level")
+    }
+
+    /// Density, colour and features at world points `[M, 3]`.
+    pub fn query(&self, points: Tensor<2>) -> FieldSample {
+        let inside = self.inside(points.clone());
+        let raw = self.raw(points);
+        let [m, c] = raw.dims();
+        let density = softplus(raw.clone().slice([0..m, 0..1]).reshape([m])) * inside;
+        let rgb = burn::tensor::activation::sigmoid(raw.clone().slice([0..m, 1..4]));
+        let features = raw.slice([0..m, 4..c]);
+        FieldSample { density, rgb, features }
+    }
+
+    /// `[M]` 1 inside the bounding box, 0 outside (a constant: no gradient).
+    fn inside(&self, points: Tensor<2>) -> Tensor<1> {
+        let [m, _] = points.dims();
+        let p = points.detach();
+        let device = p.device();
+        let lo = Tensor::<1>::from_floats(self.lo, &device).reshape([1, 3]);
+        let hi = Tensor::<1>::from_floats(self.hi, &device).reshape([1, 3]);
+        let ok = p.clone().greater_equal(lo.expand([m, 3])).int() * p.lower_equal(hi.expand([m, 3])).int();
+        ok.prod_dim(1).reshape([m]).float()
+    }
+
+    /// The grid resolutions.
+    pub fn resolutions(&self) -> &[usize] {
+        &self.resolutions
+    }
+}
+
+/// The starting values of every level: densities low (softplus(−4) ≈ 0.018 /m on the coarsest
+/// level, 0 elsewhere), colours grey, features zero, each with ±0.01 of SplitMix64 noise.
+pub fn initial_levels(cfg: &FieldConfig) -> Vec<Vec<f32>> {
+    let c = cfg.channels();
+    cfg.resolutions
+        .iter()
+        .enumerate()
+        .map(|(l, &r)| {
+            let n = r * r * r;
+            let mut v = vec![0f32; n * c];
+            let mut state = 0x9E37_79B9_7F4A_7C15u64 ^ (l as u64);
+            for (i, x) in v.iter_mut().enumerate() {
+                state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+                let mut z = state;
+                z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+                z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+                let u = ((z ^ (z >> 31)) >> 11) as f32 / (1u64 << 53) as f32;
+                let noise = (u - 0.5) * 0.02;
+                *x = if i % c == 0 && l == 0 { -4.0 + noise } else { noise };
+            }
+            v
+        })
+        .collect()
+}
+
+/// `ln(1 + eˣ)`, computed stably.
+fn softplus(x: Tensor<1>) -> Tensor<1> {
+    // max(x, 0) + ln(1 + e^{−|x|})
+    x.clone().clamp_min(0.0) + x.abs().neg().exp().add_scalar(1.0).log()
+}
+
+/// Trilinear interpolation of `grid` `[R³, C]` at voxel coordinates `g` `[M, 3]` (clamped into
+/// the grid). The corner indices are constants; the weights carry the gradient to `g`.
+pub fn trilinear(grid: Tensor<2>, res: usize, g: Tensor<2>) -> Tensor<2> {
+    let [m, _] = g.dims();
+    let g = g.clamp(0.0, (res - 1) as f32 - 1e-3);
+    let base = g.clone().detach().floor();
+    let frac = g - base.clone();
+    let base: Tensor<2, Int> = base.int();
+    let col = |t: &Tensor<2, Int>, k: usize| t.clone().slice([0..m, k..k + 1]).reshape([m]);
+    let (ix, iy, iz) = (col(&base, 0), col(&base, 1), col(&base, 2));
+    let fcol = |k: usize| frac.clone().slice([0..m, k..k + 1]);
+    let (fx, fy, fz) = (fcol(0), fcol(1), fcol(2));
+    let r = res as i64;
+    let mut out: Option<Tensor<2>> = None;
+    for corner in 0..8 {
+        let (dx, dy, dz) = (corner & 1, (corner >> 1) & 1, (corner >> 2) & 1);
+        let idx = (ix.clone().add_scalar(dx as i64) + (iy.clone().add_scalar(dy as i64) + iz.clone().add_scalar(dz as i64).mul_scalar(r)).mul_scalar(r)).reshape([m]);
+        let w = pick(&fx, dx) * pick(&fy, dy) * pick(&fz, dz);
+        let v = grid.clone().select(0, idx) * w;
+        out = Some(match out {
+            None => v,
+            Some(o) => o + v,
+        });
+    }
+    out.expect("eight corners")
+}
+
+fn pick(f: &Tensor<2>, one: usize) -> Tensor<2> {
+    if one == 1 {
+        f.clone()
+    } else {
+        f.clone().neg().add_scalar(1.0)
+    }
+}

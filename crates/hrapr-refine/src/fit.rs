@@ -1,0 +1,407 @@
+//! Training a feature field from a dataset's training images and poses (`hrapr field train`).
+//!
+//! 1. Targets per training image at the render grid: colour (the image resized), G's whitened
+//!    features, and depth (the median of each cell's valid depths) when the dataset has depth.
+//! 2. Bounds and depth range from the back-projected depths (or the camera centres).
+//! 3. With depth, the finest level starts from the depth points: dense at surface voxels, their
+//!    colour and features spread to the neighbours — a warm start that a CPU can afford.
+//! 4. Adam on random rays with an exponentially decaying rate: colour (+ depth) loss first,
+//!    then the L1 feature loss added, features composited with detached weights (NeFeS).
+
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor, TensorData};
+use hrapr_geometry::{Intrinsics, Pose};
+use hrapr_io::dataset::{load_depth, load_rgb, Dataset};
+use image::imageops::FilterType;
+use indicatif::ProgressBar;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use crate::dense::{DenseExtractor, Pca};
+use crate::field::{initial_levels, FeatureField, FieldConfig};
+use crate::render::{grid_directions, render_rays, sample_depths, RenderConfig};
+use crate::RefineError;
+
+/// How a field is trained.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FieldTrainConfig {
+    /// Render grid rows (30 for 240-pixel-high images: 1/8).
+    pub height: usize,
+    /// Render grid columns (40).
+    pub width: usize,
+    /// Samples per ray.
+    pub samples: usize,
+    /// Grid resolutions, coarse to fine.
+    pub resolutions: Vec<usize>,
+    /// Feature channels D_f.
+    pub feature_dim: usize,
+    /// Optimisation steps.
+    pub steps: usize,
+    /// Rays per step.
+    pub rays_per_step: usize,
+    /// Initial learning rate.
+    pub lr: f64,
+    /// Final learning rate (exponential decay in between).
+    pub lr_final: f64,
+    /// Steps with colour (and depth) loss only, before the feature loss is added.
+    pub colour_steps: usize,
+    /// Weight of the feature loss.
+    pub feature_weight: f64,
+    /// Weight of the depth loss (used when the dataset has depth).
+    pub depth_weight: f64,
+    /// Use depth (supervision and the warm start) when the dataset has it.
+    pub use_depth: bool,
+    /// Seed of the ray draws.
+    pub seed: u64,
+}
+
+impl Default for FieldTrainConfig {
+    fn default() -> Self {
+        FieldTrainConfig {
+            height: 30,
+            width: 40,
+            samples: 48,
+            resolutions: vec![16, 32, 64],
+            feature_dim: 16,
+            steps: 1500,
+            rays_per_step: 1024,
+            lr: 0.02,
+            lr_final: 0.002,
+            colour_steps: 100,
+            feature_weight: 1.0,
+            depth_weight: 0.2,
+            use_depth: true,
+            seed: 0,
+        }
+    }
+}
+
+/// One row of the training curves.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FitRecord {
+    /// Step, from 1.
+    pub step: usize,
+    /// PSNR of the batch's colours (dB).
+    pub psnr: f64,
+    /// L1 feature loss of the batch.
+    pub feature_l1: f64,
+    /// L1 depth error of the batch (m), NaN without depth.
+    pub depth_l1: f64,
+}
+
+/// Per-image training targets at the render grid.
+struct Targets {
+    rgb: Vec<f32>,
+    features: Vec<f32>,
+    depth: Vec<f32>,
+}
+
+/// A trained field with what is needed to use it.
+#[derive(Debug)]
+pub struct FittedField {
+    /// The field (on the device it was trained on, without autodiff).
+    pub field: FeatureField,
+    /// Its shape and bounds.
+    pub field_config: FieldConfig,
+    /// The render configuration it was trained with (near/far included).
+    pub render: RenderConfig,
+    /// G's PCA.
+    pub pca: Pca,
+    /// Training curves.
+    pub history: Vec<FitRecord>,
+    /// Seconds spent on targets (G over the training images).
+    pub target_secs: f64,
+    /// Seconds spent optimising.
+    pub train_secs: f64,
+}
+
+fn grid_depth(depth: &hrapr_io::dataset::DepthMap, h: usize, w: usize) -> Vec<f32> {
+    let (dw, dh) = (depth.width as usize, depth.height as usize);
+    let mut out = vec![0f32; h * w];
+    let mut cell = Vec::new();
+    for gy in 0..h {
+        for gx in 0..w {
+            cell.clear();
+            for y in gy * dh / h..((gy + 1) * dh / h).max(gy * dh / h + 1) {
+                for x in gx * dw / w..((gx + 1) * dw / w).max(gx * dw / w + 1) {
+                    let d = depth.metres[y.min(dh - 1) * dw + x.min(dw - 1)];
+                    if d > 0.0 && d.is_finite() {
+                        cell.push(d);
+                    }
+                }
+            }
+            if !cell.is_empty() {
+                cell.sort_by(f32::total_cmp);
+                out[gy * w + gx] = cell[cell.len() / 2];
+            }
+        }
+    }
+    out
+}
+
+fn world_dir(pose: &Pose, d: [f64; 3]) -> [f64; 3] {
+    let v = pose.rotation * nalgebra::Vector3::new(d[0], d[1], d[2]);
+    [v.x, v.y, v.z]
+}
+
+fn percentile(v: &mut [f64], q: f64) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+/// Trains a field on `dataset`'s training split. `g` is G (its PCA is fitted here); `device`
+/// must be a plain device (autodiff is added for the optimisation).
+pub fn fit_field(dataset: &Dataset, g: &mut DenseExtractor, cfg: &FieldTrainConfig, device: &Device, pb: &ProgressBar) -> Result<FittedField, RefineError> {
+    let frames = &dataset.train;
+    if frames.is_empty() {
+        return Err(RefineError::Input(format!("{}: the training split is empty", dataset.root.display())));
+    }
+    let (h, w) = (cfg.height, cfg.width);
+    let n_pix = h * w;
+    let k: &Intrinsics = &dataset.intrinsics;
+    let dirs_cam = grid_directions(k, h, w);
+    let t0 = Instant::now();
+
+    // 1. Targets: G's raw maps first (the PCA is fitted on them), colour, depth.
+    pb.set_length((frames.len() + cfg.steps) as u64);
+    pb.set_message("targets");
+    let mut raw_maps = Vec::with_capacity(frames.len());
+    let mut targets = Vec::with_capacity(frames.len());
+    for f in frames {
+        let img = load_rgb(f)?;
+        raw_maps.push(g.raw(&img, h, w));
+        let small = image::imageops::resize(&img, w as u32, h as u32, FilterType::Triangle);
+        let rgb: Vec<f32> = small.pixels().flat_map(|p| p.0.map(|v| v as f32 / 255.0)).collect();
+        let depth = if cfg.use_depth { load_depth(f)?.map(|d| grid_depth(&d, h, w)).unwrap_or_default() } else { Vec::new() };
+        targets.push(Targets { rgb, features: Vec::new(), depth });
+        pb.inc(1);
+    }
+    let stride = (frames.len() / 200).max(1);
+    let sample: Vec<f32> = raw_maps.iter().step_by(stride).flatten().copied().collect();
+    let pca = Pca::fit(&sample, cfg.feature_dim);
+    for (t, raw) in targets.iter_mut().zip(&raw_maps) {
+        t.features = crate::dense::project(raw, &pca);
+    }
+    drop(raw_maps);
+    g.pca = Some(pca.clone());
+    let has_depth = targets.iter().all(|t| t.depth.len() == n_pix);
+    let target_secs = t0.elapsed().as_secs_f64();
+
+    // 2. Bounds and depth range.
+    let mut pts: [Vec<f64>; 3] = [Vec::new(), Vec::new(), Vec::new()];
+    let mut depths = Vec::new();
+    for (f, t) in frames.iter().zip(&targets) {
+        for k in 0..3 {
+            pts[k].push(f.pose.centre[k]);
+        }
+        if has_depth {
+            for (p, &z) in t.depth.iter().enumerate().step_by(7) {
+                if z > 0.0 {
+                    let d = world_dir(&f.pose, dirs_cam[p]);
+                    for k in 0..3 {
+                        pts[k].push(f.pose.centre[k] + z as f64 * d[k]);
+                    }
+                    depths.push(z as f64);
+                }
+            }
+        }
+    }
+    let (far, margin) = if has_depth {
+        (percentile(&mut depths, 0.995) * 1.15, 0.3)
+    } else {
+        let span = (0..3).map(|k| percentile(&mut pts[k].clone(), 1.0) - percentile(&mut pts[k].clone(), 0.0)).fold(0.0, f64::max);
+        (span.max(1.0) * 2.0, span.max(1.0))
+    };
+    let mut bounds_min = [0.0; 3];
+    let mut bounds_max = [0.0; 3];
+    for k in 0..3 {
+        bounds_min[k] = percentile(&mut pts[k], 0.002) - margin;
+        bounds_max[k] = percentile(&mut pts[k], 0.998) + margin;
+    }
+    let field_config = FieldConfig { resolutions: cfg.resolutions.clone(), feature_dim: cfg.feature_dim, bounds_min, bounds_max };
+    let render = RenderConfig { height: h, width: w, near: (far * 0.01).max(0.05), far, samples: cfg.samples };
+
+    // 3. Warm start of the finest level from depth.
+    let mut levels = initial_levels(&field_config);
+    if has_depth {
+        warm_start(&mut levels, &field_config, frames.iter().map(|f| f.pose).collect::<Vec<_>>().as_slice(), &targets, &dirs_cam);
+    }
+    let ad = device.clone().autodiff();
+    let mut field = FeatureField::from_levels(&field_config, levels, &ad);
+
+    // 4. Optimisation.
+    let t1 = Instant::now();
+    let mut optim: ModuleOptimizer = AdamConfig::new().with_epsilon(1e-8).init();
+    let mut rng = StdRng::seed_from_u64(cfg.seed);
+    let mut history = Vec::with_capacity(cfg.steps);
+    let c = cfg.feature_dim;
+    pb.set_message("field");
+    for step in 1..=cfg.steps {
+        let b = cfg.rays_per_step;
+        let (mut o, mut d) = (Vec::with_capacity(b * 3), Vec::with_capacity(b * 3));
+        let (mut trgb, mut tfeat, mut tdepth, mut mask) = (Vec::with_capacity(b * 3), Vec::with_capacity(b * c), Vec::with_capacity(b), Vec::with_capacity(b));
+        for _ in 0..b {
+            let i = rng.random_range(0..frames.len());
+            let p = rng.random_range(0..n_pix);
+            let pose = &frames[i].pose;
+            let dw = world_dir(pose, dirs_cam[p]);
+            for k in 0..3 {
+                o.push(pose.centre[k] as f32);
+                d.push(dw[k] as f32);
+            }
+            let t = &targets[i];
+            trgb.extend_from_slice(&t.rgb[3 * p..3 * p + 3]);
+            tfeat.extend_from_slice(&t.features[c * p..c * p + c]);
+            let z = if has_depth { t.depth[p] } else { 0.0 };
+            tdepth.push(z);
+            mask.push(if z > 0.0 { 1.0f32 } else { 0.0 });
+        }
+        let jitter: Vec<f32> = (0..b * cfg.samples).map(|_| rng.random::<f32>()).collect();
+        let z = sample_depths(b, &render, Some(&jitter), &ad);
+        let t2 = |v: Vec<f32>, cols: usize| Tensor::<2>::from_data(TensorData::new(v, [b, cols]), &ad);
+        let out = render_rays(&field, t2(o, 3), t2(d, 3), z);
+        let rgb_err = out.rgb - t2(trgb, 3);
+        let mse = rgb_err.clone().powi_scalar(2).mean().into_scalar::<f32>() as f64;
+        let l_rgb = rgb_err.abs().mean();
+        let l_feat = (out.features - t2(tfeat, c)).abs().mean();
+        let feat_value = l_feat.clone().into_scalar::<f32>() as f64;
+        let mut loss = l_rgb;
+        if step > cfg.colour_steps {
+            loss = loss + l_feat.mul_scalar(cfg.feature_weight as f32);
+        }
+        let mut depth_value = f64::NAN;
+        if has_depth {
+            let m = Tensor::<1>::from_data(TensorData::new(mask.clone(), [b]), &ad);
+            let count = mask.iter().sum::<f32>().max(1.0);
+            let l_depth = ((out.depth - Tensor::<1>::from_data(TensorData::new(tdepth, [b]), &ad)).abs() * m).sum().div_scalar(count);
+            depth_value = l_depth.clone().into_scalar::<f32>() as f64;
+            loss = loss + l_depth.mul_scalar(cfg.depth_weight as f32);
+        }
+        let lr = cfg.lr * (cfg.lr_final / cfg.lr).powf((step - 1) as f64 / cfg.steps.max(2) as f64);
+        let grads = GradientsParams::from_grads(loss.backward(), &field);
+        field = optim.step(lr, field, grads);
+        let rec = FitRecord { step, psnr: -10.0 * mse.max(1e-10).log10(), feature_l1: feat_value, depth_l1: depth_value };
+        history.push(rec);
+        if step % 10 == 0 {
+            pb.set_message(format!("PSNR {:.1} feat {:.3}", rec.psnr, rec.feature_l1));
+        }
+        pb.inc(1);
+    }
+    let train_secs = t1.elapsed().as_secs_f64();
+    Ok(FittedField { field: field.valid(), field_config, render, pca, history, target_secs, train_secs })
+}
+
+/// Puts density at the voxels of the finest level that hold depth points, and the points' mean
+/// colour (as a logit) and features into them and their 26 neighbours.
+fn warm_start(levels: &mut [Vec<f32>], cfg: &FieldConfig, poses: &[Pose], targets: &[Targets], dirs: &[[f64; 3]]) {
+    let Some((level, &res)) = levels.iter_mut().zip(&cfg.resolutions).last() else { return };
+    let c = cfg.channels();
+    let n = res * res * res;
+    let mut sum = vec![0f64; n * (c - 1)];
+    let mut count = vec![0f64; n];
+    let mut hit = vec![false; n];
+    for (pose, t) in poses.iter().zip(targets) {
+        for (p, &z) in t.depth.iter().enumerate() {
+            if z <= 0.0 {
+                continue;
+            }
+            let d = world_dir(pose, dirs[p]);
+            let g: Vec<f64> = (0..3).map(|k| (pose.centre[k] + z as f64 * d[k] - cfg.bounds_min[k]) / (cfg.bounds_max[k] - cfg.bounds_min[k]) * (res - 1) as f64).collect();
+            if g.iter().any(|v| *v < 0.0 || *v > (res - 1) as f64) {
+                continue;
+            }
+            let v = [g[0].round() as i64, g[1].round() as i64, g[2].round() as i64];
+            hit[(v[0] + res as i64 * (v[1] + res as i64 * v[2])) as usize] = true;
+            for dz in -1..=1i64 {
+                for dy in -1..=1i64 {
+                    for dx in -1..=1i64 {
+                        let q = [v[0] + dx, v[1] + dy, v[2] + dz];
+                        if q.iter().any(|x| *x < 0 || *x >= res as i64) {
+                            continue;
+                        }
+                        let idx = (q[0] + res as i64 * (q[1] + res as i64 * q[2])) as usize;
+                        let wgt = if dx == 0 && dy == 0 && dz == 0 { 1.0 } else { 0.25 };
+                        count[idx] += wgt;
+                        for ch in 0..3 {
+                            sum[idx * (c - 1) + ch] += wgt * t.rgb[3 * p + ch] as f64;
+                        }
+                        for ch in 0..c - 4 {
+                            sum[idx * (c - 1) + 3 + ch] += wgt * t.features[(c - 4) * p + ch] as f64;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    for i in 0..n {
+        if hit[i] {
+            level[i * c] = 30.0;
+        }
+        if count[i] > 0.0 {
+            for ch in 0..3 {
+                let m = (sum[i * (c - 1) + ch] / count[i]).clamp(0.02, 0.98);
+                level[i * c + 1 + ch] = (m / (1.0 - m)).ln() as f32;
+            }
+            for ch in 0..c - 4 {
+                level[i * c + 4 + ch] = (sum[i * (c - 1) + 3 + ch] / count[i]) as f32;
+            }
+        }
+    }
+}
+
+/// The training curves: PSNR and feature L1 against steps (`curves.png`/`.svg`).
+#[derive(Debug, Clone)]
+pub struct CurvesFigure {
+    /// The records, one per step.
+    pub history: Vec<FitRecord>,
+}
+
+impl hrapr_io::figure::Figure for CurvesFigure {
+    fn size(&self) -> (u32, u32) {
+        (900, 380)
+    }
+
+    fn draw<DB: plotters::prelude::DrawingBackend>(&self, root: plotters::prelude::DrawingArea<DB, plotters::coord::Shift>) -> Result<(), String> {
+        use hrapr_io::figure::draw_err as e;
+        use plotters::prelude::*;
+        root.fill(&WHITE).map_err(e)?;
+        let (left, right) = root.split_horizontally(450);
+        let n = self.history.len().max(2) as f64;
+        // A running mean over 25 steps: the per-batch values are noisy.
+        let smooth = |f: &dyn Fn(&FitRecord) -> f64| -> Vec<(f64, f64)> {
+            let v: Vec<f64> = self.history.iter().map(f).collect();
+            (0..v.len()).map(|i| {
+                let lo = i.saturating_sub(24);
+                let s = &v[lo..=i];
+                ((i + 1) as f64, s.iter().sum::<f64>() / s.len() as f64)
+            }).collect()
+        };
+        let panels: [(&DrawingArea<DB, plotters::coord::Shift>, &str, &str, Vec<(f64, f64)>, RGBColor); 2] = [
+            (&left, "Colour: PSNR (higher is better)", "PSNR (dB)", smooth(&|r| r.psnr), RGBColor(31, 119, 180)),
+            (&right, "Features: L1 error (lower is better)", "L1 (whitened units)", smooth(&|r| r.feature_l1), RGBColor(214, 39, 40)),
+        ];
+        for (area, title, ylabel, pts, colour) in panels {
+            let (lo, hi) = pts.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.1), b.max(p.1)));
+            let pad = ((hi - lo) * 0.08).max(1e-3);
+            let mut chart = ChartBuilder::on(area)
+                .caption(title, ("sans-serif", 17))
+                .margin(10)
+                .x_label_area_size(40)
+                .y_label_area_size(56)
+                .build_cartesian_2d(0.0..n, (lo - pad)..(hi + pad))
+                .map_err(e)?;
+            chart.configure_mesh().x_desc("training step").y_desc(ylabel).axis_desc_style(("sans-serif", 14)).draw().map_err(e)?;
+            chart
+                .draw_series(LineSeries::new(pts, colour.stroke_width(2)))
+                .map_err(e)?
+                .label("batch value, running mean of 25 steps")
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2)));
+            hrapr_io::figure::draw_legend(&mut chart, SeriesLabelPosition::LowerRight)?;
+        }
+        root.present().map_err(e)
+    }
+}

@@ -1,0 +1,189 @@
+//! Test-time pose refinement. [`Refiner`] is what the hierarchical schedule drives; it does not
+//! know how a refiner works. [`FieldRefiner`] is NeFeS's pose mode: render the feature field at
+//! the current pose, compare with G's map of the query by a per-channel spatial cosine, and take
+//! an Adam step on a twist `(r, τ)` with separate rates for rotation and translation.
+
+use burn::tensor::{Device, Tensor, TensorData};
+use hrapr_geometry::Pose;
+use image::RgbImage;
+use serde::{Deserialize, Serialize};
+
+use crate::dense::DenseExtractor;
+use crate::field::FeatureField;
+use crate::render::{directions_tensor, render_view, RenderConfig};
+use crate::twist::{apply_twist, pose_tensors, so3_exp};
+use crate::RefineError;
+use hrapr_geometry::Intrinsics;
+
+/// A query to refine.
+#[derive(Debug, Clone)]
+pub struct Query<'a> {
+    /// Its image.
+    pub image: &'a RgbImage,
+    /// The APR's pose.
+    pub initial: Pose,
+}
+
+/// What one refinement produced.
+#[derive(Debug, Clone)]
+pub struct Refined {
+    /// Pose after every step: `poses[0]` is the initial pose, `poses[k]` the pose after k steps.
+    pub poses: Vec<Pose>,
+    /// Loss at each of `poses`.
+    pub losses: Vec<f64>,
+}
+
+impl Refined {
+    /// The pose after `n` steps; with `verify`, the initial pose when the loss got worse
+    /// (NeFeS keeps the APR's pose then, indoors).
+    pub fn pose_after(&self, n: usize, verify: bool) -> Pose {
+        let n = n.min(self.poses.len() - 1);
+        if verify && self.losses[n] > self.losses[0] {
+            self.poses[0]
+        } else {
+            self.poses[n]
+        }
+    }
+
+    /// Steps actually taken.
+    pub fn steps(&self) -> usize {
+        self.poses.len() - 1
+    }
+}
+
+/// A test-time pose refiner.
+pub trait Refiner {
+    /// A short name for logs and reports.
+    fn name(&self) -> String;
+    /// Refines `query` for `steps` steps.
+    fn refine(&self, query: &Query<'_>, steps: usize) -> Result<Refined, RefineError>;
+}
+
+/// Adam rates and options of the pose mode.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PoseModeConfig {
+    /// Learning rate of the axis-angle (0.0087 indoors, 0.01 outdoors in NeFeS).
+    pub lr_rotation: f64,
+    /// Learning rate of the translation (0.01 indoors, 0.1 outdoors).
+    pub lr_translation: f64,
+    /// Adam β₁.
+    pub beta1: f64,
+    /// Adam β₂.
+    pub beta2: f64,
+}
+
+impl PoseModeConfig {
+    /// NeFeS's indoor rates.
+    pub fn indoor() -> Self {
+        PoseModeConfig { lr_rotation: 0.0087, lr_translation: 0.01, beta1: 0.9, beta2: 0.999 }
+    }
+    /// NeFeS's outdoor rates.
+    pub fn outdoor() -> Self {
+        PoseModeConfig { lr_rotation: 0.01, lr_translation: 0.1, beta1: 0.9, beta2: 0.999 }
+    }
+}
+
+/// `1 − mean_c cos(F̂_c, F_c)` with each channel's whole map flattened (NeFeS's feature loss).
+/// `rendered`, `target`: `[H·W, D]`.
+pub fn feature_cosine_loss(rendered: Tensor<2>, target: Tensor<2>) -> Tensor<1> {
+    let dot = (rendered.clone() * target.clone()).sum_dim(0); // [1, D]
+    let na = rendered.powi_scalar(2).sum_dim(0).sqrt();
+    let nb = target.powi_scalar(2).sum_dim(0).sqrt();
+    let cos = dot / (na * nb).clamp_min(1e-8);
+    cos.mean().neg().add_scalar(1.0)
+}
+
+/// NeFeS's pose mode over a [`FeatureField`].
+#[derive(Debug)]
+pub struct FieldRefiner {
+    field: FeatureField,
+    g: DenseExtractor,
+    render: RenderConfig,
+    dirs: Tensor<2>,
+    config: PoseModeConfig,
+    device: Device,
+}
+
+impl FieldRefiner {
+    /// A refiner; `device` must have autodiff (`Device::flex().autodiff()`), the field must be on it.
+    pub fn new(field: FeatureField, g: DenseExtractor, intrinsics: &Intrinsics, render: RenderConfig, config: PoseModeConfig, device: &Device) -> Self {
+        let dirs = directions_tensor(intrinsics, &render, device);
+        FieldRefiner { field, g, render, dirs, config, device: device.clone() }
+    }
+
+    /// The query's G map as a `[H·W, D]` tensor.
+    pub fn query_features(&self, image: &RgbImage) -> Tensor<2> {
+        let f = self.g.features(image, self.render.height, self.render.width);
+        let d = f.len() / (self.render.height * self.render.width);
+        Tensor::from_data(TensorData::new(f, [self.render.height * self.render.width, d]), &self.device)
+    }
+
+    /// The loss at a pose and, with `grad`, its gradient with respect to the twist `(r, τ)` at 0.
+    pub fn loss_and_gradient(&self, target: &Tensor<2>, pose: &Pose, grad: bool) -> (f64, Option<[f64; 6]>) {
+        let (r0, t0) = pose_tensors(pose, &self.device);
+        let r = Tensor::<1>::zeros([3], &self.device);
+        let tau = Tensor::<1>::zeros([3], &self.device);
+        let (r, tau) = if grad { (r.require_grad(), tau.require_grad()) } else { (r, tau) };
+        let rot = so3_exp(r.clone()).matmul(r0);
+        let out = render_view(&self.field, rot, t0 + tau.clone(), &self.dirs, &self.render);
+        let loss = feature_cosine_loss(out.features, target.clone());
+        let value = loss.clone().into_scalar::<f32>() as f64;
+        if !grad {
+            return (value, None);
+        }
+        let grads = loss.backward();
+        let gr = r.grad(&grads).map(|g| hrapr_learn::data::to_vec(g)).unwrap_or_default();
+        let gt = tau.grad(&grads).map(|g| hrapr_learn::data::to_vec(g)).unwrap_or_default();
+        let mut g = [0.0; 6];
+        for k in 0..3 {
+            g[k] = gr.get(k).copied().unwrap_or(0.0) as f64;
+            g[3 + k] = gt.get(k).copied().unwrap_or(0.0) as f64;
+        }
+        (value, Some(g))
+    }
+
+    /// The render configuration.
+    pub fn render_config(&self) -> &RenderConfig {
+        &self.render
+    }
+}
+
+impl Refiner for FieldRefiner {
+    fn name(&self) -> String {
+        format!("feature-field pose mode ({}×{})", self.render.height, self.render.width)
+    }
+
+    fn refine(&self, query: &Query<'_>, steps: usize) -> Result<Refined, RefineError> {
+        let target = self.query_features(query.image);
+        let c = self.config;
+        let mut pose = query.initial;
+        let (mut m, mut v) = ([0.0f64; 6], [0.0f64; 6]);
+        let mut poses = vec![pose];
+        let mut losses = Vec::with_capacity(steps + 1);
+        // The twist is re-centred on the current pose every step (the gradient is taken at 0):
+        // the same iterates as accumulating r and τ for small steps, without the series' error
+        // growing with the total rotation.
+        for step in 1..=steps {
+            let (loss, g) = self.loss_and_gradient(&target, &pose, true);
+            let g = g.unwrap_or([0.0; 6]);
+            if !loss.is_finite() || g.iter().any(|x| !x.is_finite()) {
+                return Err(RefineError::NonFinite { step });
+            }
+            losses.push(loss);
+            let mut delta = [0.0; 6];
+            for k in 0..6 {
+                m[k] = c.beta1 * m[k] + (1.0 - c.beta1) * g[k];
+                v[k] = c.beta2 * v[k] + (1.0 - c.beta2) * g[k] * g[k];
+                let mh = m[k] / (1.0 - c.beta1.powi(step as i32));
+                let vh = v[k] / (1.0 - c.beta2.powi(step as i32));
+                let lr = if k < 3 { c.lr_rotation } else { c.lr_translation };
+                delta[k] = -lr * mh / (vh.sqrt() + 1e-8);
+            }
+            pose = apply_twist(&pose, [delta[0], delta[1], delta[2]], [delta[3], delta[4], delta[5]]);
+            poses.push(pose);
+        }
+        let (last, _) = self.loss_and_gradient(&target, &pose, false);
+        losses.push(last);
+        Ok(Refined { poses, losses })
+    }
+}

@@ -1,0 +1,122 @@
+//! Differentiable volume rendering of the feature field at a camera pose, on a coarse pixel grid
+//! (1/8 of the image in NeFeS; 30×40 here by default).
+//!
+//! Rays go through pixel centres of the render grid with the dataset's intrinsics scaled to it;
+//! samples are spaced uniformly in depth along the optical axis between `near` and `far`
+//! (stratified with jitter in training). Colour and depth are composited with the density
+//! weights; features with the weights **detached**, as in NeFeS, so that the feature loss does
+//! not shape the geometry.
+
+use burn::tensor::{Device, Tensor, TensorData};
+use hrapr_geometry::Intrinsics;
+use serde::{Deserialize, Serialize};
+
+use crate::field::FeatureField;
+
+/// Where and how densely rays are sampled.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RenderConfig {
+    /// Render grid height (rows).
+    pub height: usize,
+    /// Render grid width (columns).
+    pub width: usize,
+    /// Nearest sample depth (m).
+    pub near: f64,
+    /// Farthest sample depth (m).
+    pub far: f64,
+    /// Samples per ray.
+    pub samples: usize,
+}
+
+/// Camera-frame ray directions `(x, y, 1)` through the centres of an `h × w` grid, for
+/// intrinsics of the full image.
+///
+/// ```
+/// let k = hrapr_geometry::Intrinsics { width: 80, height: 60, fx: 100.0, fy: 100.0, cx: 40.0, cy: 30.0 };
+/// let d = hrapr_refine::render::grid_directions(&k, 6, 8);
+/// assert_eq!(d.len(), 48);
+/// assert!((d[0][0] + 0.35).abs() < 1e-9 && d[0][2] == 1.0); // pixel centre 5 of 80 → x = −0.35
+/// ```
+pub fn grid_directions(k: &Intrinsics, h: usize, w: usize) -> Vec<[f64; 3]> {
+    let (sx, sy) = (k.width as f64 / w as f64, k.height as f64 / h as f64);
+    let mut out = Vec::with_capacity(h * w);
+    for y in 0..h {
+        for x in 0..w {
+            let (u, v) = ((x as f64 + 0.5) * sx, (y as f64 + 0.5) * sy);
+            out.push([(u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0]);
+        }
+    }
+    out
+}
+
+/// Composited values for a batch of rays.
+#[derive(Debug, Clone)]
+pub struct Rendered {
+    /// `[N, 3]` colour.
+    pub rgb: Tensor<2>,
+    /// `[N, D]` features (weights detached).
+    pub features: Tensor<2>,
+    /// `[N]` expected depth (m).
+    pub depth: Tensor<1>,
+    /// `[N]` accumulated opacity.
+    pub opacity: Tensor<1>,
+}
+
+/// Renders rays with world directions `dirs` `[N, 3]` (camera z = 1 scaled) from centres
+/// `origins` `[N, 3]` at depths `z` `[N, K]` (increasing along each ray).
+pub fn render_rays(field: &FeatureField, origins: Tensor<2>, dirs: Tensor<2>, z: Tensor<2>) -> Rendered {
+    let [n, k] = z.dims();
+    let device = z.device();
+    let points = origins.unsqueeze_dim::<3>(1) + dirs.clone().unsqueeze_dim::<3>(1) * z.clone().unsqueeze_dim::<3>(2);
+    let s = field.query(points.reshape([n * k, 3]));
+    let sigma = s.density.reshape([n, k]);
+    // δ along the ray: depth step times the direction's length; the last sample closes the ray.
+    let len = dirs.powi_scalar(2).sum_dim(1).sqrt(); // [N, 1]
+    let dz = z.clone().slice([0..n, 1..k]) - z.clone().slice([0..n, 0..k - 1]);
+    let last = Tensor::<2>::full([n, 1], 1e3, &device);
+    let delta = Tensor::cat(vec![dz, last], 1) * len;
+    let sd = sigma * delta;
+    let alpha = sd.clone().neg().exp().neg().add_scalar(1.0);
+    let trans = (sd.clone().cumsum(1) - sd).neg().exp();
+    let w = trans * alpha; // [N, K]
+    let wd = w.clone().detach();
+    let c = s.rgb.dims()[1];
+    let d = s.features.dims()[1];
+    let rgb = (s.rgb.reshape([n, k, c]) * w.clone().unsqueeze_dim::<3>(2)).sum_dim(1).reshape([n, c]);
+    let features = (s.features.reshape([n, k, d]) * wd.unsqueeze_dim::<3>(2)).sum_dim(1).reshape([n, d]);
+    let depth = (w.clone() * z).sum_dim(1).reshape([n]);
+    let opacity = w.sum_dim(1).reshape([n]);
+    Rendered { rgb, features, depth, opacity }
+}
+
+/// `[N, K]` sample depths: uniform in `[near, far]`, or stratified with one uniform draw per bin
+/// when `jitter` holds `N·K` values in `[0, 1)`.
+pub fn sample_depths(n: usize, cfg: &RenderConfig, jitter: Option<&[f32]>, device: &Device) -> Tensor<2> {
+    let k = cfg.samples;
+    let step = (cfg.far - cfg.near) / k as f64;
+    let mut z = Vec::with_capacity(n * k);
+    for i in 0..n {
+        for j in 0..k {
+            let u = jitter.map_or(0.5, |j_| j_[i * k + j] as f64);
+            z.push((cfg.near + (j as f64 + u) * step) as f32);
+        }
+    }
+    Tensor::from_data(TensorData::new(z, [n, k]), device)
+}
+
+/// Renders the whole grid at a pose given as rotation `r` `[3, 3]` (camera-to-world) and centre
+/// `t` `[3]` tensors, which may carry gradients. `dirs_cam` are [`grid_directions`].
+pub fn render_view(field: &FeatureField, r: Tensor<2>, t: Tensor<1>, dirs_cam: &Tensor<2>, cfg: &RenderConfig) -> Rendered {
+    let [n, _] = dirs_cam.dims();
+    let device = dirs_cam.device();
+    let dirs = dirs_cam.clone().matmul(r.transpose());
+    let origins = t.reshape([1, 3]).expand([n, 3]);
+    let z = sample_depths(n, cfg, None, &device);
+    render_rays(field, origins, dirs, z)
+}
+
+/// [`grid_directions`] as a `[N, 3]` tensor.
+pub fn directions_tensor(k: &Intrinsics, cfg: &RenderConfig, device: &Device) -> Tensor<2> {
+    let d: Vec<f32> = grid_directions(k, cfg.height, cfg.width).into_iter().flat_map(|v| v.map(|x| x as f32)).collect();
+    Tensor::from_data(TensorData::new(d, [cfg.height * cfg.width, 3]), device)
+}
