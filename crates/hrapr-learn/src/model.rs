@@ -9,7 +9,7 @@
 use std::path::{Path, PathBuf};
 
 use burn::module::Module;
-use burn::store::{ModuleSnapshot, SafetensorsStore};
+use burn::store::{BurnpackStore, ModuleSnapshot, SafetensorsStore};
 use burn::tensor::Device;
 use hrapr_geometry::Pose;
 use hrapr_io::dataset::DatasetFrame;
@@ -118,6 +118,25 @@ pub fn load_module<M: Module>(module: &mut M, path: &Path) -> Result<(), LearnEr
         return Err(LearnError::file(path, "file not found"));
     }
     let mut store = SafetensorsStore::from_file(path);
+    let r = module.load_from(&mut store).map_err(|e| LearnError::file(path, format!("does not fit the model: {e}")))?;
+    if !r.missing.is_empty() || !r.errors.is_empty() {
+        return Err(LearnError::file(path, format!("does not fit the model: {} tensors missing, {} errors", r.missing.len(), r.errors.len())));
+    }
+    Ok(())
+}
+
+/// Saves a module for resuming training: burnpack keeps the parameter ids, which the
+/// optimizer's saved state is keyed by (safetensors does not).
+pub fn save_checkpoint_module<M: Module>(module: &M, path: &Path) -> Result<(), LearnError> {
+    let tmp = path.with_extension("bpk.partial");
+    let mut store = BurnpackStore::from_file(&tmp).overwrite(true).auto_extension(false);
+    module.save_into(&mut store).map_err(|e| LearnError::file(path, format!("cannot save: {e}")))?;
+    std::fs::rename(&tmp, path).map_err(|e| LearnError::file(path, e.to_string()))
+}
+
+/// Loads a module saved by [`save_checkpoint_module`], parameter ids included.
+pub fn load_checkpoint_module<M: Module>(module: &mut M, path: &Path) -> Result<(), LearnError> {
+    let mut store = BurnpackStore::from_file(path).auto_extension(false);
     let r = module.load_from(&mut store).map_err(|e| LearnError::file(path, format!("does not fit the model: {e}")))?;
     if !r.missing.is_empty() || !r.errors.is_empty() {
         return Err(LearnError::file(path, format!("does not fit the model: {} tensors missing, {} errors", r.missing.len(), r.errors.len())));

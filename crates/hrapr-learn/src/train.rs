@@ -26,7 +26,7 @@ use serde::{Deserialize, Serialize};
 use crate::data::{load_batch, targets, to_vec, PoseNormalizer};
 use crate::efficientnet::{EfficientNet, HEAD_CHANNELS};
 use crate::loss::pose_loss;
-use crate::model::{load_module, save_module, ModelConfig, ModelDir, TrainMode};
+use crate::model::{load_checkpoint_module, save_checkpoint_module, save_module, ModelConfig, ModelDir, TrainMode};
 use crate::posenet::{PoseHead, PoseNet};
 use crate::weights::load_backbone;
 use crate::LearnError;
@@ -214,7 +214,7 @@ pub fn train_with(
 
             let mut head = PoseHead::new(cfg.sx, cfg.sq, &ad);
             if let Some(state) = resumable {
-                load_module(&mut head, &dir.checkpoint().join("head.safetensors"))?;
+                load_checkpoint_module(&mut head, &dir.checkpoint().join("head.bpk"))?;
                 optim = optim.load(dir.checkpoint().join("optim")).map_err(|e| LearnError::file(&dir.checkpoint(), format!("optimizer state: {e:?}")))?;
                 history = state.history;
             }
@@ -273,7 +273,7 @@ pub fn train_with(
         TrainMode::Full => {
             let mut net = PoseNet { backbone: backbone.fork(&ad), head: PoseHead::new(cfg.sx, cfg.sq, &ad) };
             if let Some(state) = resumable {
-                load_module(&mut net, &dir.checkpoint().join("posenet.safetensors"))?;
+                load_checkpoint_module(&mut net, &dir.checkpoint().join("posenet.bpk"))?;
                 optim = optim.load(dir.checkpoint().join("optim")).map_err(|e| LearnError::file(&dir.checkpoint(), format!("optimizer state: {e:?}")))?;
                 history = state.history;
             }
@@ -369,8 +369,8 @@ fn epoch_record(epoch: usize, head: &PoseHead, sum: f64, sum_x: f64, sum_q: f64,
 
 fn checkpoint<M: Module>(dir: &ModelDir, module: &M, optim: &ModuleOptimizer, cfg: &ModelConfig, history: &[EpochRecord]) -> Result<(), LearnError> {
     let ck = dir.checkpoint();
-    let name = if cfg.mode == TrainMode::Frozen { "head.safetensors" } else { "posenet.safetensors" };
-    save_module(module, &ck.join(name))?;
+    let name = if cfg.mode == TrainMode::Frozen { "head.bpk" } else { "posenet.bpk" };
+    save_checkpoint_module(module, &ck.join(name))?;
     optim.save(ck.join("optim")).map_err(|e| LearnError::file(&ck, format!("optimizer state: {e:?}")))?;
     let state = CheckpointState { config: cfg.clone(), history: history.to_vec() };
     write_atomic(&ck.join("state.json"), serde_json::to_string_pretty(&state).unwrap_or_default().as_bytes())

@@ -239,4 +239,3 @@ pub fn run_predict(a: InferArgs) -> Result<()> {
     Ok(())
 }
 
-use std::io::Write as _;

@@ -6,7 +6,7 @@ use crate::util::{progress, skip_done};
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use hrapr_io::dataset::{load_rgb, Dataset, DatasetSplit};
-use hrapr_io::pose_file::{read_pose_file, write_pose_file, NamedPose, PoseList};
+use hrapr_io::pose_file::{read_pose_file, write_pose_file, PoseList};
 use hrapr_io::similarity::read_similarity_file;
 use hrapr_learn::efficientnet::{EfficientNet, EfficientNetKind};
 use hrapr_learn::model::TrainedModel;
@@ -16,7 +16,6 @@ use hrapr_refine::field_dir::{save_field, train_fingerprint, FieldDir, FieldMeta
 use hrapr_refine::fit::{fit_field, FieldTrainConfig};
 use hrapr_refine::refine::{PoseModeConfig, Query, Refiner};
 use hrapr_refine::schedule::RefineSchedule;
-use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
