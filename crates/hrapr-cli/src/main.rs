@@ -17,6 +17,9 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The whole pipeline on an embedded default scene: synthetic room → PoseNet → scores →
+    /// filter → feature field → hierarchical refinement → report.html and summary.json.
+    Demo(cmd::demo::DemoArgs),
     /// Evaluate one scene: the APR alone, the filter, each refinement and the hierarchical schedule.
     Eval(cmd::eval::EvalArgs),
     /// Reproduce the paper's Tables I-III from result files in the authors' layout.
@@ -61,6 +64,7 @@ fn main() -> std::process::ExitCode {
         .init();
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Demo(a) => cmd::demo::run(a),
         Command::Eval(a) => cmd::eval::run(a),
         Command::Reproduce(a) => cmd::reproduce::run(a),
         Command::Report(a) => cmd::report::run(a),

@@ -9,6 +9,7 @@
 //! ```
 #![deny(missing_docs)]
 
+pub mod auroc;
 pub mod consistency;
 pub mod iterations;
 pub mod metrics;

@@ -174,3 +174,79 @@ impl Figure for IterationsFigure<'_> {
         root.present().map_err(e)
     }
 }
+
+/// A top-down view (x, z) of the training cameras and the test predictions, each prediction
+/// coloured by its similarity score and joined to its ground truth by a thin line.
+pub struct ScoreMapFigure<'a> {
+    /// Title.
+    pub title: String,
+    /// Training camera positions (x, z).
+    pub train: &'a [(f64, f64)],
+    /// Per query: predicted (x, z), true (x, z), S.
+    pub queries: &'a [((f64, f64), (f64, f64), f64)],
+    /// γ, marked on the colour bar.
+    pub gamma: f64,
+}
+
+/// Colour of a score: red (0) → yellow → green (1), with γ as the turn to green.
+pub fn score_colour(s: f64, gamma: f64) -> RGBColor {
+    let s = s.clamp(0.0, 1.0);
+    if s >= gamma {
+        RGBColor(0x1a, 0x98, 0x50)
+    } else {
+        let u = (s / gamma.max(1e-6)).clamp(0.0, 1.0);
+        // red → orange → yellow
+        RGBColor(0xd7, (0x30 as f64 + u * (0xc8 - 0x30) as f64) as u8, 0x27)
+    }
+}
+
+impl Figure for ScoreMapFigure<'_> {
+    fn size(&self) -> (u32, u32) {
+        (720, 600)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), String> {
+        root.fill(&WHITE).map_err(e)?;
+        let pts = self.train.iter().copied().chain(self.queries.iter().flat_map(|q| [q.0, q.1]));
+        let (mut lo, mut hi) = ((f64::INFINITY, f64::INFINITY), (f64::NEG_INFINITY, f64::NEG_INFINITY));
+        for (x, z) in pts {
+            lo = (lo.0.min(x), lo.1.min(z));
+            hi = (hi.0.max(x), hi.1.max(z));
+        }
+        let pad = 0.05 * (hi.0 - lo.0).max(hi.1 - lo.1).max(1e-3);
+        let mut chart = ChartBuilder::on(&root)
+            .caption(&self.title, ("sans-serif", 18))
+            .margin(12)
+            .x_label_area_size(44)
+            .y_label_area_size(56)
+            .build_cartesian_2d((lo.0 - pad)..(hi.0 + pad), (lo.1 - pad)..(hi.1 + pad))
+            .map_err(e)?;
+        chart.configure_mesh().x_desc("x (m)").y_desc("z (m)").axis_desc_style(("sans-serif", 15)).draw().map_err(e)?;
+        let grey = RGBColor(170, 170, 170);
+        chart
+            .draw_series(self.train.iter().map(|p| Circle::new(*p, 2, grey.filled())))
+            .map_err(e)?
+            .label(format!("training cameras ({})", self.train.len()))
+            .legend(move |(x, y)| Circle::new((x + 10, y), 4, grey.filled()));
+        chart
+            .draw_series(self.queries.iter().map(|q| PathElement::new(vec![q.0, q.1], RGBColor(120, 120, 120).mix(0.5))))
+            .map_err(e)?
+            .label("prediction → ground truth")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], RGBColor(120, 120, 120)));
+        let g = self.gamma;
+        let good = score_colour(1.0, g);
+        let bad = score_colour(0.0, g);
+        chart
+            .draw_series(self.queries.iter().filter(|q| q.2 >= g).map(|q| Circle::new(q.0, 4, score_colour(q.2, g).filled())))
+            .map_err(e)?
+            .label(format!("prediction with S ≥ γ = {g} (reliable)"))
+            .legend(move |(x, y)| Circle::new((x + 10, y), 4, good.filled()));
+        chart
+            .draw_series(self.queries.iter().filter(|q| q.2 < g).map(|q| Circle::new(q.0, 4, score_colour(q.2, g).filled())))
+            .map_err(e)?
+            .label("prediction with S < γ (red: S = 0 … yellow: S near γ)")
+            .legend(move |(x, y)| Circle::new((x + 10, y), 4, bad.filled()));
+        draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
+        root.present().map_err(e)
+    }
+}

@@ -2,6 +2,8 @@
 
 pub mod convert;
 pub mod db;
+pub mod demo;
+pub mod demo_report;
 pub mod eval;
 pub mod features;
 pub mod figures;

@@ -1,0 +1,425 @@
+//! `hrapr demo`: the whole HR-APR pipeline on a generated room — images → APR → uncertainty →
+//! filter → hierarchical refinement → tables and pictures. Every stage is one of hrapr's
+//! subcommands, reading and writing files under `--out` and skipping finished outputs (hloc's
+//! way), so an interrupted demo resumes and `--overwrite` redoes everything.
+
+use crate::cmd::{db, eval, learn, refine, score, synth};
+use anyhow::{Context, Result};
+use clap::Args;
+use hrapr_eval::auroc::auroc;
+use hrapr_eval::iterations::{curves, GroupCurve};
+use hrapr_eval::metrics::Metrics;
+use hrapr_eval::scene::Schedule;
+use hrapr_eval::sweep::{gamma_grid, sweep, SweepPoint};
+use hrapr_geometry::PoseError;
+use hrapr_io::dataset::Dataset;
+use hrapr_io::pose_file::{read_pose_file, write_pose_file, NamedPose, PoseList};
+use hrapr_synth::generate::OutputLayout;
+use hrapr_synth::scene::SceneKind;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Arguments of `hrapr demo`.
+#[derive(Args, Debug)]
+pub struct DemoArgs {
+    /// Output folder: the dataset, the model, the field, every intermediate file, `report.html`
+    /// and `summary.json`.
+    #[arg(long, default_value = "results/demo")]
+    pub out: PathBuf,
+    /// A smaller scene with smaller images and shorter training (≈ 3 minutes).
+    #[arg(long)]
+    pub quick: bool,
+    /// Redo every stage.
+    #[arg(long)]
+    pub overwrite: bool,
+    /// Run the networks on GPU 0 (needs the cuda feature).
+    #[arg(long)]
+    pub gpu: bool,
+}
+
+/// Sizes of one demo run.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct DemoPlan {
+    /// Training frames of the room.
+    pub train_frames: usize,
+    /// Test frames.
+    pub test_frames: usize,
+    /// Image size.
+    pub size: (u32, u32),
+    /// Shorter side and crop of the PoseNet's input.
+    pub resize: u32,
+    /// Crop.
+    pub crop: u32,
+    /// Augmented views cached per training image.
+    pub aug_copies: usize,
+    /// Head epochs.
+    pub epochs: usize,
+    /// Field optimisation steps.
+    pub field_steps: usize,
+    /// Rays per field step.
+    pub field_rays: usize,
+    /// Render grid.
+    pub grid: (usize, usize),
+    /// Samples per ray.
+    pub samples: usize,
+    /// Field grid resolutions.
+    pub resolutions: Vec<usize>,
+    /// Queries refined (the first N test frames; all when None).
+    pub refine_queries: Option<usize>,
+    /// γ.
+    pub gamma: f64,
+    /// d_th (m).
+    pub dth: f64,
+    /// Steps for reliable queries.
+    pub hs_steps: usize,
+    /// Steps for the others.
+    pub ls_steps: usize,
+    /// Seed of the scene.
+    pub seed: u64,
+}
+
+impl DemoPlan {
+    /// The default or the quick plan.
+    pub fn new(quick: bool) -> Self {
+        if quick {
+            DemoPlan {
+                train_frames: 240,
+                test_frames: 60,
+                size: (160, 120),
+                resize: 128,
+                crop: 112,
+                aug_copies: 1,
+                epochs: 150,
+                field_steps: 300,
+                field_rays: 768,
+                grid: (15, 20),
+                samples: 32,
+                resolutions: vec![16, 32, 48],
+                refine_queries: None,
+                gamma: 0.95,
+                dth: 0.2,
+                hs_steps: 10,
+                ls_steps: 50,
+                seed: 0,
+            }
+        } else {
+            DemoPlan {
+                train_frames: 1000,
+                test_frames: 300,
+                size: (320, 240),
+                resize: 256,
+                crop: 224,
+                aug_copies: 1,
+                epochs: 300,
+                field_steps: 1200,
+                field_rays: 1024,
+                grid: (30, 40),
+                samples: 48,
+                resolutions: vec![16, 32, 64],
+                refine_queries: None,
+                gamma: 0.95,
+                dth: 0.2,
+                hs_steps: 10,
+                ls_steps: 50,
+                seed: 0,
+            }
+        }
+    }
+}
+
+/// The files of a demo folder.
+pub struct DemoPaths {
+    /// The root.
+    pub root: PathBuf,
+}
+
+impl DemoPaths {
+    fn p(&self, name: &str) -> PathBuf {
+        self.root.join(name)
+    }
+}
+
+fn stage(n: usize, total: usize, what: &str) {
+    eprintln!("\n[{n}/{total}] {what}");
+}
+
+/// Runs `hrapr demo`.
+pub fn run(a: DemoArgs) -> Result<()> {
+    let plan = DemoPlan::new(a.quick);
+    let d = DemoPaths { root: a.out.clone() };
+    std::fs::create_dir_all(&d.root).with_context(|| format!("creating {}", d.root.display()))?;
+    let t0 = Instant::now();
+    let total = 9;
+    let ow = a.overwrite;
+    let room = d.p("room");
+
+    stage(1, total, "generating the room (images, depth, poses)");
+    synth::run(synth::SynthArgs {
+        scene: SceneKind::Room,
+        out: room.clone(),
+        train_frames: plan.train_frames,
+        test_frames: plan.test_frames,
+        size: plan.size,
+        seed: plan.seed,
+        antialias: false,
+        layout: Some(OutputLayout::SevenScenes),
+        preview: None,
+        overwrite: ow,
+    })?;
+    let ds = Dataset::open(&room)?;
+    let gt = d.p("test_gt.txt");
+    let train_gt = d.p("train_gt.txt");
+    write_split(&ds.test, &gt)?;
+    write_split(&ds.train, &train_gt)?;
+
+    stage(2, total, "training the PoseNet head on the frozen pretrained Lite0 backbone (E and the APR)");
+    let model = d.p("model");
+    learn::run_train(learn::TrainArgs {
+        dataset: room.clone(),
+        out: model.clone(),
+        backbone: "lite0".into(),
+        weights: "pretrained".into(),
+        full: false,
+        epochs: plan.epochs,
+        batch_size: 64,
+        lr: 1e-3,
+        weight_decay: 5e-4,
+        fixed_weights: false,
+        sx: 0.0,
+        sq: -3.0,
+        resize: plan.resize,
+        crop: plan.crop,
+        jitter: 0.3,
+        aug_copies: plan.aug_copies,
+        seed: plan.seed,
+        gpu: a.gpu,
+        overwrite: ow,
+    })?;
+
+    stage(3, total, "APR predictions and query embeddings for the test images");
+    let pred = d.p("predictions.txt");
+    let feats = d.p("test_features.npy");
+    let infer = |out: &Path| learn::InferArgs { model: model.clone(), dataset: room.clone(), split: learn::SplitArg::Test, out: out.to_path_buf(), batch: 16, gpu: a.gpu, overwrite: ow };
+    learn::run_predict(infer(&pred))?;
+    learn::run_extract(infer(&feats))?;
+
+    stage(4, total, "feature database of the training images, and similarity scores S");
+    let dbf = d.p("db.safetensors");
+    db::run(db::DbCommand::Build(db::BuildArgs {
+        poses: None,
+        model: Some(model.clone()),
+        dataset: Some(room.clone()),
+        batch: 16,
+        gpu: a.gpu,
+        features: None,
+        features_dir: None,
+        out: dbf.clone(),
+        dtype: hrapr_uncertainty::EmbeddingDtype::F32,
+        extractor: "unknown".into(),
+        extractor_version: "unknown".into(),
+        scene: Some("synthetic room".into()),
+        overwrite: ow,
+    }))?;
+    let simi = d.p("similarity.txt");
+    let details = d.p("similarity_details.csv");
+    score::run(score::ScoreArgs {
+        db: dbf.clone(),
+        predictions: pred.clone(),
+        features: Some(feats.clone()),
+        features_dir: None,
+        dth: plan.dth,
+        max_angle: None,
+        out: simi.clone(),
+        details: Some(details.clone()),
+        overwrite: ow,
+    })?;
+
+    stage(5, total, "training the feature field (colour, G's features, depth)");
+    let field = d.p("field");
+    refine::run_field(refine::FieldCommand::Train(refine::FieldTrainArgs {
+        dataset: room.clone(),
+        model: Some(model.clone()),
+        weights: "pretrained".into(),
+        out: field.clone(),
+        steps: plan.field_steps,
+        rays: plan.field_rays,
+        grid: format!("{}x{}", plan.grid.0, plan.grid.1),
+        samples: plan.samples,
+        resolutions: plan.resolutions.clone(),
+        feature_dim: 16,
+        no_depth: false,
+        seed: plan.seed,
+        overwrite: ow,
+    }))?;
+
+    let steps: Vec<usize> = vec![5, 10, 20, 30, 40, 50];
+    let rdir = d.p("refine");
+    let refine_args = |similarity: Option<PathBuf>| refine::RefineArgs {
+        field: field.clone(),
+        dataset: room.clone(),
+        split: learn::SplitArg::Test,
+        predictions: pred.clone(),
+        steps: steps.clone(),
+        out_dir: rdir.clone(),
+        similarity,
+        gamma: plan.gamma as f32,
+        hs_steps: plan.hs_steps,
+        ls_steps: plan.ls_steps,
+        continuous: None,
+        verify: true,
+        outdoor: false,
+        limit: plan.refine_queries,
+        overwrite: ow,
+    };
+    stage(6, total, "refining every query for 50 steps (uniform; poses kept at 5, 10, 20, 30, 40, 50)");
+    refine::run_refine(refine_args(None))?;
+    stage(7, total, "refining with HR-APR's hierarchical schedule, live (10 steps if S ≥ γ, else 50)");
+    refine::run_refine(refine_args(Some(simi.clone())))?;
+
+    stage(8, total, "evaluation");
+    let (summary, sweep_points, iteration_curves) = evaluate(&d, &plan, &steps)?;
+    stage(9, total, "report");
+    crate::cmd::demo_report::write(&d.root, &plan, &summary, &ds, &sweep_points, &iteration_curves)?;
+    print_summary(&summary);
+    eprintln!("\ndone in {:.0} s: open {}", t0.elapsed().as_secs_f64(), d.p("report.html").display());
+    Ok(())
+}
+
+fn write_split(frames: &[hrapr_io::dataset::DatasetFrame], out: &Path) -> Result<()> {
+    let list = PoseList::from_entries(frames.iter().map(|f| NamedPose { name: f.name.clone(), pose: f.pose })).map_err(|n| anyhow::anyhow!("duplicate image name `{n}`"))?;
+    write_pose_file(out, &list)?;
+    Ok(())
+}
+
+/// Every number of the demo's tables.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct DemoSummary {
+    /// Queries evaluated (those refined).
+    pub queries: usize,
+    /// The APR alone.
+    pub original: Metrics,
+    /// The filter: retained share and metrics of the kept queries.
+    pub filter: serde_json::Value,
+    /// Hierarchical refinement (live run), with `avg_steps`.
+    pub hierarchical: serde_json::Value,
+    /// 10 steps everywhere, with `avg_steps`.
+    pub uniform_10: serde_json::Value,
+    /// 50 steps everywhere, with `avg_steps`.
+    pub uniform_50: serde_json::Value,
+    /// AUROC of S for detecting predictions worse than (0.25 m, 5°).
+    pub auroc: Option<f64>,
+    /// Median errors of test frames near the training views and far from them (the APR).
+    pub near_far: serde_json::Value,
+    /// Wall time and steps of the two refinement runs.
+    pub timing: serde_json::Value,
+    /// The plan.
+    pub plan: DemoPlan,
+}
+
+fn metrics_json(m: &Metrics, steps: Option<f64>) -> serde_json::Value {
+    let mut v = serde_json::to_value(m).unwrap_or_default();
+    if let Some(s) = steps {
+        v["avg_steps"] = serde_json::json!(s);
+    }
+    v
+}
+
+fn evaluate(d: &DemoPaths, plan: &DemoPlan, steps: &[usize]) -> Result<(DemoSummary, Vec<SweepPoint>, Vec<GroupCurve>)> {
+    let rdir = d.p("refine");
+    let refined: Vec<(u32, PathBuf)> = steps.iter().map(|n| (*n as u32, rdir.join(format!("refined_{n}.txt")))).collect();
+    // Evaluate the refined queries (all, unless the plan limits them).
+    let live = read_pose_file(&rdir.join("hierarchical.txt"))?;
+    let gt_all = read_pose_file(&d.p("test_gt.txt"))?;
+    let gt_sub = PoseList::from_entries(gt_all.iter().filter(|e| live.get(&e.name).is_some()).cloned()).map_err(|n| anyhow::anyhow!("duplicate `{n}`"))?;
+    let gt_path = d.p("eval_gt.txt");
+    write_pose_file(&gt_path, &gt_sub)?;
+    let args = eval::EvalArgs {
+        gt: gt_path.clone(),
+        predictions: d.p("predictions.txt"),
+        similarity: Some(d.p("similarity.txt")),
+        gamma: plan.gamma,
+        refined: refined.clone(),
+        hs_steps: plan.hs_steps as u32,
+        ls_steps: plan.ls_steps as u32,
+        train_gt: None,
+        dth: None,
+        strict: false,
+        json: true,
+    };
+    let scene = eval::load(&args)?;
+    let schedule = Schedule { gamma: plan.gamma, hs_steps: plan.hs_steps as u32, ls_steps: plan.ls_steps as u32 };
+    let report = scene.evaluate(Some(schedule))?;
+    let live_errors: Vec<PoseError> = scene.names.iter().zip(&scene.gt).map(|(n, g)| PoseError::between(live.get(n).unwrap_or(g), g)).collect();
+    let live_m = Metrics::from_errors(&live_errors).context("no query to evaluate")?;
+    let hier_json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(rdir.join("hierarchical.json"))?)?;
+    let uni_json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(rdir.join("refine.json"))?)?;
+    let scores = scene.scores.clone().unwrap_or_default();
+    let bad: Vec<bool> = scene.predictions.iter().zip(&scene.gt).map(|(p, g)| !PoseError::between(p, g).within(0.25, 5.0)).collect();
+    let a = auroc(&scores, &bad);
+    // Near / far from the training views, as the generator labelled them.
+    let labels = hrapr_synth::generate::read_test_labels(&d.p("room"))?;
+    let mut near = Vec::new();
+    let mut far = Vec::new();
+    for (i, n) in scene.names.iter().enumerate() {
+        let e = PoseError::between(&scene.predictions[i], &scene.gt[i]);
+        match labels.get(n) {
+            Some(true) => near.push(e),
+            Some(false) => far.push(e),
+            None => {}
+        }
+    }
+    let nf = |v: &[PoseError]| Metrics::from_errors(v).map(|m| serde_json::json!({"count": m.count, "median_t_m": m.median_t_m, "median_r_deg": m.median_r_deg}));
+    let filter = match &report.filter {
+        Some(f) => serde_json::to_value(f)?,
+        None => serde_json::Value::Null,
+    };
+    // Curves and sweep for the report.
+    let sweep_points = sweep(&scene, &gamma_grid(100));
+    let c = curves(&scene, plan.gamma);
+    let write_json = |name: &str, text: String| hrapr_io::atomic::write_atomically(&d.p(name), |w| w.write_all(text.as_bytes()));
+    write_json("sweep.json", serde_json::to_string_pretty(&sweep_points)?)?;
+    write_json("iterations.json", serde_json::to_string_pretty(&c)?)?;
+    let m10 = report.refined.get(&10).context("no 10-step refinement")?;
+    let m50 = report.refined.get(&50).context("no 50-step refinement")?;
+    let summary = DemoSummary {
+        queries: scene.names.len(),
+        original: report.original,
+        filter,
+        hierarchical: metrics_json(&live_m, hier_json["avg_steps"].as_f64()),
+        uniform_10: metrics_json(m10, Some(10.0)),
+        uniform_50: metrics_json(m50, Some(50.0)),
+        auroc: a,
+        near_far: serde_json::json!({"near": nf(&near), "far": nf(&far)}),
+        timing: serde_json::json!({"uniform": uni_json, "hierarchical": hier_json}),
+        plan: plan.clone(),
+    };
+    let text = serde_json::to_string_pretty(&summary)?;
+    write_json("summary.json", text)?;
+    Ok((summary, sweep_points, c))
+}
+
+fn print_summary(s: &DemoSummary) {
+    let get = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+    eprintln!("\n{:<28} {:>7} {:>9} {:>9} {:>20} {:>7}", "method", "queries", "median m", "median °", "(0.25m,2°)/(0.5m,5°)", "steps");
+    let row = |name: &str, v: &serde_json::Value| {
+        eprintln!(
+            "{:<28} {:>7} {:>9.3} {:>9.2} {:>9.1}/{:<10.1} {:>7}",
+            name,
+            v["count"].as_u64().unwrap_or(0),
+            get(v, "median_t_m"),
+            get(v, "median_r_deg"),
+            100.0 * get(v, "acc_high"),
+            100.0 * get(v, "acc_medium"),
+            v["avg_steps"].as_f64().map(|x| format!("{x:.1}")).unwrap_or_else(|| "–".into())
+        )
+    };
+    row("APR (built-in PoseNet)", &serde_json::to_value(s.original).unwrap_or_default());
+    row(&format!("filter S ≥ γ (kept {:.0}%)", 100.0 * get(&s.filter, "retained")), &s.filter);
+    row("refined, 10 steps", &s.uniform_10);
+    row("refined, 50 steps", &s.uniform_50);
+    row("hierarchical (HR-APR)", &s.hierarchical);
+    if let Some(a) = s.auroc {
+        eprintln!("AUROC of S for predictions worse than (0.25 m, 5°): {a:.3}");
+    }
+}
+

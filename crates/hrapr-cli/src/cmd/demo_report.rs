@@ -1,0 +1,182 @@
+//! The demo's `report.html`: one self-contained page (figures as inline SVG, images as
+//! embedded PNG) that explains what was run and what is good or bad, plus PNG/SVG files of every
+//! figure beside it.
+
+use crate::cmd::demo::{DemoPlan, DemoSummary};
+use anyhow::{Context, Result};
+use base64::Engine as _;
+use hrapr_eval::iterations::GroupCurve;
+use hrapr_eval::plot::{score_colour, IterationsFigure, ScoreMapFigure, SweepFigure};
+use hrapr_eval::sweep::SweepPoint;
+use hrapr_io::dataset::{load_rgb, Dataset};
+use hrapr_io::figure::{render_svg, save};
+use hrapr_io::pose_file::read_pose_file;
+use hrapr_io::similarity::read_similarity_file;
+use std::fmt::Write as _;
+use std::path::Path;
+
+const STYLE: &str = "body{font-family:sans-serif;max-width:1150px;margin:2em auto;color:#222;line-height:1.45}\
+table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;padding:4px 8px;text-align:right}\
+th{background:#eee}td:first-child,th:first-child{text-align:left}.note{background:#f6f6f6;padding:8px 12px;border-left:4px solid #888}\
+.figs{display:flex;flex-wrap:wrap;gap:8px}.strip{display:flex;flex-wrap:wrap;gap:14px}.pair{border:1px solid #ccc;padding:6px;font-size:13px}\
+.pair img{width:160px;image-rendering:auto;display:block}.good{color:#1a7f37}.bad{color:#b00}";
+
+fn num(v: &serde_json::Value, k: &str) -> f64 {
+    v[k].as_f64().unwrap_or(f64::NAN)
+}
+
+fn png_data_uri(img: &image::RgbImage, width: u32) -> Result<String> {
+    let h = (img.height() as f64 * width as f64 / img.width() as f64).round() as u32;
+    let small = image::imageops::resize(img, width, h.max(1), image::imageops::FilterType::Triangle);
+    let mut bytes = std::io::Cursor::new(Vec::new());
+    small.write_to(&mut bytes, image::ImageFormat::Png)?;
+    Ok(format!("data:image/png;base64,{}", base64::engine::general_purpose::STANDARD.encode(bytes.into_inner())))
+}
+
+fn table_row(s: &mut String, name: &str, v: &serde_json::Value, extra: &str) {
+    let steps = v["avg_steps"].as_f64().map(|x| format!("{x:.1}")).unwrap_or_else(|| "–".into());
+    let _ = writeln!(
+        s,
+        "<tr><td>{name}</td><td>{}</td><td>{:.3}</td><td>{:.2}</td><td>{:.1}</td><td>{:.1}</td><td>{:.1}</td><td>{steps}</td><td>{extra}</td></tr>",
+        v["count"].as_u64().unwrap_or(0),
+        num(v, "median_t_m"),
+        num(v, "median_r_deg"),
+        100.0 * num(v, "acc_high"),
+        100.0 * num(v, "acc_medium"),
+        100.0 * num(v, "acc_low"),
+    );
+}
+
+/// Writes `report.html` and the figures' PNG/SVG files into `root`.
+pub fn write(root: &Path, plan: &DemoPlan, summary: &DemoSummary, ds: &Dataset, sweep: &[SweepPoint], curves: &[GroupCurve]) -> Result<()> {
+    let preds = read_pose_file(&root.join("predictions.txt"))?;
+    let simi = read_similarity_file(&root.join("similarity.txt"))?;
+    let figs = root.join("figures");
+    std::fs::create_dir_all(&figs)?;
+
+    let sweep_fig = SweepFigure { title: "Synthetic room: γ sweep of the built-in PoseNet".into(), points: sweep, gamma: Some(plan.gamma) };
+    save(&sweep_fig, &figs.join("sweep"))?;
+    let it_fig = IterationsFigure { title: format!("Median error vs refinement steps, live runs (γ = {})", plan.gamma), curves };
+    save(&it_fig, &figs.join("iterations"))?;
+    let train_xz: Vec<(f64, f64)> = ds.train.iter().map(|f| (f.pose.centre.x, f.pose.centre.z)).collect();
+    let queries: Vec<((f64, f64), (f64, f64), f64)> = ds
+        .test
+        .iter()
+        .filter_map(|f| {
+            let p = preds.get(&f.name)?;
+            Some(((p.centre.x, p.centre.z), (f.pose.centre.x, f.pose.centre.z), simi.get(&f.name).unwrap_or(0.0)))
+        })
+        .collect();
+    let map_fig = ScoreMapFigure { title: "Top-down: training cameras and APR predictions coloured by S".into(), train: &train_xz, queries: &queries, gamma: plan.gamma };
+    save(&map_fig, &figs.join("trajectory"))?;
+
+    let mut s = format!("<!doctype html><html><head><meta charset=\"utf-8\"><title>hrapr demo</title><style>{STYLE}</style></head><body>\n<h1>hrapr demo: HR-APR on a synthetic room</h1>\n");
+    s += "<p class=\"note\">An <b>absolute pose regressor</b> (APR) maps an image to a camera pose in one pass, but it is unreliable for \
+          images unlike its training views. HR-APR scores each prediction: <b>S</b> is the highest cosine similarity between the \
+          query's embedding and those of training images within d<sub>th</sub> of the predicted position (0 when none is that close). \
+          <b>S ≥ γ</b> marks a prediction as reliable. The <b>filter</b> keeps only reliable predictions; <b>hierarchical refinement</b> \
+          gives reliable ones few optimisation steps against a feature field and the rest many. \
+          <b>Good</b> means: lower median errors, higher shares of accurate poses, and the hierarchical row about as accurate as 50 \
+          steps everywhere while spending fewer steps.</p>\n";
+    // Setup.
+    let _ = write!(
+        s,
+        "<h2>Setup</h2><table><tr><th>item</th><th>value</th></tr>\
+         <tr><td>scene</td><td>procedural room (hrapr synth), {} training / {} test images at {}×{}, with depth</td></tr>\
+         <tr><td>APR and extractor E</td><td>PoseNet head (1280→1024 embedding→pose) on a frozen ImageNet EfficientNet-Lite0, {} epochs, input {}²</td></tr>\
+         <tr><td>uncertainty</td><td>γ = {}, d<sub>th</sub> = {} m, 1024-d embeddings</td></tr>\
+         <tr><td>refiner</td><td>feature field (grids {:?}, 16 features, {}×{} render, {} samples/ray), NeFeS pose mode, Adam (rotation 0.0087, translation 0.01), keep the APR pose when the loss rises</td></tr>\
+         <tr><td>schedule</td><td>{} steps when S ≥ γ, {} otherwise; baseline: {} steps everywhere</td></tr>\
+         <tr><td>queries evaluated</td><td>{}</td></tr></table>\n",
+        plan.train_frames, plan.test_frames, plan.size.0, plan.size.1, plan.epochs, plan.crop, plan.gamma, plan.dth,
+        plan.resolutions, plan.grid.0, plan.grid.1, plan.samples, plan.hs_steps, plan.ls_steps, plan.ls_steps, summary.queries
+    );
+    // The table.
+    s += "<h2>Results</h2><p>Median errors: lower is better. Shares of queries within (0.25 m, 2°), (0.5 m, 5°), (5 m, 10°): higher is better. \
+          Steps: refinement iterations per query.</p><table><tr><th>method</th><th>queries</th><th>median (m)</th><th>median (°)</th>\
+          <th>≤0.25 m, 2° (%)</th><th>≤0.5 m, 5° (%)</th><th>≤5 m, 10° (%)</th><th>steps</th><th>note</th></tr>\n";
+    table_row(&mut s, "APR alone (built-in PoseNet)", &serde_json::to_value(summary.original)?, "");
+    table_row(&mut s, "filter: keep S ≥ γ", &summary.filter, &format!("retained {:.1}% of queries", 100.0 * num(&summary.filter, "retained")));
+    table_row(&mut s, "refined, 10 steps everywhere", &summary.uniform_10, "");
+    table_row(&mut s, "refined, 50 steps everywhere", &summary.uniform_50, "");
+    let saved = 100.0 * (1.0 - num(&summary.hierarchical, "avg_steps") / plan.ls_steps as f64);
+    table_row(&mut s, "<b>hierarchical (HR-APR)</b>", &summary.hierarchical, &format!("{saved:.1}% fewer steps than 50 everywhere"));
+    s += "</table>\n";
+    let nf = &summary.near_far;
+    let _ = write!(
+        s,
+        "<p>AUROC of S for detecting predictions worse than (0.25 m, 5°): <b>{}</b> (1 = S ranks every bad prediction below every good one, 0.5 = no better than chance).<br>\
+         APR median error of test images near the training views: {:.3} m / {:.2}° ({} images); far from them: {:.3} m / {:.2}° ({} images).</p>\n",
+        summary.auroc.map(|a| format!("{a:.3}")).unwrap_or_else(|| "undefined".into()),
+        num(&nf["near"], "median_t_m"), num(&nf["near"], "median_r_deg"), nf["near"]["count"].as_u64().unwrap_or(0),
+        num(&nf["far"], "median_t_m"), num(&nf["far"], "median_r_deg"), nf["far"]["count"].as_u64().unwrap_or(0),
+    );
+    let t = &summary.timing;
+    let _ = write!(
+        s,
+        "<p>Wall time of refinement on this machine: 50 steps everywhere {:.0} s ({:.3} s per step); hierarchical {:.0} s for {} steps.</p>\n",
+        num(&t["uniform"], "wall_s"), num(&t["uniform"], "s_per_step"), num(&t["hierarchical"], "wall_s"), t["hierarchical"]["steps_spent"].as_u64().unwrap_or(0)
+    );
+    // Figures.
+    s += "<h2>Does the score tell good predictions from bad? (paper Fig. 5)</h2><p>As γ rises, fewer predictions are kept (green) and their mean errors, \
+          relative to those of all predictions (blue: translation, red: rotation), fall below 1: the score keeps the good ones.</p>\n";
+    s += &render_svg(&sweep_fig).map_err(|e| anyhow::anyhow!(e))?;
+    s += "<h2>How many refinement steps do queries need? (paper Fig. 4)</h2><p>Median error after each number of steps, for reliable queries (S ≥ γ) and the others. \
+          Reliable ones start accurate and gain little from more steps: spending few steps on them loses little.</p>\n";
+    s += &render_svg(&it_fig).map_err(|e| anyhow::anyhow!(e))?;
+    s += "<h2>Where are the predictions?</h2><p>Training cameras in grey; each APR prediction is a dot coloured by its score, joined to the true camera position. \
+          Far from the training views, predictions drift and their scores drop.</p>\n";
+    s += &render_svg(&map_fig).map_err(|e| anyhow::anyhow!(e))?;
+    // Strip of queries and their best matches (Fig. 6).
+    s += &strip(root, ds, plan)?;
+    // Field curves.
+    let curves_svg = root.join("field").join("curves.svg");
+    if let Ok(svg) = std::fs::read_to_string(&curves_svg) {
+        s += "<h2>Feature field training</h2><p>PSNR of rendered colours (higher is better) and L1 error of rendered features (lower is better) per training batch.</p>\n";
+        s += &svg;
+    }
+    s += "<h2>Files</h2><p>Everything above comes from files in this folder: <code>summary.json</code> (every number), <code>predictions.txt</code>, \
+          <code>similarity.txt</code>, <code>refine/refined_N.txt</code>, <code>refine/hierarchical.txt</code>, and <code>figures/*.png|svg</code>. \
+          Rerun <code>hrapr demo</code> to reuse them, or with <code>--overwrite</code> to redo them.</p></body></html>\n";
+    let page = root.join("report.html");
+    hrapr_io::atomic::write_atomically(&page, |w| w.write_all(s.as_bytes()))?;
+    Ok(())
+}
+
+/// Queries beside their best-matching database images: the three highest and three lowest
+/// non-zero scores.
+fn strip(root: &Path, ds: &Dataset, plan: &DemoPlan) -> Result<String> {
+    let text = std::fs::read_to_string(root.join("similarity_details.csv")).context("reading similarity_details.csv")?;
+    let mut rows: Vec<(String, f64, String)> = Vec::new();
+    for line in text.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        if f.len() == 4 && !f[3].is_empty() {
+            rows.push((f[0].to_string(), f[1].parse().unwrap_or(0.0), f[3].to_string()));
+        }
+    }
+    rows.sort_by(|a, b| b.1.total_cmp(&a.1));
+    let mut pick: Vec<&(String, f64, String)> = rows.iter().take(3).collect();
+    pick.extend(rows.iter().rev().take(3).rev());
+    pick.dedup_by(|a, b| a.0 == b.0);
+    let preds = read_pose_file(&root.join("predictions.txt"))?;
+    let mut s = String::from("<h2>Queries and their best database matches (paper Fig. 6)</h2><p>Each pair: the query image (left) and the training image \
+        with the highest similarity among those within d<sub>th</sub> of the predicted position (right). A high S means the prediction lands \
+        where the scene looks like the query.</p><div class=\"strip\">\n");
+    for (name, score, best) in pick {
+        let (Some(q), Some(b)) = (ds.test.iter().find(|f| &f.name == name), ds.train.iter().find(|f| &f.name == best)) else { continue };
+        let err = preds.get(name).map(|p| hrapr_geometry::PoseError::between(p, &q.pose));
+        let c = score_colour(*score, plan.gamma);
+        let verdict = if *score >= plan.gamma { "<span class=\"good\">reliable</span>" } else { "<span class=\"bad\">unreliable</span>" };
+        let _ = write!(
+            s,
+            "<div class=\"pair\"><div style=\"display:flex;gap:4px\"><img src=\"{}\" alt=\"query\"><img src=\"{}\" alt=\"best match\"></div>\
+             <div><span style=\"color:rgb({},{},{})\">■</span> S = {score:.3} ({verdict}); APR error {}</div><div>{name} ↔ {best}</div></div>\n",
+            png_data_uri(&load_rgb(q)?, 160)?,
+            png_data_uri(&load_rgb(b)?, 160)?,
+            c.0, c.1, c.2,
+            err.map(|e| format!("{:.2} m / {:.1}°", e.translation_m, e.rotation_deg)).unwrap_or_default(),
+        );
+    }
+    s += "</div>\n";
+    Ok(s)
+}
