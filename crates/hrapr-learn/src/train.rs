@@ -201,6 +201,7 @@ pub fn train_with(
     let mut cache_secs = 0.0;
     let t_train;
     let mut stopped = false;
+    let mut last_checkpoint = Instant::now();
 
     match cfg.mode {
         TrainMode::Frozen => {
@@ -257,8 +258,14 @@ pub fn train_with(
                 history.push(record);
                 pb.set_message(format!("loss {:.3} val {:.2} m {:.1}°", record.loss, vt, vr));
                 pb.inc(1);
-                checkpoint(&dir, &head, &optim, &cfg, &history)?;
-                if on_epoch(&record).is_break() {
+                // A checkpoint at most every 30 s (each one writes the optimizer state too), and
+                // always at a stop.
+                let stop = on_epoch(&record).is_break();
+                if stop || last_checkpoint.elapsed().as_secs() >= 30 {
+                    checkpoint(&dir, &head, &optim, &cfg, &history)?;
+                    last_checkpoint = Instant::now();
+                }
+                if stop {
                     stopped = true;
                     break;
                 }
@@ -315,8 +322,14 @@ pub fn train_with(
                 let record = epoch_record(epoch, &net.head, sum, sum_x, sum_q, batches, vt, vr);
                 history.push(record);
                 pb.set_message(format!("loss {:.3}", record.loss));
-                checkpoint(&dir, &net, &optim, &cfg, &history)?;
-                if on_epoch(&record).is_break() {
+                // A checkpoint at most every 30 s (each one writes the optimizer state too), and
+                // always at a stop.
+                let stop = on_epoch(&record).is_break();
+                if stop || last_checkpoint.elapsed().as_secs() >= 30 {
+                    checkpoint(&dir, &net, &optim, &cfg, &history)?;
+                    last_checkpoint = Instant::now();
+                }
+                if stop {
                     stopped = true;
                     break;
                 }

@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::dense::{DenseExtractor, Pca};
 use crate::field::{initial_levels, FeatureField, FieldConfig};
-use crate::render::{grid_directions, render_rays, sample_depths, RenderConfig};
+use crate::render::{grid_directions, render_rays, sample_depths, FeatureWeights, RenderConfig};
 use crate::RefineError;
 
 /// How a field is trained.
@@ -263,7 +263,7 @@ pub fn fit_field(dataset: &Dataset, g: &mut DenseExtractor, cfg: &FieldTrainConf
         let jitter: Vec<f32> = (0..b * cfg.samples).map(|_| rng.random::<f32>()).collect();
         let z = sample_depths(b, &render, Some(&jitter), &ad);
         let t2 = |v: Vec<f32>, cols: usize| Tensor::<2>::from_data(TensorData::new(v, [b, cols]), &ad);
-        let out = render_rays(&field, t2(o, 3), t2(d, 3), z);
+        let out = render_rays(&field, t2(o, 3), t2(d, 3), z, FeatureWeights::Detached);
         let rgb_err = out.rgb - t2(trgb, 3);
         let mse = rgb_err.clone().powi_scalar(2).mean().into_scalar::<f32>() as f64;
         let l_rgb = rgb_err.abs().mean();

@@ -62,9 +62,20 @@ pub struct Rendered {
     pub opacity: Tensor<1>,
 }
 
+/// How features are composited.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FeatureWeights {
+    /// With the density weights detached (training, as NeFeS: the feature loss does not shape
+    /// the geometry).
+    Detached,
+    /// With the weights as they are: the exact gradient of the rendered features, used for the
+    /// pose (the loss that refinement minimises is then the function it differentiates).
+    Attached,
+}
+
 /// Renders rays with world directions `dirs` `[N, 3]` (camera z = 1 scaled) from centres
 /// `origins` `[N, 3]` at depths `z` `[N, K]` (increasing along each ray).
-pub fn render_rays(field: &FeatureField, origins: Tensor<2>, dirs: Tensor<2>, z: Tensor<2>) -> Rendered {
+pub fn render_rays(field: &FeatureField, origins: Tensor<2>, dirs: Tensor<2>, z: Tensor<2>, weights: FeatureWeights) -> Rendered {
     let [n, k] = z.dims();
     let device = z.device();
     let points = origins.unsqueeze_dim::<3>(1) + dirs.clone().unsqueeze_dim::<3>(1) * z.clone().unsqueeze_dim::<3>(2);
@@ -79,7 +90,10 @@ pub fn render_rays(field: &FeatureField, origins: Tensor<2>, dirs: Tensor<2>, z:
     let alpha = sd.clone().neg().exp().neg().add_scalar(1.0);
     let trans = (sd.clone().cumsum(1) - sd).neg().exp();
     let w = trans * alpha; // [N, K]
-    let wd = w.clone().detach();
+    let wd = match weights {
+        FeatureWeights::Detached => w.clone().detach(),
+        FeatureWeights::Attached => w.clone(),
+    };
     let c = s.rgb.dims()[1];
     let d = s.features.dims()[1];
     let rgb = (s.rgb.reshape([n, k, c]) * w.clone().unsqueeze_dim::<3>(2)).sum_dim(1).reshape([n, c]);
@@ -105,14 +119,15 @@ pub fn sample_depths(n: usize, cfg: &RenderConfig, jitter: Option<&[f32]>, devic
 }
 
 /// Renders the whole grid at a pose given as rotation `r` `[3, 3]` (camera-to-world) and centre
-/// `t` `[3]` tensors, which may carry gradients. `dirs_cam` are [`grid_directions`].
+/// `t` `[3]` tensors, which may carry gradients (features composited with attached weights).
+/// `dirs_cam` are [`grid_directions`].
 pub fn render_view(field: &FeatureField, r: Tensor<2>, t: Tensor<1>, dirs_cam: &Tensor<2>, cfg: &RenderConfig) -> Rendered {
     let [n, _] = dirs_cam.dims();
     let device = dirs_cam.device();
     let dirs = dirs_cam.clone().matmul(r.transpose());
     let origins = t.reshape([1, 3]).expand([n, 3]);
     let z = sample_depths(n, cfg, None, &device);
-    render_rays(field, origins, dirs, z)
+    render_rays(field, origins, dirs, z, FeatureWeights::Attached)
 }
 
 /// [`grid_directions`] as a `[N, 3]` tensor.

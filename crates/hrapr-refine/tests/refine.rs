@@ -50,15 +50,16 @@ fn smooth_field(cfg: &FieldConfig, device: &Device) -> FeatureField {
 fn autodiff_pose_gradient_matches_finite_differences() {
     let device = Device::flex();
     let ad = device.clone().autodiff();
-    let cfg = FieldConfig { resolutions: vec![8, 16], feature_dim: 4, bounds_min: [-1.0, -1.0, -1.0], bounds_max: [1.0, 1.0, 1.0] };
+    let cfg = FieldConfig { resolutions: vec![8, 16], feature_dim: 4, bounds_min: [-2.0, -2.0, -2.0], bounds_max: [2.0, 2.0, 2.0] };
     let field = smooth_field(&cfg, &ad);
     let k = Intrinsics { width: 64, height: 48, fx: 50.0, fy: 50.0, cx: 32.0, cy: 24.0 };
     let render = RenderConfig { height: 6, width: 8, near: 0.2, far: 2.0, samples: 24 };
     let g = DenseExtractor::new(EfficientNet::new(EfficientNetKind::Lite0, &device), &device);
     let refiner = FieldRefiner::new(field, g, &k, render, PoseModeConfig::indoor(), &ad);
-    // The camera looks along +z from z = -0.9 towards the blob.
+    // The camera looks along +z from z = −0.9 towards the blob; every sample stays in the box
+    // (no density cut-off for finite differences to jump over).
     let pose = Pose::new(Point3::new(0.05, -0.03, -0.9), UnitQuaternion::from_euler_angles(0.05, -0.04, 0.02));
-    let target: Vec<f32> = (0..48 * 4).map(|i| ((i * 37 % 101) as f32 / 50.0 - 1.0)).collect();
+    let target: Vec<f32> = (0..48 * 4).map(|i| (i * 37 % 101) as f32 / 50.0 - 1.0).collect();
     let target = Tensor::<2>::from_data(TensorData::new(target, [48, 4]), &ad);
     let (l0, grad) = refiner.loss_and_gradient(&target, &pose, true);
     let grad = grad.unwrap();
