@@ -8,33 +8,67 @@ use assert_cmd::Command;
 fn quick_demo_runs_end_to_end_and_resumes() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("demo");
-    Command::cargo_bin("hrapr").unwrap().args(["demo", "--quick", "--out"]).arg(&out).assert().success();
-    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    Command::cargo_bin("hrapr")
+        .unwrap()
+        .args(["demo", "--quick", "--out"])
+        .arg(&out)
+        .assert()
+        .success();
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     for key in ["original", "filter", "hierarchical", "uniform_50"] {
-        for m in ["median_t_m", "median_r_deg", "acc_high", "acc_medium", "acc_low"] {
-            let v = summary[key][m].as_f64().unwrap_or_else(|| panic!("{key}.{m} missing"));
+        for m in [
+            "median_t_m",
+            "median_r_deg",
+            "acc_high",
+            "acc_medium",
+            "acc_low",
+        ] {
+            let v = summary[key][m]
+                .as_f64()
+                .unwrap_or_else(|| panic!("{key}.{m} missing"));
             assert!(v.is_finite() && v >= 0.0, "{key}.{m} = {v}");
         }
     }
     let hier = summary["hierarchical"]["avg_steps"].as_f64().unwrap();
     let uni = summary["uniform_50"]["avg_steps"].as_f64().unwrap();
     assert_eq!(uni, 50.0);
-    assert!(hier < uni, "hierarchical spent {hier} steps per query, uniform {uni}");
+    assert!(
+        hier < uni,
+        "hierarchical spent {hier} steps per query, uniform {uni}"
+    );
     let auroc = summary["auroc"].as_f64().unwrap();
     assert!((0.0..=1.0).contains(&auroc));
     // The live hierarchical run spent exactly what its schedule says for the scores it read.
     let timing = &summary["timing"]["hierarchical"];
-    assert_eq!(timing["queries"].as_u64().unwrap(), summary["queries"].as_u64().unwrap());
+    assert_eq!(
+        timing["queries"].as_u64().unwrap(),
+        summary["queries"].as_u64().unwrap()
+    );
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert!(html.contains("<svg") && html.contains("data:image/png;base64,"));
     for f in ["sweep", "iterations", "trajectory"] {
-        assert!(out.join("figures").join(format!("{f}.png")).is_file(), "{f}.png");
+        assert!(
+            out.join("figures").join(format!("{f}.png")).is_file(),
+            "{f}.png"
+        );
     }
     // A second run finds every stage done and changes nothing.
-    let before = std::fs::metadata(out.join("refine").join("refined_50.txt")).unwrap().modified().unwrap();
-    let second = Command::cargo_bin("hrapr").unwrap().args(["demo", "--quick", "--out"]).arg(&out).assert().success();
+    let before = std::fs::metadata(out.join("refine").join("refined_50.txt"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    let second = Command::cargo_bin("hrapr")
+        .unwrap()
+        .args(["demo", "--quick", "--out"])
+        .arg(&out)
+        .assert()
+        .success();
     let err = String::from_utf8_lossy(&second.get_output().stderr).to_string();
     assert!(err.contains("skipping"), "{err}");
-    let after = std::fs::metadata(out.join("refine").join("refined_50.txt")).unwrap().modified().unwrap();
+    let after = std::fs::metadata(out.join("refine").join("refined_50.txt"))
+        .unwrap()
+        .modified()
+        .unwrap();
     assert_eq!(before, after);
 }

@@ -80,8 +80,14 @@ mod tests {
 
     #[test]
     fn reversed_and_uninformative_detectors() {
-        assert_eq!(auroc(&[0.9, 0.8, 0.1, 0.2], &[true, true, false, false]), Some(0.0));
-        assert_eq!(auroc(&[0.5, 0.5, 0.5, 0.5], &[true, false, true, false]), Some(0.5));
+        assert_eq!(
+            auroc(&[0.9, 0.8, 0.1, 0.2], &[true, true, false, false]),
+            Some(0.0)
+        );
+        assert_eq!(
+            auroc(&[0.5, 0.5, 0.5, 0.5], &[true, false, true, false]),
+            Some(0.5)
+        );
         assert_eq!(auroc(&[0.5, 0.6], &[false, false]), None);
     }
 }

@@ -207,8 +207,15 @@ impl Figure for ScoreMapFigure<'_> {
 
     fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), String> {
         root.fill(&WHITE).map_err(e)?;
-        let pts = self.train.iter().copied().chain(self.queries.iter().flat_map(|q| [q.0, q.1]));
-        let (mut lo, mut hi) = ((f64::INFINITY, f64::INFINITY), (f64::NEG_INFINITY, f64::NEG_INFINITY));
+        let pts = self
+            .train
+            .iter()
+            .copied()
+            .chain(self.queries.iter().flat_map(|q| [q.0, q.1]));
+        let (mut lo, mut hi) = (
+            (f64::INFINITY, f64::INFINITY),
+            (f64::NEG_INFINITY, f64::NEG_INFINITY),
+        );
         for (x, z) in pts {
             lo = (lo.0.min(x), lo.1.min(z));
             hi = (hi.0.max(x), hi.1.max(z));
@@ -221,7 +228,13 @@ impl Figure for ScoreMapFigure<'_> {
             .y_label_area_size(56)
             .build_cartesian_2d((lo.0 - pad)..(hi.0 + pad), (lo.1 - pad)..(hi.1 + pad))
             .map_err(e)?;
-        chart.configure_mesh().x_desc("x (m)").y_desc("z (m)").axis_desc_style(("sans-serif", 15)).draw().map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc("x (m)")
+            .y_desc("z (m)")
+            .axis_desc_style(("sans-serif", 15))
+            .draw()
+            .map_err(e)?;
         let grey = RGBColor(170, 170, 170);
         chart
             .draw_series(self.train.iter().map(|p| Circle::new(*p, 2, grey.filled())))
@@ -229,7 +242,11 @@ impl Figure for ScoreMapFigure<'_> {
             .label(format!("training cameras ({})", self.train.len()))
             .legend(move |(x, y)| Circle::new((x + 10, y), 4, grey.filled()));
         chart
-            .draw_series(self.queries.iter().map(|q| PathElement::new(vec![q.0, q.1], RGBColor(120, 120, 120).mix(0.5))))
+            .draw_series(
+                self.queries
+                    .iter()
+                    .map(|q| PathElement::new(vec![q.0, q.1], RGBColor(120, 120, 120).mix(0.5))),
+            )
             .map_err(e)?
             .label("prediction → ground truth")
             .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], RGBColor(120, 120, 120)));
@@ -237,12 +254,22 @@ impl Figure for ScoreMapFigure<'_> {
         let good = score_colour(1.0, g);
         let bad = score_colour(0.0, g);
         chart
-            .draw_series(self.queries.iter().filter(|q| q.2 >= g).map(|q| Circle::new(q.0, 4, score_colour(q.2, g).filled())))
+            .draw_series(
+                self.queries
+                    .iter()
+                    .filter(|q| q.2 >= g)
+                    .map(|q| Circle::new(q.0, 4, score_colour(q.2, g).filled())),
+            )
             .map_err(e)?
             .label(format!("prediction with S ≥ γ = {g} (reliable)"))
             .legend(move |(x, y)| Circle::new((x + 10, y), 4, good.filled()));
         chart
-            .draw_series(self.queries.iter().filter(|q| q.2 < g).map(|q| Circle::new(q.0, 4, score_colour(q.2, g).filled())))
+            .draw_series(
+                self.queries
+                    .iter()
+                    .filter(|q| q.2 < g)
+                    .map(|q| Circle::new(q.0, 4, score_colour(q.2, g).filled())),
+            )
             .map_err(e)?
             .label("prediction with S < γ (red: S = 0 … yellow: S near γ)")
             .legend(move |(x, y)| Circle::new((x + 10, y), 4, bad.filled()));

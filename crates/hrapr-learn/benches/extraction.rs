@@ -14,13 +14,21 @@ use std::time::Duration;
 fn extraction(c: &mut Criterion) {
     let device = Device::flex();
     let mut g = c.benchmark_group("extraction_224");
-    g.sample_size(10).warm_up_time(Duration::from_secs(2)).measurement_time(Duration::from_secs(15));
+    g.sample_size(10)
+        .warm_up_time(Duration::from_secs(2))
+        .measurement_time(Duration::from_secs(15));
     for kind in [EfficientNetKind::B0, EfficientNetKind::Lite0] {
         let net = EfficientNet::new(kind, &device);
         for batch in [1usize, 16] {
-            let x: Tensor<4> = Tensor::random([batch, 3, 224, 224], Distribution::Normal(0.0, 1.0), &device);
+            let x: Tensor<4> = Tensor::random(
+                [batch, 3, 224, 224],
+                Distribution::Normal(0.0, 1.0),
+                &device,
+            );
             g.throughput(Throughput::Elements(batch as u64));
-            g.bench_with_input(BenchmarkId::new(kind.name(), batch), &batch, |b, _| b.iter(|| to_vec(net.pooled(x.clone()))));
+            g.bench_with_input(BenchmarkId::new(kind.name(), batch), &batch, |b, _| {
+                b.iter(|| to_vec(net.pooled(x.clone())))
+            });
         }
     }
     g.finish();

@@ -34,7 +34,11 @@ pub struct ImageTransform {
 
 impl Default for ImageTransform {
     fn default() -> Self {
-        ImageTransform { resize_short: 256, crop: 224, jitter: 0.3 }
+        ImageTransform {
+            resize_short: 256,
+            crop: 224,
+            jitter: 0.3,
+        }
     }
 }
 
@@ -53,8 +57,15 @@ impl ImageTransform {
     pub fn apply(&self, img: &RgbImage, rng: Option<&mut StdRng>) -> Vec<f32> {
         let (w, h) = img.dimensions();
         let scale = self.resize_short as f64 / w.min(h) as f64;
-        let (rw, rh) = (((w as f64 * scale).round() as u32).max(self.crop), ((h as f64 * scale).round() as u32).max(self.crop));
-        let resized = if (rw, rh) == (w, h) { img.clone() } else { image::imageops::resize(img, rw, rh, FilterType::Triangle) };
+        let (rw, rh) = (
+            ((w as f64 * scale).round() as u32).max(self.crop),
+            ((h as f64 * scale).round() as u32).max(self.crop),
+        );
+        let resized = if (rw, rh) == (w, h) {
+            img.clone()
+        } else {
+            image::imageops::resize(img, rw, rh, FilterType::Triangle)
+        };
         let c = self.crop as usize;
         let (mut x0, mut y0) = ((rw - self.crop) / 2, (rh - self.crop) / 2);
         let (mut brightness, mut contrast, mut saturation) = (1.0f32, 1.0f32, 1.0f32);
@@ -101,7 +112,12 @@ fn grey(rgb: &[f32], plane: usize, i: usize) -> f32 {
 /// Decodes and transforms frames in parallel into a `[B, 3, crop, crop]` tensor. With `seed`,
 /// frame `i` is augmented with its own generator seeded by `seed + i` (reproducible whatever the
 /// thread count).
-pub fn load_batch(frames: &[&DatasetFrame], transform: &ImageTransform, seed: Option<u64>, device: &Device) -> Result<Tensor<4>, FormatError> {
+pub fn load_batch(
+    frames: &[&DatasetFrame],
+    transform: &ImageTransform,
+    seed: Option<u64>,
+    device: &Device,
+) -> Result<Tensor<4>, FormatError> {
     let c = transform.crop as usize;
     let planes: Vec<Vec<f32>> = frames
         .par_iter()
@@ -113,7 +129,10 @@ pub fn load_batch(frames: &[&DatasetFrame], transform: &ImageTransform, seed: Op
         })
         .collect::<Result<_, FormatError>>()?;
     let data: Vec<f32> = planes.concat();
-    Ok(Tensor::from_data(TensorData::new(data, [frames.len(), 3, c, c]), device))
+    Ok(Tensor::from_data(
+        TensorData::new(data, [frames.len(), 3, c, c]),
+        device,
+    ))
 }
 
 /// Maps positions to a normalised frame for training (`(x − mean) / scale`) and back.
@@ -140,7 +159,10 @@ impl PoseNormalizer {
             let var = poses.iter().map(|p| (p.centre[k] - m).powi(2)).sum::<f64>() / n;
             scale = scale.max(var.sqrt());
         }
-        PoseNormalizer { mean, scale: if scale > 1e-9 { scale } else { 1.0 } }
+        PoseNormalizer {
+            mean,
+            scale: if scale > 1e-9 { scale } else { 1.0 },
+        }
     }
 
     /// The training target of a pose: normalised position and the camera-to-world quaternion
@@ -170,7 +192,11 @@ impl PoseNormalizer {
             self.mean[2] + x[2] as f64 * self.scale,
         );
         let q = Quaternion::new(q[0] as f64, q[1] as f64, q[2] as f64, q[3] as f64);
-        let rotation = if q.norm() > 1e-12 { UnitQuaternion::from_quaternion(q) } else { UnitQuaternion::identity() };
+        let rotation = if q.norm() > 1e-12 {
+            UnitQuaternion::from_quaternion(q)
+        } else {
+            UnitQuaternion::identity()
+        };
         Pose::new(centre, rotation)
     }
 }
@@ -192,10 +218,15 @@ pub fn targets(poses: &[Pose], norm: &PoseNormalizer, device: &Device) -> (Tenso
 
 /// A tensor's values as a flat `Vec<f32>`.
 pub fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().convert::<f32>().try_into_vec::<f32>().expect("f32 data after convert")
+    t.into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .expect("f32 data after convert")
 }
 
 /// Whether a path looks like a file this crate can decode as an image.
 pub fn is_image(path: &Path) -> bool {
-    path.extension().and_then(|e| e.to_str()).is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "png" | "jpg" | "jpeg"))
+    path.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "png" | "jpg" | "jpeg"))
 }

@@ -21,6 +21,8 @@ pub fn select(gpu: bool) -> Result<Device, LearnError> {
     }
     #[cfg(not(feature = "cuda"))]
     {
-        Err(LearnError::Device("--gpu needs hrapr built with `--features cuda`".into()))
+        Err(LearnError::Device(
+            "--gpu needs hrapr built with `--features cuda`".into(),
+        ))
     }
 }

@@ -61,7 +61,15 @@ const STAGES: [(usize, usize, usize, usize, usize, usize); 7] = [
 
 const BN_EPS: f64 = 1e-3;
 
-fn conv(c_in: usize, c_out: usize, k: usize, stride: usize, groups: usize, bias: bool, device: &Device) -> Conv2d {
+fn conv(
+    c_in: usize,
+    c_out: usize,
+    k: usize,
+    stride: usize,
+    groups: usize,
+    bias: bool,
+    device: &Device,
+) -> Conv2d {
     Conv2dConfig::new([c_in, c_out], [k, k])
         .with_stride([stride, stride])
         .with_groups(groups)
@@ -71,7 +79,10 @@ fn conv(c_in: usize, c_out: usize, k: usize, stride: usize, groups: usize, bias:
 }
 
 fn bn(c: usize, device: &Device) -> BatchNorm {
-    BatchNormConfig::new(c).with_epsilon(BN_EPS).with_momentum(0.01).init(device)
+    BatchNormConfig::new(c)
+        .with_epsilon(BN_EPS)
+        .with_momentum(0.01)
+        .init(device)
 }
 
 /// The block's non-linearity: swish for B0, ReLU6 for Lite0.
@@ -100,17 +111,31 @@ pub struct MbConv {
 
 impl MbConv {
     #[allow(clippy::too_many_arguments)]
-    fn new(kind: EfficientNetKind, k: usize, stride: usize, expand: usize, c_in: usize, c_out: usize, device: &Device) -> Self {
+    fn new(
+        kind: EfficientNetKind,
+        k: usize,
+        stride: usize,
+        expand: usize,
+        c_in: usize,
+        c_out: usize,
+        device: &Device,
+    ) -> Self {
         let mid = c_in * expand;
         let (expand_conv, bn0) = if expand != 1 {
-            (Some(conv(c_in, mid, 1, 1, 1, false, device)), Some(bn(mid, device)))
+            (
+                Some(conv(c_in, mid, 1, 1, 1, false, device)),
+                Some(bn(mid, device)),
+            )
         } else {
             (None, None)
         };
         let (se_reduce, se_expand) = match kind {
             EfficientNetKind::B0 => {
                 let squeezed = (c_in / 4).max(1);
-                (Some(conv(mid, squeezed, 1, 1, 1, true, device)), Some(conv(squeezed, mid, 1, 1, 1, true, device)))
+                (
+                    Some(conv(mid, squeezed, 1, 1, 1, true, device)),
+                    Some(conv(squeezed, mid, 1, 1, 1, true, device)),
+                )
             }
             EfficientNetKind::Lite0 => (None, None),
         };
@@ -133,7 +158,10 @@ impl MbConv {
         if let (Some(conv), Some(bn)) = (&self._expand_conv, &self._bn0) {
             x = act(bn.forward(conv.forward(x)), self.relu6);
         }
-        x = act(self._bn1.forward(self._depthwise_conv.forward(x)), self.relu6);
+        x = act(
+            self._bn1.forward(self._depthwise_conv.forward(x)),
+            self.relu6,
+        );
         if let (Some(reduce), Some(expand)) = (&self._se_reduce, &self._se_expand) {
             let squeezed = x.clone().mean_dim(3).mean_dim(2);
             let squeezed = expand.forward(act(reduce.forward(squeezed), self.relu6));

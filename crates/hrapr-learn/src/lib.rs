@@ -54,6 +54,9 @@ pub enum LearnError {
 impl LearnError {
     /// An error about one file.
     pub fn file(path: &Path, message: impl Into<String>) -> Self {
-        LearnError::File { path: path.to_path_buf(), message: message.into() }
+        LearnError::File {
+            path: path.to_path_buf(),
+            message: message.into(),
+        }
     }
 }

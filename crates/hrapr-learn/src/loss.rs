@@ -54,10 +54,19 @@ pub fn pose_loss(
     sq: Tensor<1>,
 ) -> LossParts {
     let lx = (position - target_position).abs().mean();
-    let norm = quaternion.clone().powi_scalar(2).sum_dim(1).sqrt().clamp_min(1e-8);
+    let norm = quaternion
+        .clone()
+        .powi_scalar(2)
+        .sum_dim(1)
+        .sqrt()
+        .clamp_min(1e-8);
     let lq = (quaternion / norm - target_quaternion).abs().mean();
     let total = lx.clone() * sx.clone().neg().exp() + sx + lq.clone() * sq.clone().neg().exp() + sq;
-    LossParts { total, position: lx, rotation: lq }
+    LossParts {
+        total,
+        position: lx,
+        rotation: lq,
+    }
 }
 
 #[cfg(test)]
@@ -70,15 +79,29 @@ mod tests {
     }
 
     /// The same loss in f64, written out element by element.
-    fn reference(x: &[f32], q: &[f32], tx: &[f32], tq: &[f32], sx: f64, sq: f64) -> (f64, f64, f64) {
+    fn reference(
+        x: &[f32],
+        q: &[f32],
+        tx: &[f32],
+        tq: &[f32],
+        sx: f64,
+        sq: f64,
+    ) -> (f64, f64, f64) {
         let b = x.len() / 3;
-        let lx: f64 = x.iter().zip(tx).map(|(a, b)| (*a as f64 - *b as f64).abs()).sum::<f64>() / (3 * b) as f64;
+        let lx: f64 = x
+            .iter()
+            .zip(tx)
+            .map(|(a, b)| (*a as f64 - *b as f64).abs())
+            .sum::<f64>()
+            / (3 * b) as f64;
         let mut lq = 0.0;
         for i in 0..b {
             let qi = &q[4 * i..4 * i + 4];
             let n = qi.iter().map(|v| (*v as f64).powi(2)).sum::<f64>().sqrt();
             let t = hemisphere([tq[4 * i], tq[4 * i + 1], tq[4 * i + 2], tq[4 * i + 3]]);
-            lq += (0..4).map(|k| (qi[k] as f64 / n - t[k] as f64).abs()).sum::<f64>();
+            lq += (0..4)
+                .map(|k| (qi[k] as f64 / n - t[k] as f64).abs())
+                .sum::<f64>();
         }
         lq /= (4 * b) as f64;
         (lx * (-sx).exp() + sx + lq * (-sq).exp() + sq, lx, lq)
@@ -96,11 +119,21 @@ mod tests {
         let q = [0.9f32, 0.1, -0.2, 0.3, -0.5, 0.5, 0.5, 0.5];
         // The second target is given on the w < 0 hemisphere: the loss must not see it.
         let tq = [0.95f32, 0.0, -0.1, 0.3, 0.5, -0.5, -0.5, -0.5];
-        let tq_h: Vec<f32> = tq.chunks(4).flat_map(|c| hemisphere([c[0], c[1], c[2], c[3]])).collect();
+        let tq_h: Vec<f32> = tq
+            .chunks(4)
+            .flat_map(|c| hemisphere([c[0], c[1], c[2], c[3]]))
+            .collect();
         let (sx0, sq0) = (0.4f32, -2.0f32);
         let sx = Tensor::<1>::from_floats([sx0], &d).require_grad();
         let sq = Tensor::<1>::from_floats([sq0], &d).require_grad();
-        let parts = pose_loss(t2(&x, 2, 3, &d), t2(&q, 2, 4, &d), t2(&tx, 2, 3, &d), t2(&tq_h, 2, 4, &d), sx.clone(), sq.clone());
+        let parts = pose_loss(
+            t2(&x, 2, 3, &d),
+            t2(&q, 2, 4, &d),
+            t2(&tx, 2, 3, &d),
+            t2(&tq_h, 2, 4, &d),
+            sx.clone(),
+            sq.clone(),
+        );
         let (total, lx, lq) = reference(&x, &q, &tx, &tq, sx0 as f64, sq0 as f64);
         assert!((scalar(parts.position.clone()) - lx).abs() < 1e-6);
         assert!((scalar(parts.rotation.clone()) - lq).abs() < 1e-6);
@@ -109,8 +142,14 @@ mod tests {
         let grads = parts.total.backward();
         let gsx = scalar(sx.grad(&grads).unwrap());
         let gsq = scalar(sq.grad(&grads).unwrap());
-        assert!((gsx - (1.0 - lx * (-(sx0 as f64)).exp())).abs() < 1e-5, "{gsx}");
-        assert!((gsq - (1.0 - lq * (-(sq0 as f64)).exp())).abs() < 1e-5, "{gsq}");
+        assert!(
+            (gsx - (1.0 - lx * (-(sx0 as f64)).exp())).abs() < 1e-5,
+            "{gsx}"
+        );
+        assert!(
+            (gsq - (1.0 - lq * (-(sq0 as f64)).exp())).abs() < 1e-5,
+            "{gsq}"
+        );
     }
 
     #[test]
@@ -123,9 +162,23 @@ mod tests {
         // A prediction equal to −target after normalisation is the same rotation but lies on
         // the other hemisphere: the L1 error is large, which is why targets are put on one side
         // and predictions learn to follow.
-        let far = pose_loss(t2(&[0.0; 3], 1, 3, &d), t2(&q, 1, 4, &d), t2(&[0.0; 3], 1, 3, &d), t2(&target, 1, 4, &d), zero(), zero());
+        let far = pose_loss(
+            t2(&[0.0; 3], 1, 3, &d),
+            t2(&q, 1, 4, &d),
+            t2(&[0.0; 3], 1, 3, &d),
+            t2(&target, 1, 4, &d),
+            zero(),
+            zero(),
+        );
         assert!((scalar(far.rotation) - 1.0).abs() < 1e-6);
-        let near = pose_loss(t2(&[0.0; 3], 1, 3, &d), t2(&[1.0, -1.0, -1.0, -1.0], 1, 4, &d), t2(&[0.0; 3], 1, 3, &d), t2(&target, 1, 4, &d), zero(), zero());
+        let near = pose_loss(
+            t2(&[0.0; 3], 1, 3, &d),
+            t2(&[1.0, -1.0, -1.0, -1.0], 1, 4, &d),
+            t2(&[0.0; 3], 1, 3, &d),
+            t2(&target, 1, 4, &d),
+            zero(),
+            zero(),
+        );
         assert!(scalar(near.rotation).abs() < 1e-6);
     }
 }

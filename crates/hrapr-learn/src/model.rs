@@ -108,7 +108,9 @@ impl ModelDir {
 pub fn save_module<M: Module>(module: &M, path: &Path) -> Result<(), LearnError> {
     let tmp = path.with_extension("safetensors.partial");
     let mut store = SafetensorsStore::from_file(&tmp);
-    module.save_into(&mut store).map_err(|e| LearnError::file(path, format!("cannot save: {e}")))?;
+    module
+        .save_into(&mut store)
+        .map_err(|e| LearnError::file(path, format!("cannot save: {e}")))?;
     std::fs::rename(&tmp, path).map_err(|e| LearnError::file(path, e.to_string()))
 }
 
@@ -118,9 +120,18 @@ pub fn load_module<M: Module>(module: &mut M, path: &Path) -> Result<(), LearnEr
         return Err(LearnError::file(path, "file not found"));
     }
     let mut store = SafetensorsStore::from_file(path);
-    let r = module.load_from(&mut store).map_err(|e| LearnError::file(path, format!("does not fit the model: {e}")))?;
+    let r = module
+        .load_from(&mut store)
+        .map_err(|e| LearnError::file(path, format!("does not fit the model: {e}")))?;
     if !r.missing.is_empty() || !r.errors.is_empty() {
-        return Err(LearnError::file(path, format!("does not fit the model: {} tensors missing, {} errors", r.missing.len(), r.errors.len())));
+        return Err(LearnError::file(
+            path,
+            format!(
+                "does not fit the model: {} tensors missing, {} errors",
+                r.missing.len(),
+                r.errors.len()
+            ),
+        ));
     }
     Ok(())
 }
@@ -129,17 +140,30 @@ pub fn load_module<M: Module>(module: &mut M, path: &Path) -> Result<(), LearnEr
 /// optimizer's saved state is keyed by (safetensors does not).
 pub fn save_checkpoint_module<M: Module>(module: &M, path: &Path) -> Result<(), LearnError> {
     let tmp = path.with_extension("bpk.partial");
-    let mut store = BurnpackStore::from_file(&tmp).overwrite(true).auto_extension(false);
-    module.save_into(&mut store).map_err(|e| LearnError::file(path, format!("cannot save: {e}")))?;
+    let mut store = BurnpackStore::from_file(&tmp)
+        .overwrite(true)
+        .auto_extension(false);
+    module
+        .save_into(&mut store)
+        .map_err(|e| LearnError::file(path, format!("cannot save: {e}")))?;
     std::fs::rename(&tmp, path).map_err(|e| LearnError::file(path, e.to_string()))
 }
 
 /// Loads a module saved by [`save_checkpoint_module`], parameter ids included.
 pub fn load_checkpoint_module<M: Module>(module: &mut M, path: &Path) -> Result<(), LearnError> {
     let mut store = BurnpackStore::from_file(path).auto_extension(false);
-    let r = module.load_from(&mut store).map_err(|e| LearnError::file(path, format!("does not fit the model: {e}")))?;
+    let r = module
+        .load_from(&mut store)
+        .map_err(|e| LearnError::file(path, format!("does not fit the model: {e}")))?;
     if !r.missing.is_empty() || !r.errors.is_empty() {
-        return Err(LearnError::file(path, format!("does not fit the model: {} tensors missing, {} errors", r.missing.len(), r.errors.len())));
+        return Err(LearnError::file(
+            path,
+            format!(
+                "does not fit the model: {} tensors missing, {} errors",
+                r.missing.len(),
+                r.errors.len()
+            ),
+        ));
     }
     Ok(())
 }
@@ -147,10 +171,19 @@ pub fn load_checkpoint_module<M: Module>(module: &mut M, path: &Path) -> Result<
 /// Reads `config.json`.
 pub fn read_config(dir: &Path) -> Result<ModelConfig, LearnError> {
     let path = ModelDir(dir.to_path_buf()).config();
-    let text = std::fs::read_to_string(&path).map_err(|e| LearnError::file(&path, format!("cannot read: {e}")))?;
-    let cfg: ModelConfig = serde_json::from_str(&text).map_err(|e| LearnError::file(&path, format!("line {}: {e}", e.line())))?;
+    let text = std::fs::read_to_string(&path)
+        .map_err(|e| LearnError::file(&path, format!("cannot read: {e}")))?;
+    let cfg: ModelConfig = serde_json::from_str(&text)
+        .map_err(|e| LearnError::file(&path, format!("line {}: {e}", e.line())))?;
     if cfg.format != ModelConfig::FORMAT {
-        return Err(LearnError::file(&path, format!("format {} (this hrapr reads {})", cfg.format, ModelConfig::FORMAT)));
+        return Err(LearnError::file(
+            &path,
+            format!(
+                "format {} (this hrapr reads {})",
+                cfg.format,
+                ModelConfig::FORMAT
+            ),
+        ));
     }
     Ok(cfg)
 }
@@ -188,16 +221,36 @@ impl TrainedModel {
         load_module(&mut backbone, &paths.backbone())?;
         let mut head = PoseHead::new(config.sx, config.sq, device);
         load_module(&mut head, &paths.head())?;
-        Ok(TrainedModel { config, backbone, head, device: device.clone() })
+        Ok(TrainedModel {
+            config,
+            backbone,
+            head,
+            device: device.clone(),
+        })
     }
 
     /// Assembles a model from parts (used by training).
-    pub fn from_parts(config: ModelConfig, backbone: EfficientNet, head: PoseHead, device: &Device) -> Self {
-        TrainedModel { config, backbone, head, device: device.clone() }
+    pub fn from_parts(
+        config: ModelConfig,
+        backbone: EfficientNet,
+        head: PoseHead,
+        device: &Device,
+    ) -> Self {
+        TrainedModel {
+            config,
+            backbone,
+            head,
+            device: device.clone(),
+        }
     }
 
     /// Runs frames through the network in batches (centre crop), with an optional progress bar.
-    pub fn infer(&self, frames: &[DatasetFrame], batch: usize, progress: Option<&ProgressBar>) -> Result<Inference, LearnError> {
+    pub fn infer(
+        &self,
+        frames: &[DatasetFrame],
+        batch: usize,
+        progress: Option<&ProgressBar>,
+    ) -> Result<Inference, LearnError> {
         let mut embeddings = Vec::with_capacity(frames.len() * EMBED_DIM);
         let mut poses = Vec::with_capacity(frames.len());
         for chunk in frames.chunks(batch.max(1)) {
@@ -208,7 +261,10 @@ impl TrainedModel {
             let xs = to_vec(out.position);
             let qs = to_vec(out.quaternion);
             for i in 0..chunk.len() {
-                poses.push(self.config.normalizer.pose([xs[3 * i], xs[3 * i + 1], xs[3 * i + 2]], [qs[4 * i], qs[4 * i + 1], qs[4 * i + 2], qs[4 * i + 3]]));
+                poses.push(self.config.normalizer.pose(
+                    [xs[3 * i], xs[3 * i + 1], xs[3 * i + 2]],
+                    [qs[4 * i], qs[4 * i + 1], qs[4 * i + 2], qs[4 * i + 3]],
+                ));
             }
             if let Some(pb) = progress {
                 pb.inc(chunk.len() as u64);
@@ -235,8 +291,12 @@ impl TrainedModel {
 
 /// Frames' embeddings as a model name for the feature database's metadata.
 pub fn extractor_name(config: &ModelConfig) -> String {
-    format!("hrapr-posenet-{}-{}", config.backbone.name(), match config.mode {
-        TrainMode::Frozen => "frozen",
-        TrainMode::Full => "full",
-    })
+    format!(
+        "hrapr-posenet-{}-{}",
+        config.backbone.name(),
+        match config.mode {
+            TrainMode::Frozen => "frozen",
+            TrainMode::Full => "full",
+        }
+    )
 }

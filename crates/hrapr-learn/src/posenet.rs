@@ -46,8 +46,12 @@ impl PoseHead {
         PoseHead {
             fc_embed: LinearConfig::new(HEAD_CHANNELS, EMBED_DIM).init(device),
             dropout: DropoutConfig::new(0.1).init(),
-            fc_xyz: LinearConfig::new(EMBED_DIM, 3).with_bias(false).init(device),
-            fc_wpqr: LinearConfig::new(EMBED_DIM, 4).with_bias(false).init(device),
+            fc_xyz: LinearConfig::new(EMBED_DIM, 3)
+                .with_bias(false)
+                .init(device),
+            fc_wpqr: LinearConfig::new(EMBED_DIM, 4)
+                .with_bias(false)
+                .init(device),
             sx: Param::from_tensor(Tensor::from_floats([sx], device)),
             sq: Param::from_tensor(Tensor::from_floats([sq], device)),
         }
@@ -57,7 +61,11 @@ impl PoseHead {
     pub fn forward(&self, pooled: Tensor<2>) -> HeadOutput {
         let embedding = self.fc_embed.forward(pooled);
         let h = self.dropout.forward(gelu(embedding.clone()));
-        HeadOutput { position: self.fc_xyz.forward(h.clone()), quaternion: self.fc_wpqr.forward(h), embedding }
+        HeadOutput {
+            position: self.fc_xyz.forward(h.clone()),
+            quaternion: self.fc_wpqr.forward(h),
+            embedding,
+        }
     }
 }
 
@@ -84,7 +92,10 @@ impl PoseNet {
     /// assert_eq!(out.quaternion.dims(), [2, 4]);
     /// ```
     pub fn new(kind: EfficientNetKind, device: &Device) -> Self {
-        PoseNet { backbone: EfficientNet::new(kind, device), head: PoseHead::new(0.0, -3.0, device) }
+        PoseNet {
+            backbone: EfficientNet::new(kind, device),
+            head: PoseHead::new(0.0, -3.0, device),
+        }
     }
 
     /// Images `[B, 3, H, W]` (ImageNet-normalised) to embeddings and poses.

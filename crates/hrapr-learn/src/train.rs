@@ -26,7 +26,9 @@ use serde::{Deserialize, Serialize};
 use crate::data::{load_batch, targets, to_vec, PoseNormalizer};
 use crate::efficientnet::{EfficientNet, HEAD_CHANNELS};
 use crate::loss::pose_loss;
-use crate::model::{load_checkpoint_module, save_checkpoint_module, save_module, ModelConfig, ModelDir, TrainMode};
+use crate::model::{
+    load_checkpoint_module, save_checkpoint_module, save_module, ModelConfig, ModelDir, TrainMode,
+};
 use crate::posenet::{PoseHead, PoseNet};
 use crate::weights::load_backbone;
 use crate::LearnError;
@@ -92,8 +94,16 @@ fn bar(len: u64, msg: &str, progress: Progress) -> ProgressBar {
 
 /// Median translation and rotation errors of predictions against ground truth.
 pub fn median_errors(pred: &[Pose], gt: &[Pose]) -> (f64, f64) {
-    let mut t: Vec<f64> = pred.iter().zip(gt).map(|(p, g)| translation_error_m(p, g)).collect();
-    let mut r: Vec<f64> = pred.iter().zip(gt).map(|(p, g)| rotation_error_deg(p, g)).collect();
+    let mut t: Vec<f64> = pred
+        .iter()
+        .zip(gt)
+        .map(|(p, g)| translation_error_m(p, g))
+        .collect();
+    let mut r: Vec<f64> = pred
+        .iter()
+        .zip(gt)
+        .map(|(p, g)| rotation_error_deg(p, g))
+        .collect();
     (median(&mut t), median(&mut r))
 }
 
@@ -158,8 +168,16 @@ fn rows(data: &[f32], idx: &[usize], width: usize) -> Vec<f32> {
 /// println!("final loss {}", report.history.last().unwrap().loss);
 /// # }
 /// ```
-pub fn train(dataset: &Dataset, cfg: ModelConfig, out: &Path, device: &Device, progress: Progress) -> Result<TrainReport, LearnError> {
-    train_with(dataset, cfg, out, device, progress, &mut |_| ControlFlow::Continue(()))
+pub fn train(
+    dataset: &Dataset,
+    cfg: ModelConfig,
+    out: &Path,
+    device: &Device,
+    progress: Progress,
+) -> Result<TrainReport, LearnError> {
+    train_with(dataset, cfg, out, device, progress, &mut |_| {
+        ControlFlow::Continue(())
+    })
 }
 
 /// [`train`] with a callback after every epoch; `ControlFlow::Break` stops the run, leaving
@@ -173,7 +191,10 @@ pub fn train_with(
     on_epoch: &mut dyn FnMut(&EpochRecord) -> ControlFlow<()>,
 ) -> Result<TrainReport, LearnError> {
     if dataset.train.is_empty() {
-        return Err(LearnError::file(&dataset.root, "the training split is empty"));
+        return Err(LearnError::file(
+            &dataset.root,
+            "the training split is empty",
+        ));
     }
     let dir = ModelDir(out.to_path_buf());
     std::fs::create_dir_all(dir.checkpoint()).map_err(|e| LearnError::file(out, e.to_string()))?;
@@ -186,7 +207,9 @@ pub fn train_with(
         load_backbone(&mut backbone, Path::new(&cfg.weights), cfg.backbone.name())?;
     }
     let ad = device.clone().autodiff();
-    let mut optim: ModuleOptimizer = AdamConfig::new().with_weight_decay(Some(WeightDecayConfig::new(cfg.weight_decay as f32))).init();
+    let mut optim: ModuleOptimizer = AdamConfig::new()
+        .with_weight_decay(Some(WeightDecayConfig::new(cfg.weight_decay as f32)))
+        .init();
 
     // Resume when a checkpoint of the same configuration is there.
     let ckpt_state = dir.checkpoint().join("state.json");
@@ -207,7 +230,11 @@ pub fn train_with(
         TrainMode::Frozen => {
             let views = 1 + cfg.aug_copies;
             let t0 = Instant::now();
-            let pb = bar((dataset.train.len() * views + test_frames.len()) as u64, "backbone", progress);
+            let pb = bar(
+                (dataset.train.len() * views + test_frames.len()) as u64,
+                "backbone",
+                progress,
+            );
             let pooled = pooled_activations(&backbone, &dataset.train, &cfg, views, device, &pb)?;
             let pooled_test = pooled_activations(&backbone, test_frames, &cfg, 1, device, &pb)?;
             pb.finish_and_clear();
@@ -216,12 +243,16 @@ pub fn train_with(
             let mut head = PoseHead::new(cfg.sx, cfg.sq, &ad);
             if let Some(state) = resumable {
                 load_checkpoint_module(&mut head, &dir.checkpoint().join("head.bpk"))?;
-                optim = optim.load(dir.checkpoint().join("optim")).map_err(|e| LearnError::file(&dir.checkpoint(), format!("optimizer state: {e:?}")))?;
+                optim = optim.load(dir.checkpoint().join("optim")).map_err(|e| {
+                    LearnError::file(&dir.checkpoint(), format!("optimizer state: {e:?}"))
+                })?;
                 history = state.history;
             }
             resumed_from = history.len() + 1;
             let n = dataset.train.len() * views;
-            let all_poses: Vec<Pose> = (0..views).flat_map(|_| train_poses.iter().copied()).collect();
+            let all_poses: Vec<Pose> = (0..views)
+                .flat_map(|_| train_poses.iter().copied())
+                .collect();
             let t1 = Instant::now();
             let pb = bar(cfg.epochs as u64, "head epochs", progress);
             pb.set_position(history.len() as u64);
@@ -229,10 +260,18 @@ pub fn train_with(
                 // Seeded per epoch, so a resumed run repeats the straight one exactly.
                 ad.seed(cfg.seed.wrapping_add(1000 + epoch as u64));
                 let mut order: Vec<usize> = (0..n).collect();
-                order.shuffle(&mut StdRng::seed_from_u64(cfg.seed.wrapping_add(epoch as u64)));
+                order.shuffle(&mut StdRng::seed_from_u64(
+                    cfg.seed.wrapping_add(epoch as u64),
+                ));
                 let (mut sum, mut sum_x, mut sum_q, mut batches) = (0.0, 0.0, 0.0, 0usize);
                 for idx in order.chunks(cfg.batch_size.max(1)) {
-                    let x = Tensor::<2>::from_data(TensorData::new(rows(&pooled, idx, HEAD_CHANNELS), [idx.len(), HEAD_CHANNELS]), &ad);
+                    let x = Tensor::<2>::from_data(
+                        TensorData::new(
+                            rows(&pooled, idx, HEAD_CHANNELS),
+                            [idx.len(), HEAD_CHANNELS],
+                        ),
+                        &ad,
+                    );
                     let poses: Vec<Pose> = idx.iter().map(|&i| all_poses[i]).collect();
                     let (tx, tq) = targets(&poses, &cfg.normalizer, &ad);
                     let o = head.forward(x);
@@ -249,14 +288,21 @@ pub fn train_with(
                     (f64::NAN, f64::NAN)
                 } else {
                     let valid = head.valid();
-                    let x = Tensor::<2>::from_data(TensorData::new(pooled_test.clone(), [test_frames.len(), HEAD_CHANNELS]), &valid.sx.val().device());
+                    let x = Tensor::<2>::from_data(
+                        TensorData::new(pooled_test.clone(), [test_frames.len(), HEAD_CHANNELS]),
+                        &valid.sx.val().device(),
+                    );
                     let o = valid.forward(x);
-                    let pred = head_poses(&cfg.normalizer, to_vec(o.position), to_vec(o.quaternion));
+                    let pred =
+                        head_poses(&cfg.normalizer, to_vec(o.position), to_vec(o.quaternion));
                     median_errors(&pred, &test_poses)
                 };
                 let record = epoch_record(epoch, &head, sum, sum_x, sum_q, batches, vt, vr);
                 history.push(record);
-                pb.set_message(format!("loss {:.3} val {:.2} m {:.1}°", record.loss, vt, vr));
+                pb.set_message(format!(
+                    "loss {:.3} val {:.2} m {:.1}°",
+                    record.loss, vt, vr
+                ));
                 pb.inc(1);
                 // A checkpoint at most every 30 s (each one writes the optimizer state too), and
                 // always at a stop.
@@ -278,24 +324,36 @@ pub fn train_with(
             }
         }
         TrainMode::Full => {
-            let mut net = PoseNet { backbone: backbone.fork(&ad), head: PoseHead::new(cfg.sx, cfg.sq, &ad) };
+            let mut net = PoseNet {
+                backbone: backbone.fork(&ad),
+                head: PoseHead::new(cfg.sx, cfg.sq, &ad),
+            };
             if let Some(state) = resumable {
                 load_checkpoint_module(&mut net, &dir.checkpoint().join("posenet.bpk"))?;
-                optim = optim.load(dir.checkpoint().join("optim")).map_err(|e| LearnError::file(&dir.checkpoint(), format!("optimizer state: {e:?}")))?;
+                optim = optim.load(dir.checkpoint().join("optim")).map_err(|e| {
+                    LearnError::file(&dir.checkpoint(), format!("optimizer state: {e:?}"))
+                })?;
                 history = state.history;
             }
             resumed_from = history.len() + 1;
             let t1 = Instant::now();
             let steps_per_epoch = dataset.train.len().div_ceil(cfg.batch_size.max(1));
-            let pb = bar((cfg.epochs * steps_per_epoch) as u64, "fine-tuning", progress);
+            let pb = bar(
+                (cfg.epochs * steps_per_epoch) as u64,
+                "fine-tuning",
+                progress,
+            );
             pb.set_position((history.len() * steps_per_epoch) as u64);
             for epoch in resumed_from..=cfg.epochs {
                 ad.seed(cfg.seed.wrapping_add(1000 + epoch as u64));
                 let mut order: Vec<usize> = (0..dataset.train.len()).collect();
-                order.shuffle(&mut StdRng::seed_from_u64(cfg.seed.wrapping_add(epoch as u64)));
+                order.shuffle(&mut StdRng::seed_from_u64(
+                    cfg.seed.wrapping_add(epoch as u64),
+                ));
                 let (mut sum, mut sum_x, mut sum_q, mut batches) = (0.0, 0.0, 0.0, 0usize);
                 for (b, idx) in order.chunks(cfg.batch_size.max(1)).enumerate() {
-                    let frames: Vec<&DatasetFrame> = idx.iter().map(|&i| &dataset.train[i]).collect();
+                    let frames: Vec<&DatasetFrame> =
+                        idx.iter().map(|&i| &dataset.train[i]).collect();
                     let seed = cfg.seed ^ ((epoch as u64) << 32) ^ (b as u64 * 1_000_003);
                     let x = load_batch(&frames, &cfg.transform, Some(seed), &ad)?;
                     let poses: Vec<Pose> = frames.iter().map(|f| f.pose).collect();
@@ -315,7 +373,12 @@ pub fn train_with(
                     (f64::NAN, f64::NAN)
                 } else {
                     let valid = net.valid();
-                    let model = crate::model::TrainedModel::from_parts(cfg.clone(), valid.backbone, valid.head, device);
+                    let model = crate::model::TrainedModel::from_parts(
+                        cfg.clone(),
+                        valid.backbone,
+                        valid.head,
+                        device,
+                    );
                     let inf = model.infer(test_frames, 16, None)?;
                     median_errors(&inf.poses, &test_poses)
                 };
@@ -344,12 +407,24 @@ pub fn train_with(
         }
     }
     if stopped {
-        return Ok(TrainReport { history, cache_secs, train_secs: t_train, resumed_from, finished: false });
+        return Ok(TrainReport {
+            history,
+            cache_secs,
+            train_secs: t_train,
+            resumed_from,
+            finished: false,
+        });
     }
     write_history(&dir.history(), &history)?;
     write_config(&dir.config(), &cfg)?;
     let _ = std::fs::remove_dir_all(dir.checkpoint());
-    Ok(TrainReport { history, cache_secs, train_secs: t_train, resumed_from, finished: true })
+    Ok(TrainReport {
+        history,
+        cache_secs,
+        train_secs: t_train,
+        resumed_from,
+        finished: true,
+    })
 }
 
 fn weights_of(head: &PoseHead, learn: bool) -> (Tensor<1>, Tensor<1>) {
@@ -362,11 +437,27 @@ fn weights_of(head: &PoseHead, learn: bool) -> (Tensor<1>, Tensor<1>) {
 }
 
 fn head_poses(norm: &PoseNormalizer, xs: Vec<f32>, qs: Vec<f32>) -> Vec<Pose> {
-    (0..xs.len() / 3).map(|i| norm.pose([xs[3 * i], xs[3 * i + 1], xs[3 * i + 2]], [qs[4 * i], qs[4 * i + 1], qs[4 * i + 2], qs[4 * i + 3]])).collect()
+    (0..xs.len() / 3)
+        .map(|i| {
+            norm.pose(
+                [xs[3 * i], xs[3 * i + 1], xs[3 * i + 2]],
+                [qs[4 * i], qs[4 * i + 1], qs[4 * i + 2], qs[4 * i + 3]],
+            )
+        })
+        .collect()
 }
 
 #[allow(clippy::too_many_arguments)]
-fn epoch_record(epoch: usize, head: &PoseHead, sum: f64, sum_x: f64, sum_q: f64, batches: usize, vt: f64, vr: f64) -> EpochRecord {
+fn epoch_record(
+    epoch: usize,
+    head: &PoseHead,
+    sum: f64,
+    sum_x: f64,
+    sum_q: f64,
+    batches: usize,
+    vt: f64,
+    vr: f64,
+) -> EpochRecord {
     let b = batches.max(1) as f64;
     EpochRecord {
         epoch,
@@ -380,30 +471,61 @@ fn epoch_record(epoch: usize, head: &PoseHead, sum: f64, sum_x: f64, sum_q: f64,
     }
 }
 
-fn checkpoint<M: Module>(dir: &ModelDir, module: &M, optim: &ModuleOptimizer, cfg: &ModelConfig, history: &[EpochRecord]) -> Result<(), LearnError> {
+fn checkpoint<M: Module>(
+    dir: &ModelDir,
+    module: &M,
+    optim: &ModuleOptimizer,
+    cfg: &ModelConfig,
+    history: &[EpochRecord],
+) -> Result<(), LearnError> {
     let ck = dir.checkpoint();
-    let name = if cfg.mode == TrainMode::Frozen { "head.bpk" } else { "posenet.bpk" };
+    let name = if cfg.mode == TrainMode::Frozen {
+        "head.bpk"
+    } else {
+        "posenet.bpk"
+    };
     save_checkpoint_module(module, &ck.join(name))?;
-    optim.save(ck.join("optim")).map_err(|e| LearnError::file(&ck, format!("optimizer state: {e:?}")))?;
-    let state = CheckpointState { config: cfg.clone(), history: history.to_vec() };
-    write_atomic(&ck.join("state.json"), serde_json::to_string_pretty(&state).unwrap_or_default().as_bytes())
+    optim
+        .save(ck.join("optim"))
+        .map_err(|e| LearnError::file(&ck, format!("optimizer state: {e:?}")))?;
+    let state = CheckpointState {
+        config: cfg.clone(),
+        history: history.to_vec(),
+    };
+    write_atomic(
+        &ck.join("state.json"),
+        serde_json::to_string_pretty(&state)
+            .unwrap_or_default()
+            .as_bytes(),
+    )
 }
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), LearnError> {
-    hrapr_io::atomic::write_atomically(path, |w| w.write_all(bytes)).map_err(|e| LearnError::file(path, e.to_string()))
+    hrapr_io::atomic::write_atomically(path, |w| w.write_all(bytes))
+        .map_err(|e| LearnError::file(path, e.to_string()))
 }
 
 fn write_config(path: &Path, cfg: &ModelConfig) -> Result<(), LearnError> {
-    let text = serde_json::to_string_pretty(cfg).map_err(|e| LearnError::file(path, e.to_string()))?;
+    let text =
+        serde_json::to_string_pretty(cfg).map_err(|e| LearnError::file(path, e.to_string()))?;
     write_atomic(path, text.as_bytes())
 }
 
 fn write_history(path: &Path, history: &[EpochRecord]) -> Result<(), LearnError> {
-    let mut s = String::from("epoch,loss,loss_position,loss_rotation,sx,sq,val_median_t_m,val_median_r_deg\n");
+    let mut s = String::from(
+        "epoch,loss,loss_position,loss_rotation,sx,sq,val_median_t_m,val_median_r_deg\n",
+    );
     for r in history {
         s.push_str(&format!(
             "{},{:.6},{:.6},{:.6},{:.4},{:.4},{:.4},{:.3}\n",
-            r.epoch, r.loss, r.loss_position, r.loss_rotation, r.sx, r.sq, r.val_median_t_m, r.val_median_r_deg
+            r.epoch,
+            r.loss,
+            r.loss_position,
+            r.loss_rotation,
+            r.sx,
+            r.sq,
+            r.val_median_t_m,
+            r.val_median_r_deg
         ));
     }
     write_atomic(path, s.as_bytes())
@@ -411,12 +533,20 @@ fn write_history(path: &Path, history: &[EpochRecord]) -> Result<(), LearnError>
 
 /// Reads `history.csv` of a model folder.
 pub fn read_history(path: &Path) -> Result<Vec<EpochRecord>, LearnError> {
-    let text = std::fs::read_to_string(path).map_err(|e| LearnError::file(path, format!("cannot read: {e}")))?;
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| LearnError::file(path, format!("cannot read: {e}")))?;
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate().skip(1) {
-        let v: Vec<f64> = line.split(',').map(|s| s.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|e| LearnError::file(path, format!("line {}: {e}", i + 1)))?;
+        let v: Vec<f64> = line
+            .split(',')
+            .map(|s| s.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|e| LearnError::file(path, format!("line {}: {e}", i + 1)))?;
         if v.len() != 8 {
-            return Err(LearnError::file(path, format!("line {}: expected 8 fields, found {}", i + 1, v.len())));
+            return Err(LearnError::file(
+                path,
+                format!("line {}: expected 8 fields, found {}", i + 1, v.len()),
+            ));
         }
         out.push(EpochRecord {
             epoch: v[0] as usize,

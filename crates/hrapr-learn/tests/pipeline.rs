@@ -11,10 +11,10 @@ use hrapr_learn::efficientnet::EfficientNetKind;
 use hrapr_learn::model::{ModelConfig, ModelDir, TrainMode, TrainedModel};
 use hrapr_learn::posenet::EMBED_DIM;
 use hrapr_learn::train::{read_history, train, train_with, Progress};
-use std::ops::ControlFlow;
 use hrapr_synth::generate::{generate, SynthConfig};
 use hrapr_synth::scene::SceneKind;
 use hrapr_uncertainty::{DbMetadata, EmbeddingDtype, FeatureDb, ScoreConfig, SimilarityScorer};
+use std::ops::ControlFlow;
 
 fn config(epochs: usize) -> ModelConfig {
     ModelConfig {
@@ -22,8 +22,15 @@ fn config(epochs: usize) -> ModelConfig {
         backbone: EfficientNetKind::Lite0,
         weights: "none".into(),
         mode: TrainMode::Frozen,
-        transform: ImageTransform { resize_short: 64, crop: 64, jitter: 0.2 },
-        normalizer: PoseNormalizer { mean: [0.0; 3], scale: 1.0 },
+        transform: ImageTransform {
+            resize_short: 64,
+            crop: 64,
+            jitter: 0.2,
+        },
+        normalizer: PoseNormalizer {
+            mean: [0.0; 3],
+            scale: 1.0,
+        },
         epochs,
         batch_size: 16,
         lr: 1e-3,
@@ -55,9 +62,17 @@ fn train_extract_build_db_and_score() {
     assert_eq!(h.len(), 40);
     let first = h[..3].iter().map(|r| r.loss).sum::<f64>() / 3.0;
     let last = h[h.len() - 3..].iter().map(|r| r.loss).sum::<f64>() / 3.0;
-    assert!(last < first - 0.5, "loss did not fall: {first:.3} → {last:.3}");
+    assert!(
+        last < first - 0.5,
+        "loss did not fall: {first:.3} → {last:.3}"
+    );
     assert!(h.last().unwrap().loss_position < h[0].loss_position);
-    assert_eq!(read_history(&ModelDir(out.clone()).history()).unwrap().len(), 40);
+    assert_eq!(
+        read_history(&ModelDir(out.clone()).history())
+            .unwrap()
+            .len(),
+        40
+    );
 
     // Extraction from the saved folder gives the embeddings and poses of every frame.
     let model = TrainedModel::load(&out, &device).unwrap();
@@ -71,14 +86,27 @@ fn train_extract_build_db_and_score() {
         assert!((a - b).abs() < 1e-4);
     }
 
-    let poses = PoseList::from_entries(ds.train.iter().map(|f| NamedPose { name: f.name.clone(), pose: f.pose })).unwrap();
-    let feats = Matrix { rows: ds.train.len(), cols: EMBED_DIM, data: train_inf.embeddings.clone() };
-    let db = FeatureDb::from_poses(&poses, &feats, DbMetadata::default(), EmbeddingDtype::F32).unwrap();
+    let poses = PoseList::from_entries(ds.train.iter().map(|f| NamedPose {
+        name: f.name.clone(),
+        pose: f.pose,
+    }))
+    .unwrap();
+    let feats = Matrix {
+        rows: ds.train.len(),
+        cols: EMBED_DIM,
+        data: train_inf.embeddings.clone(),
+    };
+    let db =
+        FeatureDb::from_poses(&poses, &feats, DbMetadata::default(), EmbeddingDtype::F32).unwrap();
     let scorer = SimilarityScorer::new(db, ScoreConfig::with_dth(0.3));
     // A training image queried at its own pose finds itself: S = 1.
-    let s = scorer.similarity_score(&train_inf.embeddings[..EMBED_DIM], &ds.train[0].pose).unwrap();
+    let s = scorer
+        .similarity_score(&train_inf.embeddings[..EMBED_DIM], &ds.train[0].pose)
+        .unwrap();
     assert!((s.value - 1.0).abs() < 1e-4, "{}", s.value);
-    let scores = scorer.score_batch(&test_inf.embeddings, &test_inf.poses).unwrap();
+    let scores = scorer
+        .score_batch(&test_inf.embeddings, &test_inf.poses)
+        .unwrap();
     assert_eq!(scores.len(), ds.test.len());
     assert!(scores.iter().all(|s| (0.0..=1.0 + 1e-5).contains(&s.value)));
 }
@@ -95,12 +123,23 @@ fn an_interrupted_run_resumes_where_it_stopped_and_repeats_the_straight_run() {
     let device = Device::flex();
     let mut cfg = config(8);
     cfg.aug_copies = 0;
-    let straight = train(&ds, cfg.clone(), &tmp.path().join("straight"), &device, Progress::Quiet).unwrap();
+    let straight = train(
+        &ds,
+        cfg.clone(),
+        &tmp.path().join("straight"),
+        &device,
+        Progress::Quiet,
+    )
+    .unwrap();
     assert!(straight.finished);
 
     let out = tmp.path().join("model");
     let stopped = train_with(&ds, cfg.clone(), &out, &device, Progress::Quiet, &mut |r| {
-        if r.epoch == 3 { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
+        if r.epoch == 3 {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
     })
     .unwrap();
     assert!(!stopped.finished);
@@ -110,6 +149,12 @@ fn an_interrupted_run_resumes_where_it_stopped_and_repeats_the_straight_run() {
     assert!(resumed.finished);
     assert_eq!(resumed.history.len(), 8);
     for (a, b) in resumed.history.iter().zip(&straight.history) {
-        assert!((a.loss - b.loss).abs() < 1e-5 * b.loss.abs().max(1.0), "epoch {}: {} vs {}", a.epoch, a.loss, b.loss);
+        assert!(
+            (a.loss - b.loss).abs() < 1e-5 * b.loss.abs().max(1.0),
+            "epoch {}: {} vs {}",
+            a.epoch,
+            a.loss,
+            b.loss
+        );
     }
 }

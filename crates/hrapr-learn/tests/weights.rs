@@ -22,7 +22,10 @@ fn fixed_input(size: usize, device: &Device) -> Tensor<4> {
         for y in 0..size {
             for x in 0..size {
                 let (xf, yf, cf) = (x as f64, y as f64, c as f64);
-                v.push(((0.05 * xf * (cf + 1.0) + 0.07 * yf).sin() * (0.03 * (xf + yf) + cf).cos()) as f32);
+                v.push(
+                    ((0.05 * xf * (cf + 1.0) + 0.07 * yf).sin() * (0.03 * (xf + yf) + cf).cos())
+                        as f32,
+                );
             }
         }
     }
@@ -30,12 +33,15 @@ fn fixed_input(size: usize, device: &Device) -> Tensor<4> {
 }
 
 fn lite0() -> std::path::PathBuf {
-    fetch_lite0(&cache_dir()).unwrap_or_else(|e| panic!("the Lite0 weights are needed for this test and could not be fetched: {e}"))
+    fetch_lite0(&cache_dir()).unwrap_or_else(|e| {
+        panic!("the Lite0 weights are needed for this test and could not be fetched: {e}")
+    })
 }
 
 #[test]
 fn lite0_matches_pytorch_logits() {
-    let reference: Reference = serde_json::from_str(include_str!("data/lite0_reference.json")).unwrap();
+    let reference: Reference =
+        serde_json::from_str(include_str!("data/lite0_reference.json")).unwrap();
     let device = Device::flex();
     let mut net = EfficientNet::new(EfficientNetKind::Lite0, &device);
     load_backbone(&mut net, &lite0(), "lite0").unwrap();
@@ -43,20 +49,36 @@ fn lite0_matches_pytorch_logits() {
     let pooled = to_vec(net.pooled(x.clone()));
     let logits = to_vec(net.logits(x));
     assert_eq!(logits.len(), 1000);
-    let max_diff = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+    let max_diff = |a: &[f32], b: &[f32]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max)
+    };
     let dl = max_diff(&logits, &reference.logits);
     let dp = max_diff(&pooled, &reference.pooled);
     assert!(dl < 1e-4, "max |Δlogit| = {dl}");
     assert!(dp < 1e-4, "max |Δpooled| = {dp}");
     // The same top class, so the comparison is not of two near-constant vectors.
-    let argmax = |v: &[f32]| v.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).unwrap().0;
+    let argmax = |v: &[f32]| {
+        v.iter()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(b.1))
+            .unwrap()
+            .0
+    };
     assert_eq!(argmax(&logits), argmax(&reference.logits));
 }
 
 #[test]
 fn missing_file_is_named() {
     let mut net = EfficientNet::new(EfficientNetKind::Lite0, &Device::flex());
-    let err = load_backbone(&mut net, std::path::Path::new("/nonexistent/lite0.pth"), "lite0").unwrap_err();
+    let err = load_backbone(
+        &mut net,
+        std::path::Path::new("/nonexistent/lite0.pth"),
+        "lite0",
+    )
+    .unwrap_err();
     assert!(matches!(err, WeightsError::Missing { .. }));
     assert!(err.to_string().contains("/nonexistent/lite0.pth"), "{err}");
 }
@@ -68,7 +90,10 @@ fn lite0_weights_do_not_fit_b0() {
     let err = load_backbone(&mut net, &lite0(), "b0").unwrap_err();
     assert!(matches!(err, WeightsError::Mismatch { .. }), "{err}");
     let msg = err.to_string();
-    assert!(msg.contains("efficientnet-lite0-57934424.pth") && msg.contains("b0"), "{msg}");
+    assert!(
+        msg.contains("efficientnet-lite0-57934424.pth") && msg.contains("b0"),
+        "{msg}"
+    );
 }
 
 #[test]

@@ -73,7 +73,12 @@ impl Pca {
                 projection[k * dim + d] = (eig.eigenvectors[(k, e)] / lambda.sqrt()) as f32;
             }
         }
-        Pca { mean: mean.iter().map(|v| *v as f32).collect(), projection, dim, explained: kept / total.max(1e-12) }
+        Pca {
+            mean: mean.iter().map(|v| *v as f32).collect(),
+            projection,
+            dim,
+            explained: kept / total.max(1e-12),
+        }
     }
 }
 
@@ -89,7 +94,11 @@ pub struct DenseExtractor {
 impl DenseExtractor {
     /// G over a (pretrained) backbone.
     pub fn new(backbone: EfficientNet, device: &Device) -> Self {
-        DenseExtractor { backbone, pca: None, device: device.clone() }
+        DenseExtractor {
+            backbone,
+            pca: None,
+            device: device.clone(),
+        }
     }
 
     /// The backbone, taking G apart.
@@ -108,12 +117,17 @@ impl DenseExtractor {
                 v[k * plane + i] = (p.0[k] as f32 / 255.0 - IMAGENET_MEAN[k]) / IMAGENET_STD[k];
             }
         }
-        Tensor::from_data(TensorData::new(v, [1, 3, ih as usize, iw as usize]), &self.device)
+        Tensor::from_data(
+            TensorData::new(v, [1, 3, ih as usize, iw as usize]),
+            &self.device,
+        )
     }
 
     /// G's raw 24-channel map as `[h·w, 24]` (pixel-major).
     pub fn raw(&self, img: &RgbImage, h: usize, w: usize) -> Vec<f32> {
-        let f = self.backbone.early_features(self.input(img, h, w), G_BLOCKS); // [1, 24, h, w]
+        let f = self
+            .backbone
+            .early_features(self.input(img, h, w), G_BLOCKS); // [1, 24, h, w]
         let [_, c, fh, fw] = f.dims();
         debug_assert_eq!((c, fh, fw), (G_CHANNELS, h, w));
         to_vec(f.reshape([c, fh * fw]).transpose())
@@ -124,7 +138,10 @@ impl DenseExtractor {
     /// # Panics
     /// When the PCA was not fitted ([`DenseExtractor::pca`] is None).
     pub fn features(&self, img: &RgbImage, h: usize, w: usize) -> Vec<f32> {
-        let pca = self.pca.as_ref().expect("G's PCA is fitted before features are taken");
+        let pca = self
+            .pca
+            .as_ref()
+            .expect("G's PCA is fitted before features are taken");
         project(&self.raw(img, h, w), pca)
     }
 }

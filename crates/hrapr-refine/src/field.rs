@@ -78,7 +78,12 @@ impl FeatureField {
         let levels = levels
             .into_iter()
             .zip(&cfg.resolutions)
-            .map(|(v, &r)| Param::from_tensor(Tensor::from_data(TensorData::new(v, [r * r * r, c]), device)))
+            .map(|(v, &r)| {
+                Param::from_tensor(Tensor::from_data(
+                    TensorData::new(v, [r * r * r, c]),
+                    device,
+                ))
+            })
             .collect();
         FeatureField {
             levels,
@@ -93,7 +98,15 @@ impl FeatureField {
     pub fn raw(&self, points: Tensor<2>) -> Tensor<2> {
         let device = points.device();
         let lo = Tensor::<1>::from_floats(self.lo, &device).reshape([1, 3]);
-        let span = Tensor::<1>::from_floats([self.hi[0] - self.lo[0], self.hi[1] - self.lo[1], self.hi[2] - self.lo[2]], &device).reshape([1, 3]);
+        let span = Tensor::<1>::from_floats(
+            [
+                self.hi[0] - self.lo[0],
+                self.hi[1] - self.lo[1],
+                self.hi[2] - self.lo[2],
+            ],
+            &device,
+        )
+        .reshape([1, 3]);
         let unit = (points - lo) / span;
         let mut out: Option<Tensor<2>> = None;
         for (grid, &res) in self.levels.iter().zip(&self.resolutions) {
@@ -114,7 +127,11 @@ impl FeatureField {
         let density = softplus(raw.clone().slice([0..m, 0..1]).reshape([m])) * inside;
         let rgb = burn::tensor::activation::sigmoid(raw.clone().slice([0..m, 1..4]));
         let features = raw.slice([0..m, 4..c]);
-        FieldSample { density, rgb, features }
+        FieldSample {
+            density,
+            rgb,
+            features,
+        }
     }
 
     /// `[M]` 1 inside the bounding box, 0 outside (a constant: no gradient).
@@ -124,7 +141,8 @@ impl FeatureField {
         let device = p.device();
         let lo = Tensor::<1>::from_floats(self.lo, &device).reshape([1, 3]);
         let hi = Tensor::<1>::from_floats(self.hi, &device).reshape([1, 3]);
-        let ok = p.clone().greater_equal(lo.expand([m, 3])).int() * p.lower_equal(hi.expand([m, 3])).int();
+        let ok = p.clone().greater_equal(lo.expand([m, 3])).int()
+            * p.lower_equal(hi.expand([m, 3])).int();
         ok.prod_dim(1).reshape([m]).float()
     }
 
@@ -152,7 +170,11 @@ pub fn initial_levels(cfg: &FieldConfig) -> Vec<Vec<f32>> {
                 z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
                 let u = ((z ^ (z >> 31)) >> 11) as f32 / (1u64 << 53) as f32;
                 let noise = (u - 0.5) * 0.02;
-                *x = if i % c == 0 && l == 0 { -4.0 + noise } else { noise };
+                *x = if i % c == 0 && l == 0 {
+                    -4.0 + noise
+                } else {
+                    noise
+                };
             }
             v
         })
@@ -181,7 +203,10 @@ pub fn trilinear(grid: Tensor<2>, res: usize, g: Tensor<2>) -> Tensor<2> {
     let mut out: Option<Tensor<2>> = None;
     for corner in 0..8 {
         let (dx, dy, dz) = (corner & 1, (corner >> 1) & 1, (corner >> 2) & 1);
-        let idx = (ix.clone().add_scalar(dx as i64) + (iy.clone().add_scalar(dy as i64) + iz.clone().add_scalar(dz as i64).mul_scalar(r)).mul_scalar(r)).reshape([m]);
+        let idx = (ix.clone().add_scalar(dx as i64)
+            + (iy.clone().add_scalar(dy as i64) + iz.clone().add_scalar(dz as i64).mul_scalar(r))
+                .mul_scalar(r))
+        .reshape([m]);
         let w = pick(&fx, dx) * pick(&fy, dy) * pick(&fz, dz);
         let v = grid.clone().select(0, idx) * w;
         out = Some(match out {

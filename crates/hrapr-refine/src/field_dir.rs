@@ -4,6 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
+use burn::module::Module;
 use burn::tensor::Device;
 use hrapr_geometry::Intrinsics;
 use hrapr_io::dataset::Dataset;
@@ -102,17 +103,27 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), RefineError> {
 }
 
 /// Saves a trained field (the meta last, so a folder with `field.json` is complete).
-pub fn save_field(dir: &Path, meta: &FieldMeta, field: &FeatureField, backbone: &EfficientNet, history: &[FitRecord]) -> Result<(), RefineError> {
+pub fn save_field(
+    dir: &Path,
+    meta: &FieldMeta,
+    field: &FeatureField,
+    backbone: &EfficientNet,
+    history: &[FitRecord],
+) -> Result<(), RefineError> {
     std::fs::create_dir_all(dir).map_err(|e| RefineError::file(dir, e.to_string()))?;
     let d = FieldDir(dir.to_path_buf());
     save_module(field, &d.grids())?;
     save_module(backbone, &d.backbone())?;
     let mut csv = String::from("step,psnr_db,feature_l1,depth_l1_m\n");
     for r in history {
-        csv.push_str(&format!("{},{:.4},{:.5},{:.5}\n", r.step, r.psnr, r.feature_l1, r.depth_l1));
+        csv.push_str(&format!(
+            "{},{:.4},{:.5},{:.5}\n",
+            r.step, r.psnr, r.feature_l1, r.depth_l1
+        ));
     }
     write_atomic(&d.history(), csv.as_bytes())?;
-    let json = serde_json::to_string_pretty(meta).map_err(|e| RefineError::file(&d.meta(), e.to_string()))?;
+    let json = serde_json::to_string_pretty(meta)
+        .map_err(|e| RefineError::file(&d.meta(), e.to_string()))?;
     write_atomic(&d.meta(), json.as_bytes())
 }
 
@@ -131,19 +142,35 @@ impl LoadedField {
     /// to `device` without.
     pub fn load(dir: &Path, device: &Device) -> Result<Self, RefineError> {
         let d = FieldDir(dir.to_path_buf());
-        let text = std::fs::read_to_string(d.meta()).map_err(|e| RefineError::file(&d.meta(), format!("cannot read: {e}")))?;
-        let meta: FieldMeta = serde_json::from_str(&text).map_err(|e| RefineError::file(&d.meta(), format!("line {}: {e}", e.line())))?;
+        let text = std::fs::read_to_string(d.meta())
+            .map_err(|e| RefineError::file(&d.meta(), format!("cannot read: {e}")))?;
+        let meta: FieldMeta = serde_json::from_str(&text)
+            .map_err(|e| RefineError::file(&d.meta(), format!("line {}: {e}", e.line())))?;
         if meta.format != FieldMeta::FORMAT {
-            return Err(RefineError::file(&d.meta(), format!("format {} (this hrapr reads {})", meta.format, FieldMeta::FORMAT)));
+            return Err(RefineError::file(
+                &d.meta(),
+                format!(
+                    "format {} (this hrapr reads {})",
+                    meta.format,
+                    FieldMeta::FORMAT
+                ),
+            ));
         }
         let ad = device.clone().autodiff();
         let mut field = FeatureField::new(&meta.field, &ad);
         load_module(&mut field, &d.grids())?;
+        // Refinement differentiates the pose only: no gradient buffers for the grids.
+        let field = field.no_grad();
         let mut backbone = EfficientNet::new(meta.backbone, device);
         load_module(&mut backbone, &d.backbone())?;
         let mut g = DenseExtractor::new(backbone, device);
         g.pca = Some(meta.pca.clone());
-        Ok(LoadedField { meta, field, g, device: ad })
+        Ok(LoadedField {
+            meta,
+            field,
+            g,
+            device: ad,
+        })
     }
 
     /// Checks that `ds` is the dataset the field was trained on.
@@ -163,6 +190,13 @@ impl LoadedField {
 
     /// The pose-mode refiner over this field.
     pub fn refiner(self, config: PoseModeConfig) -> FieldRefiner {
-        FieldRefiner::new(self.field, self.g, &self.meta.intrinsics, self.meta.render, config, &self.device)
+        FieldRefiner::new(
+            self.field,
+            self.g,
+            &self.meta.intrinsics,
+            self.meta.render,
+            config,
+            &self.device,
+        )
     }
 }

@@ -155,10 +155,19 @@ fn percentile(v: &mut [f64], q: f64) -> f64 {
 
 /// Trains a field on `dataset`'s training split. `g` is G (its PCA is fitted here); `device`
 /// must be a plain device (autodiff is added for the optimisation).
-pub fn fit_field(dataset: &Dataset, g: &mut DenseExtractor, cfg: &FieldTrainConfig, device: &Device, pb: &ProgressBar) -> Result<FittedField, RefineError> {
+pub fn fit_field(
+    dataset: &Dataset,
+    g: &mut DenseExtractor,
+    cfg: &FieldTrainConfig,
+    device: &Device,
+    pb: &ProgressBar,
+) -> Result<FittedField, RefineError> {
     let frames = &dataset.train;
     if frames.is_empty() {
-        return Err(RefineError::Input(format!("{}: the training split is empty", dataset.root.display())));
+        return Err(RefineError::Input(format!(
+            "{}: the training split is empty",
+            dataset.root.display()
+        )));
     }
     let (h, w) = (cfg.height, cfg.width);
     let n_pix = h * w;
@@ -175,9 +184,22 @@ pub fn fit_field(dataset: &Dataset, g: &mut DenseExtractor, cfg: &FieldTrainConf
         let img = load_rgb(f)?;
         raw_maps.push(g.raw(&img, h, w));
         let small = image::imageops::resize(&img, w as u32, h as u32, FilterType::Triangle);
-        let rgb: Vec<f32> = small.pixels().flat_map(|p| p.0.map(|v| v as f32 / 255.0)).collect();
-        let depth = if cfg.use_depth { load_depth(f)?.map(|d| grid_depth(&d, h, w)).unwrap_or_default() } else { Vec::new() };
-        targets.push(Targets { rgb, features: Vec::new(), depth });
+        let rgb: Vec<f32> = small
+            .pixels()
+            .flat_map(|p| p.0.map(|v| v as f32 / 255.0))
+            .collect();
+        let depth = if cfg.use_depth {
+            load_depth(f)?
+                .map(|d| grid_depth(&d, h, w))
+                .unwrap_or_default()
+        } else {
+            Vec::new()
+        };
+        targets.push(Targets {
+            rgb,
+            features: Vec::new(),
+            depth,
+        });
         pb.inc(1);
     }
     let stride = (frames.len() / 200).max(1);
@@ -213,7 +235,9 @@ pub fn fit_field(dataset: &Dataset, g: &mut DenseExtractor, cfg: &FieldTrainConf
     let (far, margin) = if has_depth {
         (percentile(&mut depths, 0.995) * 1.15, 0.3)
     } else {
-        let span = (0..3).map(|k| percentile(&mut pts[k].clone(), 1.0) - percentile(&mut pts[k].clone(), 0.0)).fold(0.0, f64::max);
+        let span = (0..3)
+            .map(|k| percentile(&mut pts[k].clone(), 1.0) - percentile(&mut pts[k].clone(), 0.0))
+            .fold(0.0, f64::max);
         (span.max(1.0) * 2.0, span.max(1.0))
     };
     let mut bounds_min = [0.0; 3];
@@ -222,13 +246,30 @@ pub fn fit_field(dataset: &Dataset, g: &mut DenseExtractor, cfg: &FieldTrainConf
         bounds_min[k] = percentile(&mut pts[k], 0.002) - margin;
         bounds_max[k] = percentile(&mut pts[k], 0.998) + margin;
     }
-    let field_config = FieldConfig { resolutions: cfg.resolutions.clone(), feature_dim: cfg.feature_dim, bounds_min, bounds_max };
-    let render = RenderConfig { height: h, width: w, near: (far * 0.01).max(0.05), far, samples: cfg.samples };
+    let field_config = FieldConfig {
+        resolutions: cfg.resolutions.clone(),
+        feature_dim: cfg.feature_dim,
+        bounds_min,
+        bounds_max,
+    };
+    let render = RenderConfig {
+        height: h,
+        width: w,
+        near: (far * 0.01).max(0.05),
+        far,
+        samples: cfg.samples,
+    };
 
     // 3. Warm start of the finest level from depth.
     let mut levels = initial_levels(&field_config);
     if has_depth {
-        warm_start(&mut levels, &field_config, frames.iter().map(|f| f.pose).collect::<Vec<_>>().as_slice(), &targets, &dirs_cam);
+        warm_start(
+            &mut levels,
+            &field_config,
+            frames.iter().map(|f| f.pose).collect::<Vec<_>>().as_slice(),
+            &targets,
+            &dirs_cam,
+        );
     }
     let ad = device.clone().autodiff();
     let mut field = FeatureField::from_levels(&field_config, levels, &ad);
@@ -243,7 +284,12 @@ pub fn fit_field(dataset: &Dataset, g: &mut DenseExtractor, cfg: &FieldTrainConf
     for step in 1..=cfg.steps {
         let b = cfg.rays_per_step;
         let (mut o, mut d) = (Vec::with_capacity(b * 3), Vec::with_capacity(b * 3));
-        let (mut trgb, mut tfeat, mut tdepth, mut mask) = (Vec::with_capacity(b * 3), Vec::with_capacity(b * c), Vec::with_capacity(b), Vec::with_capacity(b));
+        let (mut trgb, mut tfeat, mut tdepth, mut mask) = (
+            Vec::with_capacity(b * 3),
+            Vec::with_capacity(b * c),
+            Vec::with_capacity(b),
+            Vec::with_capacity(b),
+        );
         for _ in 0..b {
             let i = rng.random_range(0..frames.len());
             let p = rng.random_range(0..n_pix);
@@ -262,7 +308,8 @@ pub fn fit_field(dataset: &Dataset, g: &mut DenseExtractor, cfg: &FieldTrainConf
         }
         let jitter: Vec<f32> = (0..b * cfg.samples).map(|_| rng.random::<f32>()).collect();
         let z = sample_depths(b, &render, Some(&jitter), &ad);
-        let t2 = |v: Vec<f32>, cols: usize| Tensor::<2>::from_data(TensorData::new(v, [b, cols]), &ad);
+        let t2 =
+            |v: Vec<f32>, cols: usize| Tensor::<2>::from_data(TensorData::new(v, [b, cols]), &ad);
         let out = render_rays(&field, t2(o, 3), t2(d, 3), z, FeatureWeights::Detached);
         let rgb_err = out.rgb - t2(trgb, 3);
         let mse = rgb_err.clone().powi_scalar(2).mean().into_scalar::<f32>() as f64;
@@ -277,14 +324,22 @@ pub fn fit_field(dataset: &Dataset, g: &mut DenseExtractor, cfg: &FieldTrainConf
         if has_depth {
             let m = Tensor::<1>::from_data(TensorData::new(mask.clone(), [b]), &ad);
             let count = mask.iter().sum::<f32>().max(1.0);
-            let l_depth = ((out.depth - Tensor::<1>::from_data(TensorData::new(tdepth, [b]), &ad)).abs() * m).sum().div_scalar(count);
+            let l_depth =
+                ((out.depth - Tensor::<1>::from_data(TensorData::new(tdepth, [b]), &ad)).abs() * m)
+                    .sum()
+                    .div_scalar(count);
             depth_value = l_depth.clone().into_scalar::<f32>() as f64;
             loss = loss + l_depth.mul_scalar(cfg.depth_weight as f32);
         }
         let lr = cfg.lr * (cfg.lr_final / cfg.lr).powf((step - 1) as f64 / cfg.steps.max(2) as f64);
         let grads = GradientsParams::from_grads(loss.backward(), &field);
         field = optim.step(lr, field, grads);
-        let rec = FitRecord { step, psnr: -10.0 * mse.max(1e-10).log10(), feature_l1: feat_value, depth_l1: depth_value };
+        let rec = FitRecord {
+            step,
+            psnr: -10.0 * mse.max(1e-10).log10(),
+            feature_l1: feat_value,
+            depth_l1: depth_value,
+        };
         history.push(rec);
         if step % 10 == 0 {
             pb.set_message(format!("PSNR {:.1} feat {:.3}", rec.psnr, rec.feature_l1));
@@ -292,13 +347,29 @@ pub fn fit_field(dataset: &Dataset, g: &mut DenseExtractor, cfg: &FieldTrainConf
         pb.inc(1);
     }
     let train_secs = t1.elapsed().as_secs_f64();
-    Ok(FittedField { field: field.valid(), field_config, render, pca, history, target_secs, train_secs })
+    Ok(FittedField {
+        field: field.valid(),
+        field_config,
+        render,
+        pca,
+        history,
+        target_secs,
+        train_secs,
+    })
 }
 
 /// Puts density at the voxels of the finest level that hold depth points, and the points' mean
 /// colour (as a logit) and features into them and their 26 neighbours.
-fn warm_start(levels: &mut [Vec<f32>], cfg: &FieldConfig, poses: &[Pose], targets: &[Targets], dirs: &[[f64; 3]]) {
-    let Some((level, &res)) = levels.iter_mut().zip(&cfg.resolutions).last() else { return };
+fn warm_start(
+    levels: &mut [Vec<f32>],
+    cfg: &FieldConfig,
+    poses: &[Pose],
+    targets: &[Targets],
+    dirs: &[[f64; 3]],
+) {
+    let Some((level, &res)) = levels.iter_mut().zip(&cfg.resolutions).last() else {
+        return;
+    };
     let c = cfg.channels();
     let n = res * res * res;
     let mut sum = vec![0f64; n * (c - 1)];
@@ -310,11 +381,21 @@ fn warm_start(levels: &mut [Vec<f32>], cfg: &FieldConfig, poses: &[Pose], target
                 continue;
             }
             let d = world_dir(pose, dirs[p]);
-            let g: Vec<f64> = (0..3).map(|k| (pose.centre[k] + z as f64 * d[k] - cfg.bounds_min[k]) / (cfg.bounds_max[k] - cfg.bounds_min[k]) * (res - 1) as f64).collect();
+            let g: Vec<f64> = (0..3)
+                .map(|k| {
+                    (pose.centre[k] + z as f64 * d[k] - cfg.bounds_min[k])
+                        / (cfg.bounds_max[k] - cfg.bounds_min[k])
+                        * (res - 1) as f64
+                })
+                .collect();
             if g.iter().any(|v| *v < 0.0 || *v > (res - 1) as f64) {
                 continue;
             }
-            let v = [g[0].round() as i64, g[1].round() as i64, g[2].round() as i64];
+            let v = [
+                g[0].round() as i64,
+                g[1].round() as i64,
+                g[2].round() as i64,
+            ];
             hit[(v[0] + res as i64 * (v[1] + res as i64 * v[2])) as usize] = true;
             for dz in -1..=1i64 {
                 for dy in -1..=1i64 {
@@ -324,13 +405,18 @@ fn warm_start(levels: &mut [Vec<f32>], cfg: &FieldConfig, poses: &[Pose], target
                             continue;
                         }
                         let idx = (q[0] + res as i64 * (q[1] + res as i64 * q[2])) as usize;
-                        let wgt = if dx == 0 && dy == 0 && dz == 0 { 1.0 } else { 0.25 };
+                        let wgt = if dx == 0 && dy == 0 && dz == 0 {
+                            1.0
+                        } else {
+                            0.25
+                        };
                         count[idx] += wgt;
                         for ch in 0..3 {
                             sum[idx * (c - 1) + ch] += wgt * t.rgb[3 * p + ch] as f64;
                         }
                         for ch in 0..c - 4 {
-                            sum[idx * (c - 1) + 3 + ch] += wgt * t.features[(c - 4) * p + ch] as f64;
+                            sum[idx * (c - 1) + 3 + ch] +=
+                                wgt * t.features[(c - 4) * p + ch] as f64;
                         }
                     }
                 }
@@ -365,7 +451,10 @@ impl hrapr_io::figure::Figure for CurvesFigure {
         (900, 380)
     }
 
-    fn draw<DB: plotters::prelude::DrawingBackend>(&self, root: plotters::prelude::DrawingArea<DB, plotters::coord::Shift>) -> Result<(), String> {
+    fn draw<DB: plotters::prelude::DrawingBackend>(
+        &self,
+        root: plotters::prelude::DrawingArea<DB, plotters::coord::Shift>,
+    ) -> Result<(), String> {
         use hrapr_io::figure::draw_err as e;
         use plotters::prelude::*;
         root.fill(&WHITE).map_err(e)?;
@@ -374,18 +463,42 @@ impl hrapr_io::figure::Figure for CurvesFigure {
         // A running mean over 25 steps: the per-batch values are noisy.
         let smooth = |f: &dyn Fn(&FitRecord) -> f64| -> Vec<(f64, f64)> {
             let v: Vec<f64> = self.history.iter().map(f).collect();
-            (0..v.len()).map(|i| {
-                let lo = i.saturating_sub(24);
-                let s = &v[lo..=i];
-                ((i + 1) as f64, s.iter().sum::<f64>() / s.len() as f64)
-            }).collect()
+            (0..v.len())
+                .map(|i| {
+                    let lo = i.saturating_sub(24);
+                    let s = &v[lo..=i];
+                    ((i + 1) as f64, s.iter().sum::<f64>() / s.len() as f64)
+                })
+                .collect()
         };
-        let panels: [(&DrawingArea<DB, plotters::coord::Shift>, &str, &str, Vec<(f64, f64)>, RGBColor); 2] = [
-            (&left, "Colour: PSNR (higher is better)", "PSNR (dB)", smooth(&|r| r.psnr), RGBColor(31, 119, 180)),
-            (&right, "Features: L1 error (lower is better)", "L1 (whitened units)", smooth(&|r| r.feature_l1), RGBColor(214, 39, 40)),
+        let panels: [(
+            &DrawingArea<DB, plotters::coord::Shift>,
+            &str,
+            &str,
+            Vec<(f64, f64)>,
+            RGBColor,
+        ); 2] = [
+            (
+                &left,
+                "Colour: PSNR (higher is better)",
+                "PSNR (dB)",
+                smooth(&|r| r.psnr),
+                RGBColor(31, 119, 180),
+            ),
+            (
+                &right,
+                "Features: L1 error (lower is better)",
+                "L1 (whitened units)",
+                smooth(&|r| r.feature_l1),
+                RGBColor(214, 39, 40),
+            ),
         ];
         for (area, title, ylabel, pts, colour) in panels {
-            let (lo, hi) = pts.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.1), b.max(p.1)));
+            let (lo, hi) = pts
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+                    (a.min(p.1), b.max(p.1))
+                });
             let pad = ((hi - lo) * 0.08).max(1e-3);
             let mut chart = ChartBuilder::on(area)
                 .caption(title, ("sans-serif", 17))
@@ -394,12 +507,20 @@ impl hrapr_io::figure::Figure for CurvesFigure {
                 .y_label_area_size(56)
                 .build_cartesian_2d(0.0..n, (lo - pad)..(hi + pad))
                 .map_err(e)?;
-            chart.configure_mesh().x_desc("training step").y_desc(ylabel).axis_desc_style(("sans-serif", 14)).draw().map_err(e)?;
+            chart
+                .configure_mesh()
+                .x_desc("training step")
+                .y_desc(ylabel)
+                .axis_desc_style(("sans-serif", 14))
+                .draw()
+                .map_err(e)?;
             chart
                 .draw_series(LineSeries::new(pts, colour.stroke_width(2)))
                 .map_err(e)?
                 .label("batch value, running mean of 25 steps")
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2)));
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
+                });
             hrapr_io::figure::draw_legend(&mut chart, SeriesLabelPosition::LowerRight)?;
         }
         root.present().map_err(e)

@@ -56,6 +56,9 @@ pub enum RefineError {
 impl RefineError {
     /// An error about one file.
     pub fn file(path: &std::path::Path, message: impl Into<String>) -> Self {
-        RefineError::File { path: path.to_path_buf(), message: message.into() }
+        RefineError::File {
+            path: path.to_path_buf(),
+            message: message.into(),
+        }
     }
 }

@@ -75,11 +75,21 @@ pub struct PoseModeConfig {
 impl PoseModeConfig {
     /// NeFeS's indoor rates.
     pub fn indoor() -> Self {
-        PoseModeConfig { lr_rotation: 0.0087, lr_translation: 0.01, beta1: 0.9, beta2: 0.999 }
+        PoseModeConfig {
+            lr_rotation: 0.0087,
+            lr_translation: 0.01,
+            beta1: 0.9,
+            beta2: 0.999,
+        }
     }
     /// NeFeS's outdoor rates.
     pub fn outdoor() -> Self {
-        PoseModeConfig { lr_rotation: 0.01, lr_translation: 0.1, beta1: 0.9, beta2: 0.999 }
+        PoseModeConfig {
+            lr_rotation: 0.01,
+            lr_translation: 0.1,
+            beta1: 0.9,
+            beta2: 0.999,
+        }
     }
 }
 
@@ -106,24 +116,52 @@ pub struct FieldRefiner {
 
 impl FieldRefiner {
     /// A refiner; `device` must have autodiff (`Device::flex().autodiff()`), the field must be on it.
-    pub fn new(field: FeatureField, g: DenseExtractor, intrinsics: &Intrinsics, render: RenderConfig, config: PoseModeConfig, device: &Device) -> Self {
+    pub fn new(
+        field: FeatureField,
+        g: DenseExtractor,
+        intrinsics: &Intrinsics,
+        render: RenderConfig,
+        config: PoseModeConfig,
+        device: &Device,
+    ) -> Self {
         let dirs = directions_tensor(intrinsics, &render, device);
-        FieldRefiner { field, g, render, dirs, config, device: device.clone() }
+        FieldRefiner {
+            field,
+            g,
+            render,
+            dirs,
+            config,
+            device: device.clone(),
+        }
     }
 
     /// The query's G map as a `[H·W, D]` tensor.
     pub fn query_features(&self, image: &RgbImage) -> Tensor<2> {
-        let f = self.g.features(image, self.render.height, self.render.width);
+        let f = self
+            .g
+            .features(image, self.render.height, self.render.width);
         let d = f.len() / (self.render.height * self.render.width);
-        Tensor::from_data(TensorData::new(f, [self.render.height * self.render.width, d]), &self.device)
+        Tensor::from_data(
+            TensorData::new(f, [self.render.height * self.render.width, d]),
+            &self.device,
+        )
     }
 
     /// The loss at a pose and, with `grad`, its gradient with respect to the twist `(r, τ)` at 0.
-    pub fn loss_and_gradient(&self, target: &Tensor<2>, pose: &Pose, grad: bool) -> (f64, Option<[f64; 6]>) {
+    pub fn loss_and_gradient(
+        &self,
+        target: &Tensor<2>,
+        pose: &Pose,
+        grad: bool,
+    ) -> (f64, Option<[f64; 6]>) {
         let (r0, t0) = pose_tensors(pose, &self.device);
         let r = Tensor::<1>::zeros([3], &self.device);
         let tau = Tensor::<1>::zeros([3], &self.device);
-        let (r, tau) = if grad { (r.require_grad(), tau.require_grad()) } else { (r, tau) };
+        let (r, tau) = if grad {
+            (r.require_grad(), tau.require_grad())
+        } else {
+            (r, tau)
+        };
         let rot = so3_exp(r.clone()).matmul(r0);
         let out = render_view(&self.field, rot, t0 + tau.clone(), &self.dirs, &self.render);
         let loss = feature_cosine_loss(out.features, target.clone());
@@ -132,8 +170,14 @@ impl FieldRefiner {
             return (value, None);
         }
         let grads = loss.backward();
-        let gr = r.grad(&grads).map(|g| hrapr_learn::data::to_vec(g)).unwrap_or_default();
-        let gt = tau.grad(&grads).map(|g| hrapr_learn::data::to_vec(g)).unwrap_or_default();
+        let gr = r
+            .grad(&grads)
+            .map(|g| hrapr_learn::data::to_vec(g))
+            .unwrap_or_default();
+        let gt = tau
+            .grad(&grads)
+            .map(|g| hrapr_learn::data::to_vec(g))
+            .unwrap_or_default();
         let mut g = [0.0; 6];
         for k in 0..3 {
             g[k] = gr.get(k).copied().unwrap_or(0.0) as f64;
@@ -150,7 +194,10 @@ impl FieldRefiner {
 
 impl Refiner for FieldRefiner {
     fn name(&self) -> String {
-        format!("feature-field pose mode ({}×{})", self.render.height, self.render.width)
+        format!(
+            "feature-field pose mode ({}×{})",
+            self.render.height, self.render.width
+        )
     }
 
     fn refine(&self, query: &Query<'_>, steps: usize) -> Result<Refined, RefineError> {
@@ -176,10 +223,18 @@ impl Refiner for FieldRefiner {
                 v[k] = c.beta2 * v[k] + (1.0 - c.beta2) * g[k] * g[k];
                 let mh = m[k] / (1.0 - c.beta1.powi(step as i32));
                 let vh = v[k] / (1.0 - c.beta2.powi(step as i32));
-                let lr = if k < 3 { c.lr_rotation } else { c.lr_translation };
+                let lr = if k < 3 {
+                    c.lr_rotation
+                } else {
+                    c.lr_translation
+                };
                 delta[k] = -lr * mh / (vh.sqrt() + 1e-8);
             }
-            pose = apply_twist(&pose, [delta[0], delta[1], delta[2]], [delta[3], delta[4], delta[5]]);
+            pose = apply_twist(
+                &pose,
+                [delta[0], delta[1], delta[2]],
+                [delta[3], delta[4], delta[5]],
+            );
             poses.push(pose);
         }
         let (last, _) = self.loss_and_gradient(&target, &pose, false);

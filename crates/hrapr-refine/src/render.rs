@@ -75,10 +75,17 @@ pub enum FeatureWeights {
 
 /// Renders rays with world directions `dirs` `[N, 3]` (camera z = 1 scaled) from centres
 /// `origins` `[N, 3]` at depths `z` `[N, K]` (increasing along each ray).
-pub fn render_rays(field: &FeatureField, origins: Tensor<2>, dirs: Tensor<2>, z: Tensor<2>, weights: FeatureWeights) -> Rendered {
+pub fn render_rays(
+    field: &FeatureField,
+    origins: Tensor<2>,
+    dirs: Tensor<2>,
+    z: Tensor<2>,
+    weights: FeatureWeights,
+) -> Rendered {
     let [n, k] = z.dims();
     let device = z.device();
-    let points = origins.unsqueeze_dim::<3>(1) + dirs.clone().unsqueeze_dim::<3>(1) * z.clone().unsqueeze_dim::<3>(2);
+    let points = origins.unsqueeze_dim::<3>(1)
+        + dirs.clone().unsqueeze_dim::<3>(1) * z.clone().unsqueeze_dim::<3>(2);
     let s = field.query(points.reshape([n * k, 3]));
     let sigma = s.density.reshape([n, k]);
     // δ along the ray: depth step times the direction's length; the last sample closes the ray.
@@ -96,16 +103,30 @@ pub fn render_rays(field: &FeatureField, origins: Tensor<2>, dirs: Tensor<2>, z:
     };
     let c = s.rgb.dims()[1];
     let d = s.features.dims()[1];
-    let rgb = (s.rgb.reshape([n, k, c]) * w.clone().unsqueeze_dim::<3>(2)).sum_dim(1).reshape([n, c]);
-    let features = (s.features.reshape([n, k, d]) * wd.unsqueeze_dim::<3>(2)).sum_dim(1).reshape([n, d]);
+    let rgb = (s.rgb.reshape([n, k, c]) * w.clone().unsqueeze_dim::<3>(2))
+        .sum_dim(1)
+        .reshape([n, c]);
+    let features = (s.features.reshape([n, k, d]) * wd.unsqueeze_dim::<3>(2))
+        .sum_dim(1)
+        .reshape([n, d]);
     let depth = (w.clone() * z).sum_dim(1).reshape([n]);
     let opacity = w.sum_dim(1).reshape([n]);
-    Rendered { rgb, features, depth, opacity }
+    Rendered {
+        rgb,
+        features,
+        depth,
+        opacity,
+    }
 }
 
 /// `[N, K]` sample depths: uniform in `[near, far]`, or stratified with one uniform draw per bin
 /// when `jitter` holds `N·K` values in `[0, 1)`.
-pub fn sample_depths(n: usize, cfg: &RenderConfig, jitter: Option<&[f32]>, device: &Device) -> Tensor<2> {
+pub fn sample_depths(
+    n: usize,
+    cfg: &RenderConfig,
+    jitter: Option<&[f32]>,
+    device: &Device,
+) -> Tensor<2> {
     let k = cfg.samples;
     let step = (cfg.far - cfg.near) / k as f64;
     let mut z = Vec::with_capacity(n * k);
@@ -121,7 +142,13 @@ pub fn sample_depths(n: usize, cfg: &RenderConfig, jitter: Option<&[f32]>, devic
 /// Renders the whole grid at a pose given as rotation `r` `[3, 3]` (camera-to-world) and centre
 /// `t` `[3]` tensors, which may carry gradients (features composited with attached weights).
 /// `dirs_cam` are [`grid_directions`].
-pub fn render_view(field: &FeatureField, r: Tensor<2>, t: Tensor<1>, dirs_cam: &Tensor<2>, cfg: &RenderConfig) -> Rendered {
+pub fn render_view(
+    field: &FeatureField,
+    r: Tensor<2>,
+    t: Tensor<1>,
+    dirs_cam: &Tensor<2>,
+    cfg: &RenderConfig,
+) -> Rendered {
     let [n, _] = dirs_cam.dims();
     let device = dirs_cam.device();
     let dirs = dirs_cam.clone().matmul(r.transpose());
@@ -132,6 +159,9 @@ pub fn render_view(field: &FeatureField, r: Tensor<2>, t: Tensor<1>, dirs_cam: &
 
 /// [`grid_directions`] as a `[N, 3]` tensor.
 pub fn directions_tensor(k: &Intrinsics, cfg: &RenderConfig, device: &Device) -> Tensor<2> {
-    let d: Vec<f32> = grid_directions(k, cfg.height, cfg.width).into_iter().flat_map(|v| v.map(|x| x as f32)).collect();
+    let d: Vec<f32> = grid_directions(k, cfg.height, cfg.width)
+        .into_iter()
+        .flat_map(|v| v.map(|x| x as f32))
+        .collect();
     Tensor::from_data(TensorData::new(d, [cfg.height * cfg.width, 3]), device)
 }

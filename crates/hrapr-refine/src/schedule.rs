@@ -56,7 +56,12 @@ impl RefineSchedule {
                     ls
                 }
             }
-            RefineSchedule::Continuous { s_low, s_high, min, max } => {
+            RefineSchedule::Continuous {
+                s_low,
+                s_high,
+                min,
+                max,
+            } => {
                 if !(s > s_low) {
                     return max;
                 }
@@ -85,7 +90,11 @@ mod tests {
 
     #[test]
     fn hierarchical_selects_by_gamma_inclusive() {
-        let s = RefineSchedule::Hierarchical { gamma: 0.97, hs: 30, ls: 50 };
+        let s = RefineSchedule::Hierarchical {
+            gamma: 0.97,
+            hs: 30,
+            ls: 50,
+        };
         assert_eq!(s.steps(1.0), 30);
         assert_eq!(s.steps(0.97), 30);
         assert_eq!(s.steps(0.9699), 50);
@@ -96,7 +105,12 @@ mod tests {
 
     #[test]
     fn continuous_is_monotone_and_hits_its_ends() {
-        let s = RefineSchedule::Continuous { s_low: 0.5, s_high: 0.98, min: 10, max: 50 };
+        let s = RefineSchedule::Continuous {
+            s_low: 0.5,
+            s_high: 0.98,
+            min: 10,
+            max: 50,
+        };
         let mut last = usize::MAX;
         for i in 0..=100 {
             let n = s.steps(i as f32 / 100.0);

@@ -30,10 +30,15 @@ fn generators(device: &Device) -> Tensor<2> {
 /// ```
 pub fn so3_exp(r: Tensor<1>) -> Tensor<2> {
     let device = r.device();
-    let k = r.clone().reshape([1, 3]).matmul(generators(&device)).reshape([3, 3]);
+    let k = r
+        .clone()
+        .reshape([1, 3])
+        .matmul(generators(&device))
+        .reshape([3, 3]);
     let theta2 = r.powi_scalar(2).sum().reshape([1, 1]);
     let theta4 = theta2.clone().powi_scalar(2);
-    let a = theta2.clone().mul_scalar(-1.0 / 6.0).add_scalar(1.0) + theta4.clone().mul_scalar(1.0 / 120.0);
+    let a = theta2.clone().mul_scalar(-1.0 / 6.0).add_scalar(1.0)
+        + theta4.clone().mul_scalar(1.0 / 120.0);
     let b = theta2.mul_scalar(-1.0 / 24.0).add_scalar(0.5) + theta4.mul_scalar(1.0 / 720.0);
     let eye = Tensor::<2>::eye(3, &device);
     eye + k.clone() * a + k.clone().matmul(k) * b
@@ -43,9 +48,14 @@ pub fn so3_exp(r: Tensor<1>) -> Tensor<2> {
 pub fn pose_tensors(pose: &Pose, device: &Device) -> (Tensor<2>, Tensor<1>) {
     let m = pose.rotation.to_rotation_matrix();
     let m = m.matrix();
-    let r: Vec<f32> = (0..3).flat_map(|i| (0..3).map(move |j| m[(i, j)] as f32)).collect();
+    let r: Vec<f32> = (0..3)
+        .flat_map(|i| (0..3).map(move |j| m[(i, j)] as f32))
+        .collect();
     let t: Vec<f32> = pose.centre.coords.iter().map(|v| *v as f32).collect();
-    (Tensor::from_data(TensorData::new(r, [3, 3]), device), Tensor::from_data(TensorData::new(t, [3]), device))
+    (
+        Tensor::from_data(TensorData::new(r, [3, 3]), device),
+        Tensor::from_data(TensorData::new(t, [3]), device),
+    )
 }
 
 /// The pose after applying the twist `(r, τ)` to `pose`, in f64.

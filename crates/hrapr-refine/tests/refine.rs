@@ -30,12 +30,19 @@ fn smooth_field(cfg: &FieldConfig, device: &Device) -> FeatureField {
             for z in 0..r {
                 for y in 0..r {
                     for x in 0..r {
-                        let p = [x as f32 / (r - 1) as f32, y as f32 / (r - 1) as f32, z as f32 / (r - 1) as f32];
+                        let p = [
+                            x as f32 / (r - 1) as f32,
+                            y as f32 / (r - 1) as f32,
+                            z as f32 / (r - 1) as f32,
+                        ];
                         let i = (x + r * (y + r * z)) * c;
                         let d2 = (p[0] - 0.5).powi(2) + (p[1] - 0.5).powi(2) + (p[2] - 0.6).powi(2);
                         v[i] = 6.0 * (-d2 / 0.05).exp() - 1.0;
                         for k in 1..c {
-                            v[i + k] = (3.0 * p[0] * k as f32 + 2.0 * p[1] - p[2] * (k as f32 * 0.7)).sin() / cfg.resolutions.len() as f32;
+                            v[i + k] = (3.0 * p[0] * k as f32 + 2.0 * p[1]
+                                - p[2] * (k as f32 * 0.7))
+                                .sin()
+                                / cfg.resolutions.len() as f32;
                         }
                     }
                 }
@@ -50,16 +57,39 @@ fn smooth_field(cfg: &FieldConfig, device: &Device) -> FeatureField {
 fn autodiff_pose_gradient_matches_finite_differences() {
     let device = Device::flex();
     let ad = device.clone().autodiff();
-    let cfg = FieldConfig { resolutions: vec![8, 16], feature_dim: 4, bounds_min: [-2.0, -2.0, -2.0], bounds_max: [2.0, 2.0, 2.0] };
+    let cfg = FieldConfig {
+        resolutions: vec![8, 16],
+        feature_dim: 4,
+        bounds_min: [-2.0, -2.0, -2.0],
+        bounds_max: [2.0, 2.0, 2.0],
+    };
     let field = smooth_field(&cfg, &ad);
-    let k = Intrinsics { width: 64, height: 48, fx: 50.0, fy: 50.0, cx: 32.0, cy: 24.0 };
-    let render = RenderConfig { height: 6, width: 8, near: 0.2, far: 2.0, samples: 24 };
+    let k = Intrinsics {
+        width: 64,
+        height: 48,
+        fx: 50.0,
+        fy: 50.0,
+        cx: 32.0,
+        cy: 24.0,
+    };
+    let render = RenderConfig {
+        height: 6,
+        width: 8,
+        near: 0.2,
+        far: 2.0,
+        samples: 24,
+    };
     let g = DenseExtractor::new(EfficientNet::new(EfficientNetKind::Lite0, &device), &device);
     let refiner = FieldRefiner::new(field, g, &k, render, PoseModeConfig::indoor(), &ad);
     // The camera looks along +z from z = −0.9 towards the blob; every sample stays in the box
     // (no density cut-off for finite differences to jump over).
-    let pose = Pose::new(Point3::new(0.05, -0.03, -0.9), UnitQuaternion::from_euler_angles(0.05, -0.04, 0.02));
-    let target: Vec<f32> = (0..48 * 4).map(|i| (i * 37 % 101) as f32 / 50.0 - 1.0).collect();
+    let pose = Pose::new(
+        Point3::new(0.05, -0.03, -0.9),
+        UnitQuaternion::from_euler_angles(0.05, -0.04, 0.02),
+    );
+    let target: Vec<f32> = (0..48 * 4)
+        .map(|i| (i * 37 % 101) as f32 / 50.0 - 1.0)
+        .collect();
     let target = Tensor::<2>::from_data(TensorData::new(target, [48, 4]), &ad);
     let (l0, grad) = refiner.loss_and_gradient(&target, &pose, true);
     let grad = grad.unwrap();
@@ -67,21 +97,30 @@ fn autodiff_pose_gradient_matches_finite_differences() {
     let eps = 1e-3;
     let mut worst: f64 = 0.0;
     let norm = grad.iter().map(|g| g * g).sum::<f64>().sqrt();
-    assert!(norm > 1e-4, "a zero gradient would pass any comparison: {grad:?}");
+    assert!(
+        norm > 1e-4,
+        "a zero gradient would pass any comparison: {grad:?}"
+    );
     for i in 0..6 {
         let mut d = [0.0; 6];
         d[i] = eps;
         let plus = apply_twist(&pose, [d[0], d[1], d[2]], [d[3], d[4], d[5]]);
         d[i] = -eps;
         let minus = apply_twist(&pose, [d[0], d[1], d[2]], [d[3], d[4], d[5]]);
-        let fd = (refiner.loss_and_gradient(&target, &plus, false).0 - refiner.loss_and_gradient(&target, &minus, false).0) / (2.0 * eps);
+        let fd = (refiner.loss_and_gradient(&target, &plus, false).0
+            - refiner.loss_and_gradient(&target, &minus, false).0)
+            / (2.0 * eps);
         worst = worst.max((fd - grad[i]).abs() / norm);
     }
-    assert!(worst < 0.05, "largest |finite difference − autodiff| / |gradient| = {worst:.4} (gradient {grad:?})");
+    assert!(
+        worst < 0.05,
+        "largest |finite difference − autodiff| / |gradient| = {worst:.4} (gradient {grad:?})"
+    );
 }
 
 fn pretrained_backbone(device: &Device) -> EfficientNet {
-    let pth = fetch_lite0(&cache_dir()).unwrap_or_else(|e| panic!("the Lite0 weights are needed and could not be fetched: {e}"));
+    let pth = fetch_lite0(&cache_dir())
+        .unwrap_or_else(|e| panic!("the Lite0 weights are needed and could not be fetched: {e}"));
     let mut net = EfficientNet::new(EfficientNetKind::Lite0, device);
     load_backbone(&mut net, &pth, "lite0").unwrap();
     net
@@ -98,10 +137,26 @@ fn on_a_fitted_room_the_loss_is_lowest_at_the_truth_and_refinement_moves_towards
     let ds = Dataset::open(&data).unwrap();
     let device = Device::flex();
     let mut g = DenseExtractor::new(pretrained_backbone(&device), &device);
-    let cfg = FieldTrainConfig { height: 15, width: 20, samples: 32, resolutions: vec![16, 32, 48], steps: 250, rays_per_step: 768, colour_steps: 30, ..Default::default() };
+    let cfg = FieldTrainConfig {
+        height: 15,
+        width: 20,
+        samples: 32,
+        resolutions: vec![16, 32, 48],
+        steps: 250,
+        rays_per_step: 768,
+        colour_steps: 30,
+        ..Default::default()
+    };
     let fitted = fit_field(&ds, &mut g, &cfg, &device, &ProgressBar::hidden()).unwrap();
-    let last: f64 = fitted.history[fitted.history.len() - 20..].iter().map(|r| r.psnr).sum::<f64>() / 20.0;
-    assert!(last > 18.0, "the field did not fit the colours: PSNR {last:.1} dB");
+    let last: f64 = fitted.history[fitted.history.len() - 20..]
+        .iter()
+        .map(|r| r.psnr)
+        .sum::<f64>()
+        / 20.0;
+    assert!(
+        last > 18.0,
+        "the field did not fit the colours: PSNR {last:.1} dB"
+    );
 
     // Saved and loaded, it refines: a training view perturbed by 12 cm and 4°.
     let dir = tmp.path().join("field");
@@ -119,7 +174,14 @@ fn on_a_fitted_room_the_loss_is_lowest_at_the_truth_and_refinement_moves_towards
         final_psnr: last,
         final_feature_l1: 0.0,
     };
-    save_field(&dir, &meta, &fitted.field, &g.into_backbone(), &fitted.history).unwrap();
+    save_field(
+        &dir,
+        &meta,
+        &fitted.field,
+        &g.into_backbone(),
+        &fitted.history,
+    )
+    .unwrap();
     let loaded = LoadedField::load(&dir, &device).unwrap();
     loaded.check_dataset(&ds).unwrap();
     let refiner = loaded.refiner(PoseModeConfig::indoor());
@@ -129,23 +191,55 @@ fn on_a_fitted_room_the_loss_is_lowest_at_the_truth_and_refinement_moves_towards
         let f = &ds.train[i];
         let img = load_rgb(f).unwrap();
         let axis = Vector3::new(0.3, 1.0, -0.2).normalize();
-        let rot = UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_normalize(axis), 4f64.to_radians()) * f.pose.rotation;
+        let rot = UnitQuaternion::from_axis_angle(
+            &nalgebra::Unit::new_normalize(axis),
+            4f64.to_radians(),
+        ) * f.pose.rotation;
         let start = Pose::new(f.pose.centre + Vector3::new(0.08, -0.05, 0.07), rot);
         let target = refiner.query_features(&img);
         let at_truth = refiner.loss_and_gradient(&target, &f.pose, false).0;
         let at_start = refiner.loss_and_gradient(&target, &start, false).0;
-        assert!(at_truth < at_start, "frame {i}: loss at the true pose {at_truth:.4} ≥ at the perturbed one {at_start:.4}");
-        let out = refiner.refine(&Query { image: &img, initial: start }, 40).unwrap();
+        assert!(
+            at_truth < at_start,
+            "frame {i}: loss at the true pose {at_truth:.4} ≥ at the perturbed one {at_start:.4}"
+        );
+        let out = refiner
+            .refine(
+                &Query {
+                    image: &img,
+                    initial: start,
+                },
+                40,
+            )
+            .unwrap();
         let end = out.poses[40];
-        let (t0, r0) = (translation_error_m(&start, &f.pose), rotation_error_deg(&start, &f.pose));
-        let (t1, r1) = (translation_error_m(&end, &f.pose), rotation_error_deg(&end, &f.pose));
-        assert!(out.losses[40] < out.losses[0], "frame {i}: loss rose {:.4} → {:.4}", out.losses[0], out.losses[40]);
+        let (t0, r0) = (
+            translation_error_m(&start, &f.pose),
+            rotation_error_deg(&start, &f.pose),
+        );
+        let (t1, r1) = (
+            translation_error_m(&end, &f.pose),
+            rotation_error_deg(&end, &f.pose),
+        );
+        assert!(
+            out.losses[40] < out.losses[0],
+            "frame {i}: loss rose {:.4} → {:.4}",
+            out.losses[0],
+            out.losses[40]
+        );
         if t1 < t0 && r1 < r0 {
             improved += 1;
         }
-        eprintln!("frame {i}: {t0:.3} m {r0:.2}° → {t1:.3} m {r1:.2}°, loss {:.4} → {:.4}", out.losses[0], out.losses[40]);
+        eprintln!(
+            "frame {i}: {t0:.3} m {r0:.2}° → {t1:.3} m {r1:.2}°, loss {:.4} → {:.4}",
+            out.losses[0], out.losses[40]
+        );
     }
-    assert!(improved >= 3, "only {improved} of {} perturbed poses moved towards the truth", frames.len());
+    assert!(
+        improved >= 3,
+        "only {improved} of {} perturbed poses moved towards the truth",
+        frames.len()
+    );
 
     // Another scene: a different seed gives other training poses.
     let other = tmp.path().join("other");
@@ -154,6 +248,9 @@ fn on_a_fitted_room_the_loss_is_lowest_at_the_truth_and_refinement_moves_towards
     synth2.height = 48;
     generate(&synth2, &other, &|| {}).unwrap();
     let loaded = LoadedField::load(&dir, &device).unwrap();
-    let err = loaded.check_dataset(&Dataset::open(&other).unwrap()).unwrap_err().to_string();
+    let err = loaded
+        .check_dataset(&Dataset::open(&other).unwrap())
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("another scene"), "{err}");
 }

@@ -90,7 +90,10 @@ fn build(a: BuildArgs) -> Result<()> {
     if let (Some(model), Some(dataset)) = (&a.model, &a.dataset) {
         return build_from_model(&a, model, dataset);
     }
-    let poses_path = a.poses.clone().context("--poses is required without --model")?;
+    let poses_path = a
+        .poses
+        .clone()
+        .context("--poses is required without --model")?;
     let poses = read_pose_file(&poses_path)?;
     let feats = read_features(
         a.features.as_deref(),
@@ -137,20 +140,43 @@ fn build(a: BuildArgs) -> Result<()> {
 }
 
 /// `db build --model MODEL --dataset DIR`: embeddings of the training split, then the database.
-fn build_from_model(a: &BuildArgs, model: &std::path::Path, dataset: &std::path::Path) -> Result<()> {
-    let (frames, inf, cfg) = crate::cmd::learn::infer_split(model, dataset, DatasetSplit::Train, a.batch, a.gpu)?;
-    let poses = PoseList::from_entries(frames.iter().map(|f| NamedPose { name: f.name.clone(), pose: f.pose }))
-        .map_err(|n| anyhow::anyhow!("duplicate image name `{n}` in the training split"))?;
-    let feats = Matrix { rows: frames.len(), cols: EMBED_DIM, data: inf.embeddings };
+fn build_from_model(
+    a: &BuildArgs,
+    model: &std::path::Path,
+    dataset: &std::path::Path,
+) -> Result<()> {
+    let (frames, inf, cfg) =
+        crate::cmd::learn::infer_split(model, dataset, DatasetSplit::Train, a.batch, a.gpu)?;
+    let poses = PoseList::from_entries(frames.iter().map(|f| NamedPose {
+        name: f.name.clone(),
+        pose: f.pose,
+    }))
+    .map_err(|n| anyhow::anyhow!("duplicate image name `{n}` in the training split"))?;
+    let feats = Matrix {
+        rows: frames.len(),
+        cols: EMBED_DIM,
+        data: inf.embeddings,
+    };
     let meta = DbMetadata {
         extractor: hrapr_learn::model::extractor_name(&cfg),
         extractor_version: format!("{} {}", env!("CARGO_PKG_VERSION"), model.display()),
-        scene: a.scene.clone().unwrap_or_else(|| dataset.file_name().map(|s| s.to_string_lossy().to_string()).unwrap_or_default()),
+        scene: a.scene.clone().unwrap_or_else(|| {
+            dataset
+                .file_name()
+                .map(|s| s.to_string_lossy().to_string())
+                .unwrap_or_default()
+        }),
         ..Default::default()
     };
     let db = FeatureDb::from_poses(&poses, &feats, meta, a.dtype)?;
     db.save(&a.out)?;
-    tracing::info!("wrote {} ({} entries, D = {}, {})", a.out.display(), db.len(), db.dim(), db.dtype());
+    tracing::info!(
+        "wrote {} ({} entries, D = {}, {})",
+        a.out.display(),
+        db.len(),
+        db.dim(),
+        db.dtype()
+    );
     Ok(())
 }
 

@@ -64,8 +64,8 @@ pub struct DemoPlan {
     pub samples: usize,
     /// Field grid resolutions.
     pub resolutions: Vec<usize>,
-    /// Queries refined (the first N test frames; all when None).
-    pub refine_queries: Option<usize>,
+    /// Every K-th test frame is refined (an even subset: refinement is the slow stage).
+    pub refine_every: usize,
     /// γ.
     pub gamma: f64,
     /// d_th (m).
@@ -90,12 +90,12 @@ impl DemoPlan {
                 crop: 112,
                 aug_copies: 1,
                 epochs: 150,
-                field_steps: 300,
-                field_rays: 768,
-                grid: (15, 20),
-                samples: 32,
+                field_steps: 200,
+                field_rays: 512,
+                grid: (12, 16),
+                samples: 24,
                 resolutions: vec![16, 32, 48],
-                refine_queries: None,
+                refine_every: 2,
                 gamma: 0.95,
                 dth: 0.2,
                 hs_steps: 10,
@@ -109,14 +109,14 @@ impl DemoPlan {
                 size: (320, 240),
                 resize: 256,
                 crop: 224,
-                aug_copies: 1,
-                epochs: 300,
-                field_steps: 1200,
+                aug_copies: 0,
+                epochs: 200,
+                field_steps: 600,
                 field_rays: 1024,
-                grid: (30, 40),
-                samples: 48,
+                grid: (15, 20),
+                samples: 32,
                 resolutions: vec![16, 32, 64],
-                refine_queries: None,
+                refine_every: 5,
                 gamma: 0.95,
                 dth: 0.2,
                 hs_steps: 10,
@@ -146,7 +146,9 @@ fn stage(n: usize, total: usize, what: &str) {
 /// Runs `hrapr demo`.
 pub fn run(a: DemoArgs) -> Result<()> {
     let plan = DemoPlan::new(a.quick);
-    let d = DemoPaths { root: a.out.clone() };
+    let d = DemoPaths {
+        root: a.out.clone(),
+    };
     std::fs::create_dir_all(&d.root).with_context(|| format!("creating {}", d.root.display()))?;
     let t0 = Instant::now();
     let total = 9;
@@ -172,7 +174,11 @@ pub fn run(a: DemoArgs) -> Result<()> {
     write_split(&ds.test, &gt)?;
     write_split(&ds.train, &train_gt)?;
 
-    stage(2, total, "training the PoseNet head on the frozen pretrained Lite0 backbone (E and the APR)");
+    stage(
+        2,
+        total,
+        "training the PoseNet head on the frozen pretrained Lite0 backbone (E and the APR)",
+    );
     let model = d.p("model");
     learn::run_train(learn::TrainArgs {
         dataset: room.clone(),
@@ -196,14 +202,29 @@ pub fn run(a: DemoArgs) -> Result<()> {
         overwrite: ow,
     })?;
 
-    stage(3, total, "APR predictions and query embeddings for the test images");
+    stage(
+        3,
+        total,
+        "APR predictions and query embeddings for the test images",
+    );
     let pred = d.p("predictions.txt");
     let feats = d.p("test_features.npy");
-    let infer = |out: &Path| learn::InferArgs { model: model.clone(), dataset: room.clone(), split: learn::SplitArg::Test, out: out.to_path_buf(), batch: 16, gpu: a.gpu, overwrite: ow };
-    learn::run_predict(infer(&pred))?;
-    learn::run_extract(infer(&feats))?;
+    learn::run_predict(learn::InferArgs {
+        model: model.clone(),
+        dataset: room.clone(),
+        split: learn::SplitArg::Test,
+        out: pred.clone(),
+        embeddings: Some(feats.clone()),
+        batch: 16,
+        gpu: a.gpu,
+        overwrite: ow,
+    })?;
 
-    stage(4, total, "feature database of the training images, and similarity scores S");
+    stage(
+        4,
+        total,
+        "feature database of the training images, and similarity scores S",
+    );
     let dbf = d.p("db.safetensors");
     db::run(db::DbCommand::Build(db::BuildArgs {
         poses: None,
@@ -234,7 +255,11 @@ pub fn run(a: DemoArgs) -> Result<()> {
         overwrite: ow,
     })?;
 
-    stage(5, total, "training the feature field (colour, G's features, depth)");
+    stage(
+        5,
+        total,
+        "training the feature field (colour, G's features, depth)",
+    );
     let field = d.p("field");
     refine::run_field(refine::FieldCommand::Train(refine::FieldTrainArgs {
         dataset: room.clone(),
@@ -268,25 +293,49 @@ pub fn run(a: DemoArgs) -> Result<()> {
         continuous: None,
         verify: true,
         outdoor: false,
-        limit: plan.refine_queries,
+        limit: None,
+        every: plan.refine_every,
         overwrite: ow,
     };
-    stage(6, total, "refining every query for 50 steps (uniform; poses kept at 5, 10, 20, 30, 40, 50)");
+    stage(
+        6,
+        total,
+        "refining every query for 50 steps (uniform; poses kept at 5, 10, 20, 30, 40, 50)",
+    );
     refine::run_refine(refine_args(None))?;
-    stage(7, total, "refining with HR-APR's hierarchical schedule, live (10 steps if S ≥ γ, else 50)");
+    stage(
+        7,
+        total,
+        "refining with HR-APR's hierarchical schedule, live (10 steps if S ≥ γ, else 50)",
+    );
     refine::run_refine(refine_args(Some(simi.clone())))?;
 
     stage(8, total, "evaluation");
     let (summary, sweep_points, iteration_curves) = evaluate(&d, &plan, &steps)?;
     stage(9, total, "report");
-    crate::cmd::demo_report::write(&d.root, &plan, &summary, &ds, &sweep_points, &iteration_curves)?;
+    crate::cmd::demo_report::write(
+        &d.root,
+        &plan,
+        &summary,
+        &ds,
+        &sweep_points,
+        &iteration_curves,
+    )?;
     print_summary(&summary);
-    eprintln!("\ndone in {:.0} s: open {}", t0.elapsed().as_secs_f64(), d.p("report.html").display());
+    eprintln!(
+        "\ndone in {:.0} s: open {}",
+        t0.elapsed().as_secs_f64(),
+        d.p("report.html").display()
+    );
     Ok(())
 }
 
 fn write_split(frames: &[hrapr_io::dataset::DatasetFrame], out: &Path) -> Result<()> {
-    let list = PoseList::from_entries(frames.iter().map(|f| NamedPose { name: f.name.clone(), pose: f.pose })).map_err(|n| anyhow::anyhow!("duplicate image name `{n}`"))?;
+    let list = PoseList::from_entries(frames.iter().map(|f| NamedPose {
+        name: f.name.clone(),
+        pose: f.pose,
+    }))
+    .map_err(|n| anyhow::anyhow!("duplicate image name `{n}`"))?;
     write_pose_file(out, &list)?;
     Ok(())
 }
@@ -324,13 +373,26 @@ fn metrics_json(m: &Metrics, steps: Option<f64>) -> serde_json::Value {
     v
 }
 
-fn evaluate(d: &DemoPaths, plan: &DemoPlan, steps: &[usize]) -> Result<(DemoSummary, Vec<SweepPoint>, Vec<GroupCurve>)> {
+fn evaluate(
+    d: &DemoPaths,
+    plan: &DemoPlan,
+    steps: &[usize],
+) -> Result<(DemoSummary, Vec<SweepPoint>, Vec<GroupCurve>)> {
     let rdir = d.p("refine");
-    let refined: Vec<(u32, PathBuf)> = steps.iter().map(|n| (*n as u32, rdir.join(format!("refined_{n}.txt")))).collect();
+    let refined: Vec<(u32, PathBuf)> = steps
+        .iter()
+        .map(|n| (*n as u32, rdir.join(format!("refined_{n}.txt"))))
+        .collect();
     // Evaluate the refined queries (all, unless the plan limits them).
     let live = read_pose_file(&rdir.join("hierarchical.txt"))?;
     let gt_all = read_pose_file(&d.p("test_gt.txt"))?;
-    let gt_sub = PoseList::from_entries(gt_all.iter().filter(|e| live.get(&e.name).is_some()).cloned()).map_err(|n| anyhow::anyhow!("duplicate `{n}`"))?;
+    let gt_sub = PoseList::from_entries(
+        gt_all
+            .iter()
+            .filter(|e| live.get(&e.name).is_some())
+            .cloned(),
+    )
+    .map_err(|n| anyhow::anyhow!("duplicate `{n}`"))?;
     let gt_path = d.p("eval_gt.txt");
     write_pose_file(&gt_path, &gt_sub)?;
     let args = eval::EvalArgs {
@@ -347,36 +409,62 @@ fn evaluate(d: &DemoPaths, plan: &DemoPlan, steps: &[usize]) -> Result<(DemoSumm
         json: true,
     };
     let scene = eval::load(&args)?;
-    let schedule = Schedule { gamma: plan.gamma, hs_steps: plan.hs_steps as u32, ls_steps: plan.ls_steps as u32 };
+    let schedule = Schedule {
+        gamma: plan.gamma,
+        hs_steps: plan.hs_steps as u32,
+        ls_steps: plan.ls_steps as u32,
+    };
     let report = scene.evaluate(Some(schedule))?;
-    let live_errors: Vec<PoseError> = scene.names.iter().zip(&scene.gt).map(|(n, g)| PoseError::between(live.get(n).unwrap_or(g), g)).collect();
+    let live_errors: Vec<PoseError> = scene
+        .names
+        .iter()
+        .zip(&scene.gt)
+        .map(|(n, g)| PoseError::between(live.get(n).unwrap_or(g), g))
+        .collect();
     let live_m = Metrics::from_errors(&live_errors).context("no query to evaluate")?;
-    let hier_json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(rdir.join("hierarchical.json"))?)?;
-    let uni_json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(rdir.join("refine.json"))?)?;
-    let scores = scene.scores.clone().unwrap_or_default();
-    let bad: Vec<bool> = scene.predictions.iter().zip(&scene.gt).map(|(p, g)| !PoseError::between(p, g).within(0.25, 5.0)).collect();
+    let hier_json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(rdir.join("hierarchical.json"))?)?;
+    let uni_json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(rdir.join("refine.json"))?)?;
+    // The score's quality (AUROC, γ sweep, near/far) over every test query, refined or not.
+    let all = eval::load(&eval::EvalArgs {
+        gt: d.p("test_gt.txt"),
+        refined: Vec::new(),
+        ..args.clone()
+    })?;
+    let scores = all.scores.clone().unwrap_or_default();
+    let bad: Vec<bool> = all
+        .predictions
+        .iter()
+        .zip(&all.gt)
+        .map(|(p, g)| !PoseError::between(p, g).within(0.25, 5.0))
+        .collect();
     let a = auroc(&scores, &bad);
     // Near / far from the training views, as the generator labelled them.
     let labels = hrapr_synth::generate::read_test_labels(&d.p("room"))?;
     let mut near = Vec::new();
     let mut far = Vec::new();
-    for (i, n) in scene.names.iter().enumerate() {
-        let e = PoseError::between(&scene.predictions[i], &scene.gt[i]);
+    for (i, n) in all.names.iter().enumerate() {
+        let e = PoseError::between(&all.predictions[i], &all.gt[i]);
         match labels.get(n) {
             Some(true) => near.push(e),
             Some(false) => far.push(e),
             None => {}
         }
     }
-    let nf = |v: &[PoseError]| Metrics::from_errors(v).map(|m| serde_json::json!({"count": m.count, "median_t_m": m.median_t_m, "median_r_deg": m.median_r_deg}));
+    let nf = |v: &[PoseError]| {
+        Metrics::from_errors(v).map(|m| serde_json::json!({"count": m.count, "median_t_m": m.median_t_m, "median_r_deg": m.median_r_deg}))
+    };
     let filter = match &report.filter {
         Some(f) => serde_json::to_value(f)?,
         None => serde_json::Value::Null,
     };
     // Curves and sweep for the report.
-    let sweep_points = sweep(&scene, &gamma_grid(100));
+    let sweep_points = sweep(&all, &gamma_grid(100));
     let c = curves(&scene, plan.gamma);
-    let write_json = |name: &str, text: String| hrapr_io::atomic::write_atomically(&d.p(name), |w| w.write_all(text.as_bytes()));
+    let write_json = |name: &str, text: String| {
+        hrapr_io::atomic::write_atomically(&d.p(name), |w| w.write_all(text.as_bytes()))
+    };
     write_json("sweep.json", serde_json::to_string_pretty(&sweep_points)?)?;
     write_json("iterations.json", serde_json::to_string_pretty(&c)?)?;
     let m10 = report.refined.get(&10).context("no 10-step refinement")?;
@@ -400,7 +488,10 @@ fn evaluate(d: &DemoPaths, plan: &DemoPlan, steps: &[usize]) -> Result<(DemoSumm
 
 fn print_summary(s: &DemoSummary) {
     let get = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
-    eprintln!("\n{:<28} {:>7} {:>9} {:>9} {:>20} {:>7}", "method", "queries", "median m", "median °", "(0.25m,2°)/(0.5m,5°)", "steps");
+    eprintln!(
+        "\n{:<28} {:>7} {:>9} {:>9} {:>20} {:>7}",
+        "method", "queries", "median m", "median °", "(0.25m,2°)/(0.5m,5°)", "steps"
+    );
     let row = |name: &str, v: &serde_json::Value| {
         eprintln!(
             "{:<28} {:>7} {:>9.3} {:>9.2} {:>9.1}/{:<10.1} {:>7}",
@@ -410,11 +501,23 @@ fn print_summary(s: &DemoSummary) {
             get(v, "median_r_deg"),
             100.0 * get(v, "acc_high"),
             100.0 * get(v, "acc_medium"),
-            v["avg_steps"].as_f64().map(|x| format!("{x:.1}")).unwrap_or_else(|| "–".into())
+            v["avg_steps"]
+                .as_f64()
+                .map(|x| format!("{x:.1}"))
+                .unwrap_or_else(|| "–".into())
         )
     };
-    row("APR (built-in PoseNet)", &serde_json::to_value(s.original).unwrap_or_default());
-    row(&format!("filter S ≥ γ (kept {:.0}%)", 100.0 * get(&s.filter, "retained")), &s.filter);
+    row(
+        "APR (built-in PoseNet)",
+        &serde_json::to_value(s.original).unwrap_or_default(),
+    );
+    row(
+        &format!(
+            "filter S ≥ γ (kept {:.0}%)",
+            100.0 * get(&s.filter, "retained")
+        ),
+        &s.filter,
+    );
     row("refined, 10 steps", &s.uniform_10);
     row("refined, 50 steps", &s.uniform_50);
     row("hierarchical (HR-APR)", &s.hierarchical);
@@ -422,4 +525,3 @@ fn print_summary(s: &DemoSummary) {
         eprintln!("AUROC of S for predictions worse than (0.25 m, 5°): {a:.3}");
     }
 }
-

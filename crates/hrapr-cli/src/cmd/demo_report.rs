@@ -27,14 +27,21 @@ fn num(v: &serde_json::Value, k: &str) -> f64 {
 
 fn png_data_uri(img: &image::RgbImage, width: u32) -> Result<String> {
     let h = (img.height() as f64 * width as f64 / img.width() as f64).round() as u32;
-    let small = image::imageops::resize(img, width, h.max(1), image::imageops::FilterType::Triangle);
+    let small =
+        image::imageops::resize(img, width, h.max(1), image::imageops::FilterType::Triangle);
     let mut bytes = std::io::Cursor::new(Vec::new());
     small.write_to(&mut bytes, image::ImageFormat::Png)?;
-    Ok(format!("data:image/png;base64,{}", base64::engine::general_purpose::STANDARD.encode(bytes.into_inner())))
+    Ok(format!(
+        "data:image/png;base64,{}",
+        base64::engine::general_purpose::STANDARD.encode(bytes.into_inner())
+    ))
 }
 
 fn table_row(s: &mut String, name: &str, v: &serde_json::Value, extra: &str) {
-    let steps = v["avg_steps"].as_f64().map(|x| format!("{x:.1}")).unwrap_or_else(|| "–".into());
+    let steps = v["avg_steps"]
+        .as_f64()
+        .map(|x| format!("{x:.1}"))
+        .unwrap_or_else(|| "–".into());
     let _ = writeln!(
         s,
         "<tr><td>{name}</td><td>{}</td><td>{:.3}</td><td>{:.2}</td><td>{:.1}</td><td>{:.1}</td><td>{:.1}</td><td>{steps}</td><td>{extra}</td></tr>",
@@ -48,26 +55,56 @@ fn table_row(s: &mut String, name: &str, v: &serde_json::Value, extra: &str) {
 }
 
 /// Writes `report.html` and the figures' PNG/SVG files into `root`.
-pub fn write(root: &Path, plan: &DemoPlan, summary: &DemoSummary, ds: &Dataset, sweep: &[SweepPoint], curves: &[GroupCurve]) -> Result<()> {
+pub fn write(
+    root: &Path,
+    plan: &DemoPlan,
+    summary: &DemoSummary,
+    ds: &Dataset,
+    sweep: &[SweepPoint],
+    curves: &[GroupCurve],
+) -> Result<()> {
     let preds = read_pose_file(&root.join("predictions.txt"))?;
     let simi = read_similarity_file(&root.join("similarity.txt"))?;
     let figs = root.join("figures");
     std::fs::create_dir_all(&figs)?;
 
-    let sweep_fig = SweepFigure { title: "Synthetic room: γ sweep of the built-in PoseNet".into(), points: sweep, gamma: Some(plan.gamma) };
+    let sweep_fig = SweepFigure {
+        title: "Synthetic room: γ sweep of the built-in PoseNet".into(),
+        points: sweep,
+        gamma: Some(plan.gamma),
+    };
     save(&sweep_fig, &figs.join("sweep"))?;
-    let it_fig = IterationsFigure { title: format!("Median error vs refinement steps, live runs (γ = {})", plan.gamma), curves };
+    let it_fig = IterationsFigure {
+        title: format!(
+            "Median error vs refinement steps, live runs (γ = {})",
+            plan.gamma
+        ),
+        curves,
+    };
     save(&it_fig, &figs.join("iterations"))?;
-    let train_xz: Vec<(f64, f64)> = ds.train.iter().map(|f| (f.pose.centre.x, f.pose.centre.z)).collect();
+    let train_xz: Vec<(f64, f64)> = ds
+        .train
+        .iter()
+        .map(|f| (f.pose.centre.x, f.pose.centre.z))
+        .collect();
     let queries: Vec<((f64, f64), (f64, f64), f64)> = ds
         .test
         .iter()
         .filter_map(|f| {
             let p = preds.get(&f.name)?;
-            Some(((p.centre.x, p.centre.z), (f.pose.centre.x, f.pose.centre.z), simi.get(&f.name).unwrap_or(0.0)))
+            Some((
+                (p.centre.x, p.centre.z),
+                (f.pose.centre.x, f.pose.centre.z),
+                simi.get(&f.name).unwrap_or(0.0),
+            ))
         })
         .collect();
-    let map_fig = ScoreMapFigure { title: "Top-down: training cameras and APR predictions coloured by S".into(), train: &train_xz, queries: &queries, gamma: plan.gamma };
+    let map_fig = ScoreMapFigure {
+        title: "Top-down: training cameras and APR predictions coloured by S".into(),
+        train: &train_xz,
+        queries: &queries,
+        gamma: plan.gamma,
+    };
     save(&map_fig, &figs.join("trajectory"))?;
 
     let mut s = format!("<!doctype html><html><head><meta charset=\"utf-8\"><title>hrapr demo</title><style>{STYLE}</style></head><body>\n<h1>hrapr demo: HR-APR on a synthetic room</h1>\n");
@@ -95,12 +132,40 @@ pub fn write(root: &Path, plan: &DemoPlan, summary: &DemoSummary, ds: &Dataset, 
     s += "<h2>Results</h2><p>Median errors: lower is better. Shares of queries within (0.25 m, 2°), (0.5 m, 5°), (5 m, 10°): higher is better. \
           Steps: refinement iterations per query.</p><table><tr><th>method</th><th>queries</th><th>median (m)</th><th>median (°)</th>\
           <th>≤0.25 m, 2° (%)</th><th>≤0.5 m, 5° (%)</th><th>≤5 m, 10° (%)</th><th>steps</th><th>note</th></tr>\n";
-    table_row(&mut s, "APR alone (built-in PoseNet)", &serde_json::to_value(summary.original)?, "");
-    table_row(&mut s, "filter: keep S ≥ γ", &summary.filter, &format!("retained {:.1}% of queries", 100.0 * num(&summary.filter, "retained")));
-    table_row(&mut s, "refined, 10 steps everywhere", &summary.uniform_10, "");
-    table_row(&mut s, "refined, 50 steps everywhere", &summary.uniform_50, "");
+    table_row(
+        &mut s,
+        "APR alone (built-in PoseNet)",
+        &serde_json::to_value(summary.original)?,
+        "",
+    );
+    table_row(
+        &mut s,
+        "filter: keep S ≥ γ",
+        &summary.filter,
+        &format!(
+            "retained {:.1}% of queries",
+            100.0 * num(&summary.filter, "retained")
+        ),
+    );
+    table_row(
+        &mut s,
+        "refined, 10 steps everywhere",
+        &summary.uniform_10,
+        "",
+    );
+    table_row(
+        &mut s,
+        "refined, 50 steps everywhere",
+        &summary.uniform_50,
+        "",
+    );
     let saved = 100.0 * (1.0 - num(&summary.hierarchical, "avg_steps") / plan.ls_steps as f64);
-    table_row(&mut s, "<b>hierarchical (HR-APR)</b>", &summary.hierarchical, &format!("{saved:.1}% fewer steps than 50 everywhere"));
+    table_row(
+        &mut s,
+        "<b>hierarchical (HR-APR)</b>",
+        &summary.hierarchical,
+        &format!("{saved:.1}% fewer steps than 50 everywhere"),
+    );
     s += "</table>\n";
     let nf = &summary.near_far;
     let _ = write!(
@@ -146,12 +211,17 @@ pub fn write(root: &Path, plan: &DemoPlan, summary: &DemoSummary, ds: &Dataset, 
 /// Queries beside their best-matching database images: the three highest and three lowest
 /// non-zero scores.
 fn strip(root: &Path, ds: &Dataset, plan: &DemoPlan) -> Result<String> {
-    let text = std::fs::read_to_string(root.join("similarity_details.csv")).context("reading similarity_details.csv")?;
+    let text = std::fs::read_to_string(root.join("similarity_details.csv"))
+        .context("reading similarity_details.csv")?;
     let mut rows: Vec<(String, f64, String)> = Vec::new();
     for line in text.lines().skip(1) {
         let f: Vec<&str> = line.split(',').collect();
         if f.len() == 4 && !f[3].is_empty() {
-            rows.push((f[0].to_string(), f[1].parse().unwrap_or(0.0), f[3].to_string()));
+            rows.push((
+                f[0].to_string(),
+                f[1].parse().unwrap_or(0.0),
+                f[3].to_string(),
+            ));
         }
     }
     rows.sort_by(|a, b| b.1.total_cmp(&a.1));
@@ -163,10 +233,21 @@ fn strip(root: &Path, ds: &Dataset, plan: &DemoPlan) -> Result<String> {
         with the highest similarity among those within d<sub>th</sub> of the predicted position (right). A high S means the prediction lands \
         where the scene looks like the query.</p><div class=\"strip\">\n");
     for (name, score, best) in pick {
-        let (Some(q), Some(b)) = (ds.test.iter().find(|f| &f.name == name), ds.train.iter().find(|f| &f.name == best)) else { continue };
-        let err = preds.get(name).map(|p| hrapr_geometry::PoseError::between(p, &q.pose));
+        let (Some(q), Some(b)) = (
+            ds.test.iter().find(|f| &f.name == name),
+            ds.train.iter().find(|f| &f.name == best),
+        ) else {
+            continue;
+        };
+        let err = preds
+            .get(name)
+            .map(|p| hrapr_geometry::PoseError::between(p, &q.pose));
         let c = score_colour(*score, plan.gamma);
-        let verdict = if *score >= plan.gamma { "<span class=\"good\">reliable</span>" } else { "<span class=\"bad\">unreliable</span>" };
+        let verdict = if *score >= plan.gamma {
+            "<span class=\"good\">reliable</span>"
+        } else {
+            "<span class=\"bad\">unreliable</span>"
+        };
         let _ = write!(
             s,
             "<div class=\"pair\"><div style=\"display:flex;gap:4px\"><img src=\"{}\" alt=\"query\"><img src=\"{}\" alt=\"best match\"></div>\

@@ -112,7 +112,10 @@ pub fn resolve_weights(weights: &str, kind: EfficientNetKind) -> Result<String> 
             if !p.is_file() {
                 bail!("{path}: weights file not found");
             }
-            Ok(std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf()).display().to_string())
+            Ok(std::fs::canonicalize(p)
+                .unwrap_or_else(|_| p.to_path_buf())
+                .display()
+                .to_string())
         }
     }
 }
@@ -121,7 +124,10 @@ pub fn resolve_weights(weights: &str, kind: EfficientNetKind) -> Result<String> 
 pub fn run_train(a: TrainArgs) -> Result<()> {
     let dir = ModelDir(a.out.clone());
     if !a.overwrite && dir.is_complete() {
-        tracing::info!("{} holds a trained model; skipping (use --overwrite to retrain)", a.out.display());
+        tracing::info!(
+            "{} holds a trained model; skipping (use --overwrite to retrain)",
+            a.out.display()
+        );
         return Ok(());
     }
     if a.overwrite && dir.is_complete() {
@@ -129,15 +135,27 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
             let _ = std::fs::remove_file(f);
         }
     }
-    let kind = EfficientNetKind::parse(&a.backbone).with_context(|| format!("--backbone `{}`: expected lite0 or b0", a.backbone))?;
+    let kind = EfficientNetKind::parse(&a.backbone)
+        .with_context(|| format!("--backbone `{}`: expected lite0 or b0", a.backbone))?;
     let ds = Dataset::open(&a.dataset)?;
     let cfg = ModelConfig {
         format: ModelConfig::FORMAT,
         backbone: kind,
         weights: resolve_weights(&a.weights, kind)?,
-        mode: if a.full { TrainMode::Full } else { TrainMode::Frozen },
-        transform: ImageTransform { resize_short: a.resize, crop: a.crop, jitter: a.jitter },
-        normalizer: PoseNormalizer { mean: [0.0; 3], scale: 1.0 },
+        mode: if a.full {
+            TrainMode::Full
+        } else {
+            TrainMode::Frozen
+        },
+        transform: ImageTransform {
+            resize_short: a.resize,
+            crop: a.crop,
+            jitter: a.jitter,
+        },
+        normalizer: PoseNormalizer {
+            mean: [0.0; 3],
+            scale: 1.0,
+        },
         epochs: a.epochs,
         batch_size: a.batch_size,
         lr: a.lr,
@@ -153,7 +171,13 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         bail!("--crop {} is larger than --resize {}", a.crop, a.resize);
     }
     let device = hrapr_learn::device::select(a.gpu)?;
-    tracing::info!("training {} ({:?}) on {} training images of {}", kind.name(), cfg.mode, ds.train.len(), a.dataset.display());
+    tracing::info!(
+        "training {} ({:?}) on {} training images of {}",
+        kind.name(),
+        cfg.mode,
+        ds.train.len(),
+        a.dataset.display()
+    );
     let report = train(&ds, cfg, &a.out, &device, Progress::Bars)?;
     let last = report.history.last().context("no epoch ran")?;
     tracing::info!(
@@ -183,6 +207,9 @@ pub struct InferArgs {
     /// Output file.
     #[arg(long)]
     pub out: PathBuf,
+    /// `hrapr predict`: also write the embeddings here (as `hrapr extract` would), in the same pass.
+    #[arg(long)]
+    pub embeddings: Option<PathBuf>,
     /// Images per batch.
     #[arg(long, default_value_t = 16)]
     pub batch: usize,
@@ -195,7 +222,17 @@ pub struct InferArgs {
 }
 
 /// Embeddings and poses of a dataset split, with a progress bar.
-pub fn infer_split(model_dir: &Path, dataset: &Path, split: DatasetSplit, batch: usize, gpu: bool) -> Result<(Vec<DatasetFrame>, hrapr_learn::model::Inference, ModelConfig)> {
+pub fn infer_split(
+    model_dir: &Path,
+    dataset: &Path,
+    split: DatasetSplit,
+    batch: usize,
+    gpu: bool,
+) -> Result<(
+    Vec<DatasetFrame>,
+    hrapr_learn::model::Inference,
+    ModelConfig,
+)> {
     let device = hrapr_learn::device::select(gpu)?;
     let model = TrainedModel::load(model_dir, &device)?;
     let ds = Dataset::open(dataset)?;
@@ -207,7 +244,10 @@ pub fn infer_split(model_dir: &Path, dataset: &Path, split: DatasetSplit, batch:
 }
 
 fn names_path(out: &Path) -> PathBuf {
-    let mut name = out.file_stem().map(|s| s.to_os_string()).unwrap_or_default();
+    let mut name = out
+        .file_stem()
+        .map(|s| s.to_os_string())
+        .unwrap_or_default();
     name.push(".names.txt");
     out.with_file_name(name)
 }
@@ -219,23 +259,51 @@ pub fn run_extract(a: InferArgs) -> Result<()> {
         return Ok(());
     }
     let (frames, inf, _) = infer_split(&a.model, &a.dataset, a.split.into(), a.batch, a.gpu)?;
-    write_npy_matrix(&a.out, &Matrix { rows: frames.len(), cols: EMBED_DIM, data: inf.embeddings })?;
+    write_embeddings(&a.out, &frames, inf.embeddings)
+}
+
+fn write_embeddings(out: &Path, frames: &[DatasetFrame], embeddings: Vec<f32>) -> Result<()> {
+    let names = names_path(out);
+    write_npy_matrix(
+        out,
+        &Matrix {
+            rows: frames.len(),
+            cols: EMBED_DIM,
+            data: embeddings,
+        },
+    )?;
     let text: String = frames.iter().map(|f| format!("{}\n", f.name)).collect();
     hrapr_io::atomic::write_atomically(&names, |w| w.write_all(text.as_bytes()))?;
-    tracing::info!("wrote {} ({} × {}) and {}", a.out.display(), frames.len(), EMBED_DIM, names.display());
+    tracing::info!(
+        "wrote {} ({} × {}) and {}",
+        out.display(),
+        frames.len(),
+        EMBED_DIM,
+        names.display()
+    );
     Ok(())
 }
 
 /// Runs `hrapr predict`: the built-in APR's poses in HR-APR's pose format.
 pub fn run_predict(a: InferArgs) -> Result<()> {
-    if skip_done(&[&a.out], a.overwrite) {
+    let mut outputs = vec![a.out.clone()];
+    outputs.extend(a.embeddings.iter().cloned());
+    if skip_done(
+        &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
+        a.overwrite,
+    ) {
         return Ok(());
     }
     let (frames, inf, _) = infer_split(&a.model, &a.dataset, a.split.into(), a.batch, a.gpu)?;
-    let list = PoseList::from_entries(frames.iter().zip(&inf.poses).map(|(f, p)| NamedPose { name: f.name.clone(), pose: *p }))
-        .map_err(|n| anyhow::anyhow!("duplicate image name `{n}` in the split"))?;
+    let list = PoseList::from_entries(frames.iter().zip(&inf.poses).map(|(f, p)| NamedPose {
+        name: f.name.clone(),
+        pose: *p,
+    }))
+    .map_err(|n| anyhow::anyhow!("duplicate image name `{n}` in the split"))?;
     write_pose_file(&a.out, &list)?;
     tracing::info!("wrote {} ({} poses)", a.out.display(), list.len());
+    if let Some(e) = &a.embeddings {
+        write_embeddings(e, &frames, inf.embeddings)?;
+    }
     Ok(())
 }
-

@@ -78,14 +78,22 @@ pub fn run_field(c: FieldCommand) -> Result<()> {
 }
 
 fn parse_grid(s: &str) -> Result<(usize, usize)> {
-    let (h, w) = s.split_once('x').with_context(|| format!("--grid `{s}`: expected HxW, e.g. 30x40"))?;
-    Ok((h.trim().parse().context("--grid height")?, w.trim().parse().context("--grid width")?))
+    let (h, w) = s
+        .split_once('x')
+        .with_context(|| format!("--grid `{s}`: expected HxW, e.g. 30x40"))?;
+    Ok((
+        h.trim().parse().context("--grid height")?,
+        w.trim().parse().context("--grid width")?,
+    ))
 }
 
 fn field_train(a: FieldTrainArgs) -> Result<()> {
     let dir = FieldDir(a.out.clone());
     if !a.overwrite && dir.is_complete() {
-        tracing::info!("{} holds a trained field; skipping (use --overwrite to retrain)", a.out.display());
+        tracing::info!(
+            "{} holds a trained field; skipping (use --overwrite to retrain)",
+            a.out.display()
+        );
         return Ok(());
     }
     let (height, width) = parse_grid(&a.grid)?;
@@ -127,7 +135,9 @@ fn field_train(a: FieldTrainArgs) -> Result<()> {
     let fitted = fit_field(&ds, &mut g, &cfg, &device, &pb)?;
     pb.finish_and_clear();
     let tail = &fitted.history[fitted.history.len().saturating_sub(50)..];
-    let mean = |f: fn(&hrapr_refine::fit::FitRecord) -> f64| tail.iter().map(f).sum::<f64>() / tail.len().max(1) as f64;
+    let mean = |f: fn(&hrapr_refine::fit::FitRecord) -> f64| {
+        tail.iter().map(f).sum::<f64>() / tail.len().max(1) as f64
+    };
     let meta = FieldMeta {
         format: FieldMeta::FORMAT,
         dataset: a.dataset.display().to_string(),
@@ -142,8 +152,16 @@ fn field_train(a: FieldTrainArgs) -> Result<()> {
         final_psnr: mean(|r| r.psnr),
         final_feature_l1: mean(|r| r.feature_l1),
     };
-    save_field(&a.out, &meta, &fitted.field, &g.into_backbone(), &fitted.history)?;
-    let fig = hrapr_refine::fit::CurvesFigure { history: fitted.history.clone() };
+    save_field(
+        &a.out,
+        &meta,
+        &fitted.field,
+        &g.into_backbone(),
+        &fitted.history,
+    )?;
+    let fig = hrapr_refine::fit::CurvesFigure {
+        history: fitted.history.clone(),
+    };
     hrapr_io::figure::save(&fig, &a.out.join("curves"))?;
     tracing::info!(
         "field trained in {:.0} s (targets {:.0} s, {} steps {:.0} s): PSNR {:.1} dB, feature L1 {:.3}; wrote {}",
@@ -204,6 +222,9 @@ pub struct RefineArgs {
     /// Refine only the first N queries (a quick look).
     #[arg(long)]
     pub limit: Option<usize>,
+    /// Refine every K-th query only (an even subset of the split).
+    #[arg(long, default_value_t = 1)]
+    pub every: usize,
     /// Redo when the outputs exist.
     #[arg(long)]
     pub overwrite: bool,
@@ -218,11 +239,21 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
         (None, _) => String::new(),
     };
     let outputs: Vec<PathBuf> = if live {
-        vec![a.out_dir.join(format!("{name}.txt")), a.out_dir.join(format!("{name}.json"))]
+        vec![
+            a.out_dir.join(format!("{name}.txt")),
+            a.out_dir.join(format!("{name}.json")),
+        ]
     } else {
-        a.steps.iter().map(|n| a.out_dir.join(format!("refined_{n}.txt"))).chain([a.out_dir.join("refine.json")]).collect()
+        a.steps
+            .iter()
+            .map(|n| a.out_dir.join(format!("refined_{n}.txt")))
+            .chain([a.out_dir.join("refine.json")])
+            .collect()
     };
-    if skip_done(&outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(), a.overwrite) {
+    if skip_done(
+        &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
+        a.overwrite,
+    ) {
         return Ok(());
     }
     if a.steps.is_empty() || a.steps.contains(&0) && !live {
@@ -233,17 +264,38 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
     let field = LoadedField::load(&a.field, &device)?;
     field.check_dataset(&ds)?;
     let field_cfg = field.meta.field.clone();
-    let refiner = field.refiner(if a.outdoor { PoseModeConfig::outdoor() } else { PoseModeConfig::indoor() });
+    let refiner = field.refiner(if a.outdoor {
+        PoseModeConfig::outdoor()
+    } else {
+        PoseModeConfig::indoor()
+    });
     let preds = read_pose_file(&a.predictions)?;
-    let frames: Vec<_> = ds.frames(DatasetSplit::from(a.split)).iter().take(a.limit.unwrap_or(usize::MAX)).cloned().collect();
+    let frames: Vec<_> = ds
+        .frames(DatasetSplit::from(a.split))
+        .iter()
+        .step_by(a.every.max(1))
+        .take(a.limit.unwrap_or(usize::MAX))
+        .cloned()
+        .collect();
     let schedule = match (&a.similarity, &a.continuous) {
-        (None, _) => RefineSchedule::Uniform { steps: *a.steps.iter().max().unwrap_or(&50) },
-        (Some(_), None) => RefineSchedule::Hierarchical { gamma: a.gamma, hs: a.hs_steps, ls: a.ls_steps },
+        (None, _) => RefineSchedule::Uniform {
+            steps: *a.steps.iter().max().unwrap_or(&50),
+        },
+        (Some(_), None) => RefineSchedule::Hierarchical {
+            gamma: a.gamma,
+            hs: a.hs_steps,
+            ls: a.ls_steps,
+        },
         (Some(_), Some(c)) => {
             if c.len() != 2 || !(c[0] < c[1]) {
                 bail!("--continuous S_LOW,S_HIGH with S_LOW < S_HIGH");
             }
-            RefineSchedule::Continuous { s_low: c[0], s_high: c[1], min: a.hs_steps, max: a.ls_steps }
+            RefineSchedule::Continuous {
+                s_low: c[0],
+                s_high: c[1],
+                min: a.hs_steps,
+                max: a.ls_steps,
+            }
         }
     };
     let scores = match &a.similarity {
@@ -259,16 +311,33 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
     let mut losses_csv = String::from("name,steps,loss_initial,loss_final,similarity\n");
     let (mut spent, mut outside, mut kept) = (0usize, 0usize, 0usize);
     for f in &frames {
-        let init = *preds.get(&f.name).with_context(|| format!("{}: no prediction for test image `{}`", a.predictions.display(), f.name))?;
+        let init = *preds.get(&f.name).with_context(|| {
+            format!(
+                "{}: no prediction for test image `{}`",
+                a.predictions.display(),
+                f.name
+            )
+        })?;
         let s = match &scores {
-            Some(list) => Some(list.get(&f.name).with_context(|| format!("no similarity score for `{}`", f.name))? as f32),
+            Some(list) => Some(
+                list.get(&f.name)
+                    .with_context(|| format!("no similarity score for `{}`", f.name))?
+                    as f32,
+            ),
             None => None,
         };
         let steps = s.map_or(schedule.max_steps(), |s| schedule.steps(s));
-        let push = |list: &mut PoseList, pose| list.push(f.name.clone(), pose).map_err(|_| anyhow::anyhow!("duplicate name `{}`", f.name));
+        let push = |list: &mut PoseList, pose| {
+            list.push(f.name.clone(), pose)
+                .map_err(|_| anyhow::anyhow!("duplicate name `{}`", f.name))
+        };
         if !field_cfg.contains(init.centre.coords.into()) {
             // Nothing to render there: keep the APR's pose, and say so.
-            tracing::warn!("{}: prediction at {:.2?} lies outside the field's bounds; kept unrefined", f.name, init.centre.coords.as_slice());
+            tracing::warn!(
+                "{}: prediction at {:.2?} lies outside the field's bounds; kept unrefined",
+                f.name,
+                init.centre.coords.as_slice()
+            );
             outside += 1;
             for list in per_n.iter_mut() {
                 push(list, init)?;
@@ -278,12 +347,27 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
             continue;
         }
         let img = load_rgb(f)?;
-        let r = refiner.refine(&Query { image: &img, initial: init }, steps).with_context(|| format!("refining {}", f.name))?;
+        let r = refiner
+            .refine(
+                &Query {
+                    image: &img,
+                    initial: init,
+                },
+                steps,
+            )
+            .with_context(|| format!("refining {}", f.name))?;
         spent += r.steps();
         if a.verify && r.losses[r.steps()] > r.losses[0] {
             kept += 1;
         }
-        losses_csv.push_str(&format!("{},{},{:.6},{:.6},{}\n", f.name, r.steps(), r.losses[0], r.losses[r.steps()], s.map_or(String::new(), |v| v.to_string())));
+        losses_csv.push_str(&format!(
+            "{},{},{:.6},{:.6},{}\n",
+            f.name,
+            r.steps(),
+            r.losses[0],
+            r.losses[r.steps()],
+            s.map_or(String::new(), |v| v.to_string())
+        ));
         if live {
             push(&mut live_out, r.pose_after(steps, a.verify))?;
         } else {
@@ -308,15 +392,28 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
         "verify": a.verify,
         "kept_initial": kept,
     });
-    write_text(&a.out_dir.join(if live { format!("{name}_losses.csv") } else { "losses.csv".into() }), &losses_csv)?;
+    write_text(
+        &a.out_dir.join(if live {
+            format!("{name}_losses.csv")
+        } else {
+            "losses.csv".into()
+        }),
+        &losses_csv,
+    )?;
     if live {
         write_pose_file(&a.out_dir.join(format!("{name}.txt")), &live_out)?;
-        write_text(&a.out_dir.join(format!("{name}.json")), &serde_json::to_string_pretty(&summary)?)?;
+        write_text(
+            &a.out_dir.join(format!("{name}.json")),
+            &serde_json::to_string_pretty(&summary)?,
+        )?;
     } else {
         for (list, n) in per_n.iter().zip(&a.steps) {
             write_pose_file(&a.out_dir.join(format!("refined_{n}.txt")), list)?;
         }
-        write_text(&a.out_dir.join("refine.json"), &serde_json::to_string_pretty(&summary)?)?;
+        write_text(
+            &a.out_dir.join("refine.json"),
+            &serde_json::to_string_pretty(&summary)?,
+        )?;
     }
     tracing::info!(
         "refined {} queries with {} steps in all ({:.1} per query) in {:.1} s ({:.3} s per step); wrote {}",
