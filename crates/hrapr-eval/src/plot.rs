@@ -175,6 +175,9 @@ impl Figure for IterationsFigure<'_> {
     }
 }
 
+/// One query of a [`ScoreMapFigure`]: predicted (x, z), true (x, z), S.
+pub type ScoredQuery = ((f64, f64), (f64, f64), f64);
+
 /// A top-down view (x, z) of the training cameras and the test predictions, each prediction
 /// coloured by its similarity score and joined to its ground truth by a thin line.
 pub struct ScoreMapFigure<'a> {
@@ -183,7 +186,7 @@ pub struct ScoreMapFigure<'a> {
     /// Training camera positions (x, z).
     pub train: &'a [(f64, f64)],
     /// Per query: predicted (x, z), true (x, z), S.
-    pub queries: &'a [((f64, f64), (f64, f64), f64)],
+    pub queries: &'a [ScoredQuery],
     /// γ, marked on the colour bar.
     pub gamma: f64,
 }

@@ -304,14 +304,15 @@ pub fn train_with(
                     record.loss, vt, vr
                 ));
                 pb.inc(1);
-                // A checkpoint at most every 30 s (each one writes the optimizer state too), and
-                // always at a stop.
-                let stop = on_epoch(&record).is_break();
-                if stop || last_checkpoint.elapsed().as_secs() >= 30 {
-                    checkpoint(&dir, &head, &optim, &cfg, &history)?;
-                    last_checkpoint = Instant::now();
-                }
-                if stop {
+                if end_epoch(
+                    &dir,
+                    &head,
+                    &optim,
+                    &cfg,
+                    &history,
+                    &mut last_checkpoint,
+                    on_epoch,
+                )? {
                     stopped = true;
                     break;
                 }
@@ -385,14 +386,15 @@ pub fn train_with(
                 let record = epoch_record(epoch, &net.head, sum, sum_x, sum_q, batches, vt, vr);
                 history.push(record);
                 pb.set_message(format!("loss {:.3}", record.loss));
-                // A checkpoint at most every 30 s (each one writes the optimizer state too), and
-                // always at a stop.
-                let stop = on_epoch(&record).is_break();
-                if stop || last_checkpoint.elapsed().as_secs() >= 30 {
-                    checkpoint(&dir, &net, &optim, &cfg, &history)?;
-                    last_checkpoint = Instant::now();
-                }
-                if stop {
+                if end_epoch(
+                    &dir,
+                    &net,
+                    &optim,
+                    &cfg,
+                    &history,
+                    &mut last_checkpoint,
+                    on_epoch,
+                )? {
                     stopped = true;
                     break;
                 }
@@ -469,6 +471,25 @@ fn epoch_record(
         val_median_t_m: vt,
         val_median_r_deg: vr,
     }
+}
+
+/// Calls `on_epoch` and checkpoints at most every 30 s (each checkpoint writes the optimizer
+/// state too) and always at a stop. Returns whether to stop.
+fn end_epoch<M: Module>(
+    dir: &ModelDir,
+    module: &M,
+    optim: &ModuleOptimizer,
+    cfg: &ModelConfig,
+    history: &[EpochRecord],
+    last: &mut Instant,
+    on_epoch: &mut dyn FnMut(&EpochRecord) -> ControlFlow<()>,
+) -> Result<bool, LearnError> {
+    let stop = on_epoch(history.last().expect("an epoch was recorded")).is_break();
+    if stop || last.elapsed().as_secs() >= 30 {
+        checkpoint(dir, module, optim, cfg, history)?;
+        *last = Instant::now();
+    }
+    Ok(stop)
 }
 
 fn checkpoint<M: Module>(

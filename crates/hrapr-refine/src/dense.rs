@@ -147,6 +147,7 @@ impl DenseExtractor {
 }
 
 /// Applies the PCA to `[N, 24]` rows.
+#[allow(clippy::needless_range_loop)] // three arrays indexed together
 pub fn project(raw: &[f32], pca: &Pca) -> Vec<f32> {
     let c = G_CHANNELS;
     let d = pca.dim;

@@ -153,6 +153,7 @@ fn percentile(v: &mut [f64], q: f64) -> f64 {
     v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
+#[allow(clippy::needless_range_loop)] // x, y, z of several arrays at once
 /// Trains a field on `dataset`'s training split. `g` is G (its PCA is fitted here); `device`
 /// must be a plain device (autodiff is added for the optimisation).
 pub fn fit_field(
@@ -439,6 +440,15 @@ fn warm_start(
     }
 }
 
+/// One panel of [`CurvesFigure`]: area, title, y label, points, colour.
+type Panel<'a, DB> = (
+    &'a plotters::prelude::DrawingArea<DB, plotters::coord::Shift>,
+    &'static str,
+    &'static str,
+    Vec<(f64, f64)>,
+    plotters::style::RGBColor,
+);
+
 /// The training curves: PSNR and feature L1 against steps (`curves.png`/`.svg`).
 #[derive(Debug, Clone)]
 pub struct CurvesFigure {
@@ -471,13 +481,7 @@ impl hrapr_io::figure::Figure for CurvesFigure {
                 })
                 .collect()
         };
-        let panels: [(
-            &DrawingArea<DB, plotters::coord::Shift>,
-            &str,
-            &str,
-            Vec<(f64, f64)>,
-            RGBColor,
-        ); 2] = [
+        let panels: [Panel<'_, DB>; 2] = [
             (
                 &left,
                 "Colour: PSNR (higher is better)",

@@ -172,11 +172,11 @@ impl FieldRefiner {
         let grads = loss.backward();
         let gr = r
             .grad(&grads)
-            .map(|g| hrapr_learn::data::to_vec(g))
+            .map(hrapr_learn::data::to_vec)
             .unwrap_or_default();
         let gt = tau
             .grad(&grads)
-            .map(|g| hrapr_learn::data::to_vec(g))
+            .map(hrapr_learn::data::to_vec)
             .unwrap_or_default();
         let mut g = [0.0; 6];
         for k in 0..3 {

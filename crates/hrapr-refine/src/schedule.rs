@@ -62,7 +62,7 @@ impl RefineSchedule {
                 min,
                 max,
             } => {
-                if !(s > s_low) {
+                if s.is_nan() || s <= s_low {
                     return max;
                 }
                 if s >= s_high {

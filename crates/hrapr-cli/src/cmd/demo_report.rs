@@ -6,7 +6,7 @@ use crate::cmd::demo::{DemoPlan, DemoSummary};
 use anyhow::{Context, Result};
 use base64::Engine as _;
 use hrapr_eval::iterations::GroupCurve;
-use hrapr_eval::plot::{score_colour, IterationsFigure, ScoreMapFigure, SweepFigure};
+use hrapr_eval::plot::{score_colour, IterationsFigure, ScoreMapFigure, ScoredQuery, SweepFigure};
 use hrapr_eval::sweep::SweepPoint;
 use hrapr_io::dataset::{load_rgb, Dataset};
 use hrapr_io::figure::{render_svg, save};
@@ -87,7 +87,7 @@ pub fn write(
         .iter()
         .map(|f| (f.pose.centre.x, f.pose.centre.z))
         .collect();
-    let queries: Vec<((f64, f64), (f64, f64), f64)> = ds
+    let queries: Vec<ScoredQuery> = ds
         .test
         .iter()
         .filter_map(|f| {
@@ -116,7 +116,7 @@ pub fn write(
           <b>Good</b> means: lower median errors, higher shares of accurate poses, and the hierarchical row about as accurate as 50 \
           steps everywhere while spending fewer steps.</p>\n";
     // Setup.
-    let _ = write!(
+    let _ = writeln!(
         s,
         "<h2>Setup</h2><table><tr><th>item</th><th>value</th></tr>\
          <tr><td>scene</td><td>procedural room (hrapr synth), {} training / {} test images at {}×{}, with depth</td></tr>\
@@ -124,7 +124,7 @@ pub fn write(
          <tr><td>uncertainty</td><td>γ = {}, d<sub>th</sub> = {} m, 1024-d embeddings</td></tr>\
          <tr><td>refiner</td><td>feature field (grids {:?}, 16 features, {}×{} render, {} samples/ray), NeFeS pose mode, Adam (rotation 0.0087, translation 0.01), keep the APR pose when the loss rises</td></tr>\
          <tr><td>schedule</td><td>{} steps when S ≥ γ, {} otherwise; baseline: {} steps everywhere</td></tr>\
-         <tr><td>queries evaluated</td><td>{}</td></tr></table>\n",
+         <tr><td>queries evaluated</td><td>{}</td></tr></table>",
         plan.train_frames, plan.test_frames, plan.size.0, plan.size.1, plan.epochs, plan.crop, plan.gamma, plan.dth,
         plan.resolutions, plan.grid.0, plan.grid.1, plan.samples, plan.hs_steps, plan.ls_steps, plan.ls_steps, summary.queries
     );
@@ -168,18 +168,18 @@ pub fn write(
     );
     s += "</table>\n";
     let nf = &summary.near_far;
-    let _ = write!(
+    let _ = writeln!(
         s,
         "<p>AUROC of S for detecting predictions worse than (0.25 m, 5°): <b>{}</b> (1 = S ranks every bad prediction below every good one, 0.5 = no better than chance).<br>\
-         APR median error of test images near the training views: {:.3} m / {:.2}° ({} images); far from them: {:.3} m / {:.2}° ({} images).</p>\n",
+         APR median error of test images near the training views: {:.3} m / {:.2}° ({} images); far from them: {:.3} m / {:.2}° ({} images).</p>",
         summary.auroc.map(|a| format!("{a:.3}")).unwrap_or_else(|| "undefined".into()),
         num(&nf["near"], "median_t_m"), num(&nf["near"], "median_r_deg"), nf["near"]["count"].as_u64().unwrap_or(0),
         num(&nf["far"], "median_t_m"), num(&nf["far"], "median_r_deg"), nf["far"]["count"].as_u64().unwrap_or(0),
     );
     let t = &summary.timing;
-    let _ = write!(
+    let _ = writeln!(
         s,
-        "<p>Wall time of refinement on this machine: 50 steps everywhere {:.0} s ({:.3} s per step); hierarchical {:.0} s for {} steps.</p>\n",
+        "<p>Wall time of refinement on this machine: 50 steps everywhere {:.0} s ({:.3} s per step); hierarchical {:.0} s for {} steps.</p>",
         num(&t["uniform"], "wall_s"), num(&t["uniform"], "s_per_step"), num(&t["hierarchical"], "wall_s"), t["hierarchical"]["steps_spent"].as_u64().unwrap_or(0)
     );
     // Figures.
@@ -248,10 +248,10 @@ fn strip(root: &Path, ds: &Dataset, plan: &DemoPlan) -> Result<String> {
         } else {
             "<span class=\"bad\">unreliable</span>"
         };
-        let _ = write!(
+        let _ = writeln!(
             s,
             "<div class=\"pair\"><div style=\"display:flex;gap:4px\"><img src=\"{}\" alt=\"query\"><img src=\"{}\" alt=\"best match\"></div>\
-             <div><span style=\"color:rgb({},{},{})\">■</span> S = {score:.3} ({verdict}); APR error {}</div><div>{name} ↔ {best}</div></div>\n",
+             <div><span style=\"color:rgb({},{},{})\">■</span> S = {score:.3} ({verdict}); APR error {}</div><div>{name} ↔ {best}</div></div>",
             png_data_uri(&load_rgb(q)?, 160)?,
             png_data_uri(&load_rgb(b)?, 160)?,
             c.0, c.1, c.2,

@@ -287,7 +287,7 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
             ls: a.ls_steps,
         },
         (Some(_), Some(c)) => {
-            if c.len() != 2 || !(c[0] < c[1]) {
+            if c.len() != 2 || c[0].is_nan() || c[1].is_nan() || c[0] >= c[1] {
                 bail!("--continuous S_LOW,S_HIGH with S_LOW < S_HIGH");
             }
             RefineSchedule::Continuous {
