@@ -37,8 +37,12 @@ fn quick_demo_runs_end_to_end_and_resumes() {
         hier < uni,
         "hierarchical spent {hier} steps per query, uniform {uni}"
     );
-    let auroc = summary["auroc"].as_f64().unwrap();
-    assert!((0.0..=1.0).contains(&auroc));
+    // AUROC is undefined (null) when every prediction is bad or every one good: the quick plan's
+    // small images can leave no prediction within (0.25 m, 5°).
+    match summary["auroc"].as_f64() {
+        Some(a) => assert!((0.0..=1.0).contains(&a), "auroc {a}"),
+        None => assert!(summary["auroc"].is_null()),
+    }
     // The live hierarchical run spent exactly what its schedule says for the scores it read.
     let timing = &summary["timing"]["hierarchical"];
     assert_eq!(
