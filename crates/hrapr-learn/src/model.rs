@@ -120,9 +120,15 @@ pub fn load_module<M: Module>(module: &mut M, path: &Path) -> Result<(), LearnEr
         return Err(LearnError::file(path, "file not found"));
     }
     let mut store = SafetensorsStore::from_file(path);
-    let r = module
-        .load_from(&mut store)
-        .map_err(|e| LearnError::file(path, format!("does not fit the model: {e}")))?;
+    applied(path, module.load_from(&mut store))
+}
+
+/// Every tensor of the module found in the file and applied.
+fn applied<E: std::fmt::Display>(
+    path: &Path,
+    r: Result<burn::store::ApplyResult, E>,
+) -> Result<(), LearnError> {
+    let r = r.map_err(|e| LearnError::file(path, format!("does not fit the model: {e}")))?;
     if !r.missing.is_empty() || !r.errors.is_empty() {
         return Err(LearnError::file(
             path,
@@ -152,20 +158,7 @@ pub fn save_checkpoint_module<M: Module>(module: &M, path: &Path) -> Result<(), 
 /// Loads a module saved by [`save_checkpoint_module`], parameter ids included.
 pub fn load_checkpoint_module<M: Module>(module: &mut M, path: &Path) -> Result<(), LearnError> {
     let mut store = BurnpackStore::from_file(path).auto_extension(false);
-    let r = module
-        .load_from(&mut store)
-        .map_err(|e| LearnError::file(path, format!("does not fit the model: {e}")))?;
-    if !r.missing.is_empty() || !r.errors.is_empty() {
-        return Err(LearnError::file(
-            path,
-            format!(
-                "does not fit the model: {} tensors missing, {} errors",
-                r.missing.len(),
-                r.errors.len()
-            ),
-        ));
-    }
-    Ok(())
+    applied(path, module.load_from(&mut store))
 }
 
 /// Reads `config.json`.
