@@ -150,6 +150,11 @@ impl FeatureField {
     pub fn resolutions(&self) -> &[usize] {
         &self.resolutions
     }
+
+    /// The bounding box's lower and upper corners.
+    pub fn bounds(&self) -> ([f32; 3], [f32; 3]) {
+        (self.lo, self.hi)
+    }
 }
 
 /// The starting values of every level: densities low (softplus(−4) ≈ 0.018 /m on the coarsest

@@ -20,6 +20,7 @@ pub mod dense;
 pub mod field;
 pub mod field_dir;
 pub mod fit;
+pub mod frozen;
 pub mod refine;
 pub mod render;
 pub mod schedule;
@@ -39,6 +40,21 @@ pub enum RefineError {
     /// Inputs that cannot be used together.
     #[error("{0}")]
     Input(String),
+    /// The initial pose's camera centre lies outside the field's bounding box: there is nothing
+    /// to render from there.
+    #[error(
+        "the pose to refine is at ({:.2}, {:.2}, {:.2}), outside the field's bounds \
+         ({:.2}, {:.2}, {:.2}) – ({:.2}, {:.2}, {:.2})",
+        centre[0], centre[1], centre[2], lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]
+    )]
+    OutsideBounds {
+        /// The camera centre.
+        centre: [f64; 3],
+        /// The box's lower corner.
+        lo: [f32; 3],
+        /// Its upper corner.
+        hi: [f32; 3],
+    },
     /// The loss or its gradient became NaN or infinite.
     #[error("the refinement loss became non-finite at step {step}")]
     NonFinite {

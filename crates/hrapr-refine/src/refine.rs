@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::dense::DenseExtractor;
 use crate::field::FeatureField;
+use crate::frozen::FrozenField;
 use crate::render::{directions_tensor, render_view, RenderConfig};
 use crate::twist::{apply_twist, pose_tensors, so3_exp};
 use crate::RefineError;
@@ -55,7 +56,8 @@ impl Refined {
 pub trait Refiner {
     /// A short name for logs and reports.
     fn name(&self) -> String;
-    /// Refines `query` for `steps` steps.
+    /// Refines `query` for `steps` steps. A refiner that cannot start from the query's pose
+    /// says so with [`RefineError::OutsideBounds`] (the caller may keep the pose).
     fn refine(&self, query: &Query<'_>, steps: usize) -> Result<Refined, RefineError>;
 }
 
@@ -104,9 +106,14 @@ pub fn feature_cosine_loss(rendered: Tensor<2>, target: Tensor<2>) -> Tensor<1> 
 }
 
 /// NeFeS's pose mode over a [`FeatureField`].
+///
+/// Steps use [`FrozenField`]'s hand-written loss and gradient;
+/// [`FieldRefiner::loss_and_gradient_autodiff`] computes the same through burn's autodiff (the
+/// reference the tests compare against, ~10× slower).
 #[derive(Debug)]
 pub struct FieldRefiner {
     field: FeatureField,
+    frozen: FrozenField,
     g: DenseExtractor,
     render: RenderConfig,
     dirs: Tensor<2>,
@@ -125,8 +132,10 @@ impl FieldRefiner {
         device: &Device,
     ) -> Self {
         let dirs = directions_tensor(intrinsics, &render, device);
+        let frozen = FrozenField::new(&field, intrinsics, render);
         FieldRefiner {
             field,
+            frozen,
             g,
             render,
             dirs,
@@ -135,25 +144,35 @@ impl FieldRefiner {
         }
     }
 
-    /// The query's G map as a `[H·W, D]` tensor.
-    pub fn query_features(&self, image: &RgbImage) -> Tensor<2> {
-        let f = self
-            .g
-            .features(image, self.render.height, self.render.width);
-        let d = f.len() / (self.render.height * self.render.width);
-        Tensor::from_data(
-            TensorData::new(f, [self.render.height * self.render.width, d]),
-            &self.device,
-        )
+    /// The query's G map, `[H·W, D]` row-major in render-grid order.
+    pub fn query_features(&self, image: &RgbImage) -> Vec<f32> {
+        self.g
+            .features(image, self.render.height, self.render.width)
     }
 
     /// The loss at a pose and, with `grad`, its gradient with respect to the twist `(r, τ)` at 0.
     pub fn loss_and_gradient(
         &self,
-        target: &Tensor<2>,
+        target: &[f32],
         pose: &Pose,
         grad: bool,
     ) -> (f64, Option<[f64; 6]>) {
+        let out = self.frozen.loss_and_gradient(target, pose, grad);
+        (out.loss, grad.then_some(out.gradient))
+    }
+
+    /// [`Self::loss_and_gradient`] through burn's rendering and autodiff (every sample rendered).
+    pub fn loss_and_gradient_autodiff(
+        &self,
+        target: &[f32],
+        pose: &Pose,
+        grad: bool,
+    ) -> (f64, Option<[f64; 6]>) {
+        let n = self.render.height * self.render.width;
+        let target = Tensor::<2>::from_data(
+            TensorData::new(target.to_vec(), [n, target.len() / n]),
+            &self.device,
+        );
         let (r0, t0) = pose_tensors(pose, &self.device);
         let r = Tensor::<1>::zeros([3], &self.device);
         let tau = Tensor::<1>::zeros([3], &self.device);
@@ -164,7 +183,7 @@ impl FieldRefiner {
         };
         let rot = so3_exp(r.clone()).matmul(r0);
         let out = render_view(&self.field, rot, t0 + tau.clone(), &self.dirs, &self.render);
-        let loss = feature_cosine_loss(out.features, target.clone());
+        let loss = feature_cosine_loss(out.features, target);
         let value = loss.clone().into_scalar::<f32>() as f64;
         if !grad {
             return (value, None);
@@ -190,6 +209,11 @@ impl FieldRefiner {
     pub fn render_config(&self) -> &RenderConfig {
         &self.render
     }
+
+    /// The frozen field the steps use.
+    pub fn frozen(&self) -> &FrozenField {
+        &self.frozen
+    }
 }
 
 impl Refiner for FieldRefiner {
@@ -201,6 +225,11 @@ impl Refiner for FieldRefiner {
     }
 
     fn refine(&self, query: &Query<'_>, steps: usize) -> Result<Refined, RefineError> {
+        let centre: [f64; 3] = query.initial.centre.coords.into();
+        if !self.frozen.contains(centre) {
+            let (lo, hi) = self.frozen.bounds();
+            return Err(RefineError::OutsideBounds { centre, lo, hi });
+        }
         let target = self.query_features(query.image);
         let c = self.config;
         let mut pose = query.initial;

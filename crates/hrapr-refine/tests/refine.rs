@@ -2,7 +2,7 @@
 //! differences, and on a field fitted to a generated room, the loss being lowest at the true pose
 //! and the refiner moving a perturbed pose towards it. Clear errors for a field of another scene.
 
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::Device;
 use hrapr_geometry::{rotation_error_deg, translation_error_m, Intrinsics, Pose};
 use hrapr_io::dataset::{load_rgb, Dataset};
 use hrapr_learn::efficientnet::{EfficientNet, EfficientNetKind};
@@ -11,6 +11,7 @@ use hrapr_refine::dense::DenseExtractor;
 use hrapr_refine::field::{FeatureField, FieldConfig};
 use hrapr_refine::field_dir::{save_field, train_fingerprint, FieldMeta, LoadedField};
 use hrapr_refine::fit::{fit_field, FieldTrainConfig};
+use hrapr_refine::frozen::FrozenField;
 use hrapr_refine::refine::{FieldRefiner, PoseModeConfig, Query, Refiner};
 use hrapr_refine::render::RenderConfig;
 use hrapr_refine::twist::apply_twist;
@@ -53,8 +54,8 @@ fn smooth_field(cfg: &FieldConfig, device: &Device) -> FeatureField {
     FeatureField::from_levels(cfg, levels, device)
 }
 
-#[test]
-fn autodiff_pose_gradient_matches_finite_differences() {
+/// The small smooth field, a refiner over it, a pose looking into the blob and a target map.
+fn small_problem() -> (FieldRefiner, FrozenField, Pose, Vec<f32>) {
     let device = Device::flex();
     let ad = device.clone().autodiff();
     let cfg = FieldConfig {
@@ -79,6 +80,7 @@ fn autodiff_pose_gradient_matches_finite_differences() {
         far: 2.0,
         samples: 24,
     };
+    let exact = FrozenField::new(&field, &k, render).with_cutoff(0.0);
     let g = DenseExtractor::new(EfficientNet::new(EfficientNetKind::Lite0, &device), &device);
     let refiner = FieldRefiner::new(field, g, &k, render, PoseModeConfig::indoor(), &ad);
     // The camera looks along +z from z = −0.9 towards the blob; every sample stays in the box
@@ -90,32 +92,80 @@ fn autodiff_pose_gradient_matches_finite_differences() {
     let target: Vec<f32> = (0..48 * 4)
         .map(|i| (i * 37 % 101) as f32 / 50.0 - 1.0)
         .collect();
-    let target = Tensor::<2>::from_data(TensorData::new(target, [48, 4]), &ad);
-    let (l0, grad) = refiner.loss_and_gradient(&target, &pose, true);
-    let grad = grad.unwrap();
-    assert!(l0.is_finite() && l0 > 0.0);
+    (refiner, exact, pose, target)
+}
+
+/// Largest |central difference − gradient| / |gradient| over the six twist coordinates.
+fn finite_difference_gap(loss: impl Fn(&Pose) -> f64, pose: &Pose, grad: &[f64; 6]) -> f64 {
     let eps = 1e-3;
-    let mut worst: f64 = 0.0;
     let norm = grad.iter().map(|g| g * g).sum::<f64>().sqrt();
     assert!(
         norm > 1e-4,
         "a zero gradient would pass any comparison: {grad:?}"
     );
+    let mut worst: f64 = 0.0;
     for i in 0..6 {
         let mut d = [0.0; 6];
         d[i] = eps;
-        let plus = apply_twist(&pose, [d[0], d[1], d[2]], [d[3], d[4], d[5]]);
+        let plus = apply_twist(pose, [d[0], d[1], d[2]], [d[3], d[4], d[5]]);
         d[i] = -eps;
-        let minus = apply_twist(&pose, [d[0], d[1], d[2]], [d[3], d[4], d[5]]);
-        let fd = (refiner.loss_and_gradient(&target, &plus, false).0
-            - refiner.loss_and_gradient(&target, &minus, false).0)
-            / (2.0 * eps);
+        let minus = apply_twist(pose, [d[0], d[1], d[2]], [d[3], d[4], d[5]]);
+        let fd = (loss(&plus) - loss(&minus)) / (2.0 * eps);
         worst = worst.max((fd - grad[i]).abs() / norm);
     }
+    worst
+}
+
+#[test]
+fn autodiff_pose_gradient_matches_finite_differences() {
+    let (refiner, _, pose, target) = small_problem();
+    let (l0, grad) = refiner.loss_and_gradient_autodiff(&target, &pose, true);
+    assert!(l0.is_finite() && l0 > 0.0);
+    let grad = grad.unwrap();
+    let worst = finite_difference_gap(
+        |p| refiner.loss_and_gradient_autodiff(&target, p, false).0,
+        &pose,
+        &grad,
+    );
     assert!(
         worst < 0.05,
         "largest |finite difference − autodiff| / |gradient| = {worst:.4} (gradient {grad:?})"
     );
+}
+
+#[test]
+fn hand_written_gradient_equals_autodiff_and_finite_differences() {
+    let (refiner, exact, pose, target) = small_problem();
+    let (la, ga) = refiner.loss_and_gradient_autodiff(&target, &pose, true);
+    let ga = ga.unwrap();
+    let out = exact.loss_and_gradient(&target, &pose, true);
+    assert!(
+        (out.loss - la).abs() < 1e-5,
+        "loss {} by hand, {la} by autodiff",
+        out.loss
+    );
+    let norm = ga.iter().map(|g| g * g).sum::<f64>().sqrt();
+    for q in 0..6 {
+        assert!(
+            (out.gradient[q] - ga[q]).abs() < 2e-3 * norm,
+            "gradient by hand {:?} vs autodiff {ga:?}",
+            out.gradient
+        );
+    }
+    let worst = finite_difference_gap(
+        |p| exact.loss_and_gradient(&target, p, false).loss,
+        &pose,
+        &out.gradient,
+    );
+    assert!(worst < 0.05, "finite differences off by {worst:.4}");
+    // The loss alone is the same number as with the gradient.
+    assert_eq!(
+        exact.loss_and_gradient(&target, &pose, false).loss,
+        out.loss
+    );
+    // The refiner's default early termination changes the loss by little here.
+    let (lr, _) = refiner.loss_and_gradient(&target, &pose, false);
+    assert!((lr - out.loss).abs() < 1e-3, "{lr} vs {}", out.loss);
 }
 
 fn pretrained_backbone(device: &Device) -> EfficientNet {
@@ -239,6 +289,31 @@ fn on_a_fitted_room_the_loss_is_lowest_at_the_truth_and_refinement_moves_towards
         improved >= 3,
         "only {improved} of {} perturbed poses moved towards the truth",
         frames.len()
+    );
+
+    // A prediction outside the field's box: a clear error naming the position, no refinement.
+    let f = &ds.train[0];
+    let img = load_rgb(f).unwrap();
+    let far_away = Pose::new(
+        f.pose.centre + Vector3::new(50.0, 0.0, 0.0),
+        f.pose.rotation,
+    );
+    let err = refiner
+        .refine(
+            &Query {
+                image: &img,
+                initial: far_away,
+            },
+            5,
+        )
+        .unwrap_err();
+    assert!(
+        matches!(err, hrapr_refine::RefineError::OutsideBounds { .. }),
+        "{err}"
+    );
+    assert!(
+        err.to_string().contains("outside the field's bounds"),
+        "{err}"
     );
 
     // Another scene: a different seed gives other training poses.

@@ -16,6 +16,7 @@ use hrapr_refine::field_dir::{save_field, train_fingerprint, FieldDir, FieldMeta
 use hrapr_refine::fit::{fit_field, FieldTrainConfig};
 use hrapr_refine::refine::{PoseModeConfig, Query, Refiner};
 use hrapr_refine::schedule::RefineSchedule;
+use hrapr_refine::RefineError;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -263,7 +264,6 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
     let device = burn::tensor::Device::flex();
     let field = LoadedField::load(&a.field, &device)?;
     field.check_dataset(&ds)?;
-    let field_cfg = field.meta.field.clone();
     let refiner = field.refiner(if a.outdoor {
         PoseModeConfig::outdoor()
     } else {
@@ -331,31 +331,28 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
             list.push(f.name.clone(), pose)
                 .map_err(|_| anyhow::anyhow!("duplicate name `{}`", f.name))
         };
-        if !field_cfg.contains(init.centre.coords.into()) {
-            // Nothing to render there: keep the APR's pose, and say so.
-            tracing::warn!(
-                "{}: prediction at {:.2?} lies outside the field's bounds; kept unrefined",
-                f.name,
-                init.centre.coords.as_slice()
-            );
-            outside += 1;
-            for list in per_n.iter_mut() {
-                push(list, init)?;
-            }
-            push(&mut live_out, init)?;
-            pb.inc(1);
-            continue;
-        }
         let img = load_rgb(f)?;
-        let r = refiner
-            .refine(
-                &Query {
-                    image: &img,
-                    initial: init,
-                },
-                steps,
-            )
-            .with_context(|| format!("refining {}", f.name))?;
+        let r = match refiner.refine(
+            &Query {
+                image: &img,
+                initial: init,
+            },
+            steps,
+        ) {
+            Ok(r) => r,
+            Err(e @ RefineError::OutsideBounds { .. }) => {
+                // Nothing to render there: keep the APR's pose, and say so.
+                tracing::warn!("{}: {e}; kept unrefined", f.name);
+                outside += 1;
+                for list in per_n.iter_mut() {
+                    push(list, init)?;
+                }
+                push(&mut live_out, init)?;
+                pb.inc(1);
+                continue;
+            }
+            Err(e) => return Err(e).with_context(|| format!("refining {}", f.name)),
+        };
         spent += r.steps();
         if a.verify && r.losses[r.steps()] > r.losses[0] {
             kept += 1;
