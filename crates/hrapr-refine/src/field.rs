@@ -45,6 +45,20 @@ pub struct FeatureField {
     hi: [f32; 3],
 }
 
+/// Anything volume rendering can query: density, colour and features at world points.
+/// [`FeatureField`] (the grids hrapr trains) and [`crate::mlp::PeMlpField`] (the NeRF-style
+/// alternative, kept for the comparison in `benches/field_compare.rs`) implement it.
+pub trait RadianceField {
+    /// Density, colour and features at world points `[M, 3]`.
+    fn query(&self, points: Tensor<2>) -> FieldSample;
+}
+
+impl RadianceField for FeatureField {
+    fn query(&self, points: Tensor<2>) -> FieldSample {
+        FeatureField::query(self, points)
+    }
+}
+
 /// What the field gives at a batch of points.
 #[derive(Debug, Clone)]
 pub struct FieldSample {
@@ -134,16 +148,8 @@ impl FeatureField {
         }
     }
 
-    /// `[M]` 1 inside the bounding box, 0 outside (a constant: no gradient).
     fn inside(&self, points: Tensor<2>) -> Tensor<1> {
-        let [m, _] = points.dims();
-        let p = points.detach();
-        let device = p.device();
-        let lo = Tensor::<1>::from_floats(self.lo, &device).reshape([1, 3]);
-        let hi = Tensor::<1>::from_floats(self.hi, &device).reshape([1, 3]);
-        let ok = p.clone().greater_equal(lo.expand([m, 3])).int()
-            * p.lower_equal(hi.expand([m, 3])).int();
-        ok.prod_dim(1).reshape([m]).float()
+        inside_box(points, self.lo, self.hi)
     }
 
     /// The grid resolutions.
@@ -186,8 +192,20 @@ pub fn initial_levels(cfg: &FieldConfig) -> Vec<Vec<f32>> {
         .collect()
 }
 
+/// `[M]` 1 where a point lies inside the box `lo`–`hi`, 0 outside (a constant: no gradient).
+pub(crate) fn inside_box(points: Tensor<2>, lo: [f32; 3], hi: [f32; 3]) -> Tensor<1> {
+    let [m, _] = points.dims();
+    let p = points.detach();
+    let device = p.device();
+    let lo = Tensor::<1>::from_floats(lo, &device).reshape([1, 3]);
+    let hi = Tensor::<1>::from_floats(hi, &device).reshape([1, 3]);
+    let ok =
+        p.clone().greater_equal(lo.expand([m, 3])).int() * p.lower_equal(hi.expand([m, 3])).int();
+    ok.prod_dim(1).reshape([m]).float()
+}
+
 /// `ln(1 + eˣ)`, computed stably.
-fn softplus(x: Tensor<1>) -> Tensor<1> {
+pub(crate) fn softplus(x: Tensor<1>) -> Tensor<1> {
     // max(x, 0) + ln(1 + e^{−|x|})
     x.clone().clamp_min(0.0) + x.abs().neg().exp().add_scalar(1.0).log()
 }

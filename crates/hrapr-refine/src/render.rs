@@ -11,7 +11,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use hrapr_geometry::Intrinsics;
 use serde::{Deserialize, Serialize};
 
-use crate::field::FeatureField;
+use crate::field::{FeatureField, RadianceField};
 
 /// Where and how densely rays are sampled.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -75,8 +75,8 @@ pub enum FeatureWeights {
 
 /// Renders rays with world directions `dirs` `[N, 3]` (camera z = 1 scaled) from centres
 /// `origins` `[N, 3]` at depths `z` `[N, K]` (increasing along each ray).
-pub fn render_rays(
-    field: &FeatureField,
+pub fn render_rays<F: RadianceField + ?Sized>(
+    field: &F,
     origins: Tensor<2>,
     dirs: Tensor<2>,
     z: Tensor<2>,

@@ -220,6 +220,12 @@ pub struct RefineArgs {
     /// NeFeS's outdoor learning rates (rotation 0.01, translation 0.1) instead of the indoor ones.
     #[arg(long)]
     pub outdoor: bool,
+    /// Adam rate of the rotation (axis-angle, rad), instead of the preset's.
+    #[arg(long)]
+    pub lr_rotation: Option<f64>,
+    /// Adam rate of the translation (m), instead of the preset's.
+    #[arg(long)]
+    pub lr_translation: Option<f64>,
     /// Refine only the first N queries (a quick look).
     #[arg(long)]
     pub limit: Option<usize>,
@@ -264,11 +270,21 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
     let device = burn::tensor::Device::flex();
     let field = LoadedField::load(&a.field, &device)?;
     field.check_dataset(&ds)?;
-    let refiner = field.refiner(if a.outdoor {
+    let mut pose_mode = if a.outdoor {
         PoseModeConfig::outdoor()
     } else {
         PoseModeConfig::indoor()
-    });
+    };
+    if let Some(lr) = a.lr_rotation {
+        pose_mode.lr_rotation = lr;
+    }
+    if let Some(lr) = a.lr_translation {
+        pose_mode.lr_translation = lr;
+    }
+    if !(pose_mode.lr_rotation > 0.0 && pose_mode.lr_translation > 0.0) {
+        bail!("--lr-rotation and --lr-translation must be positive");
+    }
+    let refiner = field.refiner(pose_mode);
     let preds = read_pose_file(&a.predictions)?;
     let frames: Vec<_> = ds
         .frames(DatasetSplit::from(a.split))
@@ -379,6 +395,7 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
     let n = frames.len().max(1);
     let summary = serde_json::json!({
         "refiner": refiner.name(),
+        "pose_mode": pose_mode,
         "schedule": schedule,
         "queries": frames.len(),
         "steps_spent": spent,
