@@ -2,9 +2,10 @@
 //! dense grids hrapr uses ([`FeatureField`]) or a NeRF-style positional-encoding MLP
 //! ([`PeMlpField`], NeFeS's kind). Both are trained on the same rays of a generated room —
 //! colour L1 + 0.2 × depth L1, Adam, each at its usual rate decayed ×0.1 over the budget,
-//! 1024 rays × 48 stratified samples a step, from a cold start (no depth warm start) — for the
-//! same wall-clock time, and evaluated on rays of the held-out test images (PSNR of colour,
-//! depth L1) at quarters of the budget.
+//! 1024 rays × 48 stratified samples a step — for the same wall-clock time, and evaluated on
+//! rays of the held-out test images (PSNR of colour, depth L1) at quarters of the budget. The
+//! grids run twice: from a cold start, and from the depth warm start `hrapr field train` uses
+//! (which only a grid can take: it writes density and colour straight into the voxels).
 //!
 //! `cargo bench --workspace --bench field_compare` (budget per representation:
 //! `HRAPR_COMPARE_SECS`, default 120 s). Prints one table.
@@ -13,7 +14,8 @@ use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
 use hrapr_io::dataset::{load_depth, load_rgb, Dataset, DatasetFrame};
-use hrapr_refine::field::{FeatureField, FieldConfig, RadianceField};
+use hrapr_refine::field::{initial_levels, FeatureField, FieldConfig, RadianceField};
+use hrapr_refine::fit::{warm_start, SurfacePoint};
 use hrapr_refine::mlp::{PeMlpConfig, PeMlpField};
 use hrapr_refine::render::{
     grid_directions, render_rays, sample_depths, FeatureWeights, RenderConfig,
@@ -119,7 +121,13 @@ fn render_batch<F: RadianceField>(
     )
 }
 
-/// Trains `field` for `secs` seconds; returns the evaluations at each quarter and the steps.
+/// One evaluation: seconds of training, steps, held-out PSNR (dB), depth L1 (m).
+type Eval = (f64, usize, f64, f64);
+
+/// A representation's name and its training run.
+type Run<'a> = (&'a str, Box<dyn Fn() -> Vec<Eval> + 'a>);
+
+/// Trains `field` for `secs` seconds; returns the evaluations at each quarter.
 fn train<F: RadianceField + Module>(
     mut field: F,
     lr0: f64,
@@ -128,7 +136,7 @@ fn train<F: RadianceField + Module>(
     test: &Rays,
     render: &RenderConfig,
     dev: &Device,
-) -> (Vec<(f64, usize, f64, f64)>, usize) {
+) -> Vec<Eval> {
     let mut optim: ModuleOptimizer = AdamConfig::new().with_epsilon(1e-8).init();
     let mut rng = StdRng::seed_from_u64(7);
     let mut spent = 0.0;
@@ -171,7 +179,7 @@ fn train<F: RadianceField + Module>(
             next += 0.25;
         }
     }
-    (evals, step)
+    evals
 }
 
 fn main() {
@@ -230,9 +238,29 @@ fn main() {
     );
     println!("| representation | time (s) | steps | held-out PSNR (dB) | depth L1 (m) |");
     println!("|---|---|---|---|---|");
-    let runs: Vec<(&str, Box<dyn Fn() -> (Vec<(f64, usize, f64, f64)>, usize)>)> = vec![
+    let warm = || {
+        let mut levels = initial_levels(&grid_cfg);
+        let t0 = Instant::now();
+        let surface = (0..train_rays.o.len())
+            .filter(|&i| train_rays.depth[i] > 0.0)
+            .map(|i| SurfacePoint {
+                point: [0, 1, 2].map(|a| {
+                    (train_rays.o[i][a] + train_rays.depth[i] * train_rays.d[i][a]) as f64
+                }),
+                rgb: &train_rays.rgb[i],
+                features: &[],
+            });
+        warm_start(&mut levels, &grid_cfg, surface);
+        eprintln!("warm start: {:.2} s", t0.elapsed().as_secs_f64());
+        FeatureField::from_levels(&grid_cfg, levels, &dev)
+    };
+    let runs: Vec<Run<'_>> = vec![
         (
-            "grids 16³/32³/64³ (lr 0.02)",
+            "grids, depth warm start (lr 0.02)",
+            Box::new(|| train(warm(), 0.02, secs, &train_rays, &test_rays, &render, &dev)),
+        ),
+        (
+            "grids 16³/32³/64³, cold start (lr 0.02)",
             Box::new(|| {
                 train(
                     FeatureField::new(&grid_cfg, &dev),
@@ -261,8 +289,7 @@ fn main() {
         ),
     ];
     for (name, run) in runs {
-        let (evals, _) = run();
-        for (t, step, psnr, dl1) in evals {
+        for (t, step, psnr, dl1) in run() {
             println!("| {name} | {t:.0} | {step} | {psnr:.2} | {dl1:.3} |");
         }
     }

@@ -57,6 +57,15 @@ pub struct FieldTrainConfig {
     pub use_depth: bool,
     /// Seed of the ray draws.
     pub seed: u64,
+    /// NeFeS's exposure compensation: the rendered colour goes through an affine transform
+    /// predicted from the training image's 10-bin luma histogram before the colour loss, so
+    /// that auto-exposure changes between images do not bend the field (7Scenes, Cambridge).
+    #[serde(default = "default_true")]
+    pub exposure: bool,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 impl Default for FieldTrainConfig {
@@ -76,6 +85,7 @@ impl Default for FieldTrainConfig {
             depth_weight: 0.2,
             use_depth: true,
             seed: 0,
+            exposure: true,
         }
     }
 }
@@ -98,6 +108,57 @@ struct Targets {
     rgb: Vec<f32>,
     features: Vec<f32>,
     depth: Vec<f32>,
+    /// The full image's luma histogram (10 bins, shares summing to 1).
+    histogram: [f32; HISTOGRAM_BINS],
+}
+
+/// Bins of the luma histogram that conditions the exposure transform (NeFeS: 10).
+pub const HISTOGRAM_BINS: usize = 10;
+
+/// The image's Rec. 601 luma histogram in [`HISTOGRAM_BINS`] bins, as shares of the pixels.
+///
+/// ```
+/// let img = image::RgbImage::from_pixel(4, 4, image::Rgb([255, 255, 255]));
+/// let h = hrapr_refine::fit::luma_histogram(&img);
+/// assert_eq!(h[9], 1.0);
+/// ```
+pub fn luma_histogram(img: &image::RgbImage) -> [f32; HISTOGRAM_BINS] {
+    let mut h = [0f32; HISTOGRAM_BINS];
+    for p in img.pixels() {
+        let [r, g, b] = p.0.map(|v| v as f32 / 255.0);
+        let y = 0.299 * r + 0.587 * g + 0.114 * b;
+        h[((y * HISTOGRAM_BINS as f32) as usize).min(HISTOGRAM_BINS - 1)] += 1.0;
+    }
+    let n = (img.width() * img.height()).max(1) as f32;
+    h.map(|v| v / n)
+}
+
+/// The exposure transform: histogram → 3×3 matrix offset and bias, zero-initialised so that
+/// training starts from the identity (`rgb' = (I + A)·rgb + b`).
+#[derive(burn::module::Module, Debug)]
+pub struct Exposure {
+    fc: burn::nn::Linear,
+}
+
+impl Exposure {
+    /// The identity transform.
+    pub fn new(device: &Device) -> Self {
+        Exposure {
+            fc: burn::nn::LinearConfig::new(HISTOGRAM_BINS, 12)
+                .with_initializer(burn::nn::Initializer::Zeros)
+                .init(device),
+        }
+    }
+
+    /// Applies the transform of each ray's histogram (`[B, 10]`) to its colour (`[B, 3]`).
+    pub fn apply(&self, rgb: Tensor<2>, histograms: Tensor<2>) -> Tensor<2> {
+        let [b, _] = rgb.dims();
+        let p = self.fc.forward(histograms); // [B, 12]
+        let a = p.clone().slice([0..b, 0..9]).reshape([b, 3, 3]);
+        let bias = p.slice([0..b, 9..12]);
+        let mixed = a.matmul(rgb.clone().reshape([b, 3, 1])).reshape([b, 3]);
+        rgb + mixed + bias
+    }
 }
 
 /// A trained field with what is needed to use it.
@@ -200,6 +261,7 @@ pub fn fit_field(
             rgb,
             features: Vec::new(),
             depth,
+            histogram: luma_histogram(&img),
         });
         pb.inc(1);
     }
@@ -264,13 +326,24 @@ pub fn fit_field(
     // 3. Warm start of the finest level from depth.
     let mut levels = initial_levels(&field_config);
     if has_depth {
-        warm_start(
-            &mut levels,
-            &field_config,
-            frames.iter().map(|f| f.pose).collect::<Vec<_>>().as_slice(),
-            &targets,
-            &dirs_cam,
-        );
+        let poses: Vec<Pose> = frames.iter().map(|f| f.pose).collect();
+        let dirs_ref = &dirs_cam;
+        let surface = poses.iter().zip(&targets).flat_map(|(pose, t)| {
+            let d = cfg.feature_dim;
+            t.depth
+                .iter()
+                .enumerate()
+                .filter(|(_, z)| **z > 0.0)
+                .map(move |(p, &z)| {
+                    let dir = world_dir(pose, dirs_ref[p]);
+                    SurfacePoint {
+                        point: [0, 1, 2].map(|k| pose.centre[k] + z as f64 * dir[k]),
+                        rgb: &t.rgb[3 * p..3 * p + 3],
+                        features: &t.features[d * p..d * p + d],
+                    }
+                })
+        });
+        warm_start(&mut levels, &field_config, surface);
     }
     let ad = device.clone().autodiff();
     let mut field = FeatureField::from_levels(&field_config, levels, &ad);
@@ -278,6 +351,8 @@ pub fn fit_field(
     // 4. Optimisation.
     let t1 = Instant::now();
     let mut optim: ModuleOptimizer = AdamConfig::new().with_epsilon(1e-8).init();
+    let mut exposure = Exposure::new(&ad);
+    let mut exposure_optim: ModuleOptimizer = AdamConfig::new().with_epsilon(1e-8).init();
     let mut rng = StdRng::seed_from_u64(cfg.seed);
     let mut history = Vec::with_capacity(cfg.steps);
     let c = cfg.feature_dim;
@@ -285,6 +360,7 @@ pub fn fit_field(
     for step in 1..=cfg.steps {
         let b = cfg.rays_per_step;
         let (mut o, mut d) = (Vec::with_capacity(b * 3), Vec::with_capacity(b * 3));
+        let mut hist = Vec::with_capacity(b * HISTOGRAM_BINS);
         let (mut trgb, mut tfeat, mut tdepth, mut mask) = (
             Vec::with_capacity(b * 3),
             Vec::with_capacity(b * c),
@@ -301,6 +377,7 @@ pub fn fit_field(
                 d.push(dw[k] as f32);
             }
             let t = &targets[i];
+            hist.extend_from_slice(&t.histogram);
             trgb.extend_from_slice(&t.rgb[3 * p..3 * p + 3]);
             tfeat.extend_from_slice(&t.features[c * p..c * p + c]);
             let z = if has_depth { t.depth[p] } else { 0.0 };
@@ -312,7 +389,12 @@ pub fn fit_field(
         let t2 =
             |v: Vec<f32>, cols: usize| Tensor::<2>::from_data(TensorData::new(v, [b, cols]), &ad);
         let out = render_rays(&field, t2(o, 3), t2(d, 3), z, FeatureWeights::Detached);
-        let rgb_err = out.rgb - t2(trgb, 3);
+        let rgb = if cfg.exposure {
+            exposure.apply(out.rgb, t2(hist, HISTOGRAM_BINS))
+        } else {
+            out.rgb
+        };
+        let rgb_err = rgb - t2(trgb, 3);
         let mse = rgb_err.clone().powi_scalar(2).mean().into_scalar::<f32>() as f64;
         let l_rgb = rgb_err.abs().mean();
         let l_feat = (out.features - t2(tfeat, c)).abs().mean();
@@ -333,7 +415,12 @@ pub fn fit_field(
             loss = loss + l_depth.mul_scalar(cfg.depth_weight as f32);
         }
         let lr = cfg.lr * (cfg.lr_final / cfg.lr).powf((step - 1) as f64 / cfg.steps.max(2) as f64);
-        let grads = GradientsParams::from_grads(loss.backward(), &field);
+        let mut grads = loss.backward();
+        if cfg.exposure {
+            let eg = GradientsParams::from_module(&mut grads, &exposure);
+            exposure = exposure_optim.step(lr, exposure, eg);
+        }
+        let grads = GradientsParams::from_grads(grads, &field);
         field = optim.step(lr, field, grads);
         let rec = FitRecord {
             step,
@@ -359,14 +446,25 @@ pub fn fit_field(
     })
 }
 
-/// Puts density at the voxels of the finest level that hold depth points, and the points' mean
-/// colour (as a logit) and features into them and their 26 neighbours.
-fn warm_start(
+/// A point on a surface seen in a training image (back-projected depth) with what the image
+/// shows there.
+#[derive(Debug, Clone, Copy)]
+pub struct SurfacePoint<'a> {
+    /// World position.
+    pub point: [f64; 3],
+    /// Colour in [0, 1].
+    pub rgb: &'a [f32],
+    /// Features (may be empty: they stay at their initial values).
+    pub features: &'a [f32],
+}
+
+/// Puts density at the voxels of the finest level that hold surface points, and the points'
+/// mean colour (as a logit) and features into them and their 26 neighbours: the depth warm
+/// start of `hrapr field train`.
+pub fn warm_start<'a>(
     levels: &mut [Vec<f32>],
     cfg: &FieldConfig,
-    poses: &[Pose],
-    targets: &[Targets],
-    dirs: &[[f64; 3]],
+    surface: impl IntoIterator<Item = SurfacePoint<'a>>,
 ) {
     let Some((level, &res)) = levels.iter_mut().zip(&cfg.resolutions).last() else {
         return;
@@ -376,48 +474,44 @@ fn warm_start(
     let mut sum = vec![0f64; n * (c - 1)];
     let mut count = vec![0f64; n];
     let mut hit = vec![false; n];
-    for (pose, t) in poses.iter().zip(targets) {
-        for (p, &z) in t.depth.iter().enumerate() {
-            if z <= 0.0 {
-                continue;
-            }
-            let d = world_dir(pose, dirs[p]);
-            let g: Vec<f64> = (0..3)
-                .map(|k| {
-                    (pose.centre[k] + z as f64 * d[k] - cfg.bounds_min[k])
-                        / (cfg.bounds_max[k] - cfg.bounds_min[k])
-                        * (res - 1) as f64
-                })
-                .collect();
-            if g.iter().any(|v| *v < 0.0 || *v > (res - 1) as f64) {
-                continue;
-            }
-            let v = [
-                g[0].round() as i64,
-                g[1].round() as i64,
-                g[2].round() as i64,
-            ];
-            hit[(v[0] + res as i64 * (v[1] + res as i64 * v[2])) as usize] = true;
-            for dz in -1..=1i64 {
-                for dy in -1..=1i64 {
-                    for dx in -1..=1i64 {
-                        let q = [v[0] + dx, v[1] + dy, v[2] + dz];
-                        if q.iter().any(|x| *x < 0 || *x >= res as i64) {
-                            continue;
-                        }
-                        let idx = (q[0] + res as i64 * (q[1] + res as i64 * q[2])) as usize;
-                        let wgt = if dx == 0 && dy == 0 && dz == 0 {
-                            1.0
-                        } else {
-                            0.25
-                        };
-                        count[idx] += wgt;
-                        for ch in 0..3 {
-                            sum[idx * (c - 1) + ch] += wgt * t.rgb[3 * p + ch] as f64;
-                        }
+    let mut feature_count = vec![0f64; n];
+    for sp in surface {
+        let g: Vec<f64> = (0..3)
+            .map(|k| {
+                (sp.point[k] - cfg.bounds_min[k]) / (cfg.bounds_max[k] - cfg.bounds_min[k])
+                    * (res - 1) as f64
+            })
+            .collect();
+        if g.iter().any(|v| *v < 0.0 || *v > (res - 1) as f64) {
+            continue;
+        }
+        let v = [
+            g[0].round() as i64,
+            g[1].round() as i64,
+            g[2].round() as i64,
+        ];
+        hit[(v[0] + res as i64 * (v[1] + res as i64 * v[2])) as usize] = true;
+        for dz in -1..=1i64 {
+            for dy in -1..=1i64 {
+                for dx in -1..=1i64 {
+                    let q = [v[0] + dx, v[1] + dy, v[2] + dz];
+                    if q.iter().any(|x| *x < 0 || *x >= res as i64) {
+                        continue;
+                    }
+                    let idx = (q[0] + res as i64 * (q[1] + res as i64 * q[2])) as usize;
+                    let wgt = if dx == 0 && dy == 0 && dz == 0 {
+                        1.0
+                    } else {
+                        0.25
+                    };
+                    count[idx] += wgt;
+                    for ch in 0..3 {
+                        sum[idx * (c - 1) + ch] += wgt * sp.rgb[ch] as f64;
+                    }
+                    if sp.features.len() >= c - 4 {
+                        feature_count[idx] += wgt;
                         for ch in 0..c - 4 {
-                            sum[idx * (c - 1) + 3 + ch] +=
-                                wgt * t.features[(c - 4) * p + ch] as f64;
+                            sum[idx * (c - 1) + 3 + ch] += wgt * sp.features[ch] as f64;
                         }
                     }
                 }
@@ -433,8 +527,10 @@ fn warm_start(
                 let m = (sum[i * (c - 1) + ch] / count[i]).clamp(0.02, 0.98);
                 level[i * c + 1 + ch] = (m / (1.0 - m)).ln() as f32;
             }
-            for ch in 0..c - 4 {
-                level[i * c + 4 + ch] = (sum[i * (c - 1) + 3 + ch] / count[i]) as f32;
+            if feature_count[i] > 0.0 {
+                for ch in 0..c - 4 {
+                    level[i * c + 4 + ch] = (sum[i * (c - 1) + 3 + ch] / feature_count[i]) as f32;
+                }
             }
         }
     }

@@ -19,6 +19,9 @@
 //! p_k = t + z_k·exp(r)·R₀·d, so ∂F/∂τ = Σ_k ∂F/∂p_k and ∂F/∂r = d_w × Σ_k z_k ∂F/∂p_k
 //! (per channel) with d_w the ray's world direction.
 
+// The maths index several parallel arrays (channel c of F, t, J, …) with one loop variable.
+#![allow(clippy::needless_range_loop)]
+
 use hrapr_geometry::{Intrinsics, Pose};
 use rayon::prelude::*;
 

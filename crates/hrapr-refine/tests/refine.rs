@@ -329,3 +329,49 @@ fn on_a_fitted_room_the_loss_is_lowest_at_the_truth_and_refinement_moves_towards
         .to_string();
     assert!(err.contains("another scene"), "{err}");
 }
+
+#[test]
+fn exposure_compensation_fits_images_whose_brightness_varies() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("room");
+    let mut synth = SynthConfig::new(SceneKind::Room, 120, 4, 21);
+    synth.width = 96;
+    synth.height = 72;
+    generate(&synth, &data, &|| {}).unwrap();
+    let ds = Dataset::open(&data).unwrap();
+    // Auto-exposure: each training image scaled by its own gain in 0.55 … 1.35.
+    for (i, f) in ds.train.iter().enumerate() {
+        let gain = 0.55 + 0.8 * ((i * 7919) % 97) as f32 / 96.0;
+        let mut img = load_rgb(f).unwrap();
+        for p in img.pixels_mut() {
+            p.0 = p.0.map(|v| (v as f32 * gain).min(255.0) as u8);
+        }
+        img.save(&f.image).unwrap();
+    }
+    let device = Device::flex();
+    let fit = |exposure: bool| {
+        let mut g =
+            DenseExtractor::new(EfficientNet::new(EfficientNetKind::Lite0, &device), &device);
+        let cfg = FieldTrainConfig {
+            height: 9,
+            width: 12,
+            samples: 24,
+            resolutions: vec![8, 16, 32],
+            feature_dim: 4,
+            steps: 300,
+            rays_per_step: 512,
+            colour_steps: 300,
+            exposure,
+            ..Default::default()
+        };
+        let fitted = fit_field(&ds, &mut g, &cfg, &device, &ProgressBar::hidden()).unwrap();
+        let tail = &fitted.history[fitted.history.len() - 50..];
+        tail.iter().map(|r| r.psnr).sum::<f64>() / tail.len() as f64
+    };
+    let (with, without) = (fit(true), fit(false));
+    eprintln!("PSNR with exposure compensation {with:.2} dB, without {without:.2} dB");
+    assert!(
+        with > without + 1.0,
+        "exposure compensation did not help: {with:.2} dB with, {without:.2} dB without"
+    );
+}

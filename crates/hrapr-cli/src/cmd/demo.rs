@@ -70,6 +70,10 @@ pub struct DemoPlan {
     pub gamma: f64,
     /// d_th (m).
     pub dth: f64,
+    /// Adam rate of the pose mode's rotation (rad).
+    pub lr_rotation: f64,
+    /// Adam rate of the pose mode's translation (m).
+    pub lr_translation: f64,
     /// Steps for reliable queries.
     pub hs_steps: usize,
     /// Steps for the others.
@@ -97,6 +101,8 @@ impl DemoPlan {
                 resolutions: vec![16, 32, 48],
                 refine_every: 2,
                 gamma: 0.95,
+                lr_rotation: 0.02,
+                lr_translation: 0.05,
                 dth: 0.2,
                 hs_steps: 10,
                 ls_steps: 50,
@@ -117,7 +123,12 @@ impl DemoPlan {
                 samples: 48,
                 resolutions: vec![16, 32, 64],
                 refine_every: 3,
-                gamma: 0.95,
+                // γ and the rates: see "What `hrapr demo` prints" in the README — the room's
+                // APR is off by 0.2–0.4 m where S is high, more than NeFeS's indoor rates
+                // (0.0087 rad, 0.01 m a step) travel in 10–50 Adam steps.
+                gamma: 0.98,
+                lr_rotation: 0.02,
+                lr_translation: 0.05,
                 dth: 0.2,
                 hs_steps: 10,
                 ls_steps: 50,
@@ -273,6 +284,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         resolutions: plan.resolutions.clone(),
         feature_dim: 16,
         no_depth: false,
+        no_exposure: false,
         seed: plan.seed,
         overwrite: ow,
     }))?;
@@ -293,8 +305,8 @@ pub fn run(a: DemoArgs) -> Result<()> {
         continuous: None,
         verify: true,
         outdoor: false,
-        lr_rotation: None,
-        lr_translation: None,
+        lr_rotation: Some(plan.lr_rotation),
+        lr_translation: Some(plan.lr_translation),
         limit: None,
         every: plan.refine_every,
         overwrite: ow,

@@ -122,11 +122,11 @@ pub fn write(
          <tr><td>scene</td><td>procedural room (hrapr synth), {} training / {} test images at {}×{}, with depth</td></tr>\
          <tr><td>APR and extractor E</td><td>PoseNet head (1280→1024 embedding→pose) on a frozen ImageNet EfficientNet-Lite0, {} epochs, input {}²</td></tr>\
          <tr><td>uncertainty</td><td>γ = {}, d<sub>th</sub> = {} m, 1024-d embeddings</td></tr>\
-         <tr><td>refiner</td><td>feature field (grids {:?}, 16 features, {}×{} render, {} samples/ray), NeFeS pose mode, Adam (rotation 0.0087, translation 0.01), keep the APR pose when the loss rises</td></tr>\
+         <tr><td>refiner</td><td>feature field (grids {:?}, 16 features, {}×{} render, {} samples/ray), NeFeS pose mode, Adam (rotation {} rad, translation {} m per step), keep the APR pose when the loss rises</td></tr>\
          <tr><td>schedule</td><td>{} steps when S ≥ γ, {} otherwise; baseline: {} steps everywhere</td></tr>\
          <tr><td>queries evaluated</td><td>{}</td></tr></table>",
         plan.train_frames, plan.test_frames, plan.size.0, plan.size.1, plan.epochs, plan.crop, plan.gamma, plan.dth,
-        plan.resolutions, plan.grid.0, plan.grid.1, plan.samples, plan.hs_steps, plan.ls_steps, plan.ls_steps, summary.queries
+        plan.resolutions, plan.grid.0, plan.grid.1, plan.samples, plan.lr_rotation, plan.lr_translation, plan.hs_steps, plan.ls_steps, plan.ls_steps, summary.queries
     );
     // The table.
     s += "<h2>Results</h2><p>Median errors: lower is better. Shares of queries within (0.25 m, 2°), (0.5 m, 5°), (5 m, 10°): higher is better. \

@@ -63,6 +63,10 @@ pub struct FieldTrainArgs {
     /// Ignore the dataset's depth (no depth loss, no warm start).
     #[arg(long)]
     pub no_depth: bool,
+    /// No exposure compensation (NeFeS's histogram-conditioned colour transform): for images
+    /// taken at one fixed exposure.
+    #[arg(long)]
+    pub no_exposure: bool,
     /// Seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -128,6 +132,7 @@ fn field_train(a: FieldTrainArgs) -> Result<()> {
         steps: a.steps,
         rays_per_step: a.rays,
         use_depth: !a.no_depth,
+        exposure: !a.no_exposure,
         seed: a.seed,
         ..Default::default()
     };
