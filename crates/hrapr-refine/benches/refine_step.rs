@@ -21,29 +21,13 @@ use nalgebra::{Point3, UnitQuaternion};
 use std::time::Duration;
 
 fn slab_field(cfg: &FieldConfig, device: &Device) -> FeatureField {
-    let c = cfg.channels();
-    let levels = cfg
-        .resolutions
-        .iter()
-        .map(|&r| {
-            let mut v = vec![0f32; r * r * r * c];
-            for z in 0..r {
-                for y in 0..r {
-                    for x in 0..r {
-                        let p = [x, y, z].map(|a| a as f32 / (r - 1) as f32);
-                        let i = (x + r * (y + r * z)) * c;
-                        // A slab of high density across z ≈ 0.7 of the box.
-                        v[i] = if (p[2] - 0.7).abs() < 0.05 { 4.0 } else { -6.0 };
-                        for k in 1..c {
-                            v[i + k] = (3.0 * p[0] * k as f32 + 2.0 * p[1]).sin() / 3.0;
-                        }
-                    }
-                }
-            }
-            v
-        })
-        .collect();
-    FeatureField::from_levels(cfg, levels, device)
+    FeatureField::from_fn(cfg, device, |_, p, out| {
+        // A slab of high density across z ≈ 0.7 of the box.
+        out[0] = if (p[2] - 0.7).abs() < 0.05 { 4.0 } else { -6.0 };
+        for (k, v) in out.iter_mut().enumerate().skip(1) {
+            *v = (3.0 * p[0] * k as f32 + 2.0 * p[1]).sin() / 3.0;
+        }
+    })
 }
 
 fn refine_step(c: &mut Criterion) {

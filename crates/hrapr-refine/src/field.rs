@@ -107,6 +107,41 @@ impl FeatureField {
         }
     }
 
+    /// A field whose level `l` holds, at the voxel of unit-cube position `p` ∈ [0, 1]³, the raw
+    /// channels `f(l, p, out)` writes into `out` (`[density, r, g, b, f_1 … f_D]` before
+    /// activation; levels add up). For tests, benchmarks and analytic scenes.
+    ///
+    /// ```
+    /// use burn::tensor::{Device, Tensor};
+    /// use hrapr_refine::field::{FeatureField, FieldConfig};
+    /// let cfg = FieldConfig { resolutions: vec![4, 8], feature_dim: 1, bounds_min: [0.0; 3], bounds_max: [1.0; 3] };
+    /// let f = FeatureField::from_fn(&cfg, &Device::flex(), |_, p, out| out[4] = p[0]);
+    /// let s = f.query(Tensor::from_floats([[0.25, 0.5, 0.5]], &Device::flex()));
+    /// assert!((hrapr_learn::data::to_vec(s.features)[0] - 0.5).abs() < 1e-5); // 0.25 on each level
+    /// ```
+    pub fn from_fn(
+        cfg: &FieldConfig,
+        device: &Device,
+        f: impl Fn(usize, [f32; 3], &mut [f32]),
+    ) -> Self {
+        let c = cfg.channels();
+        let levels = cfg
+            .resolutions
+            .iter()
+            .enumerate()
+            .map(|(l, &r)| {
+                let mut v = vec![0f32; r * r * r * c];
+                for (i, out) in v.chunks_mut(c).enumerate() {
+                    let (x, y, z) = (i % r, (i / r) % r, i / (r * r));
+                    let p = [x, y, z].map(|a| a as f32 / (r - 1) as f32);
+                    f(l, p, out);
+                }
+                v
+            })
+            .collect();
+        Self::from_levels(cfg, levels, device)
+    }
+
     /// Raw channel values `[M, C]` at world points `[M, 3]`: the sum over levels of trilinear
     /// interpolation, differentiable in the points and in the grids.
     pub fn raw(&self, points: Tensor<2>) -> Tensor<2> {

@@ -22,36 +22,14 @@ use nalgebra::{Point3, UnitQuaternion, Vector3};
 
 /// A smooth field: sinusoids of position in every channel, a density blob in the middle.
 fn smooth_field(cfg: &FieldConfig, device: &Device) -> FeatureField {
-    let c = cfg.channels();
-    let levels = cfg
-        .resolutions
-        .iter()
-        .map(|&r| {
-            let mut v = vec![0f32; r * r * r * c];
-            for z in 0..r {
-                for y in 0..r {
-                    for x in 0..r {
-                        let p = [
-                            x as f32 / (r - 1) as f32,
-                            y as f32 / (r - 1) as f32,
-                            z as f32 / (r - 1) as f32,
-                        ];
-                        let i = (x + r * (y + r * z)) * c;
-                        let d2 = (p[0] - 0.5).powi(2) + (p[1] - 0.5).powi(2) + (p[2] - 0.6).powi(2);
-                        v[i] = 6.0 * (-d2 / 0.05).exp() - 1.0;
-                        for k in 1..c {
-                            v[i + k] = (3.0 * p[0] * k as f32 + 2.0 * p[1]
-                                - p[2] * (k as f32 * 0.7))
-                                .sin()
-                                / cfg.resolutions.len() as f32;
-                        }
-                    }
-                }
-            }
-            v
-        })
-        .collect();
-    FeatureField::from_levels(cfg, levels, device)
+    let levels = cfg.resolutions.len() as f32;
+    FeatureField::from_fn(cfg, device, |_, p, out| {
+        let d2 = (p[0] - 0.5).powi(2) + (p[1] - 0.5).powi(2) + (p[2] - 0.6).powi(2);
+        out[0] = 6.0 * (-d2 / 0.05).exp() - 1.0;
+        for (k, v) in out.iter_mut().enumerate().skip(1) {
+            *v = (3.0 * p[0] * k as f32 + 2.0 * p[1] - p[2] * (k as f32 * 0.7)).sin() / levels;
+        }
+    })
 }
 
 /// The small smooth field, a refiner over it, a pose looking into the blob and a target map.

@@ -187,7 +187,8 @@ pub fn write(
           relative to those of all predictions (blue: translation, red: rotation), fall below 1: the score keeps the good ones.</p>\n";
     s += &render_svg(&sweep_fig).map_err(|e| anyhow::anyhow!(e))?;
     s += "<h2>How many refinement steps do queries need? (paper Fig. 4)</h2><p>Median error after each number of steps, for reliable queries (S ≥ γ) and the others. \
-          Reliable ones start accurate and gain little from more steps: spending few steps on them loses little.</p>\n";
+          Reliable ones start closer to the truth; the hierarchical schedule stops them early, which loses little \
+          where their curve has flattened and saves the steps the unreliable ones need (in the paper, reliable queries largely converge within 10 steps indoors, the others need 10 to 50; compare the table's hierarchical row with 50 steps).</p>\n";
     s += &render_svg(&it_fig).map_err(|e| anyhow::anyhow!(e))?;
     s += "<h2>Where are the predictions?</h2><p>Training cameras in grey; each APR prediction is a dot coloured by its score, joined to the true camera position. \
           Far from the training views, predictions drift and their scores drop.</p>\n";
