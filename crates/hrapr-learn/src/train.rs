@@ -180,8 +180,12 @@ pub fn train(
     })
 }
 
+/// Held for the whole of a training run (see [`train_with`]).
+static TRAINING: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// [`train`] with a callback after every epoch; `ControlFlow::Break` stops the run, leaving
 /// the checkpoint for a later call to resume from (the report's `finished` is then false).
+/// Runs one at a time in a process (burn's RNG is shared).
 pub fn train_with(
     dataset: &Dataset,
     mut cfg: ModelConfig,
@@ -190,6 +194,10 @@ pub fn train_with(
     progress: Progress,
     on_epoch: &mut dyn FnMut(&EpochRecord) -> ControlFlow<()>,
 ) -> Result<TrainReport, LearnError> {
+    // burn's flex RNG (initialisation, dropout) is one per process: two seeded trainings that
+    // draw from it at once would each see the other's draws and stop being reproducible (a
+    // resumed run would no longer repeat the straight one). One training at a time.
+    let _one_at_a_time = TRAINING.lock().unwrap_or_else(|e| e.into_inner());
     if dataset.train.is_empty() {
         return Err(LearnError::file(
             &dataset.root,
