@@ -7,12 +7,13 @@ use std::path::Path;
 pub fn skip_done(outputs: &[&Path], overwrite: bool) -> bool {
     if !overwrite && !outputs.is_empty() && outputs.iter().all(|p| p.exists()) {
         tracing::info!(
-            "{} exists; skipping (use --overwrite to redo)",
+            "{} {}; skipping (use --overwrite to redo)",
             outputs
                 .iter()
                 .map(|p| p.display().to_string())
                 .collect::<Vec<_>>()
-                .join(", ")
+                .join(", "),
+            if outputs.len() == 1 { "exists" } else { "exist" }
         );
         return true;
     }
