@@ -13,7 +13,11 @@ pub fn skip_done(outputs: &[&Path], overwrite: bool) -> bool {
                 .map(|p| p.display().to_string())
                 .collect::<Vec<_>>()
                 .join(", "),
-            if outputs.len() == 1 { "exists" } else { "exist" }
+            if outputs.len() == 1 {
+                "exists"
+            } else {
+                "exist"
+            }
         );
         return true;
     }
