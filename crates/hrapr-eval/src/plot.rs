@@ -215,29 +215,7 @@ impl Figure for ScoreMapFigure<'_> {
             .iter()
             .copied()
             .chain(self.queries.iter().flat_map(|q| [q.0, q.1]));
-        let (mut lo, mut hi) = (
-            (f64::INFINITY, f64::INFINITY),
-            (f64::NEG_INFINITY, f64::NEG_INFINITY),
-        );
-        for (x, z) in pts {
-            lo = (lo.0.min(x), lo.1.min(z));
-            hi = (hi.0.max(x), hi.1.max(z));
-        }
-        let pad = 0.05 * (hi.0 - lo.0).max(hi.1 - lo.1).max(1e-3);
-        let mut chart = ChartBuilder::on(&root)
-            .caption(&self.title, ("sans-serif", 18))
-            .margin(12)
-            .x_label_area_size(44)
-            .y_label_area_size(56)
-            .build_cartesian_2d((lo.0 - pad)..(hi.0 + pad), (lo.1 - pad)..(hi.1 + pad))
-            .map_err(e)?;
-        chart
-            .configure_mesh()
-            .x_desc("x (m)")
-            .y_desc("z (m)")
-            .axis_desc_style(("sans-serif", 15))
-            .draw()
-            .map_err(e)?;
+        let mut chart = hrapr_io::figure::top_down_chart(&root, &self.title, 18, pts)?;
         let grey = RGBColor(170, 170, 170);
         chart
             .draw_series(self.train.iter().map(|p| Circle::new(*p, 2, grey.filled())))

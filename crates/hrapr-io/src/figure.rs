@@ -37,6 +37,50 @@ where
         .map_err(draw_err)
 }
 
+/// A top-down chart of the world's x–z plane (metres, labelled axes, mesh drawn) whose ranges
+/// hold every point of `points` with a 5 % margin: the layout of the trajectory plots.
+pub fn top_down_chart<'a, DB: DrawingBackend>(
+    root: &'a DrawingArea<DB, Shift>,
+    title: &str,
+    title_size: u32,
+    points: impl IntoIterator<Item = (f64, f64)>,
+) -> Result<
+    ChartContext<
+        'a,
+        DB,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
+    String,
+> {
+    let (mut lo, mut hi) = (
+        (f64::INFINITY, f64::INFINITY),
+        (f64::NEG_INFINITY, f64::NEG_INFINITY),
+    );
+    for (x, z) in points {
+        lo = (lo.0.min(x), lo.1.min(z));
+        hi = (hi.0.max(x), hi.1.max(z));
+    }
+    if !lo.0.is_finite() {
+        (lo, hi) = ((0.0, 0.0), (1.0, 1.0)); // nothing to show: a unit square
+    }
+    let pad = 0.05 * (hi.0 - lo.0).max(hi.1 - lo.1).max(1e-3);
+    let mut chart = ChartBuilder::on(root)
+        .caption(title, ("sans-serif", title_size))
+        .margin(12)
+        .x_label_area_size(44)
+        .y_label_area_size(56)
+        .build_cartesian_2d((lo.0 - pad)..(hi.0 + pad), (lo.1 - pad)..(hi.1 + pad))
+        .map_err(draw_err)?;
+    chart
+        .configure_mesh()
+        .x_desc("x (m)")
+        .y_desc("z (m)")
+        .axis_desc_style(("sans-serif", 15))
+        .draw()
+        .map_err(draw_err)?;
+    Ok(chart)
+}
+
 /// The figure as an SVG document (for embedding in HTML).
 pub fn render_svg<F: Figure>(fig: &F) -> Result<String, String> {
     let mut text = String::new();

@@ -175,6 +175,9 @@ impl FrozenField {
 
     /// The loss against `target` (`[H·W, D]` row-major, rays in [`grid_directions`] order) at
     /// `pose`, and with `grad` its twist gradient (zeros without).
+    ///
+    /// # Panics
+    /// When `target` is not `H·W·D` long ([`crate::refine::FieldRefiner`] checks it first).
     pub fn loss_and_gradient(&self, target: &[f32], pose: &Pose, grad: bool) -> LossGradient {
         let d = self.feature_dim();
         let n = self.dirs.len();

@@ -231,6 +231,17 @@ impl Refiner for FieldRefiner {
             return Err(RefineError::OutsideBounds { centre, lo, hi });
         }
         let target = self.query_features(query.image);
+        let expected = self.render.height * self.render.width * self.frozen.feature_dim();
+        if target.len() != expected {
+            return Err(RefineError::Input(format!(
+                "G gives {} values for the {}×{} render grid, the field has {} feature channels \
+                 (G and the field come from different trainings)",
+                target.len(),
+                self.render.height,
+                self.render.width,
+                self.frozen.feature_dim()
+            )));
+        }
         let c = self.config;
         let mut pose = query.initial;
         let (mut m, mut v) = ([0.0f64; 6], [0.0f64; 6]);

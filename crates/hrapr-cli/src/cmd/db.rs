@@ -128,15 +128,7 @@ fn build(a: BuildArgs) -> Result<()> {
                 .unwrap_or_default()
         )
     })?;
-    db.save(&a.out)?;
-    tracing::info!(
-        "wrote {} ({} entries, D = {}, {})",
-        a.out.display(),
-        db.len(),
-        db.dim(),
-        db.dtype()
-    );
-    Ok(())
+    save(&db, &a.out)
 }
 
 /// `db build --model MODEL --dataset DIR`: embeddings of the training split, then the database.
@@ -169,15 +161,7 @@ fn build_from_model(
         ..Default::default()
     };
     let db = FeatureDb::from_poses(&poses, &feats, meta, a.dtype)?;
-    db.save(&a.out)?;
-    tracing::info!(
-        "wrote {} ({} entries, D = {}, {})",
-        a.out.display(),
-        db.len(),
-        db.dim(),
-        db.dtype()
-    );
-    Ok(())
+    save(&db, &a.out)
 }
 
 fn info(a: InfoArgs) -> Result<()> {
@@ -223,5 +207,18 @@ fn info(a: InfoArgs) -> Result<()> {
         );
         println!("first entry: {}", db.names()[0]);
     }
+    Ok(())
+}
+
+/// Writes the database and says what was written.
+fn save(db: &FeatureDb, out: &std::path::Path) -> Result<()> {
+    db.save(out)?;
+    tracing::info!(
+        "wrote {} ({} entries, D = {}, {})",
+        out.display(),
+        db.len(),
+        db.dim(),
+        db.dtype()
+    );
     Ok(())
 }
