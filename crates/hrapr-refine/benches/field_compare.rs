@@ -7,8 +7,12 @@
 //! grids run twice: from a cold start, and from the depth warm start `hrapr field train` uses
 //! (which only a grid can take: it writes density and colour straight into the voxels).
 //!
+//! The grids also run with half of each training ray's samples in a ±0.3 m band around its
+//! depth (samples concentrated where density is), evaluated, as always, with uniform samples.
+//!
 //! `cargo bench --workspace --bench field_compare` (budget per representation:
-//! `HRAPR_COMPARE_SECS`, default 120 s). Prints one table.
+//! `HRAPR_COMPARE_SECS`, default 120 s; `HRAPR_COMPARE_RUNS=band,warm` runs only the runs
+//! whose name contains one of the words). Prints one table.
 
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -18,7 +22,7 @@ use hrapr_refine::field::{initial_levels, FeatureField, FieldConfig, RadianceFie
 use hrapr_refine::fit::{warm_start, SurfacePoint};
 use hrapr_refine::mlp::{PeMlpConfig, PeMlpField};
 use hrapr_refine::render::{
-    grid_directions, render_rays, sample_depths, FeatureWeights, RenderConfig,
+    band_depths, grid_directions, render_rays, sample_depths, FeatureWeights, RenderConfig,
 };
 use hrapr_synth::generate::{generate, SynthConfig};
 use hrapr_synth::scene::SceneKind;
@@ -82,7 +86,7 @@ fn evaluate<F: RadianceField>(
     let n = rays.o.len();
     for start in (0..n).step_by(2048) {
         let idx: Vec<usize> = (start..(start + 2048).min(n)).collect();
-        let out = render_batch(field, rays, &idx, render, None, dev);
+        let out = render_batch(field, rays, &idx, render, None, 0.0, dev);
         let rgb = hrapr_learn::data::to_vec(out.rgb);
         let depth = hrapr_learn::data::to_vec(out.depth);
         for (j, &i) in idx.iter().enumerate() {
@@ -104,6 +108,7 @@ fn render_batch<F: RadianceField>(
     idx: &[usize],
     render: &RenderConfig,
     jitter: Option<&[f32]>,
+    band: f64,
     dev: &Device,
 ) -> hrapr_refine::render::Rendered {
     let b = idx.len();
@@ -111,7 +116,14 @@ fn render_batch<F: RadianceField>(
         let data: Vec<f32> = idx.iter().flat_map(|&i| v[i]).collect();
         Tensor::from_data(TensorData::new(data, [b, 3]), dev)
     };
-    let z = sample_depths(b, render, jitter, dev);
+    let z = match jitter {
+        Some(j) if band > 0.0 => {
+            let surfaces: Vec<f32> = idx.iter().map(|&i| rays.depth[i]).collect();
+            let z = band_depths(render, &surfaces, band, j);
+            Tensor::from_data(TensorData::new(z, [b, render.samples]), dev)
+        }
+        _ => sample_depths(b, render, jitter, dev),
+    };
     render_rays(
         field,
         flat(&rays.o),
@@ -127,10 +139,13 @@ type Eval = (f64, usize, f64, f64);
 /// A representation's name and its training run.
 type Run<'a> = (&'a str, Box<dyn Fn() -> Vec<Eval> + 'a>);
 
-/// Trains `field` for `secs` seconds; returns the evaluations at each quarter.
+/// Trains `field` for `secs` seconds (with `band` > 0, half of each ray's samples within
+/// ± band of its depth); returns the evaluations at each quarter.
+#[allow(clippy::too_many_arguments)]
 fn train<F: RadianceField + Module>(
     mut field: F,
     lr0: f64,
+    band: f64,
     secs: f64,
     train: &Rays,
     test: &Rays,
@@ -150,7 +165,7 @@ fn train<F: RadianceField + Module>(
             .map(|_| rng.random_range(0..train.o.len()))
             .collect();
         let jitter: Vec<f32> = (0..RAYS * SAMPLES).map(|_| rng.random::<f32>()).collect();
-        let out = render_batch(&field, train, &idx, render, Some(&jitter), dev);
+        let out = render_batch(&field, train, &idx, render, Some(&jitter), band, dev);
         let trgb: Vec<f32> = idx.iter().flat_map(|&i| train.rgb[i]).collect();
         let tdep: Vec<f32> = idx.iter().map(|&i| train.depth[i]).collect();
         let mask: Vec<f32> = tdep
@@ -257,7 +272,48 @@ fn main() {
     let runs: Vec<Run<'_>> = vec![
         (
             "grids, depth warm start (lr 0.02)",
-            Box::new(|| train(warm(), 0.02, secs, &train_rays, &test_rays, &render, &dev)),
+            Box::new(|| {
+                train(
+                    warm(),
+                    0.02,
+                    0.0,
+                    secs,
+                    &train_rays,
+                    &test_rays,
+                    &render,
+                    &dev,
+                )
+            }),
+        ),
+        (
+            "grids, depth warm start, depth band ±0.3 m",
+            Box::new(|| {
+                train(
+                    warm(),
+                    0.02,
+                    0.3,
+                    secs,
+                    &train_rays,
+                    &test_rays,
+                    &render,
+                    &dev,
+                )
+            }),
+        ),
+        (
+            "grids, cold start, depth band ±0.3 m",
+            Box::new(|| {
+                train(
+                    FeatureField::new(&grid_cfg, &dev),
+                    0.02,
+                    0.3,
+                    secs,
+                    &train_rays,
+                    &test_rays,
+                    &render,
+                    &dev,
+                )
+            }),
         ),
         (
             "grids 16³/32³/64³, cold start (lr 0.02)",
@@ -265,6 +321,7 @@ fn main() {
                 train(
                     FeatureField::new(&grid_cfg, &dev),
                     0.02,
+                    0.0,
                     secs,
                     &train_rays,
                     &test_rays,
@@ -279,6 +336,7 @@ fn main() {
                 train(
                     PeMlpField::new(&mlp_cfg, lo, hi, &dev),
                     5e-4,
+                    0.0,
                     secs,
                     &train_rays,
                     &test_rays,
@@ -288,7 +346,14 @@ fn main() {
             }),
         ),
     ];
+    // HRAPR_COMPARE_RUNS=word,word: only the runs whose name contains one of the words.
+    let only: Vec<String> = std::env::var("HRAPR_COMPARE_RUNS")
+        .map(|s| s.split(',').map(str::to_string).collect())
+        .unwrap_or_default();
     for (name, run) in runs {
+        if !only.is_empty() && !only.iter().any(|w| name.contains(w.as_str())) {
+            continue;
+        }
         for (t, step, psnr, dl1) in run() {
             println!("| {name} | {t:.0} | {step} | {psnr:.2} | {dl1:.3} |");
         }

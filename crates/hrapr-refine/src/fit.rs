@@ -23,7 +23,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::dense::{DenseExtractor, Pca};
 use crate::field::{initial_levels, FeatureField, FieldConfig};
-use crate::render::{grid_directions, render_rays, sample_depths, FeatureWeights, RenderConfig};
+use crate::render::{
+    band_depths, grid_directions, render_rays, sample_depths, FeatureWeights, RenderConfig,
+};
 use crate::RefineError;
 
 /// How a field is trained.
@@ -62,6 +64,10 @@ pub struct FieldTrainConfig {
     /// that auto-exposure changes between images do not bend the field (7Scenes, Cambridge).
     #[serde(default = "default_true")]
     pub exposure: bool,
+    /// With depth: half of each ray's samples within ± this many metres of its surface depth
+    /// (samples concentrated where density is); 0 = uniform stratified samples only.
+    #[serde(default)]
+    pub depth_band: f64,
 }
 
 fn default_true() -> bool {
@@ -86,6 +92,7 @@ impl Default for FieldTrainConfig {
             use_depth: true,
             seed: 0,
             exposure: true,
+            depth_band: 0.0,
         }
     }
 }
@@ -385,7 +392,12 @@ pub fn fit_field(
             mask.push(if z > 0.0 { 1.0f32 } else { 0.0 });
         }
         let jitter: Vec<f32> = (0..b * cfg.samples).map(|_| rng.random::<f32>()).collect();
-        let z = sample_depths(b, &render, Some(&jitter), &ad);
+        let z = if has_depth && cfg.depth_band > 0.0 {
+            let z = band_depths(&render, &tdepth, cfg.depth_band, &jitter);
+            Tensor::<2>::from_data(TensorData::new(z, [b, cfg.samples]), &ad)
+        } else {
+            sample_depths(b, &render, Some(&jitter), &ad)
+        };
         let t2 =
             |v: Vec<f32>, cols: usize| Tensor::<2>::from_data(TensorData::new(v, [b, cols]), &ad);
         let out = render_rays(&field, t2(o, 3), t2(d, 3), z, FeatureWeights::Detached);

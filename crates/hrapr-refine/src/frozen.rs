@@ -54,41 +54,13 @@ pub struct LossGradient {
     pub gradient: [f64; 6],
 }
 
-/// Per-channel sums over rays from which the loss and its gradient follow.
-#[derive(Clone)]
-struct Sums {
-    /// Σ_i F_ic t_ic, Σ_i F_ic², Σ_i t_ic² per channel.
-    dot: Vec<f64>,
-    ff: Vec<f64>,
-    tt: Vec<f64>,
-    /// Σ_i t_ic ∂F_ic/∂ξ and Σ_i F_ic ∂F_ic/∂ξ, `[D][6]`.
-    tj: Vec<[f64; 6]>,
-    fj: Vec<[f64; 6]>,
-}
-
-impl Sums {
-    fn new(d: usize) -> Self {
-        Sums {
-            dot: vec![0.0; d],
-            ff: vec![0.0; d],
-            tt: vec![0.0; d],
-            tj: vec![[0.0; 6]; d],
-            fj: vec![[0.0; 6]; d],
-        }
-    }
-
-    fn merge(mut self, o: Sums) -> Sums {
-        for c in 0..self.dot.len() {
-            self.dot[c] += o.dot[c];
-            self.ff[c] += o.ff[c];
-            self.tt[c] += o.tt[c];
-            for k in 0..6 {
-                self.tj[c][k] += o.tj[c][k];
-                self.fj[c][k] += o.fj[c][k];
-            }
-        }
-        self
-    }
+/// Each ray's composited feature and its Jacobian with respect to the twist.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RayFeatures {
+    /// `[H·W, D]` row-major, rays in [`grid_directions`] order.
+    pub features: Vec<f32>,
+    /// `[H·W, D, 6]`: ∂F_ic/∂(r, τ); empty when rendered without gradient.
+    pub jacobian: Vec<f32>,
 }
 
 /// Scratch of one ray: the sample's raw channels and their spatial derivatives, and the
@@ -179,6 +151,22 @@ impl FrozenField {
     /// # Panics
     /// When `target` is not `H·W·D` long ([`crate::refine::FieldRefiner`] checks it first).
     pub fn loss_and_gradient(&self, target: &[f32], pose: &Pose, grad: bool) -> LossGradient {
+        self.loss_and_gradient_smoothed(target, pose, grad, 0.0)
+    }
+
+    /// The same loss between both maps blurred by a Gaussian of `sigma` render-grid pixels
+    /// (0: not blurred). Blurring is linear, so the rendered map's Jacobian is blurred with it:
+    /// the gradient stays exact for the smoothed loss, whose basin is wider (coarse-to-fine).
+    ///
+    /// # Panics
+    /// As [`Self::loss_and_gradient`].
+    pub fn loss_and_gradient_smoothed(
+        &self,
+        target: &[f32],
+        pose: &Pose,
+        grad: bool,
+        sigma: f64,
+    ) -> LossGradient {
         let d = self.feature_dim();
         let n = self.dirs.len();
         assert_eq!(
@@ -186,6 +174,83 @@ impl FrozenField {
             n * d,
             "target map is not [H·W = {n}, D = {d}]"
         );
+        let maps = self.render(pose, grad);
+        self.smoothed(&maps, target, grad, sigma)
+    }
+
+    /// What a refinement step needs from one rendering: the loss itself (for the record and
+    /// the verification) and the smoothed loss's gradient.
+    pub(crate) fn step_terms(
+        &self,
+        target: &[f32],
+        pose: &Pose,
+        sigma: f64,
+    ) -> (f64, LossGradient) {
+        let d = self.feature_dim();
+        let maps = self.render(pose, true);
+        let smoothed = self.smoothed(&maps, target, true, sigma);
+        if sigma > 0.0 {
+            (cosine_loss(&maps, target, d, false).loss, smoothed)
+        } else {
+            (smoothed.loss, smoothed)
+        }
+    }
+
+    /// The loss of `maps` against `target`, both blurred by `sigma` (0: not blurred), its
+    /// gradient and its Gauss–Newton matrix with respect to the twist (see [`GaussNewton`]).
+    ///
+    /// # Panics
+    /// When `maps` was rendered without its Jacobian or `target` is not `H·W·D` long.
+    pub fn gauss_newton(&self, maps: &RayFeatures, target: &[f32], sigma: f64) -> GaussNewton {
+        let d = self.feature_dim();
+        assert_eq!(
+            target.len(),
+            self.dirs.len() * d,
+            "target map is not [H·W, D]"
+        );
+        assert_eq!(
+            maps.jacobian.len(),
+            target.len() * 6,
+            "maps rendered without Jacobian"
+        );
+        if sigma <= 0.0 {
+            return gauss_newton_terms(maps, target, d);
+        }
+        let (h, w) = (self.render.height, self.render.width);
+        let mut t = target.to_vec();
+        let mut m = maps.clone();
+        gaussian_blur(&mut t, h, w, d, sigma);
+        gaussian_blur(&mut m.features, h, w, d, sigma);
+        gaussian_blur(&mut m.jacobian, h, w, 6 * d, sigma);
+        gauss_newton_terms(&m, &t, d)
+    }
+
+    /// The loss of already rendered `maps` (blurred by `sigma` with the target).
+    pub fn loss_of(&self, maps: &RayFeatures, target: &[f32], sigma: f64) -> f64 {
+        self.smoothed(maps, target, false, sigma).loss
+    }
+
+    fn smoothed(&self, maps: &RayFeatures, target: &[f32], grad: bool, sigma: f64) -> LossGradient {
+        let d = self.feature_dim();
+        if sigma <= 0.0 {
+            return cosine_loss(maps, target, d, grad);
+        }
+        let (h, w) = (self.render.height, self.render.width);
+        let mut t = target.to_vec();
+        let mut m = maps.clone();
+        gaussian_blur(&mut t, h, w, d, sigma);
+        gaussian_blur(&mut m.features, h, w, d, sigma);
+        if grad {
+            gaussian_blur(&mut m.jacobian, h, w, 6 * d, sigma);
+        }
+        cosine_loss(&m, &t, d, grad)
+    }
+
+    /// Every ray's composited feature at `pose` and, with `grad`, its Jacobian with respect to
+    /// the twist `(r, τ)` at zero.
+    pub fn render(&self, pose: &Pose, grad: bool) -> RayFeatures {
+        let d = self.feature_dim();
+        let n = self.dirs.len();
         let rot = pose.rotation.to_rotation_matrix();
         let m = rot.matrix();
         let r: [[f32; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)] as f32));
@@ -194,27 +259,43 @@ impl FrozenField {
             pose.centre.y as f32,
             pose.centre.z as f32,
         ];
-        // Rays in chunks: a task per chunk keeps rayon's overhead small and the sums few.
+        let mut features = vec![0f32; n * d];
+        let mut jacobian = vec![0f32; if grad { n * d * 6 } else { 0 }];
+        // Rays in chunks: a task per chunk keeps rayon's overhead small.
         let chunk = 32;
-        let sums = (0..n.div_ceil(chunk))
-            .into_par_iter()
-            .fold(
-                || (Sums::new(d), self.scratch()),
-                |(mut sums, mut scratch), ci| {
-                    for i in ci * chunk..((ci + 1) * chunk).min(n) {
-                        let dc = self.dirs[i];
-                        let dw: [f32; 3] = std::array::from_fn(|a| {
-                            r[a][0] * dc[0] + r[a][1] * dc[1] + r[a][2] * dc[2]
-                        });
-                        let t = &target[i * d..(i + 1) * d];
-                        self.ray(origin, dw, t, grad, &mut scratch, &mut sums);
-                    }
-                    (sums, scratch)
-                },
-            )
-            .map(|(s, _)| s)
-            .reduce(|| Sums::new(d), Sums::merge);
-        finish(&sums, d, grad)
+        let jchunk = if grad { chunk * d * 6 } else { 1 };
+        let body = |ci: usize, fo: &mut [f32], jo: &mut [f32], scratch: &mut RayScratch| {
+            for (k, i) in (ci * chunk..((ci + 1) * chunk).min(n)).enumerate() {
+                let dc = self.dirs[i];
+                let dw: [f32; 3] =
+                    std::array::from_fn(|a| r[a][0] * dc[0] + r[a][1] * dc[1] + r[a][2] * dc[2]);
+                let j = if grad {
+                    &mut jo[k * d * 6..(k + 1) * d * 6]
+                } else {
+                    &mut []
+                };
+                self.ray(origin, dw, grad, scratch, &mut fo[k * d..(k + 1) * d], j);
+            }
+        };
+        if grad {
+            features
+                .par_chunks_mut(chunk * d)
+                .zip(jacobian.par_chunks_mut(jchunk))
+                .enumerate()
+                .for_each_init(
+                    || self.scratch(),
+                    |scratch, (ci, (fo, jo))| body(ci, fo, jo, scratch),
+                );
+        } else {
+            features
+                .par_chunks_mut(chunk * d)
+                .enumerate()
+                .for_each_init(
+                    || self.scratch(),
+                    |scratch, (ci, fo)| body(ci, fo, &mut [], scratch),
+                );
+        }
+        RayFeatures { features, jacobian }
     }
 
     fn scratch(&self) -> RayScratch {
@@ -234,10 +315,10 @@ impl FrozenField {
         &self,
         o: [f32; 3],
         dw: [f32; 3],
-        t: &[f32],
         grad: bool,
         s: &mut RayScratch,
-        sums: &mut Sums,
+        f_out: &mut [f32],
+        j_out: &mut [f32],
     ) {
         let c = self.channels;
         let d = c - 4;
@@ -300,13 +381,10 @@ impl FrozenField {
             }
             big_s += sk;
         }
-        for ch in 0..d {
-            let fc = s.acc[ch];
-            let tc = t[ch];
-            sums.dot[ch] += (fc * tc) as f64;
-            sums.ff[ch] += (fc * fc) as f64;
-            sums.tt[ch] += (tc * tc) as f64;
-            if grad {
+        f_out.copy_from_slice(&s.acc);
+        if grad {
+            for ch in 0..d {
+                let fc = s.acc[ch];
                 let mut jt = [0f32; 3];
                 let mut jz = [0f32; 3];
                 for a in 0..3 {
@@ -314,16 +392,11 @@ impl FrozenField {
                     jz[a] = s.za[ch * 3 + a] - fc * zes[a];
                 }
                 // ∂F/∂r = d_w × Σ z ∂F/∂p; ∂F/∂τ = Σ ∂F/∂p.
-                let jr = [
-                    dw[1] * jz[2] - dw[2] * jz[1],
-                    dw[2] * jz[0] - dw[0] * jz[2],
-                    dw[0] * jz[1] - dw[1] * jz[0],
-                ];
-                let j = [jr[0], jr[1], jr[2], jt[0], jt[1], jt[2]];
-                for q in 0..6 {
-                    sums.tj[ch][q] += (tc * j[q]) as f64;
-                    sums.fj[ch][q] += (fc * j[q]) as f64;
-                }
+                let j = &mut j_out[ch * 6..(ch + 1) * 6];
+                j[0] = dw[1] * jz[2] - dw[2] * jz[1];
+                j[1] = dw[2] * jz[0] - dw[0] * jz[2];
+                j[2] = dw[0] * jz[1] - dw[1] * jz[0];
+                j[3..6].copy_from_slice(&jt);
             }
         }
     }
@@ -383,24 +456,214 @@ impl FrozenField {
     }
 }
 
-/// The loss and gradient from the per-channel sums:
+/// The loss and gradient of a rendered map against `target`:
 /// `∂L/∂ξ = −(1/D) Σ_c [Σ_i t_ic J_ic / (|F_c||t_c|) − cos_c Σ_i F_ic J_ic / |F_c|²]`.
-fn finish(s: &Sums, d: usize, grad: bool) -> LossGradient {
+fn cosine_loss(maps: &RayFeatures, target: &[f32], d: usize, grad: bool) -> LossGradient {
+    let n = target.len() / d;
+    // Per channel: Σ F t, Σ F², Σ t², Σ t J, Σ F J (f64: sums over all rays).
+    let mut dot = vec![0f64; d];
+    let mut ff = vec![0f64; d];
+    let mut tt = vec![0f64; d];
+    let mut tj = vec![[0f64; 6]; d];
+    let mut fj = vec![[0f64; 6]; d];
+    for i in 0..n {
+        for c in 0..d {
+            let (f, t) = (maps.features[i * d + c] as f64, target[i * d + c] as f64);
+            dot[c] += f * t;
+            ff[c] += f * f;
+            tt[c] += t * t;
+            if grad {
+                let j = &maps.jacobian[(i * d + c) * 6..(i * d + c + 1) * 6];
+                for q in 0..6 {
+                    tj[c][q] += t * j[q] as f64;
+                    fj[c][q] += f * j[q] as f64;
+                }
+            }
+        }
+    }
     let mut cos_sum = 0.0;
     let mut gradient = [0.0; 6];
     for c in 0..d {
-        let (nf, nt) = (s.ff[c].sqrt(), s.tt[c].sqrt());
+        let (nf, nt) = (ff[c].sqrt(), tt[c].sqrt());
         let denom = (nf * nt).max(1e-8);
-        let cos = s.dot[c] / denom;
+        let cos = dot[c] / denom;
         cos_sum += cos;
         if grad && nf * nt > 1e-8 {
             for q in 0..6 {
-                gradient[q] -= (s.tj[c][q] / denom - cos * s.fj[c][q] / (nf * nf)) / d as f64;
+                gradient[q] -= (tj[c][q] / denom - cos * fj[c][q] / (nf * nf)) / d as f64;
             }
         }
     }
     LossGradient {
         loss: 1.0 - cos_sum / d as f64,
         gradient,
+    }
+}
+
+/// The loss written as least squares, for Gauss–Newton / Levenberg–Marquardt steps.
+///
+/// With unit vectors f̂_c = F_c/|F_c| and t̂_c, `1 − cos_c = |f̂_c − t̂_c|²/2`, so the loss is
+/// `(1/2D) Σ_c |r_c|²` with residuals `r_c = f̂_c − t̂_c`, whose Jacobian is
+/// `(I − f̂f̂ᵀ) J_c / |F_c|`. Then `JᵀJ = (J_cᵀJ_c − q qᵀ/|F_c|²)/|F_c|²` with `q = J_cᵀF_c`,
+/// and `Jᵀr` is the loss's gradient.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GaussNewton {
+    /// The loss and its gradient `(1/D) Σ_c J_rᵀ r_c`.
+    pub value: LossGradient,
+    /// `(1/D) Σ_c J_rᵀ J_r`, rotation first.
+    pub normal: [[f64; 6]; 6],
+}
+
+fn gauss_newton_terms(maps: &RayFeatures, target: &[f32], d: usize) -> GaussNewton {
+    let n = target.len() / d;
+    let value = cosine_loss(maps, target, d, true);
+    // Per channel Σ_i J_icᵀ J_ic (upper triangle), Σ_i J_ic F_ic and |F_c|².
+    let mut jj = vec![[0f64; 21]; d];
+    let mut q = vec![[0f64; 6]; d];
+    let mut ff = vec![0f64; d];
+    for i in 0..n {
+        for c in 0..d {
+            let f = maps.features[i * d + c] as f64;
+            let j = &maps.jacobian[(i * d + c) * 6..(i * d + c + 1) * 6];
+            ff[c] += f * f;
+            let mut u = 0;
+            for a in 0..6 {
+                let ja = j[a] as f64;
+                q[c][a] += ja * f;
+                for b in a..6 {
+                    jj[c][u] += ja * j[b] as f64;
+                    u += 1;
+                }
+            }
+        }
+    }
+    let mut normal = [[0f64; 6]; 6];
+    for c in 0..d {
+        if ff[c] <= 1e-16 {
+            continue;
+        }
+        let mut u = 0;
+        for a in 0..6 {
+            for b in a..6 {
+                let v = (jj[c][u] - q[c][a] * q[c][b] / ff[c]) / ff[c] / d as f64;
+                normal[a][b] += v;
+                if a != b {
+                    normal[b][a] += v;
+                }
+                u += 1;
+            }
+        }
+    }
+    GaussNewton { value, normal }
+}
+
+/// Blurs an `h × w` map of `channels` interleaved values per pixel with a Gaussian of `sigma`
+/// pixels (separable, truncated at 3σ, weights renormalised at the borders).
+///
+/// ```
+/// let mut m = vec![0f32; 5 * 5];
+/// m[12] = 1.0; // centre pixel
+/// hrapr_refine::frozen::gaussian_blur(&mut m, 5, 5, 1, 1.0);
+/// assert!((m.iter().sum::<f32>() - 1.0).abs() < 1e-5 && m[12] > m[13] && m[13] > m[14]);
+/// ```
+pub fn gaussian_blur(map: &mut [f32], h: usize, w: usize, channels: usize, sigma: f64) {
+    assert_eq!(map.len(), h * w * channels, "map is not h·w·channels");
+    if sigma <= 0.0 {
+        return;
+    }
+    let radius = (3.0 * sigma).ceil() as isize;
+    let kernel: Vec<f32> = (-radius..=radius)
+        .map(|x| (-(x * x) as f64 / (2.0 * sigma * sigma)).exp() as f32)
+        .collect();
+    let mut tmp = vec![0f32; map.len()];
+    // One pass along an axis of `len` pixels `stride` apart.
+    let pass = |src: &[f32], dst: &mut [f32], len: usize, lines: usize, along: bool| {
+        for line in 0..lines {
+            for i in 0..len {
+                let (lo, hi) = (
+                    (i as isize - radius).max(0),
+                    (i as isize + radius).min(len as isize - 1),
+                );
+                let out = if along {
+                    line * len + i
+                } else {
+                    i * lines + line
+                } * channels;
+                let dst = &mut dst[out..out + channels];
+                dst.fill(0.0);
+                let mut wsum = 0f32;
+                for j in lo..=hi {
+                    let k = kernel[(j - i as isize + radius) as usize];
+                    wsum += k;
+                    let at = if along {
+                        line * len + j as usize
+                    } else {
+                        j as usize * lines + line
+                    } * channels;
+                    for (o, v) in dst.iter_mut().zip(&src[at..at + channels]) {
+                        *o += k * v;
+                    }
+                }
+                dst.iter_mut().for_each(|o| *o /= wsum);
+            }
+        }
+    };
+    pass(map, &mut tmp, w, h, true); // along rows
+    pass(&tmp, map, h, w, false); // along columns
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The blur as one 2-D sum with the 2-D Gaussian weights normalised over the pixels in
+    /// the map: what the separable passes must equal.
+    fn blur_2d(map: &[f32], h: usize, w: usize, c: usize, sigma: f64) -> Vec<f32> {
+        let r = (3.0 * sigma).ceil() as i64;
+        let mut out = vec![0f32; map.len()];
+        for y in 0..h as i64 {
+            for x in 0..w as i64 {
+                let mut wsum = 0f64;
+                let mut acc = vec![0f64; c];
+                for j in (y - r).max(0)..=(y + r).min(h as i64 - 1) {
+                    for i in (x - r).max(0)..=(x + r).min(w as i64 - 1) {
+                        let k = (-(((j - y).pow(2) + (i - x).pow(2)) as f64)
+                            / (2.0 * sigma * sigma))
+                            .exp();
+                        wsum += k;
+                        for ch in 0..c {
+                            acc[ch] += k * map[((j * w as i64 + i) as usize) * c + ch] as f64;
+                        }
+                    }
+                }
+                for ch in 0..c {
+                    out[((y * w as i64 + x) as usize) * c + ch] = (acc[ch] / wsum) as f32;
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn separable_blur_equals_the_2d_sum() {
+        let (h, w, c) = (7, 11, 3);
+        let map: Vec<f32> = (0..h * w * c)
+            .map(|i| ((i * 53 % 97) as f32 / 48.0) - 1.0)
+            .collect();
+        for sigma in [0.6, 1.5, 4.0] {
+            let mut fast = map.clone();
+            gaussian_blur(&mut fast, h, w, c, sigma);
+            let slow = blur_2d(&map, h, w, c, sigma);
+            let worst = fast
+                .iter()
+                .zip(&slow)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0f32, f32::max);
+            assert!(worst < 1e-5, "σ = {sigma}: off by {worst}");
+        }
+        // A constant map stays constant (weights renormalised at the borders).
+        let mut ones = vec![1f32; h * w * c];
+        gaussian_blur(&mut ones, h, w, c, 2.0);
+        assert!(ones.iter().all(|v| (v - 1.0).abs() < 1e-6));
     }
 }

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::dense::DenseExtractor;
 use crate::field::FeatureField;
-use crate::frozen::FrozenField;
+use crate::frozen::{FrozenField, GaussNewton};
 use crate::render::{directions_tensor, render_view, RenderConfig};
 use crate::twist::{apply_twist, pose_tensors, so3_exp};
 use crate::RefineError;
@@ -72,6 +72,36 @@ pub struct PoseModeConfig {
     pub beta1: f64,
     /// Adam β₂.
     pub beta2: f64,
+    /// Coarse-to-fine: Gaussian blur (render-grid pixels) of both maps at step 1, falling
+    /// linearly to 0 at step `blur_steps + 1`; 0 = off (NeFeS). Widens the loss's basin for
+    /// poses far from the truth.
+    #[serde(default)]
+    pub blur_sigma: f64,
+    /// Steps over which the blur falls to 0.
+    #[serde(default)]
+    pub blur_steps: usize,
+    /// How a step is taken (Adam as NeFeS, or Levenberg–Marquardt).
+    #[serde(default)]
+    pub optimizer: PoseOptimizer,
+}
+
+/// The optimiser of the pose mode.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum PoseOptimizer {
+    /// Adam on the twist with [`PoseModeConfig`]'s two rates (NeFeS).
+    #[default]
+    Adam,
+    /// Levenberg–Marquardt on the loss written as least squares
+    /// ([`crate::frozen::GaussNewton`]): each step solves `(H + λ diag H) δ = −g`, clips δ to
+    /// the largest rotation / translation, and keeps the candidate only when the loss fell
+    /// (λ ÷ 3), else stays and raises λ (× 4). One rendering with Jacobian per step, as Adam.
+    LevenbergMarquardt {
+        /// Largest rotation of one step (rad).
+        max_rotation: f64,
+        /// Largest translation of one step (m).
+        max_translation: f64,
+    },
 }
 
 impl PoseModeConfig {
@@ -82,6 +112,9 @@ impl PoseModeConfig {
             lr_translation: 0.01,
             beta1: 0.9,
             beta2: 0.999,
+            blur_sigma: 0.0,
+            blur_steps: 0,
+            optimizer: PoseOptimizer::Adam,
         }
     }
     /// NeFeS's outdoor rates.
@@ -91,7 +124,25 @@ impl PoseModeConfig {
             lr_translation: 0.1,
             beta1: 0.9,
             beta2: 0.999,
+            blur_sigma: 0.0,
+            blur_steps: 0,
+            optimizer: PoseOptimizer::Adam,
         }
+    }
+
+    /// The blur at step `step` (from 1): depends on the step only, so a short run is the
+    /// start of a long one.
+    ///
+    /// ```
+    /// let mut c = hrapr_refine::refine::PoseModeConfig::indoor();
+    /// (c.blur_sigma, c.blur_steps) = (2.0, 4);
+    /// assert_eq!([c.blur_at(1), c.blur_at(3), c.blur_at(5)], [2.0, 1.0, 0.0]);
+    /// ```
+    pub fn blur_at(&self, step: usize) -> f64 {
+        if self.blur_steps == 0 || step > self.blur_steps {
+            return 0.0;
+        }
+        self.blur_sigma * (1.0 - (step - 1) as f64 / self.blur_steps as f64)
     }
 }
 
@@ -242,8 +293,25 @@ impl Refiner for FieldRefiner {
                 self.frozen.feature_dim()
             )));
         }
+        match self.config.optimizer {
+            PoseOptimizer::Adam => self.refine_adam(query.initial, &target, steps),
+            PoseOptimizer::LevenbergMarquardt {
+                max_rotation,
+                max_translation,
+            } => self.refine_lm(query.initial, &target, steps, max_rotation, max_translation),
+        }
+    }
+}
+
+impl FieldRefiner {
+    fn refine_adam(
+        &self,
+        initial: Pose,
+        target: &[f32],
+        steps: usize,
+    ) -> Result<Refined, RefineError> {
         let c = self.config;
-        let mut pose = query.initial;
+        let mut pose = initial;
         let (mut m, mut v) = ([0.0f64; 6], [0.0f64; 6]);
         let mut poses = vec![pose];
         let mut losses = Vec::with_capacity(steps + 1);
@@ -251,8 +319,9 @@ impl Refiner for FieldRefiner {
         // the same iterates as accumulating r and τ for small steps, without the series' error
         // growing with the total rotation.
         for step in 1..=steps {
-            let (loss, g) = self.loss_and_gradient(&target, &pose, true);
-            let g = g.unwrap_or([0.0; 6]);
+            // The loss recorded is the sharp one; the step follows the smoothed one's gradient.
+            let (loss, out) = self.frozen.step_terms(target, &pose, c.blur_at(step));
+            let g = out.gradient;
             if !loss.is_finite() || g.iter().any(|x| !x.is_finite()) {
                 return Err(RefineError::NonFinite { step });
             }
@@ -277,8 +346,79 @@ impl Refiner for FieldRefiner {
             );
             poses.push(pose);
         }
-        let (last, _) = self.loss_and_gradient(&target, &pose, false);
+        let (last, _) = self.loss_and_gradient(target, &pose, false);
         losses.push(last);
         Ok(Refined { poses, losses })
     }
+
+    fn refine_lm(
+        &self,
+        initial: Pose,
+        target: &[f32],
+        steps: usize,
+        max_rotation: f64,
+        max_translation: f64,
+    ) -> Result<Refined, RefineError> {
+        let frozen = &self.frozen;
+        let mut best = initial;
+        let mut maps = frozen.render(&best, true);
+        let mut lambda = 1e-3;
+        let mut poses = vec![best];
+        let mut losses = vec![frozen.loss_of(&maps, target, 0.0)];
+        for step in 1..=steps {
+            let sigma = self.config.blur_at(step);
+            let gn = frozen.gauss_newton(&maps, target, sigma);
+            let delta = lm_step(&gn, lambda, max_rotation, max_translation);
+            if !gn.value.loss.is_finite() || delta.iter().any(|x| !x.is_finite()) {
+                return Err(RefineError::NonFinite { step });
+            }
+            let candidate = apply_twist(
+                &best,
+                [delta[0], delta[1], delta[2]],
+                [delta[3], delta[4], delta[5]],
+            );
+            let cand_maps = frozen.render(&candidate, true);
+            // Compared at this step's blur, where the step was computed.
+            if frozen.loss_of(&cand_maps, target, sigma) < gn.value.loss {
+                best = candidate;
+                maps = cand_maps;
+                lambda = (lambda / 3.0).max(1e-7);
+            } else {
+                lambda = (lambda * 4.0).min(1e7);
+            }
+            poses.push(best);
+            losses.push(frozen.loss_of(&maps, target, 0.0));
+        }
+        Ok(Refined { poses, losses })
+    }
+}
+
+/// `δ = −(H + λ diag H)⁻¹ g`, scaled down to the largest rotation and translation.
+fn lm_step(gn: &GaussNewton, lambda: f64, max_rotation: f64, max_translation: f64) -> [f64; 6] {
+    let h = nalgebra::Matrix6::from_fn(|a, b| gn.normal[a][b]);
+    let g = nalgebra::Vector6::from_fn(|a, _| gn.value.gradient[a]);
+    // A floor on the diagonal keeps directions the map does not see (zero rows) from blowing up.
+    let floor = 1e-9 * h.diagonal().max().max(1e-12);
+    let mut damped = h;
+    for a in 0..6 {
+        damped[(a, a)] += lambda * h[(a, a)].max(floor) + floor;
+    }
+    let delta = match damped.cholesky() {
+        Some(ch) => -ch.solve(&g),
+        None => return [0.0; 6],
+    };
+    let rot = delta.fixed_rows::<3>(0).norm();
+    let tr = delta.fixed_rows::<3>(3).norm();
+    let scale = 1f64
+        .min(if rot > max_rotation {
+            max_rotation / rot
+        } else {
+            1.0
+        })
+        .min(if tr > max_translation {
+            max_translation / tr
+        } else {
+            1.0
+        });
+    std::array::from_fn(|a| delta[a] * scale)
 }

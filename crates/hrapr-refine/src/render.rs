@@ -139,6 +139,53 @@ pub fn sample_depths(
     Tensor::from_data(TensorData::new(z, [n, k]), device)
 }
 
+/// `[N, K]` training sample depths concentrated where the surface is: for a ray whose surface
+/// depth is known (`surfaces[i] > 0`), half of its samples are stratified over
+/// `surface ± band` (clipped to `[near, far]`) and the other half over `[near, far]`, merged in
+/// order; rays without a depth get `K` stratified samples as [`sample_depths`] draws them.
+/// `jitter` holds `N·K` values in `[0, 1)`.
+///
+/// ```
+/// use hrapr_refine::render::{band_depths, RenderConfig};
+/// let cfg = RenderConfig { height: 1, width: 2, near: 0.0, far: 4.0, samples: 8 };
+/// let z = band_depths(&cfg, &[2.0, 0.0], 0.25, &[0.5; 16]);
+/// assert_eq!(z.len(), 16);
+/// assert_eq!(z[..8].iter().filter(|&&v| (v - 2.0).abs() <= 0.25).count(), 4);
+/// assert!(z[..8].windows(2).all(|p| p[0] <= p[1]));
+/// assert_eq!(&z[8..], &[0.25, 0.75, 1.25, 1.75, 2.25, 2.75, 3.25, 3.75]);
+/// ```
+pub fn band_depths(cfg: &RenderConfig, surfaces: &[f32], band: f64, jitter: &[f32]) -> Vec<f32> {
+    let k = cfg.samples;
+    let n = surfaces.len();
+    assert_eq!(jitter.len(), n * k, "jitter is not N·K");
+    let stratified = |lo: f64, hi: f64, count: usize, u: &[f32], out: &mut Vec<f32>| {
+        let step = (hi - lo) / count as f64;
+        for (j, &uj) in u.iter().enumerate().take(count) {
+            out.push((lo + (j as f64 + uj as f64) * step) as f32);
+        }
+    };
+    let mut z = Vec::with_capacity(n * k);
+    let mut ray = Vec::with_capacity(k);
+    for (i, &s) in surfaces.iter().enumerate() {
+        let u = &jitter[i * k..(i + 1) * k];
+        ray.clear();
+        let (lo, hi) = (
+            (s as f64 - band).max(cfg.near),
+            (s as f64 + band).min(cfg.far),
+        );
+        if s > 0.0 && band > 0.0 && hi > lo {
+            let kb = k / 2;
+            stratified(lo, hi, kb, &u[..kb], &mut ray);
+            stratified(cfg.near, cfg.far, k - kb, &u[kb..], &mut ray);
+            ray.sort_by(f32::total_cmp);
+        } else {
+            stratified(cfg.near, cfg.far, k, u, &mut ray);
+        }
+        z.extend_from_slice(&ray);
+    }
+    z
+}
+
 /// Renders the whole grid at a pose given as rotation `r` `[3, 3]` (camera-to-world) and centre
 /// `t` `[3]` tensors, which may carry gradients (features composited with attached weights).
 /// `dirs_cam` are [`grid_directions`].

@@ -12,7 +12,7 @@ use hrapr_refine::field::{FeatureField, FieldConfig};
 use hrapr_refine::field_dir::{save_field, train_fingerprint, FieldMeta, LoadedField};
 use hrapr_refine::fit::{fit_field, FieldTrainConfig};
 use hrapr_refine::frozen::FrozenField;
-use hrapr_refine::refine::{FieldRefiner, PoseModeConfig, Query, Refiner};
+use hrapr_refine::refine::{FieldRefiner, PoseModeConfig, PoseOptimizer, Query, Refiner};
 use hrapr_refine::render::RenderConfig;
 use hrapr_refine::twist::apply_twist;
 use hrapr_synth::generate::{generate, SynthConfig};
@@ -146,6 +146,109 @@ fn hand_written_gradient_equals_autodiff_and_finite_differences() {
     assert!((lr - out.loss).abs() < 1e-3, "{lr} vs {}", out.loss);
 }
 
+#[test]
+fn smoothed_gradient_matches_finite_differences_of_the_smoothed_loss() {
+    let (_, exact, pose, target) = small_problem();
+    let sigma = 1.5;
+    let out = exact.loss_and_gradient_smoothed(&target, &pose, true, sigma);
+    let sharp = exact.loss_and_gradient(&target, &pose, true);
+    // Blurring changes the function: neither the loss nor the gradient is the sharp one's.
+    assert!(
+        (out.loss - sharp.loss).abs() > 1e-3,
+        "{} vs {}",
+        out.loss,
+        sharp.loss
+    );
+    let worst = finite_difference_gap(
+        |p| {
+            exact
+                .loss_and_gradient_smoothed(&target, p, false, sigma)
+                .loss
+        },
+        &pose,
+        &out.gradient,
+    );
+    assert!(worst < 0.05, "finite differences off by {worst:.4}");
+    // σ = 0 is the sharp loss exactly.
+    assert_eq!(
+        exact.loss_and_gradient_smoothed(&target, &pose, true, 0.0),
+        sharp
+    );
+}
+
+#[test]
+fn gauss_newton_matrix_equals_finite_difference_residual_jacobian() {
+    let (_, exact, pose, target) = small_problem();
+    let d = exact.feature_dim();
+    let n = target.len() / d;
+    for sigma in [0.0, 1.2] {
+        let maps = exact.render(&pose, true);
+        let gn = exact.gauss_newton(&maps, &target, sigma);
+        // Independent: residuals f̂_c of blurred renderings at twisted poses, central
+        // differences, then (1/D) Σ_c J_rᵀ J_r.
+        let unit = |p: &Pose| -> Vec<f64> {
+            let mut f = exact.render(p, false).features;
+            hrapr_refine::frozen::gaussian_blur(&mut f, 6, 8, d, sigma);
+            let mut out = vec![0.0; n * d];
+            for c in 0..d {
+                let norm = (0..n)
+                    .map(|i| (f[i * d + c] as f64).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                for i in 0..n {
+                    out[c * n + i] = f[i * d + c] as f64 / norm;
+                }
+            }
+            out
+        };
+        let eps = 1e-3;
+        let cols: Vec<Vec<f64>> = (0..6)
+            .map(|q| {
+                let mut dv = [0.0; 6];
+                dv[q] = eps;
+                let plus = unit(&apply_twist(
+                    &pose,
+                    [dv[0], dv[1], dv[2]],
+                    [dv[3], dv[4], dv[5]],
+                ));
+                dv[q] = -eps;
+                let minus = unit(&apply_twist(
+                    &pose,
+                    [dv[0], dv[1], dv[2]],
+                    [dv[3], dv[4], dv[5]],
+                ));
+                plus.iter()
+                    .zip(&minus)
+                    .map(|(a, b)| (a - b) / (2.0 * eps))
+                    .collect()
+            })
+            .collect();
+        let mut worst: f64 = 0.0;
+        let scale = (0..6).map(|a| gn.normal[a][a]).fold(0.0, f64::max);
+        assert!(scale > 1e-6, "a zero matrix would pass: {:?}", gn.normal);
+        for a in 0..6 {
+            for b in 0..6 {
+                let fd: f64 = cols[a]
+                    .iter()
+                    .zip(&cols[b])
+                    .map(|(x, y)| x * y)
+                    .sum::<f64>()
+                    / d as f64;
+                worst = worst.max((fd - gn.normal[a][b]).abs() / scale);
+            }
+        }
+        assert!(
+            worst < 0.02,
+            "σ = {sigma}: JᵀJ off by {worst:.4} of its largest diagonal"
+        );
+        // Its gradient is the smoothed loss's.
+        assert_eq!(
+            gn.value,
+            exact.loss_and_gradient_smoothed(&target, &pose, true, sigma)
+        );
+    }
+}
+
 fn pretrained_backbone(device: &Device) -> EfficientNet {
     let pth = fetch_lite0(&cache_dir())
         .unwrap_or_else(|e| panic!("the Lite0 weights are needed and could not be fetched: {e}"));
@@ -212,62 +315,73 @@ fn on_a_fitted_room_the_loss_is_lowest_at_the_truth_and_refinement_moves_towards
     .unwrap();
     let loaded = LoadedField::load(&dir, &device).unwrap();
     loaded.check_dataset(&ds).unwrap();
-    let refiner = loaded.refiner(PoseModeConfig::indoor());
-    let mut improved = 0;
-    let frames = [10usize, 50, 90, 130];
-    for &i in &frames {
-        let f = &ds.train[i];
-        let img = load_rgb(f).unwrap();
-        let axis = Vector3::new(0.3, 1.0, -0.2).normalize();
-        let rot = UnitQuaternion::from_axis_angle(
-            &nalgebra::Unit::new_normalize(axis),
-            4f64.to_radians(),
-        ) * f.pose.rotation;
-        let start = Pose::new(f.pose.centre + Vector3::new(0.08, -0.05, 0.07), rot);
-        let target = refiner.query_features(&img);
-        let at_truth = refiner.loss_and_gradient(&target, &f.pose, false).0;
-        let at_start = refiner.loss_and_gradient(&target, &start, false).0;
-        assert!(
-            at_truth < at_start,
-            "frame {i}: loss at the true pose {at_truth:.4} ≥ at the perturbed one {at_start:.4}"
-        );
-        let out = refiner
-            .refine(
-                &Query {
-                    image: &img,
-                    initial: start,
-                },
-                40,
-            )
-            .unwrap();
-        let end = out.poses[40];
-        let (t0, r0) = (
-            translation_error_m(&start, &f.pose),
-            rotation_error_deg(&start, &f.pose),
-        );
-        let (t1, r1) = (
-            translation_error_m(&end, &f.pose),
-            rotation_error_deg(&end, &f.pose),
-        );
-        assert!(
-            out.losses[40] < out.losses[0],
-            "frame {i}: loss rose {:.4} → {:.4}",
-            out.losses[0],
-            out.losses[40]
-        );
-        if t1 < t0 && r1 < r0 {
-            improved += 1;
+    // NeFeS's Adam, and Levenberg–Marquardt with the coarse-to-fine blur.
+    let mut lm = PoseModeConfig::indoor();
+    lm.optimizer = PoseOptimizer::LevenbergMarquardt {
+        max_rotation: 0.1,
+        max_translation: 0.25,
+    };
+    (lm.blur_sigma, lm.blur_steps) = (2.0, 10);
+    for mode in [PoseModeConfig::indoor(), lm] {
+        let refiner = LoadedField::load(&dir, &device).unwrap().refiner(mode);
+        eprintln!("{mode:?}");
+        let mut improved = 0;
+        let frames = [10usize, 50, 90, 130];
+        for &i in &frames {
+            let f = &ds.train[i];
+            let img = load_rgb(f).unwrap();
+            let axis = Vector3::new(0.3, 1.0, -0.2).normalize();
+            let rot = UnitQuaternion::from_axis_angle(
+                &nalgebra::Unit::new_normalize(axis),
+                4f64.to_radians(),
+            ) * f.pose.rotation;
+            let start = Pose::new(f.pose.centre + Vector3::new(0.08, -0.05, 0.07), rot);
+            let target = refiner.query_features(&img);
+            let at_truth = refiner.loss_and_gradient(&target, &f.pose, false).0;
+            let at_start = refiner.loss_and_gradient(&target, &start, false).0;
+            assert!(
+                at_truth < at_start,
+                "frame {i}: loss at the true pose {at_truth:.4} ≥ at the perturbed one {at_start:.4}"
+            );
+            let out = refiner
+                .refine(
+                    &Query {
+                        image: &img,
+                        initial: start,
+                    },
+                    40,
+                )
+                .unwrap();
+            let end = out.poses[40];
+            let (t0, r0) = (
+                translation_error_m(&start, &f.pose),
+                rotation_error_deg(&start, &f.pose),
+            );
+            let (t1, r1) = (
+                translation_error_m(&end, &f.pose),
+                rotation_error_deg(&end, &f.pose),
+            );
+            assert!(
+                out.losses[40] < out.losses[0],
+                "frame {i}: loss rose {:.4} → {:.4}",
+                out.losses[0],
+                out.losses[40]
+            );
+            if t1 < t0 && r1 < r0 {
+                improved += 1;
+            }
+            eprintln!(
+                "frame {i}: {t0:.3} m {r0:.2}° → {t1:.3} m {r1:.2}°, loss {:.4} → {:.4}",
+                out.losses[0], out.losses[40]
+            );
         }
-        eprintln!(
-            "frame {i}: {t0:.3} m {r0:.2}° → {t1:.3} m {r1:.2}°, loss {:.4} → {:.4}",
-            out.losses[0], out.losses[40]
+        assert!(
+            improved >= 3,
+            "only {improved} of {} perturbed poses moved towards the truth",
+            frames.len()
         );
     }
-    assert!(
-        improved >= 3,
-        "only {improved} of {} perturbed poses moved towards the truth",
-        frames.len()
-    );
+    let refiner = loaded.refiner(PoseModeConfig::indoor());
 
     // A prediction outside the field's box: a clear error naming the position, no refinement.
     let f = &ds.train[0];

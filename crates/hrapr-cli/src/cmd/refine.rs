@@ -14,7 +14,7 @@ use hrapr_learn::weights::load_backbone;
 use hrapr_refine::dense::DenseExtractor;
 use hrapr_refine::field_dir::{save_field, train_fingerprint, FieldDir, FieldMeta, LoadedField};
 use hrapr_refine::fit::{fit_field, FieldTrainConfig};
-use hrapr_refine::refine::{PoseModeConfig, Query, Refiner};
+use hrapr_refine::refine::{PoseModeConfig, PoseOptimizer, Query, Refiner};
 use hrapr_refine::schedule::RefineSchedule;
 use hrapr_refine::RefineError;
 use std::path::{Path, PathBuf};
@@ -67,6 +67,10 @@ pub struct FieldTrainArgs {
     /// taken at one fixed exposure.
     #[arg(long)]
     pub no_exposure: bool,
+    /// With depth: half of each training ray's samples within ± this many metres of its depth
+    /// (samples concentrated where density is); 0 = uniform stratified samples only.
+    #[arg(long, default_value_t = FieldTrainConfig::default().depth_band)]
+    pub depth_band: f64,
     /// Seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -102,6 +106,9 @@ fn field_train(a: FieldTrainArgs) -> Result<()> {
         return Ok(());
     }
     let (height, width) = parse_grid(&a.grid)?;
+    if !(a.depth_band >= 0.0 && a.depth_band.is_finite()) {
+        bail!("--depth-band must be a finite number of metres ≥ 0");
+    }
     if a.resolutions.is_empty() || a.resolutions.iter().any(|r| *r < 2) {
         bail!("--resolutions needs at least one resolution ≥ 2");
     }
@@ -133,6 +140,7 @@ fn field_train(a: FieldTrainArgs) -> Result<()> {
         rays_per_step: a.rays,
         use_depth: !a.no_depth,
         exposure: !a.no_exposure,
+        depth_band: a.depth_band,
         seed: a.seed,
         ..Default::default()
     };
@@ -231,6 +239,24 @@ pub struct RefineArgs {
     /// Adam rate of the translation (m), instead of the preset's.
     #[arg(long)]
     pub lr_translation: Option<f64>,
+    /// Coarse-to-fine: blur both feature maps by a Gaussian of this many render-grid pixels at
+    /// the first step, falling linearly to none after --blur-steps steps (0: off, as NeFeS).
+    #[arg(long, default_value_t = 0.0)]
+    pub blur_sigma: f64,
+    /// Steps over which the blur falls to none.
+    #[arg(long, default_value_t = 0)]
+    pub blur_steps: usize,
+    /// Pose optimiser: `adam` (NeFeS: --lr-rotation/--lr-translation per step) or `lm`
+    /// (Levenberg–Marquardt on the least-squares form of the loss, steps clipped to
+    /// --max-rotation-step / --max-translation-step).
+    #[arg(long, value_enum, default_value = "adam")]
+    pub optimizer: OptimizerArg,
+    /// Largest rotation of one Levenberg–Marquardt step (rad).
+    #[arg(long, default_value_t = 0.1)]
+    pub max_rotation_step: f64,
+    /// Largest translation of one Levenberg–Marquardt step (m).
+    #[arg(long, default_value_t = 0.25)]
+    pub max_translation_step: f64,
     /// Refine only the first N queries (a quick look).
     #[arg(long)]
     pub limit: Option<usize>,
@@ -240,6 +266,15 @@ pub struct RefineArgs {
     /// Redo when the outputs exist.
     #[arg(long)]
     pub overwrite: bool,
+}
+
+/// `--optimizer` values.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OptimizerArg {
+    /// Adam with a rate for rotation and one for translation (NeFeS).
+    Adam,
+    /// Levenberg–Marquardt.
+    Lm,
 }
 
 /// Runs `hrapr refine`.
@@ -288,6 +323,22 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
     }
     if !(pose_mode.lr_rotation > 0.0 && pose_mode.lr_translation > 0.0) {
         bail!("--lr-rotation and --lr-translation must be positive");
+    }
+    if !(a.blur_sigma >= 0.0 && a.blur_sigma.is_finite()) {
+        bail!("--blur-sigma must be a finite number ≥ 0");
+    }
+    if (a.blur_sigma > 0.0) != (a.blur_steps > 0) {
+        bail!("--blur-sigma and --blur-steps go together (both positive, or both 0)");
+    }
+    (pose_mode.blur_sigma, pose_mode.blur_steps) = (a.blur_sigma, a.blur_steps);
+    if a.optimizer == OptimizerArg::Lm {
+        if !(a.max_rotation_step > 0.0 && a.max_translation_step > 0.0) {
+            bail!("--max-rotation-step and --max-translation-step must be positive");
+        }
+        pose_mode.optimizer = PoseOptimizer::LevenbergMarquardt {
+            max_rotation: a.max_rotation_step,
+            max_translation: a.max_translation_step,
+        };
     }
     let refiner = field.refiner(pose_mode);
     let preds = read_pose_file(&a.predictions)?;
