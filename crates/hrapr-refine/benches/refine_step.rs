@@ -1,8 +1,9 @@
 //! One pose-mode refinement step at the default render grid (30×40 rays, 48 samples, grids
 //! 16³/32³/64³ with 16 features): the loss and its twist gradient by hand ([`FrozenField`], with
-//! and without early ray termination) against the same through burn's autodiff.
+//! and without early ray termination) against the same through burn's autodiff, and a
+//! Levenberg–Marquardt step's terms (sharp and blurred).
 //!
-//! `cargo bench -p hrapr-refine --bench refine_step`
+//! `cargo bench --workspace --bench refine_step`
 //!
 //! The field is synthetic — a room-sized box with a dense slab across the view — so that rays
 //! terminate about where they do in a fitted room; the cost of a step does not depend on the
@@ -76,6 +77,20 @@ fn refine_step(c: &mut Criterion) {
     });
     grp.bench_function("by_hand_every_sample", |b| {
         b.iter(|| exact.loss_and_gradient(&target, &pose, true))
+    });
+    // A Levenberg–Marquardt step: the rendering with Jacobians plus the Gauss–Newton matrix
+    // (and, in the coarse-to-fine phase, blurring maps and Jacobians at σ = 4 px).
+    grp.bench_function("lm_step", |b| {
+        b.iter(|| {
+            let maps = frozen.render(&pose, true);
+            frozen.gauss_newton(&maps, &target, 0.0)
+        })
+    });
+    grp.bench_function("lm_step_blurred_sigma4", |b| {
+        b.iter(|| {
+            let maps = frozen.render(&pose, true);
+            frozen.gauss_newton(&maps, &target, 4.0)
+        })
     });
     grp.bench_function("burn_autodiff", |b| {
         b.iter(|| refiner.loss_and_gradient_autodiff(&target, &pose, true))

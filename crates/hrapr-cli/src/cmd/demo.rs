@@ -74,6 +74,12 @@ pub struct DemoPlan {
     pub lr_rotation: f64,
     /// Adam rate of the pose mode's translation (m).
     pub lr_translation: f64,
+    /// Levenberg–Marquardt steps (clipped to 0.1 rad / 0.25 m) instead of Adam.
+    pub levenberg_marquardt: bool,
+    /// Coarse-to-fine blur of both maps at the first step (render-grid pixels).
+    pub blur_sigma: f64,
+    /// Steps over which the blur falls to none.
+    pub blur_steps: usize,
     /// Steps for reliable queries.
     pub hs_steps: usize,
     /// Steps for the others.
@@ -103,6 +109,9 @@ impl DemoPlan {
                 gamma: 0.95,
                 lr_rotation: 0.02,
                 lr_translation: 0.05,
+                levenberg_marquardt: true,
+                blur_sigma: 1.6,
+                blur_steps: 10,
                 dth: 0.2,
                 hs_steps: 10,
                 ls_steps: 50,
@@ -129,6 +138,12 @@ impl DemoPlan {
                 gamma: 0.98,
                 lr_rotation: 0.02,
                 lr_translation: 0.05,
+                // Levenberg–Marquardt from a 4-pixel blur (a tenth of the grid's width) fading
+                // over 10 steps: 50 steps cut both medians by more than 40 %, where Adam at the
+                // rates above reached −44 % / −10 % (README).
+                levenberg_marquardt: true,
+                blur_sigma: 4.0,
+                blur_steps: 10,
                 dth: 0.2,
                 hs_steps: 10,
                 ls_steps: 50,
@@ -308,9 +323,13 @@ pub fn run(a: DemoArgs) -> Result<()> {
         outdoor: false,
         lr_rotation: Some(plan.lr_rotation),
         lr_translation: Some(plan.lr_translation),
-        blur_sigma: 0.0,
-        blur_steps: 0,
-        optimizer: refine::OptimizerArg::Adam,
+        blur_sigma: plan.blur_sigma,
+        blur_steps: plan.blur_steps,
+        optimizer: if plan.levenberg_marquardt {
+            refine::OptimizerArg::Lm
+        } else {
+            refine::OptimizerArg::Adam
+        },
         max_rotation_step: 0.1,
         max_translation_step: 0.25,
         limit: None,

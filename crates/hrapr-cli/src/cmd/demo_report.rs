@@ -116,17 +116,28 @@ pub fn write(
           <b>Good</b> means: lower median errors, higher shares of accurate poses, and the hierarchical row about as accurate as 50 \
           steps everywhere while spending fewer steps.</p>\n";
     // Setup.
+    let optimiser = if plan.levenberg_marquardt {
+        format!(
+            "Levenberg–Marquardt on the loss's least-squares form (steps ≤ 0.1 rad, 0.25 m), both maps blurred by σ = {} px at the first step, fading to none over {} steps",
+            plan.blur_sigma, plan.blur_steps
+        )
+    } else {
+        format!(
+            "Adam (rotation {} rad, translation {} m per step)",
+            plan.lr_rotation, plan.lr_translation
+        )
+    };
     let _ = writeln!(
         s,
         "<h2>Setup</h2><table><tr><th>item</th><th>value</th></tr>\
          <tr><td>scene</td><td>procedural room (hrapr synth), {} training / {} test images at {}×{}, with depth</td></tr>\
          <tr><td>APR and extractor E</td><td>PoseNet head (1280→1024 embedding→pose) on a frozen ImageNet EfficientNet-Lite0, {} epochs, input {}²</td></tr>\
          <tr><td>uncertainty</td><td>γ = {}, d<sub>th</sub> = {} m, 1024-d embeddings</td></tr>\
-         <tr><td>refiner</td><td>feature field (grids {:?}, 16 features, {}×{} render, {} samples/ray), NeFeS pose mode, Adam (rotation {} rad, translation {} m per step), keep the APR pose when the loss rises</td></tr>\
+         <tr><td>refiner</td><td>feature field (grids {:?}, 16 features, {}×{} render, {} samples/ray), NeFeS pose mode (twist on the pose, per-channel cosine loss), {}; keep the APR pose when the loss rises</td></tr>\
          <tr><td>schedule</td><td>{} steps when S ≥ γ, {} otherwise; baseline: {} steps everywhere</td></tr>\
          <tr><td>queries evaluated</td><td>{}</td></tr></table>",
         plan.train_frames, plan.test_frames, plan.size.0, plan.size.1, plan.epochs, plan.crop, plan.gamma, plan.dth,
-        plan.resolutions, plan.grid.0, plan.grid.1, plan.samples, plan.lr_rotation, plan.lr_translation, plan.hs_steps, plan.ls_steps, plan.ls_steps, summary.queries
+        plan.resolutions, plan.grid.0, plan.grid.1, plan.samples, optimiser, plan.hs_steps, plan.ls_steps, plan.ls_steps, summary.queries
     );
     // The table.
     s += "<h2>Results</h2><p>Median errors: lower is better. Shares of queries within (0.25 m, 2°), (0.5 m, 5°), (5 m, 10°): higher is better. \

@@ -380,7 +380,14 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
     let t0 = Instant::now();
     let mut per_n: Vec<PoseList> = a.steps.iter().map(|_| PoseList::new()).collect();
     let mut live_out = PoseList::new();
-    let mut losses_csv = String::from("name,steps,loss_initial,loss_final,similarity\n");
+    // Uniform runs add the loss after each kept step count (loss_N).
+    let mut losses_csv = String::from("name,steps,loss_initial,loss_final,similarity");
+    if !live {
+        for n in &a.steps {
+            losses_csv.push_str(&format!(",loss_{n}"));
+        }
+    }
+    losses_csv.push('\n');
     let (mut spent, mut outside, mut kept) = (0usize, 0usize, 0usize);
     for f in &frames {
         let init = *preds.get(&f.name).with_context(|| {
@@ -430,13 +437,19 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
             kept += 1;
         }
         losses_csv.push_str(&format!(
-            "{},{},{:.6},{:.6},{}\n",
+            "{},{},{:.6},{:.6},{}",
             f.name,
             r.steps(),
             r.losses[0],
             r.losses[r.steps()],
             s.map_or(String::new(), |v| v.to_string())
         ));
+        if !live {
+            for &n in &a.steps {
+                losses_csv.push_str(&format!(",{:.6}", r.losses[n.min(r.steps())]));
+            }
+        }
+        losses_csv.push('\n');
         if live {
             push(&mut live_out, r.pose_after(steps, a.verify))?;
         } else {
