@@ -269,66 +269,36 @@ fn main() {
         eprintln!("warm start: {:.2} s", t0.elapsed().as_secs_f64());
         FeatureField::from_levels(&grid_cfg, levels, &dev)
     };
+    // Grids at their rate, with and without the depth band.
+    let grids = |field: FeatureField, band: f64| {
+        train(
+            field,
+            0.02,
+            band,
+            secs,
+            &train_rays,
+            &test_rays,
+            &render,
+            &dev,
+        )
+    };
+    let cold = || FeatureField::new(&grid_cfg, &dev);
     let runs: Vec<Run<'_>> = vec![
         (
             "grids, depth warm start (lr 0.02)",
-            Box::new(|| {
-                train(
-                    warm(),
-                    0.02,
-                    0.0,
-                    secs,
-                    &train_rays,
-                    &test_rays,
-                    &render,
-                    &dev,
-                )
-            }),
+            Box::new(|| grids(warm(), 0.0)),
         ),
         (
             "grids, depth warm start, depth band ±0.3 m",
-            Box::new(|| {
-                train(
-                    warm(),
-                    0.02,
-                    0.3,
-                    secs,
-                    &train_rays,
-                    &test_rays,
-                    &render,
-                    &dev,
-                )
-            }),
+            Box::new(|| grids(warm(), 0.3)),
         ),
         (
             "grids, cold start, depth band ±0.3 m",
-            Box::new(|| {
-                train(
-                    FeatureField::new(&grid_cfg, &dev),
-                    0.02,
-                    0.3,
-                    secs,
-                    &train_rays,
-                    &test_rays,
-                    &render,
-                    &dev,
-                )
-            }),
+            Box::new(|| grids(cold(), 0.3)),
         ),
         (
             "grids 16³/32³/64³, cold start (lr 0.02)",
-            Box::new(|| {
-                train(
-                    FeatureField::new(&grid_cfg, &dev),
-                    0.02,
-                    0.0,
-                    secs,
-                    &train_rays,
-                    &test_rays,
-                    &render,
-                    &dev,
-                )
-            }),
+            Box::new(|| grids(cold(), 0.0)),
         ),
         (
             "PE-MLP 10 freq, 4 × 128 (lr 5e-4)",

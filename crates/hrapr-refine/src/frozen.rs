@@ -561,10 +561,13 @@ fn gauss_newton_terms(maps: &RayFeatures, target: &[f32], d: usize) -> GaussNewt
 /// pixels (separable, truncated at 3σ, weights renormalised at the borders).
 ///
 /// ```
-/// let mut m = vec![0f32; 5 * 5];
-/// m[12] = 1.0; // centre pixel
-/// hrapr_refine::frozen::gaussian_blur(&mut m, 5, 5, 1, 1.0);
-/// assert!((m.iter().sum::<f32>() - 1.0).abs() < 1e-5 && m[12] > m[13] && m[13] > m[14]);
+/// let mut m = vec![0f32; 9 * 9];
+/// m[40] = 1.0; // the centre pixel spreads symmetrically, falling off with distance
+/// hrapr_refine::frozen::gaussian_blur(&mut m, 9, 9, 1, 1.0);
+/// assert!(m[40] > m[41] && m[41] > m[42] && m[41] == m[39] && m[31] == m[41]);
+/// let mut flat = vec![0.5f32; 9 * 9]; // a constant map stays constant, borders included
+/// hrapr_refine::frozen::gaussian_blur(&mut flat, 9, 9, 1, 1.0);
+/// assert!(flat.iter().all(|v| (v - 0.5).abs() < 1e-6));
 /// ```
 pub fn gaussian_blur(map: &mut [f32], h: usize, w: usize, channels: usize, sigma: f64) {
     assert_eq!(map.len(), h * w * channels, "map is not h·w·channels");
