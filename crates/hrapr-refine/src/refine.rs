@@ -35,8 +35,8 @@ pub struct Refined {
 }
 
 impl Refined {
-    /// The pose after `n` steps; with `verify`, the initial pose when the loss got worse
-    /// (NeFeS keeps the APR's pose then, indoors).
+    /// The pose after `n` steps (the last one when the refiner stopped earlier); with `verify`,
+    /// the initial pose when the loss got worse (NeFeS keeps the APR's pose then, indoors).
     pub fn pose_after(&self, n: usize, verify: bool) -> Pose {
         let n = n.min(self.poses.len() - 1);
         if verify && self.losses[n] > self.losses[0] {
@@ -56,7 +56,8 @@ impl Refined {
 pub trait Refiner {
     /// A short name for logs and reports.
     fn name(&self) -> String;
-    /// Refines `query` for `steps` steps. A refiner that cannot start from the query's pose
+    /// Refines `query` for `steps` steps (fewer when it stops early, e.g. once converged:
+    /// [`Refined::steps`] says how many). A refiner that cannot start from the query's pose
     /// says so with [`RefineError::OutsideBounds`] (the caller may keep the pose).
     fn refine(&self, query: &Query<'_>, steps: usize) -> Result<Refined, RefineError>;
 }
@@ -83,6 +84,17 @@ pub struct PoseModeConfig {
     /// How a step is taken (Adam as NeFeS, or Levenberg–Marquardt).
     #[serde(default)]
     pub optimizer: PoseOptimizer,
+    /// Stop early once the pose has moved less than [`Self::stop_translation`] and
+    /// [`Self::stop_rotation`] over this many steps (after the blur has faded); 0 = never.
+    /// Converged queries, and stalled ones, then stop spending steps.
+    #[serde(default)]
+    pub stop_patience: usize,
+    /// Translation under which the pose counts as still (m).
+    #[serde(default)]
+    pub stop_translation: f64,
+    /// Rotation under which the pose counts as still (degrees).
+    #[serde(default)]
+    pub stop_rotation: f64,
 }
 
 /// The optimiser of the pose mode.
@@ -115,6 +127,9 @@ impl PoseModeConfig {
             blur_sigma: 0.0,
             blur_steps: 0,
             optimizer: PoseOptimizer::Adam,
+            stop_patience: 0,
+            stop_translation: 0.0,
+            stop_rotation: 0.0,
         }
     }
     /// NeFeS's outdoor rates.
@@ -127,7 +142,30 @@ impl PoseModeConfig {
             blur_sigma: 0.0,
             blur_steps: 0,
             optimizer: PoseOptimizer::Adam,
+            stop_patience: 0,
+            stop_translation: 0.0,
+            stop_rotation: 0.0,
         }
+    }
+
+    /// Whether a trajectory (`poses[0]` initial, one pose per step since) has come to rest.
+    ///
+    /// ```
+    /// use hrapr_geometry::Pose;
+    /// let mut c = hrapr_refine::refine::PoseModeConfig::indoor();
+    /// (c.stop_patience, c.stop_translation, c.stop_rotation) = (2, 0.01, 0.5);
+    /// let at = |x: f64| Pose::from_centre_wxyz([x, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]).unwrap();
+    /// assert!(!c.is_still(&[at(0.0), at(0.5), at(0.505)])); // moved 0.5 m within 2 steps
+    /// assert!(c.is_still(&[at(0.0), at(0.5), at(0.505), at(0.507)]));
+    /// ```
+    pub fn is_still(&self, poses: &[Pose]) -> bool {
+        let k = poses.len().saturating_sub(1);
+        if self.stop_patience == 0 || k < self.stop_patience || k <= self.blur_steps {
+            return false;
+        }
+        let (a, b) = (&poses[k - self.stop_patience], &poses[k]);
+        hrapr_geometry::translation_error_m(a, b) < self.stop_translation
+            && hrapr_geometry::rotation_error_deg(a, b) < self.stop_rotation
     }
 
     /// The blur at step `step` (from 1): depends on the step only, so a short run is the
@@ -345,6 +383,9 @@ impl FieldRefiner {
                 [delta[3], delta[4], delta[5]],
             );
             poses.push(pose);
+            if c.is_still(&poses) {
+                break;
+            }
         }
         let (last, _) = self.loss_and_gradient(target, &pose, false);
         losses.push(last);
@@ -388,6 +429,9 @@ impl FieldRefiner {
             }
             poses.push(best);
             losses.push(frozen.loss_of(&maps, target, 0.0));
+            if self.config.is_still(&poses) {
+                break;
+            }
         }
         Ok(Refined { poses, losses })
     }

@@ -80,6 +80,8 @@ pub struct DemoPlan {
     pub blur_sigma: f64,
     /// Steps over which the blur falls to none.
     pub blur_steps: usize,
+    /// Stop a query once it moved < 5 mm and < 0.1° over this many steps (0: never).
+    pub stop_patience: usize,
     /// Steps for reliable queries.
     pub hs_steps: usize,
     /// Steps for the others.
@@ -112,6 +114,7 @@ impl DemoPlan {
                 levenberg_marquardt: true,
                 blur_sigma: 1.6,
                 blur_steps: 10,
+                stop_patience: 5,
                 dth: 0.2,
                 hs_steps: 10,
                 ls_steps: 50,
@@ -144,6 +147,8 @@ impl DemoPlan {
                 levenberg_marquardt: true,
                 blur_sigma: 4.0,
                 blur_steps: 10,
+                // Stop a query once still for 5 steps: −22 % steps at the same medians (README).
+                stop_patience: 5,
                 dth: 0.2,
                 hs_steps: 10,
                 ls_steps: 50,
@@ -332,6 +337,9 @@ pub fn run(a: DemoArgs) -> Result<()> {
         },
         max_rotation_step: 0.1,
         max_translation_step: 0.25,
+        stop_patience: plan.stop_patience,
+        stop_translation: 0.005,
+        stop_rotation: 0.1,
         limit: None,
         every: plan.refine_every,
         overwrite: ow,
@@ -514,7 +522,8 @@ fn evaluate(
         filter,
         hierarchical: metrics_json(&live_m, hier_json["avg_steps"].as_f64()),
         uniform_10: metrics_json(m10, Some(10.0)),
-        uniform_50: metrics_json(m50, Some(50.0)),
+        // Steps the run spent: 50 a query, or fewer where it stopped once still.
+        uniform_50: metrics_json(m50, uni_json["avg_steps"].as_f64().or(Some(50.0))),
         auroc: a,
         near_far: serde_json::json!({"near": nf(&near), "far": nf(&far)}),
         timing: serde_json::json!({"uniform": uni_json, "hierarchical": hier_json}),

@@ -164,11 +164,19 @@ pub fn write(
         &summary.uniform_10,
         "",
     );
+    let note_50 = if plan.stop_patience > 0 {
+        format!(
+            "at most: a query stops once its pose is still (< 5 mm, < 0.1° over {} steps)",
+            plan.stop_patience
+        )
+    } else {
+        String::new()
+    };
     table_row(
         &mut s,
         "refined, 50 steps everywhere",
         &summary.uniform_50,
-        "",
+        &note_50,
     );
     let saved = 100.0 * (1.0 - num(&summary.hierarchical, "avg_steps") / plan.ls_steps as f64);
     table_row(

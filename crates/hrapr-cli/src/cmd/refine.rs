@@ -257,6 +257,16 @@ pub struct RefineArgs {
     /// Largest translation of one Levenberg–Marquardt step (m).
     #[arg(long, default_value_t = 0.25)]
     pub max_translation_step: f64,
+    /// Stop a query early once its pose moved less than --stop-translation and
+    /// --stop-rotation over this many steps (after the blur has faded); 0: never.
+    #[arg(long, default_value_t = 0)]
+    pub stop_patience: usize,
+    /// Translation under which a pose counts as still (m).
+    #[arg(long, default_value_t = 0.005)]
+    pub stop_translation: f64,
+    /// Rotation under which a pose counts as still (degrees).
+    #[arg(long, default_value_t = 0.1)]
+    pub stop_rotation: f64,
     /// Refine only the first N queries (a quick look).
     #[arg(long)]
     pub limit: Option<usize>,
@@ -331,6 +341,14 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
         bail!("--blur-sigma and --blur-steps go together (both positive, or both 0)");
     }
     (pose_mode.blur_sigma, pose_mode.blur_steps) = (a.blur_sigma, a.blur_steps);
+    if !(a.stop_translation >= 0.0 && a.stop_rotation >= 0.0) {
+        bail!("--stop-translation and --stop-rotation must be ≥ 0");
+    }
+    (
+        pose_mode.stop_patience,
+        pose_mode.stop_translation,
+        pose_mode.stop_rotation,
+    ) = (a.stop_patience, a.stop_translation, a.stop_rotation);
     if a.optimizer == OptimizerArg::Lm {
         if !(a.max_rotation_step > 0.0 && a.max_translation_step > 0.0) {
             bail!("--max-rotation-step and --max-translation-step must be positive");
