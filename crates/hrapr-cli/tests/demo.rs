@@ -32,9 +32,21 @@ fn quick_demo_runs_end_to_end_and_resumes() {
     }
     let hier = summary["hierarchical"]["avg_steps"].as_f64().unwrap();
     let uni = summary["uniform_50"]["avg_steps"].as_f64().unwrap();
-    assert_eq!(uni, 50.0);
+    // The uniform run stops a query once its pose is still: at most 50 steps, and the count is
+    // what its run spent.
+    let spent = &summary["timing"]["uniform"];
+    assert_eq!(
+        uni,
+        spent["steps_spent"].as_f64().unwrap() / spent["queries"].as_f64().unwrap()
+    );
     assert!(
-        hier < uni,
+        uni > 0.0 && uni <= 50.0,
+        "uniform spent {uni} steps per query"
+    );
+    // Stopping is by step index, so a hierarchical query stops where the uniform one did or
+    // earlier (at 10 steps when reliable).
+    assert!(
+        hier < 50.0 && hier <= uni,
         "hierarchical spent {hier} steps per query, uniform {uni}"
     );
     // AUROC is undefined (null) when every prediction is bad or every one good: the quick plan's

@@ -127,6 +127,14 @@ pub fn write(
             plan.lr_rotation, plan.lr_translation
         )
     };
+    let optimiser = if plan.stop_patience > 0 {
+        format!(
+            "{optimiser}; a query stops once its pose moved < 5 mm and < 0.1° over {} steps",
+            plan.stop_patience
+        )
+    } else {
+        optimiser
+    };
     let _ = writeln!(
         s,
         "<h2>Setup</h2><table><tr><th>item</th><th>value</th></tr>\
@@ -178,12 +186,22 @@ pub fn write(
         &summary.uniform_50,
         &note_50,
     );
-    let saved = 100.0 * (1.0 - num(&summary.hierarchical, "avg_steps") / plan.ls_steps as f64);
+    let hier_steps = num(&summary.hierarchical, "avg_steps");
+    let saved = 100.0 * (1.0 - hier_steps / plan.ls_steps as f64);
+    let uni_steps = num(&summary.uniform_50, "avg_steps");
+    let mut note = format!("{saved:.1}% fewer steps than 50 everywhere");
+    if uni_steps.is_finite() && uni_steps < plan.ls_steps as f64 {
+        let _ = write!(
+            note,
+            " ({:.1}% fewer than the row above)",
+            100.0 * (1.0 - hier_steps / uni_steps)
+        );
+    }
     table_row(
         &mut s,
         "<b>hierarchical (HR-APR)</b>",
         &summary.hierarchical,
-        &format!("{saved:.1}% fewer steps than 50 everywhere"),
+        &note,
     );
     s += "</table>\n";
     let nf = &summary.near_far;
