@@ -137,14 +137,7 @@ impl PoseModeConfig {
         PoseModeConfig {
             lr_rotation: 0.01,
             lr_translation: 0.1,
-            beta1: 0.9,
-            beta2: 0.999,
-            blur_sigma: 0.0,
-            blur_steps: 0,
-            optimizer: PoseOptimizer::Adam,
-            stop_patience: 0,
-            stop_translation: 0.0,
-            stop_rotation: 0.0,
+            ..Self::indoor()
         }
     }
 

@@ -322,7 +322,15 @@ fn on_a_fitted_room_the_loss_is_lowest_at_the_truth_and_refinement_moves_towards
         max_translation: 0.25,
     };
     (lm.blur_sigma, lm.blur_steps) = (2.0, 10);
-    for mode in [PoseModeConfig::indoor(), lm] {
+    // The same, stopping once the pose is still for 3 steps.
+    let mut lm_stop = lm;
+    (
+        lm_stop.stop_patience,
+        lm_stop.stop_translation,
+        lm_stop.stop_rotation,
+    ) = (3, 0.005, 0.1);
+    let mut stopped = 0;
+    for mode in [PoseModeConfig::indoor(), lm, lm_stop] {
         let refiner = LoadedField::load(&dir, &device).unwrap().refiner(mode);
         eprintln!("{mode:?}");
         let mut improved = 0;
@@ -352,7 +360,18 @@ fn on_a_fitted_room_the_loss_is_lowest_at_the_truth_and_refinement_moves_towards
                     40,
                 )
                 .unwrap();
-            let end = out.poses[40];
+            let n = out.steps();
+            if mode.stop_patience > 0 {
+                // A stop leaves the pose still over the last `patience` steps.
+                assert!(
+                    n <= 40 && (n == 40 || mode.is_still(&out.poses)),
+                    "{n} steps"
+                );
+                stopped += usize::from(n < 40);
+            } else {
+                assert_eq!(n, 40);
+            }
+            let end = out.pose_after(40, false);
             let (t0, r0) = (
                 translation_error_m(&start, &f.pose),
                 rotation_error_deg(&start, &f.pose),
@@ -362,17 +381,17 @@ fn on_a_fitted_room_the_loss_is_lowest_at_the_truth_and_refinement_moves_towards
                 rotation_error_deg(&end, &f.pose),
             );
             assert!(
-                out.losses[40] < out.losses[0],
+                out.losses[n] < out.losses[0],
                 "frame {i}: loss rose {:.4} → {:.4}",
                 out.losses[0],
-                out.losses[40]
+                out.losses[n]
             );
             if t1 < t0 && r1 < r0 {
                 improved += 1;
             }
             eprintln!(
-                "frame {i}: {t0:.3} m {r0:.2}° → {t1:.3} m {r1:.2}°, loss {:.4} → {:.4}",
-                out.losses[0], out.losses[40]
+                "frame {i}: {t0:.3} m {r0:.2}° → {t1:.3} m {r1:.2}° in {n} steps, loss {:.4} → {:.4}",
+                out.losses[0], out.losses[n]
             );
         }
         assert!(
@@ -381,6 +400,10 @@ fn on_a_fitted_room_the_loss_is_lowest_at_the_truth_and_refinement_moves_towards
             frames.len()
         );
     }
+    assert!(
+        stopped > 0,
+        "no query came to rest within 40 Levenberg–Marquardt steps"
+    );
     let refiner = loaded.refiner(PoseModeConfig::indoor());
 
     // A prediction outside the field's box: a clear error naming the position, no refinement.
