@@ -287,6 +287,25 @@ pub enum OptimizerArg {
     Lm,
 }
 
+/// Whether the run record at `path` (`refine.json`, `hierarchical.json`, …) was written with
+/// this pose mode, schedule and verification.
+fn same_settings(
+    path: &Path,
+    pose_mode: &PoseModeConfig,
+    schedule: &RefineSchedule,
+    verify: bool,
+) -> bool {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return false;
+    };
+    let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) else {
+        return false;
+    };
+    serde_json::to_value(pose_mode).is_ok_and(|p| v["pose_mode"] == p)
+        && serde_json::to_value(schedule).is_ok_and(|s| v["schedule"] == s)
+        && v["verify"] == serde_json::Value::Bool(verify)
+}
+
 /// Runs `hrapr refine`.
 pub fn run_refine(a: RefineArgs) -> Result<()> {
     let live = a.similarity.is_some();
@@ -307,19 +326,9 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
             .chain([a.out_dir.join("refine.json")])
             .collect()
     };
-    if skip_done(
-        &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
-        a.overwrite,
-    ) {
-        return Ok(());
-    }
     if a.steps.is_empty() || a.steps.contains(&0) && !live {
         bail!("--steps needs positive step counts");
     }
-    let ds = Dataset::open(&a.dataset)?;
-    let device = burn::tensor::Device::flex();
-    let field = LoadedField::load(&a.field, &device)?;
-    field.check_dataset(&ds)?;
     let mut pose_mode = if a.outdoor {
         PoseModeConfig::outdoor()
     } else {
@@ -358,15 +367,6 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
             max_translation: a.max_translation_step,
         };
     }
-    let refiner = field.refiner(pose_mode);
-    let preds = read_pose_file(&a.predictions)?;
-    let frames: Vec<_> = ds
-        .frames(DatasetSplit::from(a.split))
-        .iter()
-        .step_by(a.every.max(1))
-        .take(a.limit.unwrap_or(usize::MAX))
-        .cloned()
-        .collect();
     let schedule = match (&a.similarity, &a.continuous) {
         (None, _) => RefineSchedule::Uniform {
             steps: *a.steps.iter().max().unwrap_or(&50),
@@ -388,6 +388,38 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
             }
         }
     };
+    // Finished outputs are reused only when they were made with these settings: a run with
+    // other rates, optimiser or schedule would otherwise be passed off as this one.
+    let record = &a.out_dir.join(if live {
+        format!("{name}.json")
+    } else {
+        "refine.json".into()
+    });
+    let done = !a.overwrite && outputs.iter().all(|p| p.is_file());
+    if done && !same_settings(record, &pose_mode, &schedule, a.verify) {
+        tracing::warn!(
+            "{} records other refinement settings than these; redoing",
+            record.display()
+        );
+    } else if skip_done(
+        &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
+        a.overwrite,
+    ) {
+        return Ok(());
+    }
+    let ds = Dataset::open(&a.dataset)?;
+    let device = burn::tensor::Device::flex();
+    let field = LoadedField::load(&a.field, &device)?;
+    field.check_dataset(&ds)?;
+    let refiner = field.refiner(pose_mode);
+    let preds = read_pose_file(&a.predictions)?;
+    let frames: Vec<_> = ds
+        .frames(DatasetSplit::from(a.split))
+        .iter()
+        .step_by(a.every.max(1))
+        .take(a.limit.unwrap_or(usize::MAX))
+        .cloned()
+        .collect();
     let scores = match &a.similarity {
         Some(p) => Some(read_similarity_file(p)?),
         None => None,
@@ -531,4 +563,50 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
 fn write_text(path: &Path, text: &str) -> Result<()> {
     hrapr_io::atomic::write_atomically(path, |w| w.write_all(text.as_bytes()))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn finished_runs_are_reused_only_with_the_same_settings() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("refine.json");
+        let mode = PoseModeConfig::indoor();
+        let schedule = RefineSchedule::Uniform { steps: 50 };
+        let record = serde_json::json!({"pose_mode": mode, "schedule": schedule, "verify": true});
+        std::fs::write(&path, record.to_string()).unwrap();
+        assert!(same_settings(&path, &mode, &schedule, true));
+        assert!(!same_settings(&path, &mode, &schedule, false));
+        let mut lm = mode;
+        lm.optimizer = PoseOptimizer::LevenbergMarquardt {
+            max_rotation: 0.1,
+            max_translation: 0.25,
+        };
+        assert!(!same_settings(&path, &lm, &schedule, true));
+        assert!(!same_settings(
+            &path,
+            &mode,
+            &RefineSchedule::Uniform { steps: 30 },
+            true
+        ));
+        // A record from before a setting existed (here: no blur fields) is not these settings.
+        let mut old = record.clone();
+        old["pose_mode"]
+            .as_object_mut()
+            .unwrap()
+            .remove("blur_sigma");
+        std::fs::write(&path, old.to_string()).unwrap();
+        assert!(!same_settings(&path, &mode, &schedule, true));
+        // Unreadable or missing: redo.
+        std::fs::write(&path, "{ not json").unwrap();
+        assert!(!same_settings(&path, &mode, &schedule, true));
+        assert!(!same_settings(
+            &dir.path().join("none.json"),
+            &mode,
+            &schedule,
+            true
+        ));
+    }
 }
