@@ -97,20 +97,45 @@ fn parse_grid(s: &str) -> Result<(usize, usize)> {
 }
 
 fn field_train(a: FieldTrainArgs) -> Result<()> {
-    let dir = FieldDir(a.out.clone());
-    if !a.overwrite && dir.is_complete() {
-        tracing::info!(
-            "{} holds a trained field; skipping (use --overwrite to retrain)",
-            a.out.display()
-        );
-        return Ok(());
-    }
     let (height, width) = parse_grid(&a.grid)?;
     if !(a.depth_band >= 0.0 && a.depth_band.is_finite()) {
         bail!("--depth-band must be a finite number of metres ≥ 0");
     }
     if a.resolutions.is_empty() || a.resolutions.iter().any(|r| *r < 2) {
         bail!("--resolutions needs at least one resolution ≥ 2");
+    }
+    let cfg = FieldTrainConfig {
+        height,
+        width,
+        samples: a.samples,
+        resolutions: a.resolutions.clone(),
+        feature_dim: a.feature_dim,
+        steps: a.steps,
+        rays_per_step: a.rays,
+        use_depth: !a.no_depth,
+        exposure: !a.no_exposure,
+        depth_band: a.depth_band,
+        seed: a.seed,
+        ..Default::default()
+    };
+    let dir = FieldDir(a.out.clone());
+    if !a.overwrite && dir.is_complete() {
+        // Reused only when trained with these settings (its field.json records them).
+        let recorded = std::fs::read_to_string(dir.meta())
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .map(|v| v["train"].clone());
+        if recorded.is_some() && recorded == serde_json::to_value(&cfg).ok() {
+            tracing::info!(
+                "{} holds a trained field; skipping (use --overwrite to retrain)",
+                a.out.display()
+            );
+            return Ok(());
+        }
+        tracing::warn!(
+            "{} holds a field trained with other settings; retraining",
+            a.out.display()
+        );
     }
     let ds = Dataset::open(&a.dataset)?;
     let device = burn::tensor::Device::flex();
@@ -129,20 +154,6 @@ fn field_train(a: FieldTrainArgs) -> Result<()> {
             }
             (net, kind)
         }
-    };
-    let cfg = FieldTrainConfig {
-        height,
-        width,
-        samples: a.samples,
-        resolutions: a.resolutions.clone(),
-        feature_dim: a.feature_dim,
-        steps: a.steps,
-        rays_per_step: a.rays,
-        use_depth: !a.no_depth,
-        exposure: !a.no_exposure,
-        depth_band: a.depth_band,
-        seed: a.seed,
-        ..Default::default()
     };
     let mut g = DenseExtractor::new(backbone, &device);
     let pb = progress(0, "field");
