@@ -216,12 +216,7 @@ impl FrozenField {
         if sigma <= 0.0 {
             return gauss_newton_terms(maps, target, d);
         }
-        let (h, w) = (self.render.height, self.render.width);
-        let mut t = target.to_vec();
-        let mut m = maps.clone();
-        gaussian_blur(&mut t, h, w, d, sigma);
-        gaussian_blur(&mut m.features, h, w, d, sigma);
-        gaussian_blur(&mut m.jacobian, h, w, 6 * d, sigma);
+        let (m, t) = self.blurred(maps, target, true, sigma);
         gauss_newton_terms(&m, &t, d)
     }
 
@@ -235,15 +230,36 @@ impl FrozenField {
         if sigma <= 0.0 {
             return cosine_loss(maps, target, d, grad);
         }
-        let (h, w) = (self.render.height, self.render.width);
-        let mut t = target.to_vec();
-        let mut m = maps.clone();
-        gaussian_blur(&mut t, h, w, d, sigma);
-        gaussian_blur(&mut m.features, h, w, d, sigma);
-        if grad {
-            gaussian_blur(&mut m.jacobian, h, w, 6 * d, sigma);
-        }
+        let (m, t) = self.blurred(maps, target, grad, sigma);
         cosine_loss(&m, &t, d, grad)
+    }
+
+    /// Blurred copies of the rendered map (its Jacobian too with `jacobian`, else left empty:
+    /// no copy of the largest array when only the loss is wanted) and of the target.
+    fn blurred(
+        &self,
+        maps: &RayFeatures,
+        target: &[f32],
+        jacobian: bool,
+        sigma: f64,
+    ) -> (RayFeatures, Vec<f32>) {
+        let (h, w, d) = (self.render.height, self.render.width, self.feature_dim());
+        let mut t = target.to_vec();
+        gaussian_blur(&mut t, h, w, d, sigma);
+        let mut features = maps.features.clone();
+        gaussian_blur(&mut features, h, w, d, sigma);
+        let mut jac = Vec::new();
+        if jacobian {
+            jac = maps.jacobian.clone();
+            gaussian_blur(&mut jac, h, w, 6 * d, sigma);
+        }
+        (
+            RayFeatures {
+                features,
+                jacobian: jac,
+            },
+            t,
+        )
     }
 
     /// Every ray's composited feature at `pose` and, with `grad`, its Jacobian with respect to
