@@ -547,3 +547,68 @@ fn convert_round_trips_through_world_to_camera_formats() {
     ]);
     assert!(e.contains("input format only"), "{e}");
 }
+
+/// `hrapr eval --json`'s `uncertainty` on every DFNet scene equals the figures that numpy and
+/// scipy compute from the same files (`scripts/uncertainty_reference.py`: Mann–Whitney U and
+/// `spearmanr`, errors by the upstream formulas), and `reproduce` carries the same per scene.
+#[test]
+fn uncertainty_matches_an_independent_computation_on_every_scene() {
+    let Some(d) = dfnet() else { return };
+    let reference: Value = serde_json::from_str(include_str!("fixtures/dfnet_uncertainty.json"))
+        .expect("fixture parses");
+    let scenes = [
+        ("7Scenes", "chess", "chess_simi_20.txt"),
+        ("7Scenes", "fire", "fire_simi_20.txt"),
+        ("7Scenes", "heads", "heads_simi_20.txt"),
+        ("7Scenes", "office", "office_simi_20.txt"),
+        ("7Scenes", "pumpkin", "pumpkin_simi_20.txt"),
+        ("7Scenes", "redkitchen", "kitchen_simi_20.txt"),
+        ("7Scenes", "stairs", "stairs_simi_20.txt"),
+        ("Cambridge", "KingsCollege", "KingsCollege_simi_150.txt"),
+        ("Cambridge", "OldHospital", "OldHospital_simi_150.txt"),
+        ("Cambridge", "ShopFacade", "ShopFacade_simi_150.txt"),
+        ("Cambridge", "StMarysChurch", "StMarysChurch_simi_150.txt"),
+    ];
+    let check = |scene: &str, u: &Value| {
+        let want = &reference[scene];
+        assert_eq!(u["count"], want["count"], "{scene}");
+        for k in ["auroc_t", "auroc_r", "spearman_t", "spearman_r"] {
+            let (got, exp) = (num(&u[k]), num(&want[k]));
+            assert!(
+                (got - exp).abs() < 1e-9,
+                "{scene} {k}: {got} vs numpy/scipy {exp}"
+            );
+        }
+    };
+    for (ds, scene, simi) in scenes {
+        let out = run_ok(&[
+            "eval",
+            "--gt",
+            &f(&d, &format!("{ds}/{scene}_test_gt.txt")),
+            "--predictions",
+            &f(&d, &format!("{ds}/{scene}_predict.txt")),
+            "--similarity",
+            &f(&d, &format!("simi_ranking/{simi}")),
+            "--json",
+        ]);
+        let v: Value = serde_json::from_str(&out).unwrap();
+        check(scene, &v["uncertainty"]);
+    }
+    let out = tempfile::tempdir().unwrap();
+    let md = run_ok(&[
+        "reproduce",
+        "--results",
+        d.parent().unwrap().to_str().unwrap(),
+        "--apr",
+        "DFNet",
+        "--out",
+        out.path().to_str().unwrap(),
+    ]);
+    assert!(md.contains("S as a detector"), "{md}");
+    let tables: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.path().join("tables.json")).unwrap())
+            .unwrap();
+    for (_, name, _) in scenes {
+        check(name, &scene(&tables, name)["report"]["uncertainty"]);
+    }
+}

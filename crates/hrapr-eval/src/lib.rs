@@ -18,6 +18,7 @@ pub mod report;
 pub mod reproduce;
 pub mod scene;
 pub mod sweep;
+pub mod uncertainty;
 
 use std::path::PathBuf;
 

@@ -2,6 +2,7 @@
 
 use crate::iterations::GroupCurve;
 use crate::sweep::SweepPoint;
+use crate::uncertainty::CoveragePoint;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
@@ -170,6 +171,75 @@ impl Figure for IterationsFigure<'_> {
                     .map_err(e)?;
             }
             draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
+        }
+        root.present().map_err(e)
+    }
+}
+
+/// The risk–coverage curve of S: the median error of the queries with the highest scores
+/// against the share of queries kept, translation and rotation side by side. A useful score
+/// keeps the error low at small coverage and lets it rise towards the unfiltered median.
+pub struct RiskCoverageFigure<'a> {
+    /// Title.
+    pub title: String,
+    /// The curve, from the highest threshold to the lowest.
+    pub points: &'a [CoveragePoint],
+    /// The γ the tables use: its point is marked.
+    pub gamma: Option<f64>,
+}
+
+impl Figure for RiskCoverageFigure<'_> {
+    fn size(&self) -> (u32, u32) {
+        (960, 420)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), String> {
+        root.fill(&WHITE).map_err(e)?;
+        let root = root.titled(&self.title, ("sans-serif", 22)).map_err(e)?;
+        let panels = root.split_evenly((1, 2));
+        for (k, panel) in panels.iter().enumerate() {
+            let (ydesc, color, get): (&str, RGBColor, fn(&CoveragePoint) -> f64) = if k == 0 {
+                ("median translation error of the kept (m)", T_COLOR, |p| {
+                    p.median_t_m
+                })
+            } else {
+                ("median rotation error of the kept (°)", R_COLOR, |p| {
+                    p.median_r_deg
+                })
+            };
+            let ymax = self.points.iter().map(get).fold(0.0, f64::max).max(1e-6) * 1.1;
+            let mut chart = ChartBuilder::on(panel)
+                .margin(12)
+                .x_label_area_size(44)
+                .y_label_area_size(64)
+                .build_cartesian_2d(0f64..1f64, 0f64..ymax)
+                .map_err(e)?;
+            chart
+                .configure_mesh()
+                .x_desc("share of queries kept (highest S first)")
+                .y_desc(ydesc)
+                .axis_desc_style(("sans-serif", 15))
+                .draw()
+                .map_err(e)?;
+            let pts: Vec<(f64, f64)> = self.points.iter().map(|p| (p.coverage, get(p))).collect();
+            chart
+                .draw_series(LineSeries::new(pts, color.stroke_width(2)))
+                .map_err(e)?
+                .label("kept queries (S ≥ threshold)")
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                });
+            if let Some(g) = self.gamma {
+                // The γ point: the lowest threshold still ≥ γ.
+                if let Some(p) = self.points.iter().rev().find(|p| p.threshold >= g) {
+                    chart
+                        .draw_series([Circle::new((p.coverage, get(p)), 5, BLACK.filled())])
+                        .map_err(e)?
+                        .label(format!("γ = {g}: {:.0} % kept", 100.0 * p.coverage))
+                        .legend(|(x, y)| Circle::new((x + 10, y), 4, BLACK.filled()));
+                }
+            }
+            draw_legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
         }
         root.present().map_err(e)
     }

@@ -2,7 +2,7 @@
 //! per scene, the γ sweep and the error-versus-iterations figures as inline SVG.
 
 use crate::metrics::Metrics;
-use crate::plot::{IterationsFigure, SweepFigure};
+use crate::plot::{IterationsFigure, RiskCoverageFigure, SweepFigure};
 use crate::reproduce::{pct, ReproduceReport};
 use hrapr_io::figure::render_svg;
 use std::fmt::Write;
@@ -114,6 +114,19 @@ pub fn html(report: &ReproduceReport) -> Result<String, String> {
         }
         s += "</table>\n";
     }
+    // S as a detector.
+    s += "<h2>S as a detector</h2><p>Positives: queries whose error is at most the scene's median. AUROC: the chance that a \
+          random positive scores higher than a random negative (0.5: no better than chance; higher is better). Spearman: rank \
+          correlation of S with the error (a useful score is negative).</p>\
+          <table><tr><th>dataset</th><th>scene</th><th>queries</th><th>AUROC t</th><th>AUROC r</th><th>Spearman t</th><th>Spearman r</th></tr>\n";
+    for row in report.uncertainty_rows() {
+        s += "<tr>";
+        for cell in row {
+            let _ = write!(s, "<td>{}</td>", esc(&cell));
+        }
+        s += "</tr>\n";
+    }
+    s += "</table>\n";
     // Figures.
     s += "<h2>Per scene</h2><p>Left: as γ grows, fewer predictions are kept (green) and their mean errors, relative to \
           all predictions, fall (blue, red) — the score ranks good predictions first. Right: reliable queries (blue) start \
@@ -126,6 +139,11 @@ pub fn html(report: &ReproduceReport) -> Result<String, String> {
             gamma: Some(st.schedule.gamma),
         })?;
         let _ = write!(s, "<h3>{}</h3><div class=\"figs\">{sweep}", esc(&st.label));
+        s += &render_svg(&RiskCoverageFigure {
+            title: format!("{} · {}: risk–coverage of S", report.apr, st.label),
+            points: &sc.risk_coverage,
+            gamma: Some(st.schedule.gamma),
+        })?;
         if !sc.curves.is_empty() {
             s += &render_svg(&IterationsFigure {
                 title: format!(

@@ -5,8 +5,9 @@
 
 use crate::consistency::{check_similarity, ConsistencyReport};
 use crate::iterations::{curves, GroupCurve};
-use crate::scene::{AlignedScene, SceneInputs, SceneReport, Schedule, Source};
+use crate::scene::{errors, AlignedScene, SceneInputs, SceneReport, Schedule, Source};
 use crate::sweep::{gamma_grid, sweep, SweepPoint};
+use crate::uncertainty::{risk_coverage, CoveragePoint};
 use crate::EvalError;
 use hrapr_io::pose_file::read_pose_file;
 use hrapr_io::similarity::read_similarity_file;
@@ -124,6 +125,9 @@ pub struct SceneResult {
     /// The γ sweep.
     #[serde(skip)]
     pub sweep: Vec<SweepPoint>,
+    /// The risk–coverage curve of S.
+    #[serde(skip)]
+    pub risk_coverage: Vec<CoveragePoint>,
 }
 
 /// All scenes of an APR.
@@ -216,6 +220,10 @@ pub fn reproduce(
         scenes.push(SceneResult {
             curves: curves(&aligned, sc.gamma),
             sweep: sweep(&aligned, &gamma_grid(100)),
+            risk_coverage: risk_coverage(
+                aligned.scores.as_deref().unwrap_or(&[]),
+                &errors(&aligned.predictions, &aligned.gt),
+            ),
             settings,
             report,
             consistency,
@@ -411,6 +419,38 @@ impl ReproduceReport {
         s
     }
 
+    /// S as a detector of good predictions, per scene, as Markdown rows of [`Self::uncertainty_rows`].
+    pub fn table_uncertainty_markdown(&self) -> String {
+        let mut s = String::from(
+            "| Dataset | Scene | queries | AUROC t | AUROC r | Spearman t | Spearman r |\n|---|---|---|---|---|---|---|\n",
+        );
+        for row in self.uncertainty_rows() {
+            let _ = writeln!(s, "| {} |", row.join(" | "));
+        }
+        s
+    }
+
+    /// Per scene: dataset, label, queries and S's AUROC (positives: error ≤ the scene's median)
+    /// and Spearman correlation with the translation and rotation errors, as printed cells.
+    pub fn uncertainty_rows(&self) -> Vec<Vec<String>> {
+        let f = |v: Option<f64>| v.map_or_else(|| "–".to_string(), |v| format!("{v:.3}"));
+        self.scenes
+            .iter()
+            .filter_map(|sc| {
+                let u = sc.report.uncertainty?;
+                Some(vec![
+                    sc.settings.dataset.clone(),
+                    sc.settings.label.clone(),
+                    u.count.to_string(),
+                    f(u.auroc_t),
+                    f(u.auroc_r),
+                    f(u.spearman_t),
+                    f(u.spearman_r),
+                ])
+            })
+            .collect()
+    }
+
     /// All tables as one Markdown document.
     pub fn markdown(&self) -> String {
         let mut s = format!(
@@ -427,6 +467,12 @@ impl ReproduceReport {
                 self.table_medians_markdown(ds)
             );
         }
+        let _ = write!(
+            s,
+            "## {} — S as a detector of predictions with errors ≤ the scene's median\n\n{}\n",
+            self.apr,
+            self.table_uncertainty_markdown()
+        );
         s
     }
 

@@ -2,6 +2,7 @@
 //! hierarchical schedule (reliable queries take the `hs` refinement, the rest the `ls` one).
 
 use crate::metrics::Metrics;
+use crate::uncertainty::Detection;
 use crate::EvalError;
 use hrapr_geometry::{Pose, PoseError};
 use hrapr_io::{PoseList, SimilarityList};
@@ -78,6 +79,9 @@ pub struct SceneReport {
     /// The filter (with a similarity file).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub filter: Option<FilterReport>,
+    /// S as a detector of good predictions (with a similarity file).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub uncertainty: Option<Detection>,
     /// The hierarchical schedule (with a similarity file and refined files).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub hierarchical: Option<HierarchicalReport>,
@@ -207,6 +211,10 @@ impl AlignedScene {
             queries: self.names.len(),
             original,
             filter: None,
+            uncertainty: self
+                .scores
+                .as_ref()
+                .and_then(|s| Detection::of(s, &original_err)),
             hierarchical: None,
             refined: self
                 .refined

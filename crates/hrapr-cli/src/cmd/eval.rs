@@ -6,6 +6,7 @@ use clap::Args;
 use hrapr_eval::consistency::check_similarity;
 use hrapr_eval::metrics::Metrics;
 use hrapr_eval::scene::{AlignedScene, SceneInputs, SceneReport, Schedule, Source};
+use hrapr_eval::uncertainty::Detection;
 use hrapr_io::pose_file::read_pose_file;
 use hrapr_io::similarity::read_similarity_file;
 use std::collections::BTreeMap;
@@ -184,5 +185,21 @@ pub fn table(r: &SceneReport) -> String {
             Some(h.avg_steps),
         );
     }
+    if let Some(u) = &r.uncertainty {
+        s += &format!("{}\n", detection_line(u));
+    }
     s
+}
+
+/// One line on S as a detector: AUROC (error ≤ median) and Spearman correlation with the error.
+pub fn detection_line(u: &Detection) -> String {
+    let f = |v: Option<f64>| v.map_or_else(|| "–".to_string(), |v| format!("{v:.3}"));
+    format!(
+        "S as a detector of errors ≤ the median: AUROC t {} / r {}; Spearman(S, error) t {} / r {} ({} queries)",
+        f(u.auroc_t),
+        f(u.auroc_r),
+        f(u.spearman_t),
+        f(u.spearman_r),
+        u.count
+    )
 }
