@@ -238,9 +238,8 @@ impl EfficientNet {
 
     /// Globally average-pooled features, `[B, 1280]`.
     pub fn pooled(&self, x: Tensor<4>) -> Tensor<2> {
-        let f = self.features(x);
-        let [b, c, _, _] = f.dims();
-        f.mean_dim(3).mean_dim(2).reshape([b, c])
+        let x = act(self._bn0.forward(self._conv_stem.forward(x)), self.relu6);
+        self.pooled_from(x, 0)
     }
 
     /// ImageNet logits, `[B, 1000]` (no dropout: inference).
@@ -252,4 +251,48 @@ impl EfficientNet {
     pub fn num_blocks(&self) -> usize {
         self._blocks.len()
     }
+
+    /// The rest of the network after [`Self::early_features`]`(x, from_block)`: blocks
+    /// `from_block..`, the head convolution and the global average pool, `[B, 1280]`.
+    ///
+    /// ```
+    /// use burn::tensor::{Device, Tensor};
+    /// use hrapr_learn::efficientnet::{EfficientNet, EfficientNetKind};
+    /// let device = Device::flex();
+    /// let net = EfficientNet::new(EfficientNetKind::Lite0, &device);
+    /// let x = Tensor::<4>::ones([1, 3, 64, 64], &device);
+    /// let split = net.pooled_from(net.early_features(x.clone(), 11), 11);
+    /// let whole = net.pooled(x);
+    /// assert!(split.sub(whole).abs().max().into_scalar::<f32>() < 1e-6);
+    /// ```
+    pub fn pooled_from(&self, x: Tensor<4>, from_block: usize) -> Tensor<2> {
+        let mut x = x;
+        for block in self._blocks.iter().skip(from_block) {
+            x = block.forward(x);
+        }
+        let f = act(self._bn1.forward(self._conv_head.forward(x)), self.relu6);
+        let [b, c, _, _] = f.dims();
+        f.mean_dim(3).mean_dim(2).reshape([b, c])
+    }
+}
+
+/// Number of MBConv stages (1..=7); "stage 8" is the 1×1 head convolution alone.
+pub const NUM_STAGES: usize = STAGES.len();
+
+/// The first MBConv block of `stage` (1-based: stage 1 is block 0; stage 8, the head
+/// convolution, is block 16 = past the last block). `None` outside 1..=8.
+///
+/// ```
+/// use hrapr_learn::efficientnet::stage_start;
+/// assert_eq!(stage_start(1), Some(0));
+/// assert_eq!(stage_start(6), Some(11)); // 112 → 192 channels, stride 32
+/// assert_eq!(stage_start(7), Some(15));
+/// assert_eq!(stage_start(8), Some(16));
+/// assert_eq!(stage_start(9), None);
+/// ```
+pub fn stage_start(stage: usize) -> Option<usize> {
+    if !(1..=NUM_STAGES + 1).contains(&stage) {
+        return None;
+    }
+    Some(STAGES[..stage - 1].iter().map(|s| s.0).sum())
 }

@@ -21,12 +21,19 @@ use crate::efficientnet::{EfficientNet, EfficientNetKind};
 use crate::posenet::{PoseHead, EMBED_DIM};
 use crate::LearnError;
 
-/// Frozen backbone (train the head on cached activations) or full fine-tuning.
+/// Frozen backbone (train the head on cached activations), partial or full fine-tuning.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum TrainMode {
     /// The backbone is fixed; its pooled activations are computed once.
     Frozen,
+    /// The stem and the stages before `from_stage` are fixed and their output is computed once
+    /// per (augmented) view; stages `from_stage..=7`, the head convolution (stage 8) and the
+    /// head are trained.
+    Partial {
+        /// First trained stage, 1..=8 ([`crate::efficientnet::stage_start`]).
+        from_stage: usize,
+    },
     /// Backbone and head are trained together.
     Full,
 }
@@ -288,8 +295,9 @@ pub fn extractor_name(config: &ModelConfig) -> String {
         "hrapr-posenet-{}-{}",
         config.backbone.name(),
         match config.mode {
-            TrainMode::Frozen => "frozen",
-            TrainMode::Full => "full",
+            TrainMode::Frozen => "frozen".to_string(),
+            TrainMode::Partial { from_stage } => format!("stage{from_stage}"),
+            TrainMode::Full => "full".to_string(),
         }
     )
 }

@@ -24,7 +24,7 @@ use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
 use crate::data::{load_batch, targets, to_vec, PoseNormalizer};
-use crate::efficientnet::{EfficientNet, HEAD_CHANNELS};
+use crate::efficientnet::{stage_start, EfficientNet, HEAD_CHANNELS};
 use crate::loss::pose_loss;
 use crate::model::{
     load_checkpoint_module, save_checkpoint_module, save_module, ModelConfig, ModelDir, TrainMode,
@@ -235,7 +235,17 @@ pub fn train_with(
     let mut last_checkpoint = Instant::now();
 
     match cfg.mode {
-        TrainMode::Frozen => {
+        TrainMode::Frozen | TrainMode::Partial { .. } => {
+            // The fixed part of the network runs once per (augmented) view; the epochs train
+            // the rest on its cached output.
+            let from_block = match cfg.mode {
+                TrainMode::Partial { from_stage } => {
+                    Some(stage_start(from_stage).ok_or_else(|| {
+                        LearnError::file(out, format!("stage {from_stage} is not within 1..=8"))
+                    })?)
+                }
+                _ => None,
+            };
             let views = 1 + cfg.aug_copies;
             let t0 = Instant::now();
             let pb = bar(
@@ -243,90 +253,66 @@ pub fn train_with(
                 "backbone",
                 progress,
             );
-            let pooled = pooled_activations(&backbone, &dataset.train, &cfg, views, device, &pb)?;
-            let pooled_test = pooled_activations(&backbone, test_frames, &cfg, 1, device, &pb)?;
+            let cache = Cache::of(
+                &backbone,
+                &dataset.train,
+                &cfg,
+                views,
+                from_block,
+                device,
+                &pb,
+            )?;
+            let cache_test = Cache::of(&backbone, test_frames, &cfg, 1, from_block, device, &pb)?;
             pb.finish_and_clear();
             cache_secs = t0.elapsed().as_secs_f64();
-
-            let mut head = PoseHead::new(cfg.sx, cfg.sq, &ad);
-            if let Some(state) = resumable {
-                load_checkpoint_module(&mut head, &dir.checkpoint().join("head.bpk"))?;
-                optim = optim.load(dir.checkpoint().join("optim")).map_err(|e| {
-                    LearnError::file(&dir.checkpoint(), format!("optimizer state: {e:?}"))
-                })?;
-                history = state.history;
-            }
-            resumed_from = history.len() + 1;
-            let n = dataset.train.len() * views;
             let all_poses: Vec<Pose> = (0..views)
                 .flat_map(|_| train_poses.iter().copied())
                 .collect();
-            let t1 = Instant::now();
-            let pb = bar(cfg.epochs as u64, "head epochs", progress);
-            pb.set_position(history.len() as u64);
-            for epoch in resumed_from..=cfg.epochs {
-                // Seeded per epoch, so a resumed run repeats the straight one exactly.
-                ad.seed(cfg.seed.wrapping_add(1000 + epoch as u64));
-                let mut order: Vec<usize> = (0..n).collect();
-                order.shuffle(&mut StdRng::seed_from_u64(
-                    cfg.seed.wrapping_add(epoch as u64),
-                ));
-                let (mut sum, mut sum_x, mut sum_q, mut batches) = (0.0, 0.0, 0.0, 0usize);
-                for idx in order.chunks(cfg.batch_size.max(1)) {
-                    let x = Tensor::<2>::from_data(
-                        TensorData::new(
-                            rows(&pooled, idx, HEAD_CHANNELS),
-                            [idx.len(), HEAD_CHANNELS],
-                        ),
-                        &ad,
-                    );
-                    let poses: Vec<Pose> = idx.iter().map(|&i| all_poses[i]).collect();
-                    let (tx, tq) = targets(&poses, &cfg.normalizer, &ad);
-                    let o = head.forward(x);
-                    let (sx, sq) = weights_of(&head, cfg.learn_weights);
-                    let l = pose_loss(o.position, o.quaternion, tx, tq, sx, sq);
-                    sum += l.total.clone().into_scalar::<f32>() as f64;
-                    sum_x += l.position.into_scalar::<f32>() as f64;
-                    sum_q += l.rotation.into_scalar::<f32>() as f64;
-                    batches += 1;
-                    let grads = GradientsParams::from_grads(l.total.backward(), &head);
-                    head = optim.step(cfg.lr, head, grads);
+            let run = CachedRun {
+                dir: &dir,
+                cfg: &cfg,
+                cache: &cache,
+                cache_test: &cache_test,
+                poses: &all_poses,
+                test_poses: &test_poses,
+                progress,
+            };
+            let resume = resumable.map(|s| s.history);
+            let fitted = match from_block {
+                None => {
+                    let head = PoseHead::new(cfg.sx, cfg.sq, &ad);
+                    run.fit(
+                        head,
+                        resume,
+                        optim,
+                        &|h: &PoseHead, x: Tensor<4>| h.forward(flat(x)),
+                        &head_itself,
+                        on_epoch,
+                    )?
                 }
-                let (vt, vr) = if test_frames.is_empty() {
-                    (f64::NAN, f64::NAN)
-                } else {
-                    let valid = head.valid();
-                    let x = Tensor::<2>::from_data(
-                        TensorData::new(pooled_test.clone(), [test_frames.len(), HEAD_CHANNELS]),
-                        &valid.sx.val().device(),
-                    );
-                    let o = valid.forward(x);
-                    let pred =
-                        head_poses(&cfg.normalizer, to_vec(o.position), to_vec(o.quaternion));
-                    median_errors(&pred, &test_poses)
-                };
-                let record = epoch_record(epoch, &head, sum, sum_x, sum_q, batches, vt, vr);
-                history.push(record);
-                pb.set_message(format!(
-                    "loss {:.3} val {:.2} m {:.1}°",
-                    record.loss, vt, vr
-                ));
-                pb.inc(1);
-                if end_epoch(
-                    &dir,
-                    &head,
-                    &optim,
-                    &cfg,
-                    &history,
-                    &mut last_checkpoint,
-                    on_epoch,
-                )? {
-                    stopped = true;
-                    break;
+                Some(b) => {
+                    let net = PoseNet {
+                        backbone: backbone.clone().fork(&ad),
+                        head: PoseHead::new(cfg.sx, cfg.sq, &ad),
+                    };
+                    let fwd = move |n: &PoseNet, x: Tensor<4>| {
+                        n.head.forward(n.backbone.pooled_from(x, b))
+                    };
+                    let (net, fit) = run.fit(net, resume, optim, &fwd, &head_of_net, on_epoch)?;
+                    if fit.finished {
+                        let valid = net.valid();
+                        backbone = valid.backbone;
+                        (valid.head, fit)
+                    } else {
+                        (net.head, fit)
+                    }
                 }
-            }
-            pb.finish_and_clear();
-            t_train = t1.elapsed().as_secs_f64();
+            };
+            let (head, fit) = fitted;
+            history = fit.history;
+            resumed_from = fit.resumed_from;
+            t_train = fit.secs;
+            stopped = !fit.finished;
             if !stopped {
                 save_module(&backbone, &dir.backbone())?;
                 save_module(&head.valid(), &dir.head())?;
@@ -437,6 +423,208 @@ pub fn train_with(
     })
 }
 
+/// Cached activations of the fixed part of the network: one `[C, H, W]` item per (frame, view),
+/// views outermost (view 0 the centred crop). Pooled activations are `[1280, 1, 1]`.
+struct Cache {
+    data: Vec<f32>,
+    dims: [usize; 3],
+}
+
+impl Cache {
+    /// Pooled activations (`from_block` `None`) or the input of block `from_block`.
+    fn of(
+        backbone: &EfficientNet,
+        frames: &[DatasetFrame],
+        cfg: &ModelConfig,
+        views: usize,
+        from_block: Option<usize>,
+        device: &Device,
+        pb: &ProgressBar,
+    ) -> Result<Self, LearnError> {
+        let Some(b) = from_block else {
+            let data = pooled_activations(backbone, frames, cfg, views, device, pb)?;
+            return Ok(Cache {
+                data,
+                dims: [HEAD_CHANNELS, 1, 1],
+            });
+        };
+        let batch = 16;
+        let mut data = Vec::new();
+        let mut dims = [0; 3];
+        for view in 0..views {
+            for (k, chunk) in frames.chunks(batch).enumerate() {
+                let refs: Vec<&DatasetFrame> = chunk.iter().collect();
+                let seed =
+                    (view > 0).then(|| cfg.seed ^ ((view as u64) << 40) ^ ((k * batch) as u64));
+                let x = load_batch(&refs, &cfg.transform, seed, device)?;
+                let f = backbone.early_features(x, b);
+                let [_, c, h, w] = f.dims();
+                dims = [c, h, w];
+                data.extend(to_vec(f));
+                pb.inc(chunk.len() as u64);
+            }
+        }
+        Ok(Cache { data, dims })
+    }
+
+    fn len(&self) -> usize {
+        self.data.len() / self.dims.iter().product::<usize>().max(1)
+    }
+
+    fn batch(&self, idx: &[usize], device: &Device) -> Tensor<4> {
+        let [c, h, w] = self.dims;
+        Tensor::<4>::from_data(
+            TensorData::new(rows(&self.data, idx, c * h * w), [idx.len(), c, h, w]),
+            device,
+        )
+    }
+}
+
+/// `[B, C, 1, 1]` → `[B, C]`.
+fn flat(x: Tensor<4>) -> Tensor<2> {
+    let [b, c, _, _] = x.dims();
+    x.reshape([b, c])
+}
+
+/// What [`CachedRun::fit`] reports.
+struct Fit {
+    history: Vec<EpochRecord>,
+    resumed_from: usize,
+    secs: f64,
+    finished: bool,
+}
+
+/// The epochs of frozen and partial training: a module trained on cached activations.
+struct CachedRun<'a> {
+    dir: &'a ModelDir,
+    cfg: &'a ModelConfig,
+    cache: &'a Cache,
+    cache_test: &'a Cache,
+    poses: &'a [Pose],
+    test_poses: &'a [Pose],
+    progress: Progress,
+}
+
+impl CachedRun<'_> {
+    /// Trains `module` (resuming from the checkpoint when `resume` holds its history) and
+    /// returns it with the run's figures.
+    #[allow(clippy::too_many_arguments)]
+    fn fit<M: Module>(
+        &self,
+        mut module: M,
+        resume: Option<Vec<EpochRecord>>,
+        mut optim: ModuleOptimizer,
+        forward: &dyn Fn(&M, Tensor<4>) -> crate::posenet::HeadOutput,
+        head: &dyn Fn(&M) -> &PoseHead,
+        on_epoch: &mut dyn FnMut(&EpochRecord) -> ControlFlow<()>,
+    ) -> Result<(M, Fit), LearnError> {
+        let cfg = self.cfg;
+        let ad = head(&module).sx.val().device();
+        let mut history = Vec::new();
+        if let Some(h) = resume {
+            load_checkpoint_module(
+                &mut module,
+                &self.dir.checkpoint().join(checkpoint_name(cfg)),
+            )?;
+            optim = optim
+                .load(self.dir.checkpoint().join("optim"))
+                .map_err(|e| {
+                    LearnError::file(&self.dir.checkpoint(), format!("optimizer state: {e:?}"))
+                })?;
+            history = h;
+        }
+        let resumed_from = history.len() + 1;
+        let n = self.cache.len();
+        let t1 = Instant::now();
+        let pb = bar(cfg.epochs as u64, "epochs", self.progress);
+        pb.set_position(history.len() as u64);
+        let mut last_checkpoint = Instant::now();
+        let mut finished = true;
+        for epoch in resumed_from..=cfg.epochs {
+            // Seeded per epoch, so a resumed run repeats the straight one exactly.
+            ad.seed(cfg.seed.wrapping_add(1000 + epoch as u64));
+            let mut order: Vec<usize> = (0..n).collect();
+            order.shuffle(&mut StdRng::seed_from_u64(
+                cfg.seed.wrapping_add(epoch as u64),
+            ));
+            let (mut sum, mut sum_x, mut sum_q, mut batches) = (0.0, 0.0, 0.0, 0usize);
+            for idx in order.chunks(cfg.batch_size.max(1)) {
+                let x = self.cache.batch(idx, &ad);
+                let poses: Vec<Pose> = idx.iter().map(|&i| self.poses[i]).collect();
+                let (tx, tq) = targets(&poses, &cfg.normalizer, &ad);
+                let o = forward(&module, x);
+                let (sx, sq) = weights_of(head(&module), cfg.learn_weights);
+                let l = pose_loss(o.position, o.quaternion, tx, tq, sx, sq);
+                sum += l.total.clone().into_scalar::<f32>() as f64;
+                sum_x += l.position.into_scalar::<f32>() as f64;
+                sum_q += l.rotation.into_scalar::<f32>() as f64;
+                batches += 1;
+                let grads = GradientsParams::from_grads(l.total.backward(), &module);
+                module = optim.step(cfg.lr, module, grads);
+            }
+            let (vt, vr) = if self.test_poses.is_empty() {
+                (f64::NAN, f64::NAN)
+            } else {
+                let valid = module.valid();
+                let vdev = head(&valid).sx.val().device();
+                let (mut xs, mut qs) = (Vec::new(), Vec::new());
+                let all: Vec<usize> = (0..self.cache_test.len()).collect();
+                for idx in all.chunks(64) {
+                    let o = forward(&valid, self.cache_test.batch(idx, &vdev));
+                    xs.extend(to_vec(o.position));
+                    qs.extend(to_vec(o.quaternion));
+                }
+                median_errors(&head_poses(&cfg.normalizer, xs, qs), self.test_poses)
+            };
+            let record = epoch_record(epoch, head(&module), sum, sum_x, sum_q, batches, vt, vr);
+            history.push(record);
+            pb.set_message(format!(
+                "loss {:.3} val {:.2} m {:.1}°",
+                record.loss, vt, vr
+            ));
+            pb.inc(1);
+            if end_epoch(
+                self.dir,
+                &module,
+                &optim,
+                cfg,
+                &history,
+                &mut last_checkpoint,
+                on_epoch,
+            )? {
+                finished = false;
+                break;
+            }
+        }
+        pb.finish_and_clear();
+        Ok((
+            module,
+            Fit {
+                history,
+                resumed_from,
+                secs: t1.elapsed().as_secs_f64(),
+                finished,
+            },
+        ))
+    }
+}
+
+fn head_itself(h: &PoseHead) -> &PoseHead {
+    h
+}
+
+fn head_of_net(n: &PoseNet) -> &PoseHead {
+    &n.head
+}
+
+fn checkpoint_name(cfg: &ModelConfig) -> &'static str {
+    if cfg.mode == TrainMode::Frozen {
+        "head.bpk"
+    } else {
+        "posenet.bpk"
+    }
+}
+
 fn weights_of(head: &PoseHead, learn: bool) -> (Tensor<1>, Tensor<1>) {
     let (sx, sq) = (head.sx.val(), head.sq.val());
     if learn {
@@ -508,12 +696,7 @@ fn checkpoint<M: Module>(
     history: &[EpochRecord],
 ) -> Result<(), LearnError> {
     let ck = dir.checkpoint();
-    let name = if cfg.mode == TrainMode::Frozen {
-        "head.bpk"
-    } else {
-        "posenet.bpk"
-    };
-    save_checkpoint_module(module, &ck.join(name))?;
+    save_checkpoint_module(module, &ck.join(checkpoint_name(cfg)))?;
     optim
         .save(ck.join("optim"))
         .map_err(|e| LearnError::file(&ck, format!("optimizer state: {e:?}")))?;

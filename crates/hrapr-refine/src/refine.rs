@@ -59,7 +59,19 @@ pub trait Refiner {
     /// Refines `query` for `steps` steps (fewer when it stops early, e.g. once converged:
     /// [`Refined::steps`] says how many). A refiner that cannot start from the query's pose
     /// says so with [`RefineError::OutsideBounds`] (the caller may keep the pose).
-    fn refine(&self, query: &Query<'_>, steps: usize) -> Result<Refined, RefineError>;
+    fn refine(&self, query: &Query<'_>, steps: usize) -> Result<Refined, RefineError> {
+        self.refine_until(query, steps, &|_: &[Pose], _: &[f64]| false)
+    }
+
+    /// [`Refiner::refine`] that also stops once `stop(poses, losses)` holds after a step (both
+    /// slices cover the initial pose and every step so far, `losses[k]` the loss at `poses[k]`):
+    /// what the escalating schedule uses to end a query at its short budget.
+    fn refine_until(
+        &self,
+        query: &Query<'_>,
+        steps: usize,
+        stop: &dyn Fn(&[Pose], &[f64]) -> bool,
+    ) -> Result<Refined, RefineError>;
 }
 
 /// Adam rates and options of the pose mode.
@@ -306,7 +318,12 @@ impl Refiner for FieldRefiner {
         )
     }
 
-    fn refine(&self, query: &Query<'_>, steps: usize) -> Result<Refined, RefineError> {
+    fn refine_until(
+        &self,
+        query: &Query<'_>,
+        steps: usize,
+        stop: &dyn Fn(&[Pose], &[f64]) -> bool,
+    ) -> Result<Refined, RefineError> {
         let centre: [f64; 3] = query.initial.centre.coords.into();
         if !self.frozen.contains(centre) {
             let (lo, hi) = self.frozen.bounds();
@@ -325,11 +342,17 @@ impl Refiner for FieldRefiner {
             )));
         }
         match self.config.optimizer {
-            PoseOptimizer::Adam => self.refine_adam(query.initial, &target, steps),
+            PoseOptimizer::Adam => self.refine_adam(query.initial, &target, steps, stop),
             PoseOptimizer::LevenbergMarquardt {
                 max_rotation,
                 max_translation,
-            } => self.refine_lm(query.initial, &target, steps, max_rotation, max_translation),
+            } => self.refine_lm(
+                query.initial,
+                &target,
+                steps,
+                (max_rotation, max_translation),
+                stop,
+            ),
         }
     }
 }
@@ -340,6 +363,7 @@ impl FieldRefiner {
         initial: Pose,
         target: &[f32],
         steps: usize,
+        stop: &dyn Fn(&[Pose], &[f64]) -> bool,
     ) -> Result<Refined, RefineError> {
         let c = self.config;
         let mut pose = initial;
@@ -357,6 +381,10 @@ impl FieldRefiner {
                 return Err(RefineError::NonFinite { step });
             }
             losses.push(loss);
+            // The loss at the current pose is known only now: the caller's stop is asked here.
+            if step > 1 && stop(&poses, &losses) {
+                return Ok(Refined { poses, losses });
+            }
             let mut delta = [0.0; 6];
             for k in 0..6 {
                 m[k] = c.beta1 * m[k] + (1.0 - c.beta1) * g[k];
@@ -390,8 +418,8 @@ impl FieldRefiner {
         initial: Pose,
         target: &[f32],
         steps: usize,
-        max_rotation: f64,
-        max_translation: f64,
+        (max_rotation, max_translation): (f64, f64),
+        stop: &dyn Fn(&[Pose], &[f64]) -> bool,
     ) -> Result<Refined, RefineError> {
         let frozen = &self.frozen;
         let mut best = initial;
@@ -422,7 +450,7 @@ impl FieldRefiner {
             }
             poses.push(best);
             losses.push(frozen.loss_of(&maps, target, 0.0));
-            if self.config.is_still(&poses) {
+            if self.config.is_still(&poses) || stop(&poses, &losses) {
                 break;
             }
         }

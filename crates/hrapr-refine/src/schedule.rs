@@ -1,7 +1,9 @@
 //! How many refinement steps a query gets from its similarity score S (paper §III-D): the
 //! two-level hierarchical schedule (few steps when S ≥ γ, many otherwise), a continuous one
-//! (steps falling linearly with S), or the same number everywhere.
+//! (steps falling linearly with S), the same number everywhere, or an escalating one that also
+//! asks the refiner whether a query has converged at its short budget.
 
+use hrapr_geometry::Pose;
 use serde::{Deserialize, Serialize};
 
 /// A refinement schedule.
@@ -33,6 +35,25 @@ pub enum RefineSchedule {
         /// Most steps.
         max: usize,
     },
+    /// Every query first gets `hs` steps; it stops there when the refiner's own record says
+    /// that more steps would not pay — it is reliable (S ≥ γ) and its loss is at most
+    /// `max_loss` (converged), or its loss fell by less than `min_progress` (a fraction of the
+    /// loss) over the last `window` steps (stalled, whatever its score) — and goes on to `ls`
+    /// otherwise.
+    Escalate {
+        /// γ.
+        gamma: f32,
+        /// The short budget.
+        hs: usize,
+        /// The long budget.
+        ls: usize,
+        /// Largest loss at step `hs` that counts as converged for a reliable query.
+        max_loss: f64,
+        /// Steps over which progress is measured at step `hs` (0: no stall test).
+        window: usize,
+        /// Relative loss decrease over `window` steps under which a query counts as stalled.
+        min_progress: f64,
+    },
 }
 
 impl RefineSchedule {
@@ -49,6 +70,7 @@ impl RefineSchedule {
     pub fn steps(&self, s: f32) -> usize {
         match *self {
             RefineSchedule::Uniform { steps } => steps,
+            RefineSchedule::Escalate { ls, .. } => ls,
             RefineSchedule::Hierarchical { gamma, hs, ls } => {
                 if s >= gamma {
                     hs
@@ -78,9 +100,51 @@ impl RefineSchedule {
     pub fn max_steps(&self) -> usize {
         match *self {
             RefineSchedule::Uniform { steps } => steps,
-            RefineSchedule::Hierarchical { hs, ls, .. } => hs.max(ls),
+            RefineSchedule::Hierarchical { hs, ls, .. }
+            | RefineSchedule::Escalate { hs, ls, .. } => hs.max(ls),
             RefineSchedule::Continuous { min, max, .. } => min.max(max),
         }
+    }
+
+    /// Whether a query of score `s` whose refinement has reached `poses` (initial first, one
+    /// per step) with `losses` (one per pose) stops here, short of [`Self::steps`]. Only the
+    /// escalating schedule stops a query this way, and only at step `hs`.
+    ///
+    /// ```
+    /// use hrapr_geometry::Pose;
+    /// use hrapr_refine::schedule::RefineSchedule;
+    /// let e = RefineSchedule::Escalate {
+    ///     gamma: 0.9, hs: 2, ls: 50, max_loss: 0.3, window: 1, min_progress: 0.03,
+    /// };
+    /// let p = [Pose::from_centre_wxyz([0.0; 3], [1.0, 0.0, 0.0, 0.0]).unwrap(); 3];
+    /// assert!(e.stops_early(0.95, &p, &[0.6, 0.4, 0.25])); // reliable and converged
+    /// assert!(!e.stops_early(0.85, &p, &[0.6, 0.4, 0.25])); // unreliable, still improving
+    /// assert!(!e.stops_early(0.95, &p, &[0.6, 0.5, 0.4])); // loss still high and falling
+    /// assert!(e.stops_early(0.0, &p, &[0.6, 0.5, 0.49])); // stalled: −2 % in the last step
+    /// assert!(!e.stops_early(0.95, &p[..2], &[0.6, 0.25])); // not at step hs yet
+    /// ```
+    pub fn stops_early(&self, s: f32, poses: &[Pose], losses: &[f64]) -> bool {
+        let RefineSchedule::Escalate {
+            gamma,
+            hs,
+            max_loss,
+            window,
+            min_progress,
+            ..
+        } = *self
+        else {
+            return false;
+        };
+        let k = poses.len().saturating_sub(1);
+        if k != hs || losses.len() <= k {
+            return false;
+        }
+        let converged = s >= gamma && losses[k] <= max_loss;
+        let stalled = window > 0 && k >= window && {
+            let before = losses[k - window];
+            before > 0.0 && (before - losses[k]) / before < min_progress
+        };
+        converged || stalled
     }
 }
 

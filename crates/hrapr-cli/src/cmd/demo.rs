@@ -9,8 +9,9 @@ use clap::Args;
 use hrapr_eval::auroc::auroc;
 use hrapr_eval::iterations::{curves, GroupCurve};
 use hrapr_eval::metrics::Metrics;
-use hrapr_eval::scene::Schedule;
+use hrapr_eval::scene::{errors, Schedule};
 use hrapr_eval::sweep::{gamma_grid, sweep, SweepPoint};
+use hrapr_eval::uncertainty::{risk_coverage, CoveragePoint, Detection};
 use hrapr_geometry::PoseError;
 use hrapr_io::dataset::Dataset;
 use hrapr_io::pose_file::{read_pose_file, write_pose_file, NamedPose, PoseList};
@@ -82,6 +83,12 @@ pub struct DemoPlan {
     pub blur_steps: usize,
     /// Stop a query once it moved < 5 mm and < 0.1° over this many steps (0: never).
     pub stop_patience: usize,
+    /// Escalating schedule: largest loss at step hs that counts as converged (reliable queries).
+    pub escalate_loss: f64,
+    /// Escalating schedule: steps over which progress is measured at step hs.
+    pub escalate_window: usize,
+    /// Escalating schedule: relative loss decrease over the window under which a query stalls.
+    pub escalate_progress: f64,
     /// Steps for reliable queries.
     pub hs_steps: usize,
     /// Steps for the others.
@@ -115,6 +122,9 @@ impl DemoPlan {
                 blur_sigma: 1.6,
                 blur_steps: 10,
                 stop_patience: 5,
+                escalate_loss: 0.3,
+                escalate_window: 5,
+                escalate_progress: 0.03,
                 dth: 0.2,
                 hs_steps: 10,
                 ls_steps: 50,
@@ -149,6 +159,9 @@ impl DemoPlan {
                 blur_steps: 10,
                 // Stop a query once still for 5 steps: −22 % steps at the same medians (README).
                 stop_patience: 5,
+                escalate_loss: 0.3,
+                escalate_window: 5,
+                escalate_progress: 0.03,
                 dth: 0.2,
                 hs_steps: 10,
                 ls_steps: 50,
@@ -182,7 +195,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
     };
     std::fs::create_dir_all(&d.root).with_context(|| format!("creating {}", d.root.display()))?;
     let t0 = Instant::now();
-    let total = 9;
+    let total = 10;
     let ow = a.overwrite;
     let room = d.p("room");
 
@@ -217,6 +230,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         backbone: "lite0".into(),
         weights: "pretrained".into(),
         full: false,
+        train_from_stage: None,
         epochs: plan.epochs,
         batch_size: 64,
         lr: 1e-3,
@@ -312,7 +326,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
 
     let steps: Vec<usize> = vec![5, 10, 20, 30, 40, 50];
     let rdir = d.p("refine");
-    let refine_args = |similarity: Option<PathBuf>| refine::RefineArgs {
+    let refine_args = |similarity: Option<PathBuf>, schedule| refine::RefineArgs {
         field: field.clone(),
         dataset: room.clone(),
         split: learn::SplitArg::Test,
@@ -324,6 +338,10 @@ pub fn run(a: DemoArgs) -> Result<()> {
         hs_steps: plan.hs_steps,
         ls_steps: plan.ls_steps,
         continuous: None,
+        schedule,
+        escalate_loss: plan.escalate_loss,
+        escalate_window: plan.escalate_window,
+        escalate_progress: plan.escalate_progress,
         verify: true,
         outdoor: false,
         lr_rotation: Some(plan.lr_rotation),
@@ -349,23 +367,36 @@ pub fn run(a: DemoArgs) -> Result<()> {
         total,
         "refining every query for 50 steps (uniform; poses kept at 5, 10, 20, 30, 40, 50)",
     );
-    refine::run_refine(refine_args(None))?;
+    refine::run_refine(refine_args(None, refine::ScheduleArg::Hierarchical))?;
     stage(
         7,
         total,
         "refining with HR-APR's hierarchical schedule, live (10 steps if S ≥ γ, else 50)",
     );
-    refine::run_refine(refine_args(Some(simi.clone())))?;
+    refine::run_refine(refine_args(
+        Some(simi.clone()),
+        refine::ScheduleArg::Hierarchical,
+    ))?;
+    stage(
+        8,
+        total,
+        "refining with the escalating schedule, live (10 steps; 50 unless reliable and converged, or stalled)",
+    );
+    refine::run_refine(refine_args(
+        Some(simi.clone()),
+        refine::ScheduleArg::Escalate,
+    ))?;
 
-    stage(8, total, "evaluation");
-    let (summary, sweep_points, iteration_curves) = evaluate(&d, &plan, &steps)?;
-    stage(9, total, "report");
+    stage(9, total, "evaluation");
+    let (summary, sweep_points, iteration_curves, coverage) = evaluate(&d, &plan, &steps)?;
+    stage(10, total, "report");
     crate::cmd::demo_report::write(
         &d.root,
         &plan,
         &summary,
         &ds,
         &sweep_points,
+        &coverage,
         &iteration_curves,
     )?;
     print_summary(&summary);
@@ -396,17 +427,25 @@ pub struct DemoSummary {
     pub original: Metrics,
     /// The filter: retained share and metrics of the kept queries.
     pub filter: serde_json::Value,
-    /// Hierarchical refinement (live run), with `avg_steps`.
+    /// Hierarchical refinement, the paper's rule (live run), with `avg_steps`.
     pub hierarchical: serde_json::Value,
+    /// The escalating schedule (live run), with `avg_steps`: 10 steps for all, 50 unless the
+    /// query is reliable and converged, or stalled.
+    pub escalate: serde_json::Value,
     /// 10 steps everywhere, with `avg_steps`.
     pub uniform_10: serde_json::Value,
     /// 50 steps everywhere, with `avg_steps`.
     pub uniform_50: serde_json::Value,
     /// AUROC of S for detecting predictions worse than (0.25 m, 5°).
     pub auroc: Option<f64>,
+    /// S as a detector of predictions with errors ≤ the median, over all test queries.
+    pub uncertainty: Option<Detection>,
+    /// The same over only the queries that retrieved something (S > 0): the embeddings' own
+    /// contribution beyond retrieval coming back empty.
+    pub uncertainty_retrieved: Option<Detection>,
     /// Median errors of test frames near the training views and far from them (the APR).
     pub near_far: serde_json::Value,
-    /// Wall time and steps of the two refinement runs.
+    /// Wall time and steps of the three refinement runs.
     pub timing: serde_json::Value,
     /// The plan.
     pub plan: DemoPlan,
@@ -424,7 +463,12 @@ fn evaluate(
     d: &DemoPaths,
     plan: &DemoPlan,
     steps: &[usize],
-) -> Result<(DemoSummary, Vec<SweepPoint>, Vec<GroupCurve>)> {
+) -> Result<(
+    DemoSummary,
+    Vec<SweepPoint>,
+    Vec<GroupCurve>,
+    Vec<CoveragePoint>,
+)> {
     let rdir = d.p("refine");
     let refined: Vec<(u32, PathBuf)> = steps
         .iter()
@@ -462,15 +506,23 @@ fn evaluate(
         ls_steps: plan.ls_steps as u32,
     };
     let report = scene.evaluate(Some(schedule))?;
-    let live_errors: Vec<PoseError> = scene
-        .names
-        .iter()
-        .zip(&scene.gt)
-        .map(|(n, g)| PoseError::between(live.get(n).unwrap_or(g), g))
-        .collect();
-    let live_m = Metrics::from_errors(&live_errors).context("no query to evaluate")?;
-    let hier_json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(rdir.join("hierarchical.json"))?)?;
+    // A live run's poses and record, as a row with the steps it spent.
+    let live_row = |name: &str| -> Result<(serde_json::Value, serde_json::Value)> {
+        let poses = read_pose_file(&rdir.join(format!("{name}.txt")))?;
+        let mut errs = Vec::with_capacity(scene.names.len());
+        for (n, g) in scene.names.iter().zip(&scene.gt) {
+            let p = poses
+                .get(n)
+                .with_context(|| format!("{name}.txt has no pose for `{n}`"))?;
+            errs.push(PoseError::between(p, g));
+        }
+        let m = Metrics::from_errors(&errs).context("no query to evaluate")?;
+        let record: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(rdir.join(format!("{name}.json")))?)?;
+        Ok((metrics_json(&m, record["avg_steps"].as_f64()), record))
+    };
+    let (hier_row, hier_json) = live_row("hierarchical")?;
+    let (esc_row, esc_json) = live_row("escalate")?;
     let uni_json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(rdir.join("refine.json"))?)?;
     // The score's quality (AUROC, γ sweep, near/far) over every test query, refined or not.
@@ -487,6 +539,9 @@ fn evaluate(
         .map(|(p, g)| !PoseError::between(p, g).within(0.25, 5.0))
         .collect();
     let a = auroc(&scores, &bad);
+    let all_errors = errors(&all.predictions, &all.gt);
+    let uncertainty = Detection::of(&scores, &all_errors);
+    let uncertainty_retrieved = Detection::of_retrieved(&scores, &all_errors);
     // Near / far from the training views, as the generator labelled them.
     let labels = hrapr_synth::generate::read_test_labels(&d.p("room"))?;
     let mut near = Vec::new();
@@ -513,6 +568,11 @@ fn evaluate(
         hrapr_io::atomic::write_atomically(&d.p(name), |w| w.write_all(text.as_bytes()))
     };
     write_json("sweep.json", serde_json::to_string_pretty(&sweep_points)?)?;
+    let coverage = risk_coverage(&scores, &all_errors);
+    write_json(
+        "risk_coverage.json",
+        serde_json::to_string_pretty(&coverage)?,
+    )?;
     write_json("iterations.json", serde_json::to_string_pretty(&c)?)?;
     let m10 = report.refined.get(&10).context("no 10-step refinement")?;
     let m50 = report.refined.get(&50).context("no 50-step refinement")?;
@@ -520,18 +580,21 @@ fn evaluate(
         queries: scene.names.len(),
         original: report.original,
         filter,
-        hierarchical: metrics_json(&live_m, hier_json["avg_steps"].as_f64()),
+        hierarchical: hier_row,
+        escalate: esc_row,
         uniform_10: metrics_json(m10, Some(10.0)),
         // Steps the run spent: 50 a query, or fewer where it stopped once still.
         uniform_50: metrics_json(m50, uni_json["avg_steps"].as_f64().or(Some(50.0))),
         auroc: a,
+        uncertainty,
+        uncertainty_retrieved,
         near_far: serde_json::json!({"near": nf(&near), "far": nf(&far)}),
-        timing: serde_json::json!({"uniform": uni_json, "hierarchical": hier_json}),
+        timing: serde_json::json!({"uniform": uni_json, "hierarchical": hier_json, "escalate": esc_json}),
         plan: plan.clone(),
     };
     let text = serde_json::to_string_pretty(&summary)?;
     write_json("summary.json", text)?;
-    Ok((summary, sweep_points, c))
+    Ok((summary, sweep_points, c, coverage))
 }
 
 fn print_summary(s: &DemoSummary) {
@@ -568,8 +631,18 @@ fn print_summary(s: &DemoSummary) {
     );
     row("refined, 10 steps", &s.uniform_10);
     row("refined, 50 steps", &s.uniform_50);
-    row("hierarchical (HR-APR)", &s.hierarchical);
+    row("hierarchical (paper's rule)", &s.hierarchical);
+    row("escalating (HR-APR + refiner)", &s.escalate);
     if let Some(a) = s.auroc {
         eprintln!("AUROC of S for predictions worse than (0.25 m, 5°): {a:.3}");
+    }
+    if let Some(u) = &s.uncertainty {
+        eprintln!("{}", crate::cmd::eval::detection_line(u));
+    }
+    if let Some(u) = &s.uncertainty_retrieved {
+        eprintln!(
+            "only queries with S > 0: {}",
+            crate::cmd::eval::detection_line(u)
+        );
     }
 }

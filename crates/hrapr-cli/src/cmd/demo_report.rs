@@ -6,8 +6,11 @@ use crate::cmd::demo::{DemoPlan, DemoSummary};
 use anyhow::{Context, Result};
 use base64::Engine as _;
 use hrapr_eval::iterations::GroupCurve;
-use hrapr_eval::plot::{score_colour, IterationsFigure, ScoreMapFigure, ScoredQuery, SweepFigure};
+use hrapr_eval::plot::{
+    score_colour, IterationsFigure, RiskCoverageFigure, ScoreMapFigure, ScoredQuery, SweepFigure,
+};
 use hrapr_eval::sweep::SweepPoint;
+use hrapr_eval::uncertainty::CoveragePoint;
 use hrapr_io::dataset::{load_rgb, Dataset};
 use hrapr_io::figure::{render_svg, save};
 use hrapr_io::pose_file::read_pose_file;
@@ -61,6 +64,7 @@ pub fn write(
     summary: &DemoSummary,
     ds: &Dataset,
     sweep: &[SweepPoint],
+    coverage: &[CoveragePoint],
     curves: &[GroupCurve],
 ) -> Result<()> {
     let preds = read_pose_file(&root.join("predictions.txt"))?;
@@ -74,6 +78,12 @@ pub fn write(
         gamma: Some(plan.gamma),
     };
     save(&sweep_fig, &figs.join("sweep"))?;
+    let coverage_fig = RiskCoverageFigure {
+        title: "Synthetic room: risk–coverage of S".into(),
+        points: coverage,
+        gamma: Some(plan.gamma),
+    };
+    save(&coverage_fig, &figs.join("risk_coverage"))?;
     let it_fig = IterationsFigure {
         title: format!(
             "Median error vs refinement steps, live runs (γ = {})",
@@ -186,22 +196,35 @@ pub fn write(
         &summary.uniform_50,
         &note_50,
     );
-    let hier_steps = num(&summary.hierarchical, "avg_steps");
-    let saved = 100.0 * (1.0 - hier_steps / plan.ls_steps as f64);
     let uni_steps = num(&summary.uniform_50, "avg_steps");
-    let mut note = format!("{saved:.1}% fewer steps than 50 everywhere");
-    if uni_steps.is_finite() && uni_steps < plan.ls_steps as f64 {
-        let _ = write!(
-            note,
-            " ({:.1}% fewer than the row above)",
-            100.0 * (1.0 - hier_steps / uni_steps)
+    let note_of = |row: &serde_json::Value| {
+        let steps = num(row, "avg_steps");
+        let mut note = format!(
+            "{:.1}% fewer steps than 50 everywhere",
+            100.0 * (1.0 - steps / plan.ls_steps as f64)
         );
-    }
+        if uni_steps.is_finite() && uni_steps < plan.ls_steps as f64 {
+            let _ = write!(
+                note,
+                "; {:+.1}% steps, {:+.0}% / {:+.0}% median error against the ≤ 50-step row",
+                100.0 * (steps / uni_steps - 1.0),
+                100.0 * (num(row, "median_t_m") / num(&summary.uniform_50, "median_t_m") - 1.0),
+                100.0 * (num(row, "median_r_deg") / num(&summary.uniform_50, "median_r_deg") - 1.0)
+            );
+        }
+        note
+    };
     table_row(
         &mut s,
-        "<b>hierarchical (HR-APR)</b>",
+        "hierarchical (HR-APR's rule: 10 steps if S ≥ γ, else 50)",
         &summary.hierarchical,
-        &note,
+        &note_of(&summary.hierarchical),
+    );
+    table_row(
+        &mut s,
+        "<b>escalating</b> (10 steps; 50 unless reliable and converged, or stalled)",
+        &summary.escalate,
+        &note_of(&summary.escalate),
     );
     s += "</table>\n";
     let nf = &summary.near_far;
@@ -213,6 +236,25 @@ pub fn write(
         num(&nf["near"], "median_t_m"), num(&nf["near"], "median_r_deg"), nf["near"]["count"].as_u64().unwrap_or(0),
         num(&nf["far"], "median_t_m"), num(&nf["far"], "median_r_deg"), nf["far"]["count"].as_u64().unwrap_or(0),
     );
+    s += "<table><tr><th>S as a detector of errors ≤ the median</th><th>queries</th><th>AUROC t</th><th>AUROC r</th><th>Spearman(S, error) t</th><th>Spearman r</th></tr>\n";
+    for (label, u) in [
+        ("all test queries", &summary.uncertainty),
+        (
+            "only those that retrieved something (S > 0): the embeddings' part",
+            &summary.uncertainty_retrieved,
+        ),
+    ] {
+        let f = |v: Option<f64>| v.map_or_else(|| "–".to_string(), |v| format!("{v:.3}"));
+        if let Some(u) = u {
+            let _ =
+                writeln!(
+                s,
+                "<tr><td>{label}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+                u.count, f(u.auroc_t), f(u.auroc_r), f(u.spearman_t), f(u.spearman_r)
+            );
+        }
+    }
+    s += "</table>\n";
     let t = &summary.timing;
     let _ = writeln!(
         s,
@@ -223,6 +265,9 @@ pub fn write(
     s += "<h2>Does the score tell good predictions from bad? (paper Fig. 5)</h2><p>As γ rises, fewer predictions are kept (green) and their mean errors, \
           relative to those of all predictions (blue: translation, red: rotation), fall below 1: the score keeps the good ones.</p>\n";
     s += &render_svg(&sweep_fig).map_err(|e| anyhow::anyhow!(e))?;
+    s += "<p>Risk–coverage: the median error of the queries with the highest scores against the share kept. A score that ranks \
+          good predictions first keeps the error low at small shares; a flat curve means S does not order them.</p>\n";
+    s += &render_svg(&coverage_fig).map_err(|e| anyhow::anyhow!(e))?;
     s += "<h2>How many refinement steps do queries need? (paper Fig. 4)</h2><p>Median error after each number of steps, for reliable queries (S ≥ γ) and the others. \
           Reliable ones start closer to the truth; the hierarchical schedule stops them early, which loses little \
           where their curve has flattened and saves the steps the unreliable ones need (in the paper, reliable queries largely converge within 10 steps indoors, the others need 10 to 50; compare the table's hierarchical row with 50 steps).</p>\n";

@@ -50,8 +50,13 @@ pub struct TrainArgs {
     #[arg(long, default_value = "pretrained")]
     pub weights: String,
     /// Fine-tune the whole network instead of training the head on a frozen backbone.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "train_from_stage")]
     pub full: bool,
+    /// Partial fine-tuning: keep the stem and stages 1..K−1 fixed (their output is computed
+    /// once per cached view), train stages K..=7, the head convolution and the head. K is 1..=8
+    /// (8: the 1×1 head convolution alone; Lite0/B0 stage 6 starts at block 11, 7 at 15).
+    #[arg(long, value_name = "K", value_parser = clap::value_parser!(u8).range(1..=8))]
+    pub train_from_stage: Option<u8>,
     /// Epochs.
     #[arg(long, default_value_t = 300)]
     pub epochs: usize,
@@ -82,7 +87,8 @@ pub struct TrainArgs {
     /// Colour jitter strength (0 turns it off).
     #[arg(long, default_value_t = 0.3)]
     pub jitter: f32,
-    /// Frozen mode: augmented views cached per training image besides the centred one.
+    /// Frozen and partial modes: augmented views cached per training image besides the
+    /// centred one.
     #[arg(long, default_value_t = 2)]
     pub aug_copies: usize,
     /// Seed.
@@ -142,10 +148,12 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         format: ModelConfig::FORMAT,
         backbone: kind,
         weights: resolve_weights(&a.weights, kind)?,
-        mode: if a.full {
-            TrainMode::Full
-        } else {
-            TrainMode::Frozen
+        mode: match (a.full, a.train_from_stage) {
+            (true, _) => TrainMode::Full,
+            (false, Some(k)) => TrainMode::Partial {
+                from_stage: k as usize,
+            },
+            (false, None) => TrainMode::Frozen,
         },
         transform: ImageTransform {
             resize_short: a.resize,

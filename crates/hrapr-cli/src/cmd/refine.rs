@@ -236,8 +236,24 @@ pub struct RefineArgs {
     pub ls_steps: usize,
     /// With --similarity: a continuous schedule S_LOW,S_HIGH instead (ls steps at S ≤ S_LOW,
     /// hs at S ≥ S_HIGH, linear between).
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, value_delimiter = ',', conflicts_with = "schedule")]
     pub continuous: Option<Vec<f32>>,
+    /// With --similarity: `hierarchical` (the paper's: hs steps when S ≥ γ, else ls) or
+    /// `escalate` (every query gets hs steps and stops there when S ≥ γ and its loss is
+    /// ≤ --escalate-loss, or when its loss fell by less than --escalate-progress over the last
+    /// --escalate-window steps; the others go on to ls).
+    #[arg(long, value_enum, default_value = "hierarchical")]
+    pub schedule: ScheduleArg,
+    /// Escalating schedule: the largest loss at step hs that counts as converged (reliable
+    /// queries only).
+    #[arg(long, default_value_t = 0.3)]
+    pub escalate_loss: f64,
+    /// Escalating schedule: steps over which progress is measured at step hs (0: no stall test).
+    #[arg(long, default_value_t = 5)]
+    pub escalate_window: usize,
+    /// Escalating schedule: a relative loss decrease over the window below this is a stall.
+    #[arg(long, default_value_t = 0.03)]
+    pub escalate_progress: f64,
     /// Keep the initial pose when the loss got worse.
     #[arg(long)]
     pub verify: bool,
@@ -289,6 +305,15 @@ pub struct RefineArgs {
     pub overwrite: bool,
 }
 
+/// `--schedule` values.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ScheduleArg {
+    /// HR-APR's two-level rule.
+    Hierarchical,
+    /// hs steps for all, ls unless reliable and converged.
+    Escalate,
+}
+
 /// `--optimizer` values.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum OptimizerArg {
@@ -320,10 +345,11 @@ fn same_settings(
 /// Runs `hrapr refine`.
 pub fn run_refine(a: RefineArgs) -> Result<()> {
     let live = a.similarity.is_some();
-    let name = match (&a.similarity, &a.continuous) {
-        (Some(_), Some(_)) => "continuous".to_string(),
-        (Some(_), None) => "hierarchical".to_string(),
-        (None, _) => String::new(),
+    let name = match (&a.similarity, &a.continuous, a.schedule) {
+        (Some(_), Some(_), _) => "continuous".to_string(),
+        (Some(_), None, ScheduleArg::Hierarchical) => "hierarchical".to_string(),
+        (Some(_), None, ScheduleArg::Escalate) => "escalate".to_string(),
+        (None, _, _) => String::new(),
     };
     let outputs: Vec<PathBuf> = if live {
         vec![
@@ -382,6 +408,29 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
         (None, _) => RefineSchedule::Uniform {
             steps: *a.steps.iter().max().unwrap_or(&50),
         },
+        (Some(_), None) if a.schedule == ScheduleArg::Escalate => {
+            if !(a.escalate_loss.is_finite() && a.escalate_loss >= 0.0) {
+                bail!("--escalate-loss must be a finite number ≥ 0");
+            }
+            if !(a.escalate_progress.is_finite() && a.escalate_progress >= 0.0) {
+                bail!("--escalate-progress must be a finite number ≥ 0");
+            }
+            if a.escalate_window > a.hs_steps {
+                bail!(
+                    "--escalate-window {} is longer than --hs-steps {}",
+                    a.escalate_window,
+                    a.hs_steps
+                );
+            }
+            RefineSchedule::Escalate {
+                gamma: a.gamma,
+                hs: a.hs_steps,
+                ls: a.ls_steps,
+                max_loss: a.escalate_loss,
+                window: a.escalate_window,
+                min_progress: a.escalate_progress,
+            }
+        }
         (Some(_), None) => RefineSchedule::Hierarchical {
             gamma: a.gamma,
             hs: a.hs_steps,
@@ -472,12 +521,16 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
                 .map_err(|_| anyhow::anyhow!("duplicate name `{}`", f.name))
         };
         let img = load_rgb(f)?;
-        let r = match refiner.refine(
+        let stop = |p: &[hrapr_geometry::Pose], l: &[f64]| {
+            s.is_some_and(|s| schedule.stops_early(s, p, l))
+        };
+        let r = match refiner.refine_until(
             &Query {
                 image: &img,
                 initial: init,
             },
             steps,
+            &stop,
         ) {
             Ok(r) => r,
             Err(e @ RefineError::OutsideBounds { .. }) => {
