@@ -16,7 +16,7 @@ fn quick_demo_runs_end_to_end_and_resumes() {
         .success();
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
-    for key in ["original", "filter", "hierarchical", "uniform_50"] {
+    for key in ["original", "filter", "hierarchical", "escalate", "uniform_50"] {
         for m in [
             "median_t_m",
             "median_r_deg",
@@ -55,6 +55,25 @@ fn quick_demo_runs_end_to_end_and_resumes() {
         Some(a) => assert!((0.0..=1.0).contains(&a), "auroc {a}"),
         None => assert!(summary["auroc"].is_null()),
     }
+    // The escalating run gives every query at least hs steps' chance and at most ls: between
+    // the short budget (or an earlier still-stop) and the uniform run's count.
+    let esc = summary["escalate"]["avg_steps"].as_f64().unwrap();
+    assert!(esc <= uni, "escalating spent {esc} steps per query, uniform {uni}");
+    // S as a detector, over all queries and over those that retrieved something.
+    for key in ["uncertainty", "uncertainty_retrieved"] {
+        let u = &summary[key];
+        assert!(u["count"].as_u64().unwrap() > 0, "{key}: {u}");
+        for k in ["auroc_t", "auroc_r", "spearman_t", "spearman_r"] {
+            let v = &u[k];
+            assert!(
+                v.is_null() || v.as_f64().is_some_and(|x| (-1.0..=1.0).contains(&x)),
+                "{key}.{k} = {v}"
+            );
+        }
+    }
+    assert!(
+        summary["uncertainty_retrieved"]["count"].as_u64() <= summary["uncertainty"]["count"].as_u64()
+    );
     // The live hierarchical run spent exactly what its schedule says for the scores it read.
     let timing = &summary["timing"]["hierarchical"];
     assert_eq!(
@@ -63,7 +82,7 @@ fn quick_demo_runs_end_to_end_and_resumes() {
     );
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert!(html.contains("<svg") && html.contains("data:image/png;base64,"));
-    for f in ["sweep", "iterations", "trajectory"] {
+    for f in ["sweep", "risk_coverage", "iterations", "trajectory"] {
         assert!(
             out.join("figures").join(format!("{f}.png")).is_file(),
             "{f}.png"

@@ -18,27 +18,36 @@ pub fn auroc(scores: &[f64], bad: &[bool]) -> Option<f64> {
     if n_bad == 0 || n_good == 0 {
         return None;
     }
-    let mut idx: Vec<usize> = (0..scores.len()).collect();
-    idx.sort_by(|&a, &b| scores[a].total_cmp(&scores[b]));
     // Sum of the good items' mid-ranks (1-based) in ascending score order.
-    let mut rank_sum_good = 0.0;
+    let rank_sum_good: f64 = average_ranks(scores)
+        .iter()
+        .zip(bad)
+        .filter(|(_, b)| !**b)
+        .map(|(r, _)| r)
+        .sum();
+    // U counts (good, bad) pairs where the good item scores higher.
+    let u = rank_sum_good - (n_good * (n_good + 1)) as f64 / 2.0;
+    Some(u / (n_good as f64 * n_bad as f64))
+}
+
+/// Average (1-based) ranks in ascending order, ties sharing the mean of their ranks.
+pub(crate) fn average_ranks(v: &[f64]) -> Vec<f64> {
+    let mut idx: Vec<usize> = (0..v.len()).collect();
+    idx.sort_by(|&a, &b| v[a].total_cmp(&v[b]));
+    let mut ranks = vec![0.0; v.len()];
     let mut i = 0;
     while i < idx.len() {
         let mut j = i;
-        while j + 1 < idx.len() && scores[idx[j + 1]] == scores[idx[i]] {
+        while j + 1 < idx.len() && v[idx[j + 1]] == v[idx[i]] {
             j += 1;
         }
         let mid = (i + j) as f64 / 2.0 + 1.0;
         for &k in &idx[i..=j] {
-            if !bad[k] {
-                rank_sum_good += mid;
-            }
+            ranks[k] = mid;
         }
         i = j + 1;
     }
-    // U counts (good, bad) pairs where the good item scores higher.
-    let u = rank_sum_good - (n_good * (n_good + 1)) as f64 / 2.0;
-    Some(u / (n_good as f64 * n_bad as f64))
+    ranks
 }
 
 #[cfg(test)]

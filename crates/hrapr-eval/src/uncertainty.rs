@@ -5,7 +5,7 @@
 //! Positives are the queries whose error is at most the scene's median error (numpy's median:
 //! the mean of the two middle values for an even count); a useful score ranks positives higher.
 
-use crate::auroc::auroc;
+use crate::auroc::{auroc, average_ranks};
 use crate::metrics::quantile_sorted;
 use hrapr_geometry::PoseError;
 use serde::{Deserialize, Serialize};
@@ -78,26 +78,6 @@ fn auroc_below_median(scores: &[f64], error: &[f64]) -> Option<f64> {
     // `auroc` measures low scores detecting its flagged items: flag the negatives.
     let negative: Vec<bool> = error.iter().map(|e| *e > median).collect();
     auroc(scores, &negative)
-}
-
-/// Average (1-based) ranks, ties sharing the mean of their ranks.
-fn average_ranks(v: &[f64]) -> Vec<f64> {
-    let mut idx: Vec<usize> = (0..v.len()).collect();
-    idx.sort_by(|&a, &b| v[a].total_cmp(&v[b]));
-    let mut ranks = vec![0.0; v.len()];
-    let mut i = 0;
-    while i < idx.len() {
-        let mut j = i;
-        while j + 1 < idx.len() && v[idx[j + 1]] == v[idx[i]] {
-            j += 1;
-        }
-        let mid = (i + j) as f64 / 2.0 + 1.0;
-        for &k in &idx[i..=j] {
-            ranks[k] = mid;
-        }
-        i = j + 1;
-    }
-    ranks
 }
 
 /// Spearman rank correlation: the Pearson correlation of the average ranks. `None` for fewer

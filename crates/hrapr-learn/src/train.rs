@@ -345,23 +345,16 @@ pub fn train_with(
                 order.shuffle(&mut StdRng::seed_from_u64(
                     cfg.seed.wrapping_add(epoch as u64),
                 ));
-                let (mut sum, mut sum_x, mut sum_q, mut batches) = (0.0, 0.0, 0.0, 0usize);
+                let mut sums = LossSums::default();
                 for (b, idx) in order.chunks(cfg.batch_size.max(1)).enumerate() {
                     let frames: Vec<&DatasetFrame> =
                         idx.iter().map(|&i| &dataset.train[i]).collect();
                     let seed = cfg.seed ^ ((epoch as u64) << 32) ^ (b as u64 * 1_000_003);
                     let x = load_batch(&frames, &cfg.transform, Some(seed), &ad)?;
                     let poses: Vec<Pose> = frames.iter().map(|f| f.pose).collect();
-                    let (tx, tq) = targets(&poses, &cfg.normalizer, &ad);
                     let o = net.forward(x);
-                    let (sx, sq) = weights_of(&net.head, cfg.learn_weights);
-                    let l = pose_loss(o.position, o.quaternion, tx, tq, sx, sq);
-                    sum += l.total.clone().into_scalar::<f32>() as f64;
-                    sum_x += l.position.into_scalar::<f32>() as f64;
-                    sum_q += l.rotation.into_scalar::<f32>() as f64;
-                    batches += 1;
-                    let grads = GradientsParams::from_grads(l.total.backward(), &net);
-                    net = optim.step(cfg.lr, net, grads);
+                    let w = weights_of(&net.head, cfg.learn_weights);
+                    net = train_step(net, o, w, &poses, &cfg, &mut optim, &mut sums);
                     pb.inc(1);
                 }
                 let (vt, vr) = if test_frames.is_empty() {
@@ -377,7 +370,7 @@ pub fn train_with(
                     let inf = model.infer(test_frames, 16, None)?;
                     median_errors(&inf.poses, &test_poses)
                 };
-                let record = epoch_record(epoch, &net.head, sum, sum_x, sum_q, batches, vt, vr);
+                let record = epoch_record(epoch, &net.head, &sums, vt, vr);
                 history.push(record);
                 pb.set_message(format!("loss {:.3}", record.loss));
                 if end_epoch(
@@ -547,20 +540,13 @@ impl CachedRun<'_> {
             order.shuffle(&mut StdRng::seed_from_u64(
                 cfg.seed.wrapping_add(epoch as u64),
             ));
-            let (mut sum, mut sum_x, mut sum_q, mut batches) = (0.0, 0.0, 0.0, 0usize);
+            let mut sums = LossSums::default();
             for idx in order.chunks(cfg.batch_size.max(1)) {
                 let x = self.cache.batch(idx, &ad);
                 let poses: Vec<Pose> = idx.iter().map(|&i| self.poses[i]).collect();
-                let (tx, tq) = targets(&poses, &cfg.normalizer, &ad);
                 let o = forward(&module, x);
-                let (sx, sq) = weights_of(head(&module), cfg.learn_weights);
-                let l = pose_loss(o.position, o.quaternion, tx, tq, sx, sq);
-                sum += l.total.clone().into_scalar::<f32>() as f64;
-                sum_x += l.position.into_scalar::<f32>() as f64;
-                sum_q += l.rotation.into_scalar::<f32>() as f64;
-                batches += 1;
-                let grads = GradientsParams::from_grads(l.total.backward(), &module);
-                module = optim.step(cfg.lr, module, grads);
+                let w = weights_of(head(&module), cfg.learn_weights);
+                module = train_step(module, o, w, &poses, cfg, &mut optim, &mut sums);
             }
             let (vt, vr) = if self.test_poses.is_empty() {
                 (f64::NAN, f64::NAN)
@@ -576,7 +562,7 @@ impl CachedRun<'_> {
                 }
                 median_errors(&head_poses(&cfg.normalizer, xs, qs), self.test_poses)
             };
-            let record = epoch_record(epoch, head(&module), sum, sum_x, sum_q, batches, vt, vr);
+            let record = epoch_record(epoch, head(&module), &sums, vt, vr);
             history.push(record);
             pb.set_message(format!(
                 "loss {:.3} val {:.2} m {:.1}°",
@@ -645,23 +631,44 @@ fn head_poses(norm: &PoseNormalizer, xs: Vec<f32>, qs: Vec<f32>) -> Vec<Pose> {
         .collect()
 }
 
-#[allow(clippy::too_many_arguments)]
-fn epoch_record(
-    epoch: usize,
-    head: &PoseHead,
-    sum: f64,
-    sum_x: f64,
-    sum_q: f64,
+/// Running sums of an epoch's losses.
+#[derive(Debug, Default)]
+struct LossSums {
+    total: f64,
+    position: f64,
+    rotation: f64,
     batches: usize,
-    vt: f64,
-    vr: f64,
-) -> EpochRecord {
-    let b = batches.max(1) as f64;
+}
+
+/// One optimisation step, apart from the loop that feeds it: the learnable-weight loss of
+/// `out` against `poses`, its gradient, and Adam's update of `module` (whose forward pass gave
+/// `out`); the losses are added to `sums`.
+fn train_step<M: Module>(
+    module: M,
+    out: crate::posenet::HeadOutput,
+    (sx, sq): (Tensor<1>, Tensor<1>),
+    poses: &[Pose],
+    cfg: &ModelConfig,
+    optim: &mut ModuleOptimizer,
+    sums: &mut LossSums,
+) -> M {
+    let (tx, tq) = targets(poses, &cfg.normalizer, &out.position.device());
+    let l = pose_loss(out.position, out.quaternion, tx, tq, sx, sq);
+    sums.total += l.total.clone().into_scalar::<f32>() as f64;
+    sums.position += l.position.into_scalar::<f32>() as f64;
+    sums.rotation += l.rotation.into_scalar::<f32>() as f64;
+    sums.batches += 1;
+    let grads = GradientsParams::from_grads(l.total.backward(), &module);
+    optim.step(cfg.lr, module, grads)
+}
+
+fn epoch_record(epoch: usize, head: &PoseHead, sums: &LossSums, vt: f64, vr: f64) -> EpochRecord {
+    let b = sums.batches.max(1) as f64;
     EpochRecord {
         epoch,
-        loss: sum / b,
-        loss_position: sum_x / b,
-        loss_rotation: sum_q / b,
+        loss: sums.total / b,
+        loss_position: sums.position / b,
+        loss_rotation: sums.rotation / b,
         sx: head.sx.val().into_scalar::<f32>() as f64,
         sq: head.sq.val().into_scalar::<f32>() as f64,
         val_median_t_m: vt,

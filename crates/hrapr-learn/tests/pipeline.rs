@@ -44,15 +44,25 @@ fn config(epochs: usize) -> ModelConfig {
     }
 }
 
-#[test]
-fn train_extract_build_db_and_score() {
+/// A generated room of `train` + `test` frames at `size`, in a temporary folder.
+fn tiny_room(
+    train: usize,
+    test: usize,
+    seed: u64,
+    size: (u32, u32),
+) -> (tempfile::TempDir, Dataset) {
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("room");
-    let mut synth = SynthConfig::new(SceneKind::Room, 48, 12, 3);
-    synth.width = 80;
-    synth.height = 64;
+    let mut synth = SynthConfig::new(SceneKind::Room, train, test, seed);
+    (synth.width, synth.height) = size;
     generate(&synth, &data, &|| {}).unwrap();
     let ds = Dataset::open(&data).unwrap();
+    (tmp, ds)
+}
+
+#[test]
+fn train_extract_build_db_and_score() {
+    let (tmp, ds) = tiny_room(48, 12, 3, (80, 64));
     let device = Device::flex();
 
     let out = tmp.path().join("model");
@@ -113,13 +123,7 @@ fn train_extract_build_db_and_score() {
 
 #[test]
 fn an_interrupted_run_resumes_where_it_stopped_and_repeats_the_straight_run() {
-    let tmp = tempfile::tempdir().unwrap();
-    let data = tmp.path().join("room");
-    let mut synth = SynthConfig::new(SceneKind::Room, 16, 4, 5);
-    synth.width = 64;
-    synth.height = 48;
-    generate(&synth, &data, &|| {}).unwrap();
-    let ds = Dataset::open(&data).unwrap();
+    let (tmp, ds) = tiny_room(16, 4, 5, (64, 48));
     let device = Device::flex();
     let mut cfg = config(8);
     cfg.aug_copies = 0;
@@ -148,6 +152,72 @@ fn an_interrupted_run_resumes_where_it_stopped_and_repeats_the_straight_run() {
     assert_eq!(resumed.resumed_from, 4);
     assert!(resumed.finished);
     assert_eq!(resumed.history.len(), 8);
+    for (a, b) in resumed.history.iter().zip(&straight.history) {
+        assert!(
+            (a.loss - b.loss).abs() < 1e-5 * b.loss.abs().max(1.0),
+            "epoch {}: {} vs {}",
+            a.epoch,
+            a.loss,
+            b.loss
+        );
+    }
+}
+
+/// Partial fine-tuning trains the stages from K on and leaves the ones before untouched: the
+/// input of stage 7 is the same as in a frozen run of the same seed, the pooled features are
+/// not, and an interrupted partial run resumes to the straight one's losses.
+#[test]
+fn partial_fine_tuning_trains_only_the_later_stages_and_resumes() {
+    let (tmp, ds) = tiny_room(16, 4, 9, (64, 48));
+    let device = Device::flex();
+    let mut frozen = config(6);
+    frozen.aug_copies = 0;
+    let mut partial = frozen.clone();
+    partial.mode = TrainMode::Partial { from_stage: 7 };
+    train(&ds, frozen, &tmp.path().join("f"), &device, Progress::Quiet).unwrap();
+    let straight = train(&ds, partial.clone(), &tmp.path().join("p"), &device, Progress::Quiet)
+        .unwrap();
+    let first = straight.history[0].loss;
+    let last = straight.history.last().unwrap().loss;
+    assert!(last < first, "loss did not fall: {first:.3} → {last:.3}");
+
+    let f = TrainedModel::load(&tmp.path().join("f"), &device)
+        .unwrap()
+        .into_backbone();
+    let p = TrainedModel::load(&tmp.path().join("p"), &device)
+        .unwrap()
+        .into_backbone();
+    let x = burn::tensor::Tensor::<4>::random(
+        [2, 3, 64, 64],
+        burn::tensor::Distribution::Normal(0.0, 1.0),
+        &device,
+    );
+    let early = |n: &hrapr_learn::efficientnet::EfficientNet| {
+        n.early_features(x.clone(), 15).into_data().to_vec::<f32>().unwrap()
+    };
+    assert_eq!(early(&f), early(&p), "a fixed stage changed");
+    let pooled = |n: &hrapr_learn::efficientnet::EfficientNet| {
+        n.pooled(x.clone()).into_data().to_vec::<f32>().unwrap()
+    };
+    let diff: f32 = pooled(&f)
+        .iter()
+        .zip(pooled(&p))
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f32::max);
+    assert!(diff > 1e-4, "the trained stages did not change ({diff})");
+
+    let out = tmp.path().join("resumed");
+    let stopped = train_with(&ds, partial.clone(), &out, &device, Progress::Quiet, &mut |r| {
+        if r.epoch == 2 {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
+    })
+    .unwrap();
+    assert!(!stopped.finished);
+    let resumed = train(&ds, partial, &out, &device, Progress::Quiet).unwrap();
+    assert_eq!(resumed.resumed_from, 3);
     for (a, b) in resumed.history.iter().zip(&straight.history) {
         assert!(
             (a.loss - b.loss).abs() < 1e-5 * b.loss.abs().max(1.0),

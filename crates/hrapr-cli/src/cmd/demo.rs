@@ -53,8 +53,13 @@ pub struct DemoPlan {
     pub crop: u32,
     /// Augmented views cached per training image.
     pub aug_copies: usize,
-    /// Head epochs.
+    /// Partial fine-tuning from this stage of the backbone (8: the head convolution); `None`
+    /// trains the head alone on the frozen backbone.
+    pub train_from_stage: Option<usize>,
+    /// Training epochs.
     pub epochs: usize,
+    /// Adam learning rate of the training.
+    pub lr: f64,
     /// Field optimisation steps.
     pub field_steps: usize,
     /// Rays per field step.
@@ -108,7 +113,9 @@ impl DemoPlan {
                 resize: 128,
                 crop: 112,
                 aug_copies: 1,
-                epochs: 150,
+                train_from_stage: Some(8),
+                epochs: 80,
+                lr: 5e-4,
                 field_steps: 200,
                 field_rays: 512,
                 grid: (12, 16),
@@ -138,7 +145,12 @@ impl DemoPlan {
                 resize: 256,
                 crop: 224,
                 aug_copies: 0,
-                epochs: 200,
+                // The head convolution fine-tuned with the head (cached stage-7 output): S
+                // separates good predictions from bad far better than with a frozen backbone
+                // at about the same training time (README, "Training E").
+                train_from_stage: Some(8),
+                epochs: 80,
+                lr: 5e-4,
                 field_steps: 600,
                 field_rays: 1024,
                 grid: (30, 40),
@@ -148,7 +160,7 @@ impl DemoPlan {
                 // γ and the rates: see "What `hrapr demo` prints" in the README — the room's
                 // APR is off by 0.2–0.4 m where S is high, more than NeFeS's indoor rates
                 // (0.0087 rad, 0.01 m a step) travel in 10–50 Adam steps.
-                gamma: 0.98,
+                gamma: 0.95,
                 lr_rotation: 0.02,
                 lr_translation: 0.05,
                 // Levenberg–Marquardt from a 4-pixel blur (a tenth of the grid's width) fading
@@ -221,7 +233,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
     stage(
         2,
         total,
-        "training the PoseNet head on the frozen pretrained Lite0 backbone (E and the APR)",
+        "training the PoseNet (E and the APR) on the pretrained Lite0 backbone",
     );
     let model = d.p("model");
     learn::run_train(learn::TrainArgs {
@@ -230,10 +242,10 @@ pub fn run(a: DemoArgs) -> Result<()> {
         backbone: "lite0".into(),
         weights: "pretrained".into(),
         full: false,
-        train_from_stage: None,
+        train_from_stage: plan.train_from_stage.map(|k| k as u8),
         epochs: plan.epochs,
         batch_size: 64,
-        lr: 1e-3,
+        lr: plan.lr,
         weight_decay: 5e-4,
         fixed_weights: false,
         sx: 0.0,

@@ -145,16 +145,21 @@ pub fn write(
     } else {
         optimiser
     };
+    let trained = match plan.train_from_stage {
+        Some(8) => "the head convolution and the head trained, the rest fixed".to_string(),
+        Some(k) => format!("stages {k}–7, the head convolution and the head trained"),
+        None => "backbone fixed, the head trained".to_string(),
+    };
     let _ = writeln!(
         s,
         "<h2>Setup</h2><table><tr><th>item</th><th>value</th></tr>\
          <tr><td>scene</td><td>procedural room (hrapr synth), {} training / {} test images at {}×{}, with depth</td></tr>\
-         <tr><td>APR and extractor E</td><td>PoseNet head (1280→1024 embedding→pose) on a frozen ImageNet EfficientNet-Lite0, {} epochs, input {}²</td></tr>\
+         <tr><td>APR and extractor E</td><td>PoseNet (EfficientNet-Lite0 from ImageNet, {}; 1280→1024 embedding→pose), {} epochs, input {}²</td></tr>\
          <tr><td>uncertainty</td><td>γ = {}, d<sub>th</sub> = {} m, 1024-d embeddings</td></tr>\
          <tr><td>refiner</td><td>feature field (grids {:?}, 16 features, {}×{} render, {} samples/ray), NeFeS pose mode (twist on the pose, per-channel cosine loss), {}; keep the APR pose when the loss rises</td></tr>\
          <tr><td>schedule</td><td>{} steps when S ≥ γ, {} otherwise; baseline: {} steps everywhere</td></tr>\
          <tr><td>queries evaluated</td><td>{}</td></tr></table>",
-        plan.train_frames, plan.test_frames, plan.size.0, plan.size.1, plan.epochs, plan.crop, plan.gamma, plan.dth,
+        plan.train_frames, plan.test_frames, plan.size.0, plan.size.1, trained, plan.epochs, plan.crop, plan.gamma, plan.dth,
         plan.resolutions, plan.grid.0, plan.grid.1, plan.samples, optimiser, plan.hs_steps, plan.ls_steps, plan.ls_steps, summary.queries
     );
     // The table.
