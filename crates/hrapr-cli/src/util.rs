@@ -1,27 +1,95 @@
 //! Small helpers shared by subcommands.
 
-use std::path::Path;
+use anyhow::{Context, Result};
+use hrapr_io::record::{Reuse, StageRecord, RECORD_SUFFIX};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
 
-/// Whether a stage whose outputs are `outputs` should be skipped: all exist and no
-/// `--overwrite` was given. Logs the decision.
-pub fn skip_done(outputs: &[&Path], overwrite: bool) -> bool {
-    if !overwrite && !outputs.is_empty() && outputs.iter().all(|p| p.exists()) {
-        tracing::info!(
-            "{} {}; skipping (use --overwrite to redo)",
-            outputs
-                .iter()
-                .map(|p| p.display().to_string())
-                .collect::<Vec<_>>()
-                .join(", "),
-            if outputs.len() == 1 {
-                "exists"
-            } else {
-                "exist"
-            }
-        );
-        return true;
+/// A stage's record ([`StageRecord`]: its settings and its inputs' fingerprints) and where it
+/// lives: finished outputs are reused only when the record on disk is this one.
+pub struct Record {
+    at: PathBuf,
+    record: StageRecord,
+}
+
+impl Record {
+    /// The record of a stage whose first output is the file `out`, kept at
+    /// `<out>.record.json`.
+    pub fn beside<S: Serialize>(
+        out: &Path,
+        stage: &str,
+        settings: &S,
+        inputs: &[(&str, &Path)],
+    ) -> Result<Self> {
+        let mut name = out.file_name().unwrap_or_default().to_os_string();
+        name.push(RECORD_SUFFIX);
+        Self::at(out.with_file_name(name), stage, settings, inputs)
     }
-    false
+
+    /// The record of a stage whose output is the folder `dir`, kept inside it.
+    pub fn inside<S: Serialize>(
+        dir: &Path,
+        stage: &str,
+        settings: &S,
+        inputs: &[(&str, &Path)],
+    ) -> Result<Self> {
+        Self::at(
+            dir.join(format!("stage{RECORD_SUFFIX}")),
+            stage,
+            settings,
+            inputs,
+        )
+    }
+
+    fn at<S: Serialize>(
+        at: PathBuf,
+        stage: &str,
+        settings: &S,
+        inputs: &[(&str, &Path)],
+    ) -> Result<Self> {
+        let record = StageRecord::new(stage, settings, inputs)
+            .with_context(|| format!("fingerprinting the inputs of `{stage}`"))?;
+        Ok(Record { at, record })
+    }
+
+    /// Whether the stage can be skipped: every output exists, no `--overwrite`, and the record
+    /// on disk matches. Logs the decision, and why it recomputes; a stale record is removed.
+    pub fn reuse(&self, outputs: &[&Path], overwrite: bool) -> bool {
+        let shown = outputs
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ");
+        if !overwrite && !outputs.is_empty() && outputs.iter().all(|p| p.exists()) {
+            match self.record.compare(&self.at) {
+                Reuse::Yes => {
+                    tracing::info!(
+                        "{shown} {} with the same inputs and settings; skipping (use --overwrite to redo)",
+                        if outputs.len() == 1 { "exists" } else { "exist" }
+                    );
+                    return true;
+                }
+                Reuse::No(why) => tracing::warn!("{shown}: {why}; recomputing"),
+            }
+        }
+        let _ = std::fs::remove_file(&self.at);
+        false
+    }
+
+    /// Writes the record once the outputs are complete.
+    pub fn done(&self) -> Result<()> {
+        self.record
+            .write(&self.at)
+            .with_context(|| format!("writing {}", self.at.display()))
+    }
+}
+
+/// The named inputs that are given, for [`Record`].
+pub fn given<'a>(inputs: &[(&'a str, Option<&'a Path>)]) -> Vec<(&'a str, &'a Path)> {
+    inputs
+        .iter()
+        .filter_map(|(n, p)| p.map(|p| (*n, p)))
+        .collect()
 }
 
 /// A progress bar with the house style.

@@ -352,3 +352,93 @@ fn bad_database_inputs_are_clear_errors() {
     ]);
     assert!(e.contains("query embeddings have dimension 3"), "{e}");
 }
+
+/// Scoring scene after scene into the same output names gives each scene's own scores: a
+/// finished output is reused only when its inputs and settings are the ones it was made from.
+#[test]
+fn a_loop_over_scenes_into_the_same_names_recomputes_each_scene() {
+    let Some(d) = dfnet() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let (db, out) = (dir.path().join("db.hrapr"), dir.path().join("s.txt"));
+    let arg = |p: &Path| p.to_str().unwrap().to_string();
+    let mut scores = Vec::new();
+    for (k, scene) in ["chess", "fire"].iter().enumerate() {
+        let train = d.join(format!("7Scenes/{scene}_train_gt.txt"));
+        let pred = d.join(format!("7Scenes/{scene}_predict.txt"));
+        let (dbf, qf) = (
+            dir.path().join(format!("{scene}_db.npy")),
+            dir.path().join(format!("{scene}_q.npy")),
+        );
+        write_npy_matrix(&dbf, &embeddings(lines(&train), 8, 10 + k as u64)).unwrap();
+        write_npy_matrix(&qf, &embeddings(lines(&pred), 8, 20 + k as u64)).unwrap();
+        let build = [
+            "db".to_string(),
+            "build".into(),
+            "--poses".into(),
+            arg(&train),
+            "--features".into(),
+            arg(&dbf),
+            "--out".into(),
+            arg(&db),
+        ];
+        let o = hrapr().args(&build).output().unwrap();
+        assert!(o.status.success());
+        let err = String::from_utf8_lossy(&o.stderr).to_string();
+        if k == 1 {
+            assert!(
+                err.contains("changed since it was written; recomputing"),
+                "{err}"
+            );
+        }
+        let info = run_ok(&["db", "info", db.to_str().unwrap()]);
+        assert!(info.contains(&format!("scene:       {scene}")), "{info}");
+        let score = [
+            "score".to_string(),
+            "--db".into(),
+            arg(&db),
+            "--predictions".into(),
+            arg(&pred),
+            "--features".into(),
+            arg(&qf),
+            "--dth".into(),
+            "0.2".into(),
+            "--out".into(),
+            arg(&out),
+        ];
+        let o = hrapr().args(&score).output().unwrap();
+        assert!(o.status.success());
+        let err = String::from_utf8_lossy(&o.stderr).to_string();
+        if k == 1 {
+            assert!(
+                err.contains("changed since it was written; recomputing"),
+                "{err}"
+            );
+        }
+        // The scores are this scene's: one per prediction, under its query names.
+        let text = std::fs::read_to_string(&out).unwrap();
+        let names = |t: &str| -> std::collections::BTreeSet<String> {
+            t.lines()
+                .filter_map(|l| l.split_whitespace().next().map(str::to_string))
+                .collect()
+        };
+        assert_eq!(
+            names(&text),
+            names(&std::fs::read_to_string(&pred).unwrap()),
+            "{scene}"
+        );
+        scores.push(text);
+        // An unchanged rerun reuses; a changed setting recomputes.
+        let o = hrapr().args(&score).output().unwrap();
+        assert!(String::from_utf8_lossy(&o.stderr).contains("skipping"));
+        let mut other = score.to_vec();
+        other[8] = "0.3".into();
+        let o = hrapr().args(&other).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr).to_string();
+        assert!(
+            err.contains("its settings differ from these; recomputing"),
+            "{err}"
+        );
+        run_ok(&score.iter().map(String::as_str).collect::<Vec<_>>());
+    }
+    assert_ne!(scores[0], scores[1]);
+}

@@ -16,7 +16,13 @@ fn quick_demo_runs_end_to_end_and_resumes() {
         .success();
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
-    for key in ["original", "filter", "hierarchical", "escalate", "uniform_50"] {
+    for key in [
+        "original",
+        "filter",
+        "hierarchical",
+        "escalate",
+        "uniform_50",
+    ] {
         for m in [
             "median_t_m",
             "median_r_deg",
@@ -58,7 +64,10 @@ fn quick_demo_runs_end_to_end_and_resumes() {
     // The escalating run gives every query at least hs steps' chance and at most ls: between
     // the short budget (or an earlier still-stop) and the uniform run's count.
     let esc = summary["escalate"]["avg_steps"].as_f64().unwrap();
-    assert!(esc <= uni, "escalating spent {esc} steps per query, uniform {uni}");
+    assert!(
+        esc <= uni,
+        "escalating spent {esc} steps per query, uniform {uni}"
+    );
     // S as a detector, over all queries and over those that retrieved something.
     for key in ["uncertainty", "uncertainty_retrieved"] {
         let u = &summary[key];
@@ -72,7 +81,8 @@ fn quick_demo_runs_end_to_end_and_resumes() {
         }
     }
     assert!(
-        summary["uncertainty_retrieved"]["count"].as_u64() <= summary["uncertainty"]["count"].as_u64()
+        summary["uncertainty_retrieved"]["count"].as_u64()
+            <= summary["uncertainty"]["count"].as_u64()
     );
     // The live hierarchical run spent exactly what its schedule says for the scores it read.
     let timing = &summary["timing"]["hierarchical"];

@@ -10,6 +10,7 @@
 //! | [`sfm_pgt`] | 7Scenes SfM pseudo GT (Brachmann et al. 2021) | world-to-camera (COLMAP) |
 //! | [`submission`] | visuallocalization.net `name qw qx qy qz tx ty tz` | world-to-camera |
 //! | [`npy`] | NumPy `.npy` feature matrices | – |
+//! | [`record`] | stage records (inputs' fingerprints and settings) for safe reuse | – |
 //!
 //! Every writer goes through [`atomic::write_atomically`]: a temporary file that is renamed into
 //! place, so a crash never leaves a half-written output.
@@ -31,6 +32,7 @@ pub mod figure;
 pub mod npy;
 mod parse;
 pub mod pose_file;
+pub mod record;
 pub mod seven_scenes;
 pub mod sfm_pgt;
 pub mod similarity;

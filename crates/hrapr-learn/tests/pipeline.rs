@@ -175,8 +175,14 @@ fn partial_fine_tuning_trains_only_the_later_stages_and_resumes() {
     let mut partial = frozen.clone();
     partial.mode = TrainMode::Partial { from_stage: 7 };
     train(&ds, frozen, &tmp.path().join("f"), &device, Progress::Quiet).unwrap();
-    let straight = train(&ds, partial.clone(), &tmp.path().join("p"), &device, Progress::Quiet)
-        .unwrap();
+    let straight = train(
+        &ds,
+        partial.clone(),
+        &tmp.path().join("p"),
+        &device,
+        Progress::Quiet,
+    )
+    .unwrap();
     let first = straight.history[0].loss;
     let last = straight.history.last().unwrap().loss;
     assert!(last < first, "loss did not fall: {first:.3} → {last:.3}");
@@ -193,7 +199,10 @@ fn partial_fine_tuning_trains_only_the_later_stages_and_resumes() {
         &device,
     );
     let early = |n: &hrapr_learn::efficientnet::EfficientNet| {
-        n.early_features(x.clone(), 15).into_data().to_vec::<f32>().unwrap()
+        n.early_features(x.clone(), 15)
+            .into_data()
+            .to_vec::<f32>()
+            .unwrap()
     };
     assert_eq!(early(&f), early(&p), "a fixed stage changed");
     let pooled = |n: &hrapr_learn::efficientnet::EfficientNet| {
@@ -207,13 +216,20 @@ fn partial_fine_tuning_trains_only_the_later_stages_and_resumes() {
     assert!(diff > 1e-4, "the trained stages did not change ({diff})");
 
     let out = tmp.path().join("resumed");
-    let stopped = train_with(&ds, partial.clone(), &out, &device, Progress::Quiet, &mut |r| {
-        if r.epoch == 2 {
-            ControlFlow::Break(())
-        } else {
-            ControlFlow::Continue(())
-        }
-    })
+    let stopped = train_with(
+        &ds,
+        partial.clone(),
+        &out,
+        &device,
+        Progress::Quiet,
+        &mut |r| {
+            if r.epoch == 2 {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
+        },
+    )
     .unwrap();
     assert!(!stopped.finished);
     let resumed = train(&ds, partial, &out, &device, Progress::Quiet).unwrap();

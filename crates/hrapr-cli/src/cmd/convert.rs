@@ -1,13 +1,13 @@
 //! `hrapr convert`: pose files between the conventions hrapr reads and writes.
 
-use crate::util::skip_done;
+use crate::util::Record;
 use anyhow::Result;
 use clap::{Args, ValueEnum};
 use hrapr_io::PoseList;
 use std::path::PathBuf;
 
 /// A pose file format.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, serde::Serialize)]
 pub enum PoseFormat {
     /// HR-APR `name x y z qw qx qy qz` (centre, camera-to-world).
     Hrapr,
@@ -20,7 +20,7 @@ pub enum PoseFormat {
 }
 
 /// Arguments of `hrapr convert`.
-#[derive(Args, Debug)]
+#[derive(Args, Debug, serde::Serialize)]
 pub struct ConvertArgs {
     /// Input file.
     #[arg(long)]
@@ -36,12 +36,14 @@ pub struct ConvertArgs {
     pub out: PathBuf,
     /// Redo when --out exists.
     #[arg(long)]
+    #[serde(skip)]
     pub overwrite: bool,
 }
 
 /// Runs `hrapr convert`.
 pub fn run(a: ConvertArgs) -> Result<()> {
-    if skip_done(&[&a.out], a.overwrite) {
+    let record = Record::beside(&a.out, "convert", &a, &[("the input", &a.input)])?;
+    if record.reuse(&[&a.out], a.overwrite) {
         return Ok(());
     }
     let poses: PoseList = match a.from {
@@ -59,5 +61,5 @@ pub fn run(a: ConvertArgs) -> Result<()> {
         }
     }
     tracing::info!("wrote {} poses to {}", poses.len(), a.out.display());
-    Ok(())
+    record.done()
 }

@@ -1,7 +1,7 @@
 //! `hrapr db build` and `hrapr db info`.
 
 use crate::cmd::features::read_features;
-use crate::util::skip_done;
+use crate::util::{given, Record};
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use hrapr_io::dataset::DatasetSplit;
@@ -21,7 +21,7 @@ pub enum DbCommand {
 }
 
 /// Arguments of `hrapr db build`.
-#[derive(Args, Debug)]
+#[derive(Args, Debug, serde::Serialize)]
 pub struct BuildArgs {
     /// Training ground truth (HR-APR pose file); with --model the dataset's training poses are used.
     #[arg(long, required_unless_present = "model")]
@@ -62,6 +62,7 @@ pub struct BuildArgs {
     pub scene: Option<String>,
     /// Rebuild when --out exists.
     #[arg(long)]
+    #[serde(skip)]
     pub overwrite: bool,
 }
 
@@ -84,11 +85,24 @@ pub fn run(c: DbCommand) -> Result<()> {
 }
 
 fn build(a: BuildArgs) -> Result<()> {
-    if skip_done(&[&a.out], a.overwrite) {
+    let record = Record::beside(
+        &a.out,
+        "db build",
+        &a,
+        &given(&[
+            ("the poses", a.poses.as_deref()),
+            ("the model", a.model.as_deref()),
+            ("the dataset", a.dataset.as_deref()),
+            ("the embeddings", a.features.as_deref()),
+            ("the embeddings folder", a.features_dir.as_deref()),
+        ]),
+    )?;
+    if record.reuse(&[&a.out], a.overwrite) {
         return Ok(());
     }
     if let (Some(model), Some(dataset)) = (&a.model, &a.dataset) {
-        return build_from_model(&a, model, dataset);
+        build_from_model(&a, model, dataset)?;
+        return record.done();
     }
     let poses_path = a
         .poses
@@ -128,7 +142,8 @@ fn build(a: BuildArgs) -> Result<()> {
                 .unwrap_or_default()
         )
     })?;
-    save(&db, &a.out)
+    save(&db, &a.out)?;
+    record.done()
 }
 
 /// `db build --model MODEL --dataset DIR`: embeddings of the training split, then the database.

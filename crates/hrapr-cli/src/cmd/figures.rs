@@ -1,7 +1,7 @@
 //! `hrapr sweep` and `hrapr iterations`: the paper's Fig. 5 and Fig. 4 for one scene.
 
 use crate::cmd::eval::{load, EvalArgs};
-use crate::util::{parse_refined, skip_done};
+use crate::util::{parse_refined, Record};
 use anyhow::{bail, Result};
 use clap::Args;
 use hrapr_eval::iterations::curves;
@@ -10,7 +10,7 @@ use hrapr_eval::sweep::{gamma_grid, sweep, to_csv};
 use std::path::PathBuf;
 
 /// Arguments of `hrapr sweep`.
-#[derive(Args, Debug)]
+#[derive(Args, Debug, serde::Serialize)]
 pub struct SweepArgs {
     /// Test ground truth.
     #[arg(long)]
@@ -35,6 +35,7 @@ pub struct SweepArgs {
     pub title: String,
     /// Redo outputs that already exist.
     #[arg(long)]
+    #[serde(skip)]
     pub overwrite: bool,
 }
 
@@ -66,7 +67,17 @@ pub fn run_sweep(a: SweepArgs) -> Result<()> {
     }
     let csv = a.out.with_extension("csv");
     let (png, svg) = (a.out.with_extension("png"), a.out.with_extension("svg"));
-    if skip_done(&[&csv, &png, &svg], a.overwrite) {
+    let record = Record::beside(
+        &csv,
+        "sweep",
+        &a,
+        &[
+            ("the ground truth", &a.gt),
+            ("the predictions", &a.predictions),
+            ("the similarity file", &a.similarity),
+        ],
+    )?;
+    if record.reuse(&[&csv, &png, &svg], a.overwrite) {
         return Ok(());
     }
     let scene = load(&eval_args(a.gt, a.predictions, a.similarity, Vec::new()))?;
@@ -87,11 +98,11 @@ pub fn run_sweep(a: SweepArgs) -> Result<()> {
         png.display(),
         svg.display()
     );
-    Ok(())
+    record.done()
 }
 
 /// Arguments of `hrapr iterations`.
-#[derive(Args, Debug)]
+#[derive(Args, Debug, serde::Serialize)]
 pub struct IterationsArgs {
     /// Test ground truth.
     #[arg(long)]
@@ -116,13 +127,27 @@ pub struct IterationsArgs {
     pub title: String,
     /// Redo outputs that already exist.
     #[arg(long)]
+    #[serde(skip)]
     pub overwrite: bool,
 }
 
 /// Runs `hrapr iterations`.
 pub fn run_iterations(a: IterationsArgs) -> Result<()> {
     let json = a.out.with_extension("json");
-    if skip_done(
+    let mut inputs = vec![
+        ("the ground truth".to_string(), a.gt.clone()),
+        ("the predictions".to_string(), a.predictions.clone()),
+        ("the similarity file".to_string(), a.similarity.clone()),
+    ];
+    for (n, f) in &a.refined {
+        inputs.push((format!("the refined poses after {n} steps"), f.clone()));
+    }
+    let named: Vec<(&str, &std::path::Path)> = inputs
+        .iter()
+        .map(|(n, p)| (n.as_str(), p.as_path()))
+        .collect();
+    let record = Record::beside(&json, "iterations", &a, &named)?;
+    if record.reuse(
         &[
             &json,
             &a.out.with_extension("png"),
@@ -142,5 +167,5 @@ pub fn run_iterations(a: IterationsArgs) -> Result<()> {
     );
     save(&IterationsFigure { title, curves: &c }, &a.out)?;
     println!("{text}");
-    Ok(())
+    record.done()
 }

@@ -1,6 +1,6 @@
 //! `hrapr train`, `hrapr extract`, `hrapr predict`: the built-in E / PoseNet on a dataset folder.
 
-use crate::util::{progress, skip_done};
+use crate::util::{progress, Record};
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use hrapr_io::dataset::{Dataset, DatasetFrame, DatasetSplit};
@@ -15,7 +15,7 @@ use hrapr_learn::weights::{cache_dir, fetch_lite0};
 use std::path::{Path, PathBuf};
 
 /// Which split of a dataset.
-#[derive(Debug, Clone, Copy, ValueEnum)]
+#[derive(Debug, Clone, Copy, ValueEnum, serde::Serialize)]
 pub enum SplitArg {
     /// Training images.
     Train,
@@ -33,7 +33,7 @@ impl From<SplitArg> for DatasetSplit {
 }
 
 /// Arguments of `hrapr train`.
-#[derive(Args, Debug)]
+#[derive(Args, Debug, serde::Serialize)]
 pub struct TrainArgs {
     /// Dataset folder (7Scenes or Cambridge layout, real or from `hrapr synth`).
     #[arg(long)]
@@ -99,6 +99,7 @@ pub struct TrainArgs {
     pub gpu: bool,
     /// Retrain when the model exists.
     #[arg(long)]
+    #[serde(skip)]
     pub overwrite: bool,
 }
 
@@ -129,14 +130,15 @@ pub fn resolve_weights(weights: &str, kind: EfficientNetKind) -> Result<String> 
 /// Runs `hrapr train`.
 pub fn run_train(a: TrainArgs) -> Result<()> {
     let dir = ModelDir(a.out.clone());
-    if !a.overwrite && dir.is_complete() {
-        tracing::info!(
-            "{} holds a trained model; skipping (use --overwrite to retrain)",
-            a.out.display()
-        );
+    let record = Record::inside(&a.out, "train", &a, &[("the dataset", &a.dataset)])?;
+    let outputs = [dir.config(), dir.head(), dir.backbone()];
+    if record.reuse(
+        &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
+        a.overwrite,
+    ) {
         return Ok(());
     }
-    if a.overwrite && dir.is_complete() {
+    if dir.is_complete() {
         for f in [dir.config(), dir.head(), dir.backbone(), dir.history()] {
             let _ = std::fs::remove_file(f);
         }
@@ -197,11 +199,11 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         last.val_median_r_deg,
         a.out.display()
     );
-    Ok(())
+    record.done()
 }
 
 /// Arguments shared by `hrapr extract` and `hrapr predict`.
-#[derive(Args, Debug)]
+#[derive(Args, Debug, serde::Serialize)]
 pub struct InferArgs {
     /// Trained model folder (from `hrapr train`).
     #[arg(long)]
@@ -226,7 +228,19 @@ pub struct InferArgs {
     pub gpu: bool,
     /// Redo when the output exists.
     #[arg(long)]
+    #[serde(skip)]
     pub overwrite: bool,
+}
+
+impl InferArgs {
+    fn record(&self, stage: &str) -> Result<Record> {
+        Record::beside(
+            &self.out,
+            stage,
+            self,
+            &[("the model", &self.model), ("the dataset", &self.dataset)],
+        )
+    }
 }
 
 /// Embeddings and poses of a dataset split, with a progress bar.
@@ -263,11 +277,13 @@ fn names_path(out: &Path) -> PathBuf {
 /// Runs `hrapr extract`: `[N, 1024]` float32 .npy in the split's order plus `<out>.names.txt`.
 pub fn run_extract(a: InferArgs) -> Result<()> {
     let names = names_path(&a.out);
-    if skip_done(&[&a.out, &names], a.overwrite) {
+    let record = a.record("extract")?;
+    if record.reuse(&[&a.out, &names], a.overwrite) {
         return Ok(());
     }
     let (frames, inf, _) = infer_split(&a.model, &a.dataset, a.split.into(), a.batch, a.gpu)?;
-    write_embeddings(&a.out, &frames, inf.embeddings)
+    write_embeddings(&a.out, &frames, inf.embeddings)?;
+    record.done()
 }
 
 fn write_embeddings(out: &Path, frames: &[DatasetFrame], embeddings: Vec<f32>) -> Result<()> {
@@ -296,7 +312,8 @@ fn write_embeddings(out: &Path, frames: &[DatasetFrame], embeddings: Vec<f32>) -
 pub fn run_predict(a: InferArgs) -> Result<()> {
     let mut outputs = vec![a.out.clone()];
     outputs.extend(a.embeddings.iter().cloned());
-    if skip_done(
+    let record = a.record("predict")?;
+    if record.reuse(
         &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
         a.overwrite,
     ) {
@@ -313,5 +330,5 @@ pub fn run_predict(a: InferArgs) -> Result<()> {
     if let Some(e) = &a.embeddings {
         write_embeddings(e, &frames, inf.embeddings)?;
     }
-    Ok(())
+    record.done()
 }

@@ -2,7 +2,7 @@
 //! uniform or with HR-APR's schedule, live.
 
 use crate::cmd::learn::{resolve_weights, SplitArg};
-use crate::util::{progress, skip_done};
+use crate::util::{given, progress, Record};
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
 use hrapr_io::dataset::{load_rgb, Dataset, DatasetSplit};
@@ -119,23 +119,17 @@ fn field_train(a: FieldTrainArgs) -> Result<()> {
         ..Default::default()
     };
     let dir = FieldDir(a.out.clone());
-    if !a.overwrite && dir.is_complete() {
-        // Reused only when trained with these settings (its field.json records them).
-        let recorded = std::fs::read_to_string(dir.meta())
-            .ok()
-            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-            .map(|v| v["train"].clone());
-        if recorded.is_some() && recorded == serde_json::to_value(&cfg).ok() {
-            tracing::info!(
-                "{} holds a trained field; skipping (use --overwrite to retrain)",
-                a.out.display()
-            );
-            return Ok(());
-        }
-        tracing::warn!(
-            "{} holds a field trained with other settings; retraining",
-            a.out.display()
-        );
+    let record = Record::inside(
+        &a.out,
+        "field train",
+        &serde_json::json!({"train": cfg, "weights": a.weights}),
+        &given(&[
+            ("the dataset", Some(&a.dataset)),
+            ("the model", a.model.as_deref()),
+        ]),
+    )?;
+    if record.reuse(&[&dir.meta(), &dir.grids(), &dir.backbone()], a.overwrite) {
+        return Ok(());
     }
     let ds = Dataset::open(&a.dataset)?;
     let device = burn::tensor::Device::flex();
@@ -198,7 +192,7 @@ fn field_train(a: FieldTrainArgs) -> Result<()> {
         meta.final_feature_l1,
         a.out.display()
     );
-    Ok(())
+    record.done()
 }
 
 /// Arguments of `hrapr refine`.
@@ -323,23 +317,22 @@ pub enum OptimizerArg {
     Lm,
 }
 
-/// Whether the run record at `path` (`refine.json`, `hierarchical.json`, …) was written with
-/// this pose mode, schedule and verification.
-fn same_settings(
-    path: &Path,
+/// What a refinement run's outputs depend on besides its input files.
+fn refine_settings(
     pose_mode: &PoseModeConfig,
     schedule: &RefineSchedule,
     verify: bool,
-) -> bool {
-    let Ok(text) = std::fs::read_to_string(path) else {
-        return false;
-    };
-    let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) else {
-        return false;
-    };
-    serde_json::to_value(pose_mode).is_ok_and(|p| v["pose_mode"] == p)
-        && serde_json::to_value(schedule).is_ok_and(|s| v["schedule"] == s)
-        && v["verify"] == serde_json::Value::Bool(verify)
+    a: &RefineArgs,
+) -> serde_json::Value {
+    serde_json::json!({
+        "pose_mode": pose_mode,
+        "schedule": schedule,
+        "verify": verify,
+        "split": format!("{:?}", a.split),
+        "steps": a.steps,
+        "every": a.every,
+        "limit": a.limit,
+    })
 }
 
 /// Runs `hrapr refine`.
@@ -448,20 +441,21 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
             }
         }
     };
-    // Finished outputs are reused only when they were made with these settings: a run with
-    // other rates, optimiser or schedule would otherwise be passed off as this one.
-    let record = &a.out_dir.join(if live {
-        format!("{name}.json")
-    } else {
-        "refine.json".into()
-    });
-    let done = !a.overwrite && outputs.iter().all(|p| p.is_file());
-    if done && !same_settings(record, &pose_mode, &schedule, a.verify) {
-        tracing::warn!(
-            "{} records other refinement settings than these; redoing",
-            record.display()
-        );
-    } else if skip_done(
+    // Finished outputs are reused only when they were made from these files with these
+    // settings: a run with other predictions, rates, optimiser or schedule would otherwise be
+    // passed off as this one.
+    let record = Record::beside(
+        outputs.last().expect("a run has outputs"),
+        "refine",
+        &refine_settings(&pose_mode, &schedule, a.verify, &a),
+        &given(&[
+            ("the field", Some(&a.field)),
+            ("the dataset", Some(&a.dataset)),
+            ("the predictions", Some(&a.predictions)),
+            ("the similarity file", a.similarity.as_deref()),
+        ]),
+    )?;
+    if record.reuse(
         &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
         a.overwrite,
     ) {
@@ -621,7 +615,7 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
         if spent > 0 { wall / spent as f64 } else { 0.0 },
         a.out_dir.display()
     );
-    Ok(())
+    record.done()
 }
 
 fn write_text(path: &Path, text: &str) -> Result<()> {
@@ -633,44 +627,47 @@ fn write_text(path: &Path, text: &str) -> Result<()> {
 mod tests {
     use super::*;
 
+    fn args() -> RefineArgs {
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Cli {
+            #[command(flatten)]
+            refine: RefineArgs,
+        }
+        Cli::parse_from([
+            "hrapr",
+            "--field",
+            "f",
+            "--dataset",
+            "d",
+            "--predictions",
+            "p",
+            "--out-dir",
+            "o",
+        ])
+        .refine
+    }
+
     #[test]
-    fn finished_runs_are_reused_only_with_the_same_settings() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("refine.json");
+    fn settings_tell_apart_what_changes_the_outputs() {
+        let a = args();
         let mode = PoseModeConfig::indoor();
         let schedule = RefineSchedule::Uniform { steps: 50 };
-        let record = serde_json::json!({"pose_mode": mode, "schedule": schedule, "verify": true});
-        std::fs::write(&path, record.to_string()).unwrap();
-        assert!(same_settings(&path, &mode, &schedule, true));
-        assert!(!same_settings(&path, &mode, &schedule, false));
+        let base = refine_settings(&mode, &schedule, true, &a);
+        assert_eq!(base, refine_settings(&mode, &schedule, true, &a));
+        assert_ne!(base, refine_settings(&mode, &schedule, false, &a));
         let mut lm = mode;
         lm.optimizer = PoseOptimizer::LevenbergMarquardt {
             max_rotation: 0.1,
             max_translation: 0.25,
         };
-        assert!(!same_settings(&path, &lm, &schedule, true));
-        assert!(!same_settings(
-            &path,
-            &mode,
-            &RefineSchedule::Uniform { steps: 30 },
-            true
-        ));
-        // A record from before a setting existed (here: no blur fields) is not these settings.
-        let mut old = record.clone();
-        old["pose_mode"]
-            .as_object_mut()
-            .unwrap()
-            .remove("blur_sigma");
-        std::fs::write(&path, old.to_string()).unwrap();
-        assert!(!same_settings(&path, &mode, &schedule, true));
-        // Unreadable or missing: redo.
-        std::fs::write(&path, "{ not json").unwrap();
-        assert!(!same_settings(&path, &mode, &schedule, true));
-        assert!(!same_settings(
-            &dir.path().join("none.json"),
-            &mode,
-            &schedule,
-            true
-        ));
+        assert_ne!(base, refine_settings(&lm, &schedule, true, &a));
+        assert_ne!(
+            base,
+            refine_settings(&mode, &RefineSchedule::Uniform { steps: 30 }, true, &a)
+        );
+        let mut every = args();
+        every.every = 3;
+        assert_ne!(base, refine_settings(&mode, &schedule, true, &every));
     }
 }

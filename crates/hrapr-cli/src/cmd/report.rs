@@ -1,14 +1,14 @@
 //! `hrapr report`: the paper's tables and figures from result files, as one HTML page.
 
 use crate::cmd::reproduce::default_results;
-use crate::util::skip_done;
+use crate::util::{given, Record};
 use anyhow::{Context, Result};
 use clap::Args;
 use hrapr_eval::reproduce::{reproduce, ReproduceConfig};
 use std::path::PathBuf;
 
 /// Arguments of `hrapr report`.
-#[derive(Args, Debug)]
+#[derive(Args, Debug, serde::Serialize)]
 pub struct ReportArgs {
     /// Folder holding `APR/{7Scenes,Cambridge,simi_ranking}` [default: $HRAPR_SHARED/data/hr-apr-results or ../shared/data/hr-apr-results].
     #[arg(long)]
@@ -24,13 +24,25 @@ pub struct ReportArgs {
     pub out: PathBuf,
     /// Redo when the report exists.
     #[arg(long)]
+    #[serde(skip)]
     pub overwrite: bool,
 }
 
 /// Runs `hrapr report`.
 pub fn run(a: ReportArgs) -> Result<()> {
     let page = a.out.join("report.html");
-    if skip_done(&[&page], a.overwrite) {
+    let results = a.results.clone().unwrap_or_else(default_results);
+    let apr_dir = results.join(&a.apr);
+    let record = Record::beside(
+        &page,
+        "report",
+        &a,
+        &given(&[
+            ("the results", Some(&apr_dir)),
+            ("the configuration", a.config.as_deref()),
+        ]),
+    )?;
+    if record.reuse(&[&page], a.overwrite) {
         return Ok(());
     }
     let config = match &a.config {
@@ -40,10 +52,10 @@ pub fn run(a: ReportArgs) -> Result<()> {
         )?,
         None => ReproduceConfig::paper(),
     };
-    let report = reproduce(&a.results.unwrap_or_else(default_results), &a.apr, &config)?;
+    let report = reproduce(&results, &a.apr, &config)?;
     let html = hrapr_eval::report::html(&report)
         .map_err(|e| anyhow::anyhow!("drawing the figures: {e}"))?;
     hrapr_io::atomic::write_atomically(&page, |w| w.write_all(html.as_bytes()))?;
     tracing::info!("wrote {} ({} scenes)", page.display(), report.scenes.len());
-    Ok(())
+    record.done()
 }

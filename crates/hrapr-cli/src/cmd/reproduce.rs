@@ -1,6 +1,6 @@
 //! `hrapr reproduce`: the paper's tables for every scene of one APR.
 
-use crate::util::skip_done;
+use crate::util::{given, Record};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use hrapr_eval::plot::{save, IterationsFigure, SweepFigure};
@@ -18,7 +18,7 @@ pub fn default_results() -> PathBuf {
 }
 
 /// Arguments of `hrapr reproduce`.
-#[derive(Args, Debug)]
+#[derive(Args, Debug, serde::Serialize)]
 pub struct ReproduceArgs {
     /// Folder holding `APR/{7Scenes,Cambridge,simi_ranking}` [default: $HRAPR_SHARED/data/hr-apr-results or ../shared/data/hr-apr-results].
     #[arg(long)]
@@ -41,6 +41,7 @@ pub struct ReproduceArgs {
     pub strict: bool,
     /// Redo outputs that already exist.
     #[arg(long)]
+    #[serde(skip)]
     pub overwrite: bool,
 }
 
@@ -54,13 +55,27 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
         )?,
         None => ReproduceConfig::paper(),
     };
-    if let Some(out) = &args.out {
-        let json = out.join("tables.json");
-        if skip_done(&[&json, &out.join("tables.md")], args.overwrite) {
-            print!("{}", std::fs::read_to_string(out.join("tables.md"))?);
-            return Ok(());
+    let apr_dir = results.join(&args.apr);
+    let record = match &args.out {
+        Some(out) => {
+            let json = out.join("tables.json");
+            let record = Record::beside(
+                &json,
+                "reproduce",
+                &args,
+                &given(&[
+                    ("the results", Some(&apr_dir)),
+                    ("the configuration", args.config.as_deref()),
+                ]),
+            )?;
+            if record.reuse(&[&json, &out.join("tables.md")], args.overwrite) {
+                print!("{}", std::fs::read_to_string(out.join("tables.md"))?);
+                return Ok(());
+            }
+            Some(record)
         }
-    }
+        None => None,
+    };
     let report = reproduce(&results, &args.apr, &config)?;
     let mut bad = Vec::new();
     for s in &report.scenes {
@@ -129,5 +144,8 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
             out.display()
         );
     }
-    Ok(())
+    match record {
+        Some(r) => r.done(),
+        None => Ok(()),
+    }
 }

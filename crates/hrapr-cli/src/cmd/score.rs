@@ -1,7 +1,7 @@
 //! `hrapr score`: the similarity score S of every prediction.
 
 use crate::cmd::features::read_features;
-use crate::util::skip_done;
+use crate::util::{given, Record};
 use anyhow::{bail, Result};
 use clap::Args;
 use hrapr_io::pose_file::read_pose_file;
@@ -12,7 +12,7 @@ use std::io::Write;
 use std::path::PathBuf;
 
 /// Arguments of `hrapr score`.
-#[derive(Args, Debug)]
+#[derive(Args, Debug, serde::Serialize)]
 pub struct ScoreArgs {
     /// The feature database (`hrapr db build`).
     #[arg(long)]
@@ -40,6 +40,7 @@ pub struct ScoreArgs {
     pub details: Option<PathBuf>,
     /// Redo outputs that already exist.
     #[arg(long)]
+    #[serde(skip)]
     pub overwrite: bool,
 }
 
@@ -57,7 +58,18 @@ pub fn run(a: ScoreArgs) -> Result<()> {
     if let Some(d) = &a.details {
         outputs.push(d);
     }
-    if skip_done(&outputs, a.overwrite) {
+    let record = Record::beside(
+        &a.out,
+        "score",
+        &a,
+        &given(&[
+            ("the database", Some(&a.db)),
+            ("the predictions", Some(&a.predictions)),
+            ("the query embeddings", a.features.as_deref()),
+            ("the query embeddings folder", a.features_dir.as_deref()),
+        ]),
+    )?;
+    if record.reuse(&outputs, a.overwrite) {
         return Ok(());
     }
     let db = FeatureDb::load(&a.db)?;
@@ -116,5 +128,5 @@ pub fn run(a: ScoreArgs) -> Result<()> {
         none,
         a.out.display()
     );
-    Ok(())
+    record.done()
 }

@@ -1,6 +1,6 @@
 //! `hrapr synth`: a procedural relocalisation dataset in a real dataset's layout.
 
-use crate::util::progress;
+use crate::util::{progress, Record};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use hrapr_synth::generate::{generate, OutputLayout, SynthConfig};
@@ -8,7 +8,7 @@ use hrapr_synth::scene::SceneKind;
 use std::path::PathBuf;
 
 /// Arguments of `hrapr synth`.
-#[derive(Args, Debug)]
+#[derive(Args, Debug, serde::Serialize)]
 pub struct SynthArgs {
     /// Scene: `room` (7Scenes-sized, 7Scenes layout) or `street` (Cambridge-sized, Cambridge layout).
     #[arg(long)]
@@ -36,9 +36,11 @@ pub struct SynthArgs {
     pub layout: Option<OutputLayout>,
     /// Also write a contact sheet and a top-down trajectory plot into this folder.
     #[arg(long)]
+    #[serde(skip)]
     pub preview: Option<PathBuf>,
     /// Regenerate when --out already holds a generated dataset.
     #[arg(long)]
+    #[serde(skip)]
     pub overwrite: bool,
 }
 
@@ -72,12 +74,8 @@ pub fn run(a: SynthArgs) -> Result<()> {
         cfg.layout = l;
     }
     let marker = a.out.join("scene.json");
-    if marker.exists() && !a.overwrite {
-        tracing::info!(
-            "{} exists; skipping (use --overwrite to regenerate)",
-            marker.display()
-        );
-    } else {
+    let record = Record::inside(&a.out, "synth", &a, &[])?;
+    if !record.reuse(&[&marker], a.overwrite) {
         if a.out.exists() {
             if marker.exists() {
                 std::fs::remove_dir_all(&a.out)
@@ -100,6 +98,7 @@ pub fn run(a: SynthArgs) -> Result<()> {
             cfg.height,
             t.elapsed().as_secs_f64()
         );
+        record.done()?;
     }
     if let Some(dir) = &a.preview {
         let ds = hrapr_io::dataset::Dataset::open(&a.out)?;
