@@ -88,7 +88,10 @@ pub struct DemoPlan {
     pub blur_steps: usize,
     /// Stop a query once it moved < 5 mm and < 0.1° over this many steps (0: never).
     pub stop_patience: usize,
-    /// Escalating schedule: largest loss at step hs that counts as converged (reliable queries).
+    /// Escalating schedule: the step at which a query may stop (its short budget).
+    pub escalate_at: usize,
+    /// Escalating schedule: largest loss at that step that counts as converged (reliable
+    /// queries).
     pub escalate_loss: f64,
     /// Escalating schedule: steps over which progress is measured at step hs.
     pub escalate_window: usize,
@@ -129,9 +132,10 @@ impl DemoPlan {
                 blur_sigma: 1.6,
                 blur_steps: 10,
                 stop_patience: 5,
-                escalate_loss: 0.3,
-                escalate_window: 5,
-                escalate_progress: 0.03,
+                escalate_at: 20,
+                escalate_loss: 0.4,
+                escalate_window: 10,
+                escalate_progress: 0.02,
                 dth: 0.2,
                 hs_steps: 10,
                 ls_steps: 50,
@@ -171,9 +175,10 @@ impl DemoPlan {
                 blur_steps: 10,
                 // Stop a query once still for 5 steps: −22 % steps at the same medians (README).
                 stop_patience: 5,
-                escalate_loss: 0.3,
-                escalate_window: 5,
-                escalate_progress: 0.03,
+                escalate_at: 20,
+                escalate_loss: 0.4,
+                escalate_window: 10,
+                escalate_progress: 0.02,
                 dth: 0.2,
                 hs_steps: 10,
                 ls_steps: 50,
@@ -339,6 +344,11 @@ pub fn run(a: DemoArgs) -> Result<()> {
     let steps: Vec<usize> = vec![5, 10, 20, 30, 40, 50];
     let rdir = d.p("refine");
     let refine_args = |similarity: Option<PathBuf>, schedule| refine::RefineArgs {
+        hs_steps: if schedule == refine::ScheduleArg::Escalate {
+            plan.escalate_at
+        } else {
+            plan.hs_steps
+        },
         field: field.clone(),
         dataset: room.clone(),
         split: learn::SplitArg::Test,
@@ -347,7 +357,6 @@ pub fn run(a: DemoArgs) -> Result<()> {
         out_dir: rdir.clone(),
         similarity,
         gamma: plan.gamma as f32,
-        hs_steps: plan.hs_steps,
         ls_steps: plan.ls_steps,
         continuous: None,
         schedule,
@@ -392,7 +401,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
     stage(
         8,
         total,
-        "refining with the escalating schedule, live (10 steps; 50 unless reliable and converged, or stalled)",
+        "refining with the escalating schedule, live (stop at 20 steps when reliable and converged, or stalled; else 50)",
     );
     refine::run_refine(refine_args(
         Some(simi.clone()),

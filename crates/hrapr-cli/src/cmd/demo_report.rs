@@ -227,7 +227,10 @@ pub fn write(
     );
     table_row(
         &mut s,
-        "<b>escalating</b> (10 steps; 50 unless reliable and converged, or stalled)",
+        &format!(
+            "<b>escalating</b> (stop at {} steps when reliable and converged, or stalled; else {})",
+            plan.escalate_at, plan.ls_steps
+        ),
         &summary.escalate,
         &note_of(&summary.escalate),
     );
