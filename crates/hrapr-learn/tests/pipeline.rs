@@ -199,14 +199,11 @@ fn partial_fine_tuning_trains_only_the_later_stages_and_resumes() {
         &device,
     );
     let early = |n: &hrapr_learn::efficientnet::EfficientNet| {
-        n.early_features(x.clone(), 15)
-            .into_data()
-            .to_vec::<f32>()
-            .unwrap()
+        hrapr_learn::data::to_vec(n.early_features(x.clone(), 15))
     };
     assert_eq!(early(&f), early(&p), "a fixed stage changed");
     let pooled = |n: &hrapr_learn::efficientnet::EfficientNet| {
-        n.pooled(x.clone()).into_data().to_vec::<f32>().unwrap()
+        hrapr_learn::data::to_vec(n.pooled(x.clone()))
     };
     let diff: f32 = pooled(&f)
         .iter()

@@ -409,7 +409,12 @@ pub fn run(a: DemoArgs) -> Result<()> {
     ))?;
 
     stage(9, total, "evaluation");
-    let (summary, sweep_points, iteration_curves, coverage) = evaluate(&d, &plan, &steps)?;
+    let Evaluation {
+        summary,
+        sweep: sweep_points,
+        curves: iteration_curves,
+        coverage,
+    } = evaluate(&d, &plan, &steps)?;
     stage(10, total, "report");
     crate::cmd::demo_report::write(
         &d.root,
@@ -472,6 +477,14 @@ pub struct DemoSummary {
     pub plan: DemoPlan,
 }
 
+/// What the evaluation stage gives the report.
+struct Evaluation {
+    summary: DemoSummary,
+    sweep: Vec<SweepPoint>,
+    curves: Vec<GroupCurve>,
+    coverage: Vec<CoveragePoint>,
+}
+
 fn metrics_json(m: &Metrics, steps: Option<f64>) -> serde_json::Value {
     let mut v = serde_json::to_value(m).unwrap_or_default();
     if let Some(s) = steps {
@@ -480,16 +493,7 @@ fn metrics_json(m: &Metrics, steps: Option<f64>) -> serde_json::Value {
     v
 }
 
-fn evaluate(
-    d: &DemoPaths,
-    plan: &DemoPlan,
-    steps: &[usize],
-) -> Result<(
-    DemoSummary,
-    Vec<SweepPoint>,
-    Vec<GroupCurve>,
-    Vec<CoveragePoint>,
-)> {
+fn evaluate(d: &DemoPaths, plan: &DemoPlan, steps: &[usize]) -> Result<Evaluation> {
     let rdir = d.p("refine");
     let refined: Vec<(u32, PathBuf)> = steps
         .iter()
@@ -615,7 +619,12 @@ fn evaluate(
     };
     let text = serde_json::to_string_pretty(&summary)?;
     write_json("summary.json", text)?;
-    Ok((summary, sweep_points, c, coverage))
+    Ok(Evaluation {
+        summary,
+        sweep: sweep_points,
+        curves: c,
+        coverage,
+    })
 }
 
 fn print_summary(s: &DemoSummary) {
