@@ -125,7 +125,8 @@ impl DemoPlan {
                 samples: 24,
                 resolutions: vec![16, 32, 48],
                 refine_every: 2,
-                gamma: 0.95,
+                // The quick E's scores top out near 0.96 on its small images.
+                gamma: 0.9,
                 lr_rotation: 0.02,
                 lr_translation: 0.05,
                 levenberg_marquardt: true,
