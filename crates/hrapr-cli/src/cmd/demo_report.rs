@@ -157,10 +157,11 @@ pub fn write(
          <tr><td>APR and extractor E</td><td>PoseNet (EfficientNet-Lite0 from ImageNet, {}; 1280→1024 embedding→pose), {} epochs, input {}²</td></tr>\
          <tr><td>uncertainty</td><td>γ = {}, d<sub>th</sub> = {} m, 1024-d embeddings</td></tr>\
          <tr><td>refiner</td><td>feature field (grids {:?}, 16 features, {}×{} render, {} samples/ray), NeFeS pose mode (twist on the pose, per-channel cosine loss), {}; keep the APR pose when the loss rises</td></tr>\
-         <tr><td>schedule</td><td>{} steps when S ≥ γ, {} otherwise; baseline: {} steps everywhere</td></tr>\
+         <tr><td>schedules</td><td>the paper's: {} steps when S ≥ γ, {} otherwise; escalating: a query stops at step {} when S ≥ γ and its loss is ≤ {} (converged) or its loss fell by less than {} % over the last {} steps (stalled), else goes on to {}; baseline: {} steps everywhere</td></tr>\
          <tr><td>queries evaluated</td><td>{}</td></tr></table>",
         plan.train_frames, plan.test_frames, plan.size.0, plan.size.1, trained, plan.epochs, plan.crop, plan.gamma, plan.dth,
-        plan.resolutions, plan.grid.0, plan.grid.1, plan.samples, optimiser, plan.hs_steps, plan.ls_steps, plan.ls_steps, summary.queries
+        plan.resolutions, plan.grid.0, plan.grid.1, plan.samples, optimiser, plan.hs_steps, plan.ls_steps, plan.escalate_at, plan.escalate_loss,
+        100.0 * plan.escalate_progress, plan.escalate_window, plan.ls_steps, plan.ls_steps, summary.queries
     );
     // The table.
     s += "<h2>Results</h2><p>Median errors: lower is better. Shares of queries within (0.25 m, 2°), (0.5 m, 5°), (5 m, 10°): higher is better. \
@@ -266,8 +267,9 @@ pub fn write(
     let t = &summary.timing;
     let _ = writeln!(
         s,
-        "<p>Wall time of refinement on this machine: 50 steps everywhere {:.0} s ({:.3} s per step); hierarchical {:.0} s for {} steps.</p>",
-        num(&t["uniform"], "wall_s"), num(&t["uniform"], "s_per_step"), num(&t["hierarchical"], "wall_s"), t["hierarchical"]["steps_spent"].as_u64().unwrap_or(0)
+        "<p>Wall time of refinement on this machine: 50 steps everywhere {:.0} s ({:.3} s per step); the paper's rule {:.0} s for {} steps; escalating {:.0} s for {} steps.</p>",
+        num(&t["uniform"], "wall_s"), num(&t["uniform"], "s_per_step"), num(&t["hierarchical"], "wall_s"), t["hierarchical"]["steps_spent"].as_u64().unwrap_or(0),
+        num(&t["escalate"], "wall_s"), t["escalate"]["steps_spent"].as_u64().unwrap_or(0)
     );
     // Figures.
     s += "<h2>Does the score tell good predictions from bad? (paper Fig. 5)</h2><p>As γ rises, fewer predictions are kept (green) and their mean errors, \
