@@ -107,13 +107,18 @@ fn report_is_one_self_contained_page() {
         out.path().to_str().unwrap(),
     ]);
     let html = std::fs::read_to_string(out.path().join("report.html")).unwrap();
-    // Tables I-III, 11 sweeps and 11 iteration plots inline, nothing fetched from elsewhere.
+    // Tables I-III and S as a detector; 11 sweeps, 11 risk–coverage curves and 11 iteration
+    // plots inline, nothing fetched from elsewhere.
     assert!(
         html.contains("Filter (paper Table I)")
             && html.contains("paper Table II")
             && html.contains("paper Table III")
     );
-    assert_eq!(html.matches("<svg").count(), 22);
+    assert_eq!(html.matches("<svg").count(), 33);
+    assert!(
+        html.contains("S as a detector")
+            && html.contains("<td>Fire</td><td>2000</td><td>0.786</td>")
+    );
     assert!(!html.contains("src=\"http") && !html.contains("href=\"http"));
     assert!(
         html.contains("<td>Fire</td><td>46.5/75.7/94.5</td><td>92.3/97.1/100 (20.8%)</td>"),

@@ -34,6 +34,14 @@ pub enum TrainMode {
         /// First trained stage, 1..=8 ([`crate::efficientnet::stage_start`]).
         from_stage: usize,
     },
+    /// The backbone's weights stay fixed, but the BatchNorm statistics of stages
+    /// `from_stage..` and of the head convolution are re-estimated on the scene's images while
+    /// the head trains on their output (the input of `from_stage` is cached as in
+    /// [`TrainMode::Partial`]): a cheap adaptation of ImageNet features to the scene.
+    Adapted {
+        /// First stage whose BatchNorm statistics are re-estimated, 1..=8.
+        from_stage: usize,
+    },
     /// Backbone and head are trained together.
     Full,
 }
@@ -297,6 +305,7 @@ pub fn extractor_name(config: &ModelConfig) -> String {
         match config.mode {
             TrainMode::Frozen => "frozen".to_string(),
             TrainMode::Partial { from_stage } => format!("stage{from_stage}"),
+            TrainMode::Adapted { from_stage } => format!("bn-adapted-stage{from_stage}"),
             TrainMode::Full => "full".to_string(),
         }
     )

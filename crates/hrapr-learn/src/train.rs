@@ -235,17 +235,18 @@ pub fn train_with(
     let mut last_checkpoint = Instant::now();
 
     match cfg.mode {
-        TrainMode::Frozen | TrainMode::Partial { .. } => {
+        TrainMode::Frozen | TrainMode::Partial { .. } | TrainMode::Adapted { .. } => {
             // The fixed part of the network runs once per (augmented) view; the epochs train
             // the rest on its cached output.
             let from_block = match cfg.mode {
-                TrainMode::Partial { from_stage } => {
+                TrainMode::Partial { from_stage } | TrainMode::Adapted { from_stage } => {
                     Some(stage_start(from_stage).ok_or_else(|| {
                         LearnError::file(out, format!("stage {from_stage} is not within 1..=8"))
                     })?)
                 }
                 _ => None,
             };
+            let train_weights = matches!(cfg.mode, TrainMode::Partial { .. });
             let views = 1 + cfg.aug_copies;
             let t0 = Instant::now();
             let pb = bar(
@@ -291,8 +292,17 @@ pub fn train_with(
                     )?
                 }
                 Some(b) => {
+                    // Built and loaded on the plain device, a fork keeps the backbone's
+                    // parameters constants: only the BatchNorm statistics of the blocks it runs
+                    // move (`Adapted`); `train()` makes them autodiff tensors that take
+                    // gradients (`Partial`).
+                    let forked = backbone.clone().fork(&ad);
                     let net = PoseNet {
-                        backbone: backbone.clone().fork(&ad),
+                        backbone: if train_weights {
+                            forked.train()
+                        } else {
+                            forked
+                        },
                         head: PoseHead::new(cfg.sx, cfg.sq, &ad),
                     };
                     let fwd = move |n: &PoseNet, x: Tensor<4>| {
@@ -320,7 +330,7 @@ pub fn train_with(
         }
         TrainMode::Full => {
             let mut net = PoseNet {
-                backbone: backbone.fork(&ad),
+                backbone: backbone.fork(&ad).train(),
                 head: PoseHead::new(cfg.sx, cfg.sq, &ad),
             };
             if let Some(state) = resumable {

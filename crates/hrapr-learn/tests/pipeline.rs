@@ -137,9 +137,22 @@ fn an_interrupted_run_resumes_where_it_stopped_and_repeats_the_straight_run() {
     .unwrap();
     assert!(straight.finished);
 
-    let out = tmp.path().join("model");
-    let stopped = train_with(&ds, cfg.clone(), &out, &device, Progress::Quiet, &mut |r| {
-        if r.epoch == 3 {
+    let resumed = stop_then_resume(&ds, cfg, &tmp.path().join("model"), 3, &straight);
+    assert_eq!(resumed.history.len(), 8);
+}
+
+/// Trains `cfg` into `out`, stopping after epoch `stop`, checks that nothing was saved, resumes,
+/// and checks that the resumed run repeats `straight`'s losses.
+fn stop_then_resume(
+    ds: &Dataset,
+    cfg: ModelConfig,
+    out: &std::path::Path,
+    stop: usize,
+    straight: &hrapr_learn::train::TrainReport,
+) -> hrapr_learn::train::TrainReport {
+    let device = Device::flex();
+    let stopped = train_with(ds, cfg.clone(), out, &device, Progress::Quiet, &mut |r| {
+        if r.epoch == stop {
             ControlFlow::Break(())
         } else {
             ControlFlow::Continue(())
@@ -147,11 +160,10 @@ fn an_interrupted_run_resumes_where_it_stopped_and_repeats_the_straight_run() {
     })
     .unwrap();
     assert!(!stopped.finished);
-    assert!(!ModelDir(out.clone()).is_complete());
-    let resumed = train(&ds, cfg, &out, &device, Progress::Quiet).unwrap();
-    assert_eq!(resumed.resumed_from, 4);
+    assert!(!ModelDir(out.to_path_buf()).is_complete());
+    let resumed = train(ds, cfg, out, &device, Progress::Quiet).unwrap();
+    assert_eq!(resumed.resumed_from, stop + 1);
     assert!(resumed.finished);
-    assert_eq!(resumed.history.len(), 8);
     for (a, b) in resumed.history.iter().zip(&straight.history) {
         assert!(
             (a.loss - b.loss).abs() < 1e-5 * b.loss.abs().max(1.0),
@@ -161,6 +173,7 @@ fn an_interrupted_run_resumes_where_it_stopped_and_repeats_the_straight_run() {
             b.loss
         );
     }
+    resumed
 }
 
 /// Partial fine-tuning trains the stages from K on and leaves the ones before untouched: the
@@ -212,32 +225,5 @@ fn partial_fine_tuning_trains_only_the_later_stages_and_resumes() {
         .fold(0.0, f32::max);
     assert!(diff > 1e-4, "the trained stages did not change ({diff})");
 
-    let out = tmp.path().join("resumed");
-    let stopped = train_with(
-        &ds,
-        partial.clone(),
-        &out,
-        &device,
-        Progress::Quiet,
-        &mut |r| {
-            if r.epoch == 2 {
-                ControlFlow::Break(())
-            } else {
-                ControlFlow::Continue(())
-            }
-        },
-    )
-    .unwrap();
-    assert!(!stopped.finished);
-    let resumed = train(&ds, partial, &out, &device, Progress::Quiet).unwrap();
-    assert_eq!(resumed.resumed_from, 3);
-    for (a, b) in resumed.history.iter().zip(&straight.history) {
-        assert!(
-            (a.loss - b.loss).abs() < 1e-5 * b.loss.abs().max(1.0),
-            "epoch {}: {} vs {}",
-            a.epoch,
-            a.loss,
-            b.loss
-        );
-    }
+    stop_then_resume(&ds, partial, &tmp.path().join("resumed"), 2, &straight);
 }

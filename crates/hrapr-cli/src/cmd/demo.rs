@@ -56,6 +56,9 @@ pub struct DemoPlan {
     /// Partial fine-tuning from this stage of the backbone (8: the head convolution); `None`
     /// trains the head alone on the frozen backbone.
     pub train_from_stage: Option<usize>,
+    /// With `train_from_stage`: keep those stages' weights and re-estimate only their
+    /// BatchNorm statistics.
+    pub adapt_bn: bool,
     /// Training epochs.
     pub epochs: usize,
     /// Adam learning rate of the training.
@@ -117,6 +120,7 @@ impl DemoPlan {
                 crop: 112,
                 aug_copies: 1,
                 train_from_stage: Some(8),
+                adapt_bn: true,
                 epochs: 80,
                 lr: 5e-4,
                 field_steps: 200,
@@ -150,10 +154,13 @@ impl DemoPlan {
                 resize: 256,
                 crop: 224,
                 aug_copies: 0,
-                // The head convolution fine-tuned with the head (cached stage-7 output): S
-                // separates good predictions from bad far better than with a frozen backbone
-                // at about the same training time (README, "Training E").
+                // The head convolution's BatchNorm statistics re-estimated on the room while
+                // the head trains (cached stage-7 output): S separates good predictions from
+                // bad far better than with the ImageNet statistics, at about the same training
+                // time; training the head convolution's weights too did worse (README,
+                // "Training E").
                 train_from_stage: Some(8),
+                adapt_bn: true,
                 epochs: 80,
                 lr: 5e-4,
                 field_steps: 600,
@@ -249,6 +256,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         weights: "pretrained".into(),
         full: false,
         train_from_stage: plan.train_from_stage.map(|k| k as u8),
+        adapt_bn: plan.adapt_bn,
         epochs: plan.epochs,
         batch_size: 64,
         lr: plan.lr,

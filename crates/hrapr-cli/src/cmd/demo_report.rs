@@ -145,10 +145,16 @@ pub fn write(
     } else {
         optimiser
     };
-    let trained = match plan.train_from_stage {
-        Some(8) => "the head convolution and the head trained, the rest fixed".to_string(),
-        Some(k) => format!("stages {k}–7, the head convolution and the head trained"),
-        None => "backbone fixed, the head trained".to_string(),
+    let trained = match (plan.train_from_stage, plan.adapt_bn) {
+        (Some(8), true) => {
+            "weights fixed, the head convolution's BatchNorm statistics re-estimated on the room, the head trained".to_string()
+        }
+        (Some(k), true) => format!(
+            "weights fixed, BatchNorm statistics of stages {k}–7 and the head convolution re-estimated on the room, the head trained"
+        ),
+        (Some(8), false) => "the head convolution and the head trained, the rest fixed".to_string(),
+        (Some(k), false) => format!("stages {k}–7, the head convolution and the head trained"),
+        (None, _) => "backbone fixed, the head trained".to_string(),
     };
     let _ = writeln!(
         s,

@@ -57,6 +57,10 @@ pub struct TrainArgs {
     /// (8: the 1×1 head convolution alone; Lite0/B0 stage 6 starts at block 11, 7 at 15).
     #[arg(long, value_name = "K", value_parser = clap::value_parser!(u8).range(1..=8))]
     pub train_from_stage: Option<u8>,
+    /// With --train-from-stage K: keep the weights of stages K.. fixed too and only
+    /// re-estimate their BatchNorm statistics on the scene while the head trains.
+    #[arg(long, requires = "train_from_stage")]
+    pub adapt_bn: bool,
     /// Epochs.
     #[arg(long, default_value_t = 300)]
     pub epochs: usize,
@@ -152,6 +156,9 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         weights: resolve_weights(&a.weights, kind)?,
         mode: match (a.full, a.train_from_stage) {
             (true, _) => TrainMode::Full,
+            (false, Some(k)) if a.adapt_bn => TrainMode::Adapted {
+                from_stage: k as usize,
+            },
             (false, Some(k)) => TrainMode::Partial {
                 from_stage: k as usize,
             },
