@@ -310,3 +310,21 @@ pub fn extractor_name(config: &ModelConfig) -> String {
         }
     )
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn train_modes_round_trip_through_json() {
+        for m in [
+            TrainMode::Frozen,
+            TrainMode::Partial { from_stage: 7 },
+            TrainMode::Adapted { from_stage: 8 },
+            TrainMode::Full,
+        ] {
+            let t = serde_json::to_string(&m).unwrap();
+            assert_eq!(serde_json::from_str::<TrainMode>(&t).unwrap(), m, "{t}");
+        }
+    }
+}

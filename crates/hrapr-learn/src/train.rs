@@ -225,7 +225,7 @@ pub fn train_with(
     let resumable = std::fs::read_to_string(&ckpt_state)
         .ok()
         .and_then(|t| serde_json::from_str::<CheckpointState>(&t).ok())
-        .filter(|s| s.config == cfg);
+        .filter(|s| same_config(&s.config, &cfg));
     let resumed_from;
     let test_frames = &dataset.test;
     let test_poses: Vec<Pose> = test_frames.iter().map(|f| f.pose).collect();
@@ -603,6 +603,18 @@ impl CachedRun<'_> {
             },
         ))
     }
+}
+
+/// Whether a checkpoint's configuration is `cfg`: exactly, but for the refitted normaliser,
+/// which JSON's float parsing may return an ulp off.
+fn same_config(stored: &ModelConfig, cfg: &ModelConfig) -> bool {
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * a.abs().max(b.abs()).max(1.0);
+    let (n, m) = (&stored.normalizer, &cfg.normalizer);
+    let normaliser_close =
+        close(n.scale, m.scale) && n.mean.iter().zip(&m.mean).all(|(a, b)| close(*a, *b));
+    let mut c = stored.clone();
+    c.normalizer = cfg.normalizer.clone();
+    normaliser_close && c == *cfg
 }
 
 fn head_itself(h: &PoseHead) -> &PoseHead {

@@ -16,6 +16,14 @@ use hrapr_synth::scene::SceneKind;
 use hrapr_uncertainty::{DbMetadata, EmbeddingDtype, FeatureDb, ScoreConfig, SimilarityScorer};
 use std::ops::ControlFlow;
 
+/// One test at a time: burn's RNG is one per process, and a training that starts while another
+/// test's run is between its stop and its resume would shift the draws they compare.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn config(epochs: usize) -> ModelConfig {
     ModelConfig {
         format: ModelConfig::FORMAT,
@@ -62,6 +70,7 @@ fn tiny_room(
 
 #[test]
 fn train_extract_build_db_and_score() {
+    let _one_at_a_time = serial();
     let (tmp, ds) = tiny_room(48, 12, 3, (80, 64));
     let device = Device::flex();
 
@@ -123,6 +132,7 @@ fn train_extract_build_db_and_score() {
 
 #[test]
 fn an_interrupted_run_resumes_where_it_stopped_and_repeats_the_straight_run() {
+    let _one_at_a_time = serial();
     let (tmp, ds) = tiny_room(16, 4, 5, (64, 48));
     let device = Device::flex();
     let mut cfg = config(8);
@@ -181,6 +191,7 @@ fn stop_then_resume(
 /// not, and an interrupted partial run resumes to the straight one's losses.
 #[test]
 fn partial_fine_tuning_trains_only_the_later_stages_and_resumes() {
+    let _one_at_a_time = serial();
     let (tmp, ds) = tiny_room(16, 4, 9, (64, 48));
     let device = Device::flex();
     let mut frozen = config(6);
