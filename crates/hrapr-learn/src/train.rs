@@ -613,7 +613,7 @@ fn same_config(stored: &ModelConfig, cfg: &ModelConfig) -> bool {
     let normaliser_close =
         close(n.scale, m.scale) && n.mean.iter().zip(&m.mean).all(|(a, b)| close(*a, *b));
     let mut c = stored.clone();
-    c.normalizer = cfg.normalizer.clone();
+    c.normalizer = cfg.normalizer;
     normaliser_close && c == *cfg
 }
 
