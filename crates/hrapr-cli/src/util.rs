@@ -84,6 +84,28 @@ impl Record {
     }
 }
 
+/// A Unix time as ISO 8601 UTC (`2025-12-15T12:00:00Z`), by the days-from-civil inverse of
+/// the proleptic Gregorian calendar.
+pub fn iso8601_utc(unix_s: u64) -> String {
+    let (days, secs) = ((unix_s / 86_400) as i64, unix_s % 86_400);
+    // Days since 0000-03-01, in 400-year eras of 146 097 days.
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1_460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!(
+        "{year:04}-{month:02}-{day:02}T{:02}:{:02}:{:02}Z",
+        secs / 3600,
+        secs / 60 % 60,
+        secs % 60
+    )
+}
+
 /// The named inputs that are given, for [`Record`].
 pub fn given<'a>(inputs: &[(&'a str, Option<&'a Path>)]) -> Vec<(&'a str, &'a Path)> {
     inputs
@@ -117,4 +139,18 @@ pub fn parse_refined(s: &str) -> Result<(u32, std::path::PathBuf), String> {
         return Err("empty file name".into());
     }
     Ok((n, f.into()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn iso8601_matches_pythons_datetime() {
+        // datetime.fromtimestamp(t, timezone.utc) for each t.
+        assert_eq!(iso8601_utc(0), "1970-01-01T00:00:00Z");
+        assert_eq!(iso8601_utc(951_782_400), "2000-02-29T00:00:00Z");
+        assert_eq!(iso8601_utc(1_765_800_000), "2025-12-15T12:00:00Z");
+        assert_eq!(iso8601_utc(4_102_444_799), "2099-12-31T23:59:59Z");
+    }
 }

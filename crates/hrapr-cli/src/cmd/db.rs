@@ -207,7 +207,11 @@ fn info(a: InfoArgs) -> Result<()> {
     );
     println!("scene:       {}", m.scene);
     println!("extractor:   {} ({})", m.extractor, m.extractor_version);
-    println!("created:     {} (unix seconds)", m.created_unix_s);
+    println!(
+        "created:     {} ({} unix seconds)",
+        crate::util::iso8601_utc(m.created_unix_s),
+        m.created_unix_s
+    );
     println!("entries:     {}", db.len());
     println!("dimension:   {}", db.dim());
     println!(
