@@ -157,7 +157,7 @@ impl DemoPlan {
                 // The head convolution's BatchNorm statistics re-estimated on the room while
                 // the head trains (cached stage-7 output): S separates good predictions from
                 // bad far better than with the ImageNet statistics, at about the same training
-                // time; training the head convolution's weights too did worse (README,
+                // time; training the head convolution's weights too did worse (docs/results.md,
                 // "Training E").
                 train_from_stage: Some(8),
                 adapt_bn: true,
@@ -169,7 +169,7 @@ impl DemoPlan {
                 samples: 48,
                 resolutions: vec![16, 32, 64],
                 refine_every: 3,
-                // γ and the rates: see "What `hrapr demo` prints" in the README — the room's
+                // γ and the rates: see "What `hrapr demo` prints" in docs/results.md — the room's
                 // APR is off by 0.2–0.4 m where S is high, more than NeFeS's indoor rates
                 // (0.0087 rad, 0.01 m a step) travel in 10–50 Adam steps.
                 gamma: 0.95,
@@ -177,11 +177,11 @@ impl DemoPlan {
                 lr_translation: 0.05,
                 // Levenberg–Marquardt from a 4-pixel blur (a tenth of the grid's width) fading
                 // over 10 steps: 50 steps cut both medians by more than 40 %, where Adam at the
-                // rates above reached −44 % / −10 % (README).
+                // rates above reached −44 % / −10 % (docs/results.md).
                 levenberg_marquardt: true,
                 blur_sigma: 4.0,
                 blur_steps: 10,
-                // Stop a query once still for 5 steps: −22 % steps at the same medians (README).
+                // Stop a query once still for 5 steps: −22 % steps at the same medians (docs/results.md).
                 stop_patience: 5,
                 escalate_at: 20,
                 escalate_loss: 0.4,
