@@ -232,7 +232,11 @@ impl EfficientNet {
 
     /// The last feature map, `[B, 1280, H/32, W/32]`.
     pub fn features(&self, x: Tensor<4>) -> Tensor<4> {
-        let x = self.early_features(x, self._blocks.len());
+        self.head_conv(self.early_features(x, self._blocks.len()))
+    }
+
+    /// The 1×1 head convolution with its BatchNorm and activation.
+    fn head_conv(&self, x: Tensor<4>) -> Tensor<4> {
         act(self._bn1.forward(self._conv_head.forward(x)), self.relu6)
     }
 
@@ -270,7 +274,7 @@ impl EfficientNet {
         for block in self._blocks.iter().skip(from_block) {
             x = block.forward(x);
         }
-        let f = act(self._bn1.forward(self._conv_head.forward(x)), self.relu6);
+        let f = self.head_conv(x);
         let [b, c, _, _] = f.dims();
         f.mean_dim(3).mean_dim(2).reshape([b, c])
     }

@@ -304,7 +304,7 @@ pub struct RefineArgs {
 pub enum ScheduleArg {
     /// HR-APR's two-level rule.
     Hierarchical,
-    /// hs steps for all, ls unless reliable and converged.
+    /// hs steps for all; ls unless reliable and converged, or stalled.
     Escalate,
 }
 
@@ -328,7 +328,7 @@ fn refine_settings(
         "pose_mode": pose_mode,
         "schedule": schedule,
         "verify": verify,
-        "split": format!("{:?}", a.split),
+        "split": a.split,
         "steps": a.steps,
         "every": a.every,
         "limit": a.limit,
