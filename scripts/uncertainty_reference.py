@@ -60,6 +60,25 @@ def auroc(scores, positive):
     return float(u / (len(pos) * len(neg)))
 
 
+def scene_errors(root, dataset, scene, simi):
+    """S, translation and rotation errors of one scene's queries, in ground-truth order."""
+    gt = read_poses(os.path.join(root, dataset, f"{scene}_test_gt.txt"))
+    pred = read_poses(os.path.join(root, dataset, f"{scene}_predict.txt"))
+    sim = {}
+    for line in open(os.path.join(root, "simi_ranking", simi)):
+        f = line.split()
+        if len(f) == 2:
+            sim[f[0]] = float(f[1])
+    names = list(gt)
+    s = np.array([sim[n] for n in names])
+    t = np.array([np.linalg.norm(pred[n][:3] - gt[n][:3]) for n in names])
+    r = []
+    for n in names:
+        m = rotmat(pred[n][3:]).T @ rotmat(gt[n][3:])
+        r.append(np.degrees(np.arccos(np.clip((np.trace(m) - 1) / 2, -1, 1))))
+    return s, t, np.array(r)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--results", default="../shared/data/hr-apr-results")
@@ -68,23 +87,9 @@ def main():
     root = os.path.join(a.results, "DFNet")
     out = {}
     for dataset, scene, simi in SCENES:
-        gt = read_poses(os.path.join(root, dataset, f"{scene}_test_gt.txt"))
-        pred = read_poses(os.path.join(root, dataset, f"{scene}_predict.txt"))
-        sim = {}
-        for line in open(os.path.join(root, "simi_ranking", simi)):
-            f = line.split()
-            if len(f) == 2:
-                sim[f[0]] = float(f[1])
-        names = list(gt)
-        s = np.array([sim[n] for n in names])
-        t = np.array([np.linalg.norm(pred[n][:3] - gt[n][:3]) for n in names])
-        r = []
-        for n in names:
-            m = rotmat(pred[n][3:]).T @ rotmat(gt[n][3:])
-            r.append(np.degrees(np.arccos(np.clip((np.trace(m) - 1) / 2, -1, 1))))
-        r = np.array(r)
+        s, t, r = scene_errors(root, dataset, scene, simi)
         out[scene] = {
-            "count": len(names),
+            "count": len(s),
             "auroc_t": auroc(s, t <= np.median(t)),
             "auroc_r": auroc(s, r <= np.median(r)),
             "spearman_t": float(spearmanr(s, t).statistic),

@@ -33,6 +33,8 @@ enum Command {
     /// Build or inspect a feature database.
     #[command(subcommand)]
     Db(cmd::db::DbCommand),
+    /// Choose γ on calibration queries (no test labels): Youden's J of S ≥ γ for good predictions.
+    Gamma(cmd::gamma::GammaArgs),
     /// Score APR predictions against a feature database: S per query.
     Score(cmd::score::ScoreArgs),
     /// Generate a procedural relocalisation dataset (room or street) in a real layout.
@@ -72,6 +74,7 @@ fn main() -> std::process::ExitCode {
         Command::Iterations(a) => cmd::figures::run_iterations(a),
         Command::Db(c) => cmd::db::run(c),
         Command::Score(a) => cmd::score::run(a),
+        Command::Gamma(a) => cmd::gamma::run(a),
         Command::Synth(a) => cmd::synth::run(a),
         Command::Convert(a) => cmd::convert::run(a),
         Command::Train(a) => cmd::learn::run_train(a),

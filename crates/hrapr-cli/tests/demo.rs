@@ -84,6 +84,23 @@ fn quick_demo_runs_end_to_end_and_resumes() {
         summary["uncertainty_retrieved"]["count"].as_u64()
             <= summary["uncertainty"]["count"].as_u64()
     );
+    // γ without test labels: chosen on the calibration sequence, and the plan's γ row is the
+    // summary's own filter.
+    let g = &summary["gamma"];
+    let auto = g["auto"]["gamma"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&auto), "auto γ {auto}");
+    assert!(g["auto"]["count"].as_u64().unwrap() > 0);
+    let labels: Vec<&str> = g["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["label"].as_str().unwrap())
+        .collect();
+    assert_eq!(labels.first(), Some(&"auto"));
+    assert_eq!(labels.last(), Some(&"plan"));
+    let plan_row = g["rows"].as_array().unwrap().last().unwrap();
+    assert_eq!(plan_row["filter"], summary["filter"]);
+    assert!(out.join("gamma_auto.json").is_file());
     // The live hierarchical run spent exactly what its schedule says for the scores it read.
     let timing = &summary["timing"]["hierarchical"];
     assert_eq!(

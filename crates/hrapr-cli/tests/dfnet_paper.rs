@@ -612,3 +612,88 @@ fn uncertainty_matches_an_independent_computation_on_every_scene() {
         check(name, &scene(&tables, name)["report"]["uncertainty"]);
     }
 }
+
+#[test]
+fn gamma_matches_an_independent_computation_and_auto_reads_it_back() {
+    let Some(d) = dfnet() else { return };
+    let reference: Value =
+        serde_json::from_str(include_str!("fixtures/dfnet_gamma.json")).expect("fixture parses");
+    let tmp = tempfile::tempdir().unwrap();
+    for (ds, scene, simi) in [
+        ("7Scenes", "chess", "chess_simi_20.txt"),
+        ("7Scenes", "fire", "fire_simi_20.txt"),
+        ("7Scenes", "stairs", "stairs_simi_20.txt"),
+        ("Cambridge", "KingsCollege", "KingsCollege_simi_150.txt"),
+        ("Cambridge", "ShopFacade", "ShopFacade_simi_150.txt"),
+    ] {
+        let gt = f(&d, &format!("{ds}/{scene}_test_gt.txt"));
+        let pred = f(&d, &format!("{ds}/{scene}_predict.txt"));
+        let sim = f(&d, &format!("simi_ranking/{simi}"));
+        let out = tmp.path().join(format!("{scene}_gamma.json"));
+        let files = ["--gt", &gt, "--predictions", &pred, "--similarity", &sim];
+        let mut args = vec!["gamma"];
+        args.extend(files);
+        args.extend(["--out", out.to_str().unwrap()]);
+        run_ok(&args);
+        let got: Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+        let want = &reference[scene];
+        assert_eq!(got["rule"], "youden", "{scene}");
+        assert_eq!(num(&got["gamma"]), num(&want["gamma"]), "{scene}");
+        for k in ["youden_j", "retained", "median_t_m"] {
+            let (g, w) = (num(&got[k]), num(&want[k]));
+            assert!((g - w).abs() < 1e-12, "{scene} {k}: {g} vs numpy {w}");
+        }
+
+        // `--gamma auto` is that γ: eval gives the same report as with the number.
+        let mut auto = vec!["eval"];
+        auto.extend(files);
+        auto.extend([
+            "--json",
+            "--gamma",
+            "auto",
+            "--calibration",
+            out.to_str().unwrap(),
+        ]);
+        let by_number = format!("{}", num(&got["gamma"]));
+        let mut fixed = vec!["eval"];
+        fixed.extend(files);
+        fixed.extend(["--json", "--gamma", &by_number]);
+        let (a, b): (Value, Value) = (
+            serde_json::from_str(&run_ok(&auto)).unwrap(),
+            serde_json::from_str(&run_ok(&fixed)).unwrap(),
+        );
+        assert_eq!(a["filter"], b["filter"], "{scene}");
+        assert!(
+            (num(&a["filter"]["retained"]) - num(&want["retained"])).abs() < 1e-12,
+            "{scene}: the filter keeps what the choice said"
+        );
+    }
+    // `auto` without its file, or a file that is not a choice, is a clear error.
+    let gt = f(&d, "7Scenes/fire_test_gt.txt");
+    let pred = f(&d, "7Scenes/fire_predict.txt");
+    let e = run_err(&[
+        "eval",
+        "--gt",
+        &gt,
+        "--predictions",
+        &pred,
+        "--gamma",
+        "auto",
+    ]);
+    assert!(e.contains("--calibration"), "{e}");
+    let e = run_err(&[
+        "eval",
+        "--gt",
+        &gt,
+        "--predictions",
+        &pred,
+        "--gamma",
+        "auto",
+        "--calibration",
+        &gt,
+    ]);
+    assert!(
+        e.contains("fire_test_gt.txt") && e.contains("not a γ choice"),
+        "{e}"
+    );
+}

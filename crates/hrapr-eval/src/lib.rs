@@ -11,6 +11,7 @@
 
 pub mod auroc;
 pub mod consistency;
+pub mod gamma;
 pub mod iterations;
 pub mod metrics;
 pub mod plot;

@@ -81,6 +81,11 @@ pub struct ModelConfig {
     pub seed: u64,
     /// The dataset it was trained on (for the record).
     pub dataset: String,
+    /// Cached modes: after the model, train a calibration model the same way on every
+    /// training sequence but this one (`last`: the last sequence), into `calibration/`
+    /// ([`crate::calibration`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration_holdout: Option<String>,
 }
 
 impl ModelConfig {

@@ -204,6 +204,17 @@ pub fn train_with(
             "the training split is empty",
         ));
     }
+    if let Some(holdout) = &cfg.calibration_holdout {
+        if cfg.mode == TrainMode::Full {
+            return Err(LearnError::file(
+                out,
+                "a calibration model trains on cached activations: it needs the frozen, partial or adapted mode, not full fine-tuning",
+            ));
+        }
+        let names: Vec<&str> = dataset.train.iter().map(|f| f.name.as_str()).collect();
+        crate::calibration::split_holdout(&names, holdout)
+            .map_err(|m| LearnError::file(&dataset.root, m))?;
+    }
     let dir = ModelDir(out.to_path_buf());
     std::fs::create_dir_all(dir.checkpoint()).map_err(|e| LearnError::file(out, e.to_string()))?;
     let train_poses: Vec<Pose> = dataset.train.iter().map(|f| f.pose).collect();
@@ -279,53 +290,41 @@ pub fn train_with(
                 progress,
             };
             let resume = resumable.map(|s| s.history);
-            let fitted = match from_block {
-                None => {
-                    let head = PoseHead::new(cfg.sx, cfg.sq, &ad);
-                    run.fit(
-                        head,
-                        resume,
-                        optim,
-                        &|h: &PoseHead, x: Tensor<4>| h.forward(flat(x)),
-                        &head_itself,
-                        on_epoch,
-                    )?
-                }
-                Some(b) => {
-                    // Built and loaded on the plain device, a fork keeps the backbone's
-                    // parameters constants: only the BatchNorm statistics of the blocks it runs
-                    // move (`Adapted`); `train()` makes them autodiff tensors that take
-                    // gradients (`Partial`).
-                    let forked = backbone.clone().fork(&ad);
-                    let net = PoseNet {
-                        backbone: if train_weights {
-                            forked.train()
-                        } else {
-                            forked
-                        },
-                        head: PoseHead::new(cfg.sx, cfg.sq, &ad),
-                    };
-                    let fwd = move |n: &PoseNet, x: Tensor<4>| {
-                        n.head.forward(n.backbone.pooled_from(x, b))
-                    };
-                    let (net, fit) = run.fit(net, resume, optim, &fwd, &head_of_net, on_epoch)?;
-                    if fit.finished {
-                        let valid = net.valid();
-                        backbone = valid.backbone;
-                        (valid.head, fit)
-                    } else {
-                        (net.head, fit)
-                    }
-                }
-            };
-            let (head, fit) = fitted;
-            history = fit.history;
-            resumed_from = fit.resumed_from;
-            t_train = fit.secs;
-            stopped = !fit.finished;
+            let fitted = fit_on_cache(
+                &run,
+                &backbone,
+                from_block,
+                train_weights,
+                resume,
+                optim,
+                on_epoch,
+                &ad,
+            )?;
+            history = fitted.fit.history.clone();
+            resumed_from = fitted.fit.resumed_from;
+            t_train = fitted.fit.secs;
+            stopped = !fitted.fit.finished;
             if !stopped {
-                save_module(&backbone, &dir.backbone())?;
-                save_module(&head.valid(), &dir.head())?;
+                save_module(&fitted.backbone, &dir.backbone())?;
+                save_module(&fitted.head, &dir.head())?;
+                if let Some(holdout) = &cfg.calibration_holdout {
+                    let pretrained = backbone.clone();
+                    crate::calibration::calibrate(
+                        crate::calibration::Calibrating {
+                            dataset,
+                            cfg: &cfg,
+                            holdout,
+                            cache: &cache,
+                            views,
+                            from_block,
+                            train_weights,
+                            dir: &dir,
+                            progress,
+                        },
+                        &pretrained,
+                        device,
+                    )?;
+                }
             }
         }
         TrainMode::Full => {
@@ -428,14 +427,14 @@ pub fn train_with(
 
 /// Cached activations of the fixed part of the network: one `[C, H, W]` item per (frame, view),
 /// views outermost (view 0 the centred crop). Pooled activations are `[1280, 1, 1]`.
-struct Cache {
+pub(crate) struct Cache {
     data: Vec<f32>,
     dims: [usize; 3],
 }
 
 impl Cache {
     /// Pooled activations (`from_block` `None`) or the input of block `from_block`.
-    fn of(
+    pub(crate) fn of(
         backbone: &EfficientNet,
         frames: &[DatasetFrame],
         cfg: &ModelConfig,
@@ -470,11 +469,19 @@ impl Cache {
         Ok(Cache { data, dims })
     }
 
-    fn len(&self) -> usize {
+    /// The items `idx`, in that order.
+    pub(crate) fn subset(&self, idx: &[usize]) -> Cache {
+        Cache {
+            data: rows(&self.data, idx, self.dims.iter().product()),
+            dims: self.dims,
+        }
+    }
+
+    pub(crate) fn len(&self) -> usize {
         self.data.len() / self.dims.iter().product::<usize>().max(1)
     }
 
-    fn batch(&self, idx: &[usize], device: &Device) -> Tensor<4> {
+    pub(crate) fn batch(&self, idx: &[usize], device: &Device) -> Tensor<4> {
         let [c, h, w] = self.dims;
         Tensor::<4>::from_data(
             TensorData::new(rows(&self.data, idx, c * h * w), [idx.len(), c, h, w]),
@@ -490,22 +497,22 @@ fn flat(x: Tensor<4>) -> Tensor<2> {
 }
 
 /// What [`CachedRun::fit`] reports.
-struct Fit {
-    history: Vec<EpochRecord>,
-    resumed_from: usize,
-    secs: f64,
-    finished: bool,
+pub(crate) struct Fit {
+    pub(crate) history: Vec<EpochRecord>,
+    pub(crate) resumed_from: usize,
+    pub(crate) secs: f64,
+    pub(crate) finished: bool,
 }
 
 /// The epochs of frozen and partial training: a module trained on cached activations.
-struct CachedRun<'a> {
-    dir: &'a ModelDir,
-    cfg: &'a ModelConfig,
-    cache: &'a Cache,
-    cache_test: &'a Cache,
-    poses: &'a [Pose],
-    test_poses: &'a [Pose],
-    progress: Progress,
+pub(crate) struct CachedRun<'a> {
+    pub(crate) dir: &'a ModelDir,
+    pub(crate) cfg: &'a ModelConfig,
+    pub(crate) cache: &'a Cache,
+    pub(crate) cache_test: &'a Cache,
+    pub(crate) poses: &'a [Pose],
+    pub(crate) test_poses: &'a [Pose],
+    pub(crate) progress: Progress,
 }
 
 impl CachedRun<'_> {
@@ -605,6 +612,97 @@ impl CachedRun<'_> {
     }
 }
 
+/// A model trained on cached activations, without autodiff: the backbone (its later stages
+/// trained or their BatchNorm statistics re-estimated, or as it came for a head alone) and the
+/// head.
+pub(crate) struct Fitted {
+    pub(crate) backbone: EfficientNet,
+    pub(crate) head: PoseHead,
+    pub(crate) fit: Fit,
+}
+
+impl Fitted {
+    /// Embeddings and poses of the cached items `idx`, 64 at a time: `[len·1024]` embeddings,
+    /// `[len·3]` positions and `[len·4]` quaternions of the network's normalised output.
+    pub(crate) fn outputs(
+        &self,
+        cache: &Cache,
+        idx: &[usize],
+        from_block: Option<usize>,
+        device: &Device,
+    ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let (mut es, mut xs, mut qs) = (Vec::new(), Vec::new(), Vec::new());
+        for chunk in idx.chunks(64) {
+            let x = cache.batch(chunk, device);
+            let pooled = match from_block {
+                None => flat(x),
+                Some(b) => self.backbone.pooled_from(x, b),
+            };
+            let o = self.head.forward(pooled);
+            es.extend(to_vec(o.embedding));
+            xs.extend(to_vec(o.position));
+            qs.extend(to_vec(o.quaternion));
+        }
+        (es, xs, qs)
+    }
+}
+
+/// Trains a fresh head — and, from `from_block`, the backbone's later blocks (`train_weights`)
+/// or their BatchNorm statistics — on `run`'s cache, starting from `backbone`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn fit_on_cache(
+    run: &CachedRun,
+    backbone: &EfficientNet,
+    from_block: Option<usize>,
+    train_weights: bool,
+    resume: Option<Vec<EpochRecord>>,
+    optim: ModuleOptimizer,
+    on_epoch: &mut dyn FnMut(&EpochRecord) -> ControlFlow<()>,
+    ad: &Device,
+) -> Result<Fitted, LearnError> {
+    let cfg = run.cfg;
+    match from_block {
+        None => {
+            let head = PoseHead::new(cfg.sx, cfg.sq, ad);
+            let (head, fit) = run.fit(
+                head,
+                resume,
+                optim,
+                &|h: &PoseHead, x: Tensor<4>| h.forward(flat(x)),
+                &head_itself,
+                on_epoch,
+            )?;
+            Ok(Fitted {
+                backbone: backbone.clone(),
+                head: head.valid(),
+                fit,
+            })
+        }
+        Some(b) => {
+            // Built and loaded on the plain device, a fork keeps the backbone's parameters
+            // constants: only the BatchNorm statistics of the blocks it runs move (`Adapted`);
+            // `train()` makes them autodiff tensors that take gradients (`Partial`).
+            let forked = backbone.clone().fork(ad);
+            let net = PoseNet {
+                backbone: if train_weights {
+                    forked.train()
+                } else {
+                    forked
+                },
+                head: PoseHead::new(cfg.sx, cfg.sq, ad),
+            };
+            let fwd = move |n: &PoseNet, x: Tensor<4>| n.head.forward(n.backbone.pooled_from(x, b));
+            let (net, fit) = run.fit(net, resume, optim, &fwd, &head_of_net, on_epoch)?;
+            let valid = net.valid();
+            Ok(Fitted {
+                backbone: valid.backbone,
+                head: valid.head,
+                fit,
+            })
+        }
+    }
+}
+
 /// Whether a checkpoint's configuration is `cfg`: exactly, but for the refitted normaliser,
 /// which JSON's float parsing may return an ulp off.
 fn same_config(stored: &ModelConfig, cfg: &ModelConfig) -> bool {
@@ -642,7 +740,7 @@ fn weights_of(head: &PoseHead, learn: bool) -> (Tensor<1>, Tensor<1>) {
     }
 }
 
-fn head_poses(norm: &PoseNormalizer, xs: Vec<f32>, qs: Vec<f32>) -> Vec<Pose> {
+pub(crate) fn head_poses(norm: &PoseNormalizer, xs: Vec<f32>, qs: Vec<f32>) -> Vec<Pose> {
     (0..xs.len() / 3)
         .map(|i| {
             norm.pose(
@@ -746,7 +844,7 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), LearnError> {
         .map_err(|e| LearnError::file(path, e.to_string()))
 }
 
-fn write_config(path: &Path, cfg: &ModelConfig) -> Result<(), LearnError> {
+pub(crate) fn write_config(path: &Path, cfg: &ModelConfig) -> Result<(), LearnError> {
     let text =
         serde_json::to_string_pretty(cfg).map_err(|e| LearnError::file(path, e.to_string()))?;
     write_atomic(path, text.as_bytes())

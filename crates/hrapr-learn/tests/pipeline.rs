@@ -49,6 +49,7 @@ fn config(epochs: usize) -> ModelConfig {
         aug_copies: 1,
         seed: 7,
         dataset: "tiny".into(),
+        calibration_holdout: None,
     }
 }
 
@@ -237,4 +238,75 @@ fn partial_fine_tuning_trains_only_the_later_stages_and_resumes() {
     assert!(diff > 1e-4, "the trained stages did not change ({diff})");
 
     stop_then_resume(&ds, partial, &tmp.path().join("resumed"), 2, &straight);
+}
+
+#[test]
+fn a_calibration_model_holds_out_one_sequence_and_its_files_match_a_fresh_inference() {
+    use hrapr_io::npy::read_npy_matrix;
+    use hrapr_io::pose_file::read_pose_file;
+    use hrapr_learn::calibration::{sequence_of, CalibrationDir};
+    let _one_at_a_time = serial();
+    let (tmp, ds) = tiny_room(20, 4, 11, (64, 48));
+    let device = Device::flex();
+    let mut cfg = config(4);
+    cfg.aug_copies = 1;
+    cfg.mode = TrainMode::Adapted { from_stage: 8 };
+    cfg.calibration_holdout = Some("last".into());
+    let out = tmp.path().join("model");
+    train(&ds, cfg, &out, &device, Progress::Quiet).unwrap();
+    let cal = CalibrationDir::of(&out);
+    for f in cal.files() {
+        assert!(f.is_file(), "{} is missing", f.display());
+    }
+    let last_seq = sequence_of(&ds.train.last().unwrap().name);
+    let (held, others): (Vec<_>, Vec<_>) = ds
+        .train
+        .iter()
+        .cloned()
+        .partition(|f| sequence_of(&f.name) == last_seq);
+    assert!(!held.is_empty() && !others.is_empty());
+
+    // The files are the calibration model's own inference on the centred views.
+    let model = TrainedModel::load(&cal.model().0, &device).unwrap();
+    let inf = model.infer(&held, 8, None).unwrap();
+    let preds = read_pose_file(&cal.holdout_predictions()).unwrap();
+    assert_eq!(preds.len(), held.len());
+    for (f, p) in held.iter().zip(&inf.poses) {
+        let q = preds.get(&f.name).unwrap();
+        let d = (q.centre - p.centre).norm();
+        assert!(d < 1e-4, "{}: positions {d} m apart", f.name);
+    }
+    let emb = read_npy_matrix(&cal.holdout_embeddings()).unwrap();
+    assert_eq!((emb.rows, emb.cols), (held.len(), EMBED_DIM));
+    let worst = emb
+        .data
+        .iter()
+        .zip(&inf.embeddings)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(worst < 1e-3, "embeddings differ by {worst}");
+    let db = read_npy_matrix(&cal.others_embeddings()).unwrap();
+    assert_eq!(db.rows, others.len());
+    let gt = read_pose_file(&cal.others_gt()).unwrap();
+    assert!(others
+        .iter()
+        .all(|f| (gt.get(&f.name).unwrap().centre - f.pose.centre).norm() < 1e-6));
+    assert!(held.iter().all(|f| gt.get(&f.name).is_none()));
+
+    // It differs from the main model (trained without the held-out frames).
+    let main = TrainedModel::load(&out, &device).unwrap();
+    let m = main.infer(&held, 8, None).unwrap();
+    let moved = m
+        .embeddings
+        .iter()
+        .zip(&inf.embeddings)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(moved > 1e-4, "the calibration model is the main model");
+
+    // A held-out sequence that is not there fails before training.
+    let mut bad = config(1);
+    bad.calibration_holdout = Some("seq-99".into());
+    let e = train(&ds, bad, &tmp.path().join("bad"), &device, Progress::Quiet).unwrap_err();
+    assert!(e.to_string().contains("seq-99"), "{e}");
 }

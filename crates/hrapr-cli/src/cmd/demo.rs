@@ -3,10 +3,12 @@
 //! subcommands, reading and writing files under `--out` and skipping finished outputs (hloc's
 //! way), so an interrupted demo resumes and `--overwrite` redoes everything.
 
+use crate::cmd::gamma::{self, GammaArg};
 use crate::cmd::{db, eval, learn, refine, score, synth};
 use anyhow::{Context, Result};
 use clap::Args;
 use hrapr_eval::auroc::auroc;
+use hrapr_eval::gamma::{choose_gamma, GammaChoice};
 use hrapr_eval::iterations::{curves, GroupCurve};
 use hrapr_eval::metrics::Metrics;
 use hrapr_eval::scene::{errors, Schedule};
@@ -15,6 +17,7 @@ use hrapr_eval::uncertainty::{risk_coverage, CoveragePoint, Detection};
 use hrapr_geometry::PoseError;
 use hrapr_io::dataset::Dataset;
 use hrapr_io::pose_file::{read_pose_file, write_pose_file, NamedPose, PoseList};
+use hrapr_learn::calibration::CalibrationDir;
 use hrapr_synth::generate::OutputLayout;
 use hrapr_synth::scene::SceneKind;
 use std::path::{Path, PathBuf};
@@ -269,6 +272,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         jitter: 0.3,
         aug_copies: plan.aug_copies,
         seed: plan.seed,
+        calibration_holdout: Some("last".into()),
         gpu: a.gpu,
         overwrite: ow,
     })?;
@@ -325,6 +329,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         details: Some(details.clone()),
         overwrite: ow,
     })?;
+    let gamma_auto = calibrate(&d, &model, &plan, ow)?;
 
     stage(
         5,
@@ -365,7 +370,8 @@ pub fn run(a: DemoArgs) -> Result<()> {
         steps: steps.clone(),
         out_dir: rdir.clone(),
         similarity,
-        gamma: plan.gamma as f32,
+        gamma: GammaArg::Value(plan.gamma),
+        calibration: None,
         ls_steps: plan.ls_steps,
         continuous: None,
         schedule,
@@ -423,7 +429,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         sweep: sweep_points,
         curves: iteration_curves,
         coverage,
-    } = evaluate(&d, &plan, &steps)?;
+    } = evaluate(&d, &plan, &steps, gamma_auto)?;
     stage(10, total, "report");
     crate::cmd::demo_report::write(
         &d.root,
@@ -441,6 +447,49 @@ pub fn run(a: DemoArgs) -> Result<()> {
         d.p("report.html").display()
     );
     Ok(())
+}
+
+/// γ without test labels: the calibration model's held-out training sequence scored against a
+/// database of its embeddings of the other sequences, and γ chosen on it by `hrapr gamma`'s rule.
+fn calibrate(d: &DemoPaths, model: &Path, plan: &DemoPlan, ow: bool) -> Result<GammaChoice> {
+    let cal = CalibrationDir::of(model);
+    let cal_db = d.p("calibration_db.safetensors");
+    db::run(db::DbCommand::Build(db::BuildArgs {
+        poses: Some(cal.others_gt()),
+        model: None,
+        dataset: None,
+        batch: 16,
+        gpu: false,
+        features: Some(cal.others_embeddings()),
+        features_dir: None,
+        out: cal_db.clone(),
+        dtype: hrapr_uncertainty::EmbeddingDtype::F32,
+        extractor: "hrapr calibration model".into(),
+        extractor_version: "unknown".into(),
+        scene: Some("synthetic room without its last training sequence".into()),
+        overwrite: ow,
+    }))?;
+    let cal_simi = d.p("calibration_similarity.txt");
+    score::run(score::ScoreArgs {
+        db: cal_db,
+        predictions: cal.holdout_predictions(),
+        features: Some(cal.holdout_embeddings()),
+        features_dir: None,
+        dth: plan.dth,
+        max_angle: None,
+        out: cal_simi.clone(),
+        details: None,
+        overwrite: ow,
+    })?;
+    let out = d.p("gamma_auto.json");
+    gamma::run(gamma::GammaArgs {
+        gt: cal.holdout_gt(),
+        predictions: cal.holdout_predictions(),
+        similarity: cal_simi,
+        out: Some(out.clone()),
+        overwrite: ow,
+    })?;
+    gamma::read_choice(&out)
 }
 
 fn write_split(frames: &[hrapr_io::dataset::DatasetFrame], out: &Path) -> Result<()> {
@@ -478,12 +527,43 @@ pub struct DemoSummary {
     /// The same over only the queries that retrieved something (S > 0): the embeddings' own
     /// contribution beyond retrieval coming back empty.
     pub uncertainty_retrieved: Option<Detection>,
+    /// γ without test labels (`auto`, from the calibration sequence), the same rule on the test
+    /// queries (`hindsight`), and what each — and the plan's γ — gives.
+    pub gamma: GammaComparison,
     /// Median errors of test frames near the training views and far from them (the APR).
     pub near_far: serde_json::Value,
     /// Wall time and steps of the three refinement runs.
     pub timing: serde_json::Value,
     /// The plan.
     pub plan: DemoPlan,
+}
+
+/// γ chosen without test labels, in hindsight, and by the plan, with what each gives on the
+/// refined queries: the filter, and the paper's hierarchical rule applied to the uniform run's
+/// poses after 10 and 50 steps (offline).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct GammaComparison {
+    /// The rule of `auto` and `hindsight`.
+    pub rule: String,
+    /// Chosen on the calibration model's held-out training sequence.
+    pub auto: GammaChoice,
+    /// The same rule on the test queries' own errors (not available in practice).
+    pub hindsight: Option<GammaChoice>,
+    /// One row per γ: `auto`, `hindsight`, `plan`.
+    pub rows: Vec<GammaRow>,
+}
+
+/// What one γ gives.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct GammaRow {
+    /// `auto`, `hindsight` or `plan`.
+    pub label: String,
+    /// γ.
+    pub gamma: f64,
+    /// The filter S ≥ γ.
+    pub filter: Option<hrapr_eval::scene::FilterReport>,
+    /// The hierarchical rule, offline.
+    pub hierarchical: Option<hrapr_eval::scene::HierarchicalReport>,
 }
 
 /// What the evaluation stage gives the report.
@@ -502,7 +582,12 @@ fn metrics_json(m: &Metrics, steps: Option<f64>) -> serde_json::Value {
     v
 }
 
-fn evaluate(d: &DemoPaths, plan: &DemoPlan, steps: &[usize]) -> Result<Evaluation> {
+fn evaluate(
+    d: &DemoPaths,
+    plan: &DemoPlan,
+    steps: &[usize],
+    gamma_auto: GammaChoice,
+) -> Result<Evaluation> {
     let rdir = d.p("refine");
     let refined: Vec<(u32, PathBuf)> = steps
         .iter()
@@ -524,7 +609,8 @@ fn evaluate(d: &DemoPaths, plan: &DemoPlan, steps: &[usize]) -> Result<Evaluatio
         gt: gt_path.clone(),
         predictions: d.p("predictions.txt"),
         similarity: Some(d.p("similarity.txt")),
-        gamma: plan.gamma,
+        gamma: GammaArg::Value(plan.gamma),
+        calibration: None,
         refined: refined.clone(),
         hs_steps: plan.hs_steps as u32,
         ls_steps: plan.ls_steps as u32,
@@ -608,6 +694,31 @@ fn evaluate(d: &DemoPaths, plan: &DemoPlan, steps: &[usize]) -> Result<Evaluatio
         serde_json::to_string_pretty(&coverage)?,
     )?;
     write_json("iterations.json", serde_json::to_string_pretty(&c)?)?;
+    let hindsight = choose_gamma(&scores, &all_errors);
+    let mut gamma_rows = Vec::new();
+    for (label, g) in [
+        ("auto", Some(gamma_auto.gamma)),
+        ("hindsight", hindsight.map(|h| h.gamma)),
+        ("plan", Some(plan.gamma)),
+    ] {
+        let Some(g) = g else { continue };
+        let r = scene.evaluate(Some(Schedule {
+            gamma: g,
+            ..schedule
+        }))?;
+        gamma_rows.push(GammaRow {
+            label: label.into(),
+            gamma: g,
+            filter: r.filter,
+            hierarchical: r.hierarchical,
+        });
+    }
+    let gamma = GammaComparison {
+        rule: gamma_auto.rule.describe().into(),
+        auto: gamma_auto,
+        hindsight,
+        rows: gamma_rows,
+    };
     let m10 = report.refined.get(&10).context("no 10-step refinement")?;
     let m50 = report.refined.get(&50).context("no 50-step refinement")?;
     let summary = DemoSummary {
@@ -622,6 +733,7 @@ fn evaluate(d: &DemoPaths, plan: &DemoPlan, steps: &[usize]) -> Result<Evaluatio
         auroc: a,
         uncertainty,
         uncertainty_retrieved,
+        gamma,
         near_far: serde_json::json!({"near": nf(&near), "far": nf(&far)}),
         timing: serde_json::json!({"uniform": uni_json, "hierarchical": hier_json, "escalate": esc_json}),
         plan: plan.clone(),
@@ -672,6 +784,32 @@ fn print_summary(s: &DemoSummary) {
     row("refined, 50 steps", &s.uniform_50);
     row("hierarchical (paper's rule)", &s.hierarchical);
     row("escalating (HR-APR + refiner)", &s.escalate);
+    for r in &s.gamma.rows {
+        let (kept, med) = r
+            .filter
+            .as_ref()
+            .map(|f| {
+                (
+                    f.retained,
+                    f.metrics.map(|m| m.median_t_m).unwrap_or(f64::NAN),
+                )
+            })
+            .unwrap_or((f64::NAN, f64::NAN));
+        let (hm, hs) = r
+            .hierarchical
+            .as_ref()
+            .map(|h| (h.metrics.median_t_m, h.avg_steps))
+            .unwrap_or((f64::NAN, f64::NAN));
+        eprintln!(
+            "γ {:<9} {:.4}: filter keeps {:>5.1} % at {:.3} m; hierarchical (offline) {:.3} m at {:.1} steps",
+            r.label,
+            r.gamma,
+            100.0 * kept,
+            med,
+            hm,
+            hs
+        );
+    }
     if let Some(a) = s.auroc {
         eprintln!("AUROC of S for predictions worse than (0.25 m, 5°): {a:.3}");
     }

@@ -270,6 +270,35 @@ pub fn write(
         }
     }
     s += "</table>\n";
+    let g = &summary.gamma;
+    let _ = writeln!(
+        s,
+        "<h3>γ without test labels</h3><p><code>--gamma auto</code>: a calibration model trained like E but without the last training sequence \
+         predicts that sequence and scores it against its embeddings of the others; {}. On those {} calibration queries γ = {:.4} keeps {:.1} % \
+         (J = {:.3}). <i>Hindsight</i> applies the same rule to the test queries' own errors, which a user does not have; <i>plan</i> is the demo's fixed γ, \
+         chosen on the test queries. The hierarchical rows apply the paper's rule to the uniform run's poses after 10 and 50 steps (offline).</p>",
+        g.rule, g.auto.count, g.auto.gamma, 100.0 * g.auto.retained, g.auto.youden_j
+    );
+    s += "<table><tr><th>γ</th><th>value</th><th>filter: kept</th><th>filter: median (m)</th><th>filter: median (°)</th><th>hierarchical: median (m)</th><th>hierarchical: median (°)</th><th>steps</th></tr>\n";
+    for r in &g.rows {
+        let f =
+            |v: Option<f64>, d: usize| v.map_or_else(|| "–".to_string(), |v| format!("{v:.d$}"));
+        let fm = r.filter.as_ref().and_then(|f| f.metrics);
+        let h = r.hierarchical.as_ref();
+        let _ = writeln!(
+            s,
+            "<tr><td>{}</td><td>{:.4}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+            r.label,
+            r.gamma,
+            f(r.filter.as_ref().map(|f| 100.0 * f.retained), 1) + " %",
+            f(fm.map(|m| m.median_t_m), 3),
+            f(fm.map(|m| m.median_r_deg), 2),
+            f(h.map(|h| h.metrics.median_t_m), 3),
+            f(h.map(|h| h.metrics.median_r_deg), 2),
+            f(h.map(|h| h.avg_steps), 1),
+        );
+    }
+    s += "</table>\n";
     let t = &summary.timing;
     let _ = writeln!(
         s,

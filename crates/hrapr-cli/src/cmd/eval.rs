@@ -1,5 +1,6 @@
 //! `hrapr eval`: one scene.
 
+use crate::cmd::gamma::GammaArg;
 use crate::util::parse_refined;
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -24,9 +25,13 @@ pub struct EvalArgs {
     /// Similarity scores of the predictions (`name score`).
     #[arg(long)]
     pub similarity: Option<PathBuf>,
-    /// Similarity threshold γ: S ≥ γ is reliable.
-    #[arg(long, default_value_t = 0.95)]
-    pub gamma: f64,
+    /// Similarity threshold γ: S ≥ γ is reliable; `auto`: the γ that `hrapr gamma` chose on
+    /// calibration queries, read from --calibration.
+    #[arg(long, default_value = "0.95")]
+    pub gamma: GammaArg,
+    /// With --gamma auto: the choice written by `hrapr gamma --out`.
+    #[arg(long)]
+    pub calibration: Option<PathBuf>,
     /// Refined poses after N steps, as N=FILE (repeatable).
     #[arg(long = "refined", value_parser = parse_refined)]
     pub refined: Vec<(u32, PathBuf)>,
@@ -82,12 +87,10 @@ pub fn load(args: &EvalArgs) -> Result<AlignedScene> {
 
 /// Runs `hrapr eval`.
 pub fn run(args: EvalArgs) -> Result<()> {
-    if !(0.0..=1.0).contains(&args.gamma) {
-        bail!("--gamma must be within 0..1, got {}", args.gamma);
-    }
+    let gamma = args.gamma.resolve(args.calibration.as_deref())?;
     let scene = load(&args)?;
     let schedule = Schedule {
-        gamma: args.gamma,
+        gamma,
         hs_steps: args.hs_steps,
         ls_steps: args.ls_steps,
     };

@@ -6,6 +6,7 @@ use clap::{Args, ValueEnum};
 use hrapr_io::dataset::{Dataset, DatasetFrame, DatasetSplit};
 use hrapr_io::npy::{write_npy_matrix, Matrix};
 use hrapr_io::pose_file::{write_pose_file, NamedPose, PoseList};
+use hrapr_learn::calibration::CalibrationDir;
 use hrapr_learn::data::{ImageTransform, PoseNormalizer};
 use hrapr_learn::efficientnet::EfficientNetKind;
 use hrapr_learn::model::{ModelConfig, ModelDir, TrainMode, TrainedModel};
@@ -98,6 +99,12 @@ pub struct TrainArgs {
     /// Seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Also train a calibration model the same way on every training sequence but SEQ (`last`:
+    /// the last one), from the activations already cached, and write its predictions and
+    /// embeddings of the held-out sequence and the others' embeddings to OUT/calibration/ —
+    /// what `hrapr gamma` needs to choose γ without test labels. Not with --full.
+    #[arg(long, value_name = "SEQ", conflicts_with = "full")]
+    pub calibration_holdout: Option<String>,
     /// Run on GPU 0 (needs the cuda feature).
     #[arg(long)]
     pub gpu: bool,
@@ -135,7 +142,10 @@ pub fn resolve_weights(weights: &str, kind: EfficientNetKind) -> Result<String> 
 pub fn run_train(a: TrainArgs) -> Result<()> {
     let dir = ModelDir(a.out.clone());
     let record = Record::inside(&a.out, "train", &a, &[("the dataset", &a.dataset)])?;
-    let outputs = [dir.config(), dir.head(), dir.backbone()];
+    let mut outputs = vec![dir.config(), dir.head(), dir.backbone()];
+    if a.calibration_holdout.is_some() {
+        outputs.extend(CalibrationDir::of(&a.out).files());
+    }
     if record.reuse(
         &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
         a.overwrite,
@@ -146,6 +156,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         for f in [dir.config(), dir.head(), dir.backbone(), dir.history()] {
             let _ = std::fs::remove_file(f);
         }
+        let _ = std::fs::remove_dir_all(CalibrationDir::of(&a.out).0);
     }
     let kind = EfficientNetKind::parse(&a.backbone)
         .with_context(|| format!("--backbone `{}`: expected lite0 or b0", a.backbone))?;
@@ -183,6 +194,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         aug_copies: a.aug_copies,
         seed: a.seed,
         dataset: a.dataset.display().to_string(),
+        calibration_holdout: a.calibration_holdout.clone(),
     };
     if a.crop > a.resize {
         bail!("--crop {} is larger than --resize {}", a.crop, a.resize);

@@ -7,6 +7,7 @@ pub mod demo_report;
 pub mod eval;
 pub mod features;
 pub mod figures;
+pub mod gamma;
 pub mod learn;
 pub mod refine;
 pub mod report;

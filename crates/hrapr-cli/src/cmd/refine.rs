@@ -1,6 +1,7 @@
 //! `hrapr field train` and `hrapr refine`: the feature field and test-time pose refinement,
 //! uniform or with HR-APR's schedule, live.
 
+use crate::cmd::gamma::GammaArg;
 use crate::cmd::learn::{resolve_weights, SplitArg};
 use crate::util::{given, progress, Record};
 use anyhow::{bail, Context, Result};
@@ -219,9 +220,13 @@ pub struct RefineArgs {
     /// Similarity scores (`hrapr score`): refine with the hierarchical schedule, live.
     #[arg(long)]
     pub similarity: Option<PathBuf>,
-    /// γ of the hierarchical schedule.
-    #[arg(long, default_value_t = 0.95)]
-    pub gamma: f32,
+    /// γ of the hierarchical schedule; `auto`: the γ that `hrapr gamma` chose on calibration
+    /// queries, read from --calibration.
+    #[arg(long, default_value = "0.95")]
+    pub gamma: GammaArg,
+    /// With --gamma auto: the choice written by `hrapr gamma --out`.
+    #[arg(long)]
+    pub calibration: Option<PathBuf>,
     /// Steps for reliable queries (S ≥ γ).
     #[arg(long, default_value_t = 10)]
     pub hs_steps: usize,
@@ -338,6 +343,8 @@ fn refine_settings(
 /// Runs `hrapr refine`.
 pub fn run_refine(a: RefineArgs) -> Result<()> {
     let live = a.similarity.is_some();
+    // The schedules' thresholds are f32, as S is.
+    let gamma = a.gamma.resolve(a.calibration.as_deref())? as f32;
     let name = match (&a.similarity, &a.continuous, a.schedule) {
         (Some(_), Some(_), _) => "continuous".to_string(),
         (Some(_), None, ScheduleArg::Hierarchical) => "hierarchical".to_string(),
@@ -416,7 +423,7 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
                 );
             }
             RefineSchedule::Escalate {
-                gamma: a.gamma,
+                gamma,
                 hs: a.hs_steps,
                 ls: a.ls_steps,
                 max_loss: a.escalate_loss,
@@ -425,7 +432,7 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
             }
         }
         (Some(_), None) => RefineSchedule::Hierarchical {
-            gamma: a.gamma,
+            gamma,
             hs: a.hs_steps,
             ls: a.ls_steps,
         },

@@ -1,0 +1,193 @@
+//! `hrapr gamma`: γ chosen on calibration queries (no test labels), and the `--gamma auto`
+//! argument of `eval` and `refine` that reads the choice back.
+
+use crate::util::Record;
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use hrapr_eval::gamma::{choose_gamma, GammaChoice};
+use hrapr_eval::scene::{errors, SceneInputs, Source};
+use hrapr_io::pose_file::read_pose_file;
+use hrapr_io::similarity::read_similarity_file;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// Arguments of `hrapr gamma`.
+#[derive(Args, Debug, serde::Serialize)]
+pub struct GammaArgs {
+    /// Ground truth of the calibration queries (e.g. `<model>/calibration/holdout_gt.txt`).
+    #[arg(long)]
+    pub gt: PathBuf,
+    /// The APR's poses of them (`<model>/calibration/holdout_predictions.txt`).
+    #[arg(long)]
+    pub predictions: PathBuf,
+    /// Their similarity scores (`hrapr score` against a database without them).
+    #[arg(long)]
+    pub similarity: PathBuf,
+    /// Write the choice here as JSON (what `--gamma auto --calibration FILE` reads); printed
+    /// otherwise.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Recompute when --out exists.
+    #[arg(long)]
+    #[serde(skip)]
+    pub overwrite: bool,
+}
+
+/// γ of `eval` and `refine`: a number, or `auto` — the choice `hrapr gamma` wrote to the file
+/// given with `--calibration`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum GammaArg {
+    /// This threshold.
+    Value(f64),
+    /// From calibration queries.
+    Auto,
+}
+
+impl std::str::FromStr for GammaArg {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s == "auto" {
+            return Ok(GammaArg::Auto);
+        }
+        let g: f64 = s
+            .parse()
+            .map_err(|_| format!("`{s}`: expected a number within 0..1 or `auto`"))?;
+        if !(0.0..=1.0).contains(&g) {
+            return Err(format!("{g} is not within 0..1"));
+        }
+        Ok(GammaArg::Value(g))
+    }
+}
+
+impl std::fmt::Display for GammaArg {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            GammaArg::Value(g) => write!(f, "{g}"),
+            GammaArg::Auto => f.write_str("auto"),
+        }
+    }
+}
+
+impl serde::Serialize for GammaArg {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            GammaArg::Value(g) => s.serialize_f64(*g),
+            GammaArg::Auto => s.serialize_str("auto"),
+        }
+    }
+}
+
+impl GammaArg {
+    /// The threshold: the number, or γ of the calibration file.
+    pub fn resolve(self, calibration: Option<&Path>) -> Result<f64> {
+        match (self, calibration) {
+            (GammaArg::Value(g), None) => Ok(g),
+            (GammaArg::Value(_), Some(_)) => {
+                bail!("--calibration is for --gamma auto; give one or the other")
+            }
+            (GammaArg::Auto, None) => {
+                bail!("--gamma auto needs --calibration FILE (written by `hrapr gamma --out`)")
+            }
+            (GammaArg::Auto, Some(p)) => Ok(read_choice(p)?.gamma),
+        }
+    }
+}
+
+/// Reads a choice written by `hrapr gamma --out`.
+pub fn read_choice(path: &Path) -> Result<GammaChoice> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let c: GammaChoice = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a γ choice of `hrapr gamma`", path.display()))?;
+    if !(0.0..=1.0).contains(&c.gamma) {
+        bail!("{}: gamma {} is not within 0..1", path.display(), c.gamma);
+    }
+    Ok(c)
+}
+
+/// γ by the rule for the queries of three files, aligned by image name to the ground truth.
+pub fn choose(gt: &Path, predictions: &Path, similarity: &Path) -> Result<GammaChoice> {
+    let inputs = SceneInputs {
+        gt: Source {
+            path: gt.to_path_buf(),
+            data: read_pose_file(gt)?,
+        },
+        predictions: Source {
+            path: predictions.to_path_buf(),
+            data: read_pose_file(predictions)?,
+        },
+        similarity: Some(Source {
+            path: similarity.to_path_buf(),
+            data: read_similarity_file(similarity)?,
+        }),
+        refined: BTreeMap::new(),
+    };
+    let scene = inputs.align()?;
+    let scores = scene.scores.clone().unwrap_or_default();
+    choose_gamma(&scores, &errors(&scene.predictions, &scene.gt)).with_context(|| {
+        format!(
+            "{}: no γ separates the {} calibration queries (too few, or their errors are all equal)",
+            similarity.display(),
+            scores.len()
+        )
+    })
+}
+
+/// Runs `hrapr gamma`.
+pub fn run(a: GammaArgs) -> Result<()> {
+    let record = match &a.out {
+        Some(out) => Some(Record::beside(
+            out,
+            "gamma",
+            &a,
+            &[
+                ("the ground truth", &a.gt),
+                ("the predictions", &a.predictions),
+                ("the similarity scores", &a.similarity),
+            ],
+        )?),
+        None => None,
+    };
+    if let (Some(r), Some(out)) = (&record, &a.out) {
+        if r.reuse(&[out], a.overwrite) {
+            return Ok(());
+        }
+    }
+    let c = choose(&a.gt, &a.predictions, &a.similarity)?;
+    eprintln!(
+        "γ = {:.4} ({}): over {} calibration queries, keeps {:.1} % — {:.1} % of those within the median {:.3} m and {:.1} % of the others (J = {:.3})",
+        c.gamma,
+        c.rule.describe(),
+        c.count,
+        100.0 * c.retained,
+        100.0 * c.tpr,
+        c.median_t_m,
+        100.0 * c.fpr,
+        c.youden_j
+    );
+    let text = serde_json::to_string_pretty(&c)?;
+    match (&a.out, record) {
+        (Some(out), Some(r)) => {
+            hrapr_io::atomic::write_atomically(out, |w| w.write_all(text.as_bytes()))?;
+            r.done()?;
+        }
+        _ => println!("{text}"),
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gamma_parses_numbers_and_auto_only() {
+        assert_eq!("0.95".parse::<GammaArg>(), Ok(GammaArg::Value(0.95)));
+        assert_eq!("auto".parse::<GammaArg>(), Ok(GammaArg::Auto));
+        assert!("1.5".parse::<GammaArg>().is_err());
+        assert!("high".parse::<GammaArg>().is_err());
+        assert!(GammaArg::Auto.resolve(None).is_err());
+        assert!(GammaArg::Value(0.9).resolve(Some(Path::new("x"))).is_err());
+        assert_eq!(GammaArg::Value(0.9).resolve(None).unwrap(), 0.9);
+    }
+}
