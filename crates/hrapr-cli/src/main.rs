@@ -1,10 +1,11 @@
-//! `hrapr`: a thin command line over the hrapr libraries. Each subcommand reads and writes
-//! files; stages that write outputs skip work whose output exists unless `--overwrite`.
-
-mod cmd;
-mod util;
+//! `hrapr`: the command line over `hrapr-pipeline`. It parses each subcommand's flags into its
+//! stage's settings and runs the stage; stages reuse finished outputs only when their record
+//! matches, and `--overwrite` redoes.
 
 use clap::{Parser, Subcommand};
+use hrapr_pipeline as cmd;
+
+mod print;
 
 /// HR-APR: tell which absolute-pose-regressor predictions to trust, and spend refinement
 /// compute where it is needed.
@@ -66,15 +67,15 @@ fn main() -> std::process::ExitCode {
         .init();
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Demo(a) => cmd::demo::run(a),
-        Command::Eval(a) => cmd::eval::run(a),
-        Command::Reproduce(a) => cmd::reproduce::run(a),
+        Command::Demo(a) => cmd::demo::run(a).map(|r| print::demo(&r)),
+        Command::Eval(a) => cmd::eval::run(a).map(|out| print!("{out}")),
+        Command::Reproduce(a) => cmd::reproduce::run(a).map(|out| print!("{out}")),
         Command::Report(a) => cmd::report::run(a),
-        Command::Sweep(a) => cmd::figures::run_sweep(a),
-        Command::Iterations(a) => cmd::figures::run_iterations(a),
-        Command::Db(c) => cmd::db::run(c),
+        Command::Sweep(a) => cmd::figures::run_sweep(a).map(|out| print!("{out}")),
+        Command::Iterations(a) => cmd::figures::run_iterations(a).map(|out| print!("{out}")),
+        Command::Db(c) => cmd::db::run(c).map(|out| print!("{out}")),
         Command::Score(a) => cmd::score::run(a),
-        Command::Gamma(a) => cmd::gamma::run(a),
+        Command::Gamma(a) => cmd::gamma::run(a).map(|out| print!("{out}")),
         Command::Synth(a) => cmd::synth::run(a),
         Command::Convert(a) => cmd::convert::run(a),
         Command::Train(a) => cmd::learn::run_train(a),

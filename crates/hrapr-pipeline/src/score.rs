@@ -1,6 +1,6 @@
 //! `hrapr score`: the similarity score S of every prediction.
 
-use crate::cmd::features::read_features;
+use crate::features::read_features;
 use crate::util::{given, Record};
 use anyhow::{bail, Result};
 use clap::Args;

@@ -1,12 +1,13 @@
 //! `hrapr sweep` and `hrapr iterations`: the paper's Fig. 5 and Fig. 4 for one scene.
 
-use crate::cmd::eval::{load, EvalArgs};
+use crate::eval::{load, EvalArgs};
 use crate::util::{parse_refined, Record};
 use anyhow::{bail, Result};
 use clap::Args;
 use hrapr_eval::iterations::curves;
 use hrapr_eval::plot::{save, IterationsFigure, SweepFigure};
 use hrapr_eval::sweep::{gamma_grid, sweep, to_csv};
+use std::fmt::Write as _;
 use std::path::PathBuf;
 
 /// Arguments of `hrapr sweep`.
@@ -49,7 +50,7 @@ fn eval_args(
         gt,
         predictions,
         similarity: Some(similarity),
-        gamma: crate::cmd::gamma::GammaArg::Value(0.95),
+        gamma: crate::gamma::GammaArg::Value(0.95),
         calibration: None,
         refined,
         hs_steps: 10,
@@ -62,7 +63,8 @@ fn eval_args(
 }
 
 /// Runs `hrapr sweep`.
-pub fn run_sweep(a: SweepArgs) -> Result<()> {
+pub fn run_sweep(a: SweepArgs) -> Result<String> {
+    let mut stdout = String::new();
     if a.intervals == 0 {
         bail!("--intervals must be at least 1");
     }
@@ -79,7 +81,7 @@ pub fn run_sweep(a: SweepArgs) -> Result<()> {
         ],
     )?;
     if record.reuse(&[&csv, &png, &svg], a.overwrite) {
-        return Ok(());
+        return Ok(stdout);
     }
     let scene = load(&eval_args(a.gt, a.predictions, a.similarity, Vec::new()))?;
     let points = sweep(&scene, &gamma_grid(a.intervals));
@@ -92,14 +94,15 @@ pub fn run_sweep(a: SweepArgs) -> Result<()> {
         },
         &a.out,
     )?;
-    print!("{}", to_csv(&points));
+    let _ = write!(stdout, "{}", to_csv(&points));
     tracing::info!(
         "wrote {}, {} and {}",
         csv.display(),
         png.display(),
         svg.display()
     );
-    record.done()
+    record.done()?;
+    Ok(stdout)
 }
 
 /// Arguments of `hrapr iterations`.
@@ -133,7 +136,8 @@ pub struct IterationsArgs {
 }
 
 /// Runs `hrapr iterations`.
-pub fn run_iterations(a: IterationsArgs) -> Result<()> {
+pub fn run_iterations(a: IterationsArgs) -> Result<String> {
+    let mut stdout = String::new();
     let json = a.out.with_extension("json");
     let mut inputs = vec![
         ("the ground truth".to_string(), a.gt.clone()),
@@ -156,7 +160,7 @@ pub fn run_iterations(a: IterationsArgs) -> Result<()> {
         ],
         a.overwrite,
     ) {
-        return Ok(());
+        return Ok(stdout);
     }
     let scene = load(&eval_args(a.gt, a.predictions, a.similarity, a.refined))?;
     let c = curves(&scene, a.gamma);
@@ -167,6 +171,7 @@ pub fn run_iterations(a: IterationsArgs) -> Result<()> {
         a.title, a.gamma
     );
     save(&IterationsFigure { title, curves: &c }, &a.out)?;
-    println!("{text}");
-    record.done()
+    let _ = writeln!(stdout, "{text}");
+    record.done()?;
+    Ok(stdout)
 }

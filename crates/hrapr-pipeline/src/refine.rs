@@ -1,8 +1,8 @@
 //! `hrapr field train` and `hrapr refine`: the feature field and test-time pose refinement,
 //! uniform or with HR-APR's schedule, live.
 
-use crate::cmd::gamma::GammaArg;
-use crate::cmd::learn::{resolve_weights, SplitArg};
+use crate::gamma::GammaArg;
+use crate::learn::{resolve_weights, SplitArg};
 use crate::util::{given, progress, Record};
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};

@@ -1,6 +1,6 @@
 //! `hrapr eval`: one scene.
 
-use crate::cmd::gamma::GammaArg;
+use crate::gamma::GammaArg;
 use crate::util::parse_refined;
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -11,6 +11,7 @@ use hrapr_eval::uncertainty::Detection;
 use hrapr_io::pose_file::read_pose_file;
 use hrapr_io::similarity::read_similarity_file;
 use std::collections::BTreeMap;
+use std::fmt::Write as _;
 use std::path::PathBuf;
 
 /// Arguments of `hrapr eval`.
@@ -86,7 +87,8 @@ pub fn load(args: &EvalArgs) -> Result<AlignedScene> {
 }
 
 /// Runs `hrapr eval`.
-pub fn run(args: EvalArgs) -> Result<()> {
+pub fn run(args: EvalArgs) -> Result<String> {
+    let mut stdout = String::new();
     let gamma = args.gamma.resolve(args.calibration.as_deref())?;
     let scene = load(&args)?;
     let schedule = Schedule {
@@ -125,11 +127,11 @@ pub fn run(args: EvalArgs) -> Result<()> {
         if let Some(c) = consistency {
             v["consistency"] = serde_json::to_value(c)?;
         }
-        println!("{}", serde_json::to_string_pretty(&v)?);
+        let _ = writeln!(stdout, "{}", serde_json::to_string_pretty(&v)?);
     } else {
-        print!("{}", table(&report));
+        let _ = write!(stdout, "{}", table(&report));
     }
-    Ok(())
+    Ok(stdout)
 }
 
 fn row(label: &str, m: &Metrics, steps: Option<f64>) -> String {

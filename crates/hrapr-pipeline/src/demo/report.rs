@@ -2,7 +2,7 @@
 //! embedded PNG) that explains what was run and what is good or bad, plus PNG/SVG files of every
 //! figure beside it.
 
-use crate::cmd::demo::{DemoPlan, DemoSummary};
+use super::{DemoPlan, DemoSummary};
 use anyhow::{Context, Result};
 use base64::Engine as _;
 use hrapr_eval::iterations::GroupCurve;

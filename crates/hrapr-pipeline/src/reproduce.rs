@@ -6,6 +6,7 @@ use clap::Args;
 use hrapr_eval::plot::{save, IterationsFigure, SweepFigure};
 use hrapr_eval::reproduce::{reproduce, ReproduceConfig};
 use hrapr_eval::sweep::to_csv;
+use std::fmt::Write as _;
 use std::path::PathBuf;
 
 /// Where the authors' result files are by default: `$HRAPR_SHARED/data/hr-apr-results`, or
@@ -46,7 +47,8 @@ pub struct ReproduceArgs {
 }
 
 /// Runs `hrapr reproduce`.
-pub fn run(args: ReproduceArgs) -> Result<()> {
+pub fn run(args: ReproduceArgs) -> Result<String> {
+    let mut stdout = String::new();
     let results = args.results.clone().unwrap_or_else(default_results);
     let config = match &args.config {
         Some(p) => ReproduceConfig::parse(
@@ -69,8 +71,12 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
                 ]),
             )?;
             if record.reuse(&[&json, &out.join("tables.md")], args.overwrite) {
-                print!("{}", std::fs::read_to_string(out.join("tables.md"))?);
-                return Ok(());
+                let _ = write!(
+                    stdout,
+                    "{}",
+                    std::fs::read_to_string(out.join("tables.md"))?
+                );
+                return Ok(stdout);
             }
             Some(record)
         }
@@ -93,7 +99,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
         );
     }
     let md = report.markdown();
-    print!("{md}");
+    let _ = write!(stdout, "{md}");
     if let Some(out) = &args.out {
         let w = |name: &str, text: &str| -> Result<()> {
             hrapr_io::atomic::write_atomically(&out.join(name), |f| f.write_all(text.as_bytes()))?;
@@ -144,8 +150,8 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
             out.display()
         );
     }
-    match record {
-        Some(r) => r.done(),
-        None => Ok(()),
+    if let Some(r) = record {
+        r.done()?;
     }
+    Ok(stdout)
 }

@@ -1,6 +1,6 @@
 //! `hrapr report`: the paper's tables and figures from result files, as one HTML page.
 
-use crate::cmd::reproduce::default_results;
+use crate::reproduce::default_results;
 use crate::util::{given, Record};
 use anyhow::{Context, Result};
 use clap::Args;

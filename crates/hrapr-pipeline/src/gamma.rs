@@ -134,7 +134,8 @@ pub fn choose(gt: &Path, predictions: &Path, similarity: &Path) -> Result<GammaC
 }
 
 /// Runs `hrapr gamma`.
-pub fn run(a: GammaArgs) -> Result<()> {
+pub fn run(a: GammaArgs) -> Result<String> {
+    let mut stdout = String::new();
     let record = match &a.out {
         Some(out) => Some(Record::beside(
             out,
@@ -150,11 +151,11 @@ pub fn run(a: GammaArgs) -> Result<()> {
     };
     if let (Some(r), Some(out)) = (&record, &a.out) {
         if r.reuse(&[out], a.overwrite) {
-            return Ok(());
+            return Ok(stdout);
         }
     }
     let c = choose(&a.gt, &a.predictions, &a.similarity)?;
-    eprintln!(
+    tracing::info!(
         "γ = {:.4} ({}): over {} calibration queries, keeps {:.1} % — {:.1} % of those within the median {:.3} m and {:.1} % of the others (J = {:.3})",
         c.gamma,
         c.rule.describe(),
@@ -171,9 +172,9 @@ pub fn run(a: GammaArgs) -> Result<()> {
             hrapr_io::atomic::write_atomically(out, |w| w.write_all(text.as_bytes()))?;
             r.done()?;
         }
-        _ => println!("{text}"),
+        _ => stdout = text + "\n",
     }
-    Ok(())
+    Ok(stdout)
 }
 
 #[cfg(test)]

@@ -1,6 +1,6 @@
 //! `hrapr db build` and `hrapr db info`.
 
-use crate::cmd::features::read_features;
+use crate::features::read_features;
 use crate::util::{given, Record};
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
@@ -9,6 +9,7 @@ use hrapr_io::npy::Matrix;
 use hrapr_io::pose_file::{read_pose_file, NamedPose, PoseList};
 use hrapr_learn::posenet::EMBED_DIM;
 use hrapr_uncertainty::{DbMetadata, EmbeddingDtype, FeatureDb};
+use std::fmt::Write as _;
 use std::path::PathBuf;
 
 /// `hrapr db …`
@@ -76,10 +77,10 @@ pub struct InfoArgs {
     pub json: bool,
 }
 
-/// Runs a `db` subcommand.
-pub fn run(c: DbCommand) -> Result<()> {
+/// Runs a `db` subcommand; returns what it prints (nothing for `build`).
+pub fn run(c: DbCommand) -> Result<String> {
     match c {
-        DbCommand::Build(a) => build(a),
+        DbCommand::Build(a) => build(a).map(|()| String::new()),
         DbCommand::Info(a) => info(a),
     }
 }
@@ -153,7 +154,7 @@ fn build_from_model(
     dataset: &std::path::Path,
 ) -> Result<()> {
     let (frames, inf, cfg) =
-        crate::cmd::learn::infer_split(model, dataset, DatasetSplit::Train, a.batch, a.gpu)?;
+        crate::learn::infer_split(model, dataset, DatasetSplit::Train, a.batch, a.gpu)?;
     let poses = PoseList::from_entries(frames.iter().map(|f| NamedPose {
         name: f.name.clone(),
         pose: f.pose,
@@ -179,7 +180,8 @@ fn build_from_model(
     save(&db, &a.out)
 }
 
-fn info(a: InfoArgs) -> Result<()> {
+fn info(a: InfoArgs) -> Result<String> {
+    let mut stdout = String::new();
     let db = FeatureDb::load(&a.db)?;
     let m = db.metadata();
     let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
@@ -196,37 +198,45 @@ fn info(a: InfoArgs) -> Result<()> {
             "format_version": hrapr_uncertainty::db::FORMAT_VERSION,
             "bounds_min": lo, "bounds_max": hi,
         });
-        println!("{}", serde_json::to_string_pretty(&v)?);
-        return Ok(());
+        let _ = writeln!(stdout, "{}", serde_json::to_string_pretty(&v)?);
+        return Ok(stdout);
     }
-    println!("file:        {}", a.db.display());
-    println!(
+    let _ = writeln!(stdout, "file:        {}", a.db.display());
+    let _ = writeln!(
+        stdout,
         "format:      {} v{}",
         hrapr_uncertainty::db::FORMAT,
         hrapr_uncertainty::db::FORMAT_VERSION
     );
-    println!("scene:       {}", m.scene);
-    println!("extractor:   {} ({})", m.extractor, m.extractor_version);
-    println!(
+    let _ = writeln!(stdout, "scene:       {}", m.scene);
+    let _ = writeln!(
+        stdout,
+        "extractor:   {} ({})",
+        m.extractor, m.extractor_version
+    );
+    let _ = writeln!(
+        stdout,
         "created:     {} ({} unix seconds)",
         crate::util::iso8601_utc(m.created_unix_s),
         m.created_unix_s
     );
-    println!("entries:     {}", db.len());
-    println!("dimension:   {}", db.dim());
-    println!(
+    let _ = writeln!(stdout, "entries:     {}", db.len());
+    let _ = writeln!(stdout, "dimension:   {}", db.dim());
+    let _ = writeln!(
+        stdout,
         "dtype:       {} ({:.1} MiB of embeddings)",
         db.dtype(),
         db.embedding_bytes() as f64 / (1 << 20) as f64
     );
     if !db.is_empty() {
-        println!(
+        let _ = writeln!(
+            stdout,
             "positions:   x {:.3}..{:.3}  y {:.3}..{:.3}  z {:.3}..{:.3} m",
             lo[0], hi[0], lo[1], hi[1], lo[2], hi[2]
         );
-        println!("first entry: {}", db.names()[0]);
+        let _ = writeln!(stdout, "first entry: {}", db.names()[0]);
     }
-    Ok(())
+    Ok(stdout)
 }
 
 /// Writes the database and says what was written.

@@ -1,0 +1,159 @@
+//! The sizes and settings of a demo run: the default plan and the quick one.
+
+/// Sizes of one demo run.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct DemoPlan {
+    /// Training frames of the room.
+    pub train_frames: usize,
+    /// Test frames.
+    pub test_frames: usize,
+    /// Image size.
+    pub size: (u32, u32),
+    /// Shorter side and crop of the PoseNet's input.
+    pub resize: u32,
+    /// Crop.
+    pub crop: u32,
+    /// Augmented views cached per training image.
+    pub aug_copies: usize,
+    /// Partial fine-tuning from this stage of the backbone (8: the head convolution); `None`
+    /// trains the head alone on the frozen backbone.
+    pub train_from_stage: Option<usize>,
+    /// With `train_from_stage`: keep those stages' weights and re-estimate only their
+    /// BatchNorm statistics.
+    pub adapt_bn: bool,
+    /// Training epochs.
+    pub epochs: usize,
+    /// Adam learning rate of the training.
+    pub lr: f64,
+    /// Field optimisation steps.
+    pub field_steps: usize,
+    /// Rays per field step.
+    pub field_rays: usize,
+    /// Render grid.
+    pub grid: (usize, usize),
+    /// Samples per ray.
+    pub samples: usize,
+    /// Field grid resolutions.
+    pub resolutions: Vec<usize>,
+    /// Every K-th test frame is refined (an even subset: refinement is the slow stage).
+    pub refine_every: usize,
+    /// γ.
+    pub gamma: f64,
+    /// d_th (m).
+    pub dth: f64,
+    /// Adam rate of the pose mode's rotation (rad).
+    pub lr_rotation: f64,
+    /// Adam rate of the pose mode's translation (m).
+    pub lr_translation: f64,
+    /// Levenberg–Marquardt steps (clipped to 0.1 rad / 0.25 m) instead of Adam.
+    pub levenberg_marquardt: bool,
+    /// Coarse-to-fine blur of both maps at the first step (render-grid pixels).
+    pub blur_sigma: f64,
+    /// Steps over which the blur falls to none.
+    pub blur_steps: usize,
+    /// Stop a query once it moved < 5 mm and < 0.1° over this many steps (0: never).
+    pub stop_patience: usize,
+    /// Escalating schedule: the step at which a query may stop (its short budget).
+    pub escalate_at: usize,
+    /// Escalating schedule: largest loss at that step that counts as converged (reliable
+    /// queries).
+    pub escalate_loss: f64,
+    /// Escalating schedule: steps over which progress is measured at step hs.
+    pub escalate_window: usize,
+    /// Escalating schedule: relative loss decrease over the window under which a query stalls.
+    pub escalate_progress: f64,
+    /// Steps for reliable queries.
+    pub hs_steps: usize,
+    /// Steps for the others.
+    pub ls_steps: usize,
+    /// Seed of the scene.
+    pub seed: u64,
+}
+
+impl DemoPlan {
+    /// The default or the quick plan.
+    pub fn new(quick: bool) -> Self {
+        if quick {
+            DemoPlan {
+                train_frames: 240,
+                test_frames: 60,
+                size: (160, 120),
+                resize: 128,
+                crop: 112,
+                aug_copies: 1,
+                train_from_stage: Some(8),
+                adapt_bn: true,
+                epochs: 80,
+                lr: 5e-4,
+                field_steps: 200,
+                field_rays: 512,
+                grid: (12, 16),
+                samples: 24,
+                resolutions: vec![16, 32, 48],
+                refine_every: 2,
+                // The quick E's scores top out near 0.96 on its small images.
+                gamma: 0.9,
+                lr_rotation: 0.02,
+                lr_translation: 0.05,
+                levenberg_marquardt: true,
+                blur_sigma: 1.6,
+                blur_steps: 10,
+                stop_patience: 5,
+                escalate_at: 20,
+                escalate_loss: 0.4,
+                escalate_window: 10,
+                escalate_progress: 0.02,
+                dth: 0.2,
+                hs_steps: 10,
+                ls_steps: 50,
+                seed: 0,
+            }
+        } else {
+            DemoPlan {
+                train_frames: 1000,
+                test_frames: 300,
+                size: (320, 240),
+                resize: 256,
+                crop: 224,
+                aug_copies: 0,
+                // The head convolution's BatchNorm statistics re-estimated on the room while
+                // the head trains (cached stage-7 output): S separates good predictions from
+                // bad far better than with the ImageNet statistics, at about the same training
+                // time; training the head convolution's weights too did worse (docs/results.md,
+                // "Training E").
+                train_from_stage: Some(8),
+                adapt_bn: true,
+                epochs: 80,
+                lr: 5e-4,
+                field_steps: 600,
+                field_rays: 1024,
+                grid: (30, 40),
+                samples: 48,
+                resolutions: vec![16, 32, 64],
+                refine_every: 3,
+                // γ and the rates: see "What `hrapr demo` prints" in docs/results.md — the room's
+                // APR is off by 0.2–0.4 m where S is high, more than NeFeS's indoor rates
+                // (0.0087 rad, 0.01 m a step) travel in 10–50 Adam steps.
+                gamma: 0.95,
+                lr_rotation: 0.02,
+                lr_translation: 0.05,
+                // Levenberg–Marquardt from a 4-pixel blur (a tenth of the grid's width) fading
+                // over 10 steps: 50 steps cut both medians by more than 40 %, where Adam at the
+                // rates above reached −44 % / −10 % (docs/results.md).
+                levenberg_marquardt: true,
+                blur_sigma: 4.0,
+                blur_steps: 10,
+                // Stop a query once still for 5 steps: −22 % steps at the same medians (docs/results.md).
+                stop_patience: 5,
+                escalate_at: 20,
+                escalate_loss: 0.4,
+                escalate_window: 10,
+                escalate_progress: 0.02,
+                dth: 0.2,
+                hs_steps: 10,
+                ls_steps: 50,
+                seed: 0,
+            }
+        }
+    }
+}

@@ -1,0 +1,263 @@
+//! The demo's evaluation: every number of its tables, computed from the stages' files and
+//! written to `summary.json`.
+
+use super::{DemoPaths, DemoPlan};
+use crate::eval;
+use crate::gamma::GammaArg;
+use anyhow::{Context, Result};
+use hrapr_eval::auroc::auroc;
+use hrapr_eval::gamma::{choose_gamma, GammaChoice};
+use hrapr_eval::iterations::{curves, GroupCurve};
+use hrapr_eval::metrics::Metrics;
+use hrapr_eval::scene::{errors, Schedule};
+use hrapr_eval::sweep::{gamma_grid, sweep, SweepPoint};
+use hrapr_eval::uncertainty::{risk_coverage, CoveragePoint, Detection};
+use hrapr_geometry::PoseError;
+use hrapr_io::pose_file::{read_pose_file, write_pose_file, PoseList};
+use std::path::PathBuf;
+
+/// Every number of the demo's tables.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct DemoSummary {
+    /// Queries evaluated (those refined).
+    pub queries: usize,
+    /// The APR alone.
+    pub original: Metrics,
+    /// The filter: retained share and metrics of the kept queries.
+    pub filter: serde_json::Value,
+    /// Hierarchical refinement, the paper's rule (live run), with `avg_steps`.
+    pub hierarchical: serde_json::Value,
+    /// The escalating schedule (live run), with `avg_steps`: 10 steps for all, 50 unless the
+    /// query is reliable and converged, or stalled.
+    pub escalate: serde_json::Value,
+    /// 10 steps everywhere, with `avg_steps`.
+    pub uniform_10: serde_json::Value,
+    /// 50 steps everywhere, with `avg_steps`.
+    pub uniform_50: serde_json::Value,
+    /// AUROC of S for detecting predictions worse than (0.25 m, 5°).
+    pub auroc: Option<f64>,
+    /// S as a detector of predictions with errors ≤ the median, over all test queries.
+    pub uncertainty: Option<Detection>,
+    /// The same over only the queries that retrieved something (S > 0): the embeddings' own
+    /// contribution beyond retrieval coming back empty.
+    pub uncertainty_retrieved: Option<Detection>,
+    /// γ without test labels (`auto`, from the calibration sequence), the same rule on the test
+    /// queries (`hindsight`), and what each — and the plan's γ — gives.
+    pub gamma: GammaComparison,
+    /// Median errors of test frames near the training views and far from them (the APR).
+    pub near_far: serde_json::Value,
+    /// Wall time and steps of the three refinement runs.
+    pub timing: serde_json::Value,
+    /// The plan.
+    pub plan: DemoPlan,
+}
+
+/// γ chosen without test labels, in hindsight, and by the plan, with what each gives on the
+/// refined queries: the filter, and the paper's hierarchical rule applied to the uniform run's
+/// poses after 10 and 50 steps (offline).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct GammaComparison {
+    /// The rule of `auto` and `hindsight`.
+    pub rule: String,
+    /// Chosen on the calibration model's held-out training sequence.
+    pub auto: GammaChoice,
+    /// The same rule on the test queries' own errors (not available in practice).
+    pub hindsight: Option<GammaChoice>,
+    /// One row per γ: `auto`, `hindsight`, `plan`.
+    pub rows: Vec<GammaRow>,
+}
+
+/// What one γ gives.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct GammaRow {
+    /// `auto`, `hindsight` or `plan`.
+    pub label: String,
+    /// γ.
+    pub gamma: f64,
+    /// The filter S ≥ γ.
+    pub filter: Option<hrapr_eval::scene::FilterReport>,
+    /// The hierarchical rule, offline.
+    pub hierarchical: Option<hrapr_eval::scene::HierarchicalReport>,
+}
+
+/// What the evaluation stage gives the report.
+pub(crate) struct Evaluation {
+    pub(crate) summary: DemoSummary,
+    pub(crate) sweep: Vec<SweepPoint>,
+    pub(crate) curves: Vec<GroupCurve>,
+    pub(crate) coverage: Vec<CoveragePoint>,
+}
+
+fn metrics_json(m: &Metrics, steps: Option<f64>) -> serde_json::Value {
+    let mut v = serde_json::to_value(m).unwrap_or_default();
+    if let Some(s) = steps {
+        v["avg_steps"] = serde_json::json!(s);
+    }
+    v
+}
+
+pub(crate) fn evaluate(
+    d: &DemoPaths,
+    plan: &DemoPlan,
+    steps: &[usize],
+    gamma_auto: GammaChoice,
+) -> Result<Evaluation> {
+    let rdir = d.p("refine");
+    let refined: Vec<(u32, PathBuf)> = steps
+        .iter()
+        .map(|n| (*n as u32, rdir.join(format!("refined_{n}.txt"))))
+        .collect();
+    // Evaluate the refined queries (all, unless the plan limits them).
+    let live = read_pose_file(&rdir.join("hierarchical.txt"))?;
+    let gt_all = read_pose_file(&d.p("test_gt.txt"))?;
+    let gt_sub = PoseList::from_entries(
+        gt_all
+            .iter()
+            .filter(|e| live.get(&e.name).is_some())
+            .cloned(),
+    )
+    .map_err(|n| anyhow::anyhow!("duplicate `{n}`"))?;
+    let gt_path = d.p("eval_gt.txt");
+    write_pose_file(&gt_path, &gt_sub)?;
+    let args = eval::EvalArgs {
+        gt: gt_path.clone(),
+        predictions: d.p("predictions.txt"),
+        similarity: Some(d.p("similarity.txt")),
+        gamma: GammaArg::Value(plan.gamma),
+        calibration: None,
+        refined: refined.clone(),
+        hs_steps: plan.hs_steps as u32,
+        ls_steps: plan.ls_steps as u32,
+        train_gt: None,
+        dth: None,
+        strict: false,
+        json: true,
+    };
+    let scene = eval::load(&args)?;
+    let schedule = Schedule {
+        gamma: plan.gamma,
+        hs_steps: plan.hs_steps as u32,
+        ls_steps: plan.ls_steps as u32,
+    };
+    let report = scene.evaluate(Some(schedule))?;
+    // A live run's poses and record, as a row with the steps it spent.
+    let live_row = |name: &str| -> Result<(serde_json::Value, serde_json::Value)> {
+        let poses = read_pose_file(&rdir.join(format!("{name}.txt")))?;
+        let mut errs = Vec::with_capacity(scene.names.len());
+        for (n, g) in scene.names.iter().zip(&scene.gt) {
+            let p = poses
+                .get(n)
+                .with_context(|| format!("{name}.txt has no pose for `{n}`"))?;
+            errs.push(PoseError::between(p, g));
+        }
+        let m = Metrics::from_errors(&errs).context("no query to evaluate")?;
+        let record: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(rdir.join(format!("{name}.json")))?)?;
+        Ok((metrics_json(&m, record["avg_steps"].as_f64()), record))
+    };
+    let (hier_row, hier_json) = live_row("hierarchical")?;
+    let (esc_row, esc_json) = live_row("escalate")?;
+    let uni_json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(rdir.join("refine.json"))?)?;
+    // The score's quality (AUROC, γ sweep, near/far) over every test query, refined or not.
+    let all = eval::load(&eval::EvalArgs {
+        gt: d.p("test_gt.txt"),
+        refined: Vec::new(),
+        ..args.clone()
+    })?;
+    let scores = all.scores.clone().unwrap_or_default();
+    let bad: Vec<bool> = all
+        .predictions
+        .iter()
+        .zip(&all.gt)
+        .map(|(p, g)| !PoseError::between(p, g).within(0.25, 5.0))
+        .collect();
+    let a = auroc(&scores, &bad);
+    let all_errors = errors(&all.predictions, &all.gt);
+    let uncertainty = Detection::of(&scores, &all_errors);
+    let uncertainty_retrieved = Detection::of_retrieved(&scores, &all_errors);
+    // Near / far from the training views, as the generator labelled them.
+    let labels = hrapr_synth::generate::read_test_labels(&d.p("room"))?;
+    let mut near = Vec::new();
+    let mut far = Vec::new();
+    for (i, n) in all.names.iter().enumerate() {
+        let e = PoseError::between(&all.predictions[i], &all.gt[i]);
+        match labels.get(n) {
+            Some(true) => near.push(e),
+            Some(false) => far.push(e),
+            None => {}
+        }
+    }
+    let nf = |v: &[PoseError]| {
+        Metrics::from_errors(v).map(|m| serde_json::json!({"count": m.count, "median_t_m": m.median_t_m, "median_r_deg": m.median_r_deg}))
+    };
+    let filter = match &report.filter {
+        Some(f) => serde_json::to_value(f)?,
+        None => serde_json::Value::Null,
+    };
+    // Curves and sweep for the report.
+    let sweep_points = sweep(&all, &gamma_grid(100));
+    let c = curves(&scene, plan.gamma);
+    let write_json = |name: &str, text: String| {
+        hrapr_io::atomic::write_atomically(&d.p(name), |w| w.write_all(text.as_bytes()))
+    };
+    write_json("sweep.json", serde_json::to_string_pretty(&sweep_points)?)?;
+    let coverage = risk_coverage(&scores, &all_errors);
+    write_json(
+        "risk_coverage.json",
+        serde_json::to_string_pretty(&coverage)?,
+    )?;
+    write_json("iterations.json", serde_json::to_string_pretty(&c)?)?;
+    let hindsight = choose_gamma(&scores, &all_errors);
+    let mut gamma_rows = Vec::new();
+    for (label, g) in [
+        ("auto", Some(gamma_auto.gamma)),
+        ("hindsight", hindsight.map(|h| h.gamma)),
+        ("plan", Some(plan.gamma)),
+    ] {
+        let Some(g) = g else { continue };
+        let r = scene.evaluate(Some(Schedule {
+            gamma: g,
+            ..schedule
+        }))?;
+        gamma_rows.push(GammaRow {
+            label: label.into(),
+            gamma: g,
+            filter: r.filter,
+            hierarchical: r.hierarchical,
+        });
+    }
+    let gamma = GammaComparison {
+        rule: gamma_auto.rule.describe().into(),
+        auto: gamma_auto,
+        hindsight,
+        rows: gamma_rows,
+    };
+    let m10 = report.refined.get(&10).context("no 10-step refinement")?;
+    let m50 = report.refined.get(&50).context("no 50-step refinement")?;
+    let summary = DemoSummary {
+        queries: scene.names.len(),
+        original: report.original,
+        filter,
+        hierarchical: hier_row,
+        escalate: esc_row,
+        uniform_10: metrics_json(m10, Some(10.0)),
+        // Steps the run spent: 50 a query, or fewer where it stopped once still.
+        uniform_50: metrics_json(m50, uni_json["avg_steps"].as_f64().or(Some(50.0))),
+        auroc: a,
+        uncertainty,
+        uncertainty_retrieved,
+        gamma,
+        near_far: serde_json::json!({"near": nf(&near), "far": nf(&far)}),
+        timing: serde_json::json!({"uniform": uni_json, "hierarchical": hier_json, "escalate": esc_json}),
+        plan: plan.clone(),
+    };
+    let text = serde_json::to_string_pretty(&summary)?;
+    write_json("summary.json", text)?;
+    Ok(Evaluation {
+        summary,
+        sweep: sweep_points,
+        curves: c,
+        coverage,
+    })
+}

@@ -1,0 +1,33 @@
+//! HR-APR's pipeline: one module per stage — generate a scene, train E / the APR, predict and
+//! extract, build the feature database, score, choose γ, train the feature field, refine,
+//! evaluate, reproduce the paper's tables, report — and the demo, which runs them in order.
+//!
+//! Every stage reads and writes files, and reuses its finished outputs only when the record
+//! written beside them ([`util::Record`]: the stage, its settings, hrapr's version and a
+//! fingerprint of every input file) matches the run asked for; `overwrite` redoes. Each stage's
+//! settings are one struct that the `hrapr` command line parses its flags into (they derive
+//! `clap::Args`) and that library users fill directly:
+//!
+//! ```no_run
+//! use hrapr_pipeline::demo::{run, DemoArgs};
+//! run(DemoArgs { out: "results/demo".into(), quick: true, overwrite: false, gpu: false }).unwrap();
+//! ```
+//!
+//! This is the application layer: its functions return `anyhow` errors that carry the file and
+//! the stage in their context; the libraries below it use typed errors.
+#![deny(missing_docs)]
+
+pub mod convert;
+pub mod db;
+pub mod demo;
+pub mod eval;
+pub mod features;
+pub mod figures;
+pub mod gamma;
+pub mod learn;
+pub mod refine;
+pub mod report;
+pub mod reproduce;
+pub mod score;
+pub mod synth;
+pub mod util;
