@@ -19,10 +19,10 @@ fn stderr_of(args: &[String]) -> String {
     String::from_utf8_lossy(&o.stderr).to_string()
 }
 
-/// Checks one stage: first run computes, a rerun reuses, `change` (a flag and its new value)
-/// recomputes, `touch` (an input file, rewritten with the same meaning but other bytes)
+/// Checks one stage: first run computes, a rerun reuses, `change` (a flag and its new value,
+/// or a switch alone) recomputes, `touch` (an input file, rewritten with the same meaning but other bytes)
 /// recomputes, and `--overwrite` recomputes. Leaves the outputs as `args` makes them.
-fn check_stage(args: &[String], outputs: &[PathBuf], change: (&str, &str), touch: Option<&Path>) {
+fn check_stage(args: &[String], outputs: &[PathBuf], change: &[&str], touch: Option<&Path>) {
     let what = args[..2].join(" ");
     let first = stderr_of(args);
     assert!(
@@ -39,16 +39,14 @@ fn check_stage(args: &[String], outputs: &[PathBuf], change: (&str, &str), touch
     );
 
     let mut changed = args.to_vec();
-    match changed.iter().position(|a| a == change.0) {
-        Some(i) => changed[i + 1] = change.1.to_string(),
-        None => changed.extend([change.0.to_string(), change.1.to_string()]),
+    match (changed.iter().position(|a| a == change[0]), change) {
+        (Some(i), [_, value]) => changed[i + 1] = value.to_string(),
+        _ => changed.extend(change.iter().map(|c| c.to_string())),
     }
     let e = stderr_of(&changed);
     assert!(
         e.contains("its settings differ from these; recomputing"),
-        "{what}: {} {} did not recompute\n{e}",
-        change.0,
-        change.1
+        "{what}: {change:?} did not recompute\n{e}"
     );
     let back = stderr_of(args);
     assert!(
@@ -101,7 +99,7 @@ fn every_stage_reuses_only_what_its_inputs_and_settings_made() {
         "--out",
     ]);
     synth.push(s(&room));
-    check_stage(&synth, &[room.join("scene.json")], ("--seed", "1"), None);
+    check_stage(&synth, &[room.join("scene.json")], &["--seed", "1"], None);
 
     let model = p("model");
     let mut train = strings(&[
@@ -138,7 +136,7 @@ fn every_stage_reuses_only_what_its_inputs_and_settings_made() {
             model.join("config.json"),
             model.join("calibration/holdout_predictions.txt"),
         ],
-        ("--epochs", "2"),
+        &["--epochs", "2"],
         Some(&pose),
     );
 
@@ -157,7 +155,7 @@ fn every_stage_reuses_only_what_its_inputs_and_settings_made() {
     check_stage(
         &predict,
         &[pred.clone(), emb.clone()],
-        ("--split", "train"),
+        &["--split", "train"],
         None,
     );
 
@@ -170,12 +168,13 @@ fn every_stage_reuses_only_what_its_inputs_and_settings_made() {
         "--out".into(),
         s(&train_emb),
     ]);
-    check_stage(&extract, &[train_emb.clone()], ("--split", "test"), None);
+    check_stage(
+        &extract,
+        std::slice::from_ref(&train_emb),
+        &["--split", "test"],
+        None,
+    );
 
-    let train_gt = p("train_gt.txt");
-    let poses: String = std::fs::read_to_string(model.join("calibration/others_gt.txt")).unwrap()
-        + &std::fs::read_to_string(model.join("calibration/holdout_gt.txt")).unwrap();
-    std::fs::write(&train_gt, poses).unwrap();
     let db = p("db.safetensors");
     let mut build = strings(&["db", "build", "--model"]);
     build.extend([
@@ -185,7 +184,7 @@ fn every_stage_reuses_only_what_its_inputs_and_settings_made() {
         "--out".into(),
         s(&db),
     ]);
-    check_stage(&build, &[db.clone()], ("--dtype", "f16"), None);
+    check_stage(&build, std::slice::from_ref(&db), &["--dtype", "f16"], None);
 
     let simi = p("simi.txt");
     let mut score = strings(&["score", "--dth", "0.2", "--db"]);
@@ -198,7 +197,12 @@ fn every_stage_reuses_only_what_its_inputs_and_settings_made() {
         "--out".into(),
         s(&simi),
     ]);
-    check_stage(&score, &[simi.clone()], ("--dth", "0.5"), Some(&pred));
+    check_stage(
+        &score,
+        std::slice::from_ref(&simi),
+        &["--dth", "0.5"],
+        Some(&pred),
+    );
 
     let cal = model.join("calibration");
     let cal_db = p("cal_db.safetensors");
@@ -234,23 +238,21 @@ fn every_stage_reuses_only_what_its_inputs_and_settings_made() {
         "--out".into(),
         s(&gamma),
     ]);
-    // The choice needs calibration queries on both sides of their median; with one epoch of
-    // training on 16 frames they are, unless every one scored the same.
-    let first = hrapr().args(&g).output().unwrap();
-    if first.status.success() {
-        let again = stderr_of(&g);
-        assert!(again.contains("skipping"), "gamma: {again}");
-        std::fs::write(
-            &cal_simi,
-            std::fs::read_to_string(&cal_simi).unwrap() + "\n",
-        )
-        .unwrap();
-        let e = stderr_of(&g);
-        assert!(
-            e.contains("changed since it was written; recomputing"),
-            "{e}"
-        );
-    }
+    // No setting of its own: only its inputs decide.
+    let first = stderr_of(&g);
+    assert!(!first.contains("skipping"), "gamma: {first}");
+    let again = stderr_of(&g);
+    assert!(again.contains("skipping"), "gamma: {again}");
+    std::fs::write(
+        &cal_simi,
+        std::fs::read_to_string(&cal_simi).unwrap() + "\n",
+    )
+    .unwrap();
+    let e = stderr_of(&g);
+    assert!(
+        e.contains("changed since it was written; recomputing"),
+        "{e}"
+    );
 
     let field = p("field");
     let mut ft = strings(&[
@@ -275,7 +277,7 @@ fn every_stage_reuses_only_what_its_inputs_and_settings_made() {
         "--out".into(),
         s(&field),
     ]);
-    check_stage(&ft, &[field.join("field.json")], ("--steps", "4"), None);
+    check_stage(&ft, &[field.join("field.json")], &["--steps", "4"], None);
 
     let out = p("refine");
     let mut refine = strings(&["refine", "--steps", "2", "--limit", "2", "--field"]);
@@ -291,7 +293,79 @@ fn every_stage_reuses_only_what_its_inputs_and_settings_made() {
     check_stage(
         &refine,
         &[out.join("refine.json")],
-        ("--steps", "3"),
+        &["--lr-rotation", "0.01"],
         Some(&pred),
+    );
+}
+
+#[test]
+fn stages_over_the_authors_files_reuse_only_matching_outputs() {
+    let Some(d) = dfnet() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    // Copies, so that a test may change an input.
+    let copy = |rel: &str| {
+        let to = tmp.path().join(rel.replace('/', "_"));
+        std::fs::copy(d.join(rel), &to).unwrap();
+        to
+    };
+    let gt = copy("7Scenes/fire_test_gt.txt");
+    let pred = copy("7Scenes/fire_predict.txt");
+    let simi = copy("simi_ranking/fire_simi_20.txt");
+    let files = |v: &[&str]| {
+        let mut a = strings(v);
+        a.extend([
+            "--gt".into(),
+            s(&gt),
+            "--predictions".into(),
+            s(&pred),
+            "--similarity".into(),
+            s(&simi),
+        ]);
+        a
+    };
+
+    let stem = tmp.path().join("sweep");
+    let mut sweep = files(&["sweep", "--gamma", "0.95"]);
+    sweep.extend(["--out".into(), s(&stem)]);
+    check_stage(
+        &sweep,
+        &[stem.with_extension("csv"), stem.with_extension("svg")],
+        &["--intervals", "50"],
+        Some(&simi),
+    );
+
+    let it = tmp.path().join("iterations");
+    let mut iterations = files(&["iterations", "--gamma", "0.95"]);
+    iterations.extend([
+        "--refined".into(),
+        format!("50={}", s(&pred)),
+        "--out".into(),
+        s(&it),
+    ]);
+    check_stage(
+        &iterations,
+        &[it.with_extension("json")],
+        &["--gamma", "0.9"],
+        Some(&gt),
+    );
+
+    let sub = tmp.path().join("submission.txt");
+    let mut convert = strings(&["convert", "--to", "submission", "--input"]);
+    convert.extend([s(&pred), "--out".into(), s(&sub)]);
+    check_stage(
+        &convert,
+        std::slice::from_ref(&sub),
+        &["--to", "cambridge"],
+        Some(&pred),
+    );
+
+    let out = tmp.path().join("tables");
+    let mut reproduce = strings(&["reproduce", "--apr", "DFNet", "--results"]);
+    reproduce.extend([s(d.parent().unwrap()), "--out".into(), s(&out)]);
+    check_stage(
+        &reproduce,
+        &[out.join("tables.json"), out.join("tables.md")],
+        &["--figures"],
+        None,
     );
 }
