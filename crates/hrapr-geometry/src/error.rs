@@ -53,6 +53,20 @@ pub fn rotation_error_deg_upstream(est: &Pose, gt: &Pose) -> f64 {
     c.acos().to_degrees()
 }
 
+/// Quantile `q ∈ [0, 1]` of sorted values with linear interpolation between order statistics
+/// (numpy's default, so medians of even-sized sets average the two middle values).
+///
+/// # Panics
+/// On an empty slice.
+pub fn quantile_sorted(sorted: &[f64], q: f64) -> f64 {
+    assert!(!sorted.is_empty(), "quantile of an empty set");
+    let pos = q.clamp(0.0, 1.0) * (sorted.len() - 1) as f64;
+    let lo = pos.floor() as usize;
+    let hi = pos.ceil() as usize;
+    let frac = pos - lo as f64;
+    sorted[lo] + (sorted[hi] - sorted[lo]) * frac
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -112,5 +126,25 @@ mod tests {
         };
         assert!(e.within(0.25, 2.0));
         assert!(!e.within(0.2499, 2.0));
+    }
+    proptest! {
+        #[test]
+        fn quantiles_are_ordered_and_match_definition(mut v in prop::collection::vec(0.0f64..100.0, 1..200)) {
+            v.sort_by(f64::total_cmp);
+            let (q1, q2, q3) = (quantile_sorted(&v, 0.25), quantile_sorted(&v, 0.5), quantile_sorted(&v, 0.75));
+            prop_assert!(v[0] <= q1 && q1 <= q2 && q2 <= q3 && q3 <= v[v.len() - 1]);
+            // The median by its textbook definition.
+            let n = v.len();
+            let m = if n % 2 == 1 { v[n / 2] } else { (v[n / 2 - 1] + v[n / 2]) / 2.0 };
+            prop_assert!((q2 - m).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn numpy_percentiles() {
+        // np.percentile([1, 2, 3, 4, 10], [25, 75]) == [2.0, 4.0]; with 4 values [1.75, 3.25].
+        assert_eq!(quantile_sorted(&[1.0, 2.0, 3.0, 4.0, 10.0], 0.25), 2.0);
+        assert_eq!(quantile_sorted(&[1.0, 2.0, 3.0, 4.0], 0.25), 1.75);
+        assert_eq!(quantile_sorted(&[1.0, 2.0, 3.0, 4.0], 0.75), 3.25);
     }
 }

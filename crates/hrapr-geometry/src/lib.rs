@@ -25,6 +25,9 @@ mod error;
 mod pose;
 
 pub use camera::{look_at, Intrinsics};
-pub use error::{rotation_error_deg, rotation_error_deg_upstream, translation_error_m, PoseError};
+pub use error::{
+    quantile_sorted, rotation_error_deg, rotation_error_deg_upstream, translation_error_m,
+    PoseError,
+};
 pub use nalgebra;
 pub use pose::{GeometryError, Pose};

@@ -30,6 +30,18 @@ where
     Ok(())
 }
 
+/// [`write_atomically`] of bytes already in memory (a text, a JSON document).
+///
+/// ```
+/// let dir = tempfile::tempdir().unwrap();
+/// let p = dir.path().join("out/summary.json");
+/// hrapr_io::atomic::write_bytes_atomically(&p, "{}").unwrap();
+/// assert_eq!(std::fs::read_to_string(&p).unwrap(), "{}");
+/// ```
+pub fn write_bytes_atomically(path: &Path, bytes: impl AsRef<[u8]>) -> Result<(), FormatError> {
+    write_atomically(path, |w| w.write_all(bytes.as_ref()))
+}
+
 fn temporary_path(path: &Path) -> PathBuf {
     let mut name = path
         .file_name()

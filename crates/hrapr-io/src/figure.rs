@@ -101,8 +101,8 @@ pub fn save<F: Figure>(fig: &F, stem: &Path) -> Result<Vec<PathBuf>, FormatError
     let mut bytes = std::io::Cursor::new(Vec::new());
     img.write_to(&mut bytes, image::ImageFormat::Png)
         .map_err(|e| plot_err(&png, e.to_string()))?;
-    crate::atomic::write_atomically(&png, |out| out.write_all(bytes.get_ref()))?;
+    crate::atomic::write_bytes_atomically(&png, bytes.get_ref())?;
     let text = render_svg(fig).map_err(|m| plot_err(&svg, m))?;
-    crate::atomic::write_atomically(&svg, |out| out.write_all(text.as_bytes()))?;
+    crate::atomic::write_bytes_atomically(&svg, text)?;
     Ok(vec![png, svg])
 }

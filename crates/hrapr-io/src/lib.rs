@@ -32,6 +32,7 @@ pub mod figure;
 pub mod npy;
 mod parse;
 pub mod pose_file;
+pub mod progress;
 pub mod record;
 pub mod seven_scenes;
 pub mod sfm_pgt;

@@ -126,7 +126,7 @@ impl StageRecord {
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;
-        crate::atomic::write_atomically(path, |w| w.write_all(text.as_bytes()))
+        crate::atomic::write_bytes_atomically(path, text)
     }
 }
 

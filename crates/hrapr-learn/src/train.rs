@@ -15,9 +15,9 @@ use burn::module::Module;
 use burn::optim::decay::WeightDecayConfig;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
-use hrapr_geometry::{rotation_error_deg, translation_error_m, Pose};
+use hrapr_geometry::{quantile_sorted, rotation_error_deg, translation_error_m, Pose};
 use hrapr_io::dataset::{Dataset, DatasetFrame};
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use rand::rngs::StdRng;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
@@ -82,42 +82,21 @@ fn bar(len: u64, msg: &str, progress: Progress) -> ProgressBar {
     if progress == Progress::Quiet {
         return ProgressBar::hidden();
     }
-    let pb = ProgressBar::new(len);
-    pb.set_style(
-        ProgressStyle::with_template("{msg:>14} [{bar:30}] {pos}/{len} {per_sec} ETA {eta}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-    );
-    pb.set_message(msg.to_string());
-    pb
+    hrapr_io::progress::bar(len, msg)
 }
 
 /// Median translation and rotation errors of predictions against ground truth.
 pub fn median_errors(pred: &[Pose], gt: &[Pose]) -> (f64, f64) {
-    let mut t: Vec<f64> = pred
-        .iter()
-        .zip(gt)
-        .map(|(p, g)| translation_error_m(p, g))
-        .collect();
-    let mut r: Vec<f64> = pred
-        .iter()
-        .zip(gt)
-        .map(|(p, g)| rotation_error_deg(p, g))
-        .collect();
-    (median(&mut t), median(&mut r))
-}
-
-fn median(v: &mut [f64]) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
+    if pred.is_empty() {
+        return (f64::NAN, f64::NAN);
     }
-    v.sort_by(|a, b| a.total_cmp(b));
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
+    let sorted = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        quantile_sorted(&v, 0.5)
+    };
+    let t = pred.iter().zip(gt).map(|(p, g)| translation_error_m(p, g));
+    let r = pred.iter().zip(gt).map(|(p, g)| rotation_error_deg(p, g));
+    (sorted(t.collect()), sorted(r.collect()))
 }
 
 /// Pooled backbone activations of frames, `[N·views, 1280]` row-major: view 0 is the centred
@@ -831,23 +810,16 @@ fn checkpoint<M: Module>(
         config: cfg.clone(),
         history: history.to_vec(),
     };
-    write_atomic(
+    Ok(hrapr_io::atomic::write_bytes_atomically(
         &ck.join("state.json"),
-        serde_json::to_string_pretty(&state)
-            .unwrap_or_default()
-            .as_bytes(),
-    )
-}
-
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), LearnError> {
-    hrapr_io::atomic::write_atomically(path, |w| w.write_all(bytes))
-        .map_err(|e| LearnError::file(path, e.to_string()))
+        serde_json::to_string_pretty(&state).unwrap_or_default(),
+    )?)
 }
 
 pub(crate) fn write_config(path: &Path, cfg: &ModelConfig) -> Result<(), LearnError> {
     let text =
         serde_json::to_string_pretty(cfg).map_err(|e| LearnError::file(path, e.to_string()))?;
-    write_atomic(path, text.as_bytes())
+    Ok(hrapr_io::atomic::write_bytes_atomically(path, text)?)
 }
 
 fn write_history(path: &Path, history: &[EpochRecord]) -> Result<(), LearnError> {
@@ -867,7 +839,7 @@ fn write_history(path: &Path, history: &[EpochRecord]) -> Result<(), LearnError>
             r.val_median_r_deg
         ));
     }
-    write_atomic(path, s.as_bytes())
+    Ok(hrapr_io::atomic::write_bytes_atomically(path, s)?)
 }
 
 /// Reads `history.csv` of a model folder.

@@ -85,7 +85,7 @@ pub fn run_sweep(a: SweepArgs) -> Result<String> {
     }
     let scene = load(&eval_args(a.gt, a.predictions, a.similarity, Vec::new()))?;
     let points = sweep(&scene, &gamma_grid(a.intervals));
-    hrapr_io::atomic::write_atomically(&csv, |w| w.write_all(to_csv(&points).as_bytes()))?;
+    hrapr_io::atomic::write_bytes_atomically(&csv, to_csv(&points))?;
     save(
         &SweepFigure {
             title: a.title,
@@ -165,7 +165,7 @@ pub fn run_iterations(a: IterationsArgs) -> Result<String> {
     let scene = load(&eval_args(a.gt, a.predictions, a.similarity, a.refined))?;
     let c = curves(&scene, a.gamma);
     let text = serde_json::to_string_pretty(&c)?;
-    hrapr_io::atomic::write_atomically(&json, |w| w.write_all(text.as_bytes()))?;
+    hrapr_io::atomic::write_bytes_atomically(&json, &text)?;
     let title = format!(
         "{}: median error vs refinement iterations (γ = {})",
         a.title, a.gamma

@@ -169,7 +169,7 @@ pub fn run(a: GammaArgs) -> Result<String> {
     let text = serde_json::to_string_pretty(&c)?;
     match (&a.out, record) {
         (Some(out), Some(r)) => {
-            hrapr_io::atomic::write_atomically(out, |w| w.write_all(text.as_bytes()))?;
+            hrapr_io::atomic::write_bytes_atomically(out, text)?;
             r.done()?;
         }
         _ => stdout = text + "\n",

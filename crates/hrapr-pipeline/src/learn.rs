@@ -316,7 +316,7 @@ fn write_embeddings(out: &Path, frames: &[DatasetFrame], embeddings: Vec<f32>) -
         },
     )?;
     let text: String = frames.iter().map(|f| format!("{}\n", f.name)).collect();
-    hrapr_io::atomic::write_atomically(&names, |w| w.write_all(text.as_bytes()))?;
+    hrapr_io::atomic::write_bytes_atomically(&names, text)?;
     tracing::info!(
         "wrote {} ({} × {}) and {}",
         out.display(),

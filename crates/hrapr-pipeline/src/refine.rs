@@ -626,7 +626,7 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
 }
 
 fn write_text(path: &Path, text: &str) -> Result<()> {
-    hrapr_io::atomic::write_atomically(path, |w| w.write_all(text.as_bytes()))?;
+    hrapr_io::atomic::write_bytes_atomically(path, text)?;
     Ok(())
 }
 

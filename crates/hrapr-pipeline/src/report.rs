@@ -55,7 +55,7 @@ pub fn run(a: ReportArgs) -> Result<()> {
     let report = reproduce(&results, &a.apr, &config)?;
     let html = hrapr_eval::report::html(&report)
         .map_err(|e| anyhow::anyhow!("drawing the figures: {e}"))?;
-    hrapr_io::atomic::write_atomically(&page, |w| w.write_all(html.as_bytes()))?;
+    hrapr_io::atomic::write_bytes_atomically(&page, html)?;
     tracing::info!("wrote {} ({} scenes)", page.display(), report.scenes.len());
     record.done()
 }

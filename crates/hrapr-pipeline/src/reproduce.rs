@@ -102,7 +102,7 @@ pub fn run(args: ReproduceArgs) -> Result<String> {
     let _ = write!(stdout, "{md}");
     if let Some(out) = &args.out {
         let w = |name: &str, text: &str| -> Result<()> {
-            hrapr_io::atomic::write_atomically(&out.join(name), |f| f.write_all(text.as_bytes()))?;
+            hrapr_io::atomic::write_bytes_atomically(&out.join(name), text)?;
             Ok(())
         };
         w("tables.md", &md)?;

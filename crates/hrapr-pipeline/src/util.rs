@@ -114,17 +114,7 @@ pub fn given<'a>(inputs: &[(&'a str, Option<&'a Path>)]) -> Vec<(&'a str, &'a Pa
         .collect()
 }
 
-/// A progress bar with the house style.
-pub fn progress(len: u64, what: &str) -> indicatif::ProgressBar {
-    let pb = indicatif::ProgressBar::new(len);
-    pb.set_style(
-        indicatif::ProgressStyle::with_template("{msg:>12} [{bar:40}] {pos}/{len} ({eta})")
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
-    pb.set_message(what.to_string());
-    pb
-}
+pub use hrapr_io::progress::bar as progress;
 
 /// Parses `N=FILE`.
 pub fn parse_refined(s: &str) -> Result<(u32, std::path::PathBuf), String> {

@@ -98,10 +98,6 @@ impl FieldDir {
     }
 }
 
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), RefineError> {
-    hrapr_io::atomic::write_atomically(path, |w| w.write_all(bytes)).map_err(RefineError::from)
-}
-
 /// Saves a trained field (the meta last, so a folder with `field.json` is complete).
 pub fn save_field(
     dir: &Path,
@@ -121,10 +117,10 @@ pub fn save_field(
             r.step, r.psnr, r.feature_l1, r.depth_l1
         ));
     }
-    write_atomic(&d.history(), csv.as_bytes())?;
+    hrapr_io::atomic::write_bytes_atomically(&d.history(), csv)?;
     let json = serde_json::to_string_pretty(meta)
         .map_err(|e| RefineError::file(&d.meta(), e.to_string()))?;
-    write_atomic(&d.meta(), json.as_bytes())
+    Ok(hrapr_io::atomic::write_bytes_atomically(&d.meta(), json)?)
 }
 
 /// A field folder loaded for refinement.

@@ -6,7 +6,7 @@ use crate::texture::hash;
 use crate::trajectory::{near_thresholds, nearest_training, sequence, Coverage, Sequence};
 use crate::SynthError;
 use hrapr_geometry::{Intrinsics, Pose};
-use hrapr_io::atomic::write_atomically;
+use hrapr_io::atomic::write_bytes_atomically;
 use hrapr_io::cambridge::write_cambridge_split;
 use hrapr_io::pose_file::write_pose_file;
 use hrapr_io::seven_scenes::{frame_name, write_frame_pose, write_split_file};
@@ -251,8 +251,8 @@ pub fn generate(
             };
             let c = png_bytes(&color).map_err(|e| enc(&color_path, e))?;
             let d = png_bytes(&depth).map_err(|e| enc(&depth_path, e))?;
-            write_atomically(&color_path, |w| w.write_all(&c))?;
-            write_atomically(&depth_path, |w| w.write_all(&d))?;
+            write_bytes_atomically(&color_path, &c)?;
+            write_bytes_atomically(&depth_path, &d)?;
             tick();
             Ok(())
         })?;
@@ -304,7 +304,7 @@ pub fn generate(
         "test_frames": labels,
     });
     let text = serde_json::to_string_pretty(&meta).expect("serialisable");
-    write_atomically(&out.join("scene.json"), |w| w.write_all(text.as_bytes()))?;
+    write_bytes_atomically(&out.join("scene.json"), text)?;
     Ok(labels)
 }
 

@@ -149,7 +149,7 @@ pub fn write_previews(ds: &Dataset, dir: &Path, title: &str) -> Result<(), Synth
     sheet
         .write_to(&mut bytes, image::ImageFormat::Png)
         .map_err(|e| FormatError::file(&path, format!("PNG encoding failed: {e}")))?;
-    hrapr_io::atomic::write_atomically(&path, |w| w.write_all(bytes.get_ref()))?;
+    hrapr_io::atomic::write_bytes_atomically(&path, bytes.get_ref())?;
     save(
         &TrajectoryFigure::from_dataset(ds, format!("{title}: camera positions, top view"))?,
         &dir.join("trajectories"),

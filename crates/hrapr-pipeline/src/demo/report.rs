@@ -332,7 +332,7 @@ pub fn write(
           <code>similarity.txt</code>, <code>refine/refined_N.txt</code>, <code>refine/hierarchical.txt</code>, and <code>figures/*.png|svg</code>. \
           Rerun <code>hrapr demo</code> to reuse them, or with <code>--overwrite</code> to redo them.</p></body></html>\n";
     let page = root.join("report.html");
-    hrapr_io::atomic::write_atomically(&page, |w| w.write_all(s.as_bytes()))?;
+    hrapr_io::atomic::write_bytes_atomically(&page, s)?;
     Ok(())
 }
 

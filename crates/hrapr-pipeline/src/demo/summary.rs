@@ -198,9 +198,8 @@ pub(crate) fn evaluate(
     // Curves and sweep for the report.
     let sweep_points = sweep(&all, &gamma_grid(100));
     let c = curves(&scene, plan.gamma);
-    let write_json = |name: &str, text: String| {
-        hrapr_io::atomic::write_atomically(&d.p(name), |w| w.write_all(text.as_bytes()))
-    };
+    let write_json =
+        |name: &str, text: String| hrapr_io::atomic::write_bytes_atomically(&d.p(name), text);
     write_json("sweep.json", serde_json::to_string_pretty(&sweep_points)?)?;
     let coverage = risk_coverage(&scores, &all_errors);
     write_json(
