@@ -1,5 +1,6 @@
 //! What the command prints: the tables of a finished run.
 
+use hrapr_pipeline::demo::summary::RowKind;
 use hrapr_pipeline::demo::{DemoRun, DemoSummary};
 use hrapr_pipeline::eval::detection_line;
 
@@ -10,41 +11,28 @@ pub fn demo(run: &DemoRun) {
 }
 
 fn print_summary(s: &DemoSummary) {
-    let get = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
     eprintln!(
-        "\n{:<28} {:>7} {:>9} {:>9} {:>20} {:>7}",
+        "\n{:<30} {:>7} {:>9} {:>9} {:>20} {:>7}",
         "method", "queries", "median m", "median °", "(0.25m,2°)/(0.5m,5°)", "steps"
     );
-    let row = |name: &str, v: &serde_json::Value| {
+    let f = |v: Option<f64>, d: usize| v.map_or_else(|| "–".to_string(), |v| format!("{v:.d$}"));
+    for row in s.rows() {
+        let label = match (row.kind, &s.filter) {
+            (RowKind::Filter, Some(f)) => format!("filter S ≥ γ (kept {:.0}%)", 100.0 * f.retained),
+            _ => row.label.to_string(),
+        };
+        let m = row.metrics;
         eprintln!(
-            "{:<28} {:>7} {:>9.3} {:>9.2} {:>9.1}/{:<10.1} {:>7}",
-            name,
-            v["count"].as_u64().unwrap_or(0),
-            get(v, "median_t_m"),
-            get(v, "median_r_deg"),
-            100.0 * get(v, "acc_high"),
-            100.0 * get(v, "acc_medium"),
-            v["avg_steps"]
-                .as_f64()
-                .map(|x| format!("{x:.1}"))
-                .unwrap_or_else(|| "–".into())
-        )
-    };
-    row(
-        "APR (built-in PoseNet)",
-        &serde_json::to_value(s.original).unwrap_or_default(),
-    );
-    row(
-        &format!(
-            "filter S ≥ γ (kept {:.0}%)",
-            100.0 * get(&s.filter, "retained")
-        ),
-        &s.filter,
-    );
-    row("refined, 10 steps", &s.uniform_10);
-    row("refined, 50 steps", &s.uniform_50);
-    row("hierarchical (paper's rule)", &s.hierarchical);
-    row("escalating (HR-APR + refiner)", &s.escalate);
+            "{:<30} {:>7} {:>9} {:>9} {:>9}/{:<10} {:>7}",
+            label,
+            m.map_or(0, |m| m.count),
+            f(m.map(|m| m.median_t_m), 3),
+            f(m.map(|m| m.median_r_deg), 2),
+            f(m.map(|m| 100.0 * m.acc_high), 1),
+            f(m.map(|m| 100.0 * m.acc_medium), 1),
+            f(row.avg_steps, 1),
+        );
+    }
     for r in &s.gamma.rows {
         let (kept, med) = r
             .filter

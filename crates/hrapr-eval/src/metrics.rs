@@ -111,7 +111,6 @@ impl Metrics {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use proptest::prelude::*;
 
     #[test]
     fn no_errors_no_metrics() {

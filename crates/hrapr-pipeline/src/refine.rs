@@ -340,6 +340,43 @@ fn refine_settings(
     })
 }
 
+/// What a refinement run spent, written as `refine.json` (uniform) or `<schedule>.json` (live).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct RefineRecord {
+    /// The refiner.
+    pub refiner: String,
+    /// Its pose mode (rates, optimiser, blur, early stop).
+    pub pose_mode: PoseModeConfig,
+    /// The schedule.
+    pub schedule: RefineSchedule,
+    /// Queries refined.
+    pub queries: usize,
+    /// Steps spent in all.
+    pub steps_spent: u64,
+    /// Steps spent per query.
+    pub avg_steps: f64,
+    /// Wall time (s).
+    pub wall_s: f64,
+    /// Wall time per step (s).
+    pub s_per_step: f64,
+    /// Predictions outside the field's bounds, kept unrefined.
+    pub outside_bounds: u64,
+    /// Whether a refined pose is kept only when its loss is below the initial one.
+    pub verify: bool,
+    /// Queries whose initial pose was kept by the verification.
+    pub kept_initial: u64,
+}
+
+impl RefineRecord {
+    /// Reads a record written by `hrapr refine`.
+    pub fn read(path: &Path) -> Result<Self> {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a record of `hrapr refine`", path.display()))
+    }
+}
+
 /// Runs `hrapr refine`.
 pub fn run_refine(a: RefineArgs) -> Result<()> {
     let live = a.similarity.is_some();
@@ -577,19 +614,19 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
     pb.finish_and_clear();
     let wall = t0.elapsed().as_secs_f64();
     let n = frames.len().max(1);
-    let summary = serde_json::json!({
-        "refiner": refiner.name(),
-        "pose_mode": pose_mode,
-        "schedule": schedule,
-        "queries": frames.len(),
-        "steps_spent": spent,
-        "avg_steps": spent as f64 / n as f64,
-        "wall_s": wall,
-        "s_per_step": if spent > 0 { wall / spent as f64 } else { 0.0 },
-        "outside_bounds": outside,
-        "verify": a.verify,
-        "kept_initial": kept,
-    });
+    let summary = RefineRecord {
+        refiner: refiner.name(),
+        pose_mode,
+        schedule,
+        queries: frames.len(),
+        steps_spent: spent as u64,
+        avg_steps: spent as f64 / n as f64,
+        wall_s: wall,
+        s_per_step: if spent > 0 { wall / spent as f64 } else { 0.0 },
+        outside_bounds: outside as u64,
+        verify: a.verify,
+        kept_initial: kept as u64,
+    };
     write_text(
         &a.out_dir.join(if live {
             format!("{name}_losses.csv")

@@ -2,6 +2,7 @@
 //! embedded PNG) that explains what was run and what is good or bad, plus PNG/SVG files of every
 //! figure beside it.
 
+use super::summary::{RowKind, SummaryRow};
 use super::{DemoPlan, DemoSummary};
 use anyhow::{Context, Result};
 use base64::Engine as _;
@@ -24,10 +25,6 @@ th{background:#eee}td:first-child,th:first-child{text-align:left}.note{backgroun
 .figs{display:flex;flex-wrap:wrap;gap:8px}.strip{display:flex;flex-wrap:wrap;gap:14px}.pair{border:1px solid #ccc;padding:6px;font-size:13px}\
 .pair img{width:160px;image-rendering:auto;display:block}.good{color:#1a7f37}.bad{color:#b00}";
 
-fn num(v: &serde_json::Value, k: &str) -> f64 {
-    v[k].as_f64().unwrap_or(f64::NAN)
-}
-
 fn png_data_uri(img: &image::RgbImage, width: u32) -> Result<String> {
     let h = (img.height() as f64 * width as f64 / img.width() as f64).round() as u32;
     let small =
@@ -40,20 +37,22 @@ fn png_data_uri(img: &image::RgbImage, width: u32) -> Result<String> {
     ))
 }
 
-fn table_row(s: &mut String, name: &str, v: &serde_json::Value, extra: &str) {
-    let steps = v["avg_steps"]
-        .as_f64()
+fn table_row(s: &mut String, name: &str, r: &SummaryRow, extra: &str) {
+    let steps = r
+        .avg_steps
         .map(|x| format!("{x:.1}"))
         .unwrap_or_else(|| "–".into());
+    let m = r.metrics;
+    let f = |v: Option<f64>, d: usize| v.map_or_else(|| "–".to_string(), |v| format!("{v:.d$}"));
     let _ = writeln!(
         s,
-        "<tr><td>{name}</td><td>{}</td><td>{:.3}</td><td>{:.2}</td><td>{:.1}</td><td>{:.1}</td><td>{:.1}</td><td>{steps}</td><td>{extra}</td></tr>",
-        v["count"].as_u64().unwrap_or(0),
-        num(v, "median_t_m"),
-        num(v, "median_r_deg"),
-        100.0 * num(v, "acc_high"),
-        100.0 * num(v, "acc_medium"),
-        100.0 * num(v, "acc_low"),
+        "<tr><td>{name}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{steps}</td><td>{extra}</td></tr>",
+        m.map_or(0, |m| m.count),
+        f(m.map(|m| m.median_t_m), 3),
+        f(m.map(|m| m.median_r_deg), 2),
+        f(m.map(|m| 100.0 * m.acc_high), 1),
+        f(m.map(|m| 100.0 * m.acc_medium), 1),
+        f(m.map(|m| 100.0 * m.acc_low), 1),
     );
 }
 
@@ -173,83 +172,78 @@ pub fn write(
     s += "<h2>Results</h2><p>Median errors: lower is better. Shares of queries within (0.25 m, 2°), (0.5 m, 5°), (5 m, 10°): higher is better. \
           Steps: refinement iterations per query.</p><table><tr><th>method</th><th>queries</th><th>median (m)</th><th>median (°)</th>\
           <th>≤0.25 m, 2° (%)</th><th>≤0.5 m, 5° (%)</th><th>≤5 m, 10° (%)</th><th>steps</th><th>note</th></tr>\n";
-    table_row(
-        &mut s,
-        "APR alone (built-in PoseNet)",
-        &serde_json::to_value(summary.original)?,
-        "",
-    );
-    table_row(
-        &mut s,
-        "filter: keep S ≥ γ",
-        &summary.filter,
-        &format!(
-            "retained {:.1}% of queries",
-            100.0 * num(&summary.filter, "retained")
-        ),
-    );
-    table_row(
-        &mut s,
-        "refined, 10 steps everywhere",
-        &summary.uniform_10,
-        "",
-    );
-    let note_50 = if plan.stop_patience > 0 {
-        format!(
-            "at most: a query stops once its pose is still (< 5 mm, < 0.1° over {} steps)",
-            plan.stop_patience
-        )
-    } else {
-        String::new()
-    };
-    table_row(
-        &mut s,
-        "refined, 50 steps everywhere",
-        &summary.uniform_50,
-        &note_50,
-    );
-    let uni_steps = num(&summary.uniform_50, "avg_steps");
-    let note_of = |row: &serde_json::Value| {
-        let steps = num(row, "avg_steps");
+    let uniform = summary.uniform_50;
+    let note_of = |row: &SummaryRow| {
+        let steps = row.avg_steps.unwrap_or(f64::NAN);
         let mut note = format!(
             "{:.1}% fewer steps than 50 everywhere",
             100.0 * (1.0 - steps / plan.ls_steps as f64)
         );
-        if uni_steps.is_finite() && uni_steps < plan.ls_steps as f64 {
-            let _ = write!(
-                note,
-                "; {:+.1}% steps, {:+.0}% / {:+.0}% median error against the ≤ 50-step row",
-                100.0 * (steps / uni_steps - 1.0),
-                100.0 * (num(row, "median_t_m") / num(&summary.uniform_50, "median_t_m") - 1.0),
-                100.0 * (num(row, "median_r_deg") / num(&summary.uniform_50, "median_r_deg") - 1.0)
-            );
+        if uniform.avg_steps < plan.ls_steps as f64 {
+            if let Some(m) = row.metrics {
+                let _ = write!(
+                    note,
+                    "; {:+.1}% steps, {:+.0}% / {:+.0}% median error against the ≤ 50-step row",
+                    100.0 * (steps / uniform.avg_steps - 1.0),
+                    100.0 * (m.median_t_m / uniform.metrics.median_t_m - 1.0),
+                    100.0 * (m.median_r_deg / uniform.metrics.median_r_deg - 1.0)
+                );
+            }
         }
         note
     };
-    table_row(
-        &mut s,
-        "hierarchical (HR-APR's rule: 10 steps if S ≥ γ, else 50)",
-        &summary.hierarchical,
-        &note_of(&summary.hierarchical),
-    );
-    table_row(
-        &mut s,
-        &format!(
-            "<b>escalating</b> (stop at {} steps when reliable and converged, or stalled; else {})",
-            plan.escalate_at, plan.ls_steps
-        ),
-        &summary.escalate,
-        &note_of(&summary.escalate),
-    );
+    for row in summary.rows() {
+        let (name, note) = match row.kind {
+            RowKind::Apr => ("APR alone (built-in PoseNet)".to_string(), String::new()),
+            RowKind::Filter => (
+                "filter: keep S ≥ γ".to_string(),
+                summary
+                    .filter
+                    .as_ref()
+                    .map(|f| format!("retained {:.1}% of queries", 100.0 * f.retained))
+                    .unwrap_or_default(),
+            ),
+            RowKind::Uniform10 => ("refined, 10 steps everywhere".to_string(), String::new()),
+            RowKind::Uniform50 => (
+                "refined, 50 steps everywhere".to_string(),
+                if plan.stop_patience > 0 {
+                    format!(
+                        "at most: a query stops once its pose is still (< 5 mm, < 0.1° over {} steps)",
+                        plan.stop_patience
+                    )
+                } else {
+                    String::new()
+                },
+            ),
+            RowKind::Hierarchical => (
+                "hierarchical (HR-APR's rule: 10 steps if S ≥ γ, else 50)".to_string(),
+                note_of(&row),
+            ),
+            RowKind::Escalate => (
+                format!(
+                    "<b>escalating</b> (stop at {} steps when reliable and converged, or stalled; else {})",
+                    plan.escalate_at, plan.ls_steps
+                ),
+                note_of(&row),
+            ),
+        };
+        table_row(&mut s, &name, &row, &note);
+    }
     s += "</table>\n";
     let nf = &summary.near_far;
+    let group = |g: &Option<super::summary::GroupMedians>| {
+        g.map_or((f64::NAN, f64::NAN, 0), |g| {
+            (g.median_t_m, g.median_r_deg, g.count)
+        })
+    };
+    let (near, far) = (group(&nf.near), group(&nf.far));
     let _ = writeln!(
         s,
         "<p>AUROC of S for detecting predictions worse than (0.25 m, 5°): <b>{}</b> (1 = S ranks every bad prediction below every good one, 0.5 = no better than chance).<br>\
          APR median error of test images near the training views: {:.3} m / {:.2}° ({} images); far from them: {:.3} m / {:.2}° ({} images).</p>",
         summary.auroc.map(|a| format!("{a:.3}")).unwrap_or_else(|| "undefined".into()),
-        num(&nf["near"], "median_t_m"), num(&nf["near"], "median_r_deg"), nf["near"]["count"].as_u64().unwrap_or(0),
-        num(&nf["far"], "median_t_m"), num(&nf["far"], "median_r_deg"), nf["far"]["count"].as_u64().unwrap_or(0),
+        near.0, near.1, near.2,
+        far.0, far.1, far.2,
     );
     s += "<table><tr><th>S as a detector of errors ≤ the median</th><th>queries</th><th>AUROC t</th><th>AUROC r</th><th>Spearman(S, error) t</th><th>Spearman r</th></tr>\n";
     for (label, u) in [
@@ -303,8 +297,8 @@ pub fn write(
     let _ = writeln!(
         s,
         "<p>Wall time of refinement on this machine: 50 steps everywhere {:.0} s ({:.3} s per step); the paper's rule {:.0} s for {} steps; escalating {:.0} s for {} steps.</p>",
-        num(&t["uniform"], "wall_s"), num(&t["uniform"], "s_per_step"), num(&t["hierarchical"], "wall_s"), t["hierarchical"]["steps_spent"].as_u64().unwrap_or(0),
-        num(&t["escalate"], "wall_s"), t["escalate"]["steps_spent"].as_u64().unwrap_or(0)
+        t.uniform.wall_s, t.uniform.s_per_step, t.hierarchical.wall_s, t.hierarchical.steps_spent,
+        t.escalate.wall_s, t.escalate.steps_spent
     );
     // Figures.
     s += "<h2>Does the score tell good predictions from bad? (paper Fig. 5)</h2><p>As γ rises, fewer predictions are kept (green) and their mean errors, \

@@ -4,11 +4,13 @@
 use super::{DemoPaths, DemoPlan};
 use crate::eval;
 use crate::gamma::GammaArg;
+use crate::refine::RefineRecord;
 use anyhow::{Context, Result};
 use hrapr_eval::auroc::auroc;
 use hrapr_eval::gamma::{choose_gamma, GammaChoice};
 use hrapr_eval::iterations::{curves, GroupCurve};
 use hrapr_eval::metrics::Metrics;
+use hrapr_eval::scene::FilterReport;
 use hrapr_eval::scene::{errors, Schedule};
 use hrapr_eval::sweep::{gamma_grid, sweep, SweepPoint};
 use hrapr_eval::uncertainty::{risk_coverage, CoveragePoint, Detection};
@@ -24,16 +26,16 @@ pub struct DemoSummary {
     /// The APR alone.
     pub original: Metrics,
     /// The filter: retained share and metrics of the kept queries.
-    pub filter: serde_json::Value,
-    /// Hierarchical refinement, the paper's rule (live run), with `avg_steps`.
-    pub hierarchical: serde_json::Value,
-    /// The escalating schedule (live run), with `avg_steps`: 10 steps for all, 50 unless the
-    /// query is reliable and converged, or stalled.
-    pub escalate: serde_json::Value,
-    /// 10 steps everywhere, with `avg_steps`.
-    pub uniform_10: serde_json::Value,
-    /// 50 steps everywhere, with `avg_steps`.
-    pub uniform_50: serde_json::Value,
+    pub filter: Option<FilterReport>,
+    /// Hierarchical refinement, the paper's rule (live run).
+    pub hierarchical: MethodRow,
+    /// The escalating schedule (live run): every query gets the short budget, and goes on to
+    /// the long one unless it is reliable and converged, or stalled.
+    pub escalate: MethodRow,
+    /// 10 steps everywhere.
+    pub uniform_10: MethodRow,
+    /// Up to 50 steps everywhere (fewer where a query stopped once still).
+    pub uniform_50: MethodRow,
     /// AUROC of S for detecting predictions worse than (0.25 m, 5°).
     pub auroc: Option<f64>,
     /// S as a detector of predictions with errors ≤ the median, over all test queries.
@@ -45,11 +47,120 @@ pub struct DemoSummary {
     /// queries (`hindsight`), and what each — and the plan's γ — gives.
     pub gamma: GammaComparison,
     /// Median errors of test frames near the training views and far from them (the APR).
-    pub near_far: serde_json::Value,
+    pub near_far: NearFar,
     /// Wall time and steps of the three refinement runs.
-    pub timing: serde_json::Value,
+    pub timing: Timing,
     /// The plan.
     pub plan: DemoPlan,
+}
+
+/// Which method a row of the results table is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RowKind {
+    /// The APR alone.
+    Apr,
+    /// The filter S ≥ γ.
+    Filter,
+    /// 10 steps everywhere.
+    Uniform10,
+    /// Up to 50 steps everywhere.
+    Uniform50,
+    /// The paper's hierarchical rule.
+    Hierarchical,
+    /// The escalating schedule.
+    Escalate,
+}
+
+/// One row of the demo's results table: what the terminal and the report both render.
+#[derive(Debug, Clone, Copy)]
+pub struct SummaryRow {
+    /// The method.
+    pub kind: RowKind,
+    /// Its short name.
+    pub label: &'static str,
+    /// Its metrics (`None`: the filter kept nothing).
+    pub metrics: Option<Metrics>,
+    /// Refinement steps per query.
+    pub avg_steps: Option<f64>,
+}
+
+impl DemoSummary {
+    /// The results table, in order.
+    pub fn rows(&self) -> Vec<SummaryRow> {
+        let row = |kind, label, m: &MethodRow| SummaryRow {
+            kind,
+            label,
+            metrics: Some(m.metrics),
+            avg_steps: Some(m.avg_steps),
+        };
+        vec![
+            SummaryRow {
+                kind: RowKind::Apr,
+                label: "APR (built-in PoseNet)",
+                metrics: Some(self.original),
+                avg_steps: None,
+            },
+            SummaryRow {
+                kind: RowKind::Filter,
+                label: "filter S ≥ γ",
+                metrics: self.filter.as_ref().and_then(|f| f.metrics),
+                avg_steps: None,
+            },
+            row(RowKind::Uniform10, "refined, 10 steps", &self.uniform_10),
+            row(RowKind::Uniform50, "refined, ≤ 50 steps", &self.uniform_50),
+            row(
+                RowKind::Hierarchical,
+                "hierarchical (paper's rule)",
+                &self.hierarchical,
+            ),
+            row(
+                RowKind::Escalate,
+                "escalating (HR-APR + refiner)",
+                &self.escalate,
+            ),
+        ]
+    }
+}
+
+/// A refinement method's metrics and the steps it spent per query.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct MethodRow {
+    /// Its metrics.
+    #[serde(flatten)]
+    pub metrics: Metrics,
+    /// Steps per query.
+    pub avg_steps: f64,
+}
+
+/// The APR's median errors over a group of test frames.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct GroupMedians {
+    /// Frames.
+    pub count: usize,
+    /// Median translation error (m).
+    pub median_t_m: f64,
+    /// Median rotation error (°).
+    pub median_r_deg: f64,
+}
+
+/// Test frames near the training views and far from them, as the generator labelled them.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct NearFar {
+    /// Near (`None` when there is none).
+    pub near: Option<GroupMedians>,
+    /// Far.
+    pub far: Option<GroupMedians>,
+}
+
+/// The records of the three refinement runs.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Timing {
+    /// Up to 50 steps everywhere.
+    pub uniform: RefineRecord,
+    /// The paper's rule.
+    pub hierarchical: RefineRecord,
+    /// The escalating schedule.
+    pub escalate: RefineRecord,
 }
 
 /// γ chosen without test labels, in hindsight, and by the plan, with what each gives on the
@@ -86,14 +197,6 @@ pub(crate) struct Evaluation {
     pub(crate) sweep: Vec<SweepPoint>,
     pub(crate) curves: Vec<GroupCurve>,
     pub(crate) coverage: Vec<CoveragePoint>,
-}
-
-fn metrics_json(m: &Metrics, steps: Option<f64>) -> serde_json::Value {
-    let mut v = serde_json::to_value(m).unwrap_or_default();
-    if let Some(s) = steps {
-        v["avg_steps"] = serde_json::json!(s);
-    }
-    v
 }
 
 pub(crate) fn evaluate(
@@ -141,7 +244,7 @@ pub(crate) fn evaluate(
     };
     let report = scene.evaluate(Some(schedule))?;
     // A live run's poses and record, as a row with the steps it spent.
-    let live_row = |name: &str| -> Result<(serde_json::Value, serde_json::Value)> {
+    let live_row = |name: &str| -> Result<(MethodRow, RefineRecord)> {
         let poses = read_pose_file(&rdir.join(format!("{name}.txt")))?;
         let mut errs = Vec::with_capacity(scene.names.len());
         for (n, g) in scene.names.iter().zip(&scene.gt) {
@@ -151,14 +254,16 @@ pub(crate) fn evaluate(
             errs.push(PoseError::between(p, g));
         }
         let m = Metrics::from_errors(&errs).context("no query to evaluate")?;
-        let record: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(rdir.join(format!("{name}.json")))?)?;
-        Ok((metrics_json(&m, record["avg_steps"].as_f64()), record))
+        let record = RefineRecord::read(&rdir.join(format!("{name}.json")))?;
+        let row = MethodRow {
+            metrics: m,
+            avg_steps: record.avg_steps,
+        };
+        Ok((row, record))
     };
     let (hier_row, hier_json) = live_row("hierarchical")?;
     let (esc_row, esc_json) = live_row("escalate")?;
-    let uni_json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(rdir.join("refine.json"))?)?;
+    let uni_json = RefineRecord::read(&rdir.join("refine.json"))?;
     // The score's quality (AUROC, γ sweep, near/far) over every test query, refined or not.
     let all = eval::load(&eval::EvalArgs {
         gt: d.p("test_gt.txt"),
@@ -189,12 +294,13 @@ pub(crate) fn evaluate(
         }
     }
     let nf = |v: &[PoseError]| {
-        Metrics::from_errors(v).map(|m| serde_json::json!({"count": m.count, "median_t_m": m.median_t_m, "median_r_deg": m.median_r_deg}))
+        Metrics::from_errors(v).map(|m| GroupMedians {
+            count: m.count,
+            median_t_m: m.median_t_m,
+            median_r_deg: m.median_r_deg,
+        })
     };
-    let filter = match &report.filter {
-        Some(f) => serde_json::to_value(f)?,
-        None => serde_json::Value::Null,
-    };
+    let filter = report.filter.clone();
     // Curves and sweep for the report.
     let sweep_points = sweep(&all, &gamma_grid(100));
     let c = curves(&scene, plan.gamma);
@@ -240,15 +346,28 @@ pub(crate) fn evaluate(
         filter,
         hierarchical: hier_row,
         escalate: esc_row,
-        uniform_10: metrics_json(m10, Some(10.0)),
+        uniform_10: MethodRow {
+            metrics: *m10,
+            avg_steps: 10.0,
+        },
         // Steps the run spent: 50 a query, or fewer where it stopped once still.
-        uniform_50: metrics_json(m50, uni_json["avg_steps"].as_f64().or(Some(50.0))),
+        uniform_50: MethodRow {
+            metrics: *m50,
+            avg_steps: uni_json.avg_steps,
+        },
         auroc: a,
         uncertainty,
         uncertainty_retrieved,
         gamma,
-        near_far: serde_json::json!({"near": nf(&near), "far": nf(&far)}),
-        timing: serde_json::json!({"uniform": uni_json, "hierarchical": hier_json, "escalate": esc_json}),
+        near_far: NearFar {
+            near: nf(&near),
+            far: nf(&far),
+        },
+        timing: Timing {
+            uniform: uni_json,
+            hierarchical: hier_json,
+            escalate: esc_json,
+        },
         plan: plan.clone(),
     };
     let text = serde_json::to_string_pretty(&summary)?;
