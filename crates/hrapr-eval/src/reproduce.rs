@@ -5,7 +5,7 @@
 
 use crate::consistency::{check_similarity, ConsistencyReport};
 use crate::iterations::{curves, GroupCurve};
-use crate::scene::{errors, AlignedScene, SceneInputs, SceneReport, Schedule, Source};
+use crate::scene::{errors, AlignedScene, Hierarchical, SceneInputs, SceneReport, Source};
 use crate::sweep::{gamma_grid, sweep, SweepPoint};
 use crate::uncertainty::{risk_coverage, CoveragePoint};
 use crate::EvalError;
@@ -108,7 +108,7 @@ pub struct SceneSettings {
     /// Retrieval radius.
     pub dth: f64,
     /// The schedule.
-    pub schedule: Schedule,
+    pub schedule: Hierarchical,
 }
 
 /// One scene's full result.
@@ -169,7 +169,7 @@ pub fn reproduce(
             name: sc.name.clone(),
             label: sc.label.clone().unwrap_or_else(|| sc.name.clone()),
             dth,
-            schedule: Schedule {
+            schedule: Hierarchical {
                 gamma: sc.gamma,
                 hs_steps: sc.hs_steps.unwrap_or(ds.hs_steps),
                 ls_steps: sc.ls_steps.unwrap_or(ds.ls_steps),

@@ -32,16 +32,9 @@ pub struct SceneInputs {
     pub refined: BTreeMap<u32, Source<PoseList>>,
 }
 
-/// The schedule parameters.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Schedule {
-    /// Similarity threshold γ: `S ≥ γ` is reliable.
-    pub gamma: f64,
-    /// Steps for reliable (high-similarity) queries.
-    pub hs_steps: u32,
-    /// Steps for unreliable (low-similarity) queries.
-    pub ls_steps: u32,
-}
+use hrapr_uncertainty::schedule::reliable;
+/// The hierarchical schedule: the one definition, beside S.
+pub use hrapr_uncertainty::schedule::Hierarchical;
 
 /// The filter's result: the retained (reliable) queries.
 #[derive(Debug, Clone, Serialize)]
@@ -89,7 +82,7 @@ pub struct SceneReport {
     pub refined: BTreeMap<u32, Metrics>,
     /// The schedule used.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub schedule: Option<Schedule>,
+    pub schedule: Option<Hierarchical>,
     /// Non-fatal findings (extra entries in a file, consistency warnings).
     pub warnings: Vec<String>,
 }
@@ -198,13 +191,13 @@ impl AlignedScene {
     /// Whether query `i` is reliable (`S ≥ γ`); all are unreliable without scores.
     pub fn reliable(&self, gamma: f64) -> Vec<bool> {
         match &self.scores {
-            Some(s) => s.iter().map(|&v| v >= gamma).collect(),
+            Some(s) => s.iter().map(|&v| reliable(v, gamma)).collect(),
             None => vec![false; self.names.len()],
         }
     }
 
     /// Evaluates the scene under `schedule` (used where scores/refinements are present).
-    pub fn evaluate(&self, schedule: Option<Schedule>) -> Result<SceneReport, EvalError> {
+    pub fn evaluate(&self, schedule: Option<Hierarchical>) -> Result<SceneReport, EvalError> {
         let original_err = errors(&self.predictions, &self.gt);
         let original = Metrics::from_errors(&original_err).expect("queries are not empty");
         let mut report = SceneReport {
@@ -309,7 +302,7 @@ mod tests {
         let rep = inputs
             .align()
             .unwrap()
-            .evaluate(Some(Schedule {
+            .evaluate(Some(Hierarchical {
                 gamma: 0.97,
                 hs_steps: 10,
                 ls_steps: 50,
@@ -340,7 +333,7 @@ mod tests {
         let e = inputs
             .align()
             .unwrap()
-            .evaluate(Some(Schedule {
+            .evaluate(Some(Hierarchical {
                 gamma: 0.9,
                 hs_steps: 10,
                 ls_steps: 50,

@@ -6,7 +6,7 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use hrapr_eval::consistency::check_similarity;
 use hrapr_eval::metrics::Metrics;
-use hrapr_eval::scene::{AlignedScene, SceneInputs, SceneReport, Schedule, Source};
+use hrapr_eval::scene::{AlignedScene, Hierarchical, SceneInputs, SceneReport, Source};
 use hrapr_eval::uncertainty::Detection;
 use hrapr_io::pose_file::read_pose_file;
 use hrapr_io::similarity::read_similarity_file;
@@ -91,7 +91,7 @@ pub fn run(args: EvalArgs) -> Result<String> {
     let mut stdout = String::new();
     let gamma = args.gamma.resolve(args.calibration.as_deref())?;
     let scene = load(&args)?;
-    let schedule = Schedule {
+    let schedule = Hierarchical {
         gamma,
         hs_steps: args.hs_steps,
         ls_steps: args.ls_steps,

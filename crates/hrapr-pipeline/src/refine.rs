@@ -16,7 +16,7 @@ use hrapr_refine::dense::DenseExtractor;
 use hrapr_refine::field_dir::{save_field, train_fingerprint, FieldDir, FieldMeta, LoadedField};
 use hrapr_refine::fit::{fit_field, FieldTrainConfig};
 use hrapr_refine::refine::{PoseModeConfig, PoseOptimizer, Query, Refiner};
-use hrapr_refine::schedule::RefineSchedule;
+use hrapr_refine::schedule::{Hierarchical, RefineSchedule};
 use hrapr_refine::RefineError;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -236,7 +236,7 @@ pub struct RefineArgs {
     /// With --similarity: a continuous schedule S_LOW,S_HIGH instead (ls steps at S ≤ S_LOW,
     /// hs at S ≥ S_HIGH, linear between).
     #[arg(long, value_delimiter = ',', conflicts_with = "schedule")]
-    pub continuous: Option<Vec<f32>>,
+    pub continuous: Option<Vec<f64>>,
     /// With --similarity: `hierarchical` (the paper's: hs steps when S ≥ γ, else ls) or
     /// `escalate` (every query gets hs steps and stops there when S ≥ γ and its loss is
     /// ≤ --escalate-loss, or when its loss fell by less than --escalate-progress over the last
@@ -380,8 +380,7 @@ impl RefineRecord {
 /// Runs `hrapr refine`.
 pub fn run_refine(a: RefineArgs) -> Result<()> {
     let live = a.similarity.is_some();
-    // The schedules' thresholds are f32, as S is.
-    let gamma = a.gamma.resolve(a.calibration.as_deref())? as f32;
+    let gamma = a.gamma.resolve(a.calibration.as_deref())?;
     let name = match (&a.similarity, &a.continuous, a.schedule) {
         (Some(_), Some(_), _) => "continuous".to_string(),
         (Some(_), None, ScheduleArg::Hierarchical) => "hierarchical".to_string(),
@@ -441,6 +440,11 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
             max_translation: a.max_translation_step,
         };
     }
+    let hierarchical = Hierarchical {
+        gamma,
+        hs_steps: a.hs_steps as u32,
+        ls_steps: a.ls_steps as u32,
+    };
     let schedule = match (&a.similarity, &a.continuous) {
         (None, _) => RefineSchedule::Uniform {
             steps: *a.steps.iter().max().unwrap_or(&50),
@@ -460,19 +464,13 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
                 );
             }
             RefineSchedule::Escalate {
-                gamma,
-                hs: a.hs_steps,
-                ls: a.ls_steps,
+                rule: hierarchical,
                 max_loss: a.escalate_loss,
                 window: a.escalate_window,
                 min_progress: a.escalate_progress,
             }
         }
-        (Some(_), None) => RefineSchedule::Hierarchical {
-            gamma,
-            hs: a.hs_steps,
-            ls: a.ls_steps,
-        },
+        (Some(_), None) => RefineSchedule::Hierarchical(hierarchical),
         (Some(_), Some(c)) => {
             if c.len() != 2 || c[0].is_nan() || c[1].is_nan() || c[0] >= c[1] {
                 bail!("--continuous S_LOW,S_HIGH with S_LOW < S_HIGH");
@@ -548,8 +546,7 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
         let s = match &scores {
             Some(list) => Some(
                 list.get(&f.name)
-                    .with_context(|| format!("no similarity score for `{}`", f.name))?
-                    as f32,
+                    .with_context(|| format!("no similarity score for `{}`", f.name))?,
             ),
             None => None,
         };

@@ -24,7 +24,8 @@ pub mod frozen;
 pub mod mlp;
 pub mod refine;
 pub mod render;
-pub mod schedule;
+/// The refinement schedules, defined beside S in `hrapr-uncertainty`.
+pub use hrapr_uncertainty::schedule;
 pub mod twist;
 
 /// Errors of the refinement module.

@@ -21,6 +21,7 @@
 
 pub mod db;
 pub mod index;
+pub mod schedule;
 pub mod score;
 pub mod synthetic;
 

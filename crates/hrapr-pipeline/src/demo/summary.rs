@@ -11,7 +11,7 @@ use hrapr_eval::gamma::{choose_gamma, GammaChoice};
 use hrapr_eval::iterations::{curves, GroupCurve};
 use hrapr_eval::metrics::Metrics;
 use hrapr_eval::scene::FilterReport;
-use hrapr_eval::scene::{errors, Schedule};
+use hrapr_eval::scene::{errors, Hierarchical};
 use hrapr_eval::sweep::{gamma_grid, sweep, SweepPoint};
 use hrapr_eval::uncertainty::{risk_coverage, CoveragePoint, Detection};
 use hrapr_geometry::PoseError;
@@ -237,7 +237,7 @@ pub(crate) fn evaluate(
         json: true,
     };
     let scene = eval::load(&args)?;
-    let schedule = Schedule {
+    let schedule = Hierarchical {
         gamma: plan.gamma,
         hs_steps: plan.hs_steps as u32,
         ls_steps: plan.ls_steps as u32,
@@ -321,7 +321,7 @@ pub(crate) fn evaluate(
         ("plan", Some(plan.gamma)),
     ] {
         let Some(g) = g else { continue };
-        let r = scene.evaluate(Some(Schedule {
+        let r = scene.evaluate(Some(Hierarchical {
             gamma: g,
             ..schedule
         }))?;

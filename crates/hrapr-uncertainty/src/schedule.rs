@@ -6,6 +6,46 @@
 use hrapr_geometry::Pose;
 use serde::{Deserialize, Serialize};
 
+/// Whether a prediction of score `s` is reliable at threshold `gamma`: S ≥ γ (a NaN score is
+/// not). The filter and every schedule decide by this.
+pub fn reliable(s: f64, gamma: f64) -> bool {
+    s >= gamma
+}
+
+/// HR-APR's two-level rule (paper §III-D): `hs_steps` when S ≥ γ (reliable), `ls_steps`
+/// otherwise. Keys are the JSON interface of `hrapr eval --json` (`schedule`).
+///
+/// ```
+/// use hrapr_uncertainty::schedule::Hierarchical;
+/// let h = Hierarchical { gamma: 0.95, hs_steps: 10, ls_steps: 50 };
+/// assert_eq!((h.steps(0.95), h.steps(0.9)), (10, 50));
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Hierarchical {
+    /// γ: S ≥ γ is reliable.
+    pub gamma: f64,
+    /// Steps for reliable queries (10 indoors, 30 outdoors).
+    pub hs_steps: u32,
+    /// Steps for the others (50).
+    pub ls_steps: u32,
+}
+
+impl Hierarchical {
+    /// Whether a query of score `s` is reliable (S ≥ γ; a NaN score is not).
+    pub fn reliable(&self, s: f64) -> bool {
+        reliable(s, self.gamma)
+    }
+
+    /// Steps for a query of score `s`.
+    pub fn steps(&self, s: f64) -> u32 {
+        if self.reliable(s) {
+            self.hs_steps
+        } else {
+            self.ls_steps
+        }
+    }
+}
+
 /// A refinement schedule.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case")]
@@ -15,21 +55,14 @@ pub enum RefineSchedule {
         /// Steps.
         steps: usize,
     },
-    /// HR-APR's: `hs` steps when S ≥ γ, `ls` otherwise.
-    Hierarchical {
-        /// γ.
-        gamma: f32,
-        /// Steps for reliable queries (10 indoors, 30 outdoors).
-        hs: usize,
-        /// Steps for the others (50).
-        ls: usize,
-    },
+    /// HR-APR's: `hs_steps` when S ≥ γ, `ls_steps` otherwise.
+    Hierarchical(Hierarchical),
     /// `max` steps at S ≤ `s_low`, `min` at S ≥ `s_high`, linear (rounded) in between.
     Continuous {
         /// Score at and below which `max` steps are spent.
-        s_low: f32,
+        s_low: f64,
         /// Score at and above which `min` steps are spent.
-        s_high: f32,
+        s_high: f64,
         /// Fewest steps.
         min: usize,
         /// Most steps.
@@ -41,12 +74,9 @@ pub enum RefineSchedule {
     /// loss) over the last `window` steps (stalled, whatever its score) — and goes on to `ls`
     /// otherwise.
     Escalate {
-        /// γ.
-        gamma: f32,
-        /// The short budget.
-        hs: usize,
-        /// The long budget.
-        ls: usize,
+        /// γ and the two budgets: `hs_steps` for every query, `ls_steps` for those that go on.
+        #[serde(flatten)]
+        rule: Hierarchical,
         /// Largest loss at step `hs` that counts as converged for a reliable query.
         max_loss: f64,
         /// Steps over which progress is measured at step `hs` (0: no stall test).
@@ -60,24 +90,18 @@ impl RefineSchedule {
     /// Steps for a query of score `s`.
     ///
     /// ```
-    /// use hrapr_refine::schedule::RefineSchedule;
-    /// let h = RefineSchedule::Hierarchical { gamma: 0.95, hs: 10, ls: 50 };
+    /// use hrapr_uncertainty::schedule::{Hierarchical, RefineSchedule};
+    /// let h = RefineSchedule::Hierarchical(Hierarchical { gamma: 0.95, hs_steps: 10, ls_steps: 50 });
     /// assert_eq!(h.steps(0.95), 10);
     /// assert_eq!(h.steps(0.949), 50);
     /// let c = RefineSchedule::Continuous { s_low: 0.8, s_high: 1.0, min: 10, max: 50 };
     /// assert_eq!(c.steps(0.9), 30);
     /// ```
-    pub fn steps(&self, s: f32) -> usize {
+    pub fn steps(&self, s: f64) -> usize {
         match *self {
             RefineSchedule::Uniform { steps } => steps,
-            RefineSchedule::Escalate { ls, .. } => ls,
-            RefineSchedule::Hierarchical { gamma, hs, ls } => {
-                if s >= gamma {
-                    hs
-                } else {
-                    ls
-                }
-            }
+            RefineSchedule::Escalate { rule, .. } => rule.ls_steps as usize,
+            RefineSchedule::Hierarchical(rule) => rule.steps(s) as usize,
             RefineSchedule::Continuous {
                 s_low,
                 s_high,
@@ -90,7 +114,7 @@ impl RefineSchedule {
                 if s >= s_high {
                     return min;
                 }
-                let u = ((s - s_low) / (s_high - s_low)) as f64;
+                let u = (s - s_low) / (s_high - s_low);
                 (max as f64 - u * (max as f64 - min as f64)).round() as usize
             }
         }
@@ -100,8 +124,9 @@ impl RefineSchedule {
     pub fn max_steps(&self) -> usize {
         match *self {
             RefineSchedule::Uniform { steps } => steps,
-            RefineSchedule::Hierarchical { hs, ls, .. }
-            | RefineSchedule::Escalate { hs, ls, .. } => hs.max(ls),
+            RefineSchedule::Hierarchical(rule) | RefineSchedule::Escalate { rule, .. } => {
+                rule.hs_steps.max(rule.ls_steps) as usize
+            }
             RefineSchedule::Continuous { min, max, .. } => min.max(max),
         }
     }
@@ -112,9 +137,10 @@ impl RefineSchedule {
     ///
     /// ```
     /// use hrapr_geometry::Pose;
-    /// use hrapr_refine::schedule::RefineSchedule;
+    /// use hrapr_uncertainty::schedule::{Hierarchical, RefineSchedule};
     /// let e = RefineSchedule::Escalate {
-    ///     gamma: 0.9, hs: 2, ls: 50, max_loss: 0.3, window: 1, min_progress: 0.03,
+    ///     rule: Hierarchical { gamma: 0.9, hs_steps: 2, ls_steps: 50 },
+    ///     max_loss: 0.3, window: 1, min_progress: 0.03,
     /// };
     /// let p = [Pose::from_centre_wxyz([0.0; 3], [1.0, 0.0, 0.0, 0.0]).unwrap(); 3];
     /// assert!(e.stops_early(0.95, &p, &[0.6, 0.4, 0.25])); // reliable and converged
@@ -123,23 +149,21 @@ impl RefineSchedule {
     /// assert!(e.stops_early(0.0, &p, &[0.6, 0.5, 0.49])); // stalled: −2 % in the last step
     /// assert!(!e.stops_early(0.95, &p[..2], &[0.6, 0.25])); // not at step hs yet
     /// ```
-    pub fn stops_early(&self, s: f32, poses: &[Pose], losses: &[f64]) -> bool {
+    pub fn stops_early(&self, s: f64, poses: &[Pose], losses: &[f64]) -> bool {
         let RefineSchedule::Escalate {
-            gamma,
-            hs,
+            rule,
             max_loss,
             window,
             min_progress,
-            ..
         } = *self
         else {
             return false;
         };
         let k = poses.len().saturating_sub(1);
-        if k != hs || losses.len() <= k {
+        if k != rule.hs_steps as usize || losses.len() <= k {
             return false;
         }
-        let converged = s >= gamma && losses[k] <= max_loss;
+        let converged = rule.reliable(s) && losses[k] <= max_loss;
         let stalled = window > 0 && k >= window && {
             let before = losses[k - window];
             before > 0.0 && (before - losses[k]) / before < min_progress
@@ -154,11 +178,11 @@ mod tests {
 
     #[test]
     fn hierarchical_selects_by_gamma_inclusive() {
-        let s = RefineSchedule::Hierarchical {
+        let s = RefineSchedule::Hierarchical(Hierarchical {
             gamma: 0.97,
-            hs: 30,
-            ls: 50,
-        };
+            hs_steps: 30,
+            ls_steps: 50,
+        });
         assert_eq!(s.steps(1.0), 30);
         assert_eq!(s.steps(0.97), 30);
         assert_eq!(s.steps(0.9699), 50);
@@ -177,12 +201,12 @@ mod tests {
         };
         let mut last = usize::MAX;
         for i in 0..=100 {
-            let n = s.steps(i as f32 / 100.0);
+            let n = s.steps(i as f64 / 100.0);
             assert!(n <= last && (10..=50).contains(&n));
             last = n;
         }
         assert_eq!(s.steps(0.5), 50);
         assert_eq!(s.steps(0.98), 10);
-        assert_eq!(s.steps(f32::NAN), 50);
+        assert_eq!(s.steps(f64::NAN), 50);
     }
 }
