@@ -37,10 +37,10 @@ pub struct EvalArgs {
     #[arg(long = "refined", value_parser = parse_refined)]
     pub refined: Vec<(u32, PathBuf)>,
     /// Steps for reliable (high-similarity) queries in the hierarchical schedule.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = Hierarchical::INDOOR.hs_steps)]
     pub hs_steps: u32,
     /// Steps for unreliable (low-similarity) queries.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = Hierarchical::INDOOR.ls_steps)]
     pub ls_steps: u32,
     /// Training ground truth, to check that the similarity file belongs to the predictions.
     #[arg(long)]

@@ -44,22 +44,22 @@ pub struct FieldTrainArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Optimisation steps.
-    #[arg(long, default_value_t = 1500)]
+    #[arg(long, default_value_t = FieldTrainConfig::default().steps)]
     pub steps: usize,
     /// Rays per step.
-    #[arg(long, default_value_t = 1024)]
+    #[arg(long, default_value_t = FieldTrainConfig::default().rays_per_step)]
     pub rays: usize,
     /// Render grid HxW.
-    #[arg(long, default_value = "30x40")]
+    #[arg(long, default_value_t = default_grid())]
     pub grid: String,
     /// Samples per ray.
-    #[arg(long, default_value_t = 48)]
+    #[arg(long, default_value_t = FieldTrainConfig::default().samples)]
     pub samples: usize,
     /// Grid resolutions, coarse to fine.
-    #[arg(long, default_value = "16,32,64", value_delimiter = ',')]
+    #[arg(long, default_values_t = FieldTrainConfig::default().resolutions, value_delimiter = ',')]
     pub resolutions: Vec<usize>,
     /// Feature channels D_f.
-    #[arg(long, default_value_t = 16)]
+    #[arg(long, default_value_t = FieldTrainConfig::default().feature_dim)]
     pub feature_dim: usize,
     /// Ignore the dataset's depth (no depth loss, no warm start).
     #[arg(long)]
@@ -78,6 +78,12 @@ pub struct FieldTrainArgs {
     /// Retrain when the field exists.
     #[arg(long)]
     pub overwrite: bool,
+}
+
+/// `--grid`'s default: the field training's render grid.
+fn default_grid() -> String {
+    let d = FieldTrainConfig::default();
+    format!("{}x{}", d.height, d.width)
 }
 
 /// Runs a `field` subcommand.
@@ -228,10 +234,10 @@ pub struct RefineArgs {
     #[arg(long)]
     pub calibration: Option<PathBuf>,
     /// Steps for reliable queries (S ≥ γ).
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = Hierarchical::INDOOR.hs_steps as usize)]
     pub hs_steps: usize,
     /// Steps for the others.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = Hierarchical::INDOOR.ls_steps as usize)]
     pub ls_steps: usize,
     /// With --similarity: a continuous schedule S_LOW,S_HIGH instead (ls steps at S ≤ S_LOW,
     /// hs at S ≥ S_HIGH, linear between).
@@ -278,20 +284,20 @@ pub struct RefineArgs {
     #[arg(long, value_enum, default_value = "adam")]
     pub optimizer: OptimizerArg,
     /// Largest rotation of one Levenberg–Marquardt step (rad).
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = PoseOptimizer::LM_MAX_ROTATION)]
     pub max_rotation_step: f64,
     /// Largest translation of one Levenberg–Marquardt step (m).
-    #[arg(long, default_value_t = 0.25)]
+    #[arg(long, default_value_t = PoseOptimizer::LM_MAX_TRANSLATION)]
     pub max_translation_step: f64,
     /// Stop a query early once its pose moved less than --stop-translation and
     /// --stop-rotation over this many steps (after the blur has faded); 0: never.
     #[arg(long, default_value_t = 0)]
     pub stop_patience: usize,
     /// Translation under which a pose counts as still (m).
-    #[arg(long, default_value_t = 0.005)]
+    #[arg(long, default_value_t = PoseModeConfig::STOP_TRANSLATION)]
     pub stop_translation: f64,
     /// Rotation under which a pose counts as still (degrees).
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = PoseModeConfig::STOP_ROTATION)]
     pub stop_rotation: f64,
     /// Refine only the first N queries (a quick look).
     #[arg(long)]
@@ -700,7 +706,7 @@ mod tests {
         let mut lm = mode;
         lm.optimizer = PoseOptimizer::LevenbergMarquardt {
             max_rotation: 0.1,
-            max_translation: 0.25,
+            max_translation: PoseOptimizer::LM_MAX_TRANSLATION,
         };
         assert_ne!(base, refine_settings(&lm, &schedule, true, &a));
         assert_ne!(

@@ -128,7 +128,20 @@ pub enum PoseOptimizer {
     },
 }
 
+impl PoseOptimizer {
+    /// Levenberg–Marquardt's default step clip (rad): wide enough for the synthetic room's
+    /// APR errors, small enough to stay in the blurred basin (docs/results.md).
+    pub const LM_MAX_ROTATION: f64 = 0.1;
+    /// Levenberg–Marquardt's default step clip (m).
+    pub const LM_MAX_TRANSLATION: f64 = 0.25;
+}
+
 impl PoseModeConfig {
+    /// Default translation under which a pose counts as still, when the early stop is on (m).
+    pub const STOP_TRANSLATION: f64 = 0.005;
+    /// Default rotation under which a pose counts as still (°).
+    pub const STOP_ROTATION: f64 = 0.1;
+
     /// NeFeS's indoor rates.
     pub fn indoor() -> Self {
         PoseModeConfig {

@@ -31,6 +31,13 @@ pub struct Hierarchical {
 }
 
 impl Hierarchical {
+    /// The paper's indoor setting: γ 0.95, 10 steps for reliable queries, 50 for the others.
+    pub const INDOOR: Self = Hierarchical {
+        gamma: 0.95,
+        hs_steps: 10,
+        ls_steps: 50,
+    };
+
     /// Whether a query of score `s` is reliable (S ≥ γ; a NaN score is not).
     pub fn reliable(&self, s: f64) -> bool {
         reliable(s, self.gamma)

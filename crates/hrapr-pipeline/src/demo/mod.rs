@@ -20,6 +20,7 @@ use hrapr_eval::gamma::GammaChoice;
 use hrapr_io::dataset::Dataset;
 use hrapr_io::pose_file::{write_pose_file, NamedPose, PoseList};
 use hrapr_learn::calibration::CalibrationDir;
+use hrapr_refine::refine::{PoseModeConfig, PoseOptimizer};
 use hrapr_synth::generate::OutputLayout;
 use hrapr_synth::scene::SceneKind;
 use std::path::{Path, PathBuf};
@@ -233,11 +234,11 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
         } else {
             refine::OptimizerArg::Adam
         },
-        max_rotation_step: 0.1,
-        max_translation_step: 0.25,
+        max_rotation_step: PoseOptimizer::LM_MAX_ROTATION,
+        max_translation_step: PoseOptimizer::LM_MAX_TRANSLATION,
         stop_patience: plan.stop_patience,
-        stop_translation: 0.005,
-        stop_rotation: 0.1,
+        stop_translation: PoseModeConfig::STOP_TRANSLATION,
+        stop_rotation: PoseModeConfig::STOP_ROTATION,
         limit: None,
         every: plan.refine_every,
         overwrite: ow,
