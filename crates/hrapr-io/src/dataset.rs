@@ -41,6 +41,40 @@ pub struct DatasetFrame {
     pub pose: Pose,
 }
 
+/// Frames' names with one pose each (`poses`, or their ground truth when `None`), as a pose
+/// list: what a pose file of a split holds. Names are unique within a dataset; a repeated one
+/// is an error naming it.
+///
+/// ```
+/// use hrapr_geometry::Pose;
+/// use hrapr_io::dataset::{frames_with_poses, DatasetFrame};
+/// let at = |x| Pose::from_centre_wxyz([x, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]).unwrap();
+/// let f = |n: &str| DatasetFrame { name: n.into(), image: n.into(), depth: None, pose: at(0.0) };
+/// let frames = [f("seq-01/a.png"), f("seq-01/b.png")];
+/// let gt = frames_with_poses(&frames, None).unwrap();
+/// let pred = frames_with_poses(&frames, Some(&[at(1.0), at(2.0)])).unwrap();
+/// assert_eq!(gt.get("seq-01/b.png"), Some(&at(0.0)));
+/// assert_eq!(pred.get("seq-01/b.png"), Some(&at(2.0)));
+/// ```
+pub fn frames_with_poses(
+    frames: &[DatasetFrame],
+    poses: Option<&[Pose]>,
+) -> Result<crate::PoseList, FormatError> {
+    let pose = |i: usize| poses.map_or(frames[i].pose, |p| p[i]);
+    crate::PoseList::from_entries(frames.iter().enumerate().map(|(i, f)| {
+        crate::pose_file::NamedPose {
+            name: f.name.clone(),
+            pose: pose(i),
+        }
+    }))
+    .map_err(|n| {
+        FormatError::file(
+            frames.first().map_or(Path::new(""), |f| f.image.as_path()),
+            format!("image name `{n}` appears twice"),
+        )
+    })
+}
+
 /// A dataset folder.
 #[derive(Debug, Clone)]
 pub struct Dataset {

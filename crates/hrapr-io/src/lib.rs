@@ -28,6 +28,7 @@ pub mod atomic;
 pub mod cambridge;
 pub mod dataset;
 mod error;
+pub mod features;
 pub mod figure;
 pub mod npy;
 mod parse;
@@ -37,6 +38,7 @@ pub mod record;
 pub mod seven_scenes;
 pub mod sfm_pgt;
 pub mod similarity;
+pub mod similarity_details;
 pub mod submission;
 
 pub use error::FormatError;

@@ -20,9 +20,9 @@ use burn::optim::decay::WeightDecayConfig;
 use burn::optim::AdamConfig;
 use burn::tensor::Device;
 use hrapr_geometry::Pose;
-use hrapr_io::dataset::{Dataset, DatasetFrame};
+use hrapr_io::dataset::{frames_with_poses, Dataset, DatasetFrame};
 use hrapr_io::npy::{write_npy_matrix, Matrix};
-use hrapr_io::pose_file::{write_pose_file, NamedPose, PoseList};
+use hrapr_io::pose_file::write_pose_file;
 
 use crate::data::PoseNormalizer;
 use crate::efficientnet::EfficientNet;
@@ -206,18 +206,11 @@ pub(crate) fn calibrate(
     // Centred views (view 0) of every training frame.
     let write = |idx: &[usize], gt: &Path, emb: &Path, preds: Option<&Path>| {
         let (es, xs, qs) = fitted.outputs(c.cache, idx, c.from_block, device);
-        let frames: Vec<&DatasetFrame> = idx.iter().map(|&i| &train[i]).collect();
-        let list = |p: &mut dyn Iterator<Item = Pose>| {
-            PoseList::from_entries(frames.iter().zip(p).map(|(f, pose)| NamedPose {
-                name: f.name.clone(),
-                pose,
-            }))
-            .map_err(|d| LearnError::file(&c.dataset.root, format!("duplicate image `{d}`")))
-        };
-        write_pose_file(gt, &list(&mut frames.iter().map(|f| f.pose))?)?;
+        let frames: Vec<DatasetFrame> = idx.iter().map(|&i| train[i].clone()).collect();
+        write_pose_file(gt, &frames_with_poses(&frames, None)?)?;
         if let Some(p) = preds {
             let poses = head_poses(&cfg.normalizer, xs, qs);
-            write_pose_file(p, &list(&mut poses.into_iter())?)?;
+            write_pose_file(p, &frames_with_poses(&frames, Some(&poses))?)?;
         }
         write_npy_matrix(
             emb,

@@ -1,12 +1,12 @@
 //! `hrapr db build` and `hrapr db info`.
 
-use crate::features::read_features;
 use crate::util::{given, Record};
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use hrapr_io::dataset::DatasetSplit;
+use hrapr_io::features::read_features;
 use hrapr_io::npy::Matrix;
-use hrapr_io::pose_file::{read_pose_file, NamedPose, PoseList};
+use hrapr_io::pose_file::read_pose_file;
 use hrapr_learn::posenet::EMBED_DIM;
 use hrapr_uncertainty::{DbMetadata, EmbeddingDtype, FeatureDb};
 use std::fmt::Write as _;
@@ -155,11 +155,7 @@ fn build_from_model(
 ) -> Result<()> {
     let (frames, inf, cfg) =
         crate::learn::infer_split(model, dataset, DatasetSplit::Train, a.batch, a.gpu)?;
-    let poses = PoseList::from_entries(frames.iter().map(|f| NamedPose {
-        name: f.name.clone(),
-        pose: f.pose,
-    }))
-    .map_err(|n| anyhow::anyhow!("duplicate image name `{n}` in the training split"))?;
+    let poses = hrapr_io::dataset::frames_with_poses(&frames, None)?;
     let feats = Matrix {
         rows: frames.len(),
         cols: EMBED_DIM,

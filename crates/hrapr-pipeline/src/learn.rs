@@ -5,7 +5,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use hrapr_io::dataset::{Dataset, DatasetFrame, DatasetSplit};
 use hrapr_io::npy::{write_npy_matrix, Matrix};
-use hrapr_io::pose_file::{write_pose_file, NamedPose, PoseList};
+use hrapr_io::pose_file::write_pose_file;
 use hrapr_learn::calibration::CalibrationDir;
 use hrapr_learn::data::{ImageTransform, PoseNormalizer};
 use hrapr_learn::efficientnet::EfficientNetKind;
@@ -339,11 +339,7 @@ pub fn run_predict(a: InferArgs) -> Result<()> {
         return Ok(());
     }
     let (frames, inf, _) = infer_split(&a.model, &a.dataset, a.split.into(), a.batch, a.gpu)?;
-    let list = PoseList::from_entries(frames.iter().zip(&inf.poses).map(|(f, p)| NamedPose {
-        name: f.name.clone(),
-        pose: *p,
-    }))
-    .map_err(|n| anyhow::anyhow!("duplicate image name `{n}` in the split"))?;
+    let list = hrapr_io::dataset::frames_with_poses(&frames, Some(&inf.poses))?;
     write_pose_file(&a.out, &list)?;
     tracing::info!("wrote {} ({} poses)", a.out.display(), list.len());
     if let Some(e) = &a.embeddings {

@@ -21,7 +21,6 @@ pub mod convert;
 pub mod db;
 pub mod demo;
 pub mod eval;
-pub mod features;
 pub mod figures;
 pub mod gamma;
 pub mod learn;

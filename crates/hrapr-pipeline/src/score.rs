@@ -1,14 +1,14 @@
 //! `hrapr score`: the similarity score S of every prediction.
 
-use crate::features::read_features;
 use crate::util::{given, Record};
 use anyhow::{bail, Result};
 use clap::Args;
+use hrapr_io::features::read_features;
 use hrapr_io::pose_file::read_pose_file;
 use hrapr_io::similarity::write_similarity_file;
+use hrapr_io::similarity_details::{write_similarity_details, SimilarityDetail};
 use hrapr_io::SimilarityList;
 use hrapr_uncertainty::{FeatureDb, ScoreConfig, SimilarityScorer};
-use std::io::Write;
 use std::path::PathBuf;
 
 /// Arguments of `hrapr score`.
@@ -110,14 +110,17 @@ pub fn run(a: ScoreArgs) -> Result<()> {
     write_similarity_file(&a.out, &list)?;
     if let Some(d) = &a.details {
         let names = scorer.db().names();
-        hrapr_io::atomic::write_atomically(d, |w: &mut dyn Write| {
-            writeln!(w, "name,score,neighbours,best_match")?;
-            for (e, s) in preds.iter().zip(&scores) {
-                let best = s.best_match.map(|i| names[i].as_str()).unwrap_or("");
-                writeln!(w, "{},{},{},{}", e.name, s.value, s.neighbours, best)?;
-            }
-            Ok(())
-        })?;
+        let rows: Vec<SimilarityDetail> = preds
+            .iter()
+            .zip(&scores)
+            .map(|(e, s)| SimilarityDetail {
+                name: e.name.clone(),
+                score: s.value as f64,
+                neighbours: s.neighbours,
+                best_match: s.best_match.map(|i| names[i].clone()),
+            })
+            .collect();
+        write_similarity_details(d, &rows)?;
     }
     let none = scores.iter().filter(|s| s.neighbours == 0).count();
     tracing::info!(

@@ -18,7 +18,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use hrapr_eval::gamma::GammaChoice;
 use hrapr_io::dataset::Dataset;
-use hrapr_io::pose_file::{write_pose_file, NamedPose, PoseList};
+use hrapr_io::pose_file::write_pose_file;
 use hrapr_learn::calibration::CalibrationDir;
 use hrapr_refine::refine::{PoseModeConfig, PoseOptimizer};
 use hrapr_synth::generate::OutputLayout;
@@ -347,11 +347,6 @@ fn calibrate(d: &DemoPaths, model: &Path, plan: &DemoPlan, ow: bool) -> Result<G
 }
 
 fn write_split(frames: &[hrapr_io::dataset::DatasetFrame], out: &Path) -> Result<()> {
-    let list = PoseList::from_entries(frames.iter().map(|f| NamedPose {
-        name: f.name.clone(),
-        pose: f.pose,
-    }))
-    .map_err(|n| anyhow::anyhow!("duplicate image name `{n}`"))?;
-    write_pose_file(out, &list)?;
+    write_pose_file(out, &hrapr_io::dataset::frames_with_poses(frames, None)?)?;
     Ok(())
 }

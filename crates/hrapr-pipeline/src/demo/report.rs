@@ -4,7 +4,7 @@
 
 use super::summary::{RowKind, SummaryRow};
 use super::{DemoPlan, DemoSummary};
-use anyhow::{Context, Result};
+use anyhow::Result;
 use base64::Engine as _;
 use hrapr_eval::iterations::GroupCurve;
 use hrapr_eval::plot::{
@@ -16,6 +16,7 @@ use hrapr_io::dataset::{load_rgb, Dataset};
 use hrapr_io::figure::{render_svg, save};
 use hrapr_io::pose_file::read_pose_file;
 use hrapr_io::similarity::read_similarity_file;
+use hrapr_io::similarity_details::read_similarity_details;
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -333,19 +334,11 @@ pub fn write(
 /// Queries beside their best-matching database images: the three highest and three lowest
 /// non-zero scores.
 fn strip(root: &Path, ds: &Dataset, plan: &DemoPlan) -> Result<String> {
-    let text = std::fs::read_to_string(root.join("similarity_details.csv"))
-        .context("reading similarity_details.csv")?;
-    let mut rows: Vec<(String, f64, String)> = Vec::new();
-    for line in text.lines().skip(1) {
-        let f: Vec<&str> = line.split(',').collect();
-        if f.len() == 4 && !f[3].is_empty() {
-            rows.push((
-                f[0].to_string(),
-                f[1].parse().unwrap_or(0.0),
-                f[3].to_string(),
-            ));
-        }
-    }
+    let mut rows: Vec<(String, f64, String)> =
+        read_similarity_details(&root.join("similarity_details.csv"))?
+            .into_iter()
+            .filter_map(|d| d.best_match.map(|b| (d.name, d.score, b)))
+            .collect();
     rows.sort_by(|a, b| b.1.total_cmp(&a.1));
     let mut pick: Vec<&(String, f64, String)> = rows.iter().take(3).collect();
     pick.extend(rows.iter().rev().take(3).rev());
