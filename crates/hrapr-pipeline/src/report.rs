@@ -1,10 +1,10 @@
 //! `hrapr report`: the paper's tables and figures from result files, as one HTML page.
 
-use crate::reproduce::default_results;
-use crate::util::{given, Record};
-use anyhow::{Context, Result};
+use crate::reproduce::{default_results, load_config, results_record};
+
+use anyhow::Result;
 use clap::Args;
-use hrapr_eval::reproduce::{reproduce, ReproduceConfig};
+use hrapr_eval::reproduce::reproduce;
 use std::path::PathBuf;
 
 /// Arguments of `hrapr report`.
@@ -32,26 +32,11 @@ pub struct ReportArgs {
 pub fn run(a: ReportArgs) -> Result<()> {
     let page = a.out.join("report.html");
     let results = a.results.clone().unwrap_or_else(default_results);
-    let apr_dir = results.join(&a.apr);
-    let record = Record::beside(
-        &page,
-        "report",
-        &a,
-        &given(&[
-            ("the results", Some(&apr_dir)),
-            ("the configuration", a.config.as_deref()),
-        ]),
-    )?;
+    let record = results_record(&page, "report", &a, &results, &a.apr, a.config.as_deref())?;
     if record.reuse(&[&page], a.overwrite) {
         return Ok(());
     }
-    let config = match &a.config {
-        Some(p) => ReproduceConfig::parse(
-            &std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
-            p,
-        )?,
-        None => ReproduceConfig::paper(),
-    };
+    let config = load_config(a.config.as_deref())?;
     let report = reproduce(&results, &a.apr, &config)?;
     let html = hrapr_eval::report::html(&report)
         .map_err(|e| anyhow::anyhow!("drawing the figures: {e}"))?;

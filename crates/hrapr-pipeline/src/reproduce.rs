@@ -7,7 +7,7 @@ use hrapr_eval::plot::{save, IterationsFigure, SweepFigure};
 use hrapr_eval::reproduce::{reproduce, ReproduceConfig};
 use hrapr_eval::sweep::to_csv;
 use std::fmt::Write as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Where the authors' result files are by default: `$HRAPR_SHARED/data/hr-apr-results`, or
 /// `../shared/data/hr-apr-results` beside the project.
@@ -46,29 +46,52 @@ pub struct ReproduceArgs {
     pub overwrite: bool,
 }
 
-/// Runs `hrapr reproduce`.
-pub fn run(args: ReproduceArgs) -> Result<String> {
-    let mut stdout = String::new();
-    let results = args.results.clone().unwrap_or_else(default_results);
-    let config = match &args.config {
+/// The scenes' settings: the file given, or the paper's.
+pub(crate) fn load_config(path: Option<&Path>) -> Result<ReproduceConfig> {
+    Ok(match path {
         Some(p) => ReproduceConfig::parse(
             &std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
             p,
         )?,
         None => ReproduceConfig::paper(),
-    };
-    let apr_dir = results.join(&args.apr);
+    })
+}
+
+/// The record of a stage over an APR's result files (and the configuration, when given).
+pub(crate) fn results_record<S: serde::Serialize>(
+    out: &Path,
+    stage: &str,
+    settings: &S,
+    results: &Path,
+    apr: &str,
+    config: Option<&Path>,
+) -> Result<Record> {
+    Record::beside(
+        out,
+        stage,
+        settings,
+        &given(&[
+            ("the results", Some(&results.join(apr))),
+            ("the configuration", config),
+        ]),
+    )
+}
+
+/// Runs `hrapr reproduce`.
+pub fn run(args: ReproduceArgs) -> Result<String> {
+    let mut stdout = String::new();
+    let results = args.results.clone().unwrap_or_else(default_results);
+    let config = load_config(args.config.as_deref())?;
     let record = match &args.out {
         Some(out) => {
             let json = out.join("tables.json");
-            let record = Record::beside(
+            let record = results_record(
                 &json,
                 "reproduce",
                 &args,
-                &given(&[
-                    ("the results", Some(&apr_dir)),
-                    ("the configuration", args.config.as_deref()),
-                ]),
+                &results,
+                &args.apr,
+                args.config.as_deref(),
             )?;
             if record.reuse(&[&json, &out.join("tables.md")], args.overwrite) {
                 let _ = write!(
