@@ -383,31 +383,8 @@ impl RefineRecord {
     }
 }
 
-/// Runs `hrapr refine`.
-pub fn run_refine(a: RefineArgs) -> Result<()> {
-    let live = a.similarity.is_some();
-    let gamma = a.gamma.resolve(a.calibration.as_deref())?;
-    let name = match (&a.similarity, &a.continuous, a.schedule) {
-        (Some(_), Some(_), _) => "continuous".to_string(),
-        (Some(_), None, ScheduleArg::Hierarchical) => "hierarchical".to_string(),
-        (Some(_), None, ScheduleArg::Escalate) => "escalate".to_string(),
-        (None, _, _) => String::new(),
-    };
-    let outputs: Vec<PathBuf> = if live {
-        vec![
-            a.out_dir.join(format!("{name}.txt")),
-            a.out_dir.join(format!("{name}.json")),
-        ]
-    } else {
-        a.steps
-            .iter()
-            .map(|n| a.out_dir.join(format!("refined_{n}.txt")))
-            .chain([a.out_dir.join("refine.json")])
-            .collect()
-    };
-    if a.steps.is_empty() || a.steps.contains(&0) && !live {
-        bail!("--steps needs positive step counts");
-    }
+/// The pose mode `a` asks for: the indoor or outdoor preset with the flags' changes.
+fn pose_mode_of(a: &RefineArgs) -> Result<PoseModeConfig> {
     let mut pose_mode = if a.outdoor {
         PoseModeConfig::outdoor()
     } else {
@@ -446,12 +423,18 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
             max_translation: a.max_translation_step,
         };
     }
+    Ok(pose_mode)
+}
+
+/// The schedule `a` asks for: uniform without scores; the paper's rule, the escalating or the
+/// continuous one with them.
+fn schedule_of(a: &RefineArgs, gamma: f64) -> Result<RefineSchedule> {
     let hierarchical = Hierarchical {
         gamma,
         hs_steps: a.hs_steps as u32,
         ls_steps: a.ls_steps as u32,
     };
-    let schedule = match (&a.similarity, &a.continuous) {
+    Ok(match (&a.similarity, &a.continuous) {
         (None, _) => RefineSchedule::Uniform {
             steps: *a.steps.iter().max().unwrap_or(&50),
         },
@@ -488,7 +471,36 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
                 max: a.ls_steps,
             }
         }
+    })
+}
+
+/// Runs `hrapr refine`.
+pub fn run_refine(a: RefineArgs) -> Result<()> {
+    let live = a.similarity.is_some();
+    let gamma = a.gamma.resolve(a.calibration.as_deref())?;
+    let name = match (&a.similarity, &a.continuous, a.schedule) {
+        (Some(_), Some(_), _) => "continuous".to_string(),
+        (Some(_), None, ScheduleArg::Hierarchical) => "hierarchical".to_string(),
+        (Some(_), None, ScheduleArg::Escalate) => "escalate".to_string(),
+        (None, _, _) => String::new(),
     };
+    let outputs: Vec<PathBuf> = if live {
+        vec![
+            a.out_dir.join(format!("{name}.txt")),
+            a.out_dir.join(format!("{name}.json")),
+        ]
+    } else {
+        a.steps
+            .iter()
+            .map(|n| a.out_dir.join(format!("refined_{n}.txt")))
+            .chain([a.out_dir.join("refine.json")])
+            .collect()
+    };
+    if a.steps.is_empty() || a.steps.contains(&0) && !live {
+        bail!("--steps needs positive step counts");
+    }
+    let pose_mode = pose_mode_of(&a)?;
+    let schedule = schedule_of(&a, gamma)?;
     // Finished outputs are reused only when they were made from these files with these
     // settings: a run with other predictions, rates, optimiser or schedule would otherwise be
     // passed off as this one.
