@@ -205,202 +205,247 @@ pub fn train_with(
         load_backbone(&mut backbone, Path::new(&cfg.weights), cfg.backbone.name())?;
     }
     let ad = device.clone().autodiff();
-    let mut optim: ModuleOptimizer = AdamConfig::new()
+    let optim: ModuleOptimizer = AdamConfig::new()
         .with_weight_decay(Some(WeightDecayConfig::new(cfg.weight_decay as f32)))
         .init();
 
     // Resume when a checkpoint of the same configuration is there.
     let ckpt_state = dir.checkpoint().join("state.json");
-    let mut history: Vec<EpochRecord> = Vec::new();
     let resumable = std::fs::read_to_string(&ckpt_state)
         .ok()
         .and_then(|t| serde_json::from_str::<CheckpointState>(&t).ok())
         .filter(|s| same_config(&s.config, &cfg));
-    let resumed_from;
+    let start = Start {
+        dataset,
+        cfg: &cfg,
+        dir: &dir,
+        device,
+        ad,
+        backbone,
+        optim,
+        resume: resumable.map(|s| s.history),
+        progress,
+    };
+    let report = match cfg.mode {
+        TrainMode::Frozen | TrainMode::Partial { .. } | TrainMode::Adapted { .. } => {
+            train_cached(start, on_epoch)?
+        }
+        TrainMode::Full => train_full(start, on_epoch)?,
+    };
+    if report.finished {
+        write_history(&dir.history(), &report.history)?;
+        write_config(&dir.config(), &cfg)?;
+        let _ = std::fs::remove_dir_all(dir.checkpoint());
+    }
+    Ok(report)
+}
+
+/// What [`train_with`] hands the loop of each mode: the data, the configuration with its
+/// refitted normaliser, the model folder, the pretrained backbone, a fresh (or resumed) optimiser
+/// and, when resuming, the history so far.
+struct Start<'a> {
+    dataset: &'a Dataset,
+    cfg: &'a ModelConfig,
+    dir: &'a ModelDir,
+    device: &'a Device,
+    ad: Device,
+    backbone: EfficientNet,
+    optim: ModuleOptimizer,
+    resume: Option<Vec<EpochRecord>>,
+    progress: Progress,
+}
+
+/// Frozen, partial and adapted training: the fixed part of the network runs once per
+/// (augmented) view, the epochs train the rest on its cached output; then the calibration model,
+/// when asked for, from the same cache.
+fn train_cached(
+    s: Start,
+    on_epoch: &mut dyn FnMut(&EpochRecord) -> ControlFlow<()>,
+) -> Result<TrainReport, LearnError> {
+    let Start {
+        dataset,
+        cfg,
+        dir,
+        device,
+        ad,
+        backbone,
+        optim,
+        resume,
+        progress,
+    } = s;
+    let from_block = match cfg.mode {
+        TrainMode::Partial { from_stage } | TrainMode::Adapted { from_stage } => {
+            Some(stage_start(from_stage).ok_or_else(|| {
+                LearnError::file(&dir.0, format!("stage {from_stage} is not within 1..=8"))
+            })?)
+        }
+        _ => None,
+    };
+    let train_weights = matches!(cfg.mode, TrainMode::Partial { .. });
+    let views = 1 + cfg.aug_copies;
+    let test_frames = &dataset.test;
+    let t0 = Instant::now();
+    let pb = bar(
+        (dataset.train.len() * views + test_frames.len()) as u64,
+        "backbone",
+        progress,
+    );
+    let cache = Cache::of(
+        &backbone,
+        &dataset.train,
+        cfg,
+        views,
+        from_block,
+        device,
+        &pb,
+    )?;
+    let cache_test = Cache::of(&backbone, test_frames, cfg, 1, from_block, device, &pb)?;
+    pb.finish_and_clear();
+    let cache_secs = t0.elapsed().as_secs_f64();
+    let all_poses: Vec<Pose> = (0..views)
+        .flat_map(|_| dataset.train.iter().map(|f| f.pose))
+        .collect();
+    let test_poses: Vec<Pose> = test_frames.iter().map(|f| f.pose).collect();
+    let run = CachedRun {
+        dir,
+        cfg,
+        cache: &cache,
+        cache_test: &cache_test,
+        poses: &all_poses,
+        test_poses: &test_poses,
+        progress,
+    };
+    let fitted = fit_on_cache(
+        &run,
+        &backbone,
+        from_block,
+        train_weights,
+        resume,
+        optim,
+        on_epoch,
+        &ad,
+    )?;
+    if fitted.fit.finished {
+        save_module(&fitted.backbone, &dir.backbone())?;
+        save_module(&fitted.head, &dir.head())?;
+        if let Some(holdout) = &cfg.calibration_holdout {
+            crate::calibration::calibrate(
+                crate::calibration::Calibrating {
+                    dataset,
+                    cfg,
+                    holdout,
+                    cache: &cache,
+                    views,
+                    from_block,
+                    train_weights,
+                    dir,
+                    progress,
+                },
+                &backbone,
+                device,
+            )?;
+        }
+    }
+    Ok(TrainReport {
+        history: fitted.fit.history,
+        cache_secs,
+        train_secs: fitted.fit.secs,
+        resumed_from: fitted.fit.resumed_from,
+        finished: fitted.fit.finished,
+    })
+}
+
+/// Full fine-tuning: backbone and head on augmented images, every epoch.
+fn train_full(
+    s: Start,
+    on_epoch: &mut dyn FnMut(&EpochRecord) -> ControlFlow<()>,
+) -> Result<TrainReport, LearnError> {
+    let (dataset, cfg, dir, device, ad, progress) =
+        (s.dataset, s.cfg, s.dir, s.device, s.ad, s.progress);
+    let mut optim = s.optim;
     let test_frames = &dataset.test;
     let test_poses: Vec<Pose> = test_frames.iter().map(|f| f.pose).collect();
-    let mut cache_secs = 0.0;
-    let t_train;
-    let mut stopped = false;
+    let mut net = PoseNet {
+        backbone: s.backbone.fork(&ad).train(),
+        head: PoseHead::new(cfg.sx, cfg.sq, &ad),
+    };
+    let mut history = Vec::new();
+    if let Some(h) = s.resume {
+        load_checkpoint_module(&mut net, &dir.checkpoint().join("posenet.bpk"))?;
+        optim = optim
+            .load(dir.checkpoint().join("optim"))
+            .map_err(|e| LearnError::file(&dir.checkpoint(), format!("optimizer state: {e:?}")))?;
+        history = h;
+    }
+    let resumed_from = history.len() + 1;
+    let t1 = Instant::now();
+    let steps_per_epoch = dataset.train.len().div_ceil(cfg.batch_size.max(1));
+    let pb = bar(
+        (cfg.epochs * steps_per_epoch) as u64,
+        "fine-tuning",
+        progress,
+    );
+    pb.set_position((history.len() * steps_per_epoch) as u64);
     let mut last_checkpoint = Instant::now();
-
-    match cfg.mode {
-        TrainMode::Frozen | TrainMode::Partial { .. } | TrainMode::Adapted { .. } => {
-            // The fixed part of the network runs once per (augmented) view; the epochs train
-            // the rest on its cached output.
-            let from_block = match cfg.mode {
-                TrainMode::Partial { from_stage } | TrainMode::Adapted { from_stage } => {
-                    Some(stage_start(from_stage).ok_or_else(|| {
-                        LearnError::file(out, format!("stage {from_stage} is not within 1..=8"))
-                    })?)
-                }
-                _ => None,
-            };
-            let train_weights = matches!(cfg.mode, TrainMode::Partial { .. });
-            let views = 1 + cfg.aug_copies;
-            let t0 = Instant::now();
-            let pb = bar(
-                (dataset.train.len() * views + test_frames.len()) as u64,
-                "backbone",
-                progress,
-            );
-            let cache = Cache::of(
-                &backbone,
-                &dataset.train,
-                &cfg,
-                views,
-                from_block,
+    let mut finished = true;
+    for epoch in resumed_from..=cfg.epochs {
+        ad.seed(cfg.seed.wrapping_add(1000 + epoch as u64));
+        let mut order: Vec<usize> = (0..dataset.train.len()).collect();
+        order.shuffle(&mut StdRng::seed_from_u64(
+            cfg.seed.wrapping_add(epoch as u64),
+        ));
+        let mut sums = LossSums::default();
+        for (b, idx) in order.chunks(cfg.batch_size.max(1)).enumerate() {
+            let frames: Vec<&DatasetFrame> = idx.iter().map(|&i| &dataset.train[i]).collect();
+            let seed = cfg.seed ^ ((epoch as u64) << 32) ^ (b as u64 * 1_000_003);
+            let x = load_batch(&frames, &cfg.transform, Some(seed), &ad)?;
+            let poses: Vec<Pose> = frames.iter().map(|f| f.pose).collect();
+            let o = net.forward(x);
+            let w = weights_of(&net.head, cfg.learn_weights);
+            net = train_step(net, o, w, &poses, cfg, &mut optim, &mut sums);
+            pb.inc(1);
+        }
+        let (vt, vr) = if test_frames.is_empty() {
+            (f64::NAN, f64::NAN)
+        } else {
+            let valid = net.valid();
+            let model = crate::model::TrainedModel::from_parts(
+                cfg.clone(),
+                valid.backbone,
+                valid.head,
                 device,
-                &pb,
-            )?;
-            let cache_test = Cache::of(&backbone, test_frames, &cfg, 1, from_block, device, &pb)?;
-            pb.finish_and_clear();
-            cache_secs = t0.elapsed().as_secs_f64();
-            let all_poses: Vec<Pose> = (0..views)
-                .flat_map(|_| train_poses.iter().copied())
-                .collect();
-            let run = CachedRun {
-                dir: &dir,
-                cfg: &cfg,
-                cache: &cache,
-                cache_test: &cache_test,
-                poses: &all_poses,
-                test_poses: &test_poses,
-                progress,
-            };
-            let resume = resumable.map(|s| s.history);
-            let fitted = fit_on_cache(
-                &run,
-                &backbone,
-                from_block,
-                train_weights,
-                resume,
-                optim,
-                on_epoch,
-                &ad,
-            )?;
-            history = fitted.fit.history.clone();
-            resumed_from = fitted.fit.resumed_from;
-            t_train = fitted.fit.secs;
-            stopped = !fitted.fit.finished;
-            if !stopped {
-                save_module(&fitted.backbone, &dir.backbone())?;
-                save_module(&fitted.head, &dir.head())?;
-                if let Some(holdout) = &cfg.calibration_holdout {
-                    let pretrained = backbone.clone();
-                    crate::calibration::calibrate(
-                        crate::calibration::Calibrating {
-                            dataset,
-                            cfg: &cfg,
-                            holdout,
-                            cache: &cache,
-                            views,
-                            from_block,
-                            train_weights,
-                            dir: &dir,
-                            progress,
-                        },
-                        &pretrained,
-                        device,
-                    )?;
-                }
-            }
-        }
-        TrainMode::Full => {
-            let mut net = PoseNet {
-                backbone: backbone.fork(&ad).train(),
-                head: PoseHead::new(cfg.sx, cfg.sq, &ad),
-            };
-            if let Some(state) = resumable {
-                load_checkpoint_module(&mut net, &dir.checkpoint().join("posenet.bpk"))?;
-                optim = optim.load(dir.checkpoint().join("optim")).map_err(|e| {
-                    LearnError::file(&dir.checkpoint(), format!("optimizer state: {e:?}"))
-                })?;
-                history = state.history;
-            }
-            resumed_from = history.len() + 1;
-            let t1 = Instant::now();
-            let steps_per_epoch = dataset.train.len().div_ceil(cfg.batch_size.max(1));
-            let pb = bar(
-                (cfg.epochs * steps_per_epoch) as u64,
-                "fine-tuning",
-                progress,
             );
-            pb.set_position((history.len() * steps_per_epoch) as u64);
-            for epoch in resumed_from..=cfg.epochs {
-                ad.seed(cfg.seed.wrapping_add(1000 + epoch as u64));
-                let mut order: Vec<usize> = (0..dataset.train.len()).collect();
-                order.shuffle(&mut StdRng::seed_from_u64(
-                    cfg.seed.wrapping_add(epoch as u64),
-                ));
-                let mut sums = LossSums::default();
-                for (b, idx) in order.chunks(cfg.batch_size.max(1)).enumerate() {
-                    let frames: Vec<&DatasetFrame> =
-                        idx.iter().map(|&i| &dataset.train[i]).collect();
-                    let seed = cfg.seed ^ ((epoch as u64) << 32) ^ (b as u64 * 1_000_003);
-                    let x = load_batch(&frames, &cfg.transform, Some(seed), &ad)?;
-                    let poses: Vec<Pose> = frames.iter().map(|f| f.pose).collect();
-                    let o = net.forward(x);
-                    let w = weights_of(&net.head, cfg.learn_weights);
-                    net = train_step(net, o, w, &poses, &cfg, &mut optim, &mut sums);
-                    pb.inc(1);
-                }
-                let (vt, vr) = if test_frames.is_empty() {
-                    (f64::NAN, f64::NAN)
-                } else {
-                    let valid = net.valid();
-                    let model = crate::model::TrainedModel::from_parts(
-                        cfg.clone(),
-                        valid.backbone,
-                        valid.head,
-                        device,
-                    );
-                    let inf = model.infer(test_frames, 16, None)?;
-                    median_errors(&inf.poses, &test_poses)
-                };
-                let record = epoch_record(epoch, &net.head, &sums, vt, vr);
-                history.push(record);
-                pb.set_message(format!("loss {:.3}", record.loss));
-                if end_epoch(
-                    &dir,
-                    &net,
-                    &optim,
-                    &cfg,
-                    &history,
-                    &mut last_checkpoint,
-                    on_epoch,
-                )? {
-                    stopped = true;
-                    break;
-                }
-            }
-            pb.finish_and_clear();
-            t_train = t1.elapsed().as_secs_f64();
-            if !stopped {
-                let valid = net.valid();
-                save_module(&valid.backbone, &dir.backbone())?;
-                save_module(&valid.head, &dir.head())?;
-            }
+            let inf = model.infer(test_frames, 16, None)?;
+            median_errors(&inf.poses, &test_poses)
+        };
+        let record = epoch_record(epoch, &net.head, &sums, vt, vr);
+        history.push(record);
+        pb.set_message(format!("loss {:.3}", record.loss));
+        if end_epoch(
+            dir,
+            &net,
+            &optim,
+            cfg,
+            &history,
+            &mut last_checkpoint,
+            on_epoch,
+        )? {
+            finished = false;
+            break;
         }
     }
-    if stopped {
-        return Ok(TrainReport {
-            history,
-            cache_secs,
-            train_secs: t_train,
-            resumed_from,
-            finished: false,
-        });
+    pb.finish_and_clear();
+    if finished {
+        let valid = net.valid();
+        save_module(&valid.backbone, &dir.backbone())?;
+        save_module(&valid.head, &dir.head())?;
     }
-    write_history(&dir.history(), &history)?;
-    write_config(&dir.config(), &cfg)?;
-    let _ = std::fs::remove_dir_all(dir.checkpoint());
     Ok(TrainReport {
         history,
-        cache_secs,
-        train_secs: t_train,
+        cache_secs: 0.0,
+        train_secs: t1.elapsed().as_secs_f64(),
         resumed_from,
-        finished: true,
+        finished,
     })
 }
 

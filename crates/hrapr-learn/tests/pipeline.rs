@@ -310,3 +310,30 @@ fn a_calibration_model_holds_out_one_sequence_and_its_files_match_a_fresh_infere
     let e = train(&ds, bad, &tmp.path().join("bad"), &device, Progress::Quiet).unwrap_err();
     assert!(e.to_string().contains("seq-99"), "{e}");
 }
+
+#[test]
+fn full_fine_tuning_trains_the_stem_too() {
+    let _one_at_a_time = serial();
+    let (tmp, ds) = tiny_room(16, 4, 13, (64, 48));
+    let device = Device::flex();
+    let mut frozen = config(2);
+    frozen.aug_copies = 0;
+    let mut full = frozen.clone();
+    full.mode = TrainMode::Full;
+    train(&ds, frozen, &tmp.path().join("f"), &device, Progress::Quiet).unwrap();
+    let report = train(&ds, full, &tmp.path().join("u"), &device, Progress::Quiet).unwrap();
+    assert!(report.finished && report.history.len() == 2);
+    // Both start from the same seeded initialisation; only full training changes the stem's
+    // weights (its BatchNorm statistics would move in training mode even with frozen weights).
+    let stem = |dir: &str| {
+        let bytes = std::fs::read(tmp.path().join(dir).join("backbone.safetensors")).unwrap();
+        let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        st.tensor("_conv_stem.weight").unwrap().data().to_vec()
+    };
+    let (f, u) = (stem("f"), stem("u"));
+    assert_eq!(f.len(), u.len());
+    assert_ne!(
+        f, u,
+        "full fine-tuning left the stem's weights as they were"
+    );
+}
