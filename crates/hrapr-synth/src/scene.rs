@@ -436,6 +436,19 @@ pub fn room(seed: u64) -> Scene {
         None,
         ([0.5, 1.1, 0.5], [w - 0.5, 1.8, d - 0.5]),
     );
+    let size = (w, h, d);
+    room_shell(&mut s, &mut r, size);
+    room_posters(&mut s, &mut r, size);
+    let (dx, wood) = room_desk(&mut s, &mut r, size);
+    room_shelves(&mut s, &mut r, size, &wood);
+    room_furniture(&mut s, &mut r, size);
+    room_objects(&mut s, &mut r, size, dx);
+    room_lights(&mut s, size);
+    s
+}
+
+/// The room's shell: a wooden floor, a plain ceiling, four textured walls.
+fn room_shell(s: &mut Scene, r: &mut Rng, (w, h, d): (f32, f32, f32)) {
     let t = 0.1;
     // Shell: floor (wooden planks), ceiling (plain, texture-poor), four walls.
     s.add(
@@ -483,6 +496,10 @@ pub fn room(seed: u64) -> Scene {
         bx([-t, 0.0, d], [w + t, h, d + t]),
         Texture::Solid([0.82, 0.84, 0.86]),
     );
+}
+
+/// Posters on three walls.
+fn room_posters(s: &mut Scene, r: &mut Rng, (w, _, d): (f32, f32, f32)) {
     // Posters on three walls.
     for (k, (x0, z0, on_x)) in [
         (0.0, 0.8, true),
@@ -516,6 +533,10 @@ pub fn room(seed: u64) -> Scene {
             s.add(bx([x0, y0, z[0]], [x0 + pw, y0 + ph, z[1]]), tex);
         }
     }
+}
+
+/// The desk against the far wall, a monitor and a keyboard; returns the desk's x and its wood.
+fn room_desk(s: &mut Scene, r: &mut Rng, (_, _, d): (f32, f32, f32)) -> (f32, Texture) {
     // Desk against the far wall: top and two side panels.
     let (dx, dz) = (r.range(0.4, 0.9), d - 0.75);
     let wood = Texture::Noise {
@@ -543,6 +564,11 @@ pub fn room(seed: u64) -> Scene {
             b: [0.3, 0.3, 0.3],
         },
     );
+    (dx, wood)
+}
+
+/// Shelves on the left wall with rows of books.
+fn room_shelves(s: &mut Scene, r: &mut Rng, (_, _, _): (f32, f32, f32), wood: &Texture) {
     // Shelves on the left wall with rows of books (repeated patterns).
     let (sz, sh) = (r.range(1.6, 2.0), 1.9);
     s.begin_group();
@@ -575,6 +601,10 @@ pub fn room(seed: u64) -> Scene {
         }
     }
     s.end_group();
+}
+
+/// A rotated cabinet, a rug and a sofa-like block.
+fn room_furniture(s: &mut Scene, r: &mut Rng, (w, _, _): (f32, f32, f32)) {
     // A cabinet, rotated, on the right; a rug (checker); a sofa-like block.
     s.add(
         Shape::Box {
@@ -605,6 +635,10 @@ pub fn room(seed: u64) -> Scene {
             seed: r.seed(),
         },
     );
+}
+
+/// Small objects: a ball, a vase, a lamp, a bin (placed by the desk at `dx`).
+fn room_objects(s: &mut Scene, r: &mut Rng, (w, _, d): (f32, f32, f32), dx: f32) {
     // Objects: a ball, a vase, a lamp, a bin.
     s.add(
         Shape::Sphere {
@@ -665,6 +699,10 @@ pub fn room(seed: u64) -> Scene {
             seed: r.seed(),
         },
     );
+}
+
+/// The ceiling light and a dimmer one.
+fn room_lights(s: &mut Scene, (w, h, d): (f32, f32, f32)) {
     s.lights.push(Light::Point {
         position: [w * 0.5, h - 0.15, d * 0.5],
         intensity: 1.1,
@@ -673,7 +711,6 @@ pub fn room(seed: u64) -> Scene {
         position: [w * 0.2, h - 0.3, d * 0.85],
         intensity: 0.35,
     });
-    s
 }
 
 /// An outdoor street of Cambridge size (≈ 70 m long): facades with windows and doors on both
@@ -697,104 +734,118 @@ pub fn street(seed: u64) -> Scene {
         },
     );
     for side in [-1.0f32, 1.0] {
-        // Pavement.
-        let (x0, x1) = if side < 0.0 {
-            (-half - 3.0, -half + 0.2)
-        } else {
-            (half - 0.2, half + 3.0)
-        };
-        s.add(
-            bx([x0, 0.0, -5.0], [x1, 0.15, len + 5.0]),
-            Texture::Bricks {
-                w: 0.4,
-                h: 0.4,
-                brick: [0.62, 0.6, 0.56],
-                mortar: [0.4, 0.4, 0.4],
-                seed: r.seed(),
-            },
-        );
-        // Buildings.
-        let mut z = -5.0;
-        while z < len + 5.0 {
-            let bw = r.range(7.0, 14.0);
-            let bh = r.range(8.0, 20.0);
-            let setback = r.range(0.0, 1.0);
-            let (fx0, fx1) = if side < 0.0 {
-                (-half - 15.0, -half - 3.0 - setback)
-            } else {
-                (half + 3.0 + setback, half + 15.0)
-            };
-            let wall = [r.range(0.55, 0.85), r.range(0.45, 0.75), r.range(0.35, 0.6)];
-            let tex = if r.f() < 0.2 {
-                Texture::Bricks {
-                    w: 0.3,
-                    h: 0.1,
-                    brick: [0.55, 0.27, 0.2],
-                    mortar: [0.75, 0.72, 0.68],
-                    seed: r.seed(),
-                }
-            } else {
-                Texture::Facade {
-                    bay: r.range(2.2, 3.5),
-                    storey: r.range(3.0, 3.8),
-                    wall,
-                    frame: [0.9, 0.9, 0.88],
-                    seed: r.seed(),
-                }
-            };
-            s.add(bx([fx0, 0.0, z], [fx1, bh, z + bw - 0.3]), tex);
-            z += bw;
-        }
-        // Lamp posts and trees along the kerb.
-        let mut z = r.range(2.0, 8.0);
-        while z < len {
-            let x = side * (half - 0.6);
-            if r.f() < 0.5 {
-                s.add(
-                    Shape::Cylinder {
-                        base: [x, 0.15, z],
-                        radius: 0.08,
-                        height: 4.5,
-                    },
-                    Texture::Solid([0.12, 0.14, 0.12]),
-                );
-                s.add(
-                    Shape::Sphere {
-                        centre: [x, 4.7, z],
-                        radius: 0.25,
-                    },
-                    Texture::Solid([0.95, 0.92, 0.7]),
-                );
-            } else {
-                s.add(
-                    Shape::Cylinder {
-                        base: [x, 0.15, z],
-                        radius: 0.18,
-                        height: 2.5,
-                    },
-                    Texture::Noise {
-                        scale: 0.05,
-                        a: [0.3, 0.2, 0.12],
-                        b: [0.4, 0.3, 0.2],
-                        seed: r.seed(),
-                    },
-                );
-                s.add(
-                    Shape::Sphere {
-                        centre: [x, 4.0, z],
-                        radius: r.range(1.4, 2.0),
-                    },
-                    Texture::Noise {
-                        scale: 0.25,
-                        a: [0.12, 0.35, 0.1],
-                        b: [0.25, 0.5, 0.15],
-                        seed: r.seed(),
-                    },
-                );
-            }
-            z += r.range(8.0, 14.0);
-        }
+        street_side(&mut s, &mut r, side, (len, half));
     }
+    street_markings(&mut s, &mut r, (len, half));
+    street_kiosks(&mut s, &mut r, half);
+    street_sun(&mut s);
+    s
+}
+
+/// One side of the street (`side` −1: left, 1: right): pavement, facades with windows and doors,
+/// lamp posts and trees.
+fn street_side(s: &mut Scene, r: &mut Rng, side: f32, (len, half): (f32, f32)) {
+    // Pavement.
+    let (x0, x1) = if side < 0.0 {
+        (-half - 3.0, -half + 0.2)
+    } else {
+        (half - 0.2, half + 3.0)
+    };
+    s.add(
+        bx([x0, 0.0, -5.0], [x1, 0.15, len + 5.0]),
+        Texture::Bricks {
+            w: 0.4,
+            h: 0.4,
+            brick: [0.62, 0.6, 0.56],
+            mortar: [0.4, 0.4, 0.4],
+            seed: r.seed(),
+        },
+    );
+    // Buildings.
+    let mut z = -5.0;
+    while z < len + 5.0 {
+        let bw = r.range(7.0, 14.0);
+        let bh = r.range(8.0, 20.0);
+        let setback = r.range(0.0, 1.0);
+        let (fx0, fx1) = if side < 0.0 {
+            (-half - 15.0, -half - 3.0 - setback)
+        } else {
+            (half + 3.0 + setback, half + 15.0)
+        };
+        let wall = [r.range(0.55, 0.85), r.range(0.45, 0.75), r.range(0.35, 0.6)];
+        let tex = if r.f() < 0.2 {
+            Texture::Bricks {
+                w: 0.3,
+                h: 0.1,
+                brick: [0.55, 0.27, 0.2],
+                mortar: [0.75, 0.72, 0.68],
+                seed: r.seed(),
+            }
+        } else {
+            Texture::Facade {
+                bay: r.range(2.2, 3.5),
+                storey: r.range(3.0, 3.8),
+                wall,
+                frame: [0.9, 0.9, 0.88],
+                seed: r.seed(),
+            }
+        };
+        s.add(bx([fx0, 0.0, z], [fx1, bh, z + bw - 0.3]), tex);
+        z += bw;
+    }
+    // Lamp posts and trees along the kerb.
+    let mut z = r.range(2.0, 8.0);
+    while z < len {
+        let x = side * (half - 0.6);
+        if r.f() < 0.5 {
+            s.add(
+                Shape::Cylinder {
+                    base: [x, 0.15, z],
+                    radius: 0.08,
+                    height: 4.5,
+                },
+                Texture::Solid([0.12, 0.14, 0.12]),
+            );
+            s.add(
+                Shape::Sphere {
+                    centre: [x, 4.7, z],
+                    radius: 0.25,
+                },
+                Texture::Solid([0.95, 0.92, 0.7]),
+            );
+        } else {
+            s.add(
+                Shape::Cylinder {
+                    base: [x, 0.15, z],
+                    radius: 0.18,
+                    height: 2.5,
+                },
+                Texture::Noise {
+                    scale: 0.05,
+                    a: [0.3, 0.2, 0.12],
+                    b: [0.4, 0.3, 0.2],
+                    seed: r.seed(),
+                },
+            );
+            s.add(
+                Shape::Sphere {
+                    centre: [x, 4.0, z],
+                    radius: r.range(1.4, 2.0),
+                },
+                Texture::Noise {
+                    scale: 0.25,
+                    a: [0.12, 0.35, 0.1],
+                    b: [0.25, 0.5, 0.15],
+                    seed: r.seed(),
+                },
+            );
+        }
+        z += r.range(8.0, 14.0);
+    }
+}
+
+/// Road markings: a dashed centre line and a zebra crossing.
+fn street_markings(s: &mut Scene, r: &mut Rng, (len, half): (f32, f32)) {
     // Road markings: dashed centre line and a zebra crossing.
     let mut z = 0.0;
     while z < len {
@@ -814,6 +865,10 @@ pub fn street(seed: u64) -> Scene {
             b: [0.25, 0.25, 0.26],
         },
     );
+}
+
+/// A kiosk and a bus shelter.
+fn street_kiosks(s: &mut Scene, r: &mut Rng, half: f32) {
     // A kiosk and a bus shelter.
     s.add(
         Shape::Box {
@@ -835,13 +890,16 @@ pub fn street(seed: u64) -> Scene {
             b: [0.8, 0.85, 0.85],
         },
     );
+}
+
+/// The sun.
+fn street_sun(s: &mut Scene) {
     let sun = [0.45f32, 0.8, 0.35];
     let n = (sun[0] * sun[0] + sun[1] * sun[1] + sun[2] * sun[2]).sqrt();
     s.lights.push(Light::Sun {
         direction: [sun[0] / n, sun[1] / n, sun[2] / n],
         intensity: 0.9,
     });
-    s
 }
 
 #[cfg(test)]
