@@ -8,11 +8,11 @@ pub mod plan;
 pub mod report;
 pub mod summary;
 
-pub use plan::DemoPlan;
+pub use plan::{DemoPlan, RefineInputs, REFINE_STEPS};
 use summary::{evaluate, Evaluation};
 pub use summary::{DemoSummary, GammaComparison, GammaRow};
 
-use crate::gamma::{self, GammaArg};
+use crate::gamma;
 use crate::{db, learn, refine, score, synth};
 use anyhow::{Context, Result};
 use clap::Args;
@@ -20,9 +20,6 @@ use hrapr_eval::gamma::GammaChoice;
 use hrapr_io::dataset::Dataset;
 use hrapr_io::pose_file::write_pose_file;
 use hrapr_learn::calibration::CalibrationDir;
-use hrapr_refine::refine::{PoseModeConfig, PoseOptimizer};
-use hrapr_synth::generate::OutputLayout;
-use hrapr_synth::scene::SceneKind;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -73,18 +70,7 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
     let room = d.p("room");
 
     stage(1, total, "generating the room (images, depth, poses)");
-    synth::run(synth::SynthArgs {
-        scene: SceneKind::Room,
-        out: room.clone(),
-        train_frames: plan.train_frames,
-        test_frames: plan.test_frames,
-        size: plan.size,
-        seed: plan.seed,
-        antialias: false,
-        layout: Some(OutputLayout::SevenScenes),
-        preview: None,
-        overwrite: ow,
-    })?;
+    synth::run(plan.synth(room.clone(), ow))?;
     let ds = Dataset::open(&room)?;
     let gt = d.p("test_gt.txt");
     let train_gt = d.p("train_gt.txt");
@@ -97,30 +83,7 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
         "training the PoseNet (E and the APR) on the pretrained Lite0 backbone",
     );
     let model = d.p("model");
-    learn::run_train(learn::TrainArgs {
-        dataset: room.clone(),
-        out: model.clone(),
-        backbone: "lite0".into(),
-        weights: "pretrained".into(),
-        full: false,
-        train_from_stage: plan.train_from_stage.map(|k| k as u8),
-        adapt_bn: plan.adapt_bn,
-        epochs: plan.epochs,
-        batch_size: 64,
-        lr: plan.lr,
-        weight_decay: 5e-4,
-        fixed_weights: false,
-        sx: 0.0,
-        sq: -3.0,
-        resize: plan.resize,
-        crop: plan.crop,
-        jitter: 0.3,
-        aug_copies: plan.aug_copies,
-        seed: plan.seed,
-        calibration_holdout: Some("last".into()),
-        gpu: a.gpu,
-        overwrite: ow,
-    })?;
+    learn::run_train(plan.train(room.clone(), model.clone(), a.gpu, ow))?;
 
     stage(
         3,
@@ -182,67 +145,22 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
         "training the feature field (colour, G's features, depth)",
     );
     let field = d.p("field");
-    refine::run_field(refine::FieldCommand::Train(refine::FieldTrainArgs {
-        dataset: room.clone(),
-        model: Some(model.clone()),
-        weights: "pretrained".into(),
-        out: field.clone(),
-        steps: plan.field_steps,
-        rays: plan.field_rays,
-        grid: format!("{}x{}", plan.grid.0, plan.grid.1),
-        samples: plan.samples,
-        resolutions: plan.resolutions.clone(),
-        feature_dim: 16,
-        no_depth: false,
-        no_exposure: false,
-        depth_band: hrapr_refine::fit::FieldTrainConfig::default().depth_band,
-        seed: plan.seed,
-        overwrite: ow,
-    }))?;
+    refine::run_field(refine::FieldCommand::Train(plan.field(
+        room.clone(),
+        model.clone(),
+        field.clone(),
+        ow,
+    )))?;
 
-    let steps: Vec<usize> = vec![5, 10, 20, 30, 40, 50];
     let rdir = d.p("refine");
-    let refine_args = |similarity: Option<PathBuf>, schedule| refine::RefineArgs {
-        hs_steps: if schedule == refine::ScheduleArg::Escalate {
-            plan.escalate_at
-        } else {
-            plan.hs_steps
-        },
+    let inputs = RefineInputs {
         field: field.clone(),
         dataset: room.clone(),
-        split: learn::SplitArg::Test,
         predictions: pred.clone(),
-        steps: steps.clone(),
         out_dir: rdir.clone(),
-        similarity,
-        gamma: GammaArg::Value(plan.gamma),
-        calibration: None,
-        ls_steps: plan.ls_steps,
-        continuous: None,
-        schedule,
-        escalate_loss: plan.escalate_loss,
-        escalate_window: plan.escalate_window,
-        escalate_progress: plan.escalate_progress,
-        verify: true,
-        outdoor: false,
-        lr_rotation: Some(plan.lr_rotation),
-        lr_translation: Some(plan.lr_translation),
-        blur_sigma: plan.blur_sigma,
-        blur_steps: plan.blur_steps,
-        optimizer: if plan.levenberg_marquardt {
-            refine::OptimizerArg::Lm
-        } else {
-            refine::OptimizerArg::Adam
-        },
-        max_rotation_step: PoseOptimizer::LM_MAX_ROTATION,
-        max_translation_step: PoseOptimizer::LM_MAX_TRANSLATION,
-        stop_patience: plan.stop_patience,
-        stop_translation: PoseModeConfig::STOP_TRANSLATION,
-        stop_rotation: PoseModeConfig::STOP_ROTATION,
-        limit: None,
-        every: plan.refine_every,
-        overwrite: ow,
     };
+    let refine_args =
+        |similarity: Option<PathBuf>, schedule| plan.refine(&inputs, similarity, schedule, ow);
     stage(
         6,
         total,
@@ -274,7 +192,7 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
         sweep: sweep_points,
         curves: iteration_curves,
         coverage,
-    } = evaluate(&d, &plan, &steps, gamma_auto)?;
+    } = evaluate(&d, &plan, REFINE_STEPS, gamma_auto)?;
     stage(10, total, "report");
     report::write(
         &d.root,

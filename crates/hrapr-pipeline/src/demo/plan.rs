@@ -1,4 +1,14 @@
-//! The sizes and settings of a demo run: the default plan and the quick one.
+//! The sizes and settings of a demo run — the default plan and the quick one — and the demo's
+//! stages as the settings of the commands they are.
+
+use crate::gamma::GammaArg;
+use crate::learn::{SplitArg, TrainArgs};
+use crate::refine::{FieldTrainArgs, OptimizerArg, RefineArgs, ScheduleArg};
+use crate::synth::SynthArgs;
+use hrapr_refine::refine::{PoseModeConfig, PoseOptimizer};
+use hrapr_synth::generate::OutputLayout;
+use hrapr_synth::scene::SceneKind;
+use std::path::PathBuf;
 
 /// Sizes of one demo run.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -154,6 +164,148 @@ impl DemoPlan {
                 ls_steps: 50,
                 seed: 0,
             }
+        }
+    }
+}
+
+/// The step counts at which the uniform run keeps its poses.
+pub const REFINE_STEPS: &[usize] = &[5, 10, 20, 30, 40, 50];
+
+/// The files a refinement stage of the demo reads and where it writes.
+#[derive(Debug, Clone)]
+pub struct RefineInputs {
+    /// The feature field.
+    pub field: PathBuf,
+    /// The room.
+    pub dataset: PathBuf,
+    /// The APR's predictions.
+    pub predictions: PathBuf,
+    /// The refinement folder.
+    pub out_dir: PathBuf,
+}
+
+/// The demo's stages as the settings of the commands they are.
+impl DemoPlan {
+    /// `hrapr synth`: the room.
+    pub fn synth(&self, out: PathBuf, overwrite: bool) -> SynthArgs {
+        SynthArgs {
+            scene: SceneKind::Room,
+            out,
+            train_frames: self.train_frames,
+            test_frames: self.test_frames,
+            size: self.size,
+            seed: self.seed,
+            antialias: false,
+            layout: Some(OutputLayout::SevenScenes),
+            preview: None,
+            overwrite,
+        }
+    }
+
+    /// `hrapr train`: E and the APR, and the calibration model (the last training sequence
+    /// held out).
+    pub fn train(&self, dataset: PathBuf, out: PathBuf, gpu: bool, overwrite: bool) -> TrainArgs {
+        TrainArgs {
+            dataset,
+            out,
+            backbone: "lite0".into(),
+            weights: "pretrained".into(),
+            full: false,
+            train_from_stage: self.train_from_stage.map(|k| k as u8),
+            adapt_bn: self.adapt_bn,
+            epochs: self.epochs,
+            batch_size: 64,
+            lr: self.lr,
+            weight_decay: 5e-4,
+            fixed_weights: false,
+            sx: 0.0,
+            sq: -3.0,
+            resize: self.resize,
+            crop: self.crop,
+            jitter: 0.3,
+            aug_copies: self.aug_copies,
+            seed: self.seed,
+            calibration_holdout: Some("last".into()),
+            gpu,
+            overwrite,
+        }
+    }
+
+    /// `hrapr field train`: the feature field, G from the model's backbone.
+    pub fn field(
+        &self,
+        dataset: PathBuf,
+        model: PathBuf,
+        out: PathBuf,
+        overwrite: bool,
+    ) -> FieldTrainArgs {
+        FieldTrainArgs {
+            dataset,
+            model: Some(model),
+            weights: "pretrained".into(),
+            out,
+            steps: self.field_steps,
+            rays: self.field_rays,
+            grid: format!("{}x{}", self.grid.0, self.grid.1),
+            samples: self.samples,
+            resolutions: self.resolutions.clone(),
+            feature_dim: 16,
+            no_depth: false,
+            no_exposure: false,
+            depth_band: hrapr_refine::fit::FieldTrainConfig::default().depth_band,
+            seed: self.seed,
+            overwrite,
+        }
+    }
+
+    /// `hrapr refine`: uniform without `similarity`, else live with `schedule`.
+    pub fn refine(
+        &self,
+        inputs: &RefineInputs,
+        similarity: Option<PathBuf>,
+        schedule: ScheduleArg,
+        overwrite: bool,
+    ) -> RefineArgs {
+        RefineArgs {
+            hs_steps: if schedule == ScheduleArg::Escalate {
+                self.escalate_at
+            } else {
+                self.hs_steps
+            },
+            field: inputs.field.clone(),
+            dataset: inputs.dataset.clone(),
+            split: SplitArg::Test,
+            predictions: inputs.predictions.clone(),
+            steps: REFINE_STEPS.to_vec(),
+            out_dir: inputs.out_dir.clone(),
+            similarity,
+            gamma: GammaArg::Value(self.gamma),
+            calibration: None,
+            ls_steps: self.ls_steps,
+            continuous: None,
+            schedule,
+            escalate_loss: self.escalate_loss,
+            escalate_window: self.escalate_window,
+            escalate_progress: self.escalate_progress,
+            verify: true,
+            outdoor: false,
+            lr_rotation: Some(self.lr_rotation),
+            lr_translation: Some(self.lr_translation),
+            blur_sigma: self.blur_sigma,
+            blur_steps: self.blur_steps,
+            optimizer: if self.levenberg_marquardt {
+                OptimizerArg::Lm
+            } else {
+                OptimizerArg::Adam
+            },
+            max_rotation_step: PoseOptimizer::LM_MAX_ROTATION,
+            max_translation_step: PoseOptimizer::LM_MAX_TRANSLATION,
+            stop_patience: self.stop_patience,
+            stop_translation: PoseModeConfig::STOP_TRANSLATION,
+            stop_rotation: PoseModeConfig::STOP_ROTATION,
+            limit: None,
+            every: self.refine_every,
+            overwrite,
         }
     }
 }
