@@ -84,86 +84,82 @@ impl DemoPlan {
     /// The default or the quick plan.
     pub fn new(quick: bool) -> Self {
         if quick {
-            DemoPlan {
-                train_frames: 240,
-                test_frames: 60,
-                size: (160, 120),
-                resize: 128,
-                crop: 112,
-                aug_copies: 1,
-                train_from_stage: Some(8),
-                adapt_bn: true,
-                epochs: 80,
-                lr: 5e-4,
-                field_steps: 200,
-                field_rays: 512,
-                grid: (12, 16),
-                samples: 24,
-                resolutions: vec![16, 32, 48],
-                refine_every: 2,
-                // The quick E's scores top out near 0.96 on its small images.
-                gamma: 0.9,
-                lr_rotation: 0.02,
-                lr_translation: 0.05,
-                levenberg_marquardt: true,
-                blur_sigma: 1.6,
-                blur_steps: 10,
-                stop_patience: 5,
-                escalate_at: 20,
-                escalate_loss: 0.4,
-                escalate_window: 10,
-                escalate_progress: 0.02,
-                dth: 0.2,
-                hs_steps: 10,
-                ls_steps: 50,
-                seed: 0,
-            }
+            Self::quick()
         } else {
-            DemoPlan {
-                train_frames: 1000,
-                test_frames: 300,
-                size: (320, 240),
-                resize: 256,
-                crop: 224,
-                aug_copies: 0,
-                // The head convolution's BatchNorm statistics re-estimated on the room while
-                // the head trains (cached stage-7 output): S separates good predictions from
-                // bad far better than with the ImageNet statistics, at about the same training
-                // time; training the head convolution's weights too did worse (docs/results.md,
-                // "Training E").
-                train_from_stage: Some(8),
-                adapt_bn: true,
-                epochs: 80,
-                lr: 5e-4,
-                field_steps: 600,
-                field_rays: 1024,
-                grid: (30, 40),
-                samples: 48,
-                resolutions: vec![16, 32, 64],
-                refine_every: 3,
-                // γ and the rates: see "What `hrapr demo` prints" in docs/results.md — the room's
-                // APR is off by 0.2–0.4 m where S is high, more than NeFeS's indoor rates
-                // (0.0087 rad, 0.01 m a step) travel in 10–50 Adam steps.
-                gamma: 0.95,
-                lr_rotation: 0.02,
-                lr_translation: 0.05,
-                // Levenberg–Marquardt from a 4-pixel blur (a tenth of the grid's width) fading
-                // over 10 steps: 50 steps cut both medians by more than 40 %, where Adam at the
-                // rates above reached −44 % / −10 % (docs/results.md).
-                levenberg_marquardt: true,
-                blur_sigma: 4.0,
-                blur_steps: 10,
-                // Stop a query once still for 5 steps: −22 % steps at the same medians (docs/results.md).
-                stop_patience: 5,
-                escalate_at: 20,
-                escalate_loss: 0.4,
-                escalate_window: 10,
-                escalate_progress: 0.02,
-                dth: 0.2,
-                hs_steps: 10,
-                ls_steps: 50,
-                seed: 0,
-            }
+            Self::default_plan()
+        }
+    }
+
+    /// The quick plan: the default's settings on a smaller room, smaller images, a smaller
+    /// field and grid, every 2nd query refined.
+    pub fn quick() -> Self {
+        DemoPlan {
+            train_frames: 240,
+            test_frames: 60,
+            size: (160, 120),
+            resize: 128,
+            crop: 112,
+            aug_copies: 1,
+            field_steps: 200,
+            field_rays: 512,
+            grid: (12, 16),
+            samples: 24,
+            resolutions: vec![16, 32, 48],
+            refine_every: 2,
+            // The quick E's scores top out near 0.96 on its small images.
+            gamma: 0.9,
+            // A tenth of the grid's width, as the default's.
+            blur_sigma: 1.6,
+            ..Self::default_plan()
+        }
+    }
+
+    /// The default plan.
+    pub fn default_plan() -> Self {
+        DemoPlan {
+            train_frames: 1000,
+            test_frames: 300,
+            size: (320, 240),
+            resize: 256,
+            crop: 224,
+            aug_copies: 0,
+            // The head convolution's BatchNorm statistics re-estimated on the room while
+            // the head trains (cached stage-7 output): S separates good predictions from
+            // bad far better than with the ImageNet statistics, at about the same training
+            // time; training the head convolution's weights too did worse (docs/results.md,
+            // "Training E").
+            train_from_stage: Some(8),
+            adapt_bn: true,
+            epochs: 80,
+            lr: 5e-4,
+            field_steps: 600,
+            field_rays: 1024,
+            grid: (30, 40),
+            samples: 48,
+            resolutions: vec![16, 32, 64],
+            refine_every: 3,
+            // γ and the rates: see "What `hrapr demo` prints" in docs/results.md — the room's
+            // APR is off by 0.2–0.4 m where S is high, more than NeFeS's indoor rates
+            // (0.0087 rad, 0.01 m a step) travel in 10–50 Adam steps.
+            gamma: 0.95,
+            lr_rotation: 0.02,
+            lr_translation: 0.05,
+            // Levenberg–Marquardt from a 4-pixel blur (a tenth of the grid's width) fading
+            // over 10 steps: 50 steps cut both medians by more than 40 %, where Adam at the
+            // rates above reached −44 % / −10 % (docs/results.md).
+            levenberg_marquardt: true,
+            blur_sigma: 4.0,
+            blur_steps: 10,
+            // Stop a query once still for 5 steps: −22 % steps at the same medians (docs/results.md).
+            stop_patience: 5,
+            escalate_at: 20,
+            escalate_loss: 0.4,
+            escalate_window: 10,
+            escalate_progress: 0.02,
+            dth: 0.2,
+            hs_steps: 10,
+            ls_steps: 50,
+            seed: 0,
         }
     }
 }
