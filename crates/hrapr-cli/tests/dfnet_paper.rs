@@ -548,6 +548,117 @@ fn convert_round_trips_through_world_to_camera_formats() {
     assert!(e.contains("input format only"), "{e}");
 }
 
+/// Every pose format of `hrapr convert` on real predictions: DFNet's fire poses through the
+/// NeFeS/DFNet matrices, a DSAC* `poses/` folder, kapture and a map-free submission come back
+/// with zero error, and the map-free confidence column is S.
+#[test]
+fn convert_round_trips_through_every_format_and_keeps_s_as_confidence() {
+    let Some(d) = dfnet() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let p = |n: &str| dir.path().join(n).display().to_string();
+    let pred = f(&d, "7Scenes/fire_predict.txt");
+    let convert = |from: &str, input: &str, to: &str, out: &str, extra: &[&str]| {
+        let mut args = vec![
+            "convert", "--from", from, "--input", input, "--to", to, "--out", out,
+        ];
+        args.extend(extra);
+        run_ok(&args)
+    };
+    let zero_error = |a: &str, b: &str| {
+        let v: Value =
+            serde_json::from_str(&run_ok(&["eval", "--gt", a, "--predictions", b, "--json"]))
+                .unwrap();
+        assert!(
+            num(&v["original"]["mean_t_m"]) < 1e-9 && num(&v["original"]["mean_r_deg"]) < 1e-5,
+            "{b}: {v}"
+        );
+    };
+    convert("hrapr", &pred, "nefes", &p("nefes.txt"), &[]);
+    convert("nefes", &p("nefes.txt"), "kapture", &p("kapture"), &[]);
+    convert("kapture", &p("kapture"), "hrapr", &p("back.txt"), &[]);
+    zero_error(&pred, &p("back.txt"));
+    // DSAC* names frames by flattened stems: compare against the ground truth renamed alike.
+    convert("hrapr", &pred, "dsac", &p("poses"), &[]);
+    convert("dsac", &p("poses"), "hrapr", &p("dsac.txt"), &[]);
+    let renamed = |src: &str, dst: &str, rename: &dyn Fn(usize, &str) -> String| {
+        let text: Vec<String> = std::fs::read_to_string(src)
+            .unwrap()
+            .lines()
+            .enumerate()
+            .map(|(i, l)| {
+                let (name, rest) = l.split_once(' ').unwrap();
+                format!("{} {rest}", rename(i, name))
+            })
+            .collect();
+        std::fs::write(dst, text.join("\n") + "\n").unwrap();
+    };
+    let stem = |_: usize, n: &str| {
+        n.replace('/', "-")
+            .trim_end_matches(".color.png")
+            .to_string()
+    };
+    renamed(&pred, &p("pred_stems.txt"), &stem);
+    zero_error(&p("pred_stems.txt"), &p("dsac.txt"));
+    // Map-free wants `seq1/frame_00000.jpg`-style frames; 7Scenes names are refused by name.
+    let sim = f(&d, "simi_ranking/fire_simi_20.txt");
+    let e = run_err(&[
+        "convert",
+        "--input",
+        &pred,
+        "--to",
+        "mapfree",
+        "--similarity",
+        &sim,
+        "--out",
+        &p("x.zip"),
+    ]);
+    assert!(
+        e.contains("frame number") && e.contains("seq-03/frame-000000.color.png"),
+        "{e}"
+    );
+    assert!(!dir.path().join("x.zip").exists());
+    let names: Vec<String> = std::fs::read_to_string(&pred)
+        .unwrap()
+        .lines()
+        .map(|l| l.split_whitespace().next().unwrap().to_string())
+        .collect();
+    let index: std::collections::HashMap<&str, usize> = names
+        .iter()
+        .enumerate()
+        .map(|(i, n)| (n.as_str(), i))
+        .collect();
+    let mapfree_name = |n: &str| format!("fire/seq1/frame_{:05}.jpg", index[n]);
+    renamed(&pred, &p("pred_mf.txt"), &|_, n| mapfree_name(n));
+    renamed(&sim, &p("sim_mf.txt"), &|_, n| mapfree_name(n));
+    convert(
+        "hrapr",
+        &p("pred_mf.txt"),
+        "mapfree",
+        &p("sub.zip"),
+        &["--similarity", &p("sim_mf.txt")],
+    );
+    convert(
+        "mapfree",
+        &p("sub.zip"),
+        "hrapr",
+        &p("mf.txt"),
+        &["--confidence-out", &p("conf.txt")],
+    );
+    zero_error(&p("pred_mf.txt"), &p("mf.txt"));
+    let scores = |path: &str| -> std::collections::BTreeMap<String, f64> {
+        std::fs::read_to_string(path)
+            .unwrap()
+            .lines()
+            .map(|l| {
+                let (n, v) = l.split_once(' ').unwrap();
+                (n.to_string(), v.trim().parse().unwrap())
+            })
+            .collect()
+    };
+    assert_eq!(scores(&p("conf.txt")), scores(&p("sim_mf.txt")));
+    assert_eq!(scores(&p("conf.txt")).len(), names.len());
+}
+
 /// `hrapr eval --json`'s `uncertainty` on every DFNet scene equals the figures that numpy and
 /// scipy compute from the same files (`scripts/uncertainty_reference.py`: Mann–Whitney U and
 /// `spearmanr`, errors by the upstream formulas), and `reproduce` carries the same per scene.

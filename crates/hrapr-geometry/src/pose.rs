@@ -37,6 +37,11 @@ impl Pose {
         Self { centre, rotation }
     }
 
+    /// The camera at the world origin, axes aligned with the world's.
+    pub fn identity() -> Self {
+        Self::new(Point3::origin(), UnitQuaternion::identity())
+    }
+
     /// A pose from a centre and raw quaternion components `(w, x, y, z)` of the
     /// camera-to-world rotation; the quaternion is normalised (files are not always exact).
     pub fn from_centre_wxyz(centre: [f64; 3], wxyz: [f64; 4]) -> Result<Self, GeometryError> {

@@ -42,6 +42,59 @@ pub fn write_bytes_atomically(path: &Path, bytes: impl AsRef<[u8]>) -> Result<()
     write_atomically(path, |w| w.write_all(bytes.as_ref()))
 }
 
+/// Writes the folder `path` through `fill`, which gets an empty temporary folder beside it; the
+/// folder replaces `path` (and whatever was there) only when `fill` succeeded, so readers never
+/// see a half-filled folder.
+///
+/// ```
+/// let dir = tempfile::tempdir().unwrap();
+/// let out = dir.path().join("poses");
+/// hrapr_io::atomic::write_dir_atomically(&out, |tmp| {
+///     hrapr_io::atomic::write_bytes_atomically(&tmp.join("a.txt"), "1")
+/// })
+/// .unwrap();
+/// assert_eq!(std::fs::read_to_string(out.join("a.txt")).unwrap(), "1");
+/// ```
+pub fn write_dir_atomically<F>(path: &Path, fill: F) -> Result<(), FormatError>
+where
+    F: FnOnce(&Path) -> Result<(), FormatError>,
+{
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).map_err(|e| FormatError::io(parent, e))?;
+    }
+    let tmp = temporary_path(path);
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir(&tmp).map_err(|e| FormatError::io(&tmp, e))?;
+    if let Err(e) = fill(&tmp) {
+        let _ = std::fs::remove_dir_all(&tmp);
+        return Err(e);
+    }
+    // The old folder moves aside first so that the new one appears in one rename.
+    let old = path.with_file_name({
+        let mut n = tmp.file_name().unwrap_or_default().to_os_string();
+        n.push(".old");
+        n
+    });
+    let had_old = path.exists();
+    let result = (|| {
+        if had_old {
+            std::fs::rename(path, &old)?;
+        }
+        std::fs::rename(&tmp, path)
+    })();
+    if let Err(e) = result {
+        let _ = std::fs::remove_dir_all(&tmp);
+        if had_old && !path.exists() {
+            let _ = std::fs::rename(&old, path);
+        }
+        return Err(FormatError::io(path, e));
+    }
+    if had_old {
+        let _ = std::fs::remove_dir_all(&old).or_else(|_| std::fs::remove_file(&old));
+    }
+    Ok(())
+}
+
 fn temporary_path(path: &Path) -> PathBuf {
     let mut name = path
         .file_name()
@@ -66,6 +119,24 @@ mod tests {
         });
         assert!(err.is_err());
         assert_eq!(std::fs::read_to_string(&target).unwrap(), "old");
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+
+    #[test]
+    fn failed_folder_leaves_the_old_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let target = dir.path().join("poses");
+        write_dir_atomically(&target, |t| write_bytes_atomically(&t.join("a"), "old")).unwrap();
+        let err = write_dir_atomically(&target, |t| {
+            write_bytes_atomically(&t.join("b"), "new")?;
+            Err(FormatError::file(t, "boom"))
+        });
+        assert!(err.is_err());
+        assert_eq!(std::fs::read_to_string(target.join("a")).unwrap(), "old");
+        assert!(!target.join("b").exists());
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+        write_dir_atomically(&target, |t| write_bytes_atomically(&t.join("b"), "new")).unwrap();
+        assert!(!target.join("a").exists());
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
     }
 

@@ -9,6 +9,10 @@
 //! | [`cambridge`] | Cambridge `dataset_{train,test}.txt` | world-to-camera quaternion, camera centre |
 //! | [`sfm_pgt`] | 7Scenes SfM pseudo GT (Brachmann et al. 2021) | world-to-camera (COLMAP) |
 //! | [`submission`] | visuallocalization.net `name qw qx qy qz tx ty tz` | world-to-camera |
+//! | [`mapfree`] | map-free benchmark submission zip, with a confidence | world-to-camera |
+//! | [`nefes`] | NeFeS/DFNet `name` + 3 × 4 `[R \| c]`, OpenGL camera axes | camera-to-world |
+//! | [`dsac`] | DSAC*/ACE `poses/*.pose.txt` 4 × 4; ACE estimates with inliers | camera-to-world; world-to-camera |
+//! | [`kapture`] | kapture `sensors/` trajectories and camera records | world-to-camera |
 //! | [`npy`] | NumPy `.npy` feature matrices | – |
 //! | [`record`] | stage records (inputs' fingerprints and settings) for safe reuse | – |
 //!
@@ -27,9 +31,13 @@
 pub mod atomic;
 pub mod cambridge;
 pub mod dataset;
+pub mod dsac;
 mod error;
 pub mod features;
 pub mod figure;
+pub mod kapture;
+pub mod mapfree;
+pub mod nefes;
 pub mod npy;
 mod parse;
 pub mod pose_file;

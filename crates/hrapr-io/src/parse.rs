@@ -99,3 +99,29 @@ pub(crate) fn read_text(path: &Path) -> Result<String, FormatError> {
 pub(crate) fn fmt_f64(v: f64) -> String {
     format!("{v}")
 }
+
+/// `qw qx qy qz tx ty tz` of the world-to-camera transform of a camera-to-world pose, the
+/// convention of COLMAP, kapture, visuallocalization.net and the map-free benchmark.
+pub(crate) fn world_to_camera_fields(pose: &hrapr_geometry::Pose) -> [f64; 7] {
+    let (r, t) = pose.to_world_to_camera();
+    let q = r.quaternion();
+    [q.w, q.i, q.j, q.k, t.x, t.y, t.z]
+}
+
+/// The camera-to-world pose of the world-to-camera fields `qw qx qy qz tx ty tz` at
+/// `start..start + 7` of a line (the quaternion of any non-zero norm).
+pub(crate) fn pose_from_world_to_camera(
+    f: &Fields<'_>,
+    start: usize,
+) -> Result<hrapr_geometry::Pose, FormatError> {
+    let q = f.numbers(start, ["qw", "qx", "qy", "qz"])?;
+    let t = f.numbers(start + 4, ["tx", "ty", "tz"])?;
+    let q = nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]);
+    if q.norm() < 1e-12 {
+        return Err(f.error("field `qw qx qy qz`: quaternion has zero norm"));
+    }
+    Ok(hrapr_geometry::Pose::from_world_to_camera(
+        nalgebra::UnitQuaternion::from_quaternion(q),
+        nalgebra::Vector3::from(t),
+    ))
+}

@@ -2,10 +2,8 @@
 //! **world-to-camera** rotation and translation (`x_cam = R x_world + t`).
 
 use crate::atomic::write_atomically;
-use crate::parse::{fmt_f64, lines, read_text};
+use crate::parse::{fmt_f64, lines, pose_from_world_to_camera, read_text, world_to_camera_fields};
 use crate::{FormatError, PoseList};
-use hrapr_geometry::Pose;
-use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use std::io::Write;
 use std::path::Path;
 
@@ -13,20 +11,11 @@ use std::path::Path;
 pub fn write_submission(path: &Path, poses: &PoseList) -> Result<(), FormatError> {
     write_atomically(path, |w: &mut dyn Write| {
         for e in poses {
-            let (r, t) = e.pose.to_world_to_camera();
-            let q = Pose::new(e.pose.centre, r).wxyz();
-            writeln!(
-                w,
-                "{} {} {} {} {} {} {} {}",
-                e.name,
-                fmt_f64(q[0]),
-                fmt_f64(q[1]),
-                fmt_f64(q[2]),
-                fmt_f64(q[3]),
-                fmt_f64(t.x),
-                fmt_f64(t.y),
-                fmt_f64(t.z)
-            )?;
+            write!(w, "{}", e.name)?;
+            for v in world_to_camera_fields(&e.pose) {
+                write!(w, " {}", fmt_f64(v))?;
+            }
+            writeln!(w)?;
         }
         Ok(())
     })
@@ -38,13 +27,7 @@ pub fn read_submission(path: &Path) -> Result<PoseList, FormatError> {
     let mut list = PoseList::new();
     for f in lines(&text, path, 0) {
         f.expect(&["name", "qw", "qx", "qy", "qz", "tx", "ty", "tz"], false)?;
-        let q = f.numbers(1, ["qw", "qx", "qy", "qz"])?;
-        let t = f.numbers(5, ["tx", "ty", "tz"])?;
-        let q = Quaternion::new(q[0], q[1], q[2], q[3]);
-        if q.norm() < 1e-12 {
-            return Err(f.error("field `qw qx qy qz`: quaternion has zero norm"));
-        }
-        let pose = Pose::from_world_to_camera(UnitQuaternion::from_quaternion(q), Vector3::from(t));
+        let pose = pose_from_world_to_camera(&f, 1)?;
         if list.push(f.fields[0].to_string(), pose).is_err() {
             return Err(f.error(format!("duplicate image name `{}`", f.fields[0])));
         }
@@ -55,7 +38,8 @@ pub fn read_submission(path: &Path) -> Result<PoseList, FormatError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::Point3;
+    use hrapr_geometry::Pose;
+    use nalgebra::{Point3, Quaternion, UnitQuaternion, Vector3};
 
     #[test]
     fn round_trip_and_convention() {

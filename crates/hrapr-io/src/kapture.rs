@@ -1,0 +1,236 @@
+//! kapture (NAVER LABS' pivot format, v1.1): a folder whose `sensors/` holds `sensors.txt`,
+//! `records_camera.txt` (`timestamp, device_id, image_path`), `trajectories.txt`
+//! (`timestamp, device_id, qw, qx, qy, qz, tx, ty, tz`, **world-to-device**) and optionally
+//! `rigs.txt` (`rig_id, sensor_id, qw, qx, qy, qz, tx, ty, tz`, rig-to-sensor).
+//!
+//! Images are named by their `image_path` (relative to `sensors/records_data/`). A written
+//! kapture has one camera, `cam0`, whose intrinsics hrapr does not know (`UNKNOWN_CAMERA`), and
+//! timestamps 0, 1, … in pose order.
+//!
+//! ```
+//! use hrapr_geometry::Pose;
+//! use hrapr_io::PoseList;
+//! let mut poses = PoseList::new();
+//! poses.push("query/frame-000000.png".into(), Pose::identity()).unwrap();
+//! let dir = tempfile::tempdir().unwrap();
+//! hrapr_io::kapture::write_kapture(&dir.path().join("kapture"), &poses).unwrap();
+//! let back = hrapr_io::kapture::read_kapture(&dir.path().join("kapture")).unwrap();
+//! assert!(back.get("query/frame-000000.png").is_some());
+//! ```
+
+use crate::atomic::{write_atomically, write_dir_atomically};
+use crate::parse::{fmt_f64, pose_from_world_to_camera, read_text, world_to_camera_fields, Fields};
+use crate::{FormatError, PoseList};
+use hrapr_geometry::Pose;
+use nalgebra::{Isometry3, Translation3};
+use std::collections::HashMap;
+use std::io::Write;
+use std::path::Path;
+
+const HEADER: &str = "# kapture format: 1.1";
+
+/// Writes `dir/sensors/{sensors,records_camera,trajectories}.txt` (replacing `dir`).
+pub fn write_kapture(dir: &Path, poses: &PoseList) -> Result<(), FormatError> {
+    for e in poses {
+        if e.name.contains(',') || e.name.trim() != e.name {
+            return Err(FormatError::file(
+                dir,
+                format!(
+                    "image `{}`: kapture paths allow no comma or surrounding space",
+                    e.name
+                ),
+            ));
+        }
+    }
+    write_dir_atomically(dir, |tmp| {
+        let sensors = tmp.join("sensors");
+        write_atomically(&sensors.join("sensors.txt"), |w: &mut dyn Write| {
+            writeln!(
+                w,
+                "{HEADER}\n# sensor_device_id, name, sensor_type, [sensor_params]+"
+            )?;
+            writeln!(w, "cam0, hrapr, camera, UNKNOWN_CAMERA")
+        })?;
+        write_atomically(&sensors.join("records_camera.txt"), |w: &mut dyn Write| {
+            writeln!(w, "{HEADER}\n# timestamp, device_id, image_path")?;
+            for (i, e) in poses.iter().enumerate() {
+                writeln!(w, "{i}, cam0, {}", e.name)?;
+            }
+            Ok(())
+        })?;
+        write_atomically(&sensors.join("trajectories.txt"), |w: &mut dyn Write| {
+            writeln!(
+                w,
+                "{HEADER}\n# timestamp, device_id, qw, qx, qy, qz, tx, ty, tz"
+            )?;
+            for (i, e) in poses.iter().enumerate() {
+                write!(w, "{i}, cam0")?;
+                for v in world_to_camera_fields(&e.pose) {
+                    write!(w, ", {}", fmt_f64(v))?;
+                }
+                writeln!(w)?;
+            }
+            Ok(())
+        })
+    })
+}
+
+/// Reads the camera images that have a pose in `trajectories.txt` (directly, or through a rig
+/// of `rigs.txt`), in `records_camera.txt` order.
+pub fn read_kapture(dir: &Path) -> Result<PoseList, FormatError> {
+    let sensors = dir.join("sensors");
+    let records_path = sensors.join("records_camera.txt");
+    let records = read_text(&records_path)?;
+    let traj_path = sensors.join("trajectories.txt");
+    let traj_text = read_text(&traj_path)?;
+    let mut trajectories: HashMap<(String, String), Isometry3<f64>> = HashMap::new();
+    for f in csv_lines(&traj_text, &traj_path) {
+        let (key, iso) = keyed_transform(&f, ["timestamp", "device_id"])?;
+        trajectories.insert(key, iso);
+    }
+    // rig → [(sensor, rig-to-sensor)]
+    let rigs_path = sensors.join("rigs.txt");
+    let mut rigs: HashMap<String, Vec<(String, Isometry3<f64>)>> = HashMap::new();
+    if rigs_path.exists() {
+        let text = read_text(&rigs_path)?;
+        for f in csv_lines(&text, &rigs_path) {
+            let ((rig, sensor), iso) = keyed_transform(&f, ["rig_device_id", "sensor_device_id"])?;
+            rigs.entry(rig).or_default().push((sensor, iso));
+        }
+    }
+    let mut list = PoseList::new();
+    for f in csv_lines(&records, &records_path) {
+        f.expect(&["timestamp", "device_id", "image_path"], false)?;
+        let (ts, device, image) = (f.fields[0], f.fields[1], f.fields[2]);
+        let direct = trajectories
+            .get(&(ts.to_string(), device.to_string()))
+            .copied();
+        let via_rig = || {
+            rigs.iter().find_map(|(rig, members)| {
+                let (_, rig_to_sensor) = members.iter().find(|(s, _)| s == device)?;
+                let world_to_rig = trajectories.get(&(ts.to_string(), rig.clone()))?;
+                Some(rig_to_sensor * world_to_rig)
+            })
+        };
+        let Some(world_to_camera) = direct.or_else(via_rig) else {
+            continue;
+        };
+        let pose = Pose::from_world_to_camera(
+            world_to_camera.rotation,
+            world_to_camera.translation.vector,
+        );
+        if list.push(image.to_string(), pose).is_err() {
+            return Err(f.error(format!("duplicate image `{image}`")));
+        }
+    }
+    if list.is_empty() {
+        return Err(FormatError::file(
+            &records_path,
+            "no image has a pose in trajectories.txt",
+        ));
+    }
+    Ok(list)
+}
+
+/// Non-comment lines of a kapture CSV file, fields trimmed.
+fn csv_lines<'a>(text: &'a str, path: &'a Path) -> impl Iterator<Item = Fields<'a>> {
+    text.lines().enumerate().filter_map(move |(i, l)| {
+        let l = l.trim();
+        (!l.is_empty() && !l.starts_with('#')).then(|| Fields {
+            path,
+            line: i + 1,
+            fields: l.split(',').map(str::trim).collect(),
+        })
+    })
+}
+
+/// `key1, key2, qw, qx, qy, qz, tx, ty, tz` → the keys and the transform.
+fn keyed_transform(
+    f: &Fields<'_>,
+    keys: [&str; 2],
+) -> Result<((String, String), Isometry3<f64>), FormatError> {
+    f.expect(
+        &[keys[0], keys[1], "qw", "qx", "qy", "qz", "tx", "ty", "tz"],
+        false,
+    )?;
+    // The same parsing as a world-to-camera pose; read back as the transform it encodes.
+    let pose = pose_from_world_to_camera(f, 2)?;
+    let (r, t) = pose.to_world_to_camera();
+    let iso = Isometry3::from_parts(Translation3::from(t), r);
+    Ok(((f.fields[0].to_string(), f.fields[1].to_string()), iso))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Point3, UnitQuaternion};
+
+    #[test]
+    fn round_trip() {
+        let mut list = PoseList::new();
+        for i in 0..4 {
+            let p = Pose::new(
+                Point3::new(0.1 * i as f64, 2.0, -1.0),
+                UnitQuaternion::from_euler_angles(0.3, -0.1 * i as f64, 2.0),
+            );
+            list.push(format!("query/seq-01/frame-{i:06}.color.png"), p)
+                .unwrap();
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let k = dir.path().join("k");
+        write_kapture(&k, &list).unwrap();
+        let text = std::fs::read_to_string(k.join("sensors/trajectories.txt")).unwrap();
+        assert!(text.starts_with(HEADER));
+        let back = read_kapture(&k).unwrap();
+        assert_eq!(back.len(), 4);
+        for (a, b) in list.iter().zip(back.iter()) {
+            assert_eq!(a.name, b.name);
+            assert!((a.pose.centre - b.pose.centre).norm() < 1e-12);
+            assert!(a.pose.rotation.angle_to(&b.pose.rotation) < 1e-9);
+        }
+    }
+
+    #[test]
+    fn rig_poses_compose() {
+        // The rig sits at the world origin rotated by Rz(0.5); the camera is 1 m along the
+        // rig's x with the rig's axes: its centre is Rz(0.5)·(1, 0, 0)... seen from the world,
+        // with world-to-camera = rig-to-camera ∘ world-to-rig.
+        let dir = tempfile::tempdir().unwrap();
+        let s = dir.path().join("sensors");
+        std::fs::create_dir_all(&s).unwrap();
+        let r = UnitQuaternion::from_euler_angles(0.0, 0.0, 0.5);
+        let wr = r.inverse().quaternion().to_owned();
+        std::fs::write(s.join("sensors.txt"), "cam1, , camera, UNKNOWN_CAMERA\n").unwrap();
+        std::fs::write(
+            s.join("records_camera.txt"),
+            "7, cam1, a.jpg\n8, cam1, b.jpg\n",
+        )
+        .unwrap();
+        std::fs::write(
+            s.join("trajectories.txt"),
+            format!("7, rig, {}, {}, {}, {}, 0, 0, 0\n", wr.w, wr.i, wr.j, wr.k),
+        )
+        .unwrap();
+        std::fs::write(s.join("rigs.txt"), "rig, cam1, 1, 0, 0, 0, -1, 0, 0\n").unwrap();
+        let poses = read_kapture(dir.path()).unwrap();
+        assert_eq!(poses.len(), 1, "b.jpg has no pose");
+        let c = poses.get("a.jpg").unwrap().centre;
+        let want = r * Point3::new(1.0, 0.0, 0.0);
+        assert!((c - want).norm() < 1e-12, "{c} vs {want}");
+    }
+
+    #[test]
+    fn errors_name_file_and_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = dir.path().join("sensors");
+        std::fs::create_dir_all(&s).unwrap();
+        std::fs::write(s.join("records_camera.txt"), "0, cam0, a.jpg\n").unwrap();
+        std::fs::write(
+            s.join("trajectories.txt"),
+            "# c\n0, cam0, 1, 0, 0, 0, 0, x, 0\n",
+        )
+        .unwrap();
+        let e = read_kapture(dir.path()).unwrap_err().to_string();
+        assert!(e.contains("trajectories.txt:2: field `ty`"), "{e}");
+    }
+}
