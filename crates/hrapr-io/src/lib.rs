@@ -35,6 +35,7 @@ pub mod dsac;
 mod error;
 pub mod features;
 pub mod figure;
+pub mod format;
 pub mod kapture;
 pub mod mapfree;
 pub mod nefes;
