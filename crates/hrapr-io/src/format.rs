@@ -12,6 +12,11 @@
 //! let (back, confidence) = read_poses(PoseFormat::Nefes, &out).unwrap();
 //! assert_eq!((back.len(), confidence), (1, None));
 //! assert_eq!("nefes".parse::<PoseFormat>().unwrap(), PoseFormat::Nefes);
+//! // The names are clap's: `--to sfm-pgt` and `"sfm-pgt".parse()` agree.
+//! for f in PoseFormat::ALL {
+//!     let clap_name = clap::ValueEnum::to_possible_value(&f).unwrap();
+//!     assert_eq!(clap_name.get_name(), f.name());
+//! }
 //! ```
 
 use crate::{FormatError, PoseList, SimilarityList};
@@ -43,6 +48,34 @@ pub enum PoseFormat {
 }
 
 impl PoseFormat {
+    /// Every format.
+    pub const ALL: [PoseFormat; 9] = [
+        PoseFormat::Hrapr,
+        PoseFormat::Cambridge,
+        PoseFormat::SfmPgt,
+        PoseFormat::Submission,
+        PoseFormat::Mapfree,
+        PoseFormat::Nefes,
+        PoseFormat::Dsac,
+        PoseFormat::Ace,
+        PoseFormat::Kapture,
+    ];
+
+    /// The command-line name (`sfm-pgt`, `mapfree`, …).
+    pub fn name(self) -> &'static str {
+        match self {
+            PoseFormat::Hrapr => "hrapr",
+            PoseFormat::Cambridge => "cambridge",
+            PoseFormat::SfmPgt => "sfm-pgt",
+            PoseFormat::Submission => "submission",
+            PoseFormat::Mapfree => "mapfree",
+            PoseFormat::Nefes => "nefes",
+            PoseFormat::Dsac => "dsac",
+            PoseFormat::Ace => "ace",
+            PoseFormat::Kapture => "kapture",
+        }
+    }
+
     /// Whether the format carries a per-image confidence (S for map-free, inliers for ACE).
     pub fn has_confidence(self) -> bool {
         matches!(self, PoseFormat::Mapfree | PoseFormat::Ace)
@@ -52,13 +85,13 @@ impl PoseFormat {
 impl std::str::FromStr for PoseFormat {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        <Self as clap::ValueEnum>::from_str(s, true).map_err(|_| {
-            let names: Vec<String> = <Self as clap::ValueEnum>::value_variants()
-                .iter()
-                .filter_map(|v| clap::ValueEnum::to_possible_value(v).map(|p| p.get_name().to_string()))
-                .collect();
-            format!("unknown pose format `{s}` (one of {})", names.join(", "))
-        })
+        Self::ALL
+            .into_iter()
+            .find(|f| f.name().eq_ignore_ascii_case(s))
+            .ok_or_else(|| {
+                let names: Vec<&str> = Self::ALL.iter().map(|f| f.name()).collect();
+                format!("unknown pose format `{s}` (one of {})", names.join(", "))
+            })
     }
 }
 

@@ -90,6 +90,12 @@ impl SimilarityScorer {
         }
     }
 
+    /// The database, giving up the index (to index it again for another radius without a
+    /// copy: `SimilarityScorer::new(scorer.into_db(), other)`).
+    pub fn into_db(self) -> FeatureDb {
+        self.db
+    }
+
     /// The database.
     pub fn db(&self) -> &FeatureDb {
         &self.db
