@@ -1,0 +1,26 @@
+//! Any absolute pose regressor (APR) or feature extractor E exported to ONNX, run by tract
+//! (pure Rust, no runtime to install), as HR-APR's APR or E.
+//!
+//! The graph's first input is a float32 NCHW RGB batch. [`OnnxConfig`] says how images become
+//! that batch ([`Normalize`], an input size) and which outputs hold the position, the rotation
+//! ([`RotationFormat`]) and the embedding; [`OnnxModel`] checks the graph against it when it
+//! loads, so that a wrong input rank or a missing output is an error naming the file and the
+//! graph's own inputs and outputs.
+//!
+//! ```no_run
+//! use hrapr_onnx::{OnnxConfig, OnnxModel};
+//! let model = OnnxModel::load("apr.onnx".as_ref(), &OnnxConfig::default()).unwrap();
+//! let img = image::open("frame.png").unwrap().to_rgb8();
+//! let out = model.run(&[img]).unwrap();
+//! println!("{:?}", out.poses.unwrap()[0]);
+//! ```
+#![deny(missing_docs)]
+
+mod config;
+mod decode;
+mod model;
+mod preprocess;
+
+pub use config::{Normalize, OnnxConfig, RotationFormat};
+pub use model::{OnnxError, OnnxModel, Outputs};
+pub use preprocess::to_nchw;
