@@ -1,6 +1,7 @@
 //! `hrapr train`, `hrapr extract`, `hrapr predict`: the built-in E / PoseNet on a dataset folder.
 
-use crate::util::{progress, Record};
+use crate::onnx::OnnxArgs;
+use crate::util::{given, progress, Record};
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use hrapr_io::dataset::{Dataset, DatasetFrame, DatasetSplit};
@@ -225,8 +226,17 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
 #[derive(Args, Debug, serde::Serialize)]
 pub struct InferArgs {
     /// Trained model folder (from `hrapr train`).
-    #[arg(long)]
-    pub model: PathBuf,
+    #[arg(long, required_unless_present = "onnx")]
+    pub model: Option<PathBuf>,
+    /// An APR (predict) or feature extractor E (extract) exported to ONNX, run by tract
+    /// instead of a trained model; its first input is a float32 NCHW RGB batch.
+    #[arg(long, conflicts_with_all = ["model", "gpu"])]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub onnx: Option<PathBuf>,
+    /// With --onnx: how to feed and read the graph.
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub onnx_io: OnnxArgs,
     /// Dataset folder.
     #[arg(long)]
     pub dataset: PathBuf,
@@ -253,13 +263,50 @@ pub struct InferArgs {
 
 impl InferArgs {
     fn record(&self, stage: &str) -> Result<Record> {
-        Record::beside(
-            &self.out,
-            stage,
-            self,
-            &[("the model", &self.model), ("the dataset", &self.dataset)],
-        )
+        let model = self.onnx.as_ref().or(self.model.as_ref());
+        let inputs = given(&[
+            ("the model", model.map(PathBuf::as_path)),
+            ("the dataset", Some(&self.dataset)),
+        ]);
+        Record::beside(&self.out, stage, self, &inputs)
     }
+
+    /// What the split gave: frames, poses (predict) and embeddings with their dimension,
+    /// from the trained model or the ONNX graph.
+    fn infer(&self, poses: bool) -> Result<Inferred> {
+        let split = self.split.into();
+        match (&self.onnx, &self.model) {
+            (Some(path), _) => {
+                let config = self.onnx_io.config(poses);
+                let (frames, out) = crate::onnx::infer_split(path, &config, &self.dataset, split)?;
+                Ok(Inferred {
+                    frames,
+                    poses: out.poses.unwrap_or_default(),
+                    embeddings: out.embeddings,
+                    dim: out.embedding_dim,
+                })
+            }
+            (None, Some(model)) => {
+                let (frames, inf, _) =
+                    infer_split(model, &self.dataset, split, self.batch, self.gpu)?;
+                Ok(Inferred {
+                    frames,
+                    poses: inf.poses,
+                    embeddings: Some(inf.embeddings),
+                    dim: EMBED_DIM,
+                })
+            }
+            (None, None) => bail!("give --model or --onnx"),
+        }
+    }
+}
+
+/// Frames of a split with their poses and embeddings (`[N, dim]`).
+struct Inferred {
+    frames: Vec<DatasetFrame>,
+    poses: Vec<hrapr_geometry::Pose>,
+    embeddings: Option<Vec<f32>>,
+    dim: usize,
 }
 
 /// Embeddings and poses of a dataset split, with a progress bar.
@@ -300,18 +347,24 @@ pub fn run_extract(a: InferArgs) -> Result<()> {
     if record.reuse(&[&a.out, &names], a.overwrite) {
         return Ok(());
     }
-    let (frames, inf, _) = infer_split(&a.model, &a.dataset, a.split.into(), a.batch, a.gpu)?;
-    write_embeddings(&a.out, &frames, inf.embeddings)?;
+    let inf = a.infer(false)?;
+    let embeddings = inf.embeddings.context("the model gave no embeddings")?;
+    write_embeddings(&a.out, &inf.frames, embeddings, inf.dim)?;
     record.done()
 }
 
-fn write_embeddings(out: &Path, frames: &[DatasetFrame], embeddings: Vec<f32>) -> Result<()> {
+fn write_embeddings(
+    out: &Path,
+    frames: &[DatasetFrame],
+    embeddings: Vec<f32>,
+    dim: usize,
+) -> Result<()> {
     let names = names_path(out);
     write_npy_matrix(
         out,
         &Matrix {
             rows: frames.len(),
-            cols: EMBED_DIM,
+            cols: dim,
             data: embeddings,
         },
     )?;
@@ -321,7 +374,7 @@ fn write_embeddings(out: &Path, frames: &[DatasetFrame], embeddings: Vec<f32>) -
         "wrote {} ({} × {}) and {}",
         out.display(),
         frames.len(),
-        EMBED_DIM,
+        dim,
         names.display()
     );
     Ok(())
@@ -338,12 +391,16 @@ pub fn run_predict(a: InferArgs) -> Result<()> {
     ) {
         return Ok(());
     }
-    let (frames, inf, _) = infer_split(&a.model, &a.dataset, a.split.into(), a.batch, a.gpu)?;
-    let list = hrapr_io::dataset::frames_with_poses(&frames, Some(&inf.poses))?;
+    if a.embeddings.is_some() && a.onnx.is_some() && a.onnx_io.embedding_output.is_none() {
+        bail!("--embeddings with --onnx needs --embedding-output NAME");
+    }
+    let inf = a.infer(true)?;
+    let list = hrapr_io::dataset::frames_with_poses(&inf.frames, Some(&inf.poses))?;
     write_pose_file(&a.out, &list)?;
     tracing::info!("wrote {} ({} poses)", a.out.display(), list.len());
     if let Some(e) = &a.embeddings {
-        write_embeddings(e, &frames, inf.embeddings)?;
+        let embeddings = inf.embeddings.context("the model gave no embeddings")?;
+        write_embeddings(e, &inf.frames, embeddings, inf.dim)?;
     }
     record.done()
 }

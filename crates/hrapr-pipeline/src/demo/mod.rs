@@ -93,7 +93,9 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
     let pred = d.p("predictions.txt");
     let feats = d.p("test_features.npy");
     learn::run_predict(learn::InferArgs {
-        model: model.clone(),
+        model: Some(model.clone()),
+        onnx: None,
+        onnx_io: Default::default(),
         dataset: room.clone(),
         split: learn::SplitArg::Test,
         out: pred.clone(),
