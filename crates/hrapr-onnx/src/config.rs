@@ -47,6 +47,9 @@ pub struct OnnxConfig {
     pub embedding_output: Option<String>,
     /// Read poses at all (`false` for a feature extractor E, which has only an embedding).
     pub poses: bool,
+    /// Images a run when the graph's batch dimension is free; `None`: 8. A graph with a fixed
+    /// batch runs at its own.
+    pub batch: Option<usize>,
 }
 
 impl OnnxConfig {

@@ -47,7 +47,7 @@ pub struct OnnxModel {
     embedding: Option<usize>,
 }
 
-/// The batch a graph with a free batch dimension is run at (the last one is padded).
+/// The batch a graph with a free batch dimension is run at by default (the last one is padded).
 const FREE_BATCH: usize = 8;
 
 impl OnnxModel {
@@ -117,7 +117,7 @@ impl OnnxModel {
                 )))
             }
         };
-        let batch = dims[0].map_or(FREE_BATCH, |b| b as usize);
+        let batch = dims[0].map_or(config.batch.unwrap_or(FREE_BATCH).max(1), |b| b as usize);
         let names: Vec<String> = model
             .output_outlets()
             .map_err(tract)?

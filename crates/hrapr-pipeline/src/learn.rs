@@ -277,7 +277,7 @@ impl InferArgs {
         let split = self.split.into();
         match (&self.onnx, &self.model) {
             (Some(path), _) => {
-                let config = self.onnx_io.config(poses);
+                let config = self.onnx_io.config(poses, self.batch);
                 let (frames, out) = crate::onnx::infer_split(path, &config, &self.dataset, split)?;
                 Ok(Inferred {
                     frames,

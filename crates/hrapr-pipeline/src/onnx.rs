@@ -56,8 +56,9 @@ fn parse_size(s: &str) -> Result<(u32, u32), String> {
 }
 
 impl OnnxArgs {
-    /// The model's configuration; `poses`: an APR (else a feature extractor).
-    pub fn config(&self, poses: bool) -> OnnxConfig {
+    /// The model's configuration; `poses`: an APR (else a feature extractor); `batch`: images
+    /// a run when the graph's batch is free.
+    pub fn config(&self, poses: bool, batch: usize) -> OnnxConfig {
         OnnxConfig {
             input_size: self.input_size,
             normalize: self.normalize.unwrap_or_default(),
@@ -66,6 +67,7 @@ impl OnnxArgs {
             rotation_format: self.rotation_format.unwrap_or_default(),
             embedding_output: self.embedding_output.clone(),
             poses,
+            batch: Some(batch),
         }
     }
 }
