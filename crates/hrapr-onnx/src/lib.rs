@@ -18,6 +18,7 @@
 
 mod config;
 mod decode;
+pub mod graph;
 mod model;
 mod preprocess;
 

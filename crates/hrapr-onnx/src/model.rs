@@ -55,12 +55,41 @@ impl OnnxModel {
     /// with 3 channels, of a fixed size or the one `config` gives; the named outputs must
     /// exist with the number of values their meaning needs.
     pub fn load(path: &Path, config: &OnnxConfig) -> Result<Self, OnnxError> {
+        let model = tract_onnx::onnx()
+            .model_for_path(path)
+            .map_err(|e| OnnxError {
+                path: path.to_path_buf(),
+                message: format!("{e:#}"),
+            })?;
+        Self::from_inference(model, path, config)
+    }
+
+    /// As [`OnnxModel::load`], from a graph built in memory ([`crate::graph::GraphBuilder`]);
+    /// `label` names it in errors.
+    pub fn from_proto(
+        proto: &tract_onnx::pb::ModelProto,
+        label: &Path,
+        config: &OnnxConfig,
+    ) -> Result<Self, OnnxError> {
+        let model = tract_onnx::onnx()
+            .model_for_proto_model(proto)
+            .map_err(|e| OnnxError {
+                path: label.to_path_buf(),
+                message: format!("{e:#}"),
+            })?;
+        Self::from_inference(model, label, config)
+    }
+
+    fn from_inference(
+        model: InferenceModel,
+        path: &Path,
+        config: &OnnxConfig,
+    ) -> Result<Self, OnnxError> {
         let err = |message: String| OnnxError {
             path: path.to_path_buf(),
             message,
         };
         let tract = |e: TractError| err(format!("{e:#}"));
-        let model = tract_onnx::onnx().model_for_path(path).map_err(tract)?;
         let inputs = model.input_outlets().map_err(tract)?.to_vec();
         let Some(&input) = inputs.first() else {
             return Err(err("the graph has no input".into()));
@@ -248,15 +277,7 @@ impl OnnxModel {
 
     /// Runs images through the graph, `batch` at a time (the last batch padded with zeros).
     pub fn run(&self, images: &[RgbImage]) -> Result<Outputs, OnnxError> {
-        let err = |message: String| OnnxError {
-            path: self.path.clone(),
-            message,
-        };
-        let mut out = Outputs {
-            poses: self.position.map(|_| Vec::with_capacity(images.len())),
-            embeddings: self.embedding.map(|_| Vec::new()),
-            embedding_dim: self.embedding_dim().unwrap_or(0),
-        };
+        let mut out = self.empty_outputs(images.len());
         let plane = (self.width * self.height) as usize;
         let mut data = Vec::with_capacity(self.batch * 3 * plane);
         for chunk in images.chunks(self.batch) {
@@ -270,39 +291,81 @@ impl OnnxModel {
                     &mut data,
                 );
             }
-            data.resize(self.batch * 3 * plane, 0.0);
-            let shape = [self.batch, 3, self.height as usize, self.width as usize];
-            let input = Tensor::from_shape(&shape, &data).map_err(|e| err(format!("{e:#}")))?;
-            let results = self
-                .plan
-                .run(tvec![input.into()])
-                .map_err(|e| err(format!("running the graph: {e:#}")))?;
-            let values = |i: usize| -> Result<&[f32], OnnxError> {
-                let name = &self.outputs[i].0;
-                results[i]
-                    .to_plain_array_view::<f32>()
-                    .map_err(|e| err(format!("output `{name}`: {e:#}")))?
-                    .to_slice()
-                    .ok_or_else(|| err(format!("output `{name}` is not contiguous")))
-            };
-            for k in 0..chunk.len() {
-                let row = |i: usize| -> Result<&[f32], OnnxError> {
-                    let n = self.outputs[i].1;
-                    Ok(&values(i)?[k * n..(k + 1) * n])
-                };
-                if let (Some(p), Some(r), Some(poses)) =
-                    (self.position, self.rotation, &mut out.poses)
-                {
-                    let pose = decode::pose(row(p)?, row(r)?, p == r, self.config.rotation_format)
-                        .map_err(|m| err(format!("image {}: {m}", poses.len())))?;
-                    poses.push(pose);
-                }
-                if let (Some(e), Some(emb)) = (self.embedding, &mut out.embeddings) {
-                    emb.extend_from_slice(row(e)?);
-                }
-            }
+            self.run_batch(&mut data, chunk.len(), &mut out)?;
         }
         Ok(out)
+    }
+
+    /// Runs `n` images already in the graph's layout (`[n, 3, H, W]` row-major, normalised).
+    pub fn run_tensor(&self, data: &[f32], n: usize) -> Result<Outputs, OnnxError> {
+        let per = 3 * (self.width * self.height) as usize;
+        if data.len() != n * per {
+            return Err(OnnxError {
+                path: self.path.clone(),
+                message: format!("{} values for {n} images of 3 × {}", data.len(), per / 3),
+            });
+        }
+        let mut out = self.empty_outputs(n);
+        let mut buf = Vec::with_capacity(self.batch * per);
+        for chunk in data.chunks(self.batch * per) {
+            buf.clear();
+            buf.extend_from_slice(chunk);
+            self.run_batch(&mut buf, chunk.len() / per, &mut out)?;
+        }
+        Ok(out)
+    }
+
+    fn empty_outputs(&self, n: usize) -> Outputs {
+        Outputs {
+            poses: self.position.map(|_| Vec::with_capacity(n)),
+            embeddings: self.embedding.map(|_| Vec::new()),
+            embedding_dim: self.embedding_dim().unwrap_or(0),
+        }
+    }
+
+    /// Runs one batch of `count` images in `data` (padded here to the batch) into `out`.
+    fn run_batch(
+        &self,
+        data: &mut Vec<f32>,
+        count: usize,
+        out: &mut Outputs,
+    ) -> Result<(), OnnxError> {
+        let err = |message: String| OnnxError {
+            path: self.path.clone(),
+            message,
+        };
+        let plane = (self.width * self.height) as usize;
+        data.resize(self.batch * 3 * plane, 0.0);
+        let shape = [self.batch, 3, self.height as usize, self.width as usize];
+        let input = Tensor::from_shape(&shape, data).map_err(|e| err(format!("{e:#}")))?;
+        let results = self
+            .plan
+            .run(tvec![input.into()])
+            .map_err(|e| err(format!("running the graph: {e:#}")))?;
+        let values = |i: usize| -> Result<&[f32], OnnxError> {
+            let name = &self.outputs[i].0;
+            results[i]
+                .to_plain_array_view::<f32>()
+                .map_err(|e| err(format!("output `{name}`: {e:#}")))?
+                .to_slice()
+                .ok_or_else(|| err(format!("output `{name}` is not contiguous")))
+        };
+        for k in 0..count {
+            let row = |i: usize| -> Result<&[f32], OnnxError> {
+                let n = self.outputs[i].1;
+                Ok(&values(i)?[k * n..(k + 1) * n])
+            };
+            if let (Some(p), Some(r), Some(poses)) = (self.position, self.rotation, &mut out.poses)
+            {
+                let pose = decode::pose(row(p)?, row(r)?, p == r, self.config.rotation_format)
+                    .map_err(|m| err(format!("image {}: {m}", poses.len())))?;
+                poses.push(pose);
+            }
+            if let (Some(e), Some(emb)) = (self.embedding, &mut out.embeddings) {
+                emb.extend_from_slice(row(e)?);
+            }
+        }
+        Ok(())
     }
 }
 
