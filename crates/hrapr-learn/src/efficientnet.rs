@@ -49,7 +49,7 @@ impl EfficientNetKind {
 pub const HEAD_CHANNELS: usize = 1280;
 
 /// One stage of MBConv blocks: (repeats, kernel, stride, expand ratio, in, out).
-const STAGES: [(usize, usize, usize, usize, usize, usize); 7] = [
+pub(crate) const STAGES: [(usize, usize, usize, usize, usize, usize); 7] = [
     (1, 3, 1, 1, 32, 16),
     (2, 3, 2, 6, 16, 24),
     (2, 5, 2, 6, 24, 40),
@@ -59,7 +59,7 @@ const STAGES: [(usize, usize, usize, usize, usize, usize); 7] = [
     (1, 3, 1, 6, 192, 320),
 ];
 
-const BN_EPS: f64 = 1e-3;
+pub(crate) const BN_EPS: f64 = 1e-3;
 
 fn conv(
     c_in: usize,

@@ -23,6 +23,7 @@ pub mod efficientnet;
 pub mod loss;
 pub mod model;
 pub mod posenet;
+pub mod tract;
 pub mod train;
 pub mod weights;
 
@@ -50,6 +51,9 @@ pub enum LearnError {
     /// A device is not available in this build.
     #[error("{0}")]
     Device(String),
+    /// Running a network failed (an input of the wrong size, say).
+    #[error("running the network: {0}")]
+    Run(String),
 }
 
 impl LearnError {

@@ -91,6 +91,46 @@ pub struct ModelConfig {
 impl ModelConfig {
     /// The folder format written by this version.
     pub const FORMAT: u32 = 1;
+
+    /// The configuration of a model folder whose weights come from elsewhere (not trained by
+    /// `hrapr train`): what inference needs, the training fields at `hrapr train`'s defaults
+    /// for the record, `dataset` naming where the weights came from.
+    ///
+    /// ```
+    /// use hrapr_learn::data::{ImageTransform, PoseNormalizer};
+    /// use hrapr_learn::efficientnet::EfficientNetKind;
+    /// use hrapr_learn::model::ModelConfig;
+    /// let t = ImageTransform { resize_short: 256, crop: 224, jitter: 0.0 };
+    /// let n = PoseNormalizer { mean: [0.0; 3], scale: 1.0 };
+    /// let c = ModelConfig::imported(EfficientNetKind::Lite0, t, n, "converted");
+    /// assert_eq!(c.transform.crop, 224);
+    /// ```
+    pub fn imported(
+        backbone: EfficientNetKind,
+        transform: ImageTransform,
+        normalizer: PoseNormalizer,
+        dataset: &str,
+    ) -> Self {
+        ModelConfig {
+            format: Self::FORMAT,
+            backbone,
+            weights: "none".into(),
+            mode: TrainMode::Frozen,
+            transform,
+            normalizer,
+            epochs: 0,
+            batch_size: 64,
+            lr: 1e-4,
+            weight_decay: 5e-4,
+            learn_weights: true,
+            sx: 0.0,
+            sq: -3.0,
+            aug_copies: 0,
+            seed: 0,
+            dataset: dataset.into(),
+            calibration_holdout: None,
+        }
+    }
 }
 
 /// Paths inside a model folder.

@@ -17,6 +17,8 @@
 //! assert_eq!(out.embeddings.unwrap(), vec![1.5, 2.5]);
 //! ```
 
+/// tract's ONNX protobuf types ([`ModelProto`] is what [`GraphBuilder::finish`] returns).
+pub use tract_onnx::pb;
 use tract_onnx::pb::{
     attribute_proto::AttributeType, tensor_proto::DataType, tensor_shape_proto::dimension,
     tensor_shape_proto::Dimension, type_proto, AttributeProto, GraphProto, ModelProto, NodeProto,
@@ -189,6 +191,11 @@ impl GraphBuilder {
     /// Elementwise sum or product.
     pub fn binary(&mut self, op: &str, a: &str, b: &str) -> String {
         self.node(op, &[a, b], vec![])
+    }
+
+    /// Tensors joined along `axis`.
+    pub fn concat(&mut self, xs: &[&str], axis: i64) -> String {
+        self.node("Concat", xs, vec![int("axis", axis)])
     }
 
     /// Mean over H and W, kept as `[N, C, 1, 1]`.

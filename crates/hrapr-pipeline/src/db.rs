@@ -40,6 +40,9 @@ pub struct BuildArgs {
     /// Run --model on GPU 0 (needs the cuda feature).
     #[arg(long)]
     pub gpu: bool,
+    /// Inference engine of --model.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub engine: crate::learn::Engine,
     /// `[N, D]` float32 .npy matrix; row i belongs to line i of --poses.
     #[arg(long)]
     pub features: Option<PathBuf>,
@@ -153,8 +156,14 @@ fn build_from_model(
     model: &std::path::Path,
     dataset: &std::path::Path,
 ) -> Result<()> {
-    let (frames, inf, cfg) =
-        crate::learn::infer_split(model, dataset, DatasetSplit::Train, a.batch, a.gpu)?;
+    let (frames, inf, cfg) = crate::learn::infer_split(
+        model,
+        dataset,
+        DatasetSplit::Train,
+        a.batch,
+        a.gpu,
+        a.engine,
+    )?;
     let poses = hrapr_io::dataset::frames_with_poses(&frames, None)?;
     let feats = Matrix {
         rows: frames.len(),

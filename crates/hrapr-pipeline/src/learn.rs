@@ -12,6 +12,7 @@ use hrapr_learn::data::{ImageTransform, PoseNormalizer};
 use hrapr_learn::efficientnet::EfficientNetKind;
 use hrapr_learn::model::{ModelConfig, ModelDir, TrainMode, TrainedModel};
 use hrapr_learn::posenet::EMBED_DIM;
+use hrapr_learn::tract::TractPoseNet;
 use hrapr_learn::train::{train, Progress};
 use hrapr_learn::weights::{cache_dir, fetch_lite0};
 use std::path::{Path, PathBuf};
@@ -222,6 +223,34 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
     record.done()
 }
 
+/// Which inference engine runs a trained model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ValueEnum, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Engine {
+    /// tract on the CPU, burn with --gpu.
+    #[default]
+    Auto,
+    /// tract: the network as an ONNX graph with batch norms folded, one image per core (the
+    /// fastest on a CPU; docs/performance.md).
+    Tract,
+    /// burn, the training backend, in batches of --batch.
+    Burn,
+}
+
+impl Engine {
+    /// The engine that runs: `Auto` resolved by `gpu`.
+    fn resolve(self, gpu: bool) -> Result<Engine> {
+        Ok(match self {
+            Engine::Auto if gpu => Engine::Burn,
+            Engine::Auto => Engine::Tract,
+            Engine::Tract if gpu => {
+                bail!("--engine tract runs on the CPU; drop --gpu or use --engine burn")
+            }
+            e => e,
+        })
+    }
+}
+
 /// Arguments shared by `hrapr extract` and `hrapr predict`.
 #[derive(Args, Debug, serde::Serialize)]
 pub struct InferArgs {
@@ -255,6 +284,9 @@ pub struct InferArgs {
     /// Run on GPU 0 (needs the cuda feature).
     #[arg(long)]
     pub gpu: bool,
+    /// Inference engine of a trained model (--model).
+    #[arg(long, value_enum, default_value = "auto", conflicts_with = "onnx")]
+    pub engine: Engine,
     /// Redo when the output exists.
     #[arg(long)]
     #[serde(skip)]
@@ -287,8 +319,14 @@ impl InferArgs {
                 })
             }
             (None, Some(model)) => {
-                let (frames, inf, _) =
-                    infer_split(model, &self.dataset, split, self.batch, self.gpu)?;
+                let (frames, inf, _) = infer_split(
+                    model,
+                    &self.dataset,
+                    split,
+                    self.batch,
+                    self.gpu,
+                    self.engine,
+                )?;
                 Ok(Inferred {
                     frames,
                     poses: inf.poses,
@@ -309,26 +347,37 @@ struct Inferred {
     dim: usize,
 }
 
-/// Embeddings and poses of a dataset split, with a progress bar.
+/// Embeddings and poses of a dataset split by the trained model in `model_dir`, with a progress
+/// bar; `batch` is burn's batch (tract runs one image per core).
 pub fn infer_split(
     model_dir: &Path,
     dataset: &Path,
     split: DatasetSplit,
     batch: usize,
     gpu: bool,
+    engine: Engine,
 ) -> Result<(
     Vec<DatasetFrame>,
     hrapr_learn::model::Inference,
     ModelConfig,
 )> {
-    let device = hrapr_learn::device::select(gpu)?;
-    let model = TrainedModel::load(model_dir, &device)?;
+    let engine = engine.resolve(gpu)?;
     let ds = Dataset::open(dataset)?;
     let frames = ds.frames(split).to_vec();
     let pb = progress(frames.len() as u64, "images");
-    let inf = model.infer(&frames, batch, Some(&pb))?;
+    let (inf, config) = match engine {
+        Engine::Tract => {
+            let model = TractPoseNet::load(model_dir)?;
+            (model.infer(&frames, Some(&pb))?, model.config().clone())
+        }
+        _ => {
+            let device = hrapr_learn::device::select(gpu)?;
+            let model = TrainedModel::load(model_dir, &device)?;
+            (model.infer(&frames, batch, Some(&pb))?, model.config)
+        }
+    };
     pb.finish_and_clear();
-    Ok((frames, inf, model.config))
+    Ok((frames, inf, config))
 }
 
 fn names_path(out: &Path) -> PathBuf {

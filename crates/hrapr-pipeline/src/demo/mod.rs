@@ -102,6 +102,7 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
         embeddings: Some(feats.clone()),
         batch: 16,
         gpu: a.gpu,
+        engine: Default::default(),
         overwrite: ow,
     })?;
 
@@ -117,6 +118,7 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
         dataset: Some(room.clone()),
         batch: 16,
         gpu: a.gpu,
+        engine: Default::default(),
         features: None,
         features_dir: None,
         out: dbf.clone(),
@@ -234,6 +236,7 @@ fn calibrate(d: &DemoPaths, model: &Path, plan: &DemoPlan, ow: bool) -> Result<G
         dataset: None,
         batch: 16,
         gpu: false,
+        engine: Default::default(),
         features: Some(cal.others_embeddings()),
         features_dir: None,
         out: cal_db.clone(),
