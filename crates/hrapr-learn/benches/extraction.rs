@@ -77,15 +77,15 @@ fn write_model(backbone: &EfficientNet, kind: EfficientNetKind, dir: &Path) {
     let config = ModelConfig::imported(
         kind,
         ImageTransform {
-            resize_short: crop,
-            crop,
+            resize_short: SIZE as u32,
+            crop: SIZE as u32,
             jitter: 0.0,
         },
         PoseNormalizer {
-            mean: [1.0, -2.0, 0.5],
-            scale: 0.8,
+            mean: [0.0; 3],
+            scale: 1.0,
         },
-        "tiny",
+        "bench",
     );
     std::fs::write(paths.config(), serde_json::to_string(&config).unwrap()).unwrap();
 }

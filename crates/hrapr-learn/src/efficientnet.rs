@@ -220,6 +220,15 @@ impl EfficientNet {
         }
     }
 
+    /// Which variant it is.
+    pub fn kind(&self) -> EfficientNetKind {
+        if self.relu6 {
+            EfficientNetKind::Lite0
+        } else {
+            EfficientNetKind::B0
+        }
+    }
+
     /// The stem and the first `blocks` MBConv blocks: a dense feature map (block 3 ends at stride
     /// 4 with 24 channels, block 5 at stride 8 with 40).
     pub fn early_features(&self, x: Tensor<4>, blocks: usize) -> Tensor<4> {

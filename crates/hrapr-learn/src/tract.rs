@@ -14,10 +14,12 @@
 //! ```
 
 use crate::data::ImageTransform;
-use crate::efficientnet::{EfficientNetKind, BN_EPS, HEAD_CHANNELS, STAGES};
+use crate::efficientnet::{EfficientNet, EfficientNetKind, BN_EPS, HEAD_CHANNELS, STAGES};
 use crate::model::{read_config, Inference, ModelConfig, ModelDir};
 use crate::posenet::EMBED_DIM;
 use crate::LearnError;
+use burn::module::Module;
+use burn::store::{ModuleSnapshot, SafetensorsStore};
 use hrapr_io::dataset::{load_rgb, DatasetFrame};
 use hrapr_onnx::graph::{pb::ModelProto, GraphBuilder};
 use hrapr_onnx::{OnnxConfig, OnnxModel};
@@ -127,6 +129,21 @@ struct Tensors {
 }
 
 impl Tensors {
+    /// The tensors of a module in memory, by the names [`crate::model::save_module`] gives.
+    fn of_module<M: Module>(module: &M, what: &Path) -> Result<Self, LearnError> {
+        let mut store = SafetensorsStore::from_bytes(None);
+        module
+            .save_into(&mut store)
+            .map_err(|e| LearnError::file(what, format!("cannot export the weights: {e}")))?;
+        let bytes = store
+            .get_bytes()
+            .map_err(|e| LearnError::file(what, format!("cannot export the weights: {e}")))?;
+        Ok(Self {
+            path: what.to_path_buf(),
+            bytes,
+        })
+    }
+
     fn read(path: &Path) -> Result<Self, LearnError> {
         let bytes = std::fs::read(path).map_err(|e| LearnError::file(path, e.to_string()))?;
         safetensors::SafeTensors::deserialize(&bytes)
@@ -245,36 +262,29 @@ impl Net<'_> {
     }
 }
 
-/// The PoseNet's graph: EfficientNet features → pool → FC 1280 → 1024 (the embedding) → GELU →
-/// position and quaternion, concatenated into one output.
-fn posenet_graph(
-    backbone: &Tensors,
-    head: &Tensors,
-    kind: EfficientNetKind,
-    crop: u32,
-) -> Result<ModelProto, LearnError> {
-    let size = crop as usize;
-    let mut n = Net {
-        g: GraphBuilder::new("image", [1, 3, size, size]),
-        t: backbone,
-        size,
-        relu6: kind == EfficientNetKind::Lite0,
-    };
+/// The backbone's stem and its first `blocks` MBConv blocks on `n.g`'s input: the output's name
+/// and channels.
+fn early_graph(n: &mut Net, blocks: usize) -> Result<(String, usize), LearnError> {
+    let t = n.t;
     let x = n.g.input();
     let x = n.conv_bn(&x, "_conv_stem", "_bn0", 2, 1)?;
     let mut x = n.act(&x);
+    let mut channels = STAGES[0].4;
     let mut block = 0;
     for &(repeats, _k, stride, _expand, c_in, c_out) in &STAGES {
         for r in 0..repeats {
+            if block == blocks {
+                return Ok((x, channels));
+            }
             let (s, i) = if r == 0 { (stride, c_in) } else { (1, c_out) };
             let p = format!("_blocks.{block}");
             let input = x.clone();
             let mut h = x.clone();
-            if backbone.has(&format!("{p}._expand_conv.weight")) {
+            if t.has(&format!("{p}._expand_conv.weight")) {
                 h = n.conv_bn(&h, &format!("{p}._expand_conv"), &format!("{p}._bn0"), 1, 1)?;
                 h = n.act(&h);
             }
-            let (dims, _) = backbone.get(&format!("{p}._depthwise_conv.weight"))?;
+            let (dims, _) = t.get(&format!("{p}._depthwise_conv.weight"))?;
             h = n.conv_bn(
                 &h,
                 &format!("{p}._depthwise_conv"),
@@ -283,7 +293,7 @@ fn posenet_graph(
                 dims[0],
             )?;
             h = n.act(&h);
-            if backbone.has(&format!("{p}._se_reduce.weight")) {
+            if t.has(&format!("{p}._se_reduce.weight")) {
                 let sq = n.g.global_average_pool(&h);
                 let sq = n.conv_bias(&sq, &format!("{p}._se_reduce"))?;
                 let sq = n.act(&sq);
@@ -302,13 +312,42 @@ fn posenet_graph(
                 h = n.g.binary("Add", &h, &input);
             }
             x = h;
+            channels = c_out;
             block += 1;
         }
     }
+    Ok((x, channels))
+}
+
+/// The whole backbone's pooled features `[N, 1280]` on `n.g`'s input.
+fn pooled_graph(n: &mut Net) -> Result<String, LearnError> {
+    let (x, _) = early_graph(n, usize::MAX)?;
     let x = n.conv_bn(&x, "_conv_head", "_bn1", 1, 1)?;
     let x = n.act(&x);
     let pooled = n.g.global_average_pool(&x);
-    let pooled = n.g.flatten(&pooled);
+    Ok(n.g.flatten(&pooled))
+}
+
+fn net<'a>(t: &'a Tensors, kind: EfficientNetKind, crop: u32) -> Net<'a> {
+    let size = crop as usize;
+    Net {
+        g: GraphBuilder::new("image", [1, 3, size, size]),
+        t,
+        size,
+        relu6: kind == EfficientNetKind::Lite0,
+    }
+}
+
+/// The PoseNet's graph: EfficientNet features → pool → FC 1280 → 1024 (the embedding) → GELU →
+/// position and quaternion, concatenated into one output.
+fn posenet_graph(
+    backbone: &Tensors,
+    head: &Tensors,
+    kind: EfficientNetKind,
+    crop: u32,
+) -> Result<ModelProto, LearnError> {
+    let mut n = net(backbone, kind, crop);
+    let pooled = pooled_graph(&mut n)?;
     let mut g = n.g;
     let (_, w) = head.get("fc_embed.weight")?;
     let (_, b) = head.get("fc_embed.bias")?;
@@ -320,6 +359,60 @@ fn posenet_graph(
     let quaternion = g.linear(&h, EMBED_DIM, 4, w, None);
     let all = g.concat(&[&position, &quaternion, &embedding], 1);
     Ok(g.finish(&[(OUTPUT, &all)]))
+}
+
+/// The fixed part of a backbone on tract, for training's caches ([`crate::train`]): the
+/// input of block `blocks` (`[C, H, W]` per image) or, with `None`, the pooled features
+/// (`[1280, 1, 1]`), as [`EfficientNet::early_features`] and [`EfficientNet::pooled`] give them
+/// (within 1e-4; test).
+#[derive(Debug)]
+pub struct TractBackbone {
+    model: OnnxModel,
+    dims: [usize; 3],
+}
+
+impl TractBackbone {
+    /// Builds the graph from `backbone`'s weights for `crop × crop` images.
+    pub fn new(
+        backbone: &EfficientNet,
+        crop: u32,
+        blocks: Option<usize>,
+    ) -> Result<Self, LearnError> {
+        let what = Path::new("the backbone in memory");
+        let t = Tensors::of_module(backbone, what)?;
+        let mut n = net(&t, backbone.kind(), crop);
+        let (out, dims) = match blocks {
+            None => (pooled_graph(&mut n)?, [HEAD_CHANNELS, 1, 1]),
+            Some(b) => {
+                let (out, c) = early_graph(&mut n, b)?;
+                (out, [c, n.size, n.size])
+            }
+        };
+        let proto = n.g.finish(&[(OUTPUT, &out)]);
+        let onnx = OnnxConfig {
+            embedding_output: Some(OUTPUT.into()),
+            batch: Some(1),
+            ..OnnxConfig::default()
+        };
+        let model = OnnxModel::from_proto(&proto, what, &onnx)
+            .map_err(|e| LearnError::file(what, e.to_string()))?;
+        Ok(Self { model, dims })
+    }
+
+    /// `[C, H, W]` of one image's output.
+    pub fn dims(&self) -> [usize; 3] {
+        self.dims
+    }
+
+    /// One preprocessed image (`[3, crop, crop]`) through the fixed part, on the calling thread.
+    pub fn forward(&self, image: &[f32]) -> Result<Vec<f32>, LearnError> {
+        Ok(self
+            .model
+            .run_tensor(image, 1)
+            .map_err(|e| LearnError::Run(e.to_string()))?
+            .embeddings
+            .expect("the graph has its one output"))
+    }
 }
 
 #[cfg(test)]

@@ -16,11 +16,12 @@ use burn::optim::decay::WeightDecayConfig;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
 use hrapr_geometry::{quantile_sorted, rotation_error_deg, translation_error_m, Pose};
-use hrapr_io::dataset::{Dataset, DatasetFrame};
+use hrapr_io::dataset::{load_rgb, Dataset, DatasetFrame};
 use indicatif::ProgressBar;
 use rand::rngs::StdRng;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::data::{load_batch, targets, to_vec, PoseNormalizer};
@@ -30,6 +31,7 @@ use crate::model::{
     load_checkpoint_module, save_checkpoint_module, save_module, ModelConfig, ModelDir, TrainMode,
 };
 use crate::posenet::{PoseHead, PoseNet};
+use crate::tract::TractBackbone;
 use crate::weights::load_backbone;
 use crate::LearnError;
 
@@ -109,18 +111,69 @@ pub fn pooled_activations(
     device: &Device,
     pb: &ProgressBar,
 ) -> Result<Vec<f32>, LearnError> {
-    let batch = 16;
-    let mut out = Vec::with_capacity(frames.len() * views * HEAD_CHANNELS);
+    Ok(fixed_part(backbone, frames, cfg, views, None, device, pb)?.0)
+}
+
+/// Images per batch of the fixed part on burn; the augmentation seeds follow it.
+const CACHE_BATCH: usize = 16;
+
+/// The fixed part's output for every (augmented) view of `frames`, `[N·views, C·H·W]`, and
+/// `[C, H, W]`: the input of block `from_block`, or the pooled features with `None`. On the CPU
+/// it runs on tract, one image per core (several times faster than burn's batches;
+/// docs/performance.md); elsewhere on burn. Image `j` of a view is augmented with the seed
+/// burn's batch `j / 16` would give it, so both give the same views.
+fn fixed_part(
+    backbone: &EfficientNet,
+    frames: &[DatasetFrame],
+    cfg: &ModelConfig,
+    views: usize,
+    from_block: Option<usize>,
+    device: &Device,
+    pb: &ProgressBar,
+) -> Result<(Vec<f32>, [usize; 3]), LearnError> {
+    let seed = |view: usize, batch: usize| {
+        (view > 0).then(|| cfg.seed ^ ((view as u64) << 40) ^ ((batch * CACHE_BATCH) as u64))
+    };
+    let mut data = Vec::new();
+    if *device == Device::flex() {
+        let net = TractBackbone::new(backbone, cfg.transform.crop, from_block)?;
+        for view in 0..views {
+            let rows: Vec<Vec<f32>> = frames
+                .par_iter()
+                .enumerate()
+                .map(|(j, f)| {
+                    let mut rng = seed(view, j / CACHE_BATCH)
+                        .map(|s| StdRng::seed_from_u64(s.wrapping_add((j % CACHE_BATCH) as u64)));
+                    let x = cfg.transform.apply(&load_rgb(f)?, rng.as_mut());
+                    let out = net
+                        .forward(&x)
+                        .map_err(|e| LearnError::file(&f.image, e.to_string()))?;
+                    pb.inc(1);
+                    Ok(out)
+                })
+                .collect::<Result<_, LearnError>>()?;
+            data.extend(rows.concat());
+        }
+        return Ok((data, net.dims()));
+    }
+    let mut dims = [HEAD_CHANNELS, 1, 1];
     for view in 0..views {
-        for (b, chunk) in frames.chunks(batch).enumerate() {
+        for (k, chunk) in frames.chunks(CACHE_BATCH).enumerate() {
             let refs: Vec<&DatasetFrame> = chunk.iter().collect();
-            let seed = (view > 0).then(|| cfg.seed ^ ((view as u64) << 40) ^ ((b * batch) as u64));
-            let x = load_batch(&refs, &cfg.transform, seed, device)?;
-            out.extend(to_vec(backbone.pooled(x)));
+            let x = load_batch(&refs, &cfg.transform, seed(view, k), device)?;
+            match from_block {
+                None => data.extend(to_vec(backbone.pooled(x))),
+                Some(b) => {
+                    let f = backbone.early_features(x, b);
+                    let [_, c, h, w] = f.dims();
+                    dims = [c, h, w];
+                    data.extend(to_vec(f));
+                }
+            }
             pb.inc(chunk.len() as u64);
         }
     }
-    Ok(out)
+    Ok((data, dims))
 }
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -467,29 +520,7 @@ impl Cache {
         device: &Device,
         pb: &ProgressBar,
     ) -> Result<Self, LearnError> {
-        let Some(b) = from_block else {
-            let data = pooled_activations(backbone, frames, cfg, views, device, pb)?;
-            return Ok(Cache {
-                data,
-                dims: [HEAD_CHANNELS, 1, 1],
-            });
-        };
-        let batch = 16;
-        let mut data = Vec::new();
-        let mut dims = [0; 3];
-        for view in 0..views {
-            for (k, chunk) in frames.chunks(batch).enumerate() {
-                let refs: Vec<&DatasetFrame> = chunk.iter().collect();
-                let seed =
-                    (view > 0).then(|| cfg.seed ^ ((view as u64) << 40) ^ ((k * batch) as u64));
-                let x = load_batch(&refs, &cfg.transform, seed, device)?;
-                let f = backbone.early_features(x, b);
-                let [_, c, h, w] = f.dims();
-                dims = [c, h, w];
-                data.extend(to_vec(f));
-                pb.inc(chunk.len() as u64);
-            }
-        }
+        let (data, dims) = fixed_part(backbone, frames, cfg, views, from_block, device, pb)?;
         Ok(Cache { data, dims })
     }
 
