@@ -1,7 +1,8 @@
 //! One pose-mode refinement step at the default render grid (30×40 rays, 48 samples, grids
 //! 16³/32³/64³ with 16 features): the loss and its twist gradient by hand ([`FrozenField`], with
 //! and without early ray termination) against the same through burn's autodiff, and a
-//! Levenberg–Marquardt step's terms (sharp and blurred).
+//! Levenberg–Marquardt step's terms (sharp and blurred); then the same by hand at NeFeS's own
+//! grid, 60×80 rays with 64 samples.
 //!
 //! `cargo bench --workspace --bench refine_step`
 //!
@@ -94,6 +95,32 @@ fn refine_step(c: &mut Criterion) {
     });
     grp.bench_function("burn_autodiff", |b| {
         b.iter(|| refiner.loss_and_gradient_autodiff(&target, &pose, true))
+    });
+    grp.finish();
+
+    // NeFeS renders 60×80 feature maps.
+    let nefes = RenderConfig {
+        height: 60,
+        width: 80,
+        samples: 64,
+        ..render
+    };
+    let frozen = FrozenField::new(&slab_field(&cfg, &ad), &k, nefes);
+    let target: Vec<f32> = (0..60 * 80 * 16)
+        .map(|i| (i * 37 % 101) as f32 / 50.0 - 1.0)
+        .collect();
+    let mut grp = c.benchmark_group("refine_step_60x80x64");
+    grp.sample_size(10)
+        .warm_up_time(Duration::from_secs(2))
+        .measurement_time(Duration::from_secs(8));
+    grp.bench_function("by_hand", |b| {
+        b.iter(|| frozen.loss_and_gradient(&target, &pose, true))
+    });
+    grp.bench_function("lm_step", |b| {
+        b.iter(|| {
+            let maps = frozen.render(&pose, true);
+            frozen.gauss_newton(&maps, &target, 0.0)
+        })
     });
     grp.finish();
 }

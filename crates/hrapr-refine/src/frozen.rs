@@ -71,7 +71,9 @@ struct RayScratch {
     jac: Vec<f32>,
     /// F (running prefix P), `[D]`.
     acc: Vec<f32>,
-    /// Σ_k ∂F/∂p_k without F's term and Σ_k z_k (…), `[D][3]` each.
+    /// This sample's `e^{−S_k} f_k + P_k`, `[D]`.
+    h: Vec<f32>,
+    /// Σ_k ∂F/∂p_k without F's term and Σ_k z_k (…), `[3][D]` each.
     a: Vec<f32>,
     za: Vec<f32>,
 }
@@ -265,6 +267,10 @@ impl FrozenField {
     /// Every ray's composited feature at `pose` and, with `grad`, its Jacobian with respect to
     /// the twist `(r, τ)` at zero.
     pub fn render(&self, pose: &Pose, grad: bool) -> RayFeatures {
+        self.render_with(pose, grad, RayKernel::select(self.channels))
+    }
+
+    fn render_with(&self, pose: &Pose, grad: bool, kernel: RayKernel) -> RayFeatures {
         let d = self.feature_dim();
         let n = self.dirs.len();
         let rot = pose.rotation.to_rotation_matrix();
@@ -281,17 +287,14 @@ impl FrozenField {
         let chunk = 32;
         let jchunk = if grad { chunk * d * 6 } else { 1 };
         let body = |ci: usize, fo: &mut [f32], jo: &mut [f32], scratch: &mut RayScratch| {
-            for (k, i) in (ci * chunk..((ci + 1) * chunk).min(n)).enumerate() {
-                let dc = self.dirs[i];
-                let dw: [f32; 3] =
-                    std::array::from_fn(|a| r[a][0] * dc[0] + r[a][1] * dc[1] + r[a][2] * dc[2]);
-                let j = if grad {
-                    &mut jo[k * d * 6..(k + 1) * d * 6]
-                } else {
-                    &mut []
-                };
-                self.ray(origin, dw, grad, scratch, &mut fo[k * d..(k + 1) * d], j);
-            }
+            let rays = RayChunk {
+                first: ci * chunk,
+                end: ((ci + 1) * chunk).min(n),
+                origin,
+                rotation: r,
+                grad,
+            };
+            kernel.run(self, &rays, scratch, fo, jo);
         };
         if grad {
             features
@@ -314,6 +317,38 @@ impl FrozenField {
         RayFeatures { features, jacobian }
     }
 
+    /// Renders the rays of `rays` into `fo` (features) and `jo` (Jacobians), `C` channels
+    /// known at compile time (0: `self.channels`, known at run time).
+    #[inline(always)]
+    fn rays<const C: usize>(
+        &self,
+        rays: &RayChunk,
+        scratch: &mut RayScratch,
+        fo: &mut [f32],
+        jo: &mut [f32],
+    ) {
+        let d = self.feature_dim();
+        let r = &rays.rotation;
+        for (k, i) in (rays.first..rays.end).enumerate() {
+            let dc = self.dirs[i];
+            let dw: [f32; 3] =
+                std::array::from_fn(|a| r[a][0] * dc[0] + r[a][1] * dc[1] + r[a][2] * dc[2]);
+            let j = if rays.grad {
+                &mut jo[k * d * 6..(k + 1) * d * 6]
+            } else {
+                &mut []
+            };
+            self.ray::<C>(
+                rays.origin,
+                dw,
+                rays.grad,
+                scratch,
+                &mut fo[k * d..(k + 1) * d],
+                j,
+            );
+        }
+    }
+
     fn scratch(&self) -> RayScratch {
         let c = self.channels;
         let d = c - 4;
@@ -321,13 +356,15 @@ impl FrozenField {
             raw: vec![0.0; c],
             jac: vec![0.0; 3 * c],
             acc: vec![0.0; d],
+            h: vec![0.0; d],
             a: vec![0.0; 3 * d],
             za: vec![0.0; 3 * d],
         }
     }
 
-    /// Renders one ray and adds its terms to `sums`.
-    fn ray(
+    /// Renders one ray: its feature into `f_out` and, with `grad`, its Jacobian into `j_out`.
+    #[inline(always)]
+    fn ray<const C: usize>(
         &self,
         o: [f32; 3],
         dw: [f32; 3],
@@ -336,7 +373,7 @@ impl FrozenField {
         f_out: &mut [f32],
         j_out: &mut [f32],
     ) {
-        let c = self.channels;
+        let c = if C == 0 { self.channels } else { C };
         let d = c - 4;
         let cfg = &self.render;
         let k_n = cfg.samples;
@@ -359,7 +396,7 @@ impl FrozenField {
             if !(0..3).all(|a| p[a] >= self.lo[a] && p[a] <= self.hi[a]) {
                 continue; // density 0 outside the box: no weight, no gradient
             }
-            self.sample(p, grad, &mut s.raw, &mut s.jac);
+            self.sample::<C>(p, grad, &mut s.raw, &mut s.jac);
             let x0 = s.raw[0];
             let sigma = x0.max(0.0) + (-x0.abs()).exp().ln_1p();
             let delta = if k + 1 < k_n { step } else { 1e3 } * len;
@@ -375,24 +412,31 @@ impl FrozenField {
                     ds_scale * s.jac[c],
                     ds_scale * s.jac[2 * c],
                 ];
+                let (acc, h) = (&mut s.acc[..d], &mut s.h[..d]);
                 for ch in 0..d {
                     // P_k includes this sample's w f.
-                    let pk = s.acc[ch] + w * f[ch];
-                    let h = after * f[ch] + pk;
-                    for a in 0..3 {
-                        let g = w * s.jac[a * c + 4 + ch] + h * e[a];
-                        s.a[ch * 3 + a] += g;
-                        s.za[ch * 3 + a] += z * g;
+                    let pk = acc[ch] + w * f[ch];
+                    h[ch] = after * f[ch] + pk;
+                    acc[ch] = pk;
+                }
+                // Axis by axis, so that the channel loop is contiguous (vectorised).
+                for a in 0..3 {
+                    let jrow = &s.jac[a * c + 4..a * c + c];
+                    let arow = &mut s.a[a * d..(a + 1) * d];
+                    let zrow = &mut s.za[a * d..(a + 1) * d];
+                    for ch in 0..d {
+                        let g = w * jrow[ch] + h[ch] * e[a];
+                        arow[ch] += g;
+                        zrow[ch] += z * g;
                     }
-                    s.acc[ch] = pk;
                 }
                 for a in 0..3 {
                     es[a] += e[a];
                     zes[a] += z * e[a];
                 }
             } else {
-                for ch in 0..d {
-                    s.acc[ch] += w * f[ch];
+                for (acc, f) in s.acc[..d].iter_mut().zip(f) {
+                    *acc += w * f;
                 }
             }
             big_s += sk;
@@ -404,8 +448,8 @@ impl FrozenField {
                 let mut jt = [0f32; 3];
                 let mut jz = [0f32; 3];
                 for a in 0..3 {
-                    jt[a] = s.a[ch * 3 + a] - fc * es[a];
-                    jz[a] = s.za[ch * 3 + a] - fc * zes[a];
+                    jt[a] = s.a[a * d + ch] - fc * es[a];
+                    jz[a] = s.za[a * d + ch] - fc * zes[a];
                 }
                 // ∂F/∂r = d_w × Σ z ∂F/∂p; ∂F/∂τ = Σ ∂F/∂p.
                 let j = &mut j_out[ch * 6..(ch + 1) * 6];
@@ -420,9 +464,10 @@ impl FrozenField {
     /// Raw channels at `p` (sum over levels of trilinear interpolation) and, with `grad`, their
     /// derivatives along x, y, z. Matches [`crate::field::trilinear`]: voxel coordinates are
     /// clamped into `[0, R − 1 − 10⁻³]` (no derivative where clamped).
-    #[inline]
-    fn sample(&self, p: [f32; 3], grad: bool, raw: &mut [f32], jac: &mut [f32]) {
-        let c = self.channels;
+    #[inline(always)]
+    fn sample<const C: usize>(&self, p: [f32; 3], grad: bool, raw: &mut [f32], jac: &mut [f32]) {
+        let c = if C == 0 { self.channels } else { C };
+        let (raw, jac) = (&mut raw[..c], &mut jac[..3 * c]);
         raw.fill(0.0);
         if grad {
             jac.fill(0.0);
@@ -449,7 +494,7 @@ impl FrozenField {
                 let wy = if dy == 1 { frac[1] } else { 1.0 - frac[1] };
                 let wz = if dz == 1 { frac[2] } else { 1.0 - frac[2] };
                 let idx = (base[0] + dx) + res * ((base[1] + dy) + res * (base[2] + dz));
-                let v = &grid[idx * c..(idx + 1) * c];
+                let v = &grid[idx * c..][..c];
                 let w = wx * wy * wz;
                 for ch in 0..c {
                     raw[ch] += w * v[ch];
@@ -470,6 +515,73 @@ impl FrozenField {
             }
         }
     }
+}
+
+/// The rays of one rayon task.
+struct RayChunk {
+    first: usize,
+    end: usize,
+    origin: [f32; 3],
+    rotation: [[f32; 3]; 3],
+    grad: bool,
+}
+
+/// The ray loop compiled for the field's channel count and the CPU: the fields of
+/// [`FieldConfig::feature_dim`](crate::field::FieldConfig) 16 (20 raw channels, the default) get
+/// a loop whose length the compiler knows, and AVX2 + FMA where the CPU has them (detected
+/// once per rendering), which lets it keep a sample's channels in vector registers.
+#[derive(Debug, Clone, Copy)]
+enum RayKernel {
+    /// Any channel count, the target's baseline instructions.
+    Generic,
+    /// 20 channels, baseline instructions.
+    C20,
+    /// 20 channels, AVX2 + FMA.
+    #[cfg(target_arch = "x86_64")]
+    C20Avx2,
+}
+
+impl RayKernel {
+    fn select(channels: usize) -> Self {
+        if channels != 20 {
+            return RayKernel::Generic;
+        }
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            return RayKernel::C20Avx2;
+        }
+        RayKernel::C20
+    }
+
+    fn run(
+        self,
+        field: &FrozenField,
+        rays: &RayChunk,
+        scratch: &mut RayScratch,
+        fo: &mut [f32],
+        jo: &mut [f32],
+    ) {
+        match self {
+            RayKernel::Generic => field.rays::<0>(rays, scratch, fo, jo),
+            RayKernel::C20 => field.rays::<20>(rays, scratch, fo, jo),
+            // SAFETY: selected only where the CPU has AVX2 and FMA.
+            #[cfg(target_arch = "x86_64")]
+            RayKernel::C20Avx2 => unsafe { rays_avx2_c20(field, rays, scratch, fo, jo) },
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn rays_avx2_c20(
+    field: &FrozenField,
+    rays: &RayChunk,
+    scratch: &mut RayScratch,
+    fo: &mut [f32],
+    jo: &mut [f32],
+) {
+    field.rays::<20>(rays, scratch, fo, jo)
 }
 
 /// The loss and gradient of a rendered map against `target`:
@@ -634,6 +746,67 @@ pub fn gaussian_blur(map: &mut [f32], h: usize, w: usize, channels: usize, sigma
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The kernels compiled for 20 channels (baseline and AVX2 + FMA) render what the generic
+    /// loop renders, features and Jacobians.
+    #[test]
+    fn channel_specialised_kernels_equal_the_generic_loop() {
+        use crate::field::{FeatureField, FieldConfig};
+        let cfg = FieldConfig {
+            resolutions: vec![8, 16],
+            feature_dim: 16,
+            bounds_min: [-2.0, -1.0, -2.0],
+            bounds_max: [2.0, 2.0, 2.0],
+        };
+        let field = FeatureField::from_fn(&cfg, &burn::tensor::Device::flex(), |_, p, out| {
+            out[0] = 3.0 * (p[2] - 0.5).cos() - 1.0;
+            for (k, v) in out.iter_mut().enumerate().skip(1) {
+                *v = (2.0 * p[0] * k as f32 + p[1] - 0.3 * p[2]).sin() / 2.0;
+            }
+        });
+        let k = Intrinsics {
+            width: 80,
+            height: 60,
+            fx: 70.0,
+            fy: 70.0,
+            cx: 40.0,
+            cy: 30.0,
+        };
+        let render = RenderConfig {
+            height: 6,
+            width: 8,
+            near: 0.1,
+            far: 4.0,
+            samples: 32,
+        };
+        let frozen = FrozenField::new(&field, &k, render);
+        let pose = Pose::from_centre_wxyz([0.1, 0.4, -1.5], [0.99, 0.05, -0.1, 0.02]).unwrap();
+        let generic = frozen.render_with(&pose, true, RayKernel::Generic);
+        let scale = generic.jacobian.iter().fold(0f32, |m, v| m.max(v.abs()));
+        assert!(scale > 1e-3, "a flat field tests nothing");
+        let mut kernels = vec![RayKernel::C20];
+        #[cfg(target_arch = "x86_64")]
+        if matches!(RayKernel::select(20), RayKernel::C20Avx2) {
+            kernels.push(RayKernel::C20Avx2);
+        }
+        for kernel in kernels {
+            let out = frozen.render_with(&pose, true, kernel);
+            for (name, a, b) in [
+                ("features", &generic.features, &out.features),
+                ("jacobian", &generic.jacobian, &out.jacobian),
+            ] {
+                let worst = a
+                    .iter()
+                    .zip(b)
+                    .map(|(x, y)| (x - y).abs())
+                    .fold(0f32, f32::max);
+                assert!(
+                    worst <= 1e-5 * scale.max(1.0),
+                    "{kernel:?} {name}: off by {worst}"
+                );
+            }
+        }
+    }
 
     /// The blur as one 2-D sum with the 2-D Gaussian weights normalised over the pixels in
     /// the map: what the separable passes must equal.
