@@ -56,11 +56,14 @@ fn extraction(c: &mut Criterion) {
                 BenchmarkId::new(format!("tract/{}", kind.name()), batch),
                 &batch,
                 |b, _| {
-                    b.iter(|| {
-                        images
+                    // As `TractPoseNet::infer` runs them: one image over both cores, several
+                    // side by side.
+                    b.iter(|| match images.as_slice() {
+                        [x] => hrapr_onnx::multithreaded(|| tract.forward(x).unwrap().embedding[0]),
+                        _ => images
                             .par_iter()
                             .map(|x| tract.forward(x).unwrap().embedding[0])
-                            .sum::<f32>()
+                            .sum::<f32>(),
                     })
                 },
             );

@@ -80,27 +80,34 @@ impl TractPoseNet {
     }
 
     /// Embeddings and poses of `frames`, in order, as [`crate::model::TrainedModel::infer`]
-    /// gives them; one image at a time on each core (tract's per-image graph is faster per image
-    /// than a batched one on a CPU).
+    /// gives them: one image at a time on each core (tract's per-image graph is faster per image
+    /// than a batched one on a CPU), or, with fewer images than cores, each image over all
+    /// cores ([`hrapr_onnx::multithreaded`]).
     pub fn infer(
         &self,
         frames: &[DatasetFrame],
         progress: Option<&ProgressBar>,
     ) -> Result<Inference, LearnError> {
         let transform: ImageTransform = self.config.transform;
-        let outputs: Vec<PoseNetOutput> = frames
-            .par_iter()
-            .map(|f| {
-                let x = transform.apply(&load_rgb(f)?, None);
-                let out = self
-                    .forward(&x)
-                    .map_err(|e| LearnError::file(&f.image, e.to_string()))?;
-                if let Some(pb) = progress {
-                    pb.inc(1);
-                }
-                Ok(out)
-            })
-            .collect::<Result<_, LearnError>>()?;
+        let one = |f: &DatasetFrame| {
+            let x = transform.apply(&load_rgb(f)?, None);
+            let out = self
+                .forward(&x)
+                .map_err(|e| LearnError::file(&f.image, e.to_string()))?;
+            if let Some(pb) = progress {
+                pb.inc(1);
+            }
+            Ok(out)
+        };
+        // Fewer images than cores: one after the other, each over all cores.
+        let outputs: Vec<PoseNetOutput> = if frames.len() < rayon::current_num_threads() {
+            hrapr_onnx::multithreaded(|| frames.iter().map(one).collect::<Result<_, LearnError>>())?
+        } else {
+            frames
+                .par_iter()
+                .map(one)
+                .collect::<Result<_, LearnError>>()?
+        };
         let mut embeddings = Vec::with_capacity(frames.len() * EMBED_DIM);
         let mut poses = Vec::with_capacity(frames.len());
         for out in outputs {

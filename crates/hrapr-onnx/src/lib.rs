@@ -25,3 +25,16 @@ mod preprocess;
 pub use config::{Normalize, OnnxConfig, RotationFormat};
 pub use model::{OnnxError, OnnxModel, Outputs};
 pub use preprocess::to_nchw;
+
+/// Runs `f` with tract's matrix products (convolutions, linear layers) spread over rayon's
+/// global pool: for one image at a time, where running images side by side is not possible
+/// (a camera's latest frame). Several images are faster side by side, one per core, each
+/// single-threaded (tract's default, outside this call).
+///
+/// ```
+/// assert_eq!(hrapr_onnx::multithreaded(|| 1 + 1), 2);
+/// ```
+pub fn multithreaded<R>(f: impl FnOnce() -> R) -> R {
+    use tract_linalg::multithread::{multithread_tract_scope, Executor};
+    multithread_tract_scope(Executor::RayonGlobal, f)
+}

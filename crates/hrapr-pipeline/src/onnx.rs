@@ -92,13 +92,14 @@ pub fn infer_split(
         embeddings: config.embedding_output.as_ref().map(|_| Vec::new()),
         embedding_dim: model.embedding_dim().unwrap_or(0),
     };
-    // Decode a few batches at a time on all cores; the graph runs batch by batch.
+    // Decode a few batches at a time on all cores; the graph runs batch by batch, its matrix
+    // products on all cores.
     for chunk in frames.chunks(model.batch() * 4) {
         let images = chunk
             .par_iter()
             .map(load_rgb)
             .collect::<Result<Vec<_>, _>>()?;
-        let out = model.run(&images)?;
+        let out = hrapr_onnx::multithreaded(|| model.run(&images))?;
         if let (Some(a), Some(b)) = (&mut all.poses, out.poses) {
             a.extend(b);
         }
