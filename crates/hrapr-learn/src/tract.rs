@@ -47,13 +47,7 @@ impl TractPoseNet {
         let backbone = Tensors::read(&paths.backbone())?;
         let head = Tensors::read(&paths.head())?;
         let proto = posenet_graph(&backbone, &head, config.backbone, config.transform.crop)?;
-        let onnx = OnnxConfig {
-            embedding_output: Some(OUTPUT.into()),
-            batch: Some(1),
-            ..OnnxConfig::default()
-        };
-        let model = OnnxModel::from_proto(&proto, dir, &onnx)
-            .map_err(|e| LearnError::file(dir, e.to_string()))?;
+        let model = runnable(&proto, dir)?;
         Ok(Self { model, config })
     }
 
@@ -66,12 +60,7 @@ impl TractPoseNet {
     /// [`ImageTransform::apply`] gives it) through the network: the normalised position, the
     /// raw quaternion and the embedding. Runs on the calling thread.
     pub fn forward(&self, image: &[f32]) -> Result<PoseNetOutput, LearnError> {
-        let r = self
-            .model
-            .run_tensor(image, 1)
-            .map_err(|e| LearnError::Run(e.to_string()))?
-            .embeddings
-            .expect("the graph has its one output");
+        let r = run_one(&self.model, image)?;
         Ok(PoseNetOutput {
             position: [r[0], r[1], r[2]],
             quaternion: [r[3], r[4], r[5], r[6]],
@@ -127,6 +116,25 @@ pub struct PoseNetOutput {
     pub quaternion: [f32; 4],
     /// The 1024-d embedding.
     pub embedding: Vec<f32>,
+}
+
+/// A graph with the one output [`OUTPUT`], ready to run one image at a time.
+fn runnable(proto: &ModelProto, what: &Path) -> Result<OnnxModel, LearnError> {
+    let onnx = OnnxConfig {
+        embedding_output: Some(OUTPUT.into()),
+        batch: Some(1),
+        ..OnnxConfig::default()
+    };
+    OnnxModel::from_proto(proto, what, &onnx).map_err(|e| LearnError::file(what, e.to_string()))
+}
+
+/// One preprocessed image through a [`runnable`] graph: its output's values.
+fn run_one(model: &OnnxModel, image: &[f32]) -> Result<Vec<f32>, LearnError> {
+    Ok(model
+        .run_tensor(image, 1)
+        .map_err(|e| LearnError::Run(e.to_string()))?
+        .embeddings
+        .expect("the graph has its one output"))
 }
 
 /// The float tensors of one safetensors file, by name.
@@ -395,14 +403,7 @@ impl TractBackbone {
                 (out, [c, n.size, n.size])
             }
         };
-        let proto = n.g.finish(&[(OUTPUT, &out)]);
-        let onnx = OnnxConfig {
-            embedding_output: Some(OUTPUT.into()),
-            batch: Some(1),
-            ..OnnxConfig::default()
-        };
-        let model = OnnxModel::from_proto(&proto, what, &onnx)
-            .map_err(|e| LearnError::file(what, e.to_string()))?;
+        let model = runnable(&n.g.finish(&[(OUTPUT, &out)]), what)?;
         Ok(Self { model, dims })
     }
 
@@ -413,12 +414,7 @@ impl TractBackbone {
 
     /// One preprocessed image (`[3, crop, crop]`) through the fixed part, on the calling thread.
     pub fn forward(&self, image: &[f32]) -> Result<Vec<f32>, LearnError> {
-        Ok(self
-            .model
-            .run_tensor(image, 1)
-            .map_err(|e| LearnError::Run(e.to_string()))?
-            .embeddings
-            .expect("the graph has its one output"))
+        run_one(&self.model, image)
     }
 }
 

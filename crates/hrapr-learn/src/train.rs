@@ -111,70 +111,11 @@ pub fn pooled_activations(
     device: &Device,
     pb: &ProgressBar,
 ) -> Result<Vec<f32>, LearnError> {
-    Ok(fixed_part(backbone, frames, cfg, views, None, device, pb)?.0)
+    Ok(Cache::of(backbone, frames, cfg, views, None, device, pb)?.data)
 }
 
 /// Images per batch of the fixed part on burn; the augmentation seeds follow it.
 const CACHE_BATCH: usize = 16;
-
-/// The fixed part's output for every (augmented) view of `frames`, `[N·views, C·H·W]`, and
-/// `[C, H, W]`: the input of block `from_block`, or the pooled features with `None`. On the CPU
-/// it runs on tract, one image per core (several times faster than burn's batches;
-/// docs/performance.md); elsewhere on burn. Image `j` of a view is augmented with the seed
-/// burn's batch `j / 16` would give it, so both give the same views.
-fn fixed_part(
-    backbone: &EfficientNet,
-    frames: &[DatasetFrame],
-    cfg: &ModelConfig,
-    views: usize,
-    from_block: Option<usize>,
-    device: &Device,
-    pb: &ProgressBar,
-) -> Result<(Vec<f32>, [usize; 3]), LearnError> {
-    let seed = |view: usize, batch: usize| {
-        (view > 0).then(|| cfg.seed ^ ((view as u64) << 40) ^ ((batch * CACHE_BATCH) as u64))
-    };
-    let mut data = Vec::new();
-    if *device == Device::flex() {
-        let net = TractBackbone::new(backbone, cfg.transform.crop, from_block)?;
-        for view in 0..views {
-            let rows: Vec<Vec<f32>> = frames
-                .par_iter()
-                .enumerate()
-                .map(|(j, f)| {
-                    let mut rng = seed(view, j / CACHE_BATCH)
-                        .map(|s| StdRng::seed_from_u64(s.wrapping_add((j % CACHE_BATCH) as u64)));
-                    let x = cfg.transform.apply(&load_rgb(f)?, rng.as_mut());
-                    let out = net
-                        .forward(&x)
-                        .map_err(|e| LearnError::file(&f.image, e.to_string()))?;
-                    pb.inc(1);
-                    Ok(out)
-                })
-                .collect::<Result<_, LearnError>>()?;
-            data.extend(rows.concat());
-        }
-        return Ok((data, net.dims()));
-    }
-    let mut dims = [HEAD_CHANNELS, 1, 1];
-    for view in 0..views {
-        for (k, chunk) in frames.chunks(CACHE_BATCH).enumerate() {
-            let refs: Vec<&DatasetFrame> = chunk.iter().collect();
-            let x = load_batch(&refs, &cfg.transform, seed(view, k), device)?;
-            match from_block {
-                None => data.extend(to_vec(backbone.pooled(x))),
-                Some(b) => {
-                    let f = backbone.early_features(x, b);
-                    let [_, c, h, w] = f.dims();
-                    dims = [c, h, w];
-                    data.extend(to_vec(f));
-                }
-            }
-            pb.inc(chunk.len() as u64);
-        }
-    }
-    Ok((data, dims))
-}
 
 #[derive(Debug, Serialize, Deserialize)]
 struct CheckpointState {
@@ -510,7 +451,11 @@ pub(crate) struct Cache {
 }
 
 impl Cache {
-    /// Pooled activations (`from_block` `None`) or the input of block `from_block`.
+    /// The fixed part's output for every (augmented) view of `frames`: the input of block
+    /// `from_block`, or the pooled features with `None`. On the CPU it runs on tract, one image
+    /// per core (several times faster than burn's batches; docs/performance.md); elsewhere on
+    /// burn. Image `j` of a view is augmented with the seed burn's batch `j / 16` would give
+    /// it, so both give the same views.
     pub(crate) fn of(
         backbone: &EfficientNet,
         frames: &[DatasetFrame],
@@ -520,7 +465,52 @@ impl Cache {
         device: &Device,
         pb: &ProgressBar,
     ) -> Result<Self, LearnError> {
-        let (data, dims) = fixed_part(backbone, frames, cfg, views, from_block, device, pb)?;
+        let seed = |view: usize, batch: usize| {
+            (view > 0).then(|| cfg.seed ^ ((view as u64) << 40) ^ ((batch * CACHE_BATCH) as u64))
+        };
+        let mut data = Vec::new();
+        if *device == Device::flex() {
+            let net = TractBackbone::new(backbone, cfg.transform.crop, from_block)?;
+            for view in 0..views {
+                let rows: Vec<Vec<f32>> = frames
+                    .par_iter()
+                    .enumerate()
+                    .map(|(j, f)| {
+                        let mut rng = seed(view, j / CACHE_BATCH).map(|s| {
+                            StdRng::seed_from_u64(s.wrapping_add((j % CACHE_BATCH) as u64))
+                        });
+                        let x = cfg.transform.apply(&load_rgb(f)?, rng.as_mut());
+                        let out = net
+                            .forward(&x)
+                            .map_err(|e| LearnError::file(&f.image, e.to_string()))?;
+                        pb.inc(1);
+                        Ok(out)
+                    })
+                    .collect::<Result<_, LearnError>>()?;
+                data.extend(rows.concat());
+            }
+            return Ok(Cache {
+                data,
+                dims: net.dims(),
+            });
+        }
+        let mut dims = [HEAD_CHANNELS, 1, 1];
+        for view in 0..views {
+            for (k, chunk) in frames.chunks(CACHE_BATCH).enumerate() {
+                let refs: Vec<&DatasetFrame> = chunk.iter().collect();
+                let x = load_batch(&refs, &cfg.transform, seed(view, k), device)?;
+                match from_block {
+                    None => data.extend(to_vec(backbone.pooled(x))),
+                    Some(b) => {
+                        let f = backbone.early_features(x, b);
+                        let [_, c, h, w] = f.dims();
+                        dims = [c, h, w];
+                        data.extend(to_vec(f));
+                    }
+                }
+                pb.inc(chunk.len() as u64);
+            }
+        }
         Ok(Cache { data, dims })
     }
 
