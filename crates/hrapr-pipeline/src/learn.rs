@@ -230,10 +230,10 @@ pub enum Engine {
     /// tract on the CPU, burn with --gpu.
     #[default]
     Auto,
-    /// tract: the network as an ONNX graph with batch norms folded, one image per core (the
+    /// The network as an ONNX graph run by tract, batch norms folded, one image per core (the
     /// fastest on a CPU; docs/performance.md).
     Tract,
-    /// burn, the training backend, in batches of --batch.
+    /// The training backend, in batches of --batch.
     Burn,
 }
 
