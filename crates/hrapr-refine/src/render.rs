@@ -127,6 +127,18 @@ pub fn sample_depths(
     jitter: Option<&[f32]>,
     device: &Device,
 ) -> Tensor<2> {
+    let z = sample_depth_values(n, cfg, jitter);
+    Tensor::from_data(TensorData::new(z, [n, cfg.samples]), device)
+}
+
+/// [`sample_depths`] as plain values, `N·K` row-major.
+///
+/// ```
+/// use hrapr_refine::render::{sample_depth_values, RenderConfig};
+/// let cfg = RenderConfig { height: 1, width: 1, near: 1.0, far: 3.0, samples: 2 };
+/// assert_eq!(sample_depth_values(1, &cfg, None), vec![1.5, 2.5]);
+/// ```
+pub fn sample_depth_values(n: usize, cfg: &RenderConfig, jitter: Option<&[f32]>) -> Vec<f32> {
     let k = cfg.samples;
     let step = (cfg.far - cfg.near) / k as f64;
     let mut z = Vec::with_capacity(n * k);
@@ -136,7 +148,7 @@ pub fn sample_depths(
             z.push((cfg.near + (j as f64 + u) * step) as f32);
         }
     }
-    Tensor::from_data(TensorData::new(z, [n, k]), device)
+    z
 }
 
 /// `[N, K]` training sample depths concentrated where the surface is: for a ray whose surface

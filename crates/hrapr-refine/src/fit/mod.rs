@@ -6,13 +6,13 @@
 //! 3. With depth, the finest level starts from the depth points: dense at surface voxels, their
 //!    colour and features spread to the neighbours — a warm start that a CPU can afford.
 //! 4. Adam on random rays with an exponentially decaying rate: colour (+ depth) loss first,
-//!    then the L1 feature loss added, features composited with detached weights (NeFeS).
+//!    then the L1 feature loss added, features composited with detached weights (NeFeS). On
+//!    the CPU the step's gradient is computed by hand (`step::GridStep`, 4–5× faster than
+//!    burn's autodiff); elsewhere burn's autodiff runs the same step.
 
 use std::time::Instant;
 
-use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, Tensor};
 use hrapr_geometry::{Intrinsics, Pose};
 use hrapr_io::dataset::{load_depth, load_rgb, Dataset};
 use image::imageops::FilterType;
@@ -23,10 +23,26 @@ use serde::{Deserialize, Serialize};
 
 use crate::dense::{DenseExtractor, Pca};
 use crate::field::{initial_levels, FeatureField, FieldConfig};
-use crate::render::{
-    band_depths, grid_directions, render_rays, sample_depths, FeatureWeights, RenderConfig,
-};
+use crate::render::{band_depths, grid_directions, sample_depth_values, RenderConfig};
 use crate::RefineError;
+use step::{BurnStep, GridStep, LossWeights, RayBatch};
+
+pub mod step;
+
+/// Which implementation of the training step [`fit_field`] runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum FieldEngine {
+    /// The gradient by hand over `f32` grids (the CPU).
+    Grid,
+    /// burn's autodiff and optimisers (any device).
+    Burn,
+}
+
+/// The step being run.
+enum Trainer {
+    Grid(Box<GridStep>),
+    Burn(Box<BurnStep>),
+}
 
 /// How a field is trained.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -221,15 +237,35 @@ fn percentile(v: &mut [f64], q: f64) -> f64 {
     v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
-#[allow(clippy::needless_range_loop)] // x, y, z of several arrays at once
 /// Trains a field on `dataset`'s training split. `g` is G (its PCA is fitted here); `device`
 /// must be a plain device (autodiff is added for the optimisation).
+///
+/// On the CPU (`Device::flex()`) the steps compute their gradient by hand; on other
+/// devices burn's autodiff.
 pub fn fit_field(
     dataset: &Dataset,
     g: &mut DenseExtractor,
     cfg: &FieldTrainConfig,
     device: &Device,
     pb: &ProgressBar,
+) -> Result<FittedField, RefineError> {
+    let engine = if *device == Device::flex() {
+        FieldEngine::Grid
+    } else {
+        FieldEngine::Burn
+    };
+    fit_field_with(dataset, g, cfg, device, pb, engine)
+}
+
+#[allow(clippy::needless_range_loop)] // x, y, z of several arrays at once
+/// [`fit_field`] with the step's implementation chosen.
+pub(crate) fn fit_field_with(
+    dataset: &Dataset,
+    g: &mut DenseExtractor,
+    cfg: &FieldTrainConfig,
+    device: &Device,
+    pb: &ProgressBar,
+    engine: FieldEngine,
 ) -> Result<FittedField, RefineError> {
     let frames = &dataset.train;
     if frames.is_empty() {
@@ -352,93 +388,67 @@ pub fn fit_field(
         });
         warm_start(&mut levels, &field_config, surface);
     }
-    let ad = device.clone().autodiff();
-    let mut field = FeatureField::from_levels(&field_config, levels, &ad);
-
     // 4. Optimisation.
     let t1 = Instant::now();
-    let mut optim: ModuleOptimizer = AdamConfig::new().with_epsilon(1e-8).init();
-    let mut exposure = Exposure::new(&ad);
-    let mut exposure_optim: ModuleOptimizer = AdamConfig::new().with_epsilon(1e-8).init();
+    let mut trainer = match engine {
+        FieldEngine::Grid => Trainer::Grid(Box::new(GridStep::new(&field_config, levels))),
+        FieldEngine::Burn => Trainer::Burn(Box::new(BurnStep::new(&field_config, levels, device))),
+    };
     let mut rng = StdRng::seed_from_u64(cfg.seed);
     let mut history = Vec::with_capacity(cfg.steps);
     let c = cfg.feature_dim;
     pb.set_message("field");
+    let mut batch = RayBatch::default();
     for step in 1..=cfg.steps {
         let b = cfg.rays_per_step;
-        let (mut o, mut d) = (Vec::with_capacity(b * 3), Vec::with_capacity(b * 3));
-        let mut hist = Vec::with_capacity(b * HISTOGRAM_BINS);
-        let (mut trgb, mut tfeat, mut tdepth, mut mask) = (
-            Vec::with_capacity(b * 3),
-            Vec::with_capacity(b * c),
-            Vec::with_capacity(b),
-            Vec::with_capacity(b),
-        );
+        batch.origins.clear();
+        batch.dirs.clear();
+        batch.histograms.clear();
+        batch.rgb.clear();
+        batch.features.clear();
+        batch.depth.clear();
         for _ in 0..b {
             let i = rng.random_range(0..frames.len());
             let p = rng.random_range(0..n_pix);
             let pose = &frames[i].pose;
             let dw = world_dir(pose, dirs_cam[p]);
             for k in 0..3 {
-                o.push(pose.centre[k] as f32);
-                d.push(dw[k] as f32);
+                batch.origins.push(pose.centre[k] as f32);
+                batch.dirs.push(dw[k] as f32);
             }
             let t = &targets[i];
-            hist.extend_from_slice(&t.histogram);
-            trgb.extend_from_slice(&t.rgb[3 * p..3 * p + 3]);
-            tfeat.extend_from_slice(&t.features[c * p..c * p + c]);
-            let z = if has_depth { t.depth[p] } else { 0.0 };
-            tdepth.push(z);
-            mask.push(if z > 0.0 { 1.0f32 } else { 0.0 });
+            batch.histograms.extend_from_slice(&t.histogram);
+            batch.rgb.extend_from_slice(&t.rgb[3 * p..3 * p + 3]);
+            batch
+                .features
+                .extend_from_slice(&t.features[c * p..c * p + c]);
+            batch.depth.push(if has_depth { t.depth[p] } else { 0.0 });
         }
         let jitter: Vec<f32> = (0..b * cfg.samples).map(|_| rng.random::<f32>()).collect();
-        let z = if has_depth && cfg.depth_band > 0.0 {
-            let z = band_depths(&render, &tdepth, cfg.depth_band, &jitter);
-            Tensor::<2>::from_data(TensorData::new(z, [b, cfg.samples]), &ad)
+        batch.z = if has_depth && cfg.depth_band > 0.0 {
+            band_depths(&render, &batch.depth, cfg.depth_band, &jitter)
         } else {
-            sample_depths(b, &render, Some(&jitter), &ad)
+            sample_depth_values(b, &render, Some(&jitter))
         };
-        let t2 =
-            |v: Vec<f32>, cols: usize| Tensor::<2>::from_data(TensorData::new(v, [b, cols]), &ad);
-        let out = render_rays(&field, t2(o, 3), t2(d, 3), z, FeatureWeights::Detached);
-        let rgb = if cfg.exposure {
-            exposure.apply(out.rgb, t2(hist, HISTOGRAM_BINS))
-        } else {
-            out.rgb
+        let weights = LossWeights {
+            feature: if step > cfg.colour_steps {
+                cfg.feature_weight as f32
+            } else {
+                0.0
+            },
+            depth: has_depth.then_some(cfg.depth_weight as f32),
+            exposure: cfg.exposure,
         };
-        let rgb_err = rgb - t2(trgb, 3);
-        let mse = rgb_err.clone().powi_scalar(2).mean().into_scalar::<f32>() as f64;
-        let l_rgb = rgb_err.abs().mean();
-        let l_feat = (out.features - t2(tfeat, c)).abs().mean();
-        let feat_value = l_feat.clone().into_scalar::<f32>() as f64;
-        let mut loss = l_rgb;
-        if step > cfg.colour_steps {
-            loss = loss + l_feat.mul_scalar(cfg.feature_weight as f32);
-        }
-        let mut depth_value = f64::NAN;
-        if has_depth {
-            let m = Tensor::<1>::from_data(TensorData::new(mask.clone(), [b]), &ad);
-            let count = mask.iter().sum::<f32>().max(1.0);
-            let l_depth =
-                ((out.depth - Tensor::<1>::from_data(TensorData::new(tdepth, [b]), &ad)).abs() * m)
-                    .sum()
-                    .div_scalar(count);
-            depth_value = l_depth.clone().into_scalar::<f32>() as f64;
-            loss = loss + l_depth.mul_scalar(cfg.depth_weight as f32);
-        }
         let lr = cfg.lr * (cfg.lr_final / cfg.lr).powf((step - 1) as f64 / cfg.steps.max(2) as f64);
-        let mut grads = loss.backward();
-        if cfg.exposure {
-            let eg = GradientsParams::from_module(&mut grads, &exposure);
-            exposure = exposure_optim.step(lr, exposure, eg);
-        }
-        let grads = GradientsParams::from_grads(grads, &field);
-        field = optim.step(lr, field, grads);
+        let loss = match &mut trainer {
+            Trainer::Grid(t) => t.step(&batch, &weights, lr),
+            Trainer::Burn(t) => t.step(&batch, &weights, lr),
+        };
         let rec = FitRecord {
             step,
-            psnr: -10.0 * mse.max(1e-10).log10(),
-            feature_l1: feat_value,
-            depth_l1: depth_value,
+            psnr: -10.0 * loss.mse.max(1e-10).log10(),
+            feature_l1: loss.feature_l1,
+            depth_l1: loss.depth_l1,
         };
         history.push(rec);
         if step % 10 == 0 {
@@ -446,9 +456,13 @@ pub fn fit_field(
         }
         pb.inc(1);
     }
+    let field = match trainer {
+        Trainer::Grid(t) => FeatureField::from_levels(&field_config, t.into_levels(), device),
+        Trainer::Burn(t) => t.into_field(),
+    };
     let train_secs = t1.elapsed().as_secs_f64();
     Ok(FittedField {
-        field: field.valid(),
+        field,
         field_config,
         render,
         pca,
