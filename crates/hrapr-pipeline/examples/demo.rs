@@ -16,6 +16,8 @@ fn main() -> anyhow::Result<()> {
         quick: true,
         overwrite: false,
         gpu: false,
+        grid: None,
+        samples: None,
     })?;
     for row in done.summary.rows() {
         match row.metrics {

@@ -93,14 +93,20 @@ pub fn run_field(c: FieldCommand) -> Result<()> {
     }
 }
 
-fn parse_grid(s: &str) -> Result<(usize, usize)> {
+/// `HxW` as `(H, W)`, both at least 2.
+pub(crate) fn parse_grid(s: &str) -> Result<(usize, usize)> {
     let (h, w) = s
         .split_once('x')
         .with_context(|| format!("--grid `{s}`: expected HxW, e.g. 30x40"))?;
-    Ok((
+    let (h, w): (usize, usize) = (
         h.trim().parse().context("--grid height")?,
         w.trim().parse().context("--grid width")?,
-    ))
+    );
+    anyhow::ensure!(
+        h >= 2 && w >= 2,
+        "--grid `{s}`: both sides must be at least 2"
+    );
+    Ok((h, w))
 }
 
 fn field_train(a: FieldTrainArgs) -> Result<()> {

@@ -39,6 +39,14 @@ pub struct DemoArgs {
     /// Run the networks on GPU 0 (needs the cuda feature).
     #[arg(long)]
     pub gpu: bool,
+    /// Render grid HxW of the feature field and of refinement (the plan's: 30x40; NeFeS
+    /// renders 60x80). The coarse-to-fine blur keeps its angular size: a tenth of the grid's
+    /// width in pixels.
+    #[arg(long, value_name = "HxW")]
+    pub grid: Option<String>,
+    /// Samples per ray of the field and of refinement (the plan's: 48; NeFeS: 64).
+    #[arg(long)]
+    pub samples: Option<usize>,
 }
 
 /// The files of a demo folder.
@@ -59,7 +67,14 @@ fn stage(n: usize, total: usize, what: &str) {
 
 /// Runs `hrapr demo`.
 pub fn run(a: DemoArgs) -> Result<DemoRun> {
-    let plan = DemoPlan::new(a.quick);
+    let mut plan = DemoPlan::new(a.quick);
+    if let Some(grid) = &a.grid {
+        plan = plan.with_grid(crate::refine::parse_grid(grid)?);
+    }
+    if let Some(samples) = a.samples {
+        anyhow::ensure!(samples >= 2, "--samples must be at least 2");
+        plan.samples = samples;
+    }
     let d = DemoPaths {
         root: a.out.clone(),
     };

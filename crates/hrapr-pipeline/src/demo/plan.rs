@@ -164,6 +164,21 @@ impl DemoPlan {
     }
 }
 
+impl DemoPlan {
+    /// The plan at another render grid `(H, W)`; the coarse-to-fine blur scales with the
+    /// width, so that it covers the same angle (the plans use a tenth of the width).
+    ///
+    /// ```
+    /// let plan = hrapr_pipeline::demo::DemoPlan::default_plan().with_grid((60, 80));
+    /// assert_eq!((plan.grid, plan.blur_sigma), ((60, 80), 8.0));
+    /// ```
+    pub fn with_grid(mut self, grid: (usize, usize)) -> Self {
+        self.blur_sigma *= grid.1 as f64 / self.grid.1 as f64;
+        self.grid = grid;
+        self
+    }
+}
+
 /// The step counts at which the uniform run keeps its poses.
 pub const REFINE_STEPS: &[usize] = &[5, 10, 20, 30, 40, 50];
 
