@@ -103,3 +103,66 @@ fn synth_room_and_street() {
     let e = run_err(&["synth", "--scene", "room", "--out", "x", "--size", "64by48"]);
     assert!(e.contains("expected WIDTHxHEIGHT"), "{e}");
 }
+
+#[test]
+fn synth_indoor_writes_one_7scenes_folder_per_scene() {
+    let dir = tempfile::tempdir().unwrap();
+    let multi = dir.path().join("multi");
+    let args = [
+        "synth",
+        "--scene",
+        "indoor",
+        "--out",
+        multi.to_str().unwrap(),
+        "--train-frames",
+        "8",
+        "--test-frames",
+        "6",
+        "--size",
+        "48x36",
+    ];
+    run_ok(&args);
+    let mut firsts = Vec::new();
+    for name in ["chess", "fire", "kitchen", "stairs"] {
+        let ds = hrapr_io::dataset::Dataset::open(&multi.join(name)).unwrap();
+        assert_eq!((ds.train.len(), ds.test.len()), (8, 6), "{name}");
+        assert!(multi.join(name).join("TrainSplit.txt").is_file(), "{name}");
+        firsts.push(std::fs::read(multi.join(name).join("seq-01/frame-000000.color.png")).unwrap());
+    }
+    // Four different rooms, not one room four times.
+    for i in 0..4 {
+        for j in i + 1..4 {
+            assert_ne!(firsts[i], firsts[j], "scenes {i} and {j} look the same");
+        }
+    }
+    let out = hrapr().args(args).output().unwrap();
+    assert!(String::from_utf8_lossy(&out.stderr).contains("skipping"));
+    // A list of scenes, and a scene given twice.
+    let two = dir.path().join("two");
+    run_ok(&[
+        "synth",
+        "--scene",
+        "fire,room",
+        "--out",
+        two.to_str().unwrap(),
+        "--train-frames",
+        "4",
+        "--test-frames",
+        "3",
+        "--size",
+        "32x24",
+    ]);
+    assert!(two.join("room/scene.json").is_file() && two.join("fire/scene.json").is_file());
+    let out = hrapr()
+        .args([
+            "synth",
+            "--scene",
+            "fire,fire",
+            "--out",
+            two.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("given twice"));
+}

@@ -61,6 +61,10 @@ pub(crate) const STAGES: [(usize, usize, usize, usize, usize, usize); 7] = [
 
 pub(crate) const BN_EPS: f64 = 1e-3;
 
+/// Blocks up to `reduction_3` (stages 1–3) and up to `reduction_4` (stages 1–5).
+const REDUCTION_3_BLOCKS: usize = 5;
+const REDUCTION_4_BLOCKS: usize = 11;
+
 fn conv(
     c_in: usize,
     c_out: usize,
@@ -237,6 +241,34 @@ impl EfficientNet {
             x = block.forward(x);
         }
         x
+    }
+
+    /// MBConv blocks `range` on the output of the blocks before `range.start`.
+    pub fn blocks(&self, x: Tensor<4>, range: std::ops::Range<usize>) -> Tensor<4> {
+        let mut x = x;
+        for block in &self._blocks[range] {
+            x = block.forward(x);
+        }
+        x
+    }
+
+    /// The activation maps that `efficientnet_pytorch`'s `extract_endpoints` calls
+    /// `reduction_3` (`[B, 40, H/8, W/8]`, the output of block 4) and `reduction_4`
+    /// (`[B, 112, H/16, W/16]`, block 10): MS-Transformer's orientation and position inputs.
+    ///
+    /// ```
+    /// use burn::tensor::{Device, Tensor};
+    /// use hrapr_learn::efficientnet::{EfficientNet, EfficientNetKind};
+    /// let device = Device::flex();
+    /// let net = EfficientNet::new(EfficientNetKind::B0, &device);
+    /// let (r3, r4) = net.reductions_3_4(Tensor::zeros([1, 3, 64, 96], &device));
+    /// assert_eq!(r3.dims(), [1, 40, 8, 12]);
+    /// assert_eq!(r4.dims(), [1, 112, 4, 6]);
+    /// ```
+    pub fn reductions_3_4(&self, x: Tensor<4>) -> (Tensor<4>, Tensor<4>) {
+        let r3 = self.early_features(x, REDUCTION_3_BLOCKS);
+        let r4 = self.blocks(r3.clone(), REDUCTION_3_BLOCKS..REDUCTION_4_BLOCKS);
+        (r3, r4)
     }
 
     /// The last feature map, `[B, 1280, H/32, W/32]`.

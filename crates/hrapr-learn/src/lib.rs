@@ -1,6 +1,6 @@
 //! HR-APR's learned parts on burn: the EfficientNet backbones, the PoseNet that is both the
 //! feature extractor E of the uncertainty module and hrapr's built-in APR, its loss, training and
-//! inference.
+//! inference, and MS-Transformer, the paper's multi-scene APR.
 //!
 //! Runs on burn's pure-Rust `flex` CPU backend by default and on CUDA with the `cuda` feature
 //! ([`device::select`]). Nothing here knows about scoring or evaluation: the CLI joins this crate's
@@ -22,6 +22,7 @@ pub mod device;
 pub mod efficientnet;
 pub mod loss;
 pub mod model;
+pub mod mstransformer;
 pub mod posenet;
 pub mod tract;
 pub mod train;

@@ -10,9 +10,12 @@ use std::path::PathBuf;
 /// Arguments of `hrapr synth`.
 #[derive(Args, Debug, serde::Serialize)]
 pub struct SynthArgs {
-    /// Scene: `room` (7Scenes-sized, 7Scenes layout) or `street` (Cambridge-sized, Cambridge layout).
-    #[arg(long)]
-    pub scene: SceneKind,
+    /// Scene: `room` (7Scenes-sized, 7Scenes layout), `street` (Cambridge-sized, Cambridge
+    /// layout), one of the indoor scenes `chess`, `fire`, `kitchen`, `stairs`, or several:
+    /// `indoor` (those four) or a comma-separated list, written as one dataset folder per scene
+    /// inside --out (`OUT/chess/seq-01/…`, as 7Scenes is distributed; scene i gets seed + i).
+    #[arg(long, value_parser = parse_scenes)]
+    pub scene: Scenes,
     /// Output folder.
     #[arg(long)]
     pub out: PathBuf,
@@ -55,6 +58,55 @@ fn parse_size(s: &str) -> Result<(u32, u32), String> {
     Ok((p(w)?, p(h)?))
 }
 
+/// The scenes `--scene` names, serialised as given (so that records of single-scene runs stay
+/// as they were).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Scenes {
+    /// What was given.
+    pub text: String,
+    /// The scenes, in the order given.
+    pub kinds: Vec<SceneKind>,
+}
+
+impl serde::Serialize for Scenes {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        s.serialize_str(&self.text)
+    }
+}
+
+impl Scenes {
+    /// One scene.
+    pub fn one(kind: SceneKind) -> Self {
+        Scenes {
+            text: kind.name().into(),
+            kinds: vec![kind],
+        }
+    }
+
+    /// Whether several scenes (one folder each) are written.
+    pub fn is_multi(&self) -> bool {
+        self.kinds.len() > 1 || self.text == "indoor"
+    }
+}
+
+fn parse_scenes(s: &str) -> Result<Scenes, String> {
+    let kinds = if s == "indoor" {
+        SceneKind::MULTI.to_vec()
+    } else {
+        s.split(',')
+            .map(|n| n.trim().parse::<SceneKind>())
+            .collect::<Result<Vec<_>, _>>()?
+    };
+    let mut seen = std::collections::HashSet::new();
+    if let Some(k) = kinds.iter().find(|k| !seen.insert(**k)) {
+        return Err(format!("scene `{}` is given twice", k.name()));
+    }
+    Ok(Scenes {
+        text: s.into(),
+        kinds,
+    })
+}
+
 fn parse_layout(s: &str) -> Result<OutputLayout, String> {
     match s {
         "7scenes" => Ok(OutputLayout::SevenScenes),
@@ -67,31 +119,81 @@ fn parse_layout(s: &str) -> Result<OutputLayout, String> {
 
 /// Runs `hrapr synth`.
 pub fn run(a: SynthArgs) -> Result<()> {
-    let mut cfg = SynthConfig::new(a.scene, a.train_frames, a.test_frames, a.seed);
+    if !a.scene.is_multi() {
+        return write_one(&a);
+    }
+    let record = Record::inside(&a.out, "synth", &a, &[])?;
+    let folders: Vec<PathBuf> = a.scene.kinds.iter().map(|k| a.out.join(k.name())).collect();
+    let markers: Vec<PathBuf> = folders.iter().map(|f| f.join("scene.json")).collect();
+    let marker_refs: Vec<&std::path::Path> = markers.iter().map(|m| m.as_path()).collect();
+    if !record.reuse(&marker_refs, a.overwrite) {
+        if a.out.exists() {
+            let foreign = std::fs::read_dir(&a.out)?
+                .filter_map(|e| e.ok())
+                .map(|e| e.path())
+                .find(|p| !p.join("scene.json").exists() && !crate::util::is_record(p));
+            if let Some(p) = foreign {
+                bail!(
+                    "{} holds {}, which is not a generated scene: refusing to write into it",
+                    a.out.display(),
+                    p.display()
+                );
+            }
+        }
+        for (i, (kind, folder)) in a.scene.kinds.iter().zip(&folders).enumerate() {
+            write_one(&a.one_scene(*kind, folder.clone(), a.seed + i as u64))?;
+        }
+        record.done()?;
+    }
+    Ok(())
+}
+
+impl SynthArgs {
+    /// The arguments of one scene of a multi-scene run (which has decided to regenerate).
+    fn one_scene(&self, kind: SceneKind, out: PathBuf, seed: u64) -> SynthArgs {
+        SynthArgs {
+            scene: Scenes::one(kind),
+            out,
+            train_frames: self.train_frames,
+            test_frames: self.test_frames,
+            size: self.size,
+            seed,
+            antialias: self.antialias,
+            layout: self.layout,
+            preview: self.preview.as_ref().map(|p| p.join(kind.name())),
+            overwrite: true,
+        }
+    }
+}
+
+/// Writes the dataset of `a`'s one scene into `a.out`.
+fn write_one(a: &SynthArgs) -> Result<()> {
+    let (scene, out) = (a.scene.kinds[0], a.out.as_path());
+    let mut cfg = SynthConfig::new(scene, a.train_frames, a.test_frames, a.seed);
     (cfg.width, cfg.height) = a.size;
     cfg.antialias = a.antialias;
     if let Some(l) = a.layout {
         cfg.layout = l;
     }
-    let marker = a.out.join("scene.json");
-    let record = Record::inside(&a.out, "synth", &a, &[])?;
+    let marker = out.join("scene.json");
+    let record = Record::inside(out, "synth", a, &[])?;
     if !record.reuse(&[&marker], a.overwrite) {
-        if a.out.exists() {
+        if out.exists() {
             if marker.exists() {
-                std::fs::remove_dir_all(&a.out)
-                    .with_context(|| format!("removing {}", a.out.display()))?;
-            } else if std::fs::read_dir(&a.out)?.next().is_some() {
-                bail!("{} is not empty and holds no generated dataset (scene.json): refusing to write into it", a.out.display());
+                std::fs::remove_dir_all(out)
+                    .with_context(|| format!("removing {}", out.display()))?;
+            } else if std::fs::read_dir(out)?.next().is_some() {
+                bail!("{} is not empty and holds no generated dataset (scene.json): refusing to write into it", out.display());
             }
         }
         let pb = progress((cfg.train_frames + cfg.test_frames) as u64, "rendering");
         let t = std::time::Instant::now();
-        let labels = generate(&cfg, &a.out, &|| pb.inc(1))?;
+        let labels = generate(&cfg, out, &|| pb.inc(1))?;
         pb.finish_and_clear();
         let near = labels.iter().filter(|l| l.near).count();
         tracing::info!(
             "wrote {} ({} train + {} test frames at {}x{}, {near} test frames near the training views) in {:.1} s",
-            a.out.display(),
+            out.display(),
             cfg.train_frames,
             cfg.test_frames,
             cfg.width,
@@ -101,12 +203,9 @@ pub fn run(a: SynthArgs) -> Result<()> {
         record.done()?;
     }
     if let Some(dir) = &a.preview {
-        let ds = hrapr_io::dataset::Dataset::open(&a.out)?;
-        let title = match a.scene {
-            SceneKind::Room => "synthetic room",
-            SceneKind::Street => "synthetic street",
-        };
-        hrapr_synth::preview::write_previews(&ds, dir, title)?;
+        let ds = hrapr_io::dataset::Dataset::open(out)?;
+        let title = format!("synthetic {}", scene.name());
+        hrapr_synth::preview::write_previews(&ds, dir, &title)?;
         tracing::info!(
             "wrote {}/contact_sheet.png and trajectories.png/.svg",
             dir.display()

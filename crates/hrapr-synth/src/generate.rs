@@ -50,9 +50,10 @@ pub struct SynthConfig {
 impl SynthConfig {
     /// Defaults for a scene: 320×240, the scene's natural layout.
     pub fn new(scene: SceneKind, train_frames: usize, test_frames: usize, seed: u64) -> Self {
-        let layout = match scene {
-            SceneKind::Room => OutputLayout::SevenScenes,
-            SceneKind::Street => OutputLayout::Cambridge,
+        let layout = if scene.is_indoor() {
+            OutputLayout::SevenScenes
+        } else {
+            OutputLayout::Cambridge
         };
         Self {
             scene,
@@ -68,9 +69,10 @@ impl SynthConfig {
 
     /// The intrinsics of the generated images.
     pub fn intrinsics(&self) -> Intrinsics {
-        match self.scene {
-            SceneKind::Room => Intrinsics::seven_scenes_like(self.width, self.height),
-            SceneKind::Street => Intrinsics::cambridge_like(self.width, self.height),
+        if self.scene.is_indoor() {
+            Intrinsics::seven_scenes_like(self.width, self.height)
+        } else {
+            Intrinsics::cambridge_like(self.width, self.height)
         }
     }
 }

@@ -4,7 +4,7 @@
 use crate::gamma::GammaArg;
 use crate::learn::{SplitArg, TrainArgs};
 use crate::refine::{FieldTrainArgs, OptimizerArg, RefineArgs, ScheduleArg};
-use crate::synth::SynthArgs;
+use crate::synth::{Scenes, SynthArgs};
 use hrapr_refine::refine::{PoseModeConfig, PoseOptimizer};
 use hrapr_synth::generate::OutputLayout;
 use hrapr_synth::scene::SceneKind;
@@ -200,7 +200,7 @@ impl DemoPlan {
     /// `hrapr synth`: the room.
     pub fn synth(&self, out: PathBuf, overwrite: bool) -> SynthArgs {
         SynthArgs {
-            scene: SceneKind::Room,
+            scene: Scenes::one(SceneKind::Room),
             out,
             train_frames: self.train_frames,
             test_frames: self.test_frames,

@@ -4,6 +4,9 @@
 use crate::texture::{hash, Rgb, Texture};
 use serde::Serialize;
 
+mod indoor;
+pub use indoor::{chess, fire, kitchen, stairs};
+
 /// A 3-vector in f32 (rendering precision).
 pub type V3 = [f32; 3];
 
@@ -298,23 +301,78 @@ pub fn ray_meets_box(o: V3, d: V3, lo: V3, hi: V3, t_max: f32) -> bool {
 }
 
 /// Which kind of scene.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum SceneKind {
-    /// An indoor room of 7Scenes size.
+    /// An indoor office-like room of 7Scenes size (desk, shelves, sofa).
     Room,
     /// An outdoor street of Cambridge Landmarks size.
     Street,
+    /// A games room with a chessboard on a table ([`chess`]).
+    Chess,
+    /// A sitting room around a fireplace ([`fire`]).
+    Fire,
+    /// A kitchen with units, an island and a fridge ([`kitchen`]).
+    Kitchen,
+    /// A stairwell with a flight of steps ([`stairs`]).
+    Stairs,
+}
+
+impl SceneKind {
+    /// Every kind, in command-line order.
+    pub const ALL: [SceneKind; 6] = [
+        SceneKind::Room,
+        SceneKind::Street,
+        SceneKind::Chess,
+        SceneKind::Fire,
+        SceneKind::Kitchen,
+        SceneKind::Stairs,
+    ];
+
+    /// The indoor scenes of the multi-scene dataset (`hrapr synth --scene indoor`), named like
+    /// 7Scenes' scenes.
+    pub const MULTI: [SceneKind; 4] = [
+        SceneKind::Chess,
+        SceneKind::Fire,
+        SceneKind::Kitchen,
+        SceneKind::Stairs,
+    ];
+
+    /// The command-line name (`room`, `chess`, …).
+    ///
+    /// ```
+    /// use hrapr_synth::scene::SceneKind;
+    /// for kind in SceneKind::ALL {
+    ///     assert_eq!(kind.name().parse::<SceneKind>(), Ok(kind));
+    /// }
+    /// ```
+    pub fn name(self) -> &'static str {
+        match self {
+            SceneKind::Room => "room",
+            SceneKind::Street => "street",
+            SceneKind::Chess => "chess",
+            SceneKind::Fire => "fire",
+            SceneKind::Kitchen => "kitchen",
+            SceneKind::Stairs => "stairs",
+        }
+    }
+
+    /// Indoors (7Scenes-sized, 7Scenes layout and camera) rather than the street.
+    pub fn is_indoor(self) -> bool {
+        self != SceneKind::Street
+    }
 }
 
 impl std::str::FromStr for SceneKind {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "room" => Ok(Self::Room),
-            "street" => Ok(Self::Street),
-            o => Err(format!("unknown scene `{o}` (expected room or street)")),
-        }
+        SceneKind::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<&str> = SceneKind::ALL.iter().map(|k| k.name()).collect();
+                format!("unknown scene `{s}` (expected {})", names.join(", "))
+            })
     }
 }
 
@@ -401,6 +459,10 @@ impl Scene {
         match kind {
             SceneKind::Room => room(seed),
             SceneKind::Street => street(seed),
+            SceneKind::Chess => chess(seed),
+            SceneKind::Fire => fire(seed),
+            SceneKind::Kitchen => kitchen(seed),
+            SceneKind::Stairs => stairs(seed),
         }
     }
 }
@@ -448,24 +510,16 @@ pub fn room(seed: u64) -> Scene {
 }
 
 /// The room's shell: a wooden floor, a plain ceiling, four textured walls.
-fn room_shell(s: &mut Scene, r: &mut Rng, (w, h, d): (f32, f32, f32)) {
-    let t = 0.1;
-    // Shell: floor (wooden planks), ceiling (plain, texture-poor), four walls.
-    s.add(
-        bx([-t, -t, -t], [w + t, 0.0, d + t]),
+fn room_shell(s: &mut Scene, r: &mut Rng, size: (f32, f32, f32)) {
+    // The textures in this order keep the generator's draws (and so the room) as they were.
+    let textures = [
         Texture::Stripes {
             period: 0.18,
             angle: 0.0,
             a: [0.55, 0.36, 0.2],
             b: [0.48, 0.30, 0.16],
         },
-    );
-    s.add(
-        bx([-t, h, -t], [w + t, h + t, d + t]),
         Texture::Solid([0.92, 0.92, 0.9]),
-    );
-    s.add(
-        bx([-t, 0.0, -t], [0.0, h, d + t]),
         Texture::Bricks {
             w: 0.25,
             h: 0.08,
@@ -473,29 +527,21 @@ fn room_shell(s: &mut Scene, r: &mut Rng, (w, h, d): (f32, f32, f32)) {
             mortar: [0.8, 0.78, 0.74],
             seed: r.seed(),
         },
-    );
-    s.add(
-        bx([w, 0.0, -t], [w + t, h, d + t]),
         Texture::Noise {
             scale: 0.4,
             a: [0.78, 0.8, 0.7],
             b: [0.6, 0.66, 0.55],
             seed: r.seed(),
         },
-    );
-    s.add(
-        bx([-t, 0.0, -t], [w + t, h, 0.0]),
         Texture::Stripes {
             period: 0.12,
             angle: std::f32::consts::FRAC_PI_2,
             a: [0.85, 0.8, 0.65],
             b: [0.7, 0.62, 0.45],
         },
-    );
-    s.add(
-        bx([-t, 0.0, d], [w + t, h, d + t]),
         Texture::Solid([0.82, 0.84, 0.86]),
-    );
+    ];
+    indoor::shell(s, size, textures);
 }
 
 /// Posters on three walls.

@@ -1,0 +1,242 @@
+//! MS-Transformer: parity with the authors' PyTorch modules and loading of their checkpoint
+//! layout, for both head layouts.
+//!
+//! `scripts/mstransformer_reference.py` builds the authors' `MSTransPoseNet` and
+//! `EMSTransPoseNet` with every tensor set by a formula of its name and index, runs two images
+//! and stores the `state_dict`'s names and shapes with the outputs. This test writes the same
+//! tensors under the same names into a `.safetensors` file, loads it through
+//! [`MsTransformer::load`] (which must use every tensor and miss none) and compares the outputs.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use burn::tensor::{Device, Tensor, TensorData};
+use hrapr_learn::data::to_vec;
+use hrapr_learn::mstransformer::{Heads, MsTransformer, MsTransformerConfig};
+use hrapr_learn::WeightsError;
+use safetensors::tensor::{Dtype, TensorView};
+
+#[derive(serde::Deserialize)]
+struct Reference {
+    config: HashMap<String, serde_json::Value>,
+    image_size: usize,
+    given_scenes: Vec<usize>,
+    variants: HashMap<String, Variant>,
+}
+
+#[derive(serde::Deserialize)]
+struct Variant {
+    keys: Vec<Key>,
+    pose: Vec<Vec<f32>>,
+    scene_log_probs: Vec<Vec<f32>>,
+    scenes: Vec<usize>,
+    pose_given_scenes: Vec<Vec<f32>>,
+}
+
+#[derive(serde::Deserialize, Clone)]
+struct Key {
+    name: String,
+    shape: Vec<usize>,
+    dtype: String,
+}
+
+fn reference() -> Reference {
+    serde_json::from_str(include_str!("data/mstransformer_reference.json")).unwrap()
+}
+
+fn splitmix64(x: u64) -> u64 {
+    let mut z = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The reference script's `formula_values`.
+fn formula_values(name: &str, shape: &[usize]) -> Vec<f32> {
+    let n: usize = shape.iter().product();
+    let seed = (crc32fast::hash(name.as_bytes()) as u64) << 32;
+    let leaf = name.rsplit('.').next().unwrap();
+    (0..n as u64)
+        .map(|i| {
+            let u = (splitmix64(seed + i) >> 11) as f64 / 2f64.powi(52) - 1.0;
+            let v = match leaf {
+                "running_var" => 0.35 * (1.0 + 0.25 * u),
+                "running_mean" => 0.1 * u,
+                "weight" if shape.len() == 1 => 1.0 + 0.1 * u,
+                _ if shape.len() <= 1 => 0.05 * u,
+                _ => (3.0 / (n as f64 / shape[0] as f64)).sqrt() * u,
+            };
+            v as f32
+        })
+        .collect()
+}
+
+/// Writes `keys` (formula values; `num_batches_tracked` as int64 zeros, as in a real
+/// checkpoint) into a safetensors file.
+fn write_checkpoint(keys: &[Key], path: &Path) {
+    let bytes: Vec<(String, Vec<u8>, Dtype, Vec<usize>)> = keys
+        .iter()
+        .map(|k| {
+            if k.dtype == "int64" {
+                let n: usize = k.shape.iter().product();
+                (
+                    k.name.clone(),
+                    vec![0u8; 8 * n],
+                    Dtype::I64,
+                    k.shape.clone(),
+                )
+            } else {
+                let v = formula_values(&k.name, &k.shape);
+                let b = v.iter().flat_map(|x| x.to_le_bytes()).collect();
+                (k.name.clone(), b, Dtype::F32, k.shape.clone())
+            }
+        })
+        .collect();
+    let views: Vec<(String, TensorView)> = bytes
+        .iter()
+        .map(|(n, b, d, s)| (n.clone(), TensorView::new(*d, s.clone(), b).unwrap()))
+        .collect();
+    safetensors::serialize_to_file(views, None, path).unwrap();
+}
+
+/// The reference script's `fixed_images`.
+fn fixed_images(batch: usize, size: usize, device: &Device) -> Tensor<4> {
+    let mut v = Vec::with_capacity(batch * 3 * size * size);
+    for b in 0..batch {
+        let bf = b as f64;
+        for c in 0..3 {
+            let cf = c as f64;
+            for y in 0..size {
+                for x in 0..size {
+                    let (xf, yf) = (x as f64, y as f64);
+                    v.push(
+                        ((0.05 * (bf + 1.0) * xf * (cf + 1.0) + 0.07 * yf).sin()
+                            * (0.03 * (xf + yf) / (bf + 1.0) + cf).cos())
+                            as f32,
+                    );
+                }
+            }
+        }
+    }
+    Tensor::from_data(TensorData::new(v, [batch, 3, size, size]), device)
+}
+
+fn config(reference: &Reference, heads: Heads) -> MsTransformerConfig {
+    let get = |k: &str| reference.config[k].as_u64().unwrap() as usize;
+    let mut c = MsTransformerConfig::new(get("num_scenes"));
+    c.hidden_dim = get("hidden_dim");
+    c.dim_feedforward = get("dim_feedforward");
+    c.t_layers = [get("num_t_encoder_layers"), get("num_t_decoder_layers")];
+    c.rot_layers = [get("num_rot_encoder_layers"), get("num_rot_decoder_layers")];
+    c.heads = heads;
+    c
+}
+
+fn max_diff(got: &[f32], want: &[Vec<f32>]) -> f32 {
+    let want: Vec<f32> = want.iter().flatten().copied().collect();
+    assert_eq!(got.len(), want.len());
+    got.iter()
+        .zip(&want)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f32::max)
+}
+
+fn loaded(reference: &Reference, variant: &str, heads: Heads, dir: &Path) -> MsTransformer {
+    let path = dir.join(format!("{variant}.safetensors"));
+    write_checkpoint(&reference.variants[variant].keys, &path);
+    let mut net = config(reference, heads).init(&Device::flex());
+    net.load(&path).unwrap();
+    net
+}
+
+#[test]
+fn both_layouts_match_the_authors_pytorch_modules() {
+    let reference = reference();
+    let dir = tempfile::tempdir().unwrap();
+    let device = Device::flex();
+    let images = fixed_images(reference.given_scenes.len(), reference.image_size, &device);
+    for (variant, heads) in [("per-scene", Heads::PerScene), ("shared", Heads::Shared)] {
+        let want = &reference.variants[variant];
+        let net = loaded(&reference, variant, heads, dir.path());
+        let free = net.forward(images.clone(), None).unwrap();
+        assert_eq!(free.scenes, want.scenes, "{variant}: chosen scenes");
+        let d_pose = max_diff(&to_vec(free.pose), &want.pose);
+        let d_scene = max_diff(&to_vec(free.scene_log_probs), &want.scene_log_probs);
+        assert!(d_pose < 1e-4, "{variant}: pose differs by {d_pose}");
+        assert!(
+            d_scene < 1e-4,
+            "{variant}: scene log-probabilities differ by {d_scene}"
+        );
+        let given = net
+            .forward(images.clone(), Some(&reference.given_scenes))
+            .unwrap();
+        assert_eq!(given.scenes, reference.given_scenes);
+        let d_given = max_diff(&to_vec(given.pose), &want.pose_given_scenes);
+        eprintln!("{variant}: pose {d_pose:.1e}, log-probabilities {d_scene:.1e}, pose with given scenes {d_given:.1e}");
+        assert!(
+            d_given < 1e-4,
+            "{variant}: pose with given scenes differs by {d_given}"
+        );
+    }
+}
+
+#[test]
+fn a_checkpoint_that_does_not_fit_is_refused_by_name() {
+    let reference = reference();
+    let dir = tempfile::tempdir().unwrap();
+    let device = Device::flex();
+    let keys = &reference.variants["shared"].keys;
+
+    let mut missing: Vec<Key> = keys.clone();
+    missing.retain(|k| k.name != "transformer_rot.decoder.norm.weight");
+    let path = dir.path().join("missing.safetensors");
+    write_checkpoint(&missing, &path);
+    let mut net = config(&reference, Heads::Shared).init(&device);
+    let err = net.load(&path).unwrap_err().to_string();
+    assert!(err.contains("missing"), "{err}");
+    assert!(err.contains("transformer_rot.decoder.norm"), "{err}");
+
+    let mut extra: Vec<Key> = keys.clone();
+    extra.push(Key {
+        name: "transformer_t.encoder.layers.6.linear1.weight".into(),
+        shape: vec![256, 256],
+        dtype: "float32".into(),
+    });
+    let path = dir.path().join("extra.safetensors");
+    write_checkpoint(&extra, &path);
+    let mut net = config(&reference, Heads::Shared).init(&device);
+    let err = net.load(&path).unwrap_err().to_string();
+    assert!(err.contains("no place for"), "{err}");
+    assert!(err.contains("layers.6.linear1"), "{err}");
+
+    // The per-scene layout's checkpoint into a shared-head network: its per-scene heads are
+    // unused and the shared ones missing.
+    let path = dir.path().join("per-scene.safetensors");
+    write_checkpoint(&reference.variants["per-scene"].keys, &path);
+    let mut net = config(&reference, Heads::Shared).init(&device);
+    let err = net.load(&path).unwrap_err();
+    assert!(matches!(err, WeightsError::Mismatch { .. }), "{err}");
+
+    let mut net = config(&reference, Heads::Shared).init(&device);
+    let err = net.load(&dir.path().join("absent.pth")).unwrap_err();
+    assert!(matches!(err, WeightsError::Missing { .. }), "{err}");
+}
+
+#[test]
+fn images_too_large_for_the_position_embedding_are_an_error() {
+    let device = Device::flex();
+    let mut c = MsTransformerConfig::new(2);
+    c.t_layers = [1, 1];
+    c.rot_layers = [1, 1];
+    let net = c.init(&device);
+    let err = net
+        .forward(Tensor::zeros([1, 3, 416, 64], &device), None)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("52×8"), "{err}");
+    let err = net
+        .forward(Tensor::zeros([1, 3, 64, 64], &device), Some(&[2]))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("scene index 2"), "{err}");
+}
