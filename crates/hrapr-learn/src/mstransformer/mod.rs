@@ -20,6 +20,7 @@
 //! it `nheads`, so every model they trained has the default 8 heads; [`MsTransformerConfig`]'s
 //! default is 8 for that reason.
 
+pub mod train;
 mod transformer;
 
 use std::path::Path;
@@ -71,6 +72,9 @@ pub struct MsTransformerConfig {
     pub rot_layers: [usize; 2],
     /// The head layout.
     pub heads: Heads,
+    /// The backbone: B0 as the authors' (their checkpoints), or Lite0, whose ImageNet weights
+    /// a registry package ships (B0's cannot be fetched here).
+    pub backbone: EfficientNetKind,
 }
 
 impl MsTransformerConfig {
@@ -85,6 +89,7 @@ impl MsTransformerConfig {
             t_layers: [6, 6],
             rot_layers: [4, 4],
             heads: Heads::PerScene,
+            backbone: EfficientNetKind::B0,
         }
     }
 
@@ -128,7 +133,7 @@ impl MsTransformerConfig {
         };
         let proj = |c_in| Conv2dConfig::new([c_in, d], [1, 1]).init(device);
         MsTransformer {
-            backbone: EfficientNet::new(EfficientNetKind::B0, device),
+            backbone: EfficientNet::new(self.backbone, device),
             position_embedding: PositionEmbeddingLearned::new(d / 2, device),
             transformer_t: Transformer::new(size(self.t_layers), device),
             transformer_rot: Transformer::new(size(self.rot_layers), device),
