@@ -102,6 +102,45 @@ pub struct DepthMap {
     pub metres: Vec<f32>,
 }
 
+/// The scenes of a multi-scene dataset folder — 7Scenes as distributed, or `hrapr synth
+/// --scene indoor`: one dataset folder per scene — as (folder name, dataset) in the folder
+/// names' order. Subfolders without split files are skipped; a folder with none is an error.
+pub fn open_scenes(root: &Path) -> Result<Vec<(String, Dataset)>, FormatError> {
+    if !root.is_dir() {
+        return Err(FormatError::file(root, "dataset folder does not exist"));
+    }
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(root)
+        .map_err(|e| FormatError::file(root, e.to_string()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            [
+                "TrainSplit.txt",
+                "TestSplit.txt",
+                "dataset_train.txt",
+                "dataset_test.txt",
+            ]
+            .iter()
+            .any(|f| p.join(f).is_file())
+        })
+        .collect();
+    dirs.sort();
+    if dirs.is_empty() {
+        return Err(FormatError::file(
+            root,
+            "no scene folders inside (each a 7Scenes or Cambridge dataset folder with its split files)",
+        ));
+    }
+    dirs.into_iter()
+        .map(|d| {
+            let name = d
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            Ok((name, Dataset::open(&d)?))
+        })
+        .collect()
+}
+
 impl Dataset {
     /// Opens a dataset folder, detecting its layout from its split files.
     pub fn open(root: &Path) -> Result<Self, FormatError> {

@@ -177,6 +177,32 @@ fn both_layouts_match_the_authors_pytorch_modules() {
             d_given < 1e-4,
             "{variant}: pose with given scenes differs by {d_given}"
         );
+
+        // Saved in the authors' layout: their names (less num_batches_tracked), and read back
+        // to the same outputs.
+        let saved = dir.path().join(format!("{variant}-saved.safetensors"));
+        net.save(&saved).unwrap();
+        let bytes = std::fs::read(&saved).unwrap();
+        let file = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        let mut names: Vec<String> = file.names().into_iter().map(String::from).collect();
+        names.sort();
+        let mut theirs: Vec<String> = want
+            .keys
+            .iter()
+            .filter(|k| k.dtype != "int64")
+            .map(|k| k.name.clone())
+            .collect();
+        theirs.sort();
+        assert_eq!(names, theirs, "{variant}: saved names");
+        let mut again = config(&reference, heads).init(&device);
+        again.load(&saved).unwrap();
+        let back = again.forward(images.clone(), None).unwrap();
+        let before = net.forward(images.clone(), None).unwrap();
+        assert_eq!(
+            to_vec(back.pose),
+            to_vec(before.pose),
+            "{variant}: reloaded"
+        );
     }
 }
 

@@ -11,6 +11,7 @@ use hrapr_learn::calibration::CalibrationDir;
 use hrapr_learn::data::{ImageTransform, PoseNormalizer};
 use hrapr_learn::efficientnet::EfficientNetKind;
 use hrapr_learn::model::{ModelConfig, ModelDir, TrainMode, TrainedModel};
+use hrapr_learn::mstransformer::model::MsModel;
 use hrapr_learn::posenet::EMBED_DIM;
 use hrapr_learn::tract::TractPoseNet;
 use hrapr_learn::train::{train, Progress};
@@ -35,12 +36,48 @@ impl From<SplitArg> for DatasetSplit {
     }
 }
 
+/// Which APR `hrapr train` trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AprKind {
+    /// The built-in PoseNet: E and the APR, one scene.
+    #[default]
+    Posenet,
+    /// MS-Transformer: one network for every scene of a multi-scene dataset folder.
+    Mstransformer,
+}
+
+impl AprKind {
+    fn is_posenet(&self) -> bool {
+        *self == AprKind::Posenet
+    }
+}
+
 /// Arguments of `hrapr train`.
 #[derive(Args, Debug, serde::Serialize)]
 pub struct TrainArgs {
-    /// Dataset folder (7Scenes or Cambridge layout, real or from `hrapr synth`).
+    /// Dataset folder (7Scenes or Cambridge layout, real or from `hrapr synth`); with --apr
+    /// mstransformer a folder of such scene folders (7Scenes as distributed, `hrapr synth
+    /// --scene indoor`).
     #[arg(long)]
     pub dataset: PathBuf,
+    /// The APR: `posenet` (E and the built-in APR) or `mstransformer` (the paper's multi-scene
+    /// APR, trained on a fixed backbone whose two activation maps are computed once per view;
+    /// its defaults are the authors': 30 epochs, batch 8, weight decay 1e-4, learning rate
+    /// × 0.1 after every third of the epochs).
+    #[arg(long, value_enum, default_value = "posenet")]
+    #[serde(skip_serializing_if = "AprKind::is_posenet")]
+    pub apr: AprKind,
+    /// MS-Transformer's pose heads: `per-scene` (the authors' MSTransPoseNet) or `shared`
+    /// (their EMSTransPoseNet) [default: per-scene].
+    #[arg(long, value_parser = ["per-scene", "shared"])]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub heads: Option<String>,
+    /// MS-Transformer: epochs between learning-rate drops (× 0.1) [default: a third of the
+    /// epochs, 10 of the authors' 30].
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lr_step: Option<usize>,
     /// Output model folder.
     #[arg(long)]
     pub out: PathBuf,
@@ -65,16 +102,28 @@ pub struct TrainArgs {
     #[arg(long, requires = "train_from_stage")]
     pub adapt_bn: bool,
     /// Epochs.
-    #[arg(long, default_value_t = 300)]
+    #[arg(
+        long,
+        default_value_t = 300,
+        default_value_if("apr", "mstransformer", "30")
+    )]
     pub epochs: usize,
     /// Batch size.
-    #[arg(long, default_value_t = 64)]
+    #[arg(
+        long,
+        default_value_t = 64,
+        default_value_if("apr", "mstransformer", "8")
+    )]
     pub batch_size: usize,
     /// Adam learning rate.
     #[arg(long, default_value_t = 1e-4)]
     pub lr: f64,
     /// Adam weight decay.
-    #[arg(long, default_value_t = 5e-4)]
+    #[arg(
+        long,
+        default_value_t = 5e-4,
+        default_value_if("apr", "mstransformer", "1e-4")
+    )]
     pub weight_decay: f64,
     /// Keep sx, sq fixed at their initial values.
     #[arg(long)]
@@ -142,6 +191,12 @@ pub fn resolve_weights(weights: &str, kind: EfficientNetKind) -> Result<String> 
 
 /// Runs `hrapr train`.
 pub fn run_train(a: TrainArgs) -> Result<()> {
+    if a.apr == AprKind::Mstransformer {
+        return crate::mstransformer::run_train(a);
+    }
+    if a.heads.is_some() || a.lr_step.is_some() {
+        bail!("--heads and --lr-step are MS-Transformer's (--apr mstransformer)");
+    }
     let dir = ModelDir(a.out.clone());
     let record = Record::inside(&a.out, "train", &a, &[("the dataset", &a.dataset)])?;
     let mut outputs = vec![dir.config(), dir.head(), dir.backbone()];
@@ -287,6 +342,13 @@ pub struct InferArgs {
     /// Inference engine of a trained model (--model).
     #[arg(long, value_enum, default_value = "auto", conflicts_with = "onnx")]
     pub engine: Engine,
+    /// `hrapr predict` with an MS-Transformer model: the scene folder of the multi-scene
+    /// --dataset to predict, written to the pose file --out (with the predicted scenes in
+    /// `<out stem>.scenes.txt`); without it, every scene into the folder --out
+    /// (`<scene>.txt`, `<scene>.scenes.txt`).
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scene: Option<String>,
     /// Redo when the output exists.
     #[arg(long)]
     #[serde(skip)]
@@ -294,7 +356,7 @@ pub struct InferArgs {
 }
 
 impl InferArgs {
-    fn record(&self, stage: &str) -> Result<Record> {
+    pub(crate) fn record(&self, stage: &str) -> Result<Record> {
         let model = self.onnx.as_ref().or(self.model.as_ref());
         let inputs = given(&[
             ("the model", model.map(PathBuf::as_path)),
@@ -429,8 +491,15 @@ fn write_embeddings(
     Ok(())
 }
 
-/// Runs `hrapr predict`: the built-in APR's poses in HR-APR's pose format.
+/// Runs `hrapr predict`: the built-in APR's (or an MS-Transformer's) poses in HR-APR's pose
+/// format.
 pub fn run_predict(a: InferArgs) -> Result<()> {
+    if let Some(model) = a.model.as_ref().filter(|m| MsModel::is_model_dir(m)) {
+        return crate::mstransformer::run_predict(&a, &model.clone());
+    }
+    if a.scene.is_some() {
+        bail!("--scene is for MS-Transformer models (a multi-scene --dataset)");
+    }
     let mut outputs = vec![a.out.clone()];
     outputs.extend(a.embeddings.iter().cloned());
     let record = a.record("predict")?;

@@ -24,6 +24,7 @@ pub mod eval;
 pub mod figures;
 pub mod gamma;
 pub mod learn;
+pub mod mstransformer;
 pub mod onnx;
 pub mod refine;
 pub mod report;

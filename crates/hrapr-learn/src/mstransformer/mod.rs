@@ -20,6 +20,7 @@
 //! it `nheads`, so every model they trained has the default 8 heads; [`MsTransformerConfig`]'s
 //! default is 8 for that reason.
 
+pub mod model;
 pub mod train;
 mod transformer;
 
@@ -29,7 +30,8 @@ use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Embedding, EmbeddingConfig, Initializer, Linear, LinearConfig};
 use burn::store::{
-    KeyRemapper, ModuleSnapshot, PyTorchToBurnAdapter, PytorchStore, SafetensorsStore,
+    BurnToPyTorchAdapter, KeyRemapper, ModuleSnapshot, PyTorchToBurnAdapter, PytorchStore,
+    SafetensorsStore,
 };
 use burn::tensor::activation::{gelu, log_softmax};
 use burn::tensor::{Device, Tensor, TensorData};
@@ -243,6 +245,21 @@ impl MsTransformer {
         self.num_scenes
     }
 
+    /// The backbone.
+    pub fn backbone(&self) -> &EfficientNet {
+        &self.backbone
+    }
+
+    /// The backbone, to load ImageNet or trained weights into.
+    pub fn backbone_mut(&mut self) -> &mut EfficientNet {
+        &mut self.backbone
+    }
+
+    /// The device the weights are on.
+    pub fn device(&self) -> Device {
+        self.scene_embed.weight.val().device()
+    }
+
     /// The backbone's two activation maps, `(reduction_3, reduction_4)`: what a training loop
     /// with a fixed backbone caches.
     pub fn backbone_maps(&self, images: Tensor<4>) -> (Tensor<4>, Tensor<4>) {
@@ -377,6 +394,29 @@ impl MsTransformer {
             .unsqueeze::<3>()
             .expand([b, h * w, d]);
         transformer.forward(src, pos, queries.weight.val())
+    }
+
+    /// Saves the network as a `.safetensors` file in the authors' layout (their names and
+    /// PyTorch's tensor layouts), which [`Self::load`] reads back and PyTorch loads into their
+    /// modules (`load_state_dict(..., strict=False)`: BatchNorm's `num_batches_tracked` is not
+    /// written). Written to a temporary name first, so a failed save leaves no file.
+    pub fn save(&self, path: &Path) -> Result<(), LearnError> {
+        let mut remap = KeyRemapper::new()
+            .add_pattern(r"^backbone\.", "backbone.0.body.")
+            .and_then(|r| r.add_pattern(r"^position_embedding\.", "backbone.1."));
+        if self.regressor_head_t.len() == 1 {
+            remap = remap.and_then(|r| {
+                r.add_pattern(r"^regressor_head_(t|rot)\.0\.", "regressor_head_${1}.")
+            });
+        }
+        let remap = remap.map_err(|e| LearnError::file(path, format!("key remapping: {e}")))?;
+        let tmp = path.with_extension("safetensors.partial");
+        let mut store = SafetensorsStore::from_file(&tmp)
+            .with_to_adapter(BurnToPyTorchAdapter)
+            .remap(remap);
+        self.save_into(&mut store)
+            .map_err(|e| LearnError::file(path, format!("cannot save: {e}")))?;
+        std::fs::rename(&tmp, path).map_err(|e| LearnError::file(path, e.to_string()))
     }
 
     /// Loads a checkpoint in the authors' layout (a `.pth` `state_dict` of `MSTransPoseNet` or

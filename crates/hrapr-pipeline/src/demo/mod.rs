@@ -118,6 +118,7 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
         batch: 16,
         gpu: a.gpu,
         engine: Default::default(),
+        scene: None,
         overwrite: ow,
     })?;
 

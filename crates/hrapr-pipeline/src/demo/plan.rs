@@ -219,6 +219,9 @@ impl DemoPlan {
         TrainArgs {
             dataset,
             out,
+            apr: Default::default(),
+            heads: None,
+            lr_step: None,
             backbone: "lite0".into(),
             weights: "pretrained".into(),
             full: false,

@@ -1,0 +1,204 @@
+//! `hrapr train --apr mstransformer` and `hrapr predict` with an MS-Transformer model: one
+//! network over every scene of a multi-scene dataset folder.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use hrapr_io::dataset::{frames_with_poses, open_scenes, Dataset, DatasetFrame};
+use hrapr_io::pose_file::write_pose_file;
+use hrapr_learn::data::ImageTransform;
+use hrapr_learn::efficientnet::EfficientNetKind;
+use hrapr_learn::mstransformer::model::{MsModel, MsPredictions};
+use hrapr_learn::mstransformer::train::MsTrainConfig;
+use hrapr_learn::mstransformer::{Heads, MsTransformerConfig};
+use hrapr_learn::train::median_errors;
+
+use crate::learn::{resolve_weights, InferArgs, TrainArgs};
+use crate::util::{progress, Record};
+
+const OUTPUTS: [&str; 3] = ["config.json", "mstransformer.safetensors", "history.csv"];
+
+/// `hrapr train --apr mstransformer`.
+pub fn run_train(a: TrainArgs) -> Result<()> {
+    if a.full || a.train_from_stage.is_some() || a.calibration_holdout.is_some() || a.fixed_weights
+    {
+        bail!(
+            "--apr mstransformer trains its transformers and heads on a fixed backbone: --full, \
+             --train-from-stage, --calibration-holdout and --fixed-weights are PoseNet's"
+        );
+    }
+    if a.crop > a.resize {
+        bail!("--crop {} is larger than --resize {}", a.crop, a.resize);
+    }
+    let record = Record::inside(&a.out, "train", &a, &[("the dataset", &a.dataset)])?;
+    let outputs: Vec<PathBuf> = OUTPUTS.iter().map(|f| a.out.join(f)).collect();
+    if record.reuse(
+        &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
+        a.overwrite,
+    ) {
+        return Ok(());
+    }
+    let scenes = open_scenes(&a.dataset)?;
+    let kind = EfficientNetKind::parse(&a.backbone)
+        .with_context(|| format!("--backbone `{}`: expected lite0 or b0", a.backbone))?;
+    let weights = resolve_weights(&a.weights, kind)?;
+    let mut net = MsTransformerConfig::new(scenes.len());
+    net.backbone = kind;
+    if a.heads.as_deref() == Some("shared") {
+        net.heads = Heads::Shared;
+    }
+    let train = MsTrainConfig {
+        epochs: a.epochs,
+        batch_size: a.batch_size,
+        lr: a.lr,
+        weight_decay: a.weight_decay,
+        lr_step: a.lr_step.unwrap_or(a.epochs.div_ceil(3)).max(1),
+        lr_gamma: 0.1,
+        sx: a.sx,
+        sq: a.sq,
+        transform: ImageTransform {
+            resize_short: a.resize,
+            crop: a.crop,
+            jitter: a.jitter,
+        },
+        views: a.aug_copies + 1,
+        seed: a.seed,
+    };
+    let device = hrapr_learn::device::select(a.gpu)?;
+    let frames: Vec<(String, &[DatasetFrame])> = scenes
+        .iter()
+        .map(|(n, d)| (n.clone(), d.train.as_slice()))
+        .collect();
+    let n_train: usize = frames.iter().map(|(_, f)| f.len()).sum();
+    tracing::info!(
+        "training MS-Transformer ({} backbone fixed, {} views per image) on {n_train} training images of {} scenes ({})",
+        kind.name(),
+        train.views,
+        scenes.len(),
+        frames.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>().join(", ")
+    );
+    let t = std::time::Instant::now();
+    let maps_bar = progress((n_train * train.views) as u64, "backbone maps");
+    let epochs_bar = progress(train.epochs as u64, "epochs");
+    let (model, history) = MsModel::train(
+        &frames,
+        net,
+        &weights,
+        train,
+        &a.out,
+        &device,
+        (&maps_bar, &epochs_bar),
+    )?;
+    maps_bar.finish_and_clear();
+    epochs_bar.finish_and_clear();
+    let last = history.last().context("no epoch ran")?;
+    tracing::info!(
+        "trained in {:.0} s; final loss {:.3} (position {:.3} m, scene NLL {:.3}); wrote {}",
+        t.elapsed().as_secs_f64(),
+        last.loss,
+        last.loss_position,
+        last.loss_scene,
+        a.out.display()
+    );
+    for (i, (name, ds)) in scenes.iter().enumerate() {
+        if ds.test.is_empty() {
+            continue;
+        }
+        let p = model.predict(&ds.test, 16, None)?;
+        let (t, r, right) = summary(&ds.test, &p, i);
+        tracing::info!(
+            "{name}: test median {t:.3} m / {r:.2}°, scene right for {:.1} % of {} images",
+            100.0 * right,
+            ds.test.len()
+        );
+    }
+    record.done()
+}
+
+/// Median translation and rotation errors and the share of frames given `scene`.
+fn summary(frames: &[DatasetFrame], p: &MsPredictions, scene: usize) -> (f64, f64, f64) {
+    let gt: Vec<hrapr_geometry::Pose> = frames.iter().map(|f| f.pose).collect();
+    let (t, r) = median_errors(&p.poses, &gt);
+    let right = p.scenes.iter().filter(|&&s| s == scene).count() as f64 / frames.len() as f64;
+    (t, r, right)
+}
+
+/// `hrapr predict --model MS_MODEL`: poses and predicted scenes of one scene (`--scene`, into
+/// the file `--out`) or of every scene (into the folder `--out`).
+pub fn run_predict(a: &InferArgs, model_dir: &Path) -> Result<()> {
+    if a.embeddings.is_some() {
+        bail!("--embeddings: an MS-Transformer gives no embeddings (E is the PoseNet's)");
+    }
+    let scenes = open_scenes(&a.dataset)?;
+    let chosen: Vec<&(String, Dataset)> = match &a.scene {
+        Some(name) => vec![scenes.iter().find(|(n, _)| n == name).with_context(|| {
+            format!(
+                "--scene {name}: {} holds {}",
+                a.dataset.display(),
+                scenes
+                    .iter()
+                    .map(|(n, _)| n.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        })?],
+        None => scenes.iter().collect(),
+    };
+    let files = |name: &str| -> (PathBuf, PathBuf) {
+        let pose = match &a.scene {
+            Some(_) => a.out.clone(),
+            None => a.out.join(format!("{name}.txt")),
+        };
+        let stem = pose
+            .file_stem()
+            .unwrap_or_default()
+            .to_string_lossy()
+            .into_owned();
+        let scenes_file = pose.with_file_name(format!("{stem}.scenes.txt"));
+        (pose, scenes_file)
+    };
+    let outputs: Vec<PathBuf> = chosen
+        .iter()
+        .flat_map(|(n, _)| {
+            let (p, s) = files(n);
+            [p, s]
+        })
+        .collect();
+    let record = a.record("predict")?;
+    if record.reuse(
+        &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
+        a.overwrite,
+    ) {
+        return Ok(());
+    }
+    let device = hrapr_learn::device::select(a.gpu)?;
+    let model = MsModel::load(model_dir, &device)?;
+    if a.scene.is_none() {
+        std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    }
+    for (name, ds) in chosen {
+        let frames = ds.frames(a.split.into());
+        let pb = progress(frames.len() as u64, "images");
+        let p = model.predict(frames, a.batch, Some(&pb))?;
+        pb.finish_and_clear();
+        let (pose_file, scenes_file) = files(name);
+        write_pose_file(&pose_file, &frames_with_poses(frames, Some(&p.poses))?)?;
+        let mut text = String::from("# image predicted_scene log_probability\n");
+        for ((f, &s), lp) in frames.iter().zip(&p.scenes).zip(&p.scene_log_probs) {
+            text.push_str(&format!("{} {} {lp:.6}\n", f.name, model.config.scenes[s]));
+        }
+        hrapr_io::atomic::write_bytes_atomically(&scenes_file, text)?;
+        let known = model.config.scenes.iter().position(|n| n == name);
+        let right = known.map_or(0.0, |i| {
+            p.scenes.iter().filter(|&&s| s == i).count() as f64 / frames.len().max(1) as f64
+        });
+        tracing::info!(
+            "{name}: wrote {} ({} poses) and {}; scene right for {:.1} %",
+            pose_file.display(),
+            frames.len(),
+            scenes_file.display(),
+            100.0 * right
+        );
+    }
+    record.done()
+}
