@@ -40,12 +40,17 @@ enum Command {
     Score(cmd::score::ScoreArgs),
     /// Generate a procedural relocalisation dataset (room or street) in a real layout.
     Synth(cmd::synth::SynthArgs),
-    /// Train the built-in PoseNet (feature extractor E and APR) on a dataset's training split.
+    /// Train the built-in PoseNet (feature extractor E and APR) on a dataset's training split, or
+    /// MS-Transformer on every scene of a multi-scene dataset (`--apr mstransformer`).
     Train(cmd::learn::TrainArgs),
     /// Embeddings of a dataset split from a trained model, as an [N, 1024] .npy.
     Extract(cmd::learn::InferArgs),
-    /// Poses of a dataset split from a trained model (the built-in APR), in HR-APR's format.
+    /// Poses of a dataset split from a trained model (the built-in APR, or MS-Transformer on a
+    /// multi-scene dataset), in HR-APR's format.
     Predict(cmd::learn::InferArgs),
+    /// A model folder from an APR's published checkpoint (MS-Transformer's, in its authors'
+    /// layout), for `hrapr predict`.
+    Import(cmd::mstransformer::ImportArgs),
     /// Train a feature field for test-time refinement.
     #[command(subcommand)]
     Field(cmd::refine::FieldCommand),
@@ -83,6 +88,7 @@ fn main() -> std::process::ExitCode {
         Command::Refine(a) => cmd::refine::run_refine(a),
         Command::Extract(a) => cmd::learn::run_extract(a),
         Command::Predict(a) => cmd::learn::run_predict(a),
+        Command::Import(a) => cmd::mstransformer::run_import(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

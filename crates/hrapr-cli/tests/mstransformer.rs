@@ -56,18 +56,24 @@ fn mstransformer_trains_on_every_scene_and_predicts_poses_and_scenes() {
     let out = hrapr().args(train).output().unwrap();
     assert!(String::from_utf8_lossy(&out.stderr).contains("skipping"));
 
+    // `hrapr predict` of `scene` (all with "") by the model in `model_dir` into `out`.
+    let predict = |model_dir: &std::path::Path, scene: &str, out: &std::path::Path| {
+        let mut args = vec![
+            "predict",
+            "--model",
+            model_dir.to_str().unwrap(),
+            "--dataset",
+            data.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        if !scene.is_empty() {
+            args.extend(["--scene", scene]);
+        }
+        hrapr().args(args).output().unwrap()
+    };
     let one = dir.path().join("fire.txt");
-    run_ok(&[
-        "predict",
-        "--model",
-        model.to_str().unwrap(),
-        "--dataset",
-        data.to_str().unwrap(),
-        "--scene",
-        "fire",
-        "--out",
-        one.to_str().unwrap(),
-    ]);
+    assert!(predict(&model, "fire", &one).status.success());
     let poses = hrapr_io::pose_file::read_pose_file(&one).unwrap();
     assert_eq!(poses.len(), 6);
     let scenes = std::fs::read_to_string(dir.path().join("fire.scenes.txt")).unwrap();
@@ -86,15 +92,7 @@ fn mstransformer_trains_on_every_scene_and_predicts_poses_and_scenes() {
     }
 
     let all = dir.path().join("all");
-    run_ok(&[
-        "predict",
-        "--model",
-        model.to_str().unwrap(),
-        "--dataset",
-        data.to_str().unwrap(),
-        "--out",
-        all.to_str().unwrap(),
-    ]);
+    assert!(predict(&model, "", &all).status.success());
     for name in ["chess", "fire", "kitchen", "stairs"] {
         assert!(all.join(format!("{name}.txt")).is_file(), "{name}");
         assert!(all.join(format!("{name}.scenes.txt")).is_file(), "{name}");
@@ -105,20 +103,59 @@ fn mstransformer_trains_on_every_scene_and_predicts_poses_and_scenes() {
         std::fs::read_to_string(&one).unwrap()
     );
 
+    // The trained weights are in the authors' layout: imported as their checkpoint would be,
+    // they predict the same poses.
+    let imported = dir.path().join("imported");
+    run_ok(&[
+        "import",
+        "--apr",
+        "mstransformer",
+        "--checkpoint",
+        model.join("mstransformer.safetensors").to_str().unwrap(),
+        "--scenes",
+        "chess,fire,kitchen,stairs",
+        "--heads",
+        "per-scene",
+        "--backbone",
+        "lite0",
+        "--resize",
+        "64",
+        "--crop",
+        "64",
+        "--out",
+        imported.to_str().unwrap(),
+    ]);
+    let again = dir.path().join("fire-imported.txt");
+    assert!(predict(&imported, "fire", &again).status.success());
+    assert_eq!(
+        std::fs::read_to_string(&again).unwrap(),
+        std::fs::read_to_string(&one).unwrap()
+    );
+    // The wrong head layout is refused with the tensors named.
     let out = hrapr()
         .args([
-            "predict",
-            "--model",
-            model.to_str().unwrap(),
-            "--dataset",
-            data.to_str().unwrap(),
-            "--scene",
-            "office",
+            "import",
+            "--apr",
+            "mstransformer",
+            "--checkpoint",
+            model.join("mstransformer.safetensors").to_str().unwrap(),
+            "--scenes",
+            "chess,fire,kitchen,stairs",
+            "--backbone",
+            "lite0",
             "--out",
-            one.to_str().unwrap(),
+            dir.path().join("bad").to_str().unwrap(),
         ])
         .output()
         .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("no place for") && err.contains("regressor_head_rot.1."),
+        "{err}"
+    );
+
+    let out = predict(&model, "office", &one);
     assert!(!out.status.success());
     assert!(
         String::from_utf8_lossy(&out.stderr).contains("chess, fire, kitchen, stairs"),

@@ -202,3 +202,85 @@ pub fn run_predict(a: &InferArgs, model_dir: &Path) -> Result<()> {
     }
     record.done()
 }
+
+/// Arguments of `hrapr import`.
+#[derive(clap::Args, Debug, serde::Serialize)]
+pub struct ImportArgs {
+    /// The APR of the checkpoint (only `mstransformer` today).
+    #[arg(long, value_parser = ["mstransformer"])]
+    pub apr: String,
+    /// The authors' checkpoint: a `.pth` state_dict of MSTransPoseNet or EMSTransPoseNet (or a
+    /// `.safetensors` with their names).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// The scenes in the checkpoint's order (their labels file's), comma-separated: their
+    /// 7Scenes models know chess,fire,heads,office,pumpkin,redkitchen,stairs.
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub scenes: Vec<String>,
+    /// `shared` (EMSTransPoseNet, their released checkpoints) or `per-scene` (MSTransPoseNet).
+    #[arg(long, value_parser = ["per-scene", "shared"], default_value = "shared")]
+    pub heads: String,
+    /// The backbone the checkpoint holds (theirs: b0).
+    #[arg(long, default_value = "b0")]
+    pub backbone: String,
+    /// Shorter image side after resizing (theirs: 256).
+    #[arg(long, default_value_t = 256)]
+    pub resize: u32,
+    /// Side of the centred crop (theirs: 224).
+    #[arg(long, default_value_t = 224)]
+    pub crop: u32,
+    /// Output model folder, for `hrapr predict --model`.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Redo when the folder exists.
+    #[arg(long)]
+    #[serde(skip)]
+    pub overwrite: bool,
+}
+
+/// `hrapr import --apr mstransformer`: a model folder from the authors' checkpoint, every tensor
+/// checked by name and shape.
+pub fn run_import(a: ImportArgs) -> Result<()> {
+    let record = Record::inside(&a.out, "import", &a, &[("the checkpoint", &a.checkpoint)])?;
+    let outputs: Vec<PathBuf> = OUTPUTS[..2].iter().map(|f| a.out.join(f)).collect();
+    if record.reuse(
+        &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
+        a.overwrite,
+    ) {
+        return Ok(());
+    }
+    if a.crop > a.resize {
+        bail!("--crop {} is larger than --resize {}", a.crop, a.resize);
+    }
+    let kind = EfficientNetKind::parse(&a.backbone)
+        .with_context(|| format!("--backbone `{}`: expected lite0 or b0", a.backbone))?;
+    let mut net = MsTransformerConfig::new(a.scenes.len());
+    net.backbone = kind;
+    net.heads = if a.heads == "shared" {
+        Heads::Shared
+    } else {
+        Heads::PerScene
+    };
+    let transform = ImageTransform {
+        resize_short: a.resize,
+        crop: a.crop,
+        jitter: 0.0,
+    };
+    let device = hrapr_learn::device::select(false)?;
+    MsModel::import(
+        &a.checkpoint,
+        net,
+        a.scenes.clone(),
+        transform,
+        &a.out,
+        &device,
+    )?;
+    tracing::info!(
+        "imported {} ({} scenes: {}) into {}",
+        a.checkpoint.display(),
+        a.scenes.len(),
+        a.scenes.join(", "),
+        a.out.display()
+    );
+    record.done()
+}

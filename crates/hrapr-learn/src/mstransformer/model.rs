@@ -150,10 +150,48 @@ impl MsModel {
             weights: weights.into(),
             train,
         };
-        let text = serde_json::to_string_pretty(&config).expect("a config serialises");
-        hrapr_io::atomic::write_bytes_atomically(&config_path, text)
-            .map_err(|e| LearnError::file(&config_path, e.to_string()))?;
+        write_config(&config_path, &config)?;
         Ok((MsModel { config, net: model }, history))
+    }
+
+    /// A model folder `dir` from a checkpoint in the authors' layout ([`MsTransformer::load`]),
+    /// for scenes `scenes` in the checkpoint's scene order, preprocessed by `transform` (theirs:
+    /// resize to 256, centre crop 224).
+    pub fn import(
+        checkpoint: &Path,
+        net: MsTransformerConfig,
+        scenes: Vec<String>,
+        transform: crate::data::ImageTransform,
+        dir: &Path,
+        device: &Device,
+    ) -> Result<Self, LearnError> {
+        if net.num_scenes != scenes.len() {
+            return Err(LearnError::Run(format!(
+                "the network is configured for {} scenes, {} named",
+                net.num_scenes,
+                scenes.len()
+            )));
+        }
+        let mut model = net.init(device);
+        model.load(checkpoint)?;
+        std::fs::create_dir_all(dir).map_err(|e| LearnError::file(dir, e.to_string()))?;
+        let (config_path, weights_path, _) = paths(dir);
+        let _ = std::fs::remove_file(&config_path);
+        model.save(&weights_path)?;
+        let config = MsModelConfig {
+            apr: "mstransformer".into(),
+            format: MsModelConfig::FORMAT,
+            net,
+            scenes,
+            weights: checkpoint.display().to_string(),
+            train: MsTrainConfig {
+                epochs: 0,
+                transform,
+                ..MsTrainConfig::default()
+            },
+        };
+        write_config(&config_path, &config)?;
+        Ok(MsModel { config, net: model })
     }
 
     /// Poses and scenes of `frames` (centred crops), `batch` images at a time.
@@ -193,6 +231,12 @@ impl MsModel {
         }
         Ok(out)
     }
+}
+
+fn write_config(path: &Path, config: &MsModelConfig) -> Result<(), LearnError> {
+    let text = serde_json::to_string_pretty(config).expect("a config serialises");
+    hrapr_io::atomic::write_bytes_atomically(path, text)
+        .map_err(|e| LearnError::file(path, e.to_string()))
 }
 
 fn write_history(path: &Path, history: &[MsEpoch]) -> Result<(), LearnError> {
