@@ -35,6 +35,16 @@ pub use preprocess::to_nchw;
 /// assert_eq!(hrapr_onnx::multithreaded(|| 1 + 1), 2);
 /// ```
 pub fn multithreaded<R>(f: impl FnOnce() -> R) -> R {
-    use tract_linalg::multithread::{multithread_tract_scope, Executor};
+    use tract_linalg::multithread::{
+        multithread_tract_scope, set_threading_element_threshold, Executor,
+    };
+    static THRESHOLD: std::sync::Once = std::sync::Once::new();
+    THRESHOLD.call_once(|| set_threading_element_threshold(ELEMENT_THRESHOLD));
     multithread_tract_scope(Executor::RayonGlobal, f)
 }
+
+/// Element-wise and depthwise operations on at least this many elements are split over the
+/// cores inside [`multithreaded`] (tract's default: 32768). On 2 cores at batch 1, 224 px:
+/// B0 28.8 → 23.8 ms, Lite0 21.9 → 20.0 ms; 4096 and 16384 measure the same, 0 is slower, and
+/// the matrix-product thresholds gain nothing (docs/performance.md).
+const ELEMENT_THRESHOLD: usize = 8192;

@@ -213,8 +213,9 @@ pub struct ImportArgs {
     /// `.safetensors` with their names).
     #[arg(long)]
     pub checkpoint: PathBuf,
-    /// The scenes in the checkpoint's order (their labels file's), comma-separated: their
-    /// 7Scenes models know chess,fire,heads,office,pumpkin,redkitchen,stairs.
+    /// The scenes in the checkpoint's order, comma-separated (the authors number the scenes of
+    /// their labels file alphabetically: chess,fire,heads,office,pumpkin,redkitchen,stairs for
+    /// 7Scenes).
     #[arg(long, value_delimiter = ',', required = true)]
     pub scenes: Vec<String>,
     /// `shared` (EMSTransPoseNet, their released checkpoints) or `per-scene` (MSTransPoseNet).
