@@ -71,7 +71,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         .collect();
     let n_train: usize = frames.iter().map(|(_, f)| f.len()).sum();
     tracing::info!(
-        "training MS-Transformer ({} backbone fixed, {} views per image) on {n_train} training images of {} scenes ({})",
+        "training MS-Transformer ({} backbone fixed, maps of {} view(s) per image) on {n_train} training images of {} scenes ({})",
         kind.name(),
         train.views,
         scenes.len(),
