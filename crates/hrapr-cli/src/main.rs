@@ -38,7 +38,8 @@ enum Command {
     Gamma(cmd::gamma::GammaArgs),
     /// Score APR predictions against a feature database: S per query.
     Score(cmd::score::ScoreArgs),
-    /// Generate a procedural relocalisation dataset (room or street) in a real layout.
+    /// Generate a procedural relocalisation dataset (room, street, or several indoor scenes) in a
+    /// real layout.
     Synth(cmd::synth::SynthArgs),
     /// Train the built-in PoseNet (feature extractor E and APR) on a dataset's training split, or
     /// MS-Transformer on every scene of a multi-scene dataset (`--apr mstransformer`).

@@ -105,26 +105,34 @@ fn mstransformer_trains_on_every_scene_and_predicts_poses_and_scenes() {
 
     // The trained weights are in the authors' layout: imported as their checkpoint would be,
     // they predict the same poses.
+    let checkpoint = model.join("mstransformer.safetensors");
+    // `hrapr import` of the trained weights with `heads` into `out`.
+    let import = |heads: &str, out: &std::path::Path| {
+        hrapr()
+            .args([
+                "import",
+                "--apr",
+                "mstransformer",
+                "--checkpoint",
+                checkpoint.to_str().unwrap(),
+                "--scenes",
+                "chess,fire,kitchen,stairs",
+                "--heads",
+                heads,
+                "--backbone",
+                "lite0",
+                "--resize",
+                "64",
+                "--crop",
+                "64",
+                "--out",
+                out.to_str().unwrap(),
+            ])
+            .output()
+            .unwrap()
+    };
     let imported = dir.path().join("imported");
-    run_ok(&[
-        "import",
-        "--apr",
-        "mstransformer",
-        "--checkpoint",
-        model.join("mstransformer.safetensors").to_str().unwrap(),
-        "--scenes",
-        "chess,fire,kitchen,stairs",
-        "--heads",
-        "per-scene",
-        "--backbone",
-        "lite0",
-        "--resize",
-        "64",
-        "--crop",
-        "64",
-        "--out",
-        imported.to_str().unwrap(),
-    ]);
+    assert!(import("per-scene", &imported).status.success());
     let again = dir.path().join("fire-imported.txt");
     assert!(predict(&imported, "fire", &again).status.success());
     assert_eq!(
@@ -132,22 +140,7 @@ fn mstransformer_trains_on_every_scene_and_predicts_poses_and_scenes() {
         std::fs::read_to_string(&one).unwrap()
     );
     // The wrong head layout is refused with the tensors named.
-    let out = hrapr()
-        .args([
-            "import",
-            "--apr",
-            "mstransformer",
-            "--checkpoint",
-            model.join("mstransformer.safetensors").to_str().unwrap(),
-            "--scenes",
-            "chess,fire,kitchen,stairs",
-            "--backbone",
-            "lite0",
-            "--out",
-            dir.path().join("bad").to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
+    let out = import("shared", &dir.path().join("bad"));
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(

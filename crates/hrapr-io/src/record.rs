@@ -165,12 +165,17 @@ pub fn fingerprint(path: &Path) -> Result<Fingerprint, FormatError> {
     })
 }
 
+/// Whether `path` is a stage record (`….record.json`): never an input or an output.
+pub fn is_record(path: &Path) -> bool {
+    path.to_string_lossy().ends_with(RECORD_SUFFIX)
+}
+
 fn collect(dir: &Path, out: &mut Vec<PathBuf>) -> Result<(), FormatError> {
     for entry in std::fs::read_dir(dir).map_err(|e| FormatError::io(dir, e))? {
         let p = entry.map_err(|e| FormatError::io(dir, e))?.path();
         if p.is_dir() {
             collect(&p, out)?;
-        } else if !p.to_string_lossy().ends_with(RECORD_SUFFIX) {
+        } else if !is_record(&p) {
             out.push(p);
         }
     }

@@ -131,7 +131,7 @@ pub fn run(a: SynthArgs) -> Result<()> {
             let foreign = std::fs::read_dir(&a.out)?
                 .filter_map(|e| e.ok())
                 .map(|e| e.path())
-                .find(|p| !p.join("scene.json").exists() && !crate::util::is_record(p));
+                .find(|p| !p.join("scene.json").exists() && !hrapr_io::record::is_record(p));
             if let Some(p) = foreign {
                 bail!(
                     "{} holds {}, which is not a generated scene: refusing to write into it",

@@ -12,12 +12,6 @@ pub struct Record {
     record: StageRecord,
 }
 
-/// Whether `path` is a stage record (`….record.json`).
-pub fn is_record(path: &Path) -> bool {
-    path.file_name()
-        .is_some_and(|n| n.to_string_lossy().ends_with(RECORD_SUFFIX))
-}
-
 impl Record {
     /// The record of a stage whose first output is the file `out`, kept at
     /// `<out>.record.json`.

@@ -7,13 +7,9 @@
 //! inside an object (tested in [`crate::trajectory`]).
 
 use super::{bx, Light, Rng, Scene, SceneKind, Shape};
-use crate::texture::{hash, Rgb, Texture};
+use crate::texture::{Rgb, Texture};
 
 type Size = (f32, f32, f32);
-
-fn rng(seed: u64, salt: u32) -> Rng {
-    Rng(hash(seed as u32 ^ hash((seed >> 32) as u32) ^ salt))
-}
 
 /// Floor, ceiling and the four walls (`x = 0`, `x = w`, `z = 0`, `z = d`), 0.1 m thick.
 pub(super) fn shell(
@@ -64,7 +60,9 @@ enum Wall {
     Z(f32),
 }
 
-fn lights(s: &mut Scene, (w, h, d): Size, main: f32, fill: (f32, f32, f32)) {
+/// A ceiling light of intensity `main` at the centre and a dimmer one at `(x, z, intensity)`
+/// (fractions of the room's width and depth).
+pub(super) fn lights(s: &mut Scene, (w, h, d): Size, main: f32, fill: (f32, f32, f32)) {
     s.lights.push(Light::Point {
         position: [w * 0.5, h - 0.15, d * 0.5],
         intensity: main,
@@ -75,14 +73,15 @@ fn lights(s: &mut Scene, (w, h, d): Size, main: f32, fill: (f32, f32, f32)) {
     });
 }
 
-fn walkable((w, _, d): Size, x0: f32) -> ([f32; 3], [f32; 3]) {
+/// Where cameras go: 1.1–1.8 m high, 0.5 m from the walls (`x0` from the wall `x = 0`).
+pub(super) fn walkable((w, _, d): Size, x0: f32) -> ([f32; 3], [f32; 3]) {
     ([x0, 1.1, 0.5], [w - 0.5, 1.8, d - 0.5])
 }
 
 /// A games room: a table with a chessboard and pieces in the middle, two chairs, a television
 /// and a low bookcase, striped wallpaper and a grey carpet.
 pub fn chess(seed: u64) -> Scene {
-    let mut r = rng(seed, 0x0c4e_5500);
+    let mut r = Rng::seeded(seed, 0x0c4e_5500);
     let (w, h, d) = (r.range(4.2, 4.8), r.range(2.5, 2.7), r.range(3.6, 4.2));
     let size = (w, h, d);
     let mut s = Scene::new(SceneKind::Chess, 0.2, None, walkable(size, 0.5));
@@ -220,7 +219,7 @@ pub fn chess(seed: u64) -> Scene {
 /// mantel, two armchairs, a coffee table, a fire extinguisher and a potted plant, on
 /// floorboards with a tiled hearth.
 pub fn fire(seed: u64) -> Scene {
-    let mut r = rng(seed, 0x0f1e_0000);
+    let mut r = Rng::seeded(seed, 0x0f1e_0000);
     let (w, h, d) = (r.range(3.8, 4.3), r.range(2.5, 2.8), r.range(3.9, 4.5));
     let size = (w, h, d);
     let mut s = Scene::new(SceneKind::Fire, 0.17, None, walkable(size, 0.5));
@@ -352,7 +351,7 @@ pub fn fire(seed: u64) -> Scene {
 /// A kitchen: base units with worktops along two walls, wall cupboards above them, tiled
 /// splashbacks, a tall fridge, an island, a kettle and bowls, on a tiled floor.
 pub fn kitchen(seed: u64) -> Scene {
-    let mut r = rng(seed, 0x0ead_4b17);
+    let mut r = Rng::seeded(seed, 0x0ead_4b17);
     let (w, h, d) = (r.range(4.3, 4.9), r.range(2.4, 2.6), r.range(3.4, 3.9));
     let size = (w, h, d);
     let mut s = Scene::new(SceneKind::Kitchen, 0.22, None, walkable(size, 0.5));
@@ -452,7 +451,7 @@ pub fn kitchen(seed: u64) -> Scene {
 /// A stairwell: a straight flight of steps rising along the left wall to a landing, with a
 /// handrail on posts, painted walls with notices and a tiled floor.
 pub fn stairs(seed: u64) -> Scene {
-    let mut r = rng(seed, 0x05ea_1255);
+    let mut r = Rng::seeded(seed, 0x05ea_1255);
     let (w, h, d) = (r.range(3.8, 4.2), r.range(3.0, 3.3), r.range(4.2, 4.8));
     let size = (w, h, d);
     let flight = 1.0;

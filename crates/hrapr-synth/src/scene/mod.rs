@@ -470,6 +470,10 @@ impl Scene {
 /// A seeded uniform generator for scene layout.
 struct Rng(u32);
 impl Rng {
+    /// The generator of a scene builder: `salt` tells the builders apart.
+    fn seeded(seed: u64, salt: u32) -> Self {
+        Rng(hash(seed as u32 ^ hash((seed >> 32) as u32) ^ salt))
+    }
     fn f(&mut self) -> f32 {
         self.0 = hash(self.0.wrapping_add(0x9e37_79b9));
         (self.0 >> 8) as f32 / (1u32 << 24) as f32
@@ -490,15 +494,10 @@ fn bx(min: V3, max: V3) -> Shape {
 /// An indoor room of 7Scenes size (≈ 4 × 2.5 × 3.5 m): textured walls, floor and ceiling,
 /// a desk, shelves with books, a cabinet, posters, a rug and a few objects.
 pub fn room(seed: u64) -> Scene {
-    let mut r = Rng(hash(seed as u32 ^ hash((seed >> 32) as u32) ^ 0x0123_4567));
+    let mut r = Rng::seeded(seed, 0x0123_4567);
     let (w, h, d) = (r.range(3.8, 4.4), r.range(2.4, 2.7), r.range(3.2, 3.8));
-    let mut s = Scene::new(
-        SceneKind::Room,
-        0.18,
-        None,
-        ([0.5, 1.1, 0.5], [w - 0.5, 1.8, d - 0.5]),
-    );
     let size = (w, h, d);
+    let mut s = Scene::new(SceneKind::Room, 0.18, None, indoor::walkable(size, 0.5));
     room_shell(&mut s, &mut r, size);
     room_posters(&mut s, &mut r, size);
     let (dx, wood) = room_desk(&mut s, &mut r, size);
@@ -748,21 +747,14 @@ fn room_objects(s: &mut Scene, r: &mut Rng, (w, _, d): (f32, f32, f32), dx: f32)
 }
 
 /// The ceiling light and a dimmer one.
-fn room_lights(s: &mut Scene, (w, h, d): (f32, f32, f32)) {
-    s.lights.push(Light::Point {
-        position: [w * 0.5, h - 0.15, d * 0.5],
-        intensity: 1.1,
-    });
-    s.lights.push(Light::Point {
-        position: [w * 0.2, h - 0.3, d * 0.85],
-        intensity: 0.35,
-    });
+fn room_lights(s: &mut Scene, size: (f32, f32, f32)) {
+    indoor::lights(s, size, 1.1, (0.2, 0.85, 0.35));
 }
 
 /// An outdoor street of Cambridge size (≈ 70 m long): facades with windows and doors on both
 /// sides, road with markings, pavements, lamp posts and trees, sky.
 pub fn street(seed: u64) -> Scene {
-    let mut r = Rng(hash(seed as u32 ^ hash((seed >> 32) as u32) ^ 0x89ab_cdef));
+    let mut r = Rng::seeded(seed, 0x89ab_cdef);
     let (len, half) = (70.0f32, 7.0f32);
     let mut s = Scene::new(
         SceneKind::Street,
