@@ -1,12 +1,15 @@
 //! What the command prints: the tables of a finished run.
 
 use hrapr_pipeline::demo::summary::RowKind;
-use hrapr_pipeline::demo::{DemoRun, DemoSummary};
+use hrapr_pipeline::demo::{DemoOutcome, DemoRun, DemoSummary, MultiSceneSummary};
 use hrapr_pipeline::eval::detection_line;
 
 /// The demo's table, the γ rows and the detector lines, then where the report is.
 pub fn demo(run: &DemoRun) {
-    print_summary(&run.summary);
+    match &run.outcome {
+        DemoOutcome::Room(s) => print_summary(s),
+        DemoOutcome::Scenes(s) => print_scenes(s),
+    }
     eprintln!("\ndone in {:.0} s: open {}", run.secs, run.report.display());
 }
 
@@ -67,5 +70,38 @@ fn print_summary(s: &DemoSummary) {
     }
     if let Some(u) = &s.uncertainty_retrieved {
         eprintln!("only queries with S > 0: {}", detection_line(u));
+    }
+}
+
+/// The multi-scene demo's table: median errors per scene and their average (Table II).
+fn print_scenes(s: &MultiSceneSummary) {
+    let mut head = format!("\n{:<30}", "median m / °");
+    for n in &s.scenes {
+        head += &format!(" {n:>14}");
+    }
+    eprintln!("{head} {:>14} {:>6}", "average", "steps");
+    let cell = |m: Option<(f64, f64)>| {
+        m.map_or_else(|| "–".to_string(), |(t, r)| format!("{t:.3}/{r:.1}"))
+    };
+    for r in s.rows() {
+        let mut line = format!("{:<30}", r.label);
+        for m in &r.scenes {
+            line += &format!(" {:>14}", cell(m.map(|m| (m.median_t_m, m.median_r_deg))));
+        }
+        eprintln!(
+            "{line} {:>14} {:>6}",
+            cell(r.average.map(|m| (m.median_t_m, m.median_r_deg))),
+            r.avg_steps.map_or("–".into(), |v| format!("{v:.1}"))
+        );
+    }
+    let kept = s.filter.as_ref().map_or(0.0, |f| f.retained);
+    eprintln!(
+        "filter kept {:.1} % of the queries on average; scene classified right for {:.1} % of the test images",
+        100.0 * kept,
+        100.0 * s.scene_accuracy
+    );
+    eprintln!("{}", s.pooled.describe());
+    if let Some(a) = s.auroc {
+        eprintln!("AUROC of S for predictions worse than (0.25 m, 5°), mean over scenes: {a:.3}");
     }
 }

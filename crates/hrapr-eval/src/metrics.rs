@@ -106,6 +106,44 @@ impl Metrics {
             acc_5cm_5deg: share(FINE),
         })
     }
+
+    /// The average over scenes as the paper's tables give it: every statistic the mean of the
+    /// scenes' values (the "Avg." row of Tables II and III is the mean of per-scene medians),
+    /// `count` their sum; `None` for no scene.
+    ///
+    /// ```
+    /// use hrapr_eval::metrics::Metrics;
+    /// use hrapr_geometry::PoseError;
+    /// let e = |t, r| PoseError { translation_m: t, rotation_deg: r };
+    /// let a = Metrics::from_errors(&[e(0.1, 1.0), e(0.3, 3.0)]).unwrap();
+    /// let b = Metrics::from_errors(&[e(1.0, 10.0)]).unwrap();
+    /// let avg = Metrics::average(&[a, b]).unwrap();
+    /// assert_eq!(avg.count, 3);
+    /// assert!((avg.median_t_m - 0.6).abs() < 1e-12); // (0.2 + 1.0) / 2, not the pooled 0.3
+    /// assert_eq!(avg.acc_high, 0.25); // (0.5 + 0) / 2
+    /// ```
+    pub fn average(scenes: &[Metrics]) -> Option<Self> {
+        if scenes.is_empty() {
+            return None;
+        }
+        let n = scenes.len() as f64;
+        let mean = |f: fn(&Metrics) -> f64| scenes.iter().map(f).sum::<f64>() / n;
+        Some(Self {
+            count: scenes.iter().map(|m| m.count).sum(),
+            median_t_m: mean(|m| m.median_t_m),
+            median_r_deg: mean(|m| m.median_r_deg),
+            mean_t_m: mean(|m| m.mean_t_m),
+            mean_r_deg: mean(|m| m.mean_r_deg),
+            q1_t_m: mean(|m| m.q1_t_m),
+            q3_t_m: mean(|m| m.q3_t_m),
+            q1_r_deg: mean(|m| m.q1_r_deg),
+            q3_r_deg: mean(|m| m.q3_r_deg),
+            acc_high: mean(|m| m.acc_high),
+            acc_medium: mean(|m| m.acc_medium),
+            acc_low: mean(|m| m.acc_low),
+            acc_5cm_5deg: mean(|m| m.acc_5cm_5deg),
+        })
+    }
 }
 
 #[cfg(test)]
@@ -115,5 +153,16 @@ mod tests {
     #[test]
     fn no_errors_no_metrics() {
         assert!(Metrics::from_errors(&[]).is_none());
+        assert!(Metrics::average(&[]).is_none());
+    }
+
+    #[test]
+    fn average_of_one_scene_is_that_scene() {
+        let e = |t, r| PoseError {
+            translation_m: t,
+            rotation_deg: r,
+        };
+        let m = Metrics::from_errors(&[e(0.1, 1.0), e(0.7, 9.0), e(0.4, 2.5)]).unwrap();
+        assert_eq!(Metrics::average(&[m]), Some(m));
     }
 }

@@ -14,6 +14,7 @@
 //! | [`dsac`] | DSAC*/ACE `poses/*.pose.txt` 4 × 4; ACE estimates with inliers | camera-to-world; world-to-camera |
 //! | [`kapture`] | kapture `sensors/` trajectories and camera records | world-to-camera |
 //! | [`npy`] | NumPy `.npy` feature matrices | – |
+//! | [`scenes`] | a multi-scene APR's `name scene log_probability` | – |
 //! | [`record`] | stage records (inputs' fingerprints and settings) for safe reuse | – |
 //!
 //! Every writer goes through [`atomic::write_atomically`]: a temporary file that is renamed into
@@ -44,6 +45,7 @@ mod parse;
 pub mod pose_file;
 pub mod progress;
 pub mod record;
+pub mod scenes;
 pub mod seven_scenes;
 pub mod sfm_pgt;
 pub mod similarity;

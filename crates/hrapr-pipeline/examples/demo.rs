@@ -5,7 +5,7 @@
 //! cargo run --release -p hrapr-pipeline --example demo -- /tmp/hrapr-demo
 //! ```
 
-use hrapr_pipeline::demo::{run, DemoArgs};
+use hrapr_pipeline::demo::{run, DemoArgs, DemoOutcome};
 
 fn main() -> anyhow::Result<()> {
     let out = std::env::args()
@@ -18,8 +18,12 @@ fn main() -> anyhow::Result<()> {
         gpu: false,
         grid: None,
         samples: None,
+        apr: Default::default(),
     })?;
-    for row in done.summary.rows() {
+    let DemoOutcome::Room(summary) = &done.outcome else {
+        anyhow::bail!("the room's demo gave another summary");
+    };
+    for row in summary.rows() {
         match row.metrics {
             Some(m) => println!(
                 "{:<30} {:.3} m {:.2}° ({} queries)",
@@ -30,7 +34,7 @@ fn main() -> anyhow::Result<()> {
     }
     println!(
         "γ chosen without test labels: {:.4}",
-        done.summary.gamma.auto.gamma
+        summary.gamma.auto.gamma
     );
     println!("report: {}", done.report.display());
     Ok(())

@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use hrapr_io::dataset::{frames_with_poses, open_scenes, Dataset, DatasetFrame};
 use hrapr_io::pose_file::write_pose_file;
+use hrapr_io::scenes::{write_predicted_scenes, PredictedScene};
 use hrapr_learn::data::ImageTransform;
 use hrapr_learn::efficientnet::EfficientNetKind;
 use hrapr_learn::mstransformer::model::{MsModel, MsPredictions};
@@ -183,11 +184,17 @@ pub fn run_predict(a: &InferArgs, model_dir: &Path) -> Result<()> {
         pb.finish_and_clear();
         let (pose_file, scenes_file) = files(name);
         write_pose_file(&pose_file, &frames_with_poses(frames, Some(&p.poses))?)?;
-        let mut text = String::from("# image predicted_scene log_probability\n");
-        for ((f, &s), lp) in frames.iter().zip(&p.scenes).zip(&p.scene_log_probs) {
-            text.push_str(&format!("{} {} {lp:.6}\n", f.name, model.config.scenes[s]));
-        }
-        hrapr_io::atomic::write_bytes_atomically(&scenes_file, text)?;
+        let predicted: Vec<PredictedScene> = frames
+            .iter()
+            .zip(&p.scenes)
+            .zip(&p.scene_log_probs)
+            .map(|((f, &s), &lp)| PredictedScene {
+                name: f.name.clone(),
+                scene: model.config.scenes[s].clone(),
+                log_probability: lp as f64,
+            })
+            .collect();
+        write_predicted_scenes(&scenes_file, &predicted)?;
         let known = model.config.scenes.iter().position(|n| n == name);
         let right = known.map_or(0.0, |i| {
             p.scenes.iter().filter(|&&s| s == i).count() as f64 / frames.len().max(1) as f64

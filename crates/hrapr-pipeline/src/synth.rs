@@ -83,6 +83,14 @@ impl Scenes {
         }
     }
 
+    /// The four indoor scenes (`--scene indoor`).
+    pub fn indoor() -> Self {
+        Scenes {
+            text: "indoor".into(),
+            kinds: SceneKind::MULTI.to_vec(),
+        }
+    }
+
     /// Whether several scenes (one folder each) are written.
     pub fn is_multi(&self) -> bool {
         self.kinds.len() > 1 || self.text == "indoor"

@@ -1,18 +1,22 @@
-//! `hrapr demo`: the whole HR-APR pipeline on a generated room — images → APR → uncertainty →
-//! filter → hierarchical refinement → tables and pictures. Every stage is one of the
+//! `hrapr demo`: the whole HR-APR pipeline on generated scenes — images → APR → uncertainty →
+//! filter → hierarchical refinement → tables and pictures — on the room with the built-in
+//! PoseNet, or on four indoor scenes with MS-Transformer ([`multi`]). Every stage is one of the
 //! pipeline's stages, reading and writing files under `--out` and reusing finished outputs
 //! whose record matches (hloc's way), so an interrupted demo resumes and `--overwrite` redoes
 //! everything. [`plan`] holds its sizes, [`summary`] its numbers, [`report`] the HTML page.
 
+pub mod multi;
 pub mod plan;
 pub mod report;
 pub mod summary;
 
-pub use plan::{DemoPlan, RefineInputs, REFINE_STEPS};
+pub use multi::MultiSceneSummary;
+pub use plan::{DemoPlan, MsDemoPlan, RefineInputs, REFINE_STEPS};
 use summary::{evaluate, Evaluation};
 pub use summary::{DemoSummary, GammaComparison, GammaRow};
 
 use crate::gamma;
+use crate::learn::AprKind;
 use crate::{db, learn, refine, score, synth};
 use anyhow::{Context, Result};
 use clap::Args;
@@ -47,6 +51,11 @@ pub struct DemoArgs {
     /// Samples per ray of the field and of refinement (the plan's: 48; NeFeS: 64).
     #[arg(long)]
     pub samples: Option<usize>,
+    /// The APR: `posenet` (the built-in PoseNet on the room) or `mstransformer` (one
+    /// MS-Transformer over the four indoor scenes, per-scene rows and their average as the
+    /// paper's Table II).
+    #[arg(long, value_enum, default_value = "posenet")]
+    pub apr: AprKind,
 }
 
 /// The files of a demo folder.
@@ -80,17 +89,32 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
     };
     std::fs::create_dir_all(&d.root).with_context(|| format!("creating {}", d.root.display()))?;
     let t0 = Instant::now();
+    let (outcome, report) = match a.apr {
+        AprKind::Posenet => {
+            let summary = run_room(&d, &plan, a.gpu, a.overwrite)?;
+            (DemoOutcome::Room(Box::new(summary)), d.p("report.html"))
+        }
+        AprKind::Mstransformer => {
+            let plan = MsDemoPlan::new(a.quick, plan);
+            let summary = multi::run(&d, &plan, a.gpu, a.overwrite)?;
+            (DemoOutcome::Scenes(Box::new(summary)), d.p("report.html"))
+        }
+    };
+    Ok(DemoRun {
+        outcome,
+        secs: t0.elapsed().as_secs_f64(),
+        report,
+    })
+}
+
+/// The room with the built-in PoseNet as the APR.
+fn run_room(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<DemoSummary> {
     let total = 10;
-    let ow = a.overwrite;
     let room = d.p("room");
 
     stage(1, total, "generating the room (images, depth, poses)");
     synth::run(plan.synth(room.clone(), ow))?;
     let ds = Dataset::open(&room)?;
-    let gt = d.p("test_gt.txt");
-    let train_gt = d.p("train_gt.txt");
-    write_split(&ds.test, &gt)?;
-    write_split(&ds.train, &train_gt)?;
 
     stage(
         2,
@@ -98,152 +122,225 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
         "training the PoseNet (E and the APR) on the pretrained Lite0 backbone",
     );
     let model = d.p("model");
-    learn::run_train(plan.train(room.clone(), model.clone(), a.gpu, ow))?;
+    learn::run_train(plan.train(room.clone(), model.clone(), gpu, ow))?;
 
     stage(
         3,
         total,
         "APR predictions and query embeddings for the test images",
     );
-    let pred = d.p("predictions.txt");
-    let feats = d.p("test_features.npy");
+    predict_with_e(&room, &model, &d.p("predictions.txt"), d, gpu, ow)?;
+    let scene = SceneStages {
+        dir: d,
+        dataset: &room,
+        dataset_label: "synthetic room",
+        model: &model,
+        apr_kind: AprKind::Posenet,
+        apr: "built-in PoseNet",
+        apr_setup: None,
+        gpu,
+    };
+    Ok(scene.run(plan, &ds, (4, total), ow)?.summary)
+}
+
+/// E's (the PoseNet's) poses of the test images into `poses` and their embeddings into the
+/// scene folder's `test_features.npy`.
+fn predict_with_e(
+    dataset: &Path,
+    model: &Path,
+    poses: &Path,
+    d: &DemoPaths,
+    gpu: bool,
+    ow: bool,
+) -> Result<()> {
     learn::run_predict(learn::InferArgs {
-        model: Some(model.clone()),
+        model: Some(model.to_path_buf()),
         onnx: None,
         onnx_io: Default::default(),
-        dataset: room.clone(),
+        dataset: dataset.to_path_buf(),
         split: learn::SplitArg::Test,
-        out: pred.clone(),
-        embeddings: Some(feats.clone()),
+        out: poses.to_path_buf(),
+        embeddings: Some(d.p("test_features.npy")),
         batch: 16,
-        gpu: a.gpu,
+        gpu,
         engine: Default::default(),
         scene: None,
         overwrite: ow,
-    })?;
-
-    stage(
-        4,
-        total,
-        "feature database of the training images, and similarity scores S",
-    );
-    let dbf = d.p("db.safetensors");
-    db::run(db::DbCommand::Build(db::BuildArgs {
-        poses: None,
-        model: Some(model.clone()),
-        dataset: Some(room.clone()),
-        batch: 16,
-        gpu: a.gpu,
-        engine: Default::default(),
-        features: None,
-        features_dir: None,
-        out: dbf.clone(),
-        dtype: hrapr_uncertainty::EmbeddingDtype::F32,
-        extractor: "unknown".into(),
-        extractor_version: "unknown".into(),
-        scene: Some("synthetic room".into()),
-        overwrite: ow,
-    }))?;
-    let simi = d.p("similarity.txt");
-    let details = d.p("similarity_details.csv");
-    score::run(score::ScoreArgs {
-        db: dbf.clone(),
-        predictions: pred.clone(),
-        features: Some(feats.clone()),
-        features_dir: None,
-        dth: plan.dth,
-        max_angle: None,
-        out: simi.clone(),
-        details: Some(details.clone()),
-        overwrite: ow,
-    })?;
-    let gamma_auto = calibrate(&d, &model, &plan, ow)?;
-
-    stage(
-        5,
-        total,
-        "training the feature field (colour, G's features, depth)",
-    );
-    let field = d.p("field");
-    refine::run_field(refine::FieldCommand::Train(plan.field(
-        room.clone(),
-        model.clone(),
-        field.clone(),
-        ow,
-    )))?;
-
-    let rdir = d.p("refine");
-    let inputs = RefineInputs {
-        field: field.clone(),
-        dataset: room.clone(),
-        predictions: pred.clone(),
-        out_dir: rdir.clone(),
-    };
-    let refine_args =
-        |similarity: Option<PathBuf>, schedule| plan.refine(&inputs, similarity, schedule, ow);
-    stage(
-        6,
-        total,
-        "refining every query for 50 steps (uniform; poses kept at 5, 10, 20, 30, 40, 50)",
-    );
-    refine::run_refine(refine_args(None, refine::ScheduleArg::Hierarchical))?;
-    stage(
-        7,
-        total,
-        "refining with HR-APR's hierarchical schedule, live (10 steps if S ≥ γ, else 50)",
-    );
-    refine::run_refine(refine_args(
-        Some(simi.clone()),
-        refine::ScheduleArg::Hierarchical,
-    ))?;
-    stage(
-        8,
-        total,
-        "refining with the escalating schedule, live (stop at 20 steps when reliable and converged, or stalled; else 50)",
-    );
-    refine::run_refine(refine_args(
-        Some(simi.clone()),
-        refine::ScheduleArg::Escalate,
-    ))?;
-
-    stage(9, total, "evaluation");
-    let Evaluation {
-        summary,
-        sweep: sweep_points,
-        curves: iteration_curves,
-        coverage,
-    } = evaluate(&d, &plan, REFINE_STEPS, gamma_auto)?;
-    stage(10, total, "report");
-    report::write(
-        &d.root,
-        &plan,
-        &summary,
-        &ds,
-        &sweep_points,
-        &coverage,
-        &iteration_curves,
-    )?;
-    Ok(DemoRun {
-        summary,
-        secs: t0.elapsed().as_secs_f64(),
-        report: d.p("report.html"),
     })
+}
+
+/// The stages of one scene once the APR's poses of its test images are in `predictions.txt`
+/// and E's embeddings in `test_features.npy`: database and S, γ without labels, the field,
+/// the three refinement runs, the evaluation and the report.
+pub(crate) struct SceneStages<'a> {
+    /// The scene's demo folder.
+    pub(crate) dir: &'a DemoPaths,
+    /// The scene's dataset.
+    pub(crate) dataset: &'a Path,
+    /// What the dataset is, for records and the report.
+    pub(crate) dataset_label: &'a str,
+    /// E (a PoseNet model folder trained with a calibration holdout).
+    pub(crate) model: &'a Path,
+    /// The APR.
+    pub(crate) apr_kind: AprKind,
+    /// The APR's name in the report.
+    pub(crate) apr: &'a str,
+    /// How the APR was trained, when it is not E.
+    pub(crate) apr_setup: Option<String>,
+    /// Run E on GPU 0.
+    pub(crate) gpu: bool,
+}
+
+impl SceneStages<'_> {
+    /// Runs the stages, numbered from `first` of `total`.
+    pub(crate) fn run(
+        &self,
+        plan: &DemoPlan,
+        ds: &Dataset,
+        (first, total): (usize, usize),
+        ow: bool,
+    ) -> Result<Evaluation> {
+        let d = self.dir;
+        let (model, dataset) = (self.model.to_path_buf(), self.dataset.to_path_buf());
+        write_split(&ds.test, &d.p("test_gt.txt"))?;
+        write_split(&ds.train, &d.p("train_gt.txt"))?;
+        let pred = d.p("predictions.txt");
+        stage(
+            first,
+            total,
+            "feature database of the training images, and similarity scores S",
+        );
+        let dbf = d.p("db.safetensors");
+        db::run(db::DbCommand::Build(db::BuildArgs {
+            poses: None,
+            model: Some(model.clone()),
+            dataset: Some(dataset.clone()),
+            batch: 16,
+            gpu: self.gpu,
+            engine: Default::default(),
+            features: None,
+            features_dir: None,
+            out: dbf.clone(),
+            dtype: hrapr_uncertainty::EmbeddingDtype::F32,
+            extractor: "unknown".into(),
+            extractor_version: "unknown".into(),
+            scene: Some(self.dataset_label.into()),
+            overwrite: ow,
+        }))?;
+        let simi = d.p("similarity.txt");
+        score::run(score::ScoreArgs {
+            db: dbf,
+            predictions: pred.clone(),
+            features: Some(d.p("test_features.npy")),
+            features_dir: None,
+            dth: plan.dth,
+            max_angle: None,
+            out: simi.clone(),
+            details: Some(d.p("similarity_details.csv")),
+            overwrite: ow,
+        })?;
+        let gamma_auto = calibrate(d, &model, plan, self.dataset_label, ow)?;
+
+        stage(
+            first + 1,
+            total,
+            "training the feature field (colour, G's features, depth)",
+        );
+        let field = d.p("field");
+        refine::run_field(refine::FieldCommand::Train(plan.field(
+            dataset.clone(),
+            model.clone(),
+            field.clone(),
+            ow,
+        )))?;
+
+        let inputs = RefineInputs {
+            field,
+            dataset,
+            predictions: pred,
+            out_dir: d.p("refine"),
+        };
+        let refine_args =
+            |similarity: Option<PathBuf>, schedule| plan.refine(&inputs, similarity, schedule, ow);
+        stage(
+            first + 2,
+            total,
+            "refining every query for 50 steps (uniform; poses kept at 5, 10, 20, 30, 40, 50)",
+        );
+        refine::run_refine(refine_args(None, refine::ScheduleArg::Hierarchical))?;
+        stage(
+            first + 3,
+            total,
+            "refining with HR-APR's hierarchical schedule, live (10 steps if S ≥ γ, else 50)",
+        );
+        refine::run_refine(refine_args(
+            Some(simi.clone()),
+            refine::ScheduleArg::Hierarchical,
+        ))?;
+        stage(
+            first + 4,
+            total,
+            "refining with the escalating schedule, live (stop at 20 steps when reliable and converged, or stalled; else 50)",
+        );
+        refine::run_refine(refine_args(Some(simi), refine::ScheduleArg::Escalate))?;
+
+        stage(first + 5, total, "evaluation");
+        let evaluation = evaluate(
+            d,
+            self.dataset,
+            self.apr_kind,
+            plan,
+            REFINE_STEPS,
+            gamma_auto,
+        )?;
+        stage(first + 6, total, "report");
+        report::write(
+            &d.root,
+            &report::Labels {
+                scene: self.dataset_label,
+                apr: self.apr,
+                apr_setup: self.apr_setup.clone(),
+            },
+            plan,
+            &evaluation.summary,
+            ds,
+            &evaluation.sweep,
+            &evaluation.coverage,
+            &evaluation.curves,
+        )?;
+        Ok(evaluation)
+    }
 }
 
 /// What a demo run gives its caller.
 #[derive(Debug, Clone)]
 pub struct DemoRun {
     /// Every number of its tables (also in `summary.json`).
-    pub summary: DemoSummary,
+    pub outcome: DemoOutcome,
     /// Wall time of the run (s).
     pub secs: f64,
     /// The report page.
     pub report: PathBuf,
 }
 
+/// The summary of a demo run, by its APR.
+#[derive(Debug, Clone)]
+pub enum DemoOutcome {
+    /// The room with the built-in PoseNet.
+    Room(Box<DemoSummary>),
+    /// The indoor scenes with MS-Transformer.
+    Scenes(Box<MultiSceneSummary>),
+}
+
 /// γ without test labels: the calibration model's held-out training sequence scored against a
 /// database of its embeddings of the other sequences, and γ chosen on it by `hrapr gamma`'s rule.
-fn calibrate(d: &DemoPaths, model: &Path, plan: &DemoPlan, ow: bool) -> Result<GammaChoice> {
+fn calibrate(
+    d: &DemoPaths,
+    model: &Path,
+    plan: &DemoPlan,
+    scene: &str,
+    ow: bool,
+) -> Result<GammaChoice> {
     let cal = CalibrationDir::of(model);
     let cal_db = d.p("calibration_db.safetensors");
     db::run(db::DbCommand::Build(db::BuildArgs {
@@ -259,7 +356,7 @@ fn calibrate(d: &DemoPaths, model: &Path, plan: &DemoPlan, ow: bool) -> Result<G
         dtype: hrapr_uncertainty::EmbeddingDtype::F32,
         extractor: "hrapr calibration model".into(),
         extractor_version: "unknown".into(),
-        scene: Some("synthetic room without its last training sequence".into()),
+        scene: Some(format!("{scene} without its last training sequence")),
         overwrite: ow,
     }))?;
     let cal_simi = d.p("calibration_similarity.txt");

@@ -179,6 +179,93 @@ impl DemoPlan {
     }
 }
 
+/// The plan of `hrapr demo --apr mstransformer`: the four indoor scenes, each with E, field
+/// and refinement as [`DemoPlan`] sets them (on fewer frames than the room, so that four
+/// scenes fit the time of one), and one MS-Transformer trained over all of them.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct MsDemoPlan {
+    /// Every scene's sizes and E, field and refinement settings.
+    pub scene: DemoPlan,
+    /// MS-Transformer: epochs.
+    pub ms_epochs: usize,
+    /// MS-Transformer: batch size.
+    pub ms_batch: usize,
+    /// MS-Transformer: Adam learning rate (the authors' 1e-4, × 0.1 after every third of the
+    /// epochs).
+    pub ms_lr: f64,
+    /// MS-Transformer: shorter image side after resizing.
+    pub ms_resize: u32,
+    /// MS-Transformer: crop (the backbone's maps are 1/8 and 1/16 of it).
+    pub ms_crop: u32,
+    /// MS-Transformer: augmented views whose backbone maps are cached per training image
+    /// besides the centred one.
+    pub ms_aug_copies: usize,
+}
+
+impl MsDemoPlan {
+    /// The default or the quick plan around `scene` (the room's plan of the same kind, whose
+    /// `--grid`/`--samples` were applied).
+    pub fn new(quick: bool, scene: DemoPlan) -> Self {
+        if quick {
+            MsDemoPlan {
+                scene: DemoPlan {
+                    train_frames: 120,
+                    test_frames: 40,
+                    ..scene
+                },
+                ms_epochs: 2,
+                ms_batch: 8,
+                ms_lr: 1e-4,
+                ms_resize: 80,
+                ms_crop: 64,
+                ms_aug_copies: 0,
+            }
+        } else {
+            MsDemoPlan {
+                scene: DemoPlan {
+                    train_frames: 250,
+                    test_frames: 90,
+                    ..scene
+                },
+                ms_epochs: 4,
+                ms_batch: 8,
+                ms_lr: 1e-4,
+                ms_resize: 112,
+                ms_crop: 96,
+                ms_aug_copies: 1,
+            }
+        }
+    }
+
+    /// `hrapr synth --scene indoor`: one folder per scene inside `out`.
+    pub fn synth(&self, out: PathBuf, overwrite: bool) -> SynthArgs {
+        SynthArgs {
+            scene: Scenes::indoor(),
+            ..self.scene.synth(out, overwrite)
+        }
+    }
+
+    /// `hrapr train --apr mstransformer` over the scenes in `dataset`.
+    pub fn train(&self, dataset: PathBuf, out: PathBuf, gpu: bool, overwrite: bool) -> TrainArgs {
+        TrainArgs {
+            apr: crate::learn::AprKind::Mstransformer,
+            heads: None,
+            lr_step: None,
+            train_from_stage: None,
+            adapt_bn: false,
+            epochs: self.ms_epochs,
+            batch_size: self.ms_batch,
+            lr: self.ms_lr,
+            weight_decay: 1e-4,
+            resize: self.ms_resize,
+            crop: self.ms_crop,
+            aug_copies: self.ms_aug_copies,
+            calibration_holdout: None,
+            ..self.scene.train(dataset, out, gpu, overwrite)
+        }
+    }
+}
+
 /// The step counts at which the uniform run keeps its poses.
 pub const REFINE_STEPS: &[usize] = &[5, 10, 20, 30, 40, 50];
 

@@ -26,6 +26,13 @@ th{background:#eee}td:first-child,th:first-child{text-align:left}.note{backgroun
 .figs{display:flex;flex-wrap:wrap;gap:8px}.strip{display:flex;flex-wrap:wrap;gap:14px}.pair{border:1px solid #ccc;padding:6px;font-size:13px}\
 .pair img{width:160px;image-rendering:auto;display:block}.good{color:#1a7f37}.bad{color:#b00}";
 
+fn capitalised(s: &str) -> String {
+    let mut c = s.chars();
+    c.next()
+        .map(|f| f.to_uppercase().chain(c).collect())
+        .unwrap_or_default()
+}
+
 fn png_data_uri(img: &image::RgbImage, width: u32) -> Result<String> {
     let h = (img.height() as f64 * width as f64 / img.width() as f64).round() as u32;
     let small =
@@ -57,9 +64,21 @@ fn table_row(s: &mut String, name: &str, r: &SummaryRow, extra: &str) {
     );
 }
 
+/// What the report calls the scene and the APR.
+pub struct Labels<'a> {
+    /// The scene ("synthetic room").
+    pub scene: &'a str,
+    /// The APR ("built-in PoseNet").
+    pub apr: &'a str,
+    /// How the APR was trained when it is not E (E's own setup row follows).
+    pub apr_setup: Option<String>,
+}
+
 /// Writes `report.html` and the figures' PNG/SVG files into `root`.
+#[allow(clippy::too_many_arguments)]
 pub fn write(
     root: &Path,
+    labels: &Labels,
     plan: &DemoPlan,
     summary: &DemoSummary,
     ds: &Dataset,
@@ -73,13 +92,17 @@ pub fn write(
     std::fs::create_dir_all(&figs)?;
 
     let sweep_fig = SweepFigure {
-        title: "Synthetic room: γ sweep of the built-in PoseNet".into(),
+        title: format!(
+            "{}: γ sweep of the {}",
+            capitalised(labels.scene),
+            labels.apr
+        ),
         points: sweep,
         gamma: Some(plan.gamma),
     };
     save(&sweep_fig, &figs.join("sweep"))?;
     let coverage_fig = RiskCoverageFigure {
-        title: "Synthetic room: risk–coverage of S".into(),
+        title: format!("{}: risk–coverage of S", capitalised(labels.scene)),
         points: coverage,
         gamma: Some(plan.gamma),
     };
@@ -117,7 +140,7 @@ pub fn write(
     };
     save(&map_fig, &figs.join("trajectory"))?;
 
-    let mut s = format!("<!doctype html><html><head><meta charset=\"utf-8\"><title>hrapr demo</title><style>{STYLE}</style></head><body>\n<h1>hrapr demo: HR-APR on a synthetic room</h1>\n");
+    let mut s = format!("<!doctype html><html><head><meta charset=\"utf-8\"><title>hrapr demo</title><style>{STYLE}</style></head><body>\n<h1>hrapr demo: HR-APR on a {}</h1>\n", labels.scene);
     s += "<p class=\"note\">An <b>absolute pose regressor</b> (APR) maps an image to a camera pose in one pass, but it is unreliable for \
           images unlike its training views. HR-APR scores each prediction: <b>S</b> is the highest cosine similarity between the \
           query's embedding and those of training images within d<sub>th</sub> of the predicted position (0 when none is that close). \
@@ -147,10 +170,10 @@ pub fn write(
     };
     let trained = match (plan.train_from_stage, plan.adapt_bn) {
         (Some(8), true) => {
-            "weights fixed, the head convolution's BatchNorm statistics re-estimated on the room, the head trained".to_string()
+            "weights fixed, the head convolution's BatchNorm statistics re-estimated on the scene, the head trained".to_string()
         }
         (Some(k), true) => format!(
-            "weights fixed, BatchNorm statistics of stages {k}–7 and the head convolution re-estimated on the room, the head trained"
+            "weights fixed, BatchNorm statistics of stages {k}–7 and the head convolution re-estimated on the scene, the head trained"
         ),
         (Some(8), false) => "the head convolution and the head trained, the rest fixed".to_string(),
         (Some(k), false) => format!("stages {k}–7, the head convolution and the head trained"),
@@ -159,13 +182,16 @@ pub fn write(
     let _ = writeln!(
         s,
         "<h2>Setup</h2><table><tr><th>item</th><th>value</th></tr>\
-         <tr><td>scene</td><td>procedural room (hrapr synth), {} training / {} test images at {}×{}, with depth</td></tr>\
-         <tr><td>APR and extractor E</td><td>PoseNet (EfficientNet-Lite0 from ImageNet, {}; 1280→1024 embedding→pose), {} epochs, input {}²</td></tr>\
+         <tr><td>scene</td><td>{} (hrapr synth), {} training / {} test images at {}×{}, with depth</td></tr>{}\
+         <tr><td>{}</td><td>PoseNet (EfficientNet-Lite0 from ImageNet, {}; 1280→1024 embedding→pose), {} epochs, input {}²</td></tr>\
          <tr><td>uncertainty</td><td>γ = {}, d<sub>th</sub> = {} m, 1024-d embeddings</td></tr>\
          <tr><td>refiner</td><td>feature field (grids {:?}, 16 features, {}×{} render, {} samples/ray), NeFeS pose mode (twist on the pose, per-channel cosine loss), {}; keep the APR pose when the loss rises</td></tr>\
          <tr><td>schedules</td><td>the paper's: {} steps when S ≥ γ, {} otherwise; escalating: a query stops at step {} when S ≥ γ and its loss is ≤ {} (converged) or its loss fell by less than {} % over the last {} steps (stalled), else goes on to {}; baseline: {} steps everywhere</td></tr>\
          <tr><td>queries evaluated</td><td>{}</td></tr></table>",
-        plan.train_frames, plan.test_frames, plan.size.0, plan.size.1, trained, plan.epochs, plan.crop, plan.gamma, plan.dth,
+        labels.scene, plan.train_frames, plan.test_frames, plan.size.0, plan.size.1,
+        labels.apr_setup.as_ref().map(|a| format!("<tr><td>APR</td><td>{a}</td></tr>")).unwrap_or_default(),
+        if labels.apr_setup.is_some() { "extractor E" } else { "APR and extractor E" },
+        trained, plan.epochs, plan.crop, plan.gamma, plan.dth,
         plan.resolutions, plan.grid.0, plan.grid.1, plan.samples, optimiser, plan.hs_steps, plan.ls_steps, plan.escalate_at, plan.escalate_loss,
         100.0 * plan.escalate_progress, plan.escalate_window, plan.ls_steps, plan.ls_steps, summary.queries
     );
@@ -195,7 +221,7 @@ pub fn write(
     };
     for row in summary.rows() {
         let (name, note) = match row.kind {
-            RowKind::Apr => ("APR alone (built-in PoseNet)".to_string(), String::new()),
+            RowKind::Apr => (format!("APR alone ({})", labels.apr), String::new()),
             RowKind::Filter => (
                 "filter: keep S ≥ γ".to_string(),
                 summary

@@ -4,6 +4,7 @@
 use super::{DemoPaths, DemoPlan};
 use crate::eval;
 use crate::gamma::GammaArg;
+use crate::learn::AprKind;
 use crate::refine::RefineRecord;
 use anyhow::{Context, Result};
 use hrapr_eval::auroc::auroc;
@@ -21,6 +22,8 @@ use std::path::PathBuf;
 /// Every number of the demo's tables.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct DemoSummary {
+    /// The APR whose poses are scored and refined.
+    pub apr: AprKind,
     /// Queries evaluated (those refined).
     pub queries: usize,
     /// The APR alone.
@@ -96,7 +99,10 @@ impl DemoSummary {
         vec![
             SummaryRow {
                 kind: RowKind::Apr,
-                label: "APR (built-in PoseNet)",
+                label: match self.apr {
+                    AprKind::Posenet => "APR (built-in PoseNet)",
+                    AprKind::Mstransformer => "APR (MS-Transformer)",
+                },
                 metrics: Some(self.original),
                 avg_steps: None,
             },
@@ -201,6 +207,8 @@ pub(crate) struct Evaluation {
 
 pub(crate) fn evaluate(
     d: &DemoPaths,
+    dataset: &std::path::Path,
+    apr: AprKind,
     plan: &DemoPlan,
     steps: &[usize],
     gamma_auto: GammaChoice,
@@ -282,7 +290,7 @@ pub(crate) fn evaluate(
     let uncertainty = Detection::of(&scores, &all_errors);
     let uncertainty_retrieved = Detection::of_retrieved(&scores, &all_errors);
     // Near / far from the training views, as the generator labelled them.
-    let labels = hrapr_synth::generate::read_test_labels(&d.p("room"))?;
+    let labels = hrapr_synth::generate::read_test_labels(dataset)?;
     let mut near = Vec::new();
     let mut far = Vec::new();
     for (i, n) in all.names.iter().enumerate() {
@@ -341,6 +349,7 @@ pub(crate) fn evaluate(
     let m10 = report.refined.get(&10).context("no 10-step refinement")?;
     let m50 = report.refined.get(&50).context("no 50-step refinement")?;
     let summary = DemoSummary {
+        apr,
         queries: scene.names.len(),
         original: report.original,
         filter,
