@@ -57,6 +57,9 @@ enum Command {
     Field(cmd::refine::FieldCommand),
     /// Refine APR poses against a feature field: uniformly, or live with HR-APR's schedule.
     Refine(cmd::refine::RefineArgs),
+    /// Move and turn every pose by a fixed error in random directions: starting points to measure
+    /// a refiner's reach apart from any APR.
+    Perturb(cmd::perturb::PerturbArgs),
     /// Convert pose files between conventions (HR-APR, Cambridge, SfM pseudo-GT, visuallocalization.net).
     Convert(cmd::convert::ConvertArgs),
 }
@@ -84,6 +87,7 @@ fn main() -> std::process::ExitCode {
         Command::Gamma(a) => cmd::gamma::run(a).map(|out| print!("{out}")),
         Command::Synth(a) => cmd::synth::run(a),
         Command::Convert(a) => cmd::convert::run(a),
+        Command::Perturb(a) => cmd::perturb::run(a),
         Command::Train(a) => cmd::learn::run_train(a),
         Command::Field(c) => cmd::refine::run_field(c),
         Command::Refine(a) => cmd::refine::run_refine(a),

@@ -26,6 +26,7 @@ pub mod gamma;
 pub mod learn;
 pub mod mstransformer;
 pub mod onnx;
+pub mod perturb;
 pub mod refine;
 pub mod report;
 pub mod reproduce;

@@ -72,6 +72,11 @@ pub struct FieldTrainArgs {
     /// (samples concentrated where density is); 0 = uniform stratified samples only.
     #[arg(long, default_value_t = FieldTrainConfig::default().depth_band)]
     pub depth_band: f64,
+    /// Near-cubic voxels: each of --resolutions counts the voxels along the box's longest side
+    /// and the other sides get as many as their extent needs (for long scenes such as a
+    /// street; off: R × R × R over the box, whatever its shape).
+    #[arg(long)]
+    pub isotropic: bool,
     /// Seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -128,6 +133,7 @@ fn field_train(a: FieldTrainArgs) -> Result<()> {
         use_depth: !a.no_depth,
         exposure: !a.no_exposure,
         depth_band: a.depth_band,
+        isotropic: a.isotropic,
         seed: a.seed,
         ..Default::default()
     };

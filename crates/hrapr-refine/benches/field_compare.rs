@@ -239,6 +239,7 @@ fn main() {
         feature_dim: 16,
         bounds_min: lo.map(|v| v as f64),
         bounds_max: hi.map(|v| v as f64),
+        isotropic: false,
     };
     let mlp_cfg = PeMlpConfig {
         frequencies: 10,

@@ -21,12 +21,69 @@ pub struct FieldConfig {
     pub bounds_min: [f64; 3],
     /// Upper corner.
     pub bounds_max: [f64; 3],
+    /// Voxels as near cubes: each resolution counts the voxels along the box's longest side and
+    /// the other sides get as many as their extent needs (a street's 25 × 20 × 80 m box at 256
+    /// gives 81 × 65 × 256 voxels, 0.31-m cells). Off: every level is R × R × R over the box, whatever
+    /// its shape (the indoor default, and what fields saved without this key are).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub isotropic: bool,
+}
+
+/// Voxels along x, y and z of one level; voxel `(x, y, z)` is row `x + X·(y + Y·z)` of the
+/// level's `[X·Y·Z, C]` grid.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GridShape(pub [usize; 3]);
+
+impl GridShape {
+    /// Number of voxels.
+    pub fn voxels(&self) -> usize {
+        self.0.iter().product()
+    }
+
+    /// The row of voxel `v`.
+    #[inline]
+    pub fn index(&self, v: [usize; 3]) -> usize {
+        v[0] + self.0[0] * (v[1] + self.0[1] * v[2])
+    }
+
+    /// The row offset of trilinear corner `corner` (bits x, y, z) from its base voxel.
+    #[inline]
+    pub fn offset(&self, corner: usize) -> usize {
+        self.index([corner & 1, (corner >> 1) & 1, (corner >> 2) & 1])
+    }
 }
 
 impl FieldConfig {
     /// Channels per voxel: density, RGB and the features.
     pub fn channels(&self) -> usize {
         4 + self.feature_dim
+    }
+
+    /// Every level's shape, coarse to fine.
+    ///
+    /// ```
+    /// use hrapr_refine::field::{FieldConfig, GridShape};
+    /// let mut cfg = FieldConfig { resolutions: vec![9, 33], feature_dim: 1, bounds_min: [0.0; 3],
+    ///     bounds_max: [8.0, 2.0, 1.0], isotropic: false };
+    /// assert_eq!(cfg.shapes()[0], GridShape([9, 9, 9]));
+    /// cfg.isotropic = true; // 1-m and 0.25-m cells
+    /// assert_eq!(cfg.shapes(), [GridShape([9, 3, 2]), GridShape([33, 9, 5])]);
+    /// ```
+    pub fn shapes(&self) -> Vec<GridShape> {
+        let extent: [f64; 3] = std::array::from_fn(|k| self.bounds_max[k] - self.bounds_min[k]);
+        let longest = extent.iter().cloned().fold(0.0, f64::max);
+        self.resolutions
+            .iter()
+            .map(|&r| {
+                if !self.isotropic || longest <= 0.0 {
+                    return GridShape([r; 3]);
+                }
+                // (n − 1) cells of at most the longest side's size along each axis.
+                GridShape(extent.map(|e| {
+                    ((((r - 1) as f64 * e / longest) - 1e-9).ceil().max(1.0) as usize + 1).min(r)
+                }))
+            })
+            .collect()
     }
 
     /// Whether a world point lies in the bounding box.
@@ -38,9 +95,9 @@ impl FieldConfig {
 /// The field's parameters.
 #[derive(Module, Debug)]
 pub struct FeatureField {
-    /// One `[R³, C]` grid per level (x fastest, then y, then z).
+    /// One `[X·Y·Z, C]` grid per level (x fastest, then y, then z).
     pub levels: Vec<Param<Tensor<2>>>,
-    resolutions: Vec<usize>,
+    shapes: Vec<[usize; 3]>,
     lo: [f32; 3],
     hi: [f32; 3],
 }
@@ -76,7 +133,7 @@ impl FeatureField {
     /// ```
     /// use burn::tensor::{Device, Tensor};
     /// use hrapr_refine::field::{FeatureField, FieldConfig};
-    /// let cfg = FieldConfig { resolutions: vec![4, 8], feature_dim: 2, bounds_min: [0.0; 3], bounds_max: [1.0; 3] };
+    /// let cfg = FieldConfig { resolutions: vec![4, 8], feature_dim: 2, bounds_min: [0.0; 3], bounds_max: [1.0; 3], isotropic: false };
     /// let f = FeatureField::new(&cfg, &Device::flex());
     /// let s = f.query(Tensor::from_floats([[0.5, 0.5, 0.5], [2.0, 0.0, 0.0]], &Device::flex()));
     /// assert_eq!(s.features.dims(), [2, 2]);
@@ -86,22 +143,23 @@ impl FeatureField {
         Self::from_levels(cfg, initial_levels(cfg), device)
     }
 
-    /// A field from raw level data (`[R³·C]` each, as [`initial_levels`] lays them out).
+    /// A field from raw level data (`[X·Y·Z·C]` each, as [`initial_levels`] lays them out).
     pub fn from_levels(cfg: &FieldConfig, levels: Vec<Vec<f32>>, device: &Device) -> Self {
         let c = cfg.channels();
+        let shapes = cfg.shapes();
         let levels = levels
             .into_iter()
-            .zip(&cfg.resolutions)
-            .map(|(v, &r)| {
+            .zip(&shapes)
+            .map(|(v, shape)| {
                 Param::from_tensor(Tensor::from_data(
-                    TensorData::new(v, [r * r * r, c]),
+                    TensorData::new(v, [shape.voxels(), c]),
                     device,
                 ))
             })
             .collect();
         FeatureField {
             levels,
-            resolutions: cfg.resolutions.clone(),
+            shapes: shapes.iter().map(|s| s.0).collect(),
             lo: cfg.bounds_min.map(|v| v as f32),
             hi: cfg.bounds_max.map(|v| v as f32),
         }
@@ -114,7 +172,7 @@ impl FeatureField {
     /// ```
     /// use burn::tensor::{Device, Tensor};
     /// use hrapr_refine::field::{FeatureField, FieldConfig};
-    /// let cfg = FieldConfig { resolutions: vec![4, 8], feature_dim: 1, bounds_min: [0.0; 3], bounds_max: [1.0; 3] };
+    /// let cfg = FieldConfig { resolutions: vec![4, 8], feature_dim: 1, bounds_min: [0.0; 3], bounds_max: [1.0; 3], isotropic: false };
     /// let f = FeatureField::from_fn(&cfg, &Device::flex(), |_, p, out| out[4] = p[0]);
     /// let s = f.query(Tensor::from_floats([[0.25, 0.5, 0.5]], &Device::flex()));
     /// assert!((hrapr_learn::data::to_vec(s.features)[0] - 0.5).abs() < 1e-5); // 0.25 on each level
@@ -126,14 +184,14 @@ impl FeatureField {
     ) -> Self {
         let c = cfg.channels();
         let levels = cfg
-            .resolutions
+            .shapes()
             .iter()
             .enumerate()
-            .map(|(l, &r)| {
-                let mut v = vec![0f32; r * r * r * c];
+            .map(|(l, &GridShape([nx, ny, nz]))| {
+                let mut v = vec![0f32; nx * ny * nz * c];
                 for (i, out) in v.chunks_mut(c).enumerate() {
-                    let (x, y, z) = (i % r, (i / r) % r, i / (r * r));
-                    let p = [x, y, z].map(|a| a as f32 / (r - 1) as f32);
+                    let (x, y, z) = (i % nx, (i / nx) % ny, i / (nx * ny));
+                    let p = [(x, nx), (y, ny), (z, nz)].map(|(a, n)| a as f32 / (n - 1) as f32);
                     f(l, p, out);
                 }
                 v
@@ -158,8 +216,10 @@ impl FeatureField {
         .reshape([1, 3]);
         let unit = (points - lo) / span;
         let mut out: Option<Tensor<2>> = None;
-        for (grid, &res) in self.levels.iter().zip(&self.resolutions) {
-            let v = trilinear(grid.val(), res, unit.clone().mul_scalar((res - 1) as f32));
+        for (grid, &shape) in self.levels.iter().zip(&self.shapes) {
+            let top =
+                Tensor::<1>::from_floats(shape.map(|n| (n - 1) as f32), &device).reshape([1, 3]);
+            let v = trilinear(grid.val(), GridShape(shape), unit.clone() * top);
             out = Some(match out {
                 None => v,
                 Some(o) => o + v,
@@ -187,9 +247,9 @@ impl FeatureField {
         inside_box(points, self.lo, self.hi)
     }
 
-    /// The grid resolutions.
-    pub fn resolutions(&self) -> &[usize] {
-        &self.resolutions
+    /// Every level's shape, coarse to fine.
+    pub fn shapes(&self) -> Vec<GridShape> {
+        self.shapes.iter().map(|&s| GridShape(s)).collect()
     }
 
     /// The bounding box's lower and upper corners.
@@ -202,11 +262,11 @@ impl FeatureField {
 /// level, 0 elsewhere), colours grey, features zero, each with ±0.01 of SplitMix64 noise.
 pub fn initial_levels(cfg: &FieldConfig) -> Vec<Vec<f32>> {
     let c = cfg.channels();
-    cfg.resolutions
+    cfg.shapes()
         .iter()
         .enumerate()
-        .map(|(l, &r)| {
-            let n = r * r * r;
+        .map(|(l, shape)| {
+            let n = shape.voxels();
             let mut v = vec![0f32; n * c];
             let mut state = 0x9E37_79B9_7F4A_7C15u64 ^ (l as u64);
             for (i, x) in v.iter_mut().enumerate() {
@@ -245,11 +305,20 @@ pub(crate) fn softplus(x: Tensor<1>) -> Tensor<1> {
     x.clone().clamp_min(0.0) + x.abs().neg().exp().add_scalar(1.0).log()
 }
 
-/// Trilinear interpolation of `grid` `[R³, C]` at voxel coordinates `g` `[M, 3]` (clamped into
-/// the grid). The corner indices are constants; the weights carry the gradient to `g`.
-pub fn trilinear(grid: Tensor<2>, res: usize, g: Tensor<2>) -> Tensor<2> {
+/// Trilinear interpolation of `grid` `[X·Y·Z, C]` at voxel coordinates `g` `[M, 3]` (clamped
+/// into the grid). The corner indices are constants; the weights carry the gradient to `g`.
+pub fn trilinear(grid: Tensor<2>, shape: GridShape, g: Tensor<2>) -> Tensor<2> {
     let [m, _] = g.dims();
-    let g = g.clamp(0.0, (res - 1) as f32 - 1e-3);
+    let g = Tensor::cat(
+        (0..3)
+            .map(|k| {
+                g.clone()
+                    .slice([0..m, k..k + 1])
+                    .clamp(0.0, (shape.0[k] - 1) as f32 - 1e-3)
+            })
+            .collect(),
+        1,
+    );
     let base = g.clone().detach().floor();
     let frac = g - base.clone();
     let base: Tensor<2, Int> = base.int();
@@ -257,13 +326,13 @@ pub fn trilinear(grid: Tensor<2>, res: usize, g: Tensor<2>) -> Tensor<2> {
     let (ix, iy, iz) = (col(&base, 0), col(&base, 1), col(&base, 2));
     let fcol = |k: usize| frac.clone().slice([0..m, k..k + 1]);
     let (fx, fy, fz) = (fcol(0), fcol(1), fcol(2));
-    let r = res as i64;
+    let (nx, ny) = (shape.0[0] as i64, shape.0[1] as i64);
     let mut out: Option<Tensor<2>> = None;
     for corner in 0..8 {
         let (dx, dy, dz) = (corner & 1, (corner >> 1) & 1, (corner >> 2) & 1);
         let idx = (ix.clone().add_scalar(dx as i64)
-            + (iy.clone().add_scalar(dy as i64) + iz.clone().add_scalar(dz as i64).mul_scalar(r))
-                .mul_scalar(r))
+            + (iy.clone().add_scalar(dy as i64) + iz.clone().add_scalar(dz as i64).mul_scalar(ny))
+                .mul_scalar(nx))
         .reshape([m]);
         let w = pick(&fx, dx) * pick(&fy, dy) * pick(&fz, dz);
         let v = grid.clone().select(0, idx) * w;

@@ -25,7 +25,7 @@
 use hrapr_geometry::{Intrinsics, Pose};
 use rayon::prelude::*;
 
-use crate::field::FeatureField;
+use crate::field::{FeatureField, GridShape};
 use crate::render::{grid_directions, RenderConfig};
 
 /// Below this transmittance the rest of a ray is skipped: what follows contributes less than
@@ -36,7 +36,7 @@ pub const DEFAULT_CUTOFF: f32 = 1e-4;
 #[derive(Debug, Clone)]
 pub struct FrozenField {
     levels: Vec<Vec<f32>>,
-    resolutions: Vec<usize>,
+    shapes: Vec<GridShape>,
     channels: usize,
     lo: [f32; 3],
     hi: [f32; 3],
@@ -85,7 +85,7 @@ impl FrozenField {
     /// use burn::tensor::Device;
     /// use hrapr_geometry::{Intrinsics, Pose};
     /// use hrapr_refine::{field::{FeatureField, FieldConfig}, frozen::FrozenField, render::RenderConfig};
-    /// let cfg = FieldConfig { resolutions: vec![4, 8], feature_dim: 2, bounds_min: [-1.0; 3], bounds_max: [1.0; 3] };
+    /// let cfg = FieldConfig { resolutions: vec![4, 8], feature_dim: 2, bounds_min: [-1.0; 3], bounds_max: [1.0; 3], isotropic: false };
     /// let field = FeatureField::new(&cfg, &Device::flex());
     /// let k = Intrinsics { width: 80, height: 60, fx: 60.0, fy: 60.0, cx: 40.0, cy: 30.0 };
     /// let render = RenderConfig { height: 6, width: 8, near: 0.1, far: 2.0, samples: 16 };
@@ -101,8 +101,8 @@ impl FrozenField {
             .iter()
             .map(|l| hrapr_learn::data::to_vec(l.val()))
             .collect();
-        let resolutions = field.resolutions().to_vec();
-        let channels = levels[0].len() / resolutions[0].pow(3);
+        let shapes = field.shapes();
+        let channels = levels[0].len() / shapes[0].voxels();
         let (lo, hi) = field.bounds();
         let dirs = grid_directions(intrinsics, render.height, render.width)
             .into_iter()
@@ -110,7 +110,7 @@ impl FrozenField {
             .collect();
         FrozenField {
             levels,
-            resolutions,
+            shapes,
             channels,
             lo,
             hi,
@@ -472,15 +472,15 @@ impl FrozenField {
         if grad {
             jac.fill(0.0);
         }
-        for (grid, &res) in self.levels.iter().zip(&self.resolutions) {
-            let top = (res - 1) as f32 - 1e-3;
+        for (grid, shape) in self.levels.iter().zip(&self.shapes) {
             let mut base = [0usize; 3];
             let mut frac = [0f32; 3];
             let mut scale = [0f32; 3];
             for a in 0..3 {
-                let s = (res - 1) as f32 / (self.hi[a] - self.lo[a]);
-                let g = (p[a] - self.lo[a]) / (self.hi[a] - self.lo[a]) * (res - 1) as f32;
-                let gc = g.clamp(0.0, top);
+                let n = (shape.0[a] - 1) as f32;
+                let s = n / (self.hi[a] - self.lo[a]);
+                let g = (p[a] - self.lo[a]) / (self.hi[a] - self.lo[a]) * n;
+                let gc = g.clamp(0.0, n - 1e-3);
                 scale[a] = if g == gc { s } else { 0.0 };
                 let b = gc.floor();
                 base[a] = b as usize;
@@ -493,7 +493,7 @@ impl FrozenField {
                 let wx = if dx == 1 { frac[0] } else { 1.0 - frac[0] };
                 let wy = if dy == 1 { frac[1] } else { 1.0 - frac[1] };
                 let wz = if dz == 1 { frac[2] } else { 1.0 - frac[2] };
-                let idx = (base[0] + dx) + res * ((base[1] + dy) + res * (base[2] + dz));
+                let idx = shape.index([base[0] + dx, base[1] + dy, base[2] + dz]);
                 let v = &grid[idx * c..][..c];
                 let w = wx * wy * wz;
                 for ch in 0..c {
@@ -757,6 +757,7 @@ mod tests {
             feature_dim: 16,
             bounds_min: [-2.0, -1.0, -2.0],
             bounds_max: [2.0, 2.0, 2.0],
+            isotropic: false,
         };
         let field = FeatureField::from_fn(&cfg, &burn::tensor::Device::flex(), |_, p, out| {
             out[0] = 3.0 * (p[2] - 0.5).cos() - 1.0;

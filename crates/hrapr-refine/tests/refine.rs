@@ -34,14 +34,19 @@ fn smooth_field(cfg: &FieldConfig, device: &Device) -> FeatureField {
 
 /// The small smooth field, a refiner over it, a pose looking into the blob and a target map.
 fn small_problem() -> (FieldRefiner, FrozenField, Pose, Vec<f32>) {
-    let device = Device::flex();
-    let ad = device.clone().autodiff();
-    let cfg = FieldConfig {
+    small_problem_in(FieldConfig {
         resolutions: vec![8, 16],
         feature_dim: 4,
         bounds_min: [-2.0, -2.0, -2.0],
         bounds_max: [2.0, 2.0, 2.0],
-    };
+        isotropic: false,
+    })
+}
+
+/// The same problem in the box and grids of `cfg`.
+fn small_problem_in(cfg: FieldConfig) -> (FieldRefiner, FrozenField, Pose, Vec<f32>) {
+    let device = Device::flex();
+    let ad = device.clone().autodiff();
     let field = smooth_field(&cfg, &ad);
     let k = Intrinsics {
         width: 64,
@@ -113,7 +118,31 @@ fn autodiff_pose_gradient_matches_finite_differences() {
 
 #[test]
 fn hand_written_gradient_equals_autodiff_and_finite_differences() {
-    let (refiner, exact, pose, target) = small_problem();
+    hand_gradient_equals_autodiff(small_problem());
+}
+
+/// Grids whose sides have different voxel counts (near-cubic voxels in a flat box): the hand
+/// kernel indexes and scales each axis as burn's trilinear interpolation does.
+#[test]
+fn isotropic_grids_give_the_same_gradient_by_hand_and_by_autodiff() {
+    let cfg = FieldConfig {
+        resolutions: vec![8, 16],
+        feature_dim: 4,
+        bounds_min: [-2.0, -1.2, -2.0],
+        bounds_max: [2.0, 1.2, 2.0],
+        isotropic: true,
+    };
+    let shapes = cfg.shapes();
+    assert_eq!(
+        shapes.iter().map(|s| s.0).collect::<Vec<_>>(),
+        [[8, 6, 8], [16, 10, 16]]
+    );
+    hand_gradient_equals_autodiff(small_problem_in(cfg));
+}
+
+fn hand_gradient_equals_autodiff(
+    (refiner, exact, pose, target): (FieldRefiner, FrozenField, Pose, Vec<f32>),
+) {
     let (la, ga) = refiner.loss_and_gradient_autodiff(&target, &pose, true);
     let ga = ga.unwrap();
     let out = exact.loss_and_gradient(&target, &pose, true);

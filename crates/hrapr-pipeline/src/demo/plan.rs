@@ -227,11 +227,13 @@ impl MsDemoPlan {
                     test_frames: 90,
                     ..scene
                 },
-                ms_epochs: 4,
+                // 112-pixel crops for 3 epochs beat 96-pixel ones for 4 at the same cost in
+                // translation (all test images: 1.012 against 1.067 m; docs/results.md).
+                ms_epochs: 3,
                 ms_batch: 8,
                 ms_lr: 1e-4,
-                ms_resize: 112,
-                ms_crop: 96,
+                ms_resize: 128,
+                ms_crop: 112,
                 ms_aug_copies: 1,
             }
         }
@@ -354,6 +356,7 @@ impl DemoPlan {
             no_depth: false,
             no_exposure: false,
             depth_band: hrapr_refine::fit::FieldTrainConfig::default().depth_band,
+            isotropic: false,
             seed: self.seed,
             overwrite,
         }

@@ -84,6 +84,10 @@ pub struct FieldTrainConfig {
     /// (samples concentrated where density is); 0 = uniform stratified samples only.
     #[serde(default)]
     pub depth_band: f64,
+    /// Near-cubic voxels ([`FieldConfig::isotropic`]): each resolution counts the voxels along
+    /// the box's longest side.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub isotropic: bool,
 }
 
 fn default_true() -> bool {
@@ -109,6 +113,7 @@ impl Default for FieldTrainConfig {
             seed: 0,
             exposure: true,
             depth_band: 0.0,
+            isotropic: false,
         }
     }
 }
@@ -357,6 +362,7 @@ pub(crate) fn fit_field_with(
         feature_dim: cfg.feature_dim,
         bounds_min,
         bounds_max,
+        isotropic: cfg.isotropic,
     };
     let render = RenderConfig {
         height: h,
@@ -492,39 +498,36 @@ pub fn warm_start<'a>(
     cfg: &FieldConfig,
     surface: impl IntoIterator<Item = SurfacePoint<'a>>,
 ) {
-    let Some((level, &res)) = levels.iter_mut().zip(&cfg.resolutions).last() else {
+    let shapes = cfg.shapes();
+    let Some((level, &shape)) = levels.iter_mut().zip(&shapes).last() else {
         return;
     };
     let c = cfg.channels();
-    let n = res * res * res;
+    let n = shape.voxels();
+    let dims = shape.0.map(|d| d as i64);
+    let row = |q: [i64; 3]| (q[0] + dims[0] * (q[1] + dims[1] * q[2])) as usize;
     let mut sum = vec![0f64; n * (c - 1)];
     let mut count = vec![0f64; n];
     let mut hit = vec![false; n];
     let mut feature_count = vec![0f64; n];
     for sp in surface {
-        let g: Vec<f64> = (0..3)
-            .map(|k| {
-                (sp.point[k] - cfg.bounds_min[k]) / (cfg.bounds_max[k] - cfg.bounds_min[k])
-                    * (res - 1) as f64
-            })
-            .collect();
-        if g.iter().any(|v| *v < 0.0 || *v > (res - 1) as f64) {
+        let g: [f64; 3] = std::array::from_fn(|k| {
+            (sp.point[k] - cfg.bounds_min[k]) / (cfg.bounds_max[k] - cfg.bounds_min[k])
+                * (dims[k] - 1) as f64
+        });
+        if (0..3).any(|k| g[k] < 0.0 || g[k] > (dims[k] - 1) as f64) {
             continue;
         }
-        let v = [
-            g[0].round() as i64,
-            g[1].round() as i64,
-            g[2].round() as i64,
-        ];
-        hit[(v[0] + res as i64 * (v[1] + res as i64 * v[2])) as usize] = true;
+        let v = g.map(|x| x.round() as i64);
+        hit[row(v)] = true;
         for dz in -1..=1i64 {
             for dy in -1..=1i64 {
                 for dx in -1..=1i64 {
                     let q = [v[0] + dx, v[1] + dy, v[2] + dz];
-                    if q.iter().any(|x| *x < 0 || *x >= res as i64) {
+                    if (0..3).any(|k| q[k] < 0 || q[k] >= dims[k]) {
                         continue;
                     }
-                    let idx = (q[0] + res as i64 * (q[1] + res as i64 * q[2])) as usize;
+                    let idx = row(q);
                     let wgt = if dx == 0 && dy == 0 && dz == 0 {
                         1.0
                     } else {

@@ -27,7 +27,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use rayon::prelude::*;
 
 use super::{Exposure, HISTOGRAM_BINS};
-use crate::field::{FeatureField, FieldConfig};
+use crate::field::{FeatureField, FieldConfig, GridShape};
 use crate::render::{render_rays, FeatureWeights};
 
 /// Parameters of the exposure transform: the linear layer's weight `[10, 12]` (burn's
@@ -108,7 +108,7 @@ impl BatchLoss {
 #[derive(Debug, Clone)]
 pub struct GridStep {
     levels: Vec<Vec<f32>>,
-    resolutions: Vec<usize>,
+    shapes: Vec<GridShape>,
     channels: usize,
     lo: [f32; 3],
     hi: [f32; 3],
@@ -150,7 +150,7 @@ impl GridStep {
     /// ```
     /// use hrapr_refine::field::{initial_levels, FieldConfig};
     /// use hrapr_refine::fit::step::{GridStep, LossWeights, RayBatch};
-    /// let cfg = FieldConfig { resolutions: vec![4, 8], feature_dim: 2, bounds_min: [-1.0; 3], bounds_max: [1.0; 3] };
+    /// let cfg = FieldConfig { resolutions: vec![4, 8], feature_dim: 2, bounds_min: [-1.0; 3], bounds_max: [1.0; 3], isotropic: false };
     /// let mut step = GridStep::new(&cfg, initial_levels(&cfg));
     /// // One ray along z through the box, 8 samples, a grey target.
     /// let batch = RayBatch {
@@ -175,7 +175,7 @@ impl GridStep {
         let zeros = || sizes.iter().map(|&n| vec![0f32; n]).collect::<Vec<_>>();
         GridStep {
             channels: cfg.channels(),
-            resolutions: cfg.resolutions.clone(),
+            shapes: cfg.shapes(),
             lo: cfg.bounds_min.map(|v| v as f32),
             hi: cfg.bounds_max.map(|v| v as f32),
             levels,
@@ -442,10 +442,10 @@ impl GridStep {
     fn sample(&self, p: [f32; 3], raw: &mut [f32]) {
         let c = self.channels;
         raw.fill(0.0);
-        for (grid, &res) in self.levels.iter().zip(&self.resolutions) {
-            let (base, wts) = corners(p, self.lo, self.hi, res);
+        for (grid, shape) in self.levels.iter().zip(&self.shapes) {
+            let (base, wts) = corners(p, self.lo, self.hi, shape);
             for (corner, &w) in wts.iter().enumerate() {
-                let v = &grid[(base + offset(corner, res)) * c..][..c];
+                let v = &grid[(base + shape.offset(corner)) * c..][..c];
                 for (r, &x) in raw.iter_mut().zip(v) {
                     *r += w * x;
                 }
@@ -462,17 +462,16 @@ impl GridStep {
         let sample_grads = &self.sample_grads;
         let n_levels = self.levels.len();
         let mut tasks = Vec::new();
-        for (grad, &res) in self.grads[..n_levels].iter_mut().zip(&self.resolutions) {
-            let voxels = res * res * res;
-            let block = voxels.div_ceil(SCATTER_TASKS);
+        for (grad, &shape) in self.grads[..n_levels].iter_mut().zip(&self.shapes) {
+            let block = shape.voxels().div_ceil(SCATTER_TASKS);
             for (bi, g) in grad.chunks_mut(block * c).enumerate() {
-                tasks.push((res, bi * block, g));
+                tasks.push((shape, bi * block, g));
             }
         }
-        tasks.into_par_iter().for_each(|(res, v0, g)| {
+        tasks.into_par_iter().for_each(|(shape, v0, g)| {
             g.fill(0.0);
             let v1 = v0 + g.len() / c;
-            let reach = offset(7, res);
+            let reach = shape.offset(7);
             for i in 0..batch.rays() {
                 let o = &batch.origins[3 * i..3 * i + 3];
                 let dw = &batch.dirs[3 * i..3 * i + 3];
@@ -483,12 +482,12 @@ impl GridStep {
                     if !(0..3).all(|a| p[a] >= lo[a] && p[a] <= hi[a]) {
                         continue;
                     }
-                    let (base, wts) = corners(p, lo, hi, res);
+                    let (base, wts) = corners(p, lo, hi, &shape);
                     if base + reach < v0 || base >= v1 {
                         continue;
                     }
                     for (corner, &w) in wts.iter().enumerate() {
-                        let idx = base + offset(corner, res);
+                        let idx = base + shape.offset(corner);
                         if idx < v0 || idx >= v1 {
                             continue;
                         }
@@ -556,21 +555,15 @@ fn sign(x: f32) -> f32 {
     }
 }
 
-/// The index offset of trilinear corner `corner` (bits x, y, z) in a grid of resolution `res`.
+/// The base voxel's row of world point `p` in a grid of `shape` over `lo`–`hi`, and the eight
+/// corners' trilinear weights: voxel coordinates clamped into `[0, N − 1 − 10⁻³]` per axis.
 #[inline]
-fn offset(corner: usize, res: usize) -> usize {
-    (corner & 1) + res * (((corner >> 1) & 1) + res * ((corner >> 2) & 1))
-}
-
-/// The base voxel of world point `p` in a grid of resolution `res` over `lo`–`hi`, and the
-/// eight corners' trilinear weights: voxel coordinates clamped into `[0, R − 1 − 10⁻³]`.
-#[inline]
-fn corners(p: [f32; 3], lo: [f32; 3], hi: [f32; 3], res: usize) -> (usize, [f32; 8]) {
-    let top = (res - 1) as f32 - 1e-3;
+fn corners(p: [f32; 3], lo: [f32; 3], hi: [f32; 3], shape: &GridShape) -> (usize, [f32; 8]) {
     let mut base = [0usize; 3];
     let mut frac = [0f32; 3];
     for a in 0..3 {
-        let g = ((p[a] - lo[a]) / (hi[a] - lo[a]) * (res - 1) as f32).clamp(0.0, top);
+        let n = (shape.0[a] - 1) as f32;
+        let g = ((p[a] - lo[a]) / (hi[a] - lo[a]) * n).clamp(0.0, n - 1e-3);
         let b = g.floor();
         base[a] = b as usize;
         frac[a] = g - b;
@@ -581,7 +574,7 @@ fn corners(p: [f32; 3], lo: [f32; 3], hi: [f32; 3], res: usize) -> (usize, [f32;
             * pick((corner >> 1) & 1, frac[1])
             * pick((corner >> 2) & 1, frac[2])
     });
-    (base[0] + res * (base[1] + res * base[2]), wts)
+    (shape.index(base), wts)
 }
 
 /// The same step through burn's autodiff and optimisers, on any device.
@@ -700,6 +693,7 @@ mod tests {
             feature_dim: 3,
             bounds_min: [-1.0, -1.0, -1.0],
             bounds_max: [1.0, 1.0, 1.5],
+            isotropic: false,
         }
     }
 
@@ -774,7 +768,25 @@ mod tests {
 
     #[test]
     fn the_hand_gradient_equals_burns_autodiff() {
-        let cfg = config();
+        hand_gradient_equals_burns(config());
+    }
+
+    /// Levels of different shapes per axis: the scatter's voxel ranges, corners and offsets
+    /// follow each axis's count.
+    #[test]
+    fn the_hand_gradient_equals_burns_on_isotropic_grids() {
+        let cfg = FieldConfig {
+            resolutions: vec![5, 9],
+            bounds_min: [-1.0, -0.5, -1.0],
+            bounds_max: [1.0, 0.5, 1.5],
+            isotropic: true,
+            ..config()
+        };
+        assert_eq!(cfg.shapes()[1].0, [8, 5, 9]);
+        hand_gradient_equals_burns(cfg);
+    }
+
+    fn hand_gradient_equals_burns(cfg: FieldConfig) {
         let b = 40;
         let batch = batch(&cfg, b, 24);
         let w = weights();
