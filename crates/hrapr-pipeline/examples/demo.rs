@@ -19,6 +19,7 @@ fn main() -> anyhow::Result<()> {
         grid: None,
         samples: None,
         apr: Default::default(),
+        scene: "room".into(),
     })?;
     let DemoOutcome::Room(summary) = &done.outcome else {
         anyhow::bail!("the room's demo gave another summary");

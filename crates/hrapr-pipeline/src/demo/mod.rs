@@ -56,6 +56,10 @@ pub struct DemoArgs {
     /// paper's Table II).
     #[arg(long, value_enum, default_value = "posenet")]
     pub apr: AprKind,
+    /// The scene of the built-in PoseNet's demo: `room` (7Scenes-sized) or `street`
+    /// (Cambridge-sized, with the paper's outdoor settings and a field of near-cubic voxels).
+    #[arg(long, value_parser = ["room", "street"], default_value = "room")]
+    pub scene: String,
 }
 
 /// The files of a demo folder.
@@ -77,6 +81,13 @@ fn stage(n: usize, total: usize, what: &str) {
 /// Runs `hrapr demo`.
 pub fn run(a: DemoArgs) -> Result<DemoRun> {
     let mut plan = DemoPlan::new(a.quick);
+    if a.scene == "street" {
+        anyhow::ensure!(
+            a.apr == AprKind::Posenet,
+            "--scene street runs the built-in PoseNet; --apr mstransformer has its own indoor scenes"
+        );
+        plan = plan.on_street(a.quick);
+    }
     if let Some(grid) = &a.grid {
         plan = plan.with_grid(crate::refine::parse_grid(grid)?);
     }
@@ -91,7 +102,7 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
     let t0 = Instant::now();
     let (outcome, report) = match a.apr {
         AprKind::Posenet => {
-            let summary = run_room(&d, &plan, a.gpu, a.overwrite)?;
+            let summary = run_one(&d, &plan, a.gpu, a.overwrite)?;
             (DemoOutcome::Room(Box::new(summary)), d.p("report.html"))
         }
         AprKind::Mstransformer => {
@@ -107,12 +118,17 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
     })
 }
 
-/// The room with the built-in PoseNet as the APR.
-fn run_room(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<DemoSummary> {
+/// The room or the street with the built-in PoseNet as the APR.
+fn run_one(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<DemoSummary> {
     let total = 10;
-    let room = d.p("room");
+    let name = plan.scene.name();
+    let room = d.p(name);
 
-    stage(1, total, "generating the room (images, depth, poses)");
+    stage(
+        1,
+        total,
+        &format!("generating the {name} (images, depth, poses)"),
+    );
     synth::run(plan.synth(room.clone(), ow))?;
     let ds = Dataset::open(&room)?;
 
@@ -130,10 +146,12 @@ fn run_room(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<DemoS
         "APR predictions and query embeddings for the test images",
     );
     predict_with_e(&room, &model, &d.p("predictions.txt"), d, gpu, ow)?;
+    let label = format!("synthetic {name}");
     let scene = SceneStages {
         dir: d,
         dataset: &room,
-        dataset_label: "synthetic room",
+        scene: name,
+        dataset_label: &label,
         model: &model,
         apr_kind: AprKind::Posenet,
         apr: "built-in PoseNet",
@@ -177,6 +195,8 @@ pub(crate) struct SceneStages<'a> {
     pub(crate) dir: &'a DemoPaths,
     /// The scene's dataset.
     pub(crate) dataset: &'a Path,
+    /// The scene's name (`summary.json`'s `scene`).
+    pub(crate) scene: &'a str,
     /// What the dataset is, for records and the report.
     pub(crate) dataset_label: &'a str,
     /// E (a PoseNet model folder trained with a calibration holdout).
@@ -287,7 +307,7 @@ impl SceneStages<'_> {
         stage(first + 5, total, "evaluation");
         let evaluation = evaluate(
             d,
-            self.dataset,
+            (self.dataset, self.scene),
             self.apr_kind,
             plan,
             REFINE_STEPS,

@@ -248,6 +248,9 @@ pub(crate) fn run(
         predict_with_e(&data.join(name), &model, &sd.p("posenet.txt"), &sd, gpu, ow)?;
     }
 
+    // MS-Transformer's training keeps about one of the two cores busy, but nothing runs beside
+    // it: E's training on burn gives other numbers when it shares the cores (its parallel
+    // sums split differently), and the demo's tables must repeat.
     stage(
         3,
         total,
@@ -295,6 +298,7 @@ pub(crate) fn run(
         let stages = SceneStages {
             dir: &sd,
             dataset: &dataset,
+            scene: name,
             dataset_label: &label,
             model: &sd.p("model"),
             apr_kind: AprKind::Mstransformer,

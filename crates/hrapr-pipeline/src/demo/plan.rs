@@ -13,6 +13,9 @@ use std::path::PathBuf;
 /// Sizes of one demo run.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct DemoPlan {
+    /// The generated scene (the room, or the street: `summary.json`'s `scene`).
+    #[serde(skip)]
+    pub scene: SceneKind,
     /// Training frames of the room.
     pub train_frames: usize,
     /// Test frames.
@@ -45,6 +48,8 @@ pub struct DemoPlan {
     pub samples: usize,
     /// Field grid resolutions.
     pub resolutions: Vec<usize>,
+    /// Near-cubic field voxels (each resolution counts the longest side's voxels).
+    pub isotropic: bool,
     /// Every K-th test frame is refined (an even subset: refinement is the slow stage).
     pub refine_every: usize,
     /// γ.
@@ -117,6 +122,7 @@ impl DemoPlan {
     /// The default plan.
     pub fn default_plan() -> Self {
         DemoPlan {
+            scene: SceneKind::Room,
             train_frames: 1000,
             test_frames: 300,
             size: (320, 240),
@@ -137,6 +143,7 @@ impl DemoPlan {
             grid: (30, 40),
             samples: 48,
             resolutions: vec![16, 32, 64],
+            isotropic: false,
             refine_every: 3,
             // γ and the rates: see "What `hrapr demo` prints" in docs/results.md — the room's
             // APR is off by 0.2–0.4 m where S is high, more than NeFeS's indoor rates
@@ -165,6 +172,37 @@ impl DemoPlan {
 }
 
 impl DemoPlan {
+    /// The plan on the street (Cambridge-sized, Cambridge layout) with the paper's outdoor
+    /// settings — d_th 1.5 m, 30 steps for reliable queries, 50 for the others — and a field of
+    /// near-cubic voxels over its long box (32 / 64 / 128 / 256 along the street: 0.31-m cells;
+    /// the quick plan's 16 / 32 / 64 / 128), trained longer.
+    ///
+    /// ```
+    /// use hrapr_pipeline::demo::DemoPlan;
+    /// let plan = DemoPlan::default_plan().on_street(false);
+    /// assert_eq!((plan.dth, plan.hs_steps, plan.ls_steps), (1.5, 30, 50));
+    /// assert!(plan.isotropic && plan.resolutions.last() == Some(&256));
+    /// ```
+    pub fn on_street(self, quick: bool) -> Self {
+        DemoPlan {
+            scene: SceneKind::Street,
+            train_frames: if quick { 240 } else { 400 },
+            test_frames: if quick { 60 } else { 90 },
+            resolutions: if quick {
+                vec![16, 32, 64, 128]
+            } else {
+                vec![32, 64, 128, 256]
+            },
+            isotropic: true,
+            field_steps: if quick { 300 } else { 1500 },
+            refine_every: if quick { 2 } else { 1 },
+            dth: 1.5,
+            hs_steps: 30,
+            escalate_at: 30,
+            ..self
+        }
+    }
+
     /// The plan at another render grid `(H, W)`; the coarse-to-fine blur scales with the
     /// width, so that it covers the same angle (the plans use a tenth of the width).
     ///
@@ -286,17 +324,21 @@ pub struct RefineInputs {
 
 /// The demo's stages as the settings of the commands they are.
 impl DemoPlan {
-    /// `hrapr synth`: the room.
+    /// `hrapr synth`: the plan's scene, in its own layout.
     pub fn synth(&self, out: PathBuf, overwrite: bool) -> SynthArgs {
         SynthArgs {
-            scene: Scenes::one(SceneKind::Room),
+            scene: Scenes::one(self.scene),
             out,
             train_frames: self.train_frames,
             test_frames: self.test_frames,
             size: self.size,
             seed: self.seed,
             antialias: false,
-            layout: Some(OutputLayout::SevenScenes),
+            layout: Some(if self.scene == SceneKind::Street {
+                OutputLayout::Cambridge
+            } else {
+                OutputLayout::SevenScenes
+            }),
             preview: None,
             overwrite,
         }
@@ -356,7 +398,7 @@ impl DemoPlan {
             no_depth: false,
             no_exposure: false,
             depth_band: hrapr_refine::fit::FieldTrainConfig::default().depth_band,
-            isotropic: false,
+            isotropic: self.isotropic,
             seed: self.seed,
             overwrite,
         }
@@ -392,7 +434,7 @@ impl DemoPlan {
             escalate_window: self.escalate_window,
             escalate_progress: self.escalate_progress,
             verify: true,
-            outdoor: false,
+            outdoor: self.scene == SceneKind::Street,
             lr_rotation: Some(self.lr_rotation),
             lr_translation: Some(self.lr_translation),
             blur_sigma: self.blur_sigma,

@@ -22,6 +22,8 @@ use std::path::PathBuf;
 /// Every number of the demo's tables.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct DemoSummary {
+    /// The scene (`room`, `street`, or an indoor scene's name).
+    pub scene: String,
     /// The APR whose poses are scored and refined.
     pub apr: AprKind,
     /// Queries evaluated (those refined).
@@ -207,7 +209,7 @@ pub(crate) struct Evaluation {
 
 pub(crate) fn evaluate(
     d: &DemoPaths,
-    dataset: &std::path::Path,
+    (dataset, scene_name): (&std::path::Path, &str),
     apr: AprKind,
     plan: &DemoPlan,
     steps: &[usize],
@@ -349,6 +351,7 @@ pub(crate) fn evaluate(
     let m10 = report.refined.get(&10).context("no 10-step refinement")?;
     let m50 = report.refined.get(&50).context("no 50-step refinement")?;
     let summary = DemoSummary {
+        scene: scene_name.to_string(),
         apr,
         queries: scene.names.len(),
         original: report.original,
