@@ -19,7 +19,8 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// The whole pipeline on an embedded default scene: synthetic room → PoseNet → scores →
-    /// filter → feature field → hierarchical refinement → report.html and summary.json.
+    /// filter → feature field → hierarchical refinement → report.html and summary.json
+    /// (`--scene street`: outdoors; `--apr mstransformer`: four indoor scenes, one MS-Transformer).
     Demo(cmd::demo::DemoArgs),
     /// Evaluate one scene: the APR alone, the filter, each refinement and the hierarchical schedule.
     Eval(cmd::eval::EvalArgs),

@@ -1,6 +1,6 @@
 //! `hrapr demo`: the whole HR-APR pipeline on generated scenes — images → APR → uncertainty →
-//! filter → hierarchical refinement → tables and pictures — on the room with the built-in
-//! PoseNet, or on four indoor scenes with MS-Transformer ([`multi`]). Every stage is one of the
+//! filter → hierarchical refinement → tables and pictures — on the room or the street with
+//! the built-in PoseNet, or on four indoor scenes with MS-Transformer ([`multi`]). Every stage is one of the
 //! pipeline's stages, reading and writing files under `--out` and reusing finished outputs
 //! whose record matches (hloc's way), so an interrupted demo resumes and `--overwrite` redoes
 //! everything. [`plan`] holds its sizes, [`summary`] its numbers, [`report`] the HTML page.
@@ -346,7 +346,7 @@ pub struct DemoRun {
 /// The summary of a demo run, by its APR.
 #[derive(Debug, Clone)]
 pub enum DemoOutcome {
-    /// The room with the built-in PoseNet.
+    /// The room or the street with the built-in PoseNet.
     Room(Box<DemoSummary>),
     /// The indoor scenes with MS-Transformer.
     Scenes(Box<MultiSceneSummary>),
