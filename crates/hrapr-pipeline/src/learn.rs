@@ -159,6 +159,11 @@ pub struct TrainArgs {
     /// Run on GPU 0 (needs the cuda feature).
     #[arg(long)]
     pub gpu: bool,
+    /// With --apr mstransformer: do not predict every scene's test images after training to
+    /// log their median errors (`hrapr predict` writes them; the demo predicts them anyway).
+    #[arg(long)]
+    #[serde(skip)]
+    pub no_test_log: bool,
     /// Retrain when the model exists.
     #[arg(long)]
     #[serde(skip)]

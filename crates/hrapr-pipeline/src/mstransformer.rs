@@ -102,7 +102,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         a.out.display()
     );
     for (i, (name, ds)) in scenes.iter().enumerate() {
-        if ds.test.is_empty() {
+        if ds.test.is_empty() || a.no_test_log {
             continue;
         }
         let p = model.predict(&ds.test, 16, None)?;

@@ -77,6 +77,11 @@ pub struct FieldTrainArgs {
     /// street; off: R × R × R over the box, whatever its shape).
     #[arg(long)]
     pub isotropic: bool,
+    /// A background behind the field's box that depends on the ray's direction only (the
+    /// sky): light that leaves the box shows it, instead of black, so that the field need not
+    /// paint the sky onto density inside the box.
+    #[arg(long)]
+    pub background: bool,
     /// Seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -134,6 +139,7 @@ fn field_train(a: FieldTrainArgs) -> Result<()> {
         exposure: !a.no_exposure,
         depth_band: a.depth_band,
         isotropic: a.isotropic,
+        background: a.background,
         seed: a.seed,
         ..Default::default()
     };

@@ -240,6 +240,7 @@ fn main() {
         bounds_min: lo.map(|v| v as f64),
         bounds_max: hi.map(|v| v as f64),
         isotropic: false,
+        background: false,
     };
     let mlp_cfg = PeMlpConfig {
         frequencies: 10,

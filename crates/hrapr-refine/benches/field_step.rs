@@ -48,6 +48,7 @@ fn field_step(c: &mut Criterion) {
         bounds_min: [-3.0, -0.2, -3.0],
         bounds_max: [3.0, 2.8, 3.0],
         isotropic: false,
+        background: false,
     };
     let mut levels = initial_levels(&cfg);
     let ch = cfg.channels();

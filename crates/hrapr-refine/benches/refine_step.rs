@@ -41,6 +41,7 @@ fn refine_step(c: &mut Criterion) {
         bounds_min: [-3.0, -0.2, -3.0],
         bounds_max: [3.0, 2.8, 3.0],
         isotropic: false,
+        background: false,
     };
     let field = slab_field(&cfg, &ad);
     let k = Intrinsics {

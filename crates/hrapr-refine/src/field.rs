@@ -27,7 +27,21 @@ pub struct FieldConfig {
     /// its shape (the indoor default, and what fields saved without this key are).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub isotropic: bool,
+    /// A background behind the box that depends on the ray's direction only (the sky): what a
+    /// ray's remaining transmittance shows, `T_end · b(d)`, colour and features from a
+    /// [`BACKGROUND_RES`]³ grid over the cube `[−1, 1]³` sampled at the unit direction. Without
+    /// it, light that leaves the box renders black and the field must paint the sky onto
+    /// density inside the box, which moves with the camera. Off: what fields saved without this
+    /// key are.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub background: bool,
 }
+
+/// Voxels per side of the background's direction grid.
+pub const BACKGROUND_RES: usize = 8;
+
+/// The background's direction grid: [`BACKGROUND_RES`]³ voxels over `[−1, 1]³`.
+pub const BACKGROUND_SHAPE: GridShape = GridShape([BACKGROUND_RES; 3]);
 
 /// Voxels along x, y and z of one level; voxel `(x, y, z)` is row `x + X·(y + Y·z)` of the
 /// level's `[X·Y·Z, C]` grid.
@@ -59,12 +73,17 @@ impl FieldConfig {
         4 + self.feature_dim
     }
 
+    /// Channels of the background's voxels: RGB and the features (no density).
+    pub fn background_channels(&self) -> usize {
+        3 + self.feature_dim
+    }
+
     /// Every level's shape, coarse to fine.
     ///
     /// ```
     /// use hrapr_refine::field::{FieldConfig, GridShape};
     /// let mut cfg = FieldConfig { resolutions: vec![9, 33], feature_dim: 1, bounds_min: [0.0; 3],
-    ///     bounds_max: [8.0, 2.0, 1.0], isotropic: false };
+    ///     bounds_max: [8.0, 2.0, 1.0], isotropic: false, background: false };
     /// assert_eq!(cfg.shapes()[0], GridShape([9, 9, 9]));
     /// cfg.isotropic = true; // 1-m and 0.25-m cells
     /// assert_eq!(cfg.shapes(), [GridShape([9, 3, 2]), GridShape([33, 9, 5])]);
@@ -97,6 +116,8 @@ impl FieldConfig {
 pub struct FeatureField {
     /// One `[X·Y·Z, C]` grid per level (x fastest, then y, then z).
     pub levels: Vec<Param<Tensor<2>>>,
+    /// With [`FieldConfig::background`]: the `[8³, 3 + D]` direction grid of the background.
+    pub background: Option<Param<Tensor<2>>>,
     shapes: Vec<[usize; 3]>,
     lo: [f32; 3],
     hi: [f32; 3],
@@ -108,11 +129,21 @@ pub struct FeatureField {
 pub trait RadianceField {
     /// Density, colour and features at world points `[M, 3]`.
     fn query(&self, points: Tensor<2>) -> FieldSample;
+
+    /// The raw background `[N, 3 + D]` (colour before the sigmoid, then the features) along
+    /// world directions `[N, 3]`, if the field has one.
+    fn background(&self, _dirs: Tensor<2>) -> Option<Tensor<2>> {
+        None
+    }
 }
 
 impl RadianceField for FeatureField {
     fn query(&self, points: Tensor<2>) -> FieldSample {
         FeatureField::query(self, points)
+    }
+
+    fn background(&self, dirs: Tensor<2>) -> Option<Tensor<2>> {
+        FeatureField::background(self, dirs)
     }
 }
 
@@ -133,7 +164,7 @@ impl FeatureField {
     /// ```
     /// use burn::tensor::{Device, Tensor};
     /// use hrapr_refine::field::{FeatureField, FieldConfig};
-    /// let cfg = FieldConfig { resolutions: vec![4, 8], feature_dim: 2, bounds_min: [0.0; 3], bounds_max: [1.0; 3], isotropic: false };
+    /// let cfg = FieldConfig { resolutions: vec![4, 8], feature_dim: 2, bounds_min: [0.0; 3], bounds_max: [1.0; 3], isotropic: false, background: false };
     /// let f = FeatureField::new(&cfg, &Device::flex());
     /// let s = f.query(Tensor::from_floats([[0.5, 0.5, 0.5], [2.0, 0.0, 0.0]], &Device::flex()));
     /// assert_eq!(s.features.dims(), [2, 2]);
@@ -143,10 +174,18 @@ impl FeatureField {
         Self::from_levels(cfg, initial_levels(cfg), device)
     }
 
-    /// A field from raw level data (`[X·Y·Z·C]` each, as [`initial_levels`] lays them out).
-    pub fn from_levels(cfg: &FieldConfig, levels: Vec<Vec<f32>>, device: &Device) -> Self {
+    /// A field from raw level data (`[X·Y·Z·C]` each, as [`initial_levels`] lays them out;
+    /// with [`FieldConfig::background`] the last entry is the background's `[8³·(3 + D)]`).
+    pub fn from_levels(cfg: &FieldConfig, mut levels: Vec<Vec<f32>>, device: &Device) -> Self {
         let c = cfg.channels();
         let shapes = cfg.shapes();
+        let background = (cfg.background && levels.len() > shapes.len()).then(|| {
+            let v = levels.pop().expect("the background's grid");
+            Param::from_tensor(Tensor::from_data(
+                TensorData::new(v, [BACKGROUND_SHAPE.voxels(), cfg.background_channels()]),
+                device,
+            ))
+        });
         let levels = levels
             .into_iter()
             .zip(&shapes)
@@ -159,6 +198,7 @@ impl FeatureField {
             .collect();
         FeatureField {
             levels,
+            background,
             shapes: shapes.iter().map(|s| s.0).collect(),
             lo: cfg.bounds_min.map(|v| v as f32),
             hi: cfg.bounds_max.map(|v| v as f32),
@@ -172,7 +212,7 @@ impl FeatureField {
     /// ```
     /// use burn::tensor::{Device, Tensor};
     /// use hrapr_refine::field::{FeatureField, FieldConfig};
-    /// let cfg = FieldConfig { resolutions: vec![4, 8], feature_dim: 1, bounds_min: [0.0; 3], bounds_max: [1.0; 3], isotropic: false };
+    /// let cfg = FieldConfig { resolutions: vec![4, 8], feature_dim: 1, bounds_min: [0.0; 3], bounds_max: [1.0; 3], isotropic: false, background: false };
     /// let f = FeatureField::from_fn(&cfg, &Device::flex(), |_, p, out| out[4] = p[0]);
     /// let s = f.query(Tensor::from_floats([[0.25, 0.5, 0.5]], &Device::flex()));
     /// assert!((hrapr_learn::data::to_vec(s.features)[0] - 0.5).abs() < 1e-5); // 0.25 on each level
@@ -228,6 +268,35 @@ impl FeatureField {
         out.expect("a field has at least one level")
     }
 
+    /// The raw background `[N, 3 + D]` along world directions `[N, 3]` (any length): the
+    /// direction grid's trilinear interpolation at the unit direction; `None` without one.
+    ///
+    /// ```
+    /// use burn::tensor::{Device, Tensor};
+    /// use hrapr_refine::field::{FeatureField, FieldConfig};
+    /// let cfg = FieldConfig { resolutions: vec![4], feature_dim: 1, bounds_min: [0.0; 3],
+    ///     bounds_max: [1.0; 3], isotropic: false, background: true };
+    /// let f = FeatureField::new(&cfg, &Device::flex());
+    /// let b = f.background(Tensor::from_floats([[0.0, 2.0, 0.0]], &Device::flex())).unwrap();
+    /// assert_eq!(b.dims(), [1, 4]);
+    /// ```
+    pub fn background(&self, dirs: Tensor<2>) -> Option<Tensor<2>> {
+        let grid = self.background.as_ref()?;
+        let [n, _] = dirs.dims();
+        let len = dirs
+            .clone()
+            .powi_scalar(2)
+            .sum_dim(1)
+            .sqrt()
+            .clamp_min(1e-12);
+        let unit = dirs / len;
+        let top = (BACKGROUND_RES - 1) as f32 / 2.0;
+        let g = unit.add_scalar(1.0).mul_scalar(top);
+        let v = trilinear(grid.val(), BACKGROUND_SHAPE, g);
+        debug_assert_eq!(v.dims()[0], n);
+        Some(v)
+    }
+
     /// Density, colour and features at world points `[M, 3]`.
     pub fn query(&self, points: Tensor<2>) -> FieldSample {
         let inside = self.inside(points.clone());
@@ -259,32 +328,44 @@ impl FeatureField {
 }
 
 /// The starting values of every level: densities low (softplus(−4) ≈ 0.018 /m on the coarsest
-/// level, 0 elsewhere), colours grey, features zero, each with ±0.01 of SplitMix64 noise.
+/// level, 0 elsewhere), colours grey, features zero, each with ±0.01 of SplitMix64 noise; with
+/// [`FieldConfig::background`], the background's grid last (grey, features zero, the same noise).
 pub fn initial_levels(cfg: &FieldConfig) -> Vec<Vec<f32>> {
     let c = cfg.channels();
-    cfg.shapes()
-        .iter()
-        .enumerate()
-        .map(|(l, shape)| {
-            let n = shape.voxels();
-            let mut v = vec![0f32; n * c];
-            let mut state = 0x9E37_79B9_7F4A_7C15u64 ^ (l as u64);
-            for (i, x) in v.iter_mut().enumerate() {
+    let noise = |n: usize, l: usize| -> Vec<f32> {
+        let mut state = 0x9E37_79B9_7F4A_7C15u64 ^ (l as u64);
+        (0..n)
+            .map(|_| {
                 state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
                 let mut z = state;
                 z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
                 z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
                 let u = ((z ^ (z >> 31)) >> 11) as f32 / (1u64 << 53) as f32;
-                let noise = (u - 0.5) * 0.02;
-                *x = if i % c == 0 && l == 0 {
-                    -4.0 + noise
-                } else {
-                    noise
-                };
+                (u - 0.5) * 0.02
+            })
+            .collect()
+    };
+    let shapes = cfg.shapes();
+    let mut levels: Vec<Vec<f32>> = shapes
+        .iter()
+        .enumerate()
+        .map(|(l, shape)| {
+            let mut v = noise(shape.voxels() * c, l);
+            if l == 0 {
+                for x in v.iter_mut().step_by(c) {
+                    *x -= 4.0;
+                }
             }
             v
         })
-        .collect()
+        .collect();
+    if cfg.background {
+        levels.push(noise(
+            BACKGROUND_SHAPE.voxels() * cfg.background_channels(),
+            shapes.len(),
+        ));
+    }
+    levels
 }
 
 /// `[M]` 1 where a point lies inside the box `lo`–`hi`, 0 outside (a constant: no gradient).

@@ -25,7 +25,7 @@
 use hrapr_geometry::{Intrinsics, Pose};
 use rayon::prelude::*;
 
-use crate::field::{FeatureField, GridShape};
+use crate::field::{FeatureField, GridShape, BACKGROUND_RES, BACKGROUND_SHAPE};
 use crate::render::{grid_directions, RenderConfig};
 
 /// Below this transmittance the rest of a ray is skipped: what follows contributes less than
@@ -36,6 +36,8 @@ pub const DEFAULT_CUTOFF: f32 = 1e-4;
 #[derive(Debug, Clone)]
 pub struct FrozenField {
     levels: Vec<Vec<f32>>,
+    /// The background's `[8³, 3 + D]` direction grid, if the field has one.
+    background: Option<Vec<f32>>,
     shapes: Vec<GridShape>,
     channels: usize,
     lo: [f32; 3],
@@ -76,6 +78,10 @@ struct RayScratch {
     /// Σ_k ∂F/∂p_k without F's term and Σ_k z_k (…), `[3][D]` each.
     a: Vec<f32>,
     za: Vec<f32>,
+    /// The background's features along the ray, `[D]`, and their derivatives along the unit
+    /// direction's x, y, z, `[3][D]`.
+    bg: Vec<f32>,
+    bg_jac: Vec<f32>,
 }
 
 impl FrozenField {
@@ -85,7 +91,7 @@ impl FrozenField {
     /// use burn::tensor::Device;
     /// use hrapr_geometry::{Intrinsics, Pose};
     /// use hrapr_refine::{field::{FeatureField, FieldConfig}, frozen::FrozenField, render::RenderConfig};
-    /// let cfg = FieldConfig { resolutions: vec![4, 8], feature_dim: 2, bounds_min: [-1.0; 3], bounds_max: [1.0; 3], isotropic: false };
+    /// let cfg = FieldConfig { resolutions: vec![4, 8], feature_dim: 2, bounds_min: [-1.0; 3], bounds_max: [1.0; 3], isotropic: false, background: false };
     /// let field = FeatureField::new(&cfg, &Device::flex());
     /// let k = Intrinsics { width: 80, height: 60, fx: 60.0, fy: 60.0, cx: 40.0, cy: 30.0 };
     /// let render = RenderConfig { height: 6, width: 8, near: 0.1, far: 2.0, samples: 16 };
@@ -103,6 +109,10 @@ impl FrozenField {
             .collect();
         let shapes = field.shapes();
         let channels = levels[0].len() / shapes[0].voxels();
+        let background = field
+            .background
+            .as_ref()
+            .map(|b| hrapr_learn::data::to_vec(b.val()));
         let (lo, hi) = field.bounds();
         let dirs = grid_directions(intrinsics, render.height, render.width)
             .into_iter()
@@ -110,6 +120,7 @@ impl FrozenField {
             .collect();
         FrozenField {
             levels,
+            background,
             shapes,
             channels,
             lo,
@@ -359,6 +370,8 @@ impl FrozenField {
             h: vec![0.0; d],
             a: vec![0.0; 3 * d],
             za: vec![0.0; 3 * d],
+            bg: vec![0.0; d],
+            bg_jac: vec![0.0; 3 * d],
         }
     }
 
@@ -441,6 +454,15 @@ impl FrozenField {
             }
             big_s += sk;
         }
+        // The background: F gains T_end · b(d̂), which enters every sample's density term
+        // through F and turns with the ray (∂b/∂r = d̂ × ∇b).
+        let t_end = (-big_s).exp();
+        let unit = self.background_at(dw, grad, s);
+        if unit.is_some() {
+            for ch in 0..d {
+                s.acc[ch] += t_end * s.bg[ch];
+            }
+        }
         f_out.copy_from_slice(&s.acc);
         if grad {
             for ch in 0..d {
@@ -456,9 +478,71 @@ impl FrozenField {
                 j[0] = dw[1] * jz[2] - dw[2] * jz[1];
                 j[1] = dw[2] * jz[0] - dw[0] * jz[2];
                 j[2] = dw[0] * jz[1] - dw[1] * jz[0];
+                if let Some(u) = unit {
+                    let g = [s.bg_jac[ch], s.bg_jac[d + ch], s.bg_jac[2 * d + ch]];
+                    j[0] += t_end * (u[1] * g[2] - u[2] * g[1]);
+                    j[1] += t_end * (u[2] * g[0] - u[0] * g[2]);
+                    j[2] += t_end * (u[0] * g[1] - u[1] * g[0]);
+                }
                 j[3..6].copy_from_slice(&jt);
             }
         }
+    }
+
+    /// The background's features along world direction `dw` into `s.bg` and, with `grad`,
+    /// their derivatives along the unit direction into `s.bg_jac` (clamped coordinates get
+    /// none, as in [`crate::field::trilinear`]); the unit direction, or `None` without a
+    /// background.
+    #[inline(always)]
+    fn background_at(&self, dw: [f32; 3], grad: bool, s: &mut RayScratch) -> Option<[f32; 3]> {
+        let grid = self.background.as_ref()?;
+        let d = self.channels - 4;
+        let cb = d + 3;
+        let len = (dw[0] * dw[0] + dw[1] * dw[1] + dw[2] * dw[2])
+            .sqrt()
+            .max(1e-12);
+        let u = dw.map(|x| x / len);
+        let n = (BACKGROUND_RES - 1) as f32;
+        let mut base = [0usize; 3];
+        let mut frac = [0f32; 3];
+        let mut scale = [0f32; 3];
+        for a in 0..3 {
+            let g = (u[a] + 1.0) / 2.0 * n;
+            let gc = g.clamp(0.0, n - 1e-3);
+            scale[a] = if g == gc { n / 2.0 } else { 0.0 };
+            let b = gc.floor();
+            base[a] = b as usize;
+            frac[a] = gc - b;
+        }
+        s.bg.fill(0.0);
+        s.bg_jac.fill(0.0);
+        for corner in 0..8 {
+            let bits = [corner & 1, (corner >> 1) & 1, (corner >> 2) & 1];
+            let wt: [f32; 3] =
+                std::array::from_fn(|a| if bits[a] == 1 { frac[a] } else { 1.0 - frac[a] });
+            let idx =
+                BACKGROUND_SHAPE.index([base[0] + bits[0], base[1] + bits[1], base[2] + bits[2]]);
+            let v = &grid[idx * cb + 3..(idx + 1) * cb];
+            let w = wt[0] * wt[1] * wt[2];
+            for ch in 0..d {
+                s.bg[ch] += w * v[ch];
+            }
+            if grad {
+                let sg: [f32; 3] =
+                    std::array::from_fn(|a| if bits[a] == 1 { 1.0 } else { -1.0 } * scale[a]);
+                let gw = [
+                    sg[0] * wt[1] * wt[2],
+                    wt[0] * sg[1] * wt[2],
+                    wt[0] * wt[1] * sg[2],
+                ];
+                for a in 0..3 {
+                    for ch in 0..d {
+                        s.bg_jac[a * d + ch] += gw[a] * v[ch];
+                    }
+                }
+            }
+        }
+        Some(u)
     }
 
     /// Raw channels at `p` (sum over levels of trilinear interpolation) and, with `grad`, their
@@ -758,6 +842,7 @@ mod tests {
             bounds_min: [-2.0, -1.0, -2.0],
             bounds_max: [2.0, 2.0, 2.0],
             isotropic: false,
+            background: false,
         };
         let field = FeatureField::from_fn(&cfg, &burn::tensor::Device::flex(), |_, p, out| {
             out[0] = 3.0 * (p[2] - 0.5).cos() - 1.0;

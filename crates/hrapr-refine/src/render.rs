@@ -89,13 +89,13 @@ pub fn render_rays<F: RadianceField + ?Sized>(
     let s = field.query(points.reshape([n * k, 3]));
     let sigma = s.density.reshape([n, k]);
     // δ along the ray: depth step times the direction's length; the last sample closes the ray.
-    let len = dirs.powi_scalar(2).sum_dim(1).sqrt(); // [N, 1]
+    let len = dirs.clone().powi_scalar(2).sum_dim(1).sqrt(); // [N, 1]
     let dz = z.clone().slice([0..n, 1..k]) - z.clone().slice([0..n, 0..k - 1]);
     let last = Tensor::<2>::full([n, 1], 1e3, &device);
     let delta = Tensor::cat(vec![dz, last], 1) * len;
     let sd = sigma * delta;
     let alpha = sd.clone().neg().exp().neg().add_scalar(1.0);
-    let trans = (sd.clone().cumsum(1) - sd).neg().exp();
+    let trans = (sd.clone().cumsum(1) - sd.clone()).neg().exp();
     let w = trans * alpha; // [N, K]
     let wd = match weights {
         FeatureWeights::Detached => w.clone().detach(),
@@ -103,12 +103,23 @@ pub fn render_rays<F: RadianceField + ?Sized>(
     };
     let c = s.rgb.dims()[1];
     let d = s.features.dims()[1];
-    let rgb = (s.rgb.reshape([n, k, c]) * w.clone().unsqueeze_dim::<3>(2))
+    let mut rgb = (s.rgb.reshape([n, k, c]) * w.clone().unsqueeze_dim::<3>(2))
         .sum_dim(1)
         .reshape([n, c]);
-    let features = (s.features.reshape([n, k, d]) * wd.unsqueeze_dim::<3>(2))
+    let mut features = (s.features.reshape([n, k, d]) * wd.unsqueeze_dim::<3>(2))
         .sum_dim(1)
         .reshape([n, d]);
+    if let Some(bg) = field.background(dirs) {
+        // What is left of each ray shows the background: T_end = e^{−Σ s_k}.
+        let t_end = sd.sum_dim(1).neg().exp(); // [N, 1]
+        let bg_rgb = burn::tensor::activation::sigmoid(bg.clone().slice([0..n, 0..c]));
+        rgb = rgb + bg_rgb * t_end.clone();
+        let te = match weights {
+            FeatureWeights::Detached => t_end.detach(),
+            FeatureWeights::Attached => t_end,
+        };
+        features = features + bg.slice([0..n, c..c + d]) * te;
+    }
     let depth = (w.clone() * z).sum_dim(1).reshape([n]);
     let opacity = w.sum_dim(1).reshape([n]);
     Rendered {

@@ -40,6 +40,7 @@ fn small_problem() -> (FieldRefiner, FrozenField, Pose, Vec<f32>) {
         bounds_min: [-2.0, -2.0, -2.0],
         bounds_max: [2.0, 2.0, 2.0],
         isotropic: false,
+        background: false,
     })
 }
 
@@ -48,6 +49,11 @@ fn small_problem_in(cfg: FieldConfig) -> (FieldRefiner, FrozenField, Pose, Vec<f
     let device = Device::flex();
     let ad = device.clone().autodiff();
     let field = smooth_field(&cfg, &ad);
+    problem_over(field, &device, &ad)
+}
+
+/// The small problem's camera and render grid.
+fn problem_camera() -> (Intrinsics, RenderConfig) {
     let k = Intrinsics {
         width: 64,
         height: 48,
@@ -63,9 +69,19 @@ fn small_problem_in(cfg: FieldConfig) -> (FieldRefiner, FrozenField, Pose, Vec<f
         far: 2.0,
         samples: 24,
     };
+    (k, render)
+}
+
+/// The problem over `field`.
+fn problem_over(
+    field: FeatureField,
+    device: &Device,
+    ad: &Device,
+) -> (FieldRefiner, FrozenField, Pose, Vec<f32>) {
+    let (k, render) = problem_camera();
     let exact = FrozenField::new(&field, &k, render).with_cutoff(0.0);
-    let g = DenseExtractor::new(EfficientNet::new(EfficientNetKind::Lite0, &device), &device);
-    let refiner = FieldRefiner::new(field, g, &k, render, PoseModeConfig::indoor(), &ad);
+    let g = DenseExtractor::new(EfficientNet::new(EfficientNetKind::Lite0, device), device);
+    let refiner = FieldRefiner::new(field, g, &k, render, PoseModeConfig::indoor(), ad);
     // The camera looks along +z from z = −0.9 towards the blob; every sample stays in the box
     // (no density cut-off for finite differences to jump over).
     let pose = Pose::new(
@@ -131,6 +147,7 @@ fn isotropic_grids_give_the_same_gradient_by_hand_and_by_autodiff() {
         bounds_min: [-2.0, -1.2, -2.0],
         bounds_max: [2.0, 1.2, 2.0],
         isotropic: true,
+        background: false,
     };
     let shapes = cfg.shapes();
     assert_eq!(
@@ -138,6 +155,62 @@ fn isotropic_grids_give_the_same_gradient_by_hand_and_by_autodiff() {
         [[8, 6, 8], [16, 10, 16]]
     );
     hand_gradient_equals_autodiff(small_problem_in(cfg));
+}
+
+/// A background behind the box: rays leave it (the box ends before the farthest samples, and
+/// its density away from the blob is ~0), so that what they see is mostly the background's
+/// direction grid; the hand kernel's background term (through every sample's density and the
+/// ray's direction) equals autodiff's and finite differences.
+#[test]
+fn a_background_gives_the_same_gradient_by_hand_and_by_autodiff() {
+    let cfg = FieldConfig {
+        resolutions: vec![8, 16],
+        feature_dim: 4,
+        bounds_min: [-2.0, -2.0, -2.0],
+        bounds_max: [2.0, 2.0, 0.9],
+        isotropic: false,
+        background: true,
+    };
+    let device = Device::flex();
+    let ad = device.clone().autodiff();
+    let levels = cfg.resolutions.len() as f32;
+    let mut field = FeatureField::from_fn(&cfg, &ad, |_, p, out| {
+        let d2 = (p[0] - 0.5).powi(2) + (p[1] - 0.5).powi(2) + (p[2] - 0.45).powi(2);
+        out[0] = (14.0 * (-d2 / 0.01).exp() - 8.0) / levels;
+        for (k, v) in out.iter_mut().enumerate().skip(1) {
+            *v = (3.0 * p[0] * k as f32 + 2.0 * p[1] - p[2] * (k as f32 * 0.7)).sin() / levels;
+        }
+    });
+    // The background varies with direction in every channel.
+    let (n, cb) = (8 * 8 * 8, cfg.background_channels());
+    let bg: Vec<f32> = (0..n * cb)
+        .map(|i| {
+            let (v, ch) = (i / cb, i % cb);
+            let (x, y, z) = ((v % 8) as f32, ((v / 8) % 8) as f32, (v / 64) as f32);
+            (0.9 * x - 0.6 * y * (ch as f32 + 1.0) + 0.4 * z).sin()
+        })
+        .collect();
+    field.background = Some(burn::module::Param::from_tensor(
+        burn::tensor::Tensor::from_data(burn::tensor::TensorData::new(bg, [n, cb]), &ad),
+    ));
+    let mut bare = field.clone();
+    bare.background = None;
+    let problem = problem_over(field, &device, &ad);
+    // The background shows: the rendering differs from the same field's without it.
+    let (k, render) = problem_camera();
+    let without = FrozenField::new(&bare, &k, render)
+        .with_cutoff(0.0)
+        .render(&problem.2, false);
+    let with = problem.1.render(&problem.2, false);
+    let gap: f32 = with
+        .features
+        .iter()
+        .zip(&without.features)
+        .map(|(a, b)| (a - b).abs())
+        .sum::<f32>()
+        / with.features.len() as f32;
+    assert!(gap > 0.1, "mean |Δ| {gap}: the background hardly shows");
+    hand_gradient_equals_autodiff(problem);
 }
 
 fn hand_gradient_equals_autodiff(

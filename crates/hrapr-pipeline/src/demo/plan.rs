@@ -50,6 +50,9 @@ pub struct DemoPlan {
     pub resolutions: Vec<usize>,
     /// Near-cubic field voxels (each resolution counts the longest side's voxels).
     pub isotropic: bool,
+    /// A direction-only background behind the field's box (the sky).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub background: bool,
     /// Every K-th test frame is refined (an even subset: refinement is the slow stage).
     pub refine_every: usize,
     /// γ.
@@ -144,6 +147,7 @@ impl DemoPlan {
             samples: 48,
             resolutions: vec![16, 32, 64],
             isotropic: false,
+            background: false,
             refine_every: 3,
             // γ and the rates: see "What `hrapr demo` prints" in docs/results.md — the room's
             // APR is off by 0.2–0.4 m where S is high, more than NeFeS's indoor rates
@@ -175,13 +179,14 @@ impl DemoPlan {
     /// The plan on the street (Cambridge-sized, Cambridge layout) with the paper's outdoor
     /// settings — d_th 1.5 m, 30 steps for reliable queries, 50 for the others — and a field of
     /// near-cubic voxels over its long box (32 / 64 / 128 / 256 along the street: 0.31-m cells;
-    /// the quick plan's 16 / 32 / 64 / 128), trained longer.
+    /// the quick plan's 16 / 32 / 64 / 128) with the sky as a direction-only background,
+    /// trained longer.
     ///
     /// ```
     /// use hrapr_pipeline::demo::DemoPlan;
     /// let plan = DemoPlan::default_plan().on_street(false);
     /// assert_eq!((plan.dth, plan.hs_steps, plan.ls_steps), (1.5, 30, 50));
-    /// assert!(plan.isotropic && plan.resolutions.last() == Some(&256));
+    /// assert!(plan.isotropic && plan.background && plan.resolutions.last() == Some(&256));
     /// ```
     pub fn on_street(self, quick: bool) -> Self {
         DemoPlan {
@@ -194,6 +199,9 @@ impl DemoPlan {
                 vec![32, 64, 128, 256]
             },
             isotropic: true,
+            // The sky as a direction-only background: without it the far queries' rotation
+            // drifts from 5° to 8.7° in 50 steps (docs/results.md, "The street").
+            background: true,
             field_steps: if quick { 300 } else { 1500 },
             refine_every: if quick { 2 } else { 1 },
             dth: 1.5,
@@ -265,9 +273,10 @@ impl MsDemoPlan {
                     test_frames: 90,
                     ..scene
                 },
-                // 112-pixel crops for 3 epochs beat 96-pixel ones for 4 at the same cost in
-                // translation (all test images: 1.012 against 1.067 m; docs/results.md).
-                ms_epochs: 3,
+                // 112-pixel crops beat 96-pixel ones at the same cost in translation (all
+                // test images: 1.012 against 1.067 m; docs/results.md). Two epochs: the
+                // learning rate falls ×0.1 after each, so a third (at 1e-6) moves little.
+                ms_epochs: 2,
                 ms_batch: 8,
                 ms_lr: 1e-4,
                 ms_resize: 128,
@@ -301,6 +310,8 @@ impl MsDemoPlan {
             crop: self.ms_crop,
             aug_copies: self.ms_aug_copies,
             calibration_holdout: None,
+            // The demo's next stage predicts them.
+            no_test_log: true,
             ..self.scene.train(dataset, out, gpu, overwrite)
         }
     }
@@ -372,6 +383,7 @@ impl DemoPlan {
             seed: self.seed,
             calibration_holdout: Some("last".into()),
             gpu,
+            no_test_log: false,
             overwrite,
         }
     }
@@ -399,6 +411,7 @@ impl DemoPlan {
             no_exposure: false,
             depth_band: hrapr_refine::fit::FieldTrainConfig::default().depth_band,
             isotropic: self.isotropic,
+            background: self.background,
             seed: self.seed,
             overwrite,
         }

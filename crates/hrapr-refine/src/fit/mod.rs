@@ -88,6 +88,10 @@ pub struct FieldTrainConfig {
     /// the box's longest side.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub isotropic: bool,
+    /// A direction-only background behind the box ([`FieldConfig::background`]), for scenes
+    /// with sky.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub background: bool,
 }
 
 fn default_true() -> bool {
@@ -114,6 +118,7 @@ impl Default for FieldTrainConfig {
             exposure: true,
             depth_band: 0.0,
             isotropic: false,
+            background: false,
         }
     }
 }
@@ -363,6 +368,7 @@ pub(crate) fn fit_field_with(
         bounds_min,
         bounds_max,
         isotropic: cfg.isotropic,
+        background: cfg.background,
     };
     let render = RenderConfig {
         height: h,

@@ -27,7 +27,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use rayon::prelude::*;
 
 use super::{Exposure, HISTOGRAM_BINS};
-use crate::field::{FeatureField, FieldConfig, GridShape};
+use crate::field::{FeatureField, FieldConfig, GridShape, BACKGROUND_SHAPE};
 use crate::render::{render_rays, FeatureWeights};
 
 /// Parameters of the exposure transform: the linear layer's weight `[10, 12]` (burn's
@@ -107,8 +107,11 @@ impl BatchLoss {
 /// Adam moments as contiguous `f32`.
 #[derive(Debug, Clone)]
 pub struct GridStep {
+    /// The levels, then the background's grid when there is one.
     levels: Vec<Vec<f32>>,
     shapes: Vec<GridShape>,
+    /// Whether `levels` ends with the background's grid.
+    background: bool,
     channels: usize,
     lo: [f32; 3],
     hi: [f32; 3],
@@ -150,7 +153,7 @@ impl GridStep {
     /// ```
     /// use hrapr_refine::field::{initial_levels, FieldConfig};
     /// use hrapr_refine::fit::step::{GridStep, LossWeights, RayBatch};
-    /// let cfg = FieldConfig { resolutions: vec![4, 8], feature_dim: 2, bounds_min: [-1.0; 3], bounds_max: [1.0; 3], isotropic: false };
+    /// let cfg = FieldConfig { resolutions: vec![4, 8], feature_dim: 2, bounds_min: [-1.0; 3], bounds_max: [1.0; 3], isotropic: false, background: false };
     /// let mut step = GridStep::new(&cfg, initial_levels(&cfg));
     /// // One ray along z through the box, 8 samples, a grey target.
     /// let batch = RayBatch {
@@ -173,9 +176,11 @@ impl GridStep {
         let mut sizes: Vec<usize> = levels.iter().map(Vec::len).collect();
         sizes.push(EXPOSURE_PARAMS);
         let zeros = || sizes.iter().map(|&n| vec![0f32; n]).collect::<Vec<_>>();
+        let shapes = cfg.shapes();
         GridStep {
             channels: cfg.channels(),
-            shapes: cfg.shapes(),
+            background: cfg.background && levels.len() > shapes.len(),
+            shapes,
             lo: cfg.bounds_min.map(|v| v as f32),
             hi: cfg.bounds_max.map(|v| v as f32),
             levels,
@@ -217,7 +222,7 @@ impl GridStep {
         };
         let exposure = lw.exposure.then_some(self.exposure.as_slice());
         let this = &*self;
-        let parts: Vec<(RaySums, Vec<f32>)> = sample_grads
+        let parts: Vec<(RaySums, Vec<f32>, Vec<f32>)> = sample_grads
             .par_chunks_mut(RAY_CHUNK * k * c)
             .enumerate()
             .map(|(ci, out)| {
@@ -239,6 +244,7 @@ impl GridStep {
                         0
                     }
                 ];
+                let mut bg = vec![0f32; this.background_grid().map_or(0, <[f32]>::len)];
                 let first = ci * RAY_CHUNK;
                 for (r, g) in out.chunks_mut(k * c).enumerate() {
                     let s = this.ray(
@@ -249,27 +255,38 @@ impl GridStep {
                         &scale,
                         &mut scratch,
                         g,
-                        &mut eg,
+                        (&mut eg, &mut bg),
                     );
                     sums.abs_rgb += s.abs_rgb;
                     sums.sq_rgb += s.sq_rgb;
                     sums.abs_feature += s.abs_feature;
                     sums.abs_depth += s.abs_depth;
                 }
-                (sums, eg)
+                (sums, eg, bg)
             })
             .collect();
         // Summed in chunk order: the same result whatever the number of threads.
         let mut sums = RaySums::default();
-        let eg = self.grads.last_mut().expect("the exposure group");
+        let groups = self.grads.len();
+        let (rest, eg) = self.grads.split_at_mut(groups - 1);
+        let eg = &mut eg[0];
         eg.fill(0.0);
-        for (s, e) in &parts {
+        let mut bgg = self.background.then(|| &mut rest[groups - 2]);
+        if let Some(g) = bgg.as_mut() {
+            g.fill(0.0);
+        }
+        for (s, e, b) in &parts {
             sums.abs_rgb += s.abs_rgb;
             sums.sq_rgb += s.sq_rgb;
             sums.abs_feature += s.abs_feature;
             sums.abs_depth += s.abs_depth;
             for (a, v) in eg.iter_mut().zip(e) {
                 *a += v;
+            }
+            if let Some(g) = bgg.as_mut() {
+                for (a, v) in g.iter_mut().zip(b) {
+                    *a += v;
+                }
             }
         }
         self.sample_grads = sample_grads;
@@ -286,8 +303,18 @@ impl GridStep {
         }
     }
 
-    /// Renders ray `i`, adds its exposure gradient to `eg` and writes each sample's raw-channel
-    /// gradient into `g` (`[K, C]`).
+    /// The background's grid, if the field has one.
+    fn background_grid(&self) -> Option<&[f32]> {
+        self.background.then(|| {
+            self.levels
+                .last()
+                .expect("the background's grid")
+                .as_slice()
+        })
+    }
+
+    /// Renders ray `i`, adds its exposure gradient to `eg` and its background gradient to `bg`,
+    /// and writes each sample's raw-channel gradient into `g` (`[K, C]`).
     #[allow(clippy::too_many_arguments)]
     fn ray(
         &self,
@@ -298,7 +325,7 @@ impl GridStep {
         scale: &Scales,
         s: &mut RayScratch,
         g: &mut [f32],
-        eg: &mut [f32],
+        (eg, bg): (&mut [f32], &mut [f32]),
     ) -> RaySums {
         let c = self.channels;
         let d = c - 4;
@@ -344,6 +371,27 @@ impl GridStep {
             depth += w * z[k];
             big_s += sk;
         }
+        // The background behind the box: T_end · b(d), colour through the sigmoid.
+        let t_end = (-big_s).exp();
+        let bg_at = self.background_grid().map(|grid| {
+            let cb = c - 1;
+            let (base, wts) = direction_corners(dw);
+            let mut raw = vec![0f32; cb];
+            for (corner, &cw) in wts.iter().enumerate() {
+                let v = &grid[(base + BACKGROUND_SHAPE.offset(corner)) * cb..][..cb];
+                for (r, &x) in raw.iter_mut().zip(v) {
+                    *r += cw * x;
+                }
+            }
+            let rgb: [f32; 3] = std::array::from_fn(|a| logistic(raw[a]));
+            for a in 0..3 {
+                colour[a] += t_end * rgb[a];
+            }
+            for (f, &r) in feature.iter_mut().zip(&raw[3..]) {
+                *f += t_end * r;
+            }
+            (base, wts, rgb)
+        });
 
         // The exposure transform rgb' = (I + A)·rgb + b, [A | b] = W·h + β.
         let mut sums = RaySums::default();
@@ -409,10 +457,29 @@ impl GridStep {
                 + g_colour[2] * s.rgb[3 * k + 2]
                 + g_depth * z[k]
         };
-        let big_q: f32 = (0..k_n)
+        let mut big_q: f32 = (0..k_n)
             .filter(|&k| s.inside[k])
             .map(|k| s.w[k] * q_of(k, s))
             .sum();
+        if let Some((base, wts, rgb)) = bg_at {
+            // The background is the rest of every ray: its share of Q enters every sample's
+            // density gradient; its own channels get T_end times the outputs' gradients.
+            big_q += t_end * (0..3).map(|a| g_colour[a] * rgb[a]).sum::<f32>();
+            let cb = c - 1;
+            let mut gb = vec![0f32; cb];
+            for a in 0..3 {
+                gb[a] = t_end * g_colour[a] * rgb[a] * (1.0 - rgb[a]);
+            }
+            for (x, &gf) in gb[3..].iter_mut().zip(&g_feature) {
+                *x = t_end * gf;
+            }
+            for (corner, &cw) in wts.iter().enumerate() {
+                let dst = &mut bg[(base + BACKGROUND_SHAPE.offset(corner)) * cb..][..cb];
+                for (d, &x) in dst.iter_mut().zip(&gb) {
+                    *d += cw * x;
+                }
+            }
+        }
         let mut prefix = 0f32;
         for k in 0..k_n {
             let gk = &mut g[k * c..(k + 1) * c];
@@ -577,6 +644,14 @@ fn corners(p: [f32; 3], lo: [f32; 3], hi: [f32; 3], shape: &GridShape) -> (usize
     (shape.index(base), wts)
 }
 
+/// The base voxel and corner weights of a world direction in the background's grid: the unit
+/// direction in `[−1, 1]³`, as [`FeatureField::background`] samples it.
+#[inline]
+pub(crate) fn direction_corners(d: [f32; 3]) -> (usize, [f32; 8]) {
+    let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt().max(1e-12);
+    corners(d.map(|x| x / len), [-1.0; 3], [1.0; 3], &BACKGROUND_SHAPE)
+}
+
 /// The same step through burn's autodiff and optimisers, on any device.
 pub struct BurnStep {
     field: FeatureField,
@@ -694,6 +769,7 @@ mod tests {
             bounds_min: [-1.0, -1.0, -1.0],
             bounds_max: [1.0, 1.0, 1.5],
             isotropic: false,
+            background: false,
         }
     }
 
@@ -786,6 +862,16 @@ mod tests {
         hand_gradient_equals_burns(cfg);
     }
 
+    /// A background behind the box: its grid's gradient, and its share of every sample's
+    /// density gradient (the rays leave the box).
+    #[test]
+    fn the_hand_gradient_equals_burns_with_a_background() {
+        hand_gradient_equals_burns(FieldConfig {
+            background: true,
+            ..config()
+        });
+    }
+
     fn hand_gradient_equals_burns(cfg: FieldConfig) {
         let b = 40;
         let batch = batch(&cfg, b, 24);
@@ -830,6 +916,12 @@ mod tests {
             .iter()
             .map(|l| hrapr_learn::data::to_vec(fg.get::<2>(l.id).expect("a level's gradient")))
             .collect();
+        if let Some(bg) = &reference.field.background {
+            expected.push(hrapr_learn::data::to_vec(
+                fg.get::<2>(bg.id).expect("the background's gradient"),
+            ));
+        }
+        assert_eq!(hand.grads.len(), expected.len() + 1);
         let fc = &reference.exposure.fc;
         let mut e = hrapr_learn::data::to_vec(eg.get::<2>(fc.weight.id).expect("weight gradient"));
         e.extend(hrapr_learn::data::to_vec(
