@@ -24,12 +24,14 @@ fn quick_street_demo_runs_with_the_outdoor_plan() {
     assert_eq!(plan["dth"], 1.5);
     assert_eq!(plan["hs_steps"], 30);
     assert_eq!(plan["ls_steps"], 50);
-    // The field is made of near-cubic voxels over the street's long box.
+    // The field is made of near-cubic voxels over the street's long box, with the sky as a
+    // direction-only background.
     let field: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(out.join("field").join("field.json")).unwrap(),
     )
     .unwrap();
     assert_eq!(field["field"]["isotropic"], true);
+    assert_eq!(field["field"]["background"], true);
     for key in ["original", "uniform_50", "hierarchical", "escalate"] {
         let v = s[key]["median_t_m"].as_f64().unwrap();
         assert!(v.is_finite() && v >= 0.0, "{key}: {v}");
