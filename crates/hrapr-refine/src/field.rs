@@ -282,7 +282,6 @@ impl FeatureField {
     /// ```
     pub fn background(&self, dirs: Tensor<2>) -> Option<Tensor<2>> {
         let grid = self.background.as_ref()?;
-        let [n, _] = dirs.dims();
         let len = dirs
             .clone()
             .powi_scalar(2)
@@ -292,9 +291,7 @@ impl FeatureField {
         let unit = dirs / len;
         let top = (BACKGROUND_RES - 1) as f32 / 2.0;
         let g = unit.add_scalar(1.0).mul_scalar(top);
-        let v = trilinear(grid.val(), BACKGROUND_SHAPE, g);
-        debug_assert_eq!(v.dims()[0], n);
-        Some(v)
+        Some(trilinear(grid.val(), BACKGROUND_SHAPE, g))
     }
 
     /// Density, colour and features at world points `[M, 3]`.

@@ -144,6 +144,8 @@ struct RayScratch {
     sig0: Vec<f32>,
     inside: Vec<bool>,
     raw: Vec<f32>,
+    /// The background's raw channels along the ray, then their gradient, `[2·(C − 1)]`.
+    bg: Vec<f32>,
 }
 
 impl GridStep {
@@ -234,6 +236,7 @@ impl GridStep {
                     sig0: vec![0.0; k],
                     inside: vec![false; k],
                     raw: vec![0.0; k * c],
+                    bg: vec![0.0; 2 * (c - 1)],
                 };
                 let mut sums = RaySums::default();
                 let mut eg = vec![
@@ -376,7 +379,8 @@ impl GridStep {
         let bg_at = self.background_grid().map(|grid| {
             let cb = c - 1;
             let (base, wts) = direction_corners(dw);
-            let mut raw = vec![0f32; cb];
+            let raw = &mut s.bg[..cb];
+            raw.fill(0.0);
             for (corner, &cw) in wts.iter().enumerate() {
                 let v = &grid[(base + BACKGROUND_SHAPE.offset(corner)) * cb..][..cb];
                 for (r, &x) in raw.iter_mut().zip(v) {
@@ -466,7 +470,7 @@ impl GridStep {
             // density gradient; its own channels get T_end times the outputs' gradients.
             big_q += t_end * (0..3).map(|a| g_colour[a] * rgb[a]).sum::<f32>();
             let cb = c - 1;
-            let mut gb = vec![0f32; cb];
+            let gb = &mut s.bg[cb..2 * cb];
             for a in 0..3 {
                 gb[a] = t_end * g_colour[a] * rgb[a] * (1.0 - rgb[a]);
             }
@@ -475,7 +479,7 @@ impl GridStep {
             }
             for (corner, &cw) in wts.iter().enumerate() {
                 let dst = &mut bg[(base + BACKGROUND_SHAPE.offset(corner)) * cb..][..cb];
-                for (d, &x) in dst.iter_mut().zip(&gb) {
+                for (d, &x) in dst.iter_mut().zip(&*gb) {
                     *d += cw * x;
                 }
             }
