@@ -57,7 +57,8 @@ pub struct DemoArgs {
     #[arg(long, value_enum, default_value = "posenet")]
     pub apr: AprKind,
     /// The scene of the built-in PoseNet's demo: `room` (7Scenes-sized) or `street`
-    /// (Cambridge-sized, with the paper's outdoor settings a field of near-cubic voxels and the sky as a direction-only background).
+    /// (Cambridge-sized, with the paper's outdoor settings, a field of near-cubic voxels and the
+    /// sky as a direction-only background).
     #[arg(long, value_parser = ["room", "street"], default_value = "room")]
     pub scene: String,
 }
