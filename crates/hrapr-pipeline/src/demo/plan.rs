@@ -253,13 +253,15 @@ impl MsDemoPlan {
     /// `--grid`/`--samples` were applied).
     pub fn new(quick: bool, scene: DemoPlan) -> Self {
         if quick {
+            // Four scenes and a transformer: the smallest run that exercises every stage
+            // (MS-Transformer's training is most of its time).
             MsDemoPlan {
                 scene: DemoPlan {
-                    train_frames: 120,
-                    test_frames: 40,
+                    train_frames: 80,
+                    test_frames: 32,
                     ..scene
                 },
-                ms_epochs: 2,
+                ms_epochs: 1,
                 ms_batch: 8,
                 ms_lr: 1e-4,
                 ms_resize: 80,
