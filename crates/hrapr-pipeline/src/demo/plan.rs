@@ -98,8 +98,8 @@ impl DemoPlan {
         }
     }
 
-    /// The quick plan: the default's settings on a smaller room, smaller images, a smaller
-    /// field and grid, every 2nd query refined.
+    /// The quick plan: the default's settings on a smaller room, smaller images, half the
+    /// epochs, a smaller field and grid, every 2nd query refined.
     pub fn quick() -> Self {
         DemoPlan {
             train_frames: 240,
@@ -108,6 +108,7 @@ impl DemoPlan {
             resize: 128,
             crop: 112,
             aug_copies: 1,
+            epochs: 40,
             field_steps: 200,
             field_rays: 512,
             grid: (12, 16),
