@@ -34,7 +34,7 @@ pub struct DemoArgs {
     /// and `summary.json`.
     #[arg(long, default_value = "results/demo")]
     pub out: PathBuf,
-    /// A smaller scene with smaller images and shorter training (≈ 3 minutes).
+    /// A smaller scene with smaller images and shorter training (2–4 minutes).
     #[arg(long)]
     pub quick: bool,
     /// Redo every stage.

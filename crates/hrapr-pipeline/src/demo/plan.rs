@@ -254,8 +254,8 @@ impl MsDemoPlan {
     /// `--grid`/`--samples` were applied).
     pub fn new(quick: bool, scene: DemoPlan) -> Self {
         if quick {
-            // Four scenes and a transformer: the smallest run that exercises every stage
-            // (MS-Transformer's training is most of its time).
+            // Every stage on four small scenes: E's trainings (four scenes, each with its
+            // calibration model) take most of the time, MS-Transformer's one epoch the rest.
             MsDemoPlan {
                 scene: DemoPlan {
                     train_frames: 80,
