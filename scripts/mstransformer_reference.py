@@ -5,9 +5,9 @@ Builds the authors' own module definitions (yolish/multi-scene-pose-transformer,
 for both variants, `MSTransPoseNet` (one pair of pose heads per scene) and `EMSTransPoseNet`
 (shared heads, the layout of their released checkpoints), with the sizes of their 7Scenes
 config and 4 scenes, over `efficientnet_pytorch`'s EfficientNet-B0 as their backbone file
-holds. Every tensor of the `state_dict` is set by a formula of its name and index (below) that
-the Rust test repeats, so no weight file is stored: the fixture keeps the names, shapes and
-outputs only. Runs two formula-defined 224×224 images in eval mode, once letting the network
+holds. Every tensor of the `state_dict` is set by a formula of its name and index
+(`formula_weights.py`) that the Rust test repeats, so no weight file is stored: the fixture
+keeps the names, shapes and outputs only. Runs two formula-defined 224×224 images in eval mode, once letting the network
 pick the scene and once with given scenes, and writes
 `crates/hrapr-learn/tests/data/mstransformer_reference.json`.
 
@@ -19,68 +19,19 @@ torchvision is not needed: the authors' `pencoder.py` imports it only for a vers
 an ONNX-tracing helper, so a stand-in module answers those two.
 """
 import argparse
-import json
-import math
 import os
 import sys
 import tempfile
 import types
-import zlib
 
-import numpy as np
 import torch
+
+sys.path.insert(0, os.path.dirname(__file__))
+from formula_weights import fixed_images, set_formula_weights, write_fixture  # noqa: E402
 
 SIZE = 224
 SCENES = 4
 BATCH = 2
-
-
-def splitmix64(x: np.ndarray) -> np.ndarray:
-    """SplitMix64's output function on uint64 (wrapping arithmetic)."""
-    z = x + np.uint64(0x9E3779B97F4A7C15)
-    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    return z ^ (z >> np.uint64(31))
-
-
-def formula_values(name: str, shape) -> torch.Tensor:
-    """The value of every element of tensor `name`, index i in row-major order:
-
-    u_i = splitmix64(crc32(name) · 2³² + i) >> 11, scaled to [-1, 1) (u / 2⁵² − 1), and
-    running_var: 0.35·(1 + 0.25·u), running_mean: 0.1·u, other 1-D `weight`: 1 + 0.1·u, other 1-D:
-    0.05·u, tensors of 2 or more dimensions: sqrt(3 / fan_in)·u with fan_in = numel / shape[0]
-    (so every layer keeps its input's scale; the variances' 0.35 keeps the images' differences
-    alive through B0's 16 blocks, where 1 fades them to 1e-5 and 0.3 blows them up). Computed
-    in float64, stored as float32.
-    """
-    n = 1
-    for s in shape:
-        n *= s
-    seed = np.uint64(zlib.crc32(name.encode())) << np.uint64(32)
-    with np.errstate(over="ignore"):
-        bits = splitmix64(seed + np.arange(n, dtype=np.uint64)) >> np.uint64(11)
-    u = torch.from_numpy(bits.astype(np.float64) / 2.0**52 - 1.0)
-    leaf = name.rsplit(".", 1)[-1]
-    if leaf == "running_var":
-        v = 0.35 * (1.0 + 0.25 * u)
-    elif leaf == "running_mean":
-        v = 0.1 * u
-    elif len(shape) == 1 and leaf == "weight":
-        v = 1.0 + 0.1 * u
-    elif len(shape) <= 1:
-        v = 0.05 * u
-    else:
-        v = math.sqrt(3.0 / (n / shape[0])) * u
-    return v.reshape(shape).float()
-
-
-def fixed_images() -> torch.Tensor:
-    """x[b, c, y, x] = sin(0.05·(b+1)·x·(c+1) + 0.07·y) · cos(0.03·(x+y)/(b+1) + c)."""
-    b = torch.arange(BATCH, dtype=torch.float64).reshape(BATCH, 1, 1, 1)
-    c = torch.arange(3, dtype=torch.float64).reshape(1, 3, 1, 1)
-    y = torch.arange(SIZE, dtype=torch.float64).reshape(1, 1, SIZE, 1)
-    x = torch.arange(SIZE, dtype=torch.float64).reshape(1, 1, 1, SIZE)
-    return (torch.sin(0.05 * (b + 1) * x * (c + 1) + 0.07 * y) * torch.cos(0.03 * (x + y) / (b + 1) + c)).float()
 
 
 def import_authors(repo: str):
@@ -133,7 +84,7 @@ def main() -> None:
     torch.set_num_threads(2)
     ms_cls, ems_cls = import_authors(os.path.abspath(args.repo))
 
-    images = fixed_images()
+    images = fixed_images(BATCH, SIZE)
     given = [2, 1]
     out = {
         "source": "yolish/multi-scene-pose-transformer models/ (MSTransPoseNet, EMSTransPoseNet), "
@@ -147,15 +98,7 @@ def main() -> None:
     for variant, cls in [("per-scene", ms_cls), ("shared", ems_cls)]:
         model = authors_model(cls)
         assert model.transformer_t.nhead == 8, "the authors' transformer takes `nhead`, not `nheads`"
-        state = model.state_dict()
-        keys = []
-        for name, t in state.items():
-            if name.endswith("num_batches_tracked"):
-                keys.append({"name": name, "shape": list(t.shape), "dtype": "int64"})
-                continue
-            state[name] = formula_values(name, list(t.shape))
-            keys.append({"name": name, "shape": list(t.shape), "dtype": "float32"})
-        model.load_state_dict(state)
+        keys = set_formula_weights(model)
         model.eval()
         with torch.no_grad():
             free = model({"img": images, "scene": None})
@@ -170,12 +113,7 @@ def main() -> None:
         }
         print(f"{variant}: {len(keys)} tensors, scenes {free_scenes}, pose[0] {free['pose'][0].tolist()}",
               file=sys.stderr)
-    dst = os.path.join(os.path.dirname(__file__), "..", "crates", "hrapr-learn", "tests", "data",
-                       "mstransformer_reference.json")
-    with open(dst, "w") as f:
-        json.dump(out, f)
-    print(f"wrote {os.path.normpath(dst)}", file=sys.stderr)
-
+    write_fixture("mstransformer_reference.json", out)
 
 if __name__ == "__main__":
     main()

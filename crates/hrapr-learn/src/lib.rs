@@ -19,6 +19,7 @@
 pub mod calibration;
 pub mod data;
 pub mod device;
+pub mod dfnet;
 pub mod efficientnet;
 pub mod loss;
 pub mod model;

@@ -232,3 +232,70 @@ pub fn load_backbone(
     );
     Ok(())
 }
+
+/// Loads a checkpoint of an authors' network by name: a PyTorch `.pth`/`.pt` `state_dict` or
+/// a `.safetensors` file with the same names, each key passed through `remap` (their names →
+/// the burn module's). Strict: every tensor of the network must be in the file with its shape
+/// and every tensor of the file must find a place (`num_batches_tracked` aside); otherwise the
+/// error names them. `hint` says what file is expected when there is none.
+pub fn load_by_name<M: ModuleSnapshot>(
+    net: &mut M,
+    path: &Path,
+    network: &str,
+    remap: burn::store::KeyRemapper,
+    hint: &str,
+) -> Result<(), WeightsError> {
+    if !path.is_file() {
+        return Err(WeightsError::Missing {
+            path: path.to_path_buf(),
+            hint: format!(" ({hint})"),
+        });
+    }
+    let mismatch = |reason: String| WeightsError::Mismatch {
+        path: path.to_path_buf(),
+        network: network.into(),
+        reason,
+    };
+    let result = if path.extension().is_some_and(|e| e == "safetensors") {
+        let mut store = SafetensorsStore::from_file(path)
+            .with_from_adapter(PyTorchToBurnAdapter)
+            .remap(remap)
+            .allow_partial(true);
+        net.load_from(&mut store).map_err(|e| e.to_string())
+    } else {
+        let mut store = PytorchStore::from_file(path)
+            .remap(remap)
+            .allow_partial(true);
+        net.load_from(&mut store).map_err(|e| e.to_string())
+    }
+    .map_err(mismatch)?;
+    let name_list = |names: Vec<&str>| {
+        let n = names.len();
+        let shown: Vec<&str> = names.into_iter().take(8).collect();
+        format!(
+            "{n} ({}{})",
+            shown.join(", "),
+            if n > 8 { ", …" } else { "" }
+        )
+    };
+    if !result.errors.is_empty() {
+        return Err(mismatch(format!("{:?}", result.errors)));
+    }
+    if !result.missing.is_empty() {
+        let names = result.missing.iter().map(|(p, _)| p.as_str()).collect();
+        return Err(mismatch(format!("tensors missing: {}", name_list(names))));
+    }
+    let unused: Vec<&str> = result
+        .unused
+        .iter()
+        .map(String::as_str)
+        .filter(|n| !n.ends_with("num_batches_tracked"))
+        .collect();
+    if !unused.is_empty() {
+        return Err(mismatch(format!(
+            "tensors this network has no place for: {}",
+            name_list(unused)
+        )));
+    }
+    Ok(())
+}

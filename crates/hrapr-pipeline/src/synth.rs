@@ -5,10 +5,11 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use hrapr_synth::generate::{generate, OutputLayout, SynthConfig};
 use hrapr_synth::scene::SceneKind;
+use hrapr_synth::trajectory::{Coverage, NEAR_LEAVING_FAR};
 use std::path::PathBuf;
 
 /// Arguments of `hrapr synth`.
-#[derive(Args, Debug, serde::Serialize)]
+#[derive(Args, Debug, Clone, serde::Serialize)]
 pub struct SynthArgs {
     /// Scene: `room` (7Scenes-sized, 7Scenes layout), `street` (Cambridge-sized, Cambridge
     /// layout), one of the indoor scenes `chess`, `fire`, `kitchen`, `stairs`, or several:
@@ -22,9 +23,16 @@ pub struct SynthArgs {
     /// Training frames (4 sequences).
     #[arg(long, default_value_t = 1000)]
     pub train_frames: usize,
-    /// Test frames (3 sequences: near the training views, leaving them, far from them).
+    /// Test frames (3 sequences: near the training views, leaving them, far from them; see
+    /// --test-coverage).
     #[arg(long, default_value_t = 300)]
     pub test_frames: usize,
+    /// What test sequences 5, 6 and 7 do, each `near` (along the training walks), `leaving`
+    /// (walking out of them) or `far` (away from them), e.g. `near,near,leaving` [default:
+    /// indoors near,leaving,far; on the street near,near,leaving].
+    #[arg(long, value_parser = parse_test_coverage)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub test_coverage: Option<[Coverage; 3]>,
     /// Image size WIDTHxHEIGHT.
     #[arg(long, default_value = "320x240", value_parser = parse_size)]
     pub size: (u32, u32),
@@ -115,6 +123,19 @@ fn parse_scenes(s: &str) -> Result<Scenes, String> {
     })
 }
 
+fn parse_test_coverage(s: &str) -> Result<[Coverage; 3], String> {
+    let list = s
+        .split(',')
+        .map(|c| c.trim().parse::<Coverage>())
+        .collect::<Result<Vec<_>, _>>()?;
+    <[Coverage; 3]>::try_from(list).map_err(|l| {
+        format!(
+            "--test-coverage names the 3 test sequences, got {} in `{s}`",
+            l.len()
+        )
+    })
+}
+
 fn parse_layout(s: &str) -> Result<OutputLayout, String> {
     match s {
         "7scenes" => Ok(OutputLayout::SevenScenes),
@@ -164,6 +185,7 @@ impl SynthArgs {
             out,
             train_frames: self.train_frames,
             test_frames: self.test_frames,
+            test_coverage: self.test_coverage,
             size: self.size,
             seed,
             antialias: self.antialias,
@@ -183,8 +205,17 @@ fn write_one(a: &SynthArgs) -> Result<()> {
     if let Some(l) = a.layout {
         cfg.layout = l;
     }
+    if let Some(c) = a.test_coverage {
+        cfg.test_coverage = c;
+    }
+    // The record names the test sequences whenever they are not the indoor three, so that a
+    // dataset written under another default is not reused.
+    let recorded = SynthArgs {
+        test_coverage: (cfg.test_coverage != NEAR_LEAVING_FAR).then_some(cfg.test_coverage),
+        ..a.clone()
+    };
     let marker = out.join("scene.json");
-    let record = Record::inside(out, "synth", a, &[])?;
+    let record = Record::inside(out, "synth", &recorded, &[])?;
     if !record.reuse(&[&marker], a.overwrite) {
         if out.exists() {
             if marker.exists() {
@@ -220,4 +251,21 @@ fn write_one(a: &SynthArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn test_coverage_names_three_known_roles() {
+        assert_eq!(
+            parse_test_coverage("near, near,leaving"),
+            Ok([Coverage::Near, Coverage::Near, Coverage::Leaving])
+        );
+        let err = parse_test_coverage("near,far").unwrap_err();
+        assert!(err.contains("got 2"), "{err}");
+        let err = parse_test_coverage("near,train,far").unwrap_err();
+        assert!(err.contains("`train`"), "{err}");
+    }
 }

@@ -3,7 +3,9 @@
 use crate::render::{depth_image, finish, render, Nuisance, RenderOptions};
 use crate::scene::{Scene, SceneKind};
 use crate::texture::hash;
-use crate::trajectory::{near_thresholds, nearest_training, sequence, Coverage, Sequence};
+use crate::trajectory::{
+    near_thresholds, nearest_training, sequence, Coverage, Sequence, NEAR_LEAVING_FAR,
+};
 use crate::SynthError;
 use hrapr_geometry::{Intrinsics, Pose};
 use hrapr_io::atomic::write_bytes_atomically;
@@ -33,8 +35,11 @@ pub struct SynthConfig {
     pub scene: SceneKind,
     /// Training frames (over 4 sequences).
     pub train_frames: usize,
-    /// Test frames (over 3 sequences: near, leaving, far).
+    /// Test frames (over the 3 sequences of `test_coverage`).
     pub test_frames: usize,
+    /// What test sequences 5, 6 and 7 do relative to the training coverage (defaults:
+    /// [`SynthConfig::default_test_coverage`]).
+    pub test_coverage: [Coverage; 3],
     /// Image width.
     pub width: u32,
     /// Image height.
@@ -59,11 +64,30 @@ impl SynthConfig {
             scene,
             train_frames,
             test_frames,
+            test_coverage: Self::default_test_coverage(scene),
             width: 320,
             height: 240,
             seed,
             antialias: false,
             layout,
+        }
+    }
+
+    /// The test sequences of a scene by default. Indoors one near the training views, one
+    /// leaving them and one far from them, so that the score has good and bad predictions to
+    /// tell apart. On the street two walks along the training walks and one leaving them, as
+    /// Cambridge Landmarks' test sequences are recorded along its training routes.
+    ///
+    /// ```
+    /// use hrapr_synth::{generate::SynthConfig, scene::SceneKind, trajectory::Coverage::*};
+    /// assert_eq!(SynthConfig::default_test_coverage(SceneKind::Room), [Near, Leaving, Far]);
+    /// assert_eq!(SynthConfig::default_test_coverage(SceneKind::Street), [Near, Near, Leaving]);
+    /// ```
+    pub fn default_test_coverage(scene: SceneKind) -> [Coverage; 3] {
+        if scene.is_indoor() {
+            NEAR_LEAVING_FAR
+        } else {
+            [Coverage::Near, Coverage::Near, Coverage::Leaving]
         }
     }
 
@@ -153,10 +177,7 @@ pub fn plan(cfg: &SynthConfig, scene: &Scene) -> Vec<Sequence> {
             cfg.seed,
         ));
     }
-    for (i, (n, c)) in split(cfg.test_frames, 3)
-        .zip([Coverage::Near, Coverage::Leaving, Coverage::Far])
-        .enumerate()
-    {
+    for (i, (n, c)) in split(cfg.test_frames, 3).zip(cfg.test_coverage).enumerate() {
         seqs.push(sequence(
             cfg.scene,
             scene.walkable,
@@ -199,6 +220,12 @@ pub fn generate(
         return Err(SynthError::Config(format!(
             "image size {}x{} is too small (at least 8x8)",
             cfg.width, cfg.height
+        )));
+    }
+    if let Some(c) = cfg.test_coverage.iter().find(|c| **c == Coverage::Train) {
+        return Err(SynthError::Config(format!(
+            "a test sequence cannot have the coverage `{}`",
+            c.name()
         )));
     }
     if cfg.train_frames < 4 || cfg.test_frames < 3 {

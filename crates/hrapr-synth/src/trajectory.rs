@@ -21,6 +21,43 @@ pub enum Coverage {
     Far,
 }
 
+/// The indoor test sequences: one near the training views, one leaving them, one far.
+pub const NEAR_LEAVING_FAR: [Coverage; 3] = [Coverage::Near, Coverage::Leaving, Coverage::Far];
+
+impl Coverage {
+    /// The name `--test-coverage` takes and `scene.json` writes.
+    pub fn name(self) -> &'static str {
+        match self {
+            Coverage::Train => "train",
+            Coverage::Near => "near",
+            Coverage::Leaving => "leaving",
+            Coverage::Far => "far",
+        }
+    }
+}
+
+impl std::str::FromStr for Coverage {
+    type Err = String;
+
+    /// A test sequence's role: `near`, `leaving` or `far`.
+    ///
+    /// ```
+    /// use hrapr_synth::trajectory::Coverage;
+    /// assert_eq!("leaving".parse::<Coverage>(), Ok(Coverage::Leaving));
+    /// assert!("train".parse::<Coverage>().is_err()); // a test sequence's role only
+    /// ```
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "near" => Ok(Coverage::Near),
+            "leaving" => Ok(Coverage::Leaving),
+            "far" => Ok(Coverage::Far),
+            o => Err(format!(
+                "unknown test coverage `{o}` (expected near, leaving or far)"
+            )),
+        }
+    }
+}
+
 /// A planned sequence of poses.
 #[derive(Debug, Clone, Serialize)]
 pub struct Sequence {

@@ -1,5 +1,5 @@
 //! Generated datasets: geometric consistency of depth, loader round trips in both layouts,
-//! determinism, and clear errors for broken dataset folders.
+//! determinism, what each test sequence does, and clear errors for broken dataset folders.
 
 use hrapr_geometry::{look_at, Intrinsics, Pose};
 use hrapr_io::dataset::{load_depth, load_rgb, Dataset, Layout};
@@ -242,4 +242,44 @@ fn broken_dataset_folders_give_clear_errors() {
         e.contains("dataset_test.txt:10: expected 8 fields `ImageFile X Y Z W P Q R`, found 4"),
         "{e}"
     );
+}
+
+#[test]
+fn test_coverage_decides_what_each_test_sequence_does() {
+    use hrapr_synth::trajectory::Coverage;
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = SynthConfig::new(SceneKind::Street, 80, 30, 2);
+    (cfg.width, cfg.height) = (16, 12);
+    cfg.test_coverage = [Coverage::Far, Coverage::Near, Coverage::Near];
+    let labels = generate(&cfg, dir.path(), &|| {}).unwrap();
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("scene.json")).unwrap())
+            .unwrap();
+    let roles: Vec<(u64, String)> = meta["sequences"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| {
+            (
+                s["number"].as_u64().unwrap(),
+                s["coverage"].as_str().unwrap().to_string(),
+            )
+        })
+        .filter(|(n, _)| *n >= 5)
+        .collect();
+    assert_eq!(
+        roles,
+        [(5, "far".into()), (6, "near".into()), (7, "near".into())]
+    );
+    // The near walks stay by the training views, the far one does not.
+    let near_share = |seq: &str| {
+        let of: Vec<_> = labels.iter().filter(|l| l.name.starts_with(seq)).collect();
+        of.iter().filter(|l| l.near).count() as f64 / of.len() as f64
+    };
+    assert!(near_share("seq5/") < 0.1, "{}", near_share("seq5/"));
+    assert!(near_share("seq6/") > 0.5 && near_share("seq7/") > 0.5);
+
+    cfg.test_coverage[0] = Coverage::Train;
+    let err = generate(&cfg, &dir.path().join("bad"), &|| {}).unwrap_err();
+    assert!(err.to_string().contains("`train`"), "{err}");
 }

@@ -29,10 +29,7 @@ use std::path::Path;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Embedding, EmbeddingConfig, Initializer, Linear, LinearConfig};
-use burn::store::{
-    BurnToPyTorchAdapter, KeyRemapper, ModuleSnapshot, PyTorchToBurnAdapter, PytorchStore,
-    SafetensorsStore,
-};
+use burn::store::{BurnToPyTorchAdapter, KeyRemapper, ModuleSnapshot, SafetensorsStore};
 use burn::tensor::activation::{gelu, log_softmax};
 use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
@@ -424,67 +421,20 @@ impl MsTransformer {
     /// must be in the file with its shape and every tensor of the file must be used
     /// (`num_batches_tracked` aside); otherwise the error names them.
     pub fn load(&mut self, path: &Path) -> Result<(), WeightsError> {
-        if !path.is_file() {
-            return Err(WeightsError::Missing {
-                path: path.to_path_buf(),
-                hint: " (give the authors' .pth state_dict or a .safetensors with their names)"
-                    .into(),
-            });
-        }
-        let mismatch = |reason: String| WeightsError::Mismatch {
-            path: path.to_path_buf(),
-            network: "MS-Transformer".into(),
-            reason,
-        };
         let remap = KeyRemapper::new()
             .add_pattern(r"^backbone\.0\.body\.", "backbone.")
             .and_then(|r| r.add_pattern(r"^backbone\.1\.", "position_embedding."))
             .and_then(|r| {
                 r.add_pattern(r"^regressor_head_(t|rot)\.fc_", "regressor_head_${1}.0.fc_")
             })
-            .map_err(|e| mismatch(format!("key remapping: {e}")))?;
-        let result = if path.extension().is_some_and(|e| e == "safetensors") {
-            let mut store = SafetensorsStore::from_file(path)
-                .with_from_adapter(PyTorchToBurnAdapter)
-                .remap(remap)
-                .allow_partial(true);
-            self.load_from(&mut store).map_err(|e| e.to_string())
-        } else {
-            let mut store = PytorchStore::from_file(path)
-                .remap(remap)
-                .allow_partial(true);
-            self.load_from(&mut store).map_err(|e| e.to_string())
-        }
-        .map_err(mismatch)?;
-        let name_list = |names: Vec<&str>| {
-            let n = names.len();
-            let shown: Vec<&str> = names.into_iter().take(8).collect();
-            format!(
-                "{n} ({}{})",
-                shown.join(", "),
-                if n > 8 { ", …" } else { "" }
-            )
-        };
-        if !result.errors.is_empty() {
-            return Err(mismatch(format!("{:?}", result.errors)));
-        }
-        if !result.missing.is_empty() {
-            let names = result.missing.iter().map(|(p, _)| p.as_str()).collect();
-            return Err(mismatch(format!("tensors missing: {}", name_list(names))));
-        }
-        let unused: Vec<&str> = result
-            .unused
-            .iter()
-            .map(String::as_str)
-            .filter(|n| !n.ends_with("num_batches_tracked"))
-            .collect();
-        if !unused.is_empty() {
-            return Err(mismatch(format!(
-                "tensors this network has no place for: {}",
-                name_list(unused)
-            )));
-        }
-        Ok(())
+            .expect("the patterns are valid");
+        crate::weights::load_by_name(
+            self,
+            path,
+            "MS-Transformer",
+            remap,
+            "give the authors' .pth state_dict or a .safetensors with their names",
+        )
     }
 }
 

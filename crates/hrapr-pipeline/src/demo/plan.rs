@@ -345,6 +345,7 @@ impl DemoPlan {
             out,
             train_frames: self.train_frames,
             test_frames: self.test_frames,
+            test_coverage: None,
             size: self.size,
             seed: self.seed,
             antialias: false,
