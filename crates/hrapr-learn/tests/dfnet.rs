@@ -69,10 +69,10 @@ fn vgg16_dfnet_matches_the_authors_pytorch_module() {
         let [b, c, h, w] = f.dims();
         assert_eq!((h, w), reference.feature_size);
         let means = to_vec(f.clone().mean_dim(3).mean_dim(2).reshape([b, c]));
-        d_maps = d_maps.max(max_diff(&means, &[want.channel_means.clone()]));
+        d_maps = d_maps.max(max_diff(&means, std::slice::from_ref(&want.channel_means)));
         for (&ch, values) in &want.channels {
             let got = to_vec(f.clone().slice([0..b, ch..ch + 1]).reshape([b, h * w]));
-            d_maps = d_maps.max(max_diff(&got, &[values.clone()]));
+            d_maps = d_maps.max(max_diff(&got, std::slice::from_ref(values)));
         }
     }
     eprintln!("pose {d_pose:.1e}, feature maps {d_maps:.1e}");
