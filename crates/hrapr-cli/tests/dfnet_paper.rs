@@ -195,9 +195,33 @@ fn fire_eval_json_has_the_documented_keys_and_figures() {
         "--ls-steps",
         "50",
         "--json",
+        "--by-sequence",
     ]);
     let v: Value = serde_json::from_str(&out).unwrap();
     assert_eq!(v["queries"], 2000);
+    // Fire's two test sequences on their own: the steps add up to the whole, and each APR
+    // median matches one computed straight from the files.
+    let by = &v["by_sequence"];
+    assert_eq!(by["seq-03"]["queries"], 1000);
+    assert_eq!(by["seq-04"]["queries"], 1000);
+    let steps = |s: &Value| num(&s["hierarchical"]["total_steps"]);
+    assert_eq!(
+        steps(&by["seq-03"]) + steps(&by["seq-04"]),
+        steps(&v)
+    );
+    let gt = read_raw(&d.join("7Scenes/fire_test_gt.txt"));
+    let pred = read_raw(&d.join("7Scenes/fire_predict.txt"));
+    let mut t: Vec<f64> = gt
+        .iter()
+        .filter(|(n, _)| n.starts_with("seq-04/"))
+        .map(|(n, g)| {
+            let p = pred[n];
+            ((p[0] - g[0]).powi(2) + (p[1] - g[1]).powi(2) + (p[2] - g[2]).powi(2)).sqrt()
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    let median = (t[499] + t[500]) / 2.0;
+    assert!((num(&by["seq-04"]["original"]["median_t_m"]) - median).abs() < 1e-9);
     for obj in ["original", "filter", "hierarchical"] {
         for k in [
             "median_t_m",

@@ -187,7 +187,56 @@ pub fn errors(poses: &[Pose], gt: &[Pose]) -> Vec<PoseError> {
         .collect()
 }
 
+/// The sequence an image belongs to: the first folder of its name, as the datasets are
+/// distributed (`seq-05` for 7Scenes' `seq-05/frame-000000.color.png`, `seq2` for Cambridge's
+/// `seq2/frame00001.png`); `None` for a name without a folder.
+///
+/// ```
+/// use hrapr_eval::scene::sequence_of;
+/// assert_eq!(sequence_of("seq-05/frame-000000.color.png"), Some("seq-05"));
+/// assert_eq!(sequence_of("frame00001.png"), None);
+/// ```
+pub fn sequence_of(name: &str) -> Option<&str> {
+    name.split_once('/')
+        .map(|(s, _)| s)
+        .filter(|s| !s.is_empty())
+}
+
 impl AlignedScene {
+    /// The queries of each sequence ([`sequence_of`]; names without a folder under `""`) as
+    /// scenes of their own, in the queries' order, with every file's poses and scores for them.
+    pub fn by_sequence(&self) -> BTreeMap<String, AlignedScene> {
+        let mut groups: BTreeMap<String, Vec<usize>> = BTreeMap::new();
+        for (i, n) in self.names.iter().enumerate() {
+            groups
+                .entry(sequence_of(n).unwrap_or("").to_string())
+                .or_default()
+                .push(i);
+        }
+        let pick = |v: &[Pose], idx: &[usize]| idx.iter().map(|&i| v[i]).collect::<Vec<_>>();
+        groups
+            .into_iter()
+            .map(|(seq, idx)| {
+                let scene = AlignedScene {
+                    names: idx.iter().map(|&i| self.names[i].clone()).collect(),
+                    gt: pick(&self.gt, &idx),
+                    predictions: pick(&self.predictions, &idx),
+                    scores: self
+                        .scores
+                        .as_ref()
+                        .map(|s| idx.iter().map(|&i| s[i]).collect()),
+                    refined: self
+                        .refined
+                        .iter()
+                        .map(|(n, p)| (*n, pick(p, &idx)))
+                        .collect(),
+                    warnings: Vec::new(),
+                };
+                (seq, scene)
+            })
+            .collect()
+    }
+
     /// Whether query `i` is reliable (`S ≥ γ`); all are unreliable without scores.
     pub fn reliable(&self, gamma: f64) -> Vec<bool> {
         match &self.scores {
@@ -316,6 +365,32 @@ mod tests {
         assert!((h.metrics.median_t_m - 0.06).abs() < 1e-12);
         assert_eq!((h.avg_steps, h.total_steps, h.hs_count), (30.0, 60, 1));
         assert_eq!(rep.original.median_t_m, 1.5);
+    }
+
+    #[test]
+    fn each_sequence_is_evaluated_on_its_own_queries() {
+        let gt = poses("s1/a 0 0 0 1 0 0 0\ns2/b 0 0 0 1 0 0 0\ns1/c 0 0 0 1 0 0 0\n");
+        let pred = poses("s1/a 1 0 0 1 0 0 0\ns2/b 4 0 0 1 0 0 0\ns1/c 3 0 0 1 0 0 0\n");
+        let r10 = poses("s1/a 0.1 0 0 1 0 0 0\ns2/b 0.4 0 0 1 0 0 0\ns1/c 0.3 0 0 1 0 0 0\n");
+        let sim = parse_similarity_file("s1/a 0.99\ns2/b 0.2\ns1/c 0.5\n", Path::new("s")).unwrap();
+        let scene = SceneInputs {
+            gt: src("gt", gt),
+            predictions: src("pred", pred),
+            similarity: Some(src("s", sim)),
+            refined: [(10, src("r10", r10))].into_iter().collect(),
+        }
+        .align()
+        .unwrap();
+        let by = scene.by_sequence();
+        assert_eq!(by.keys().collect::<Vec<_>>(), ["s1", "s2"]);
+        let s1 = &by["s1"];
+        assert_eq!(s1.names, ["s1/a", "s1/c"]);
+        assert_eq!(s1.scores.as_deref(), Some(&[0.99, 0.5][..]));
+        let rep = s1.evaluate(None).unwrap();
+        assert_eq!(rep.original.median_t_m, 2.0); // 1 and 3 m
+        assert!((rep.refined[&10].median_t_m - 0.2).abs() < 1e-12);
+        let rep2 = by["s2"].evaluate(None).unwrap();
+        assert_eq!((rep2.queries, rep2.original.median_t_m), (1, 4.0));
     }
 
     #[test]

@@ -54,6 +54,10 @@ pub struct EvalArgs {
     /// Print one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,
+    /// Also evaluate each sequence (the first folder of the image names) on its own: a table
+    /// per sequence, or `by_sequence` in the JSON.
+    #[arg(long)]
+    pub by_sequence: bool,
 }
 
 /// Reads the files of `args` and aligns them to the ground truth.
@@ -122,14 +126,31 @@ pub fn run(args: EvalArgs) -> Result<String> {
     for w in &report.warnings {
         tracing::warn!("{w}");
     }
+    let by_sequence = if args.by_sequence {
+        let schedule = has_sim.then_some(schedule);
+        scene
+            .by_sequence()
+            .into_iter()
+            .map(|(seq, s)| Ok((seq, s.evaluate(schedule)?)))
+            .collect::<Result<BTreeMap<_, _>>>()?
+    } else {
+        BTreeMap::new()
+    };
     if args.json {
         let mut v = serde_json::to_value(&report)?;
         if let Some(c) = consistency {
             v["consistency"] = serde_json::to_value(c)?;
         }
+        if args.by_sequence {
+            v["by_sequence"] = serde_json::to_value(&by_sequence)?;
+        }
         let _ = writeln!(stdout, "{}", serde_json::to_string_pretty(&v)?);
     } else {
         let _ = write!(stdout, "{}", table(&report));
+        for (seq, r) in &by_sequence {
+            let name = if seq.is_empty() { "(no folder)" } else { seq };
+            let _ = write!(stdout, "\nsequence {name}: {}", table(r));
+        }
     }
     Ok(stdout)
 }

@@ -59,6 +59,7 @@ fn eval_args(
         dth: None,
         strict: false,
         json: false,
+        by_sequence: false,
     }
 }
 

@@ -245,6 +245,7 @@ pub(crate) fn evaluate(
         dth: None,
         strict: false,
         json: true,
+        by_sequence: false,
     };
     let scene = eval::load(&args)?;
     let schedule = Hierarchical {
