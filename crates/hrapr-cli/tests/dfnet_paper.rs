@@ -205,10 +205,7 @@ fn fire_eval_json_has_the_documented_keys_and_figures() {
     assert_eq!(by["seq-03"]["queries"], 1000);
     assert_eq!(by["seq-04"]["queries"], 1000);
     let steps = |s: &Value| num(&s["hierarchical"]["total_steps"]);
-    assert_eq!(
-        steps(&by["seq-03"]) + steps(&by["seq-04"]),
-        steps(&v)
-    );
+    assert_eq!(steps(&by["seq-03"]) + steps(&by["seq-04"]), steps(&v));
     let gt = read_raw(&d.join("7Scenes/fire_test_gt.txt"));
     let pred = read_raw(&d.join("7Scenes/fire_predict.txt"));
     let mut t: Vec<f64> = gt
