@@ -1,7 +1,7 @@
 //! `hrapr demo --scene street --quick` end to end: the street in the Cambridge layout with
-//! Cambridge-like test walks, the paper's outdoor settings in the summary, a field of near-cubic voxels, and the rows a
-//! refinement run gives. Needs the pretrained Lite0 weights (fetched from PyPI into the cache
-//! on first use).
+//! Cambridge-like test walks, the paper's outdoor settings in the summary, a field of
+//! near-cubic voxels, and the rows a refinement run gives. Needs the pretrained Lite0 weights
+//! (fetched from PyPI into the cache on first use).
 
 use assert_cmd::Command;
 
