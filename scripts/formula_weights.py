@@ -1,7 +1,7 @@
 """Formula-defined weights and images shared by the parity scripts (`*_reference.py`).
 
 Every tensor of a `state_dict` is set by a formula of its name and index that the Rust tests
-repeat (`crates/hrapr-learn/tests/common/formula.rs`), so the fixtures keep names, shapes and
+repeat (`crates/hrapr-learn/tests/common/mod.rs`), so the fixtures keep names, shapes and
 outputs only, never a weight file.
 """
 import json

@@ -86,15 +86,20 @@ fn a_dfnet_checkpoint_that_does_not_fit_is_refused_by_name() {
     let dir = tempfile::tempdir().unwrap();
     let device = Device::flex();
 
+    // The error of loading `keys` into the authors' network.
+    let refusal = |keys: &[Key], file: &str| {
+        let path = dir.path().join(file);
+        write_checkpoint(keys, &path);
+        vgg_config(&reference)
+            .init(&device)
+            .load(&path)
+            .unwrap_err()
+            .to_string()
+    };
+
     let mut missing = reference.keys.clone();
     missing.retain(|k| k.name != "adaptation_layers.adapt_layer_1.3.running_var");
-    let path = dir.path().join("missing.safetensors");
-    write_checkpoint(&missing, &path);
-    let err = vgg_config(&reference)
-        .init(&device)
-        .load(&path)
-        .unwrap_err()
-        .to_string();
+    let err = refusal(&missing, "missing.safetensors");
     assert!(err.contains("missing"), "{err}");
     assert!(err.contains("adapt_layer.1.norm.running_var"), "{err}");
 
@@ -104,13 +109,7 @@ fn a_dfnet_checkpoint_that_does_not_fit_is_refused_by_name() {
         shape: vec![512, 512, 3, 3],
         dtype: "float32".into(),
     });
-    let path = dir.path().join("extra.safetensors");
-    write_checkpoint(&extra, &path);
-    let err = vgg_config(&reference)
-        .init(&device)
-        .load(&path)
-        .unwrap_err()
-        .to_string();
+    let err = refusal(&extra, "extra.safetensors");
     assert!(err.contains("no place for"), "{err}");
     assert!(err.contains("encoder.30.weight"), "{err}");
 

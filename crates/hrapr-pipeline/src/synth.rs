@@ -23,8 +23,7 @@ pub struct SynthArgs {
     /// Training frames (4 sequences).
     #[arg(long, default_value_t = 1000)]
     pub train_frames: usize,
-    /// Test frames (3 sequences: near the training views, leaving them, far from them; see
-    /// --test-coverage).
+    /// Test frames (3 sequences, whose roles --test-coverage sets).
     #[arg(long, default_value_t = 300)]
     pub test_frames: usize,
     /// What test sequences 5, 6 and 7 do, each `near` (along the training walks), `leaving`
