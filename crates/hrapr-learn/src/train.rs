@@ -111,7 +111,17 @@ pub fn pooled_activations(
     device: &Device,
     pb: &ProgressBar,
 ) -> Result<Vec<f32>, LearnError> {
-    Ok(Cache::of(backbone, frames, cfg, views, None, device, pb)?.data)
+    Ok(Cache::of(
+        backbone,
+        frames,
+        &cfg.transform,
+        cfg.seed,
+        views,
+        None,
+        device,
+        pb,
+    )?
+    .data)
 }
 
 /// Images per batch of the fixed part on burn; the augmentation seeds follow it.
@@ -287,13 +297,23 @@ fn train_cached(
     let cache = Cache::of(
         &backbone,
         &dataset.train,
-        cfg,
+        &cfg.transform,
+        cfg.seed,
         views,
         from_block,
         device,
         &pb,
     )?;
-    let cache_test = Cache::of(&backbone, test_frames, cfg, 1, from_block, device, &pb)?;
+    let cache_test = Cache::of(
+        &backbone,
+        test_frames,
+        &cfg.transform,
+        cfg.seed,
+        1,
+        from_block,
+        device,
+        &pb,
+    )?;
     pb.finish_and_clear();
     let cache_secs = t0.elapsed().as_secs_f64();
     let all_poses: Vec<Pose> = (0..views)
@@ -456,21 +476,24 @@ impl Cache {
     /// per core (several times faster than burn's batches; docs/performance.md); elsewhere on
     /// burn. Image `j` of a view is augmented with the seed burn's batch `j / 16` would give
     /// it, so both give the same views.
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn of(
         backbone: &EfficientNet,
         frames: &[DatasetFrame],
-        cfg: &ModelConfig,
+        transform: &crate::data::ImageTransform,
+        seed: u64,
         views: usize,
         from_block: Option<usize>,
         device: &Device,
         pb: &ProgressBar,
     ) -> Result<Self, LearnError> {
+        let base = seed;
         let seed = |view: usize, batch: usize| {
-            (view > 0).then(|| cfg.seed ^ ((view as u64) << 40) ^ ((batch * CACHE_BATCH) as u64))
+            (view > 0).then(|| base ^ ((view as u64) << 40) ^ ((batch * CACHE_BATCH) as u64))
         };
         let mut data = Vec::new();
         if *device == Device::flex() {
-            let net = TractBackbone::new(backbone, cfg.transform.crop, from_block)?;
+            let net = TractBackbone::new(backbone, transform.crop, from_block)?;
             for view in 0..views {
                 let rows: Vec<Vec<f32>> = frames
                     .par_iter()
@@ -479,7 +502,7 @@ impl Cache {
                         let mut rng = seed(view, j / CACHE_BATCH).map(|s| {
                             StdRng::seed_from_u64(s.wrapping_add((j % CACHE_BATCH) as u64))
                         });
-                        let x = cfg.transform.apply(&load_rgb(f)?, rng.as_mut());
+                        let x = transform.apply(&load_rgb(f)?, rng.as_mut());
                         let out = net
                             .forward(&x)
                             .map_err(|e| LearnError::file(&f.image, e.to_string()))?;
@@ -498,7 +521,7 @@ impl Cache {
         for view in 0..views {
             for (k, chunk) in frames.chunks(CACHE_BATCH).enumerate() {
                 let refs: Vec<&DatasetFrame> = chunk.iter().collect();
-                let x = load_batch(&refs, &cfg.transform, seed(view, k), device)?;
+                let x = load_batch(&refs, transform, seed(view, k), device)?;
                 match from_block {
                     None => data.extend(to_vec(backbone.pooled(x))),
                     Some(b) => {
@@ -512,6 +535,75 @@ impl Cache {
             }
         }
         Ok(Cache { data, dims })
+    }
+
+    /// The fixed part's output for in-memory images (one centred view each, no augmentation):
+    /// the renderings a DFNet trains on. On tract on the CPU, elsewhere on burn.
+    pub(crate) fn of_images(
+        backbone: &EfficientNet,
+        images: &[image::RgbImage],
+        transform: &crate::data::ImageTransform,
+        from_block: Option<usize>,
+        device: &Device,
+        pb: &ProgressBar,
+    ) -> Result<Self, LearnError> {
+        if *device == Device::flex() {
+            let net = TractBackbone::new(backbone, transform.crop, from_block)?;
+            let rows: Vec<Vec<f32>> = images
+                .par_iter()
+                .map(|img| {
+                    let out = net.forward(&transform.apply(img, None))?;
+                    pb.inc(1);
+                    Ok(out)
+                })
+                .collect::<Result<_, LearnError>>()?;
+            return Ok(Cache {
+                data: rows.concat(),
+                dims: net.dims(),
+            });
+        }
+        let c = transform.crop as usize;
+        let mut data = Vec::new();
+        let mut dims = [HEAD_CHANNELS, 1, 1];
+        for chunk in images.chunks(CACHE_BATCH) {
+            let planes: Vec<f32> = chunk
+                .par_iter()
+                .flat_map_iter(|img| transform.apply(img, None))
+                .collect();
+            let x = Tensor::<4>::from_data(TensorData::new(planes, [chunk.len(), 3, c, c]), device);
+            match from_block {
+                None => data.extend(to_vec(backbone.pooled(x))),
+                Some(b) => {
+                    let f = backbone.early_features(x, b);
+                    let [_, ch, h, w] = f.dims();
+                    dims = [ch, h, w];
+                    data.extend(to_vec(f));
+                }
+            }
+            pb.inc(chunk.len() as u64);
+        }
+        Ok(Cache { data, dims })
+    }
+
+    /// No items, of `dims` each.
+    pub(crate) fn empty(dims: [usize; 3]) -> Cache {
+        Cache {
+            data: Vec::new(),
+            dims,
+        }
+    }
+
+    /// `[C, H, W]` of one item.
+    pub(crate) fn dims(&self) -> [usize; 3] {
+        self.dims
+    }
+
+    /// The items of `self` followed by those of `other` (same dims).
+    pub(crate) fn concat(mut self, other: &Cache) -> Cache {
+        debug_assert!(self.data.is_empty() || self.dims == other.dims);
+        self.data.extend_from_slice(&other.data);
+        self.dims = other.dims;
+        self
     }
 
     /// The items `idx`, in that order.

@@ -9,6 +9,7 @@ use hrapr_io::npy::{write_npy_matrix, Matrix};
 use hrapr_io::pose_file::write_pose_file;
 use hrapr_learn::calibration::CalibrationDir;
 use hrapr_learn::data::{ImageTransform, PoseNormalizer};
+use hrapr_learn::dfnet::train::DfModelDir;
 use hrapr_learn::efficientnet::EfficientNetKind;
 use hrapr_learn::model::{ModelConfig, ModelDir, TrainMode, TrainedModel};
 use hrapr_learn::mstransformer::model::MsModel;
@@ -45,6 +46,9 @@ pub enum AprKind {
     Posenet,
     /// MS-Transformer: one network for every scene of a multi-scene dataset folder.
     Mstransformer,
+    /// DFNet: pose regression trained with the feature field's synthetic views and direct
+    /// feature matching against it (`--field`).
+    Dfnet,
 }
 
 impl AprKind {
@@ -101,11 +105,12 @@ pub struct TrainArgs {
     /// re-estimate their BatchNorm statistics on the scene while the head trains.
     #[arg(long, requires = "train_from_stage")]
     pub adapt_bn: bool,
-    /// Epochs.
+    /// Epochs (DFNet: of the pose loss, before its feature-matching epochs) [default: 300;
+    /// mstransformer 30; dfnet 80].
     #[arg(
         long,
         default_value_t = 300,
-        default_value_if("apr", "mstransformer", "30")
+        default_value_ifs([("apr", "mstransformer", "30"), ("apr", "dfnet", "80")])
     )]
     pub epochs: usize,
     /// Batch size.
@@ -115,8 +120,8 @@ pub struct TrainArgs {
         default_value_if("apr", "mstransformer", "8")
     )]
     pub batch_size: usize,
-    /// Adam learning rate.
-    #[arg(long, default_value_t = 1e-4)]
+    /// Adam learning rate [default: 1e-4; dfnet 5e-4].
+    #[arg(long, default_value_t = 1e-4, default_value_if("apr", "dfnet", "5e-4"))]
     pub lr: f64,
     /// Adam weight decay.
     #[arg(
@@ -164,10 +169,86 @@ pub struct TrainArgs {
     #[arg(long)]
     #[serde(skip)]
     pub no_test_log: bool,
+    /// DFNet's settings (--apr dfnet).
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub dfnet: DfnetArgs,
     /// Retrain when the model exists.
     #[arg(long)]
     #[serde(skip)]
     pub overwrite: bool,
+}
+
+/// `hrapr train`'s settings of `--apr dfnet` (none given: every field's default).
+#[derive(Args, Debug, Clone, Default, serde::Serialize)]
+pub struct DfnetArgs {
+    /// With --apr dfnet: the feature field (`hrapr field train` on this dataset) that renders
+    /// the synthetic views and that predicted poses are matched against.
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub field: Option<PathBuf>,
+    /// DFNet: synthetic views rendered by the field per training image, at poses perturbed
+    /// uniformly within ±--synthetic-translation per axis and ±--synthetic-rotation about each
+    /// camera axis (random view synthesis; 0: none) [default: 1].
+    #[arg(long, value_name = "N")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub synthetic_views: Option<usize>,
+    /// DFNet: largest shift of a synthetic view's centre per axis, metres [default: 0.2, the
+    /// authors' indoor value].
+    #[arg(long, value_name = "M")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub synthetic_translation: Option<f64>,
+    /// DFNet: largest turn of a synthetic view about each camera axis, degrees [default: 10].
+    #[arg(long, value_name = "DEG")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub synthetic_rotation: Option<f64>,
+    /// DFNet: synthetic views' size HxW [default: half the dataset's images].
+    #[arg(long, value_name = "HxW")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub synthetic_size: Option<String>,
+    /// DFNet: epochs of direct feature matching after the pose epochs (0: none) [default: 10].
+    #[arg(long, value_name = "N")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub feature_epochs: Option<usize>,
+    /// DFNet: Adam learning rate of the feature-matching epochs [default: 1e-4].
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub feature_lr: Option<f64>,
+    /// DFNet: weight of the matching loss against a labelled batch's pose loss [default: 1].
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub feature_weight: Option<f64>,
+    /// DFNet: blur of the matching at its first epoch, render-grid pixels, falling to none at
+    /// the last [default: 4].
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub feature_blur: Option<f64>,
+    /// DFNet: also match the images of this split, without their labels (`test`: the queries,
+    /// as the authors' DFNet_dm).
+    #[arg(long, value_enum)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub unlabelled: Option<SplitArg>,
+    /// DFNet: match only the --unlabelled images, not the training images.
+    #[arg(long)]
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub no_match_train: bool,
+}
+
+impl DfnetArgs {
+    /// Whether any of DFNet's own settings is given.
+    pub(crate) fn any(&self) -> bool {
+        self.field.is_some()
+            || self.synthetic_views.is_some()
+            || self.synthetic_translation.is_some()
+            || self.synthetic_rotation.is_some()
+            || self.synthetic_size.is_some()
+            || self.feature_epochs.is_some()
+            || self.feature_lr.is_some()
+            || self.feature_weight.is_some()
+            || self.feature_blur.is_some()
+            || self.unlabelled.is_some()
+            || self.no_match_train
+    }
 }
 
 /// Resolves `--weights` to a file path or `none`.
@@ -198,6 +279,12 @@ pub fn resolve_weights(weights: &str, kind: EfficientNetKind) -> Result<String> 
 pub fn run_train(a: TrainArgs) -> Result<()> {
     if a.apr == AprKind::Mstransformer {
         return crate::mstransformer::run_train(a);
+    }
+    if a.apr == AprKind::Dfnet {
+        return crate::dfnet::run_train(a);
+    }
+    if a.dfnet.any() {
+        bail!("--field, --synthetic-*, --feature-*, --unlabelled and --no-match-train are DFNet's (--apr dfnet)");
     }
     if a.heads.is_some() || a.lr_step.is_some() {
         bail!("--heads and --lr-step are MS-Transformer's (--apr mstransformer)");
@@ -499,6 +586,9 @@ fn write_embeddings(
 /// Runs `hrapr predict`: the built-in APR's (or an MS-Transformer's) poses in HR-APR's pose
 /// format.
 pub fn run_predict(a: InferArgs) -> Result<()> {
+    if let Some(model) = a.model.as_ref().filter(|m| DfModelDir::is_dfnet(m)) {
+        return crate::dfnet::run_predict(&a, &model.clone());
+    }
     if let Some(model) = a.model.as_ref().filter(|m| MsModel::is_model_dir(m)) {
         return crate::mstransformer::run_predict(&a, &model.clone());
     }

@@ -20,6 +20,7 @@
 pub mod convert;
 pub mod db;
 pub mod demo;
+pub mod dfnet;
 pub mod eval;
 pub mod figures;
 pub mod gamma;

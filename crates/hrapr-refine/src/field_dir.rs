@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 use crate::dense::{DenseExtractor, Pca};
 use crate::field::{FeatureField, FieldConfig};
 use crate::fit::{FieldTrainConfig, FitRecord};
+use crate::frozen::FrozenField;
 use crate::refine::{FieldRefiner, PoseModeConfig};
 use crate::render::RenderConfig;
 use crate::RefineError;
@@ -182,6 +183,17 @@ impl LoadedField {
             )));
         }
         Ok(())
+    }
+
+    /// The field frozen at another render grid (`height × width`, the field's depth range and
+    /// samples): what renders DFNet's synthetic views.
+    pub fn frozen_at(&self, height: usize, width: usize) -> FrozenField {
+        let render = RenderConfig {
+            height,
+            width,
+            ..self.meta.render
+        };
+        FrozenField::new(&self.field, &self.meta.intrinsics, render)
     }
 
     /// The pose-mode refiner over this field.

@@ -275,6 +275,148 @@ impl FrozenField {
         )
     }
 
+    /// Every ray's composited colour at `pose`, `[H·W, 3]` in `[0, 1]` row-major in
+    /// [`grid_directions`] order: the field as a renderer of images (DFNet's synthetic views).
+    /// The same compositing as [`crate::render::render_view`]'s colour (test); only density and
+    /// colour are read, so it costs a fraction of a feature rendering.
+    ///
+    /// ```
+    /// use burn::tensor::Device;
+    /// use hrapr_geometry::{Intrinsics, Pose};
+    /// use hrapr_refine::{field::{FeatureField, FieldConfig}, frozen::FrozenField, render::RenderConfig};
+    /// let cfg = FieldConfig { resolutions: vec![4, 8], feature_dim: 2, bounds_min: [-1.0; 3], bounds_max: [1.0; 3], isotropic: false, background: false };
+    /// let field = FeatureField::new(&cfg, &Device::flex());
+    /// let k = Intrinsics { width: 80, height: 60, fx: 60.0, fy: 60.0, cx: 40.0, cy: 30.0 };
+    /// let render = RenderConfig { height: 6, width: 8, near: 0.1, far: 2.0, samples: 16 };
+    /// let frozen = FrozenField::new(&field, &k, render);
+    /// let pose = Pose::from_centre_wxyz([0.0, 0.0, -0.5], [1.0, 0.0, 0.0, 0.0]).unwrap();
+    /// let rgb = frozen.render_colour(&pose);
+    /// assert!(rgb.len() == 6 * 8 * 3 && rgb.iter().all(|v| (0.0..=1.0).contains(v)));
+    /// ```
+    pub fn render_colour(&self, pose: &Pose) -> Vec<f32> {
+        let rot = pose.rotation.to_rotation_matrix();
+        let m = rot.matrix();
+        let r: [[f32; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)] as f32));
+        let o = [
+            pose.centre.x as f32,
+            pose.centre.y as f32,
+            pose.centre.z as f32,
+        ];
+        let mut out = vec![0f32; self.dirs.len() * 3];
+        out.par_chunks_mut(3 * 64)
+            .enumerate()
+            .for_each(|(ci, chunk)| {
+                for (k, px) in chunk.chunks_exact_mut(3).enumerate() {
+                    let dc = self.dirs[ci * 64 + k];
+                    let dw: [f32; 3] = std::array::from_fn(|a| {
+                        r[a][0] * dc[0] + r[a][1] * dc[1] + r[a][2] * dc[2]
+                    });
+                    px.copy_from_slice(&self.colour_ray(o, dw));
+                }
+            });
+        out
+    }
+
+    /// One ray's composited colour (see [`Self::render_colour`]).
+    fn colour_ray(&self, o: [f32; 3], dw: [f32; 3]) -> [f32; 3] {
+        let cfg = &self.render;
+        let k_n = cfg.samples;
+        let step = ((cfg.far - cfg.near) / k_n as f64) as f32;
+        let len = (dw[0] * dw[0] + dw[1] * dw[1] + dw[2] * dw[2]).sqrt();
+        let sigmoid = |x: f32| 1.0 / (1.0 + (-x).exp());
+        let mut rgb = [0f32; 3];
+        let mut big_s = 0f32;
+        for k in 0..k_n {
+            let trans = (-big_s).exp();
+            if trans < self.cutoff {
+                break;
+            }
+            let z = (cfg.near as f32) + (k as f32 + 0.5) * step;
+            let p = [o[0] + dw[0] * z, o[1] + dw[1] * z, o[2] + dw[2] * z];
+            if !(0..3).all(|a| p[a] >= self.lo[a] && p[a] <= self.hi[a]) {
+                continue;
+            }
+            let raw = self.sample_colour(p);
+            let sigma = raw[0].max(0.0) + (-raw[0].abs()).exp().ln_1p();
+            let delta = if k + 1 < k_n { step } else { 1e3 } * len;
+            let sk = sigma * delta;
+            let w = trans - (-(big_s + sk)).exp();
+            for c in 0..3 {
+                rgb[c] += w * sigmoid(raw[1 + c]);
+            }
+            big_s += sk;
+        }
+        if let Some(bg) = self.background_colour(dw) {
+            let t_end = (-big_s).exp();
+            for c in 0..3 {
+                rgb[c] += t_end * sigmoid(bg[c]);
+            }
+        }
+        rgb
+    }
+
+    /// Density and colour logits at `p`: [`Self::sample`]'s first four channels.
+    fn sample_colour(&self, p: [f32; 3]) -> [f32; 4] {
+        let c = self.channels;
+        let mut raw = [0f32; 4];
+        for (grid, shape) in self.levels.iter().zip(&self.shapes) {
+            let mut base = [0usize; 3];
+            let mut frac = [0f32; 3];
+            for a in 0..3 {
+                let n = (shape.0[a] - 1) as f32;
+                let g = (p[a] - self.lo[a]) / (self.hi[a] - self.lo[a]) * n;
+                let gc = g.clamp(0.0, n - 1e-3);
+                let b = gc.floor();
+                base[a] = b as usize;
+                frac[a] = gc - b;
+            }
+            for corner in 0..8 {
+                let bits = [corner & 1, (corner >> 1) & 1, (corner >> 2) & 1];
+                let w: f32 = (0..3)
+                    .map(|a| if bits[a] == 1 { frac[a] } else { 1.0 - frac[a] })
+                    .product();
+                let idx = shape.index([base[0] + bits[0], base[1] + bits[1], base[2] + bits[2]]);
+                let v = &grid[idx * c..idx * c + 4];
+                for ch in 0..4 {
+                    raw[ch] += w * v[ch];
+                }
+            }
+        }
+        raw
+    }
+
+    /// The background's colour logits along world direction `dw`, if the field has one.
+    fn background_colour(&self, dw: [f32; 3]) -> Option<[f32; 3]> {
+        let grid = self.background.as_ref()?;
+        let cb = self.channels - 4 + 3;
+        let len = (dw[0] * dw[0] + dw[1] * dw[1] + dw[2] * dw[2])
+            .sqrt()
+            .max(1e-12);
+        let n = (BACKGROUND_RES - 1) as f32;
+        let mut base = [0usize; 3];
+        let mut frac = [0f32; 3];
+        for a in 0..3 {
+            let g = (dw[a] / len + 1.0) / 2.0 * n;
+            let gc = g.clamp(0.0, n - 1e-3);
+            let b = gc.floor();
+            base[a] = b as usize;
+            frac[a] = gc - b;
+        }
+        let mut out = [0f32; 3];
+        for corner in 0..8 {
+            let bits = [corner & 1, (corner >> 1) & 1, (corner >> 2) & 1];
+            let w: f32 = (0..3)
+                .map(|a| if bits[a] == 1 { frac[a] } else { 1.0 - frac[a] })
+                .product();
+            let idx =
+                BACKGROUND_SHAPE.index([base[0] + bits[0], base[1] + bits[1], base[2] + bits[2]]);
+            for ch in 0..3 {
+                out[ch] += w * grid[idx * cb + ch];
+            }
+        }
+        Some(out)
+    }
+
     /// Every ray's composited feature at `pose` and, with `grad`, its Jacobian with respect to
     /// the twist `(r, τ)` at zero.
     pub fn render(&self, pose: &Pose, grad: bool) -> RayFeatures {

@@ -21,6 +21,7 @@ pub mod field;
 pub mod field_dir;
 pub mod fit;
 pub mod frozen;
+pub mod matching;
 pub mod mlp;
 pub mod refine;
 pub mod render;

@@ -213,6 +213,70 @@ fn a_background_gives_the_same_gradient_by_hand_and_by_autodiff() {
     hand_gradient_equals_autodiff(problem);
 }
 
+/// The colour [`FrozenField::render_colour`] composites is burn's `render_view` colour, with
+/// and without a background.
+#[test]
+fn colour_rendering_equals_burns_render_view() {
+    use burn::tensor::{Tensor, TensorData};
+    use hrapr_refine::render::{directions_tensor, render_view};
+    let device = Device::flex();
+    for background in [false, true] {
+        let cfg = FieldConfig {
+            resolutions: vec![8, 16],
+            feature_dim: 4,
+            bounds_min: [-2.0, -2.0, -2.0],
+            bounds_max: [2.0, 2.0, 0.9],
+            isotropic: false,
+            background,
+        };
+        let mut field = smooth_field(&cfg, &device);
+        if background {
+            let (n, cb) = (8 * 8 * 8, cfg.background_channels());
+            let bg: Vec<f32> = (0..n * cb)
+                .map(|i| ((i % 7) as f32 * 0.8 - (i / cb % 5) as f32 * 0.6).sin())
+                .collect();
+            field.background = Some(burn::module::Param::from_tensor(Tensor::from_data(
+                TensorData::new(bg, [n, cb]),
+                &device,
+            )));
+        }
+        let (k, render) = problem_camera();
+        let pose = Pose::new(
+            Point3::new(0.05, -0.03, -0.9),
+            UnitQuaternion::from_euler_angles(0.05, -0.04, 0.02),
+        );
+        let hand = FrozenField::new(&field, &k, render)
+            .with_cutoff(0.0)
+            .render_colour(&pose);
+        let m = pose.rotation.to_rotation_matrix();
+        let r: Vec<f32> = (0..9).map(|i| m[(i / 3, i % 3)] as f32).collect();
+        let r = Tensor::<2>::from_data(TensorData::new(r, [3, 3]), &device);
+        let t = Tensor::<1>::from_data(
+            TensorData::new(
+                vec![
+                    pose.centre.x as f32,
+                    pose.centre.y as f32,
+                    pose.centre.z as f32,
+                ],
+                [3],
+            ),
+            &device,
+        );
+        let dirs = directions_tensor(&k, &render, &device);
+        let burn_rgb = hrapr_learn::data::to_vec(render_view(&field, r, t, &dirs, &render).rgb);
+        assert_eq!(hand.len(), burn_rgb.len());
+        let worst = hand
+            .iter()
+            .zip(&burn_rgb)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        let spread = burn_rgb.iter().fold(0f32, |m, v| m.max(*v))
+            - burn_rgb.iter().fold(1f32, |m, v| m.min(*v));
+        assert!(spread > 0.05, "a flat image tests nothing");
+        assert!(worst < 1e-5, "background {background}: off by {worst}");
+    }
+}
+
 fn hand_gradient_equals_autodiff(
     (refiner, exact, pose, target): (FieldRefiner, FrozenField, Pose, Vec<f32>),
 ) {

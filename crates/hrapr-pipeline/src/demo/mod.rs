@@ -51,9 +51,10 @@ pub struct DemoArgs {
     /// Samples per ray of the field and of refinement (the plan's: 48; NeFeS: 64).
     #[arg(long)]
     pub samples: Option<usize>,
-    /// The APR: `posenet` (the built-in PoseNet on the room) or `mstransformer` (one
+    /// The APR: `posenet` (the built-in PoseNet on the room), `mstransformer` (one
     /// MS-Transformer over the four indoor scenes, per-scene rows and their average as the
-    /// paper's Table II).
+    /// paper's Table II) or `dfnet` (DFNet on the room, trained against the field; E stays the
+    /// PoseNet, whose own poses `summary.json` gives as `posenet`).
     #[arg(long, value_enum, default_value = "posenet")]
     pub apr: AprKind,
     /// The scene of the built-in PoseNet's demo: `room` (7Scenes-sized) or `street`
@@ -85,7 +86,7 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
     if a.scene == "street" {
         anyhow::ensure!(
             a.apr == AprKind::Posenet,
-            "--scene street runs the built-in PoseNet; --apr mstransformer has its own indoor scenes"
+            "--scene street runs the built-in PoseNet; --apr mstransformer and --apr dfnet run indoors"
         );
         plan = plan.on_street(a.quick);
     }
@@ -106,6 +107,10 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
             let summary = run_one(&d, &plan, a.gpu, a.overwrite)?;
             (DemoOutcome::Room(Box::new(summary)), d.p("report.html"))
         }
+        AprKind::Dfnet => {
+            let summary = run_dfnet(&d, &plan, a.gpu, a.overwrite)?;
+            (DemoOutcome::Room(Box::new(summary)), d.p("report.html"))
+        }
         AprKind::Mstransformer => {
             let plan = MsDemoPlan::new(a.quick, plan);
             let summary = multi::run(&d, &plan, a.gpu, a.overwrite)?;
@@ -119,12 +124,17 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
     })
 }
 
-/// The room or the street with the built-in PoseNet as the APR.
-fn run_one(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<DemoSummary> {
-    let total = 10;
+/// Stages 1 and 2 of a one-scene demo: the generated scene and E (the PoseNet), returned as
+/// the dataset's folder, the dataset and the model's folder.
+fn scene_and_e(
+    d: &DemoPaths,
+    plan: &DemoPlan,
+    total: usize,
+    gpu: bool,
+    ow: bool,
+) -> Result<(PathBuf, Dataset, PathBuf)> {
     let name = plan.scene.name();
     let room = d.p(name);
-
     stage(
         1,
         total,
@@ -132,7 +142,6 @@ fn run_one(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<DemoSu
     );
     synth::run(plan.synth(room.clone(), ow))?;
     let ds = Dataset::open(&room)?;
-
     stage(
         2,
         total,
@@ -140,6 +149,14 @@ fn run_one(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<DemoSu
     );
     let model = d.p("model");
     learn::run_train(plan.train(room.clone(), model.clone(), gpu, ow))?;
+    Ok((room, ds, model))
+}
+
+/// The room or the street with the built-in PoseNet as the APR.
+fn run_one(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<DemoSummary> {
+    let total = 10;
+    let name = plan.scene.name();
+    let (room, ds, model) = scene_and_e(d, plan, total, gpu, ow)?;
 
     stage(
         3,
@@ -160,6 +177,85 @@ fn run_one(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<DemoSu
         gpu,
     };
     Ok(scene.run(plan, &ds, (4, total), ow)?.summary)
+}
+
+/// The room with DFNet as the APR: E (the PoseNet) is trained and gives the embeddings and
+/// G's backbone as in the PoseNet's demo, its own poses go to `posenet.txt`; the field is
+/// trained before the APR, since DFNet trains against it; DFNet's poses go to
+/// `predictions.txt` and the scene's stages run on them.
+fn run_dfnet(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<DemoSummary> {
+    let total = 13;
+    let name = plan.scene.name();
+    let (room, ds, model) = scene_and_e(d, plan, total, gpu, ow)?;
+    stage(3, total, "E's poses and embeddings of the test images");
+    predict_with_e(&room, &model, &d.p("posenet.txt"), d, gpu, ow)?;
+    stage(
+        4,
+        total,
+        "training the feature field (colour, G's features, depth)",
+    );
+    let field = train_field(d, plan, &room, &model, ow)?;
+    stage(
+        5,
+        total,
+        "training DFNet: pose loss, the field's synthetic views, feature matching on the training and the test images",
+    );
+    let dfnet = d.p("dfnet");
+    let train = plan.train_dfnet(room.clone(), field, dfnet.clone(), gpu, ow);
+    let setup = format!(
+        "DFNet on Lite0 (from stage {}), {} epochs of the pose loss on the training images and {} synthetic view(s) each, then {} of feature matching against the field on the training and the test images",
+        train.train_from_stage.unwrap_or(8),
+        train.epochs,
+        train.dfnet.synthetic_views.unwrap_or(1),
+        train.dfnet.feature_epochs.unwrap_or(10),
+    );
+    learn::run_train(train)?;
+    stage(6, total, "DFNet's poses of the test images");
+    learn::run_predict(learn::InferArgs {
+        model: Some(dfnet.clone()),
+        onnx: None,
+        onnx_io: Default::default(),
+        dataset: room.clone(),
+        split: learn::SplitArg::Test,
+        out: d.p("predictions.txt"),
+        embeddings: None,
+        batch: 16,
+        gpu,
+        engine: Default::default(),
+        scene: None,
+        overwrite: ow,
+    })?;
+    let label = format!("synthetic {name}");
+    let scene = SceneStages {
+        dir: d,
+        dataset: &room,
+        scene: name,
+        dataset_label: &label,
+        model: &model,
+        apr_kind: AprKind::Dfnet,
+        apr: "DFNet",
+        apr_setup: Some(setup),
+        gpu,
+    };
+    Ok(scene.run(plan, &ds, (7, total), ow)?.summary)
+}
+
+/// The scene's feature field into `field/` (G from E's backbone); its folder.
+fn train_field(
+    d: &DemoPaths,
+    plan: &DemoPlan,
+    dataset: &Path,
+    model: &Path,
+    ow: bool,
+) -> Result<PathBuf> {
+    let field = d.p("field");
+    refine::run_field(refine::FieldCommand::Train(plan.field(
+        dataset.to_path_buf(),
+        model.to_path_buf(),
+        field.clone(),
+        ow,
+    )))?;
+    Ok(field)
 }
 
 /// E's (the PoseNet's) poses of the test images into `poses` and their embeddings into the
@@ -267,13 +363,7 @@ impl SceneStages<'_> {
             total,
             "training the feature field (colour, G's features, depth)",
         );
-        let field = d.p("field");
-        refine::run_field(refine::FieldCommand::Train(plan.field(
-            dataset.clone(),
-            model.clone(),
-            field.clone(),
-            ow,
-        )))?;
+        let field = train_field(d, plan, &dataset, &model, ow)?;
 
         let inputs = RefineInputs {
             field,

@@ -3,7 +3,7 @@
 //! the room's demo trains it) gives S, a field of that scene refines, and the scene's rows
 //! join the average over scenes as in the paper's Table II.
 
-use super::summary::MethodRow;
+use super::summary::{posenet_metrics, MethodRow};
 use super::{predict_with_e, stage, DemoPaths, DemoSummary, MsDemoPlan, SceneStages};
 use crate::learn::{self, AprKind};
 use crate::synth;
@@ -325,28 +325,6 @@ pub(crate) fn run(
     )?;
     write_report(&d.p("report.html"), &summary)?;
     Ok(summary)
-}
-
-/// E's own poses (`posenet.txt`) on the queries the scene's summary evaluates (`eval_gt.txt`).
-fn posenet_metrics(sd: &DemoPaths) -> Result<Metrics> {
-    let poses = read_pose_file(&sd.p("posenet.txt"))?;
-    let gt = read_pose_file(&sd.p("eval_gt.txt"))?;
-    let errors = gt
-        .iter()
-        .map(|g| {
-            poses
-                .get(&g.name)
-                .map(|p| PoseError::between(p, &g.pose))
-                .with_context(|| {
-                    format!(
-                        "{} has no pose for `{}`",
-                        sd.p("posenet.txt").display(),
-                        g.name
-                    )
-                })
-        })
-        .collect::<Result<Vec<_>>>()?;
-    Metrics::from_errors(&errors).context("no query evaluated")
 }
 
 /// The APR's errors on every scene's evaluated queries, and those with S ≥ γ.

@@ -388,8 +388,43 @@ impl DemoPlan {
             calibration_holdout: Some("last".into()),
             gpu,
             no_test_log: false,
+            dfnet: Default::default(),
             overwrite,
         }
+    }
+
+    /// `hrapr train --apr dfnet`: DFNet with its whole recipe against the field — E's epochs
+    /// and rate for the pose loss, one synthetic view per training image at the authors'
+    /// indoor perturbation (±0.2 m, ±10°) rendered at half the image size, then 10 epochs of
+    /// feature matching on the training and the (unlabelled) test images, blurred at first as
+    /// the refiner's.
+    pub fn train_dfnet(
+        &self,
+        dataset: PathBuf,
+        field: PathBuf,
+        out: PathBuf,
+        gpu: bool,
+        overwrite: bool,
+    ) -> TrainArgs {
+        let mut a = self.train(dataset, out, gpu, overwrite);
+        a.apr = crate::learn::AprKind::Dfnet;
+        a.calibration_holdout = None;
+        a.train_from_stage = Some(8);
+        a.adapt_bn = false;
+        a.dfnet = crate::learn::DfnetArgs {
+            field: Some(field),
+            synthetic_views: Some(1),
+            synthetic_translation: Some(0.2),
+            synthetic_rotation: Some(10.0),
+            synthetic_size: Some(format!("{}x{}", self.size.1 / 2, self.size.0 / 2)),
+            feature_epochs: Some(10),
+            feature_lr: Some(1e-4),
+            feature_weight: Some(1.0),
+            feature_blur: Some(self.blur_sigma),
+            unlabelled: Some(SplitArg::Test),
+            no_match_train: false,
+        };
+        a
     }
 
     /// `hrapr field train`: the feature field, G from the model's backbone.

@@ -221,6 +221,10 @@ pub fn write(
     };
     for row in summary.rows() {
         let (name, note) = match row.kind {
+            RowKind::PoseNet => (
+                "the built-in PoseNet (E) alone, for comparison".to_string(),
+                String::new(),
+            ),
             RowKind::Apr => (format!("APR alone ({})", labels.apr), String::new()),
             RowKind::Filter => (
                 "filter: keep S ≥ γ".to_string(),

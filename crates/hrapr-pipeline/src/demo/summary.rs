@@ -30,6 +30,9 @@ pub struct DemoSummary {
     pub queries: usize,
     /// The APR alone.
     pub original: Metrics,
+    /// With `--apr dfnet`: the built-in PoseNet's own poses on the same queries.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub posenet: Option<Metrics>,
     /// The filter: retained share and metrics of the kept queries.
     pub filter: Option<FilterReport>,
     /// Hierarchical refinement, the paper's rule (live run).
@@ -62,6 +65,8 @@ pub struct DemoSummary {
 /// Which method a row of the results table is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum RowKind {
+    /// The built-in PoseNet on the same queries, when another APR is the demo's.
+    PoseNet,
     /// The APR alone.
     Apr,
     /// The filter S ≥ γ.
@@ -98,35 +103,45 @@ impl DemoSummary {
             metrics: Some(m.metrics),
             avg_steps: Some(m.avg_steps),
         };
-        vec![
-            SummaryRow {
-                kind: RowKind::Apr,
-                label: match self.apr {
-                    AprKind::Posenet => "APR (built-in PoseNet)",
-                    AprKind::Mstransformer => "APR (MS-Transformer)",
+        let posenet = self.posenet.map(|m| SummaryRow {
+            kind: RowKind::PoseNet,
+            label: "built-in PoseNet (E)",
+            metrics: Some(m),
+            avg_steps: None,
+        });
+        posenet
+            .into_iter()
+            .chain([
+                SummaryRow {
+                    kind: RowKind::Apr,
+                    label: match self.apr {
+                        AprKind::Posenet => "APR (built-in PoseNet)",
+                        AprKind::Mstransformer => "APR (MS-Transformer)",
+                        AprKind::Dfnet => "APR (DFNet)",
+                    },
+                    metrics: Some(self.original),
+                    avg_steps: None,
                 },
-                metrics: Some(self.original),
-                avg_steps: None,
-            },
-            SummaryRow {
-                kind: RowKind::Filter,
-                label: "filter S ≥ γ",
-                metrics: self.filter.as_ref().and_then(|f| f.metrics),
-                avg_steps: None,
-            },
-            row(RowKind::Uniform10, "refined, 10 steps", &self.uniform_10),
-            row(RowKind::Uniform50, "refined, ≤ 50 steps", &self.uniform_50),
-            row(
-                RowKind::Hierarchical,
-                "hierarchical (paper's rule)",
-                &self.hierarchical,
-            ),
-            row(
-                RowKind::Escalate,
-                "escalating (HR-APR + refiner)",
-                &self.escalate,
-            ),
-        ]
+                SummaryRow {
+                    kind: RowKind::Filter,
+                    label: "filter S ≥ γ",
+                    metrics: self.filter.as_ref().and_then(|f| f.metrics),
+                    avg_steps: None,
+                },
+                row(RowKind::Uniform10, "refined, 10 steps", &self.uniform_10),
+                row(RowKind::Uniform50, "refined, ≤ 50 steps", &self.uniform_50),
+                row(
+                    RowKind::Hierarchical,
+                    "hierarchical (paper's rule)",
+                    &self.hierarchical,
+                ),
+                row(
+                    RowKind::Escalate,
+                    "escalating (HR-APR + refiner)",
+                    &self.escalate,
+                ),
+            ])
+            .collect()
     }
 }
 
@@ -356,6 +371,10 @@ pub(crate) fn evaluate(
         apr,
         queries: scene.names.len(),
         original: report.original,
+        posenet: match apr {
+            AprKind::Dfnet => Some(posenet_metrics(d)?),
+            _ => None,
+        },
         filter,
         hierarchical: hier_row,
         escalate: esc_row,
@@ -391,4 +410,26 @@ pub(crate) fn evaluate(
         curves: c,
         coverage,
     })
+}
+
+/// E's own poses (`posenet.txt`) on the queries the scene's summary evaluates (`eval_gt.txt`).
+pub(crate) fn posenet_metrics(sd: &DemoPaths) -> Result<Metrics> {
+    let poses = read_pose_file(&sd.p("posenet.txt"))?;
+    let gt = read_pose_file(&sd.p("eval_gt.txt"))?;
+    let errors = gt
+        .iter()
+        .map(|g| {
+            poses
+                .get(&g.name)
+                .map(|p| PoseError::between(p, &g.pose))
+                .with_context(|| {
+                    format!(
+                        "{} has no pose for `{}`",
+                        sd.p("posenet.txt").display(),
+                        g.name
+                    )
+                })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    Metrics::from_errors(&errors).context("no query evaluated")
 }

@@ -17,6 +17,12 @@
 //!
 //! Images come in normalised with ImageNet's mean and deviation, as [`crate::data`] gives them
 //! (the authors' forward does the same normalisation itself).
+//!
+//! [`train`] trains hrapr's DFNet with the authors' ingredients against hrapr's scene model;
+//! [`pose`] converts its 3×4 output to and from poses.
+
+pub mod pose;
+pub mod train;
 
 use std::path::Path;
 

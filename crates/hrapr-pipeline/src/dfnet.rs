@@ -1,0 +1,280 @@
+//! `hrapr train --apr dfnet` and `hrapr predict` with a DFNet model: DFNet trained against the
+//! scene's feature field — synthetic views rendered by the field at perturbed training poses,
+//! and direct feature matching of the predicted poses against it, on the training images and
+//! optionally on unlabelled queries.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use hrapr_geometry::Pose;
+use hrapr_io::dataset::{frames_with_poses, load_rgb, Dataset, DatasetFrame, DatasetSplit};
+use hrapr_io::pose_file::write_pose_file;
+use hrapr_learn::data::ImageTransform;
+use hrapr_learn::dfnet::train::{train_dfnet, DfModel, DfTrainConfig, DfTrainData};
+use hrapr_learn::efficientnet::EfficientNetKind;
+use hrapr_learn::train::{median_errors, Progress};
+use hrapr_refine::field_dir::LoadedField;
+use hrapr_refine::matching::{render_image, FieldMatcher};
+use hrapr_refine::refine::PoseModeConfig;
+use image::RgbImage;
+use nalgebra::{UnitQuaternion, Vector3};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
+
+use crate::learn::{resolve_weights, InferArgs, TrainArgs};
+use crate::util::{progress, Record};
+
+const OUTPUTS: [&str; 3] = ["config.json", "dfnet.safetensors", "history.csv"];
+
+/// `pose` moved by a uniform draw in `±translation` metres per world axis and turned by a
+/// uniform draw in `±rotation_deg` about each camera axis (the authors' random view synthesis).
+///
+/// ```
+/// use hrapr_geometry::{Pose, PoseError};
+/// use rand::SeedableRng;
+/// let p = Pose::from_centre_wxyz([1.0, 2.0, 3.0], [0.9, 0.1, 0.3, -0.2]).unwrap();
+/// let mut rng = rand::rngs::StdRng::seed_from_u64(1);
+/// let q = hrapr_pipeline::dfnet::perturb_view(&p, 0.2, 10.0, &mut rng);
+/// let e = PoseError::between(&q, &p);
+/// assert!(e.translation_m <= 0.2 * 3f64.sqrt() && e.rotation_deg <= 10.0 * 3f64.sqrt());
+/// ```
+pub fn perturb_view(pose: &Pose, translation: f64, rotation_deg: f64, rng: &mut StdRng) -> Pose {
+    let mut u = || rng.random_range(-1.0..=1.0f64);
+    let shift = Vector3::new(u(), u(), u()) * translation;
+    let turn = Vector3::new(u(), u(), u()) * rotation_deg.to_radians();
+    Pose::new(
+        pose.centre + shift,
+        pose.rotation * UnitQuaternion::from_scaled_axis(turn),
+    )
+}
+
+fn parse_size(s: &str) -> Result<(usize, usize)> {
+    let (h, w) = s
+        .split_once(['x', 'X'])
+        .with_context(|| format!("--synthetic-size `{s}`: expected HxW, such as 120x160"))?;
+    let (h, w): (usize, usize) = (
+        h.trim().parse().context("--synthetic-size: height")?,
+        w.trim().parse().context("--synthetic-size: width")?,
+    );
+    if h < 8 || w < 8 {
+        bail!("--synthetic-size {s}: at least 8x8");
+    }
+    Ok((h, w))
+}
+
+/// `hrapr train --apr dfnet`.
+pub fn run_train(a: TrainArgs) -> Result<()> {
+    if a.full || a.calibration_holdout.is_some() || a.fixed_weights || a.heads.is_some() {
+        bail!(
+            "--apr dfnet trains from --train-from-stage K (default 8) on the pretrained Lite0: \
+             --full, --calibration-holdout, --fixed-weights and --heads are other APRs'"
+        );
+    }
+    if a.backbone != "lite0" {
+        bail!("--apr dfnet trains on lite0 (VGG-16's ImageNet weights ship in no registry package; load an authors' VGG-16 checkpoint instead)");
+    }
+    if a.crop > a.resize {
+        bail!("--crop {} is larger than --resize {}", a.crop, a.resize);
+    }
+    let d = a.dfnet.clone();
+    let Some(field_dir) = d.field.clone() else {
+        bail!("--apr dfnet needs --field: the feature field (`hrapr field train`) of this dataset");
+    };
+    let cfg = DfTrainConfig {
+        from_stage: a.train_from_stage.map_or(8, usize::from),
+        adapt_bn: a.adapt_bn,
+        epochs: a.epochs,
+        feature_epochs: d.feature_epochs.unwrap_or(10),
+        batch_size: a.batch_size,
+        lr: a.lr,
+        feature_lr: d.feature_lr.unwrap_or(1e-4),
+        weight_decay: a.weight_decay,
+        feature_weight: d.feature_weight.unwrap_or(1.0),
+        feature_blur: d.feature_blur.unwrap_or(4.0),
+        aug_copies: a.aug_copies,
+        seed: a.seed,
+    };
+    let views = d.synthetic_views.unwrap_or(1);
+    let (shift, turn) = (
+        d.synthetic_translation.unwrap_or(0.2),
+        d.synthetic_rotation.unwrap_or(10.0),
+    );
+    if !(shift >= 0.0 && shift.is_finite() && (0.0..=180.0).contains(&turn)) {
+        bail!("--synthetic-translation must be ≥ 0 m and --synthetic-rotation within 0..=180°");
+    }
+    let record = Record::inside(
+        &a.out,
+        "train",
+        &a,
+        &[("the dataset", &a.dataset), ("the field", &field_dir)],
+    )?;
+    let outputs: Vec<PathBuf> = OUTPUTS.iter().map(|f| a.out.join(f)).collect();
+    if record.reuse(
+        &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
+        a.overwrite,
+    ) {
+        return Ok(());
+    }
+    for f in &outputs {
+        let _ = std::fs::remove_file(f);
+    }
+    let ds = Dataset::open(&a.dataset)?;
+    let weights = resolve_weights(&a.weights, EfficientNetKind::Lite0)?;
+    let device = hrapr_learn::device::select(a.gpu)?;
+    let field = LoadedField::load(&field_dir, &device)?;
+    field.check_dataset(&ds)?;
+
+    // Random view synthesis: the field renders each training image's perturbed poses.
+    let size = match &d.synthetic_size {
+        Some(s) => parse_size(s)?,
+        None => (
+            (field.meta.intrinsics.height as usize / 2).max(8),
+            (field.meta.intrinsics.width as usize / 2).max(8),
+        ),
+    };
+    let mut rng = StdRng::seed_from_u64(a.seed ^ 0x5157);
+    let poses: Vec<Pose> = (0..views)
+        .flat_map(|_| ds.train.iter().map(|f| f.pose).collect::<Vec<_>>())
+        .map(|p| perturb_view(&p, shift, turn, &mut rng))
+        .collect();
+    let t = Instant::now();
+    let synthetic: Vec<(RgbImage, Pose)> = if poses.is_empty() {
+        Vec::new()
+    } else {
+        let frozen = field.frozen_at(size.0, size.1);
+        let pb = progress(poses.len() as u64, "synthetic views");
+        let out = poses
+            .iter()
+            .map(|p| {
+                pb.inc(1);
+                (render_image(&frozen, p), *p)
+            })
+            .collect();
+        pb.finish_and_clear();
+        out
+    };
+    if !synthetic.is_empty() {
+        tracing::info!(
+            "rendered {} synthetic views at {}x{} in {:.1} s",
+            synthetic.len(),
+            size.0,
+            size.1,
+            t.elapsed().as_secs_f64()
+        );
+    }
+
+    // Direct feature matching: G's maps of the matched images against the field.
+    let unlabelled: &[DatasetFrame] = match d.unlabelled {
+        Some(s) => ds.frames(DatasetSplit::from(s)),
+        None => &ds.train[..0],
+    };
+    if d.no_match_train && unlabelled.is_empty() {
+        bail!("--no-match-train leaves nothing to match: give --unlabelled test");
+    }
+    let mut matched: Vec<DatasetFrame> = Vec::new();
+    if cfg.feature_epochs > 0 {
+        if !d.no_match_train {
+            matched.extend(ds.train.iter().cloned());
+        }
+        matched.extend(unlabelled.iter().cloned());
+    }
+    let refiner = field.refiner(PoseModeConfig::indoor());
+    let matcher = if matched.is_empty() {
+        None
+    } else {
+        let t = Instant::now();
+        let pb = progress(matched.len() as u64, "G maps");
+        let images: Vec<RgbImage> = matched
+            .par_iter()
+            .map(|f| {
+                pb.inc(1);
+                load_rgb(f)
+            })
+            .collect::<Result<_, _>>()?;
+        let m = FieldMatcher::new(&refiner, &images);
+        pb.finish_and_clear();
+        tracing::info!(
+            "G maps of {} images to match in {:.1} s",
+            matched.len(),
+            t.elapsed().as_secs_f64()
+        );
+        Some(m)
+    };
+    let data = DfTrainData {
+        train: &ds.train,
+        synthetic: &synthetic,
+        matched: &matched,
+        matched_unlabelled: if cfg.feature_epochs > 0 {
+            unlabelled.len()
+        } else {
+            0
+        },
+        matcher: matcher
+            .as_ref()
+            .map(|m| m as &dyn hrapr_learn::dfnet::train::FeatureMatcher),
+        validation: &ds.test,
+    };
+    let transform = ImageTransform {
+        resize_short: a.resize,
+        crop: a.crop,
+        jitter: a.jitter,
+    };
+    tracing::info!(
+        "training DFNet (Lite0 from stage {}{}) on {} training images, {} synthetic views, matching {} images ({} unlabelled) for {} epochs",
+        cfg.from_stage,
+        if cfg.adapt_bn { ", BatchNorm adapted" } else { "" },
+        ds.train.len(),
+        synthetic.len(),
+        matched.len(),
+        data.matched_unlabelled,
+        cfg.feature_epochs,
+    );
+    let report = train_dfnet(
+        &data,
+        &cfg,
+        transform,
+        (weights != "none").then(|| Path::new(&weights)),
+        &a.dataset.display().to_string(),
+        &a.out,
+        &device,
+        Progress::Bars,
+    )?;
+    let last = report.history.last().context("no epoch ran")?;
+    tracing::info!(
+        "trained in {:.0} s (backbone pass {:.0} s); test median {:.3} m / {:.2}°; wrote {}",
+        report.train_secs + report.cache_secs,
+        report.cache_secs,
+        last.val_median_t_m,
+        last.val_median_r_deg,
+        a.out.display()
+    );
+    record.done()
+}
+
+/// `hrapr predict --model DFNET`.
+pub fn run_predict(a: &InferArgs, model: &Path) -> Result<()> {
+    if a.embeddings.is_some() || a.scene.is_some() {
+        bail!("a DFNet gives poses only: --embeddings and --scene are other models'");
+    }
+    let record = a.record("predict")?;
+    if record.reuse(&[a.out.as_path()], a.overwrite) {
+        return Ok(());
+    }
+    let device = hrapr_learn::device::select(a.gpu)?;
+    let net = DfModel::load(model, &device)?;
+    let ds = Dataset::open(&a.dataset)?;
+    let frames = ds.frames(a.split.into());
+    let poses = net.predict(frames, Progress::Bars)?;
+    let list = frames_with_poses(frames, Some(&poses))?;
+    write_pose_file(&a.out, &list)?;
+    let gt: Vec<Pose> = frames.iter().map(|f| f.pose).collect();
+    let (t, r) = median_errors(&poses, &gt);
+    tracing::info!(
+        "wrote {} ({} poses; median {t:.3} m / {r:.2}° against the dataset's poses)",
+        a.out.display(),
+        list.len()
+    );
+    record.done()
+}
