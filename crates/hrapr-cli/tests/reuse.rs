@@ -1,7 +1,8 @@
 //! Stage reuse, stage by stage: an unchanged rerun reuses the outputs, a changed setting or a
 //! changed input file recomputes them (and says why), and `--overwrite` always recomputes. One
 //! tiny generated room runs through synth → train → predict → extract → db build → score →
-//! gamma → field train → refine, with the scores of each step checked by a rerun.
+//! gamma → field train → DFNet's train and predict → refine, with the scores of each step
+//! checked by a rerun.
 
 use std::path::{Path, PathBuf};
 
@@ -278,6 +279,57 @@ fn every_stage_reuses_only_what_its_inputs_and_settings_made() {
         s(&field),
     ]);
     check_stage(&ft, &[field.join("field.json")], &["--steps", "4"], None);
+
+    // DFNet against that field: synthetic views and feature matching, then its predictions.
+    let dfnet = p("dfnet");
+    let mut df = strings(&[
+        "train",
+        "--apr",
+        "dfnet",
+        "--weights",
+        "none",
+        "--epochs",
+        "1",
+        "--feature-epochs",
+        "1",
+        "--synthetic-size",
+        "12x16",
+        "--resize",
+        "64",
+        "--crop",
+        "48",
+        "--batch-size",
+        "8",
+        "--field",
+    ]);
+    df.extend([
+        s(&field),
+        "--dataset".into(),
+        s(&room),
+        "--out".into(),
+        s(&dfnet),
+    ]);
+    check_stage(
+        &df,
+        &[dfnet.join("config.json"), dfnet.join("dfnet.safetensors")],
+        &["--feature-epochs", "2"],
+        None,
+    );
+    let dfnet_pred = p("dfnet_test.txt");
+    let mut dp = strings(&["predict", "--model"]);
+    dp.extend([
+        s(&dfnet),
+        "--dataset".into(),
+        s(&room),
+        "--out".into(),
+        s(&dfnet_pred),
+    ]);
+    check_stage(
+        &dp,
+        std::slice::from_ref(&dfnet_pred),
+        &["--split", "train"],
+        None,
+    );
 
     let out = p("refine");
     let mut refine = strings(&["refine", "--steps", "2", "--limit", "2", "--field"]);

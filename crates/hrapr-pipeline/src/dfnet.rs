@@ -89,7 +89,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         feature_epochs: d.feature_epochs.unwrap_or(10),
         batch_size: a.batch_size,
         lr: a.lr,
-        feature_lr: d.feature_lr.unwrap_or(1e-4),
+        feature_lr: d.feature_lr.unwrap_or(5e-4),
         weight_decay: a.weight_decay,
         feature_weight: d.feature_weight.unwrap_or(1.0),
         feature_blur: d.feature_blur.unwrap_or(4.0),

@@ -149,8 +149,8 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 0.3)]
     pub jitter: f32,
     /// Frozen and partial modes: augmented views cached per training image besides the
-    /// centred one.
-    #[arg(long, default_value_t = 2)]
+    /// centred one [default: 2; dfnet 0, whose synthetic views add other poses instead].
+    #[arg(long, default_value_t = 2, default_value_if("apr", "dfnet", "0"))]
     pub aug_copies: usize,
     /// Seed.
     #[arg(long, default_value_t = 0)]
@@ -210,7 +210,8 @@ pub struct DfnetArgs {
     #[arg(long, value_name = "N")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub feature_epochs: Option<usize>,
-    /// DFNet: Adam learning rate of the feature-matching epochs [default: 1e-4].
+    /// DFNet: Adam learning rate of the first feature-matching epoch, falling linearly to a
+    /// tenth of it at the last [default: 5e-4].
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub feature_lr: Option<f64>,

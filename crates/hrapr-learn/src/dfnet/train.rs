@@ -77,7 +77,8 @@ pub struct DfTrainConfig {
     pub batch_size: usize,
     /// Adam learning rate of the pose epochs.
     pub lr: f64,
-    /// Adam learning rate of the feature-matching epochs.
+    /// Adam learning rate of the first feature-matching epoch; it falls linearly to a tenth of
+    /// it at the last, so that the last epochs settle rather than jitter.
     pub feature_lr: f64,
     /// Adam weight decay.
     pub weight_decay: f64,
@@ -102,7 +103,7 @@ impl Default for DfTrainConfig {
             feature_epochs: 10,
             batch_size: 64,
             lr: 5e-4,
-            feature_lr: 1e-4,
+            feature_lr: 5e-4,
             weight_decay: 5e-4,
             feature_weight: 1.0,
             feature_blur: 4.0,
@@ -442,6 +443,12 @@ pub fn train_dfnet(
             } else {
                 0.0
             };
+            let lr = if feature_epochs > 1 {
+                let f = (k - 1) as f64 / (feature_epochs - 1) as f64;
+                cfg.feature_lr * (1.0 - 0.9 * f)
+            } else {
+                cfg.feature_lr
+            };
             let mut items: Vec<usize> = (0..matched.len()).collect();
             items.shuffle(&mut rng);
             let mut labelled_batches = order.chunks(batch).cycle();
@@ -473,7 +480,7 @@ pub fn train_dfnet(
                     pl + surrogate
                 };
                 let grads = GradientsParams::from_grads(loss.backward(), &head);
-                head = optim.step(cfg.feature_lr, head, grads);
+                head = optim.step(lr, head, grads);
             }
         }
         let (vt, vr) = if val_poses.is_empty() {

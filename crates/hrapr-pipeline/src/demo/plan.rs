@@ -393,11 +393,14 @@ impl DemoPlan {
         }
     }
 
-    /// `hrapr train --apr dfnet`: DFNet with its whole recipe against the field — E's epochs
-    /// and rate for the pose loss, one synthetic view per training image at the authors'
-    /// indoor perturbation (±0.2 m, ±10°) rendered at half the image size, then 10 epochs of
-    /// feature matching on the training and the (unlabelled) test images, blurred at first as
-    /// the refiner's.
+    /// `hrapr train --apr dfnet`: DFNet with its whole recipe against the field — the head
+    /// convolution trained with the pose head (from stage 8) for half E's epochs at E's rate,
+    /// one synthetic view per training image at the authors' indoor perturbation (±0.2 m,
+    /// ±10°) rendered at half the image size, then 10 epochs of feature matching on the
+    /// training and the (unlabelled) test images, blurred at first as the refiner's. Training
+    /// the head convolution's weights beats re-estimating its BatchNorm statistics alone
+    /// (docs/results.md, "DFNet on the room"), and half the epochs keep the demo within its
+    /// time.
     pub fn train_dfnet(
         &self,
         dataset: PathBuf,
@@ -408,6 +411,7 @@ impl DemoPlan {
     ) -> TrainArgs {
         let mut a = self.train(dataset, out, gpu, overwrite);
         a.apr = crate::learn::AprKind::Dfnet;
+        a.epochs = (self.epochs / 2).max(1);
         a.calibration_holdout = None;
         a.train_from_stage = Some(8);
         a.adapt_bn = false;
@@ -418,7 +422,7 @@ impl DemoPlan {
             synthetic_rotation: Some(10.0),
             synthetic_size: Some(format!("{}x{}", self.size.1 / 2, self.size.0 / 2)),
             feature_epochs: Some(10),
-            feature_lr: Some(1e-4),
+            feature_lr: Some(5e-4),
             feature_weight: Some(1.0),
             feature_blur: Some(self.blur_sigma),
             unlabelled: Some(SplitArg::Test),
