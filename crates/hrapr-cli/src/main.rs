@@ -42,13 +42,14 @@ enum Command {
     /// Generate a procedural relocalisation dataset (room, street, or several indoor scenes) in a
     /// real layout.
     Synth(cmd::synth::SynthArgs),
-    /// Train the built-in PoseNet (feature extractor E and APR) on a dataset's training split, or
-    /// MS-Transformer on every scene of a multi-scene dataset (`--apr mstransformer`).
+    /// Train the built-in PoseNet (feature extractor E and APR) on a dataset's training split,
+    /// MS-Transformer on every scene of a multi-scene dataset (`--apr mstransformer`), or DFNet
+    /// against the scene's feature field (`--apr dfnet --field FIELD`).
     Train(cmd::learn::TrainArgs),
     /// Embeddings of a dataset split from a trained model, as an [N, 1024] .npy.
     Extract(cmd::learn::InferArgs),
-    /// Poses of a dataset split from a trained model (the built-in APR, or MS-Transformer on a
-    /// multi-scene dataset), in HR-APR's format.
+    /// Poses of a dataset split from a trained model (the built-in APR, DFNet, or
+    /// MS-Transformer on a multi-scene dataset), in HR-APR's format.
     Predict(cmd::learn::InferArgs),
     /// A model folder from an APR's published checkpoint (MS-Transformer's, in its authors'
     /// layout), for `hrapr predict`.

@@ -65,10 +65,12 @@ pub struct TrainArgs {
     /// --scene indoor`).
     #[arg(long)]
     pub dataset: PathBuf,
-    /// The APR: `posenet` (E and the built-in APR) or `mstransformer` (the paper's multi-scene
+    /// The APR: `posenet` (E and the built-in APR), `mstransformer` (the paper's multi-scene
     /// APR, trained on a fixed backbone whose two activation maps are computed once per view;
     /// its defaults are the authors': 30 epochs, batch 8, weight decay 1e-4, learning rate
-    /// × 0.1 after every third of the epochs).
+    /// × 0.1 after every third of the epochs) or `dfnet` (DFNet on Lite0 from stage 8 —
+    /// --train-from-stage, --adapt-bn — trained against --field: pose loss, synthetic views,
+    /// feature matching).
     #[arg(long, value_enum, default_value = "posenet")]
     #[serde(skip_serializing_if = "AprKind::is_posenet")]
     pub apr: AprKind,
