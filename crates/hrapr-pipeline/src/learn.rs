@@ -108,11 +108,11 @@ pub struct TrainArgs {
     #[arg(long, requires = "train_from_stage")]
     pub adapt_bn: bool,
     /// Epochs (DFNet: of the pose loss, before its feature-matching epochs) [default: 300;
-    /// mstransformer 30; dfnet 80].
+    /// mstransformer 30; dfnet 40].
     #[arg(
         long,
         default_value_t = 300,
-        default_value_ifs([("apr", "mstransformer", "30"), ("apr", "dfnet", "80")])
+        default_value_ifs([("apr", "mstransformer", "30"), ("apr", "dfnet", "40")])
     )]
     pub epochs: usize,
     /// Batch size.

@@ -99,7 +99,7 @@ impl Default for DfTrainConfig {
         DfTrainConfig {
             from_stage: 8,
             adapt_bn: false,
-            epochs: 80,
+            epochs: 40,
             feature_epochs: 10,
             batch_size: 64,
             lr: 5e-4,
