@@ -5,24 +5,8 @@
 
 use assert_cmd::Command;
 use hrapr_io::pose_file::read_pose_file;
-use std::path::Path;
-
-/// Median of the camera-centre distances between `poses` and `gt` over `gt`'s images.
-fn median_translation(poses: &Path, gt: &Path) -> f64 {
-    let p = read_pose_file(poses).unwrap();
-    let g = read_pose_file(gt).unwrap();
-    let mut d: Vec<f64> = g
-        .iter()
-        .map(|e| (p.get(&e.name).unwrap().centre - e.pose.centre).norm())
-        .collect();
-    d.sort_by(f64::total_cmp);
-    let n = d.len();
-    if n % 2 == 1 {
-        d[n / 2]
-    } else {
-        (d[n / 2 - 1] + d[n / 2]) / 2.0
-    }
-}
+mod common;
+use common::median_translation;
 
 #[test]
 fn quick_dfnet_demo_reports_dfnet_against_the_posenet() {

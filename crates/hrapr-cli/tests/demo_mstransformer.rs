@@ -4,31 +4,10 @@
 //! pretrained Lite0 weights (fetched from PyPI into the cache on first use).
 
 use assert_cmd::Command;
-use hrapr_io::pose_file::read_pose_file;
-use std::path::Path;
+mod common;
+use common::median_translation;
 
 const SCENES: [&str; 4] = ["chess", "fire", "kitchen", "stairs"];
-
-/// Median of the camera-centre distances between `poses` and `gt` over `gt`'s images.
-fn median_translation(poses: &Path, gt: &Path) -> f64 {
-    let p = read_pose_file(poses).unwrap();
-    let g = read_pose_file(gt).unwrap();
-    let mut d: Vec<f64> = g
-        .iter()
-        .map(|e| {
-            let q = p.get(&e.name).unwrap();
-            let (a, b) = (q.centre, e.pose.centre);
-            ((a.x - b.x).powi(2) + (a.y - b.y).powi(2) + (a.z - b.z).powi(2)).sqrt()
-        })
-        .collect();
-    d.sort_by(f64::total_cmp);
-    let n = d.len();
-    if n % 2 == 1 {
-        d[n / 2]
-    } else {
-        (d[n / 2 - 1] + d[n / 2]) / 2.0
-    }
-}
 
 fn close(a: f64, b: f64, what: &str) {
     assert!((a - b).abs() < 1e-9, "{what}: {a} vs {b}");

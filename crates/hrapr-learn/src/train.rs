@@ -541,7 +541,7 @@ impl Cache {
     /// the renderings a DFNet trains on. On tract on the CPU, elsewhere on burn.
     pub(crate) fn of_images(
         backbone: &EfficientNet,
-        images: &[image::RgbImage],
+        images: &[&image::RgbImage],
         transform: &crate::data::ImageTransform,
         from_block: Option<usize>,
         device: &Device,
@@ -585,17 +585,17 @@ impl Cache {
         Ok(Cache { data, dims })
     }
 
-    /// No items, of `dims` each.
-    pub(crate) fn empty(dims: [usize; 3]) -> Cache {
-        Cache {
-            data: Vec::new(),
-            dims,
+    /// The items `picks` names as `(part, item)` of `parts` (all of the same dims), in order.
+    pub(crate) fn gather(parts: &[&Cache], picks: &[(usize, usize)]) -> Cache {
+        let dims = parts.first().map_or([0; 3], |c| c.dims);
+        let width: usize = dims.iter().product();
+        let mut data = Vec::with_capacity(picks.len() * width);
+        for &(part, item) in picks {
+            let c = parts[part];
+            debug_assert_eq!(c.dims, dims);
+            data.extend_from_slice(&c.data[item * width..(item + 1) * width]);
         }
-    }
-
-    /// `[C, H, W]` of one item.
-    pub(crate) fn dims(&self) -> [usize; 3] {
-        self.dims
+        Cache { data, dims }
     }
 
     /// The items of `self` followed by those of `other` (same dims).

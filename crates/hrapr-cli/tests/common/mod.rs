@@ -63,3 +63,21 @@ pub fn run_err(args: &[&str]) -> String {
 pub fn f(dir: &std::path::Path, rel: &str) -> String {
     dir.join(rel).display().to_string()
 }
+
+/// Median of the camera-centre distances between the poses of pose file `poses` and those of
+/// `gt` over `gt`'s images.
+pub fn median_translation(poses: &std::path::Path, gt: &std::path::Path) -> f64 {
+    let p = hrapr_io::pose_file::read_pose_file(poses).unwrap();
+    let g = hrapr_io::pose_file::read_pose_file(gt).unwrap();
+    let mut d: Vec<f64> = g
+        .iter()
+        .map(|e| (p.get(&e.name).unwrap().centre - e.pose.centre).norm())
+        .collect();
+    d.sort_by(f64::total_cmp);
+    let n = d.len();
+    if n % 2 == 1 {
+        d[n / 2]
+    } else {
+        (d[n / 2 - 1] + d[n / 2]) / 2.0
+    }
+}

@@ -325,7 +325,7 @@ pub fn train_dfnet(
         device,
         &pb,
     )?;
-    let synthetic_images: Vec<RgbImage> = data.synthetic.iter().map(|(i, _)| i.clone()).collect();
+    let synthetic_images: Vec<&RgbImage> = data.synthetic.iter().map(|(i, _)| i).collect();
     let synthetic = Cache::of_images(
         &backbone,
         &synthetic_images,
@@ -334,28 +334,32 @@ pub fn train_dfnet(
         device,
         &pb,
     )?;
-    let validation = Cache::of(
-        &backbone,
-        data.validation,
-        &transform,
-        cfg.seed,
-        1,
-        Some(from_block),
-        device,
-        &pb,
-    )?;
-    // Matched images are mostly training or validation frames, whose centred views are
-    // cached already: only the others go through the backbone.
-    let known: HashMap<&Path, (bool, usize)> = data
+    let centred = |frames: &[DatasetFrame]| {
+        Cache::of(
+            &backbone,
+            frames,
+            &transform,
+            cfg.seed,
+            1,
+            Some(from_block),
+            device,
+            &pb,
+        )
+    };
+    let validation = centred(data.validation)?;
+    // Matched images are mostly training or validation frames, whose centred views (the first
+    // of `real`'s views, and `validation`) are cached already: only the others go through
+    // the backbone.
+    let known: HashMap<&Path, (usize, usize)> = data
         .train
         .iter()
         .enumerate()
-        .map(|(i, f)| (f.image.as_path(), (true, i)))
+        .map(|(i, f)| (f.image.as_path(), (0, i)))
         .chain(
             data.validation
                 .iter()
                 .enumerate()
-                .map(|(i, f)| (f.image.as_path(), (false, i))),
+                .map(|(i, f)| (f.image.as_path(), (1, i))),
         )
         .collect();
     let others: Vec<DatasetFrame> = data
@@ -365,32 +369,20 @@ pub fn train_dfnet(
         .cloned()
         .collect();
     pb.inc_length(others.len() as u64);
-    let extra = Cache::of(
-        &backbone,
-        &others,
-        &transform,
-        cfg.seed,
-        1,
-        Some(from_block),
-        device,
-        &pb,
-    )?;
+    let extra = centred(&others)?;
     pb.finish_and_clear();
-    let mut next_extra = 0;
-    let mut pieces = Vec::with_capacity(data.matched.len());
-    for f in data.matched {
-        pieces.push(match known.get(f.image.as_path()) {
-            Some(&(true, i)) => real.subset(&[i]),
-            Some(&(false, i)) => validation.subset(&[i]),
-            None => {
-                next_extra += 1;
-                extra.subset(&[next_extra - 1])
-            }
-        });
-    }
-    let matched = pieces
+    let mut next_extra = 0..;
+    let picks: Vec<(usize, usize)> = data
+        .matched
         .iter()
-        .fold(Cache::empty(real.dims()), |acc, c| acc.concat(c));
+        .map(|f| {
+            known
+                .get(f.image.as_path())
+                .copied()
+                .unwrap_or_else(|| (2, next_extra.next().expect("unbounded")))
+        })
+        .collect();
+    let matched = Cache::gather(&[&real, &validation, &extra], &picks);
     let cache_secs = t0.elapsed().as_secs_f64();
     let labelled = real.concat(&synthetic);
     let labels: Vec<[f32; 12]> = (0..views)

@@ -211,20 +211,7 @@ fn run_dfnet(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<Demo
     );
     learn::run_train(train)?;
     stage(6, total, "DFNet's poses of the test images");
-    learn::run_predict(learn::InferArgs {
-        model: Some(dfnet.clone()),
-        onnx: None,
-        onnx_io: Default::default(),
-        dataset: room.clone(),
-        split: learn::SplitArg::Test,
-        out: d.p("predictions.txt"),
-        embeddings: None,
-        batch: 16,
-        gpu,
-        engine: Default::default(),
-        scene: None,
-        overwrite: ow,
-    })?;
+    predict_test(&room, &dfnet, &d.p("predictions.txt"), None, gpu, ow)?;
     let label = format!("synthetic {name}");
     let scene = SceneStages {
         dir: d,
@@ -268,6 +255,20 @@ fn predict_with_e(
     gpu: bool,
     ow: bool,
 ) -> Result<()> {
+    let embeddings = d.p("test_features.npy");
+    predict_test(dataset, model, poses, Some(&embeddings), gpu, ow)
+}
+
+/// `hrapr predict` of a model's poses of the test images into `poses` (and, for E, their
+/// embeddings into `embeddings`).
+fn predict_test(
+    dataset: &Path,
+    model: &Path,
+    poses: &Path,
+    embeddings: Option<&Path>,
+    gpu: bool,
+    ow: bool,
+) -> Result<()> {
     learn::run_predict(learn::InferArgs {
         model: Some(model.to_path_buf()),
         onnx: None,
@@ -275,7 +276,7 @@ fn predict_with_e(
         dataset: dataset.to_path_buf(),
         split: learn::SplitArg::Test,
         out: poses.to_path_buf(),
-        embeddings: Some(d.p("test_features.npy")),
+        embeddings: embeddings.map(Path::to_path_buf),
         batch: 16,
         gpu,
         engine: Default::default(),
