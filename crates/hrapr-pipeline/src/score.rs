@@ -4,11 +4,11 @@ use crate::util::{given, Record};
 use anyhow::{bail, Result};
 use clap::Args;
 use hrapr_io::features::read_features;
-use hrapr_io::pose_file::read_pose_file;
+use hrapr_io::pose_file::{read_pose_file, write_pose_file};
 use hrapr_io::similarity::write_similarity_file;
 use hrapr_io::similarity_details::{write_similarity_details, SimilarityDetail};
-use hrapr_io::SimilarityList;
-use hrapr_uncertainty::{FeatureDb, ScoreConfig, SimilarityScorer};
+use hrapr_io::{PoseList, SimilarityList};
+use hrapr_uncertainty::{fallback, FeatureDb, ScoreConfig, SimilarityScorer};
 use std::path::PathBuf;
 
 /// Arguments of `hrapr score`.
@@ -38,11 +38,24 @@ pub struct ScoreArgs {
     /// Also write a CSV with the neighbour count and best-matching database image per query.
     #[arg(long)]
     pub details: Option<PathBuf>,
+    /// Also write the retrieval fallback's starting poses to this pose file: the APR's pose
+    /// where S ≥ --fallback-gamma, else the pose of the training image whose embedding is the
+    /// most similar to the query's over the whole database (no radius).
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fallback: Option<PathBuf>,
+    /// γ of --fallback [default: 0.95].
+    #[arg(long, requires = "fallback")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fallback_gamma: Option<f64>,
     /// Redo outputs that already exist.
     #[arg(long)]
     #[serde(skip)]
     pub overwrite: bool,
 }
+
+/// γ of `--fallback` when `--fallback-gamma` is not given: the low end of the paper's range.
+pub const FALLBACK_GAMMA: f64 = 0.95;
 
 /// Runs `hrapr score`.
 pub fn run(a: ScoreArgs) -> Result<()> {
@@ -54,9 +67,16 @@ pub fn run(a: ScoreArgs) -> Result<()> {
             bail!("--max-angle must be a positive number of degrees, got {m}");
         }
     }
+    let fallback_gamma = a.fallback_gamma.unwrap_or(FALLBACK_GAMMA);
+    if !fallback_gamma.is_finite() {
+        bail!("--fallback-gamma must be a number, got {fallback_gamma}");
+    }
     let mut outputs = vec![a.out.as_path()];
     if let Some(d) = &a.details {
         outputs.push(d);
+    }
+    if let Some(f) = &a.fallback {
+        outputs.push(f);
     }
     let record = Record::beside(
         &a.out,
@@ -121,6 +141,24 @@ pub fn run(a: ScoreArgs) -> Result<()> {
             })
             .collect();
         write_similarity_details(d, &rows)?;
+    }
+    if let Some(path) = &a.fallback {
+        let d = scorer.db().dim();
+        let mut starts = PoseList::new();
+        let mut moved = 0;
+        for (i, (e, s)) in preds.iter().zip(&scores).enumerate() {
+            let q = &feats.data[i * d..(i + 1) * d];
+            let st = fallback::start(&scorer, q, &e.pose, s.value as f64, fallback_gamma)
+                .map_err(|err| anyhow::anyhow!("query `{}`: {err}", e.name))?;
+            moved += st.retrieved.is_some() as usize;
+            let _ = starts.push(e.name.clone(), st.pose);
+        }
+        write_pose_file(path, &starts)?;
+        tracing::info!(
+            "retrieval fallback: {moved} of {} queries (S < {fallback_gamma}) start from the most similar training image's pose; wrote {}",
+            preds.len(),
+            path.display()
+        );
     }
     let none = scores.iter().filter(|s| s.neighbours == 0).count();
     tracing::info!(

@@ -20,6 +20,7 @@
 #![deny(missing_docs)]
 
 pub mod db;
+pub mod fallback;
 pub mod index;
 pub mod schedule;
 pub mod score;

@@ -133,17 +133,8 @@ impl SimilarityScorer {
         predicted: &Pose,
         retrieved: &mut Vec<u32>,
     ) -> Result<Score, DbError> {
-        if query.len() != self.db.dim() {
-            return Err(DbError::Query(format!(
-                "embedding has {} values, the database has dimension {}",
-                query.len(),
-                self.db.dim()
-            )));
-        }
+        check_query(query, self.db.dim())?;
         let norm2: f32 = dot_f32(query, query);
-        if !norm2.is_finite() || norm2 <= 0.0 {
-            return Err(DbError::Query("embedding is zero or not finite".into()));
-        }
         if let Some(c) = self.cos_half_gate {
             let q = predicted.wxyz();
             let rots = self.db.rotations();
@@ -165,6 +156,43 @@ impl SimilarityScorer {
         Ok(Score {
             value: best / norm2.sqrt(),
             neighbours: retrieved.len(),
+            best_match: Some(best_i as usize),
+        })
+    }
+
+    /// The entry most similar to `query` over the whole database, with no position prior
+    /// (image retrieval): its cosine similarity as `value`, every entry counted as retrieved,
+    /// `best_match` its index (`None` only for an empty database). The orientation gate does
+    /// not apply: there is no predicted pose.
+    ///
+    /// ```
+    /// use hrapr_uncertainty::{FeatureDb, DbMetadata, EmbeddingDtype, ScoreConfig, SimilarityScorer};
+    /// use hrapr_io::{npy::Matrix, pose_file::parse_pose_file};
+    /// let poses = parse_pose_file("a.png 0 0 0 1 0 0 0\nb.png 9 0 0 1 0 0 0\n", "train.txt".as_ref()).unwrap();
+    /// let feats = Matrix { rows: 2, cols: 2, data: vec![1.0, 0.0, 0.0, 1.0] };
+    /// let db = FeatureDb::from_poses(&poses, &feats, DbMetadata::default(), EmbeddingDtype::F32).unwrap();
+    /// let scorer = SimilarityScorer::new(db, ScoreConfig::with_dth(0.2));
+    /// let s = scorer.most_similar(&[0.1, 2.0]).unwrap();
+    /// assert_eq!(s.best_match, Some(1)); // b, 9 m away from a: no radius applies
+    /// ```
+    pub fn most_similar(&self, query: &[f32]) -> Result<Score, DbError> {
+        check_query(query, self.db.dim())?;
+        let n = self.db.len();
+        if n == 0 {
+            return Ok(Score::NONE);
+        }
+        let norm2: f32 = dot_f32(query, query);
+        let d = self.db.dim();
+        let ids: Vec<u32> = (0..n as u32).collect();
+        let (best, best_i) = match self.db.embeddings() {
+            Embeddings::F32(e) => max_dot_f32(query, e, d, &ids),
+            Embeddings::F16(e) => argmax(&ids, |i| {
+                dot_f16(query, &e[i as usize * d..(i as usize + 1) * d])
+            }),
+        };
+        Ok(Score {
+            value: best / norm2.sqrt(),
+            neighbours: n,
             best_match: Some(best_i as usize),
         })
     }
@@ -198,6 +226,21 @@ impl SimilarityScorer {
             buf: Vec::with_capacity(self.db.len().min(4096)),
         }
     }
+}
+
+/// A query embedding of the database's dimension, finite and not zero.
+fn check_query(query: &[f32], dim: usize) -> Result<(), DbError> {
+    if query.len() != dim {
+        return Err(DbError::Query(format!(
+            "embedding has {} values, the database has dimension {dim}",
+            query.len(),
+        )));
+    }
+    let norm2: f32 = dot_f32(query, query);
+    if !norm2.is_finite() || norm2 <= 0.0 {
+        return Err(DbError::Query("embedding is zero or not finite".into()));
+    }
+    Ok(())
 }
 
 /// The largest dot product of `query` with rows `ids` of the row-major `[N, d]` matrix `rows`,

@@ -1,6 +1,6 @@
 //! `hrapr demo`: the whole HR-APR pipeline on generated scenes — images → APR → uncertainty →
 //! filter → hierarchical refinement → tables and pictures — on the room or the street with
-//! the built-in PoseNet, or on four indoor scenes with MS-Transformer ([`multi`]). Every stage is one of the
+//! the built-in PoseNet or DFNet, or on four indoor scenes with MS-Transformer ([`multi`]). Every stage is one of the
 //! pipeline's stages, reading and writing files under `--out` and reusing finished outputs
 //! whose record matches (hloc's way), so an interrupted demo resumes and `--overwrite` redoes
 //! everything. [`plan`] holds its sizes, [`summary`] its numbers, [`report`] the HTML page.
@@ -53,13 +53,13 @@ pub struct DemoArgs {
     pub samples: Option<usize>,
     /// The APR: `posenet` (the built-in PoseNet on the room), `mstransformer` (one
     /// MS-Transformer over the four indoor scenes, per-scene rows and their average as the
-    /// paper's Table II) or `dfnet` (DFNet on the room, trained against the field; E stays the
-    /// PoseNet, whose own poses `summary.json` gives as `posenet`).
+    /// paper's Table II) or `dfnet` (DFNet on the room or the street, trained against the
+    /// field; E stays the PoseNet, whose own poses `summary.json` gives as `posenet`).
     #[arg(long, value_enum, default_value = "posenet")]
     pub apr: AprKind,
-    /// The scene of the built-in PoseNet's demo: `room` (7Scenes-sized) or `street`
-    /// (Cambridge-sized, with the paper's outdoor settings, a field of near-cubic voxels and the
-    /// sky as a direction-only background).
+    /// The scene of the PoseNet's or DFNet's demo: `room` (7Scenes-sized) or `street`
+    /// (Cambridge-sized, with the paper's outdoor settings, a field of near-cubic voxels, the
+    /// sky as a direction-only background, and the retrieval fallback for queries with S < γ).
     #[arg(long, value_parser = ["room", "street"], default_value = "room")]
     pub scene: String,
 }
@@ -85,8 +85,8 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
     let mut plan = DemoPlan::new(a.quick);
     if a.scene == "street" {
         anyhow::ensure!(
-            a.apr == AprKind::Posenet,
-            "--scene street runs the built-in PoseNet; --apr mstransformer and --apr dfnet run indoors"
+            a.apr != AprKind::Mstransformer,
+            "--scene street runs the built-in PoseNet or DFNet; --apr mstransformer runs indoors"
         );
         plan = plan.on_street(a.quick);
     }
@@ -154,7 +154,7 @@ fn scene_and_e(
 
 /// The room or the street with the built-in PoseNet as the APR.
 fn run_one(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<DemoSummary> {
-    let total = 10;
+    let total = 10 + plan.fallback as usize;
     let name = plan.scene.name();
     let (room, ds, model) = scene_and_e(d, plan, total, gpu, ow)?;
 
@@ -179,12 +179,12 @@ fn run_one(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<DemoSu
     Ok(scene.run(plan, &ds, (4, total), ow)?.summary)
 }
 
-/// The room with DFNet as the APR: E (the PoseNet) is trained and gives the embeddings and
+/// The room or the street with DFNet as the APR: E (the PoseNet) is trained and gives the embeddings and
 /// G's backbone as in the PoseNet's demo, its own poses go to `posenet.txt`; the field is
 /// trained before the APR, since DFNet trains against it; DFNet's poses go to
 /// `predictions.txt` and the scene's stages run on them.
 fn run_dfnet(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<DemoSummary> {
-    let total = 13;
+    let total = 13 + plan.fallback as usize;
     let name = plan.scene.name();
     let (room, ds, model) = scene_and_e(d, plan, total, gpu, ow)?;
     stage(3, total, "E's poses and embeddings of the test images");
@@ -198,16 +198,26 @@ fn run_dfnet(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<Demo
     stage(
         5,
         total,
-        "training DFNet: pose loss, the field's synthetic views, feature matching on the training and the test images",
+        "training DFNet: pose loss, the field's synthetic views, feature matching on the test images",
     );
     let dfnet = d.p("dfnet");
     let train = plan.train_dfnet(room.clone(), field, dfnet.clone(), gpu, ow);
+    let r = &plan.dfnet;
     let setup = format!(
-        "DFNet on Lite0 (from stage {}), {} epochs of the pose loss on the training images and {} synthetic view(s) each, then {} of feature matching against the field on the training and the test images",
+        "DFNet on Lite0 (from stage {}), {} epochs of the pose loss on the training images and {} synthetic view(s) each (±{} m, ±{}°), then {} of feature matching against the field on {} (rate {:e}, weight {})",
         train.train_from_stage.unwrap_or(8),
         train.epochs,
         train.dfnet.synthetic_views.unwrap_or(1),
-        train.dfnet.feature_epochs.unwrap_or(10),
+        r.synthetic_translation,
+        r.synthetic_rotation,
+        r.feature_epochs,
+        if r.match_train {
+            "the training and the test images"
+        } else {
+            "the test images"
+        },
+        r.feature_lr,
+        r.feature_weight,
     );
     learn::run_train(train)?;
     stage(6, total, "DFNet's poses of the test images");
@@ -355,6 +365,8 @@ impl SceneStages<'_> {
             max_angle: None,
             out: simi.clone(),
             details: Some(d.p("similarity_details.csv")),
+            fallback: plan.fallback.then(|| d.p("fallback.txt")),
+            fallback_gamma: plan.fallback.then_some(plan.gamma),
             overwrite: ow,
         })?;
         let gamma_auto = calibrate(d, &model, plan, self.dataset_label, ow)?;
@@ -394,9 +406,37 @@ impl SceneStages<'_> {
             total,
             "refining with the escalating schedule, live (stop at 20 steps when reliable and converged, or stalled; else 50)",
         );
-        refine::run_refine(refine_args(Some(simi), refine::ScheduleArg::Escalate))?;
+        refine::run_refine(refine_args(
+            Some(simi.clone()),
+            refine::ScheduleArg::Escalate,
+        ))?;
+        let fb = plan.fallback as usize;
+        if plan.fallback {
+            stage(
+                first + 5,
+                total,
+                "refining from the retrieval fallback's starts (S < γ: the most similar training image's pose): ≤ 50 steps, and the hierarchical schedule",
+            );
+            let fallback = RefineInputs {
+                predictions: d.p("fallback.txt"),
+                out_dir: d.p("refine_fallback"),
+                ..inputs.clone()
+            };
+            refine::run_refine(plan.refine(
+                &fallback,
+                None,
+                refine::ScheduleArg::Hierarchical,
+                ow,
+            ))?;
+            refine::run_refine(plan.refine(
+                &fallback,
+                Some(simi),
+                refine::ScheduleArg::Hierarchical,
+                ow,
+            ))?;
+        }
 
-        stage(first + 5, total, "evaluation");
+        stage(first + 5 + fb, total, "evaluation");
         let evaluation = evaluate(
             d,
             (self.dataset, self.scene),
@@ -405,7 +445,7 @@ impl SceneStages<'_> {
             REFINE_STEPS,
             gamma_auto,
         )?;
-        stage(first + 6, total, "report");
+        stage(first + 6 + fb, total, "report");
         report::write(
             &d.root,
             &report::Labels {
@@ -481,6 +521,8 @@ fn calibrate(
         max_angle: None,
         out: cal_simi.clone(),
         details: None,
+        fallback: None,
+        fallback_gamma: None,
         overwrite: ow,
     })?;
     let out = d.p("gamma_auto.json");

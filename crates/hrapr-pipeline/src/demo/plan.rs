@@ -86,6 +86,60 @@ pub struct DemoPlan {
     pub ls_steps: usize,
     /// Seed of the scene.
     pub seed: u64,
+    /// The retrieval fallback: queries with S < γ also start from the pose of their most
+    /// similar training image, refined uniformly and with the hierarchical rule.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub fallback: bool,
+    /// DFNet's recipe (`--apr dfnet`).
+    pub dfnet: DfnetRecipe,
+}
+
+/// DFNet's training against the field in a demo: the synthetic views' perturbation and the
+/// feature matching's length, rate and weight.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct DfnetRecipe {
+    /// Largest shift of a synthetic view's centre per axis (m).
+    pub synthetic_translation: f64,
+    /// Largest turn of a synthetic view about each camera axis (degrees).
+    pub synthetic_rotation: f64,
+    /// Epochs of feature matching after the pose epochs.
+    pub feature_epochs: usize,
+    /// Adam rate of the first matching epoch (falling to a tenth).
+    pub feature_lr: f64,
+    /// Weight of the matching loss against a labelled batch's pose loss.
+    pub feature_weight: f64,
+    /// Match the training images too, not only the unlabelled test images.
+    pub match_train: bool,
+}
+
+impl DfnetRecipe {
+    /// Indoors: the authors' perturbation (±0.2 m, ±10°), 10 matching epochs at 5e-4 on the
+    /// training and the test images (docs/results.md, "DFNet on the room").
+    pub fn indoor() -> Self {
+        DfnetRecipe {
+            synthetic_translation: 0.2,
+            synthetic_rotation: 10.0,
+            feature_epochs: 10,
+            feature_lr: 5e-4,
+            feature_weight: 1.0,
+            match_train: true,
+        }
+    }
+
+    /// Outdoors: ±1 m and ±5° synthetic views, 30 matching epochs at 1e-4 with weight 0.2 (at
+    /// the authors' Cambridge perturbation, ±3 m / 7.5°, and the indoor rate the matching
+    /// gradient, metres at street scale, threw the labelled fit off; docs/results.md, "DFNet
+    /// on the street").
+    pub fn street() -> Self {
+        DfnetRecipe {
+            synthetic_translation: 1.0,
+            synthetic_rotation: 5.0,
+            feature_epochs: 30,
+            feature_lr: 1e-4,
+            feature_weight: 0.2,
+            match_train: true,
+        }
+    }
 }
 
 impl DemoPlan {
@@ -172,6 +226,8 @@ impl DemoPlan {
             hs_steps: 10,
             ls_steps: 50,
             seed: 0,
+            fallback: false,
+            dfnet: DfnetRecipe::indoor(),
         }
     }
 }
@@ -208,6 +264,11 @@ impl DemoPlan {
             dth: 1.5,
             hs_steps: 30,
             escalate_at: 30,
+            dfnet: DfnetRecipe::street(),
+            // The street's APRs are off by 2–5 m along the repeated facades, beyond the
+            // refiner's reach, where their most similar training image is within about 1 m
+            // and 3° (docs/results.md, "The retrieval fallback").
+            fallback: true,
             ..self
         }
     }
@@ -415,18 +476,19 @@ impl DemoPlan {
         a.calibration_holdout = None;
         a.train_from_stage = Some(8);
         a.adapt_bn = false;
+        let r = &self.dfnet;
         a.dfnet = crate::learn::DfnetArgs {
             field: Some(field),
             synthetic_views: Some(1),
-            synthetic_translation: Some(0.2),
-            synthetic_rotation: Some(10.0),
+            synthetic_translation: Some(r.synthetic_translation),
+            synthetic_rotation: Some(r.synthetic_rotation),
             synthetic_size: Some(format!("{}x{}", self.size.1 / 2, self.size.0 / 2)),
-            feature_epochs: Some(10),
-            feature_lr: Some(5e-4),
-            feature_weight: Some(1.0),
+            feature_epochs: Some(r.feature_epochs),
+            feature_lr: Some(r.feature_lr),
+            feature_weight: Some(r.feature_weight),
             feature_blur: Some(self.blur_sigma),
             unlabelled: Some(SplitArg::Test),
-            no_match_train: false,
+            no_match_train: !r.match_train,
         };
         a
     }

@@ -247,13 +247,35 @@ pub fn write(
                 },
             ),
             RowKind::Hierarchical => (
-                "hierarchical (HR-APR's rule: 10 steps if S ≥ γ, else 50)".to_string(),
+                format!(
+                    "hierarchical (HR-APR's rule: {} steps if S ≥ γ, else {})",
+                    plan.hs_steps, plan.ls_steps
+                ),
                 note_of(&row),
             ),
             RowKind::Escalate => (
                 format!(
                     "<b>escalating</b> (stop at {} steps when reliable and converged, or stalled; else {})",
                     plan.escalate_at, plan.ls_steps
+                ),
+                note_of(&row),
+            ),
+            RowKind::Fallback => (
+                "retrieval fallback: where S < γ, the pose of the most similar training image".to_string(),
+                summary
+                    .fallback
+                    .as_ref()
+                    .map(|f| format!("{} of {} queries moved", f.retrieved, summary.queries))
+                    .unwrap_or_default(),
+            ),
+            RowKind::FallbackUniform50 => (
+                "refined from the fallback's starts, 50 steps everywhere".to_string(),
+                String::new(),
+            ),
+            RowKind::FallbackHierarchical => (
+                format!(
+                    "<b>fallback + hierarchical</b> ({} steps from the APR's pose if S ≥ γ, else {} from the retrieved one)",
+                    plan.hs_steps, plan.ls_steps
                 ),
                 note_of(&row),
             ),

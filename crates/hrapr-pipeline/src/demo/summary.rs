@@ -44,6 +44,9 @@ pub struct DemoSummary {
     pub uniform_10: MethodRow,
     /// Up to 50 steps everywhere (fewer where a query stopped once still).
     pub uniform_50: MethodRow,
+    /// The retrieval fallback (the plan's `fallback`): its starts and refinement from them.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fallback: Option<FallbackRows>,
     /// AUROC of S for detecting predictions worse than (0.25 m, 5°).
     pub auroc: Option<f64>,
     /// S as a detector of predictions with errors ≤ the median, over all test queries.
@@ -60,6 +63,22 @@ pub struct DemoSummary {
     pub timing: Timing,
     /// The plan.
     pub plan: DemoPlan,
+}
+
+/// The retrieval fallback's rows: queries with S < γ start from the pose of the training image
+/// most similar to them (`fallback.txt`, by `hrapr score --fallback`), the others from the
+/// APR's pose.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct FallbackRows {
+    /// Queries that start from a retrieved pose.
+    pub retrieved: usize,
+    /// The starts themselves.
+    pub starts: Metrics,
+    /// Up to 50 steps from them (`refine_fallback/`).
+    pub uniform_50: MethodRow,
+    /// The paper's hierarchical rule from them: hs steps from the APR's pose where S ≥ γ, ls
+    /// from the retrieved pose elsewhere.
+    pub hierarchical: MethodRow,
 }
 
 /// Which method a row of the results table is.
@@ -79,6 +98,12 @@ pub enum RowKind {
     Hierarchical,
     /// The escalating schedule.
     Escalate,
+    /// The retrieval fallback's starts.
+    Fallback,
+    /// Up to 50 steps from the fallback's starts.
+    FallbackUniform50,
+    /// The hierarchical rule from the fallback's starts.
+    FallbackHierarchical,
 }
 
 /// One row of the demo's results table: what the terminal and the report both render.
@@ -141,6 +166,26 @@ impl DemoSummary {
                     &self.escalate,
                 ),
             ])
+            .chain(self.fallback.iter().flat_map(|f| {
+                [
+                    SummaryRow {
+                        kind: RowKind::Fallback,
+                        label: "retrieval fallback (S < γ)",
+                        metrics: Some(f.starts),
+                        avg_steps: None,
+                    },
+                    row(
+                        RowKind::FallbackUniform50,
+                        "fallback, ≤ 50 steps",
+                        &f.uniform_50,
+                    ),
+                    row(
+                        RowKind::FallbackHierarchical,
+                        "fallback, hierarchical",
+                        &f.hierarchical,
+                    ),
+                ]
+            }))
             .collect()
     }
 }
@@ -269,26 +314,51 @@ pub(crate) fn evaluate(
         ls_steps: plan.ls_steps as u32,
     };
     let report = scene.evaluate(Some(schedule))?;
-    // A live run's poses and record, as a row with the steps it spent.
-    let live_row = |name: &str| -> Result<(MethodRow, RefineRecord)> {
-        let poses = read_pose_file(&rdir.join(format!("{name}.txt")))?;
+    // A pose file's metrics on the evaluated queries.
+    let metrics_of = |path: &std::path::Path| -> Result<Metrics> {
+        let poses = read_pose_file(path)?;
         let mut errs = Vec::with_capacity(scene.names.len());
         for (n, g) in scene.names.iter().zip(&scene.gt) {
             let p = poses
                 .get(n)
-                .with_context(|| format!("{name}.txt has no pose for `{n}`"))?;
+                .with_context(|| format!("{} has no pose for `{n}`", path.display()))?;
             errs.push(PoseError::between(p, g));
         }
-        let m = Metrics::from_errors(&errs).context("no query to evaluate")?;
-        let record = RefineRecord::read(&rdir.join(format!("{name}.json")))?;
-        let row = MethodRow {
-            metrics: m,
-            avg_steps: record.avg_steps,
-        };
-        Ok((row, record))
+        Metrics::from_errors(&errs).context("no query to evaluate")
     };
-    let (hier_row, hier_json) = live_row("hierarchical")?;
-    let (esc_row, esc_json) = live_row("escalate")?;
+    // A run's poses (`<name>.txt`) and record (`<record>.json`), as a row with the steps it
+    // spent.
+    let run_row =
+        |dir: &std::path::Path, name: &str, record: &str| -> Result<(MethodRow, RefineRecord)> {
+            let metrics = metrics_of(&dir.join(format!("{name}.txt")))?;
+            let record = RefineRecord::read(&dir.join(format!("{record}.json")))?;
+            let row = MethodRow {
+                metrics,
+                avg_steps: record.avg_steps,
+            };
+            Ok((row, record))
+        };
+    let (hier_row, hier_json) = run_row(&rdir, "hierarchical", "hierarchical")?;
+    let (esc_row, esc_json) = run_row(&rdir, "escalate", "escalate")?;
+    let fallback = if plan.fallback {
+        let fdir = d.p("refine_fallback");
+        // `hrapr score --fallback` moved exactly the queries the rule calls unreliable.
+        let retrieved = scene
+            .scores
+            .as_ref()
+            .context("the fallback needs similarity scores")?
+            .iter()
+            .filter(|&&s| !hrapr_uncertainty::schedule::reliable(s, plan.gamma))
+            .count();
+        Some(FallbackRows {
+            retrieved,
+            starts: metrics_of(&d.p("fallback.txt"))?,
+            uniform_50: run_row(&fdir, "refined_50", "refine")?.0,
+            hierarchical: run_row(&fdir, "hierarchical", "hierarchical")?.0,
+        })
+    } else {
+        None
+    };
     let uni_json = RefineRecord::read(&rdir.join("refine.json"))?;
     // The score's quality (AUROC, γ sweep, near/far) over every test query, refined or not.
     let all = eval::load(&eval::EvalArgs {
@@ -387,6 +457,7 @@ pub(crate) fn evaluate(
             metrics: *m50,
             avg_steps: uni_json.avg_steps,
         },
+        fallback,
         auroc: a,
         uncertainty,
         uncertainty_retrieved,
