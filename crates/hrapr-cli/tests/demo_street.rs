@@ -74,7 +74,7 @@ fn quick_street_demo_runs_with_the_outdoor_plan() {
     }
     assert!(moved > 0, "no query fell back");
     assert_eq!(s["fallback"]["retrieved"].as_u64(), Some(moved));
-    for key in ["starts", "uniform_50", "hierarchical"] {
+    for key in ["starts", "uniform_50", "hierarchical", "escalate"] {
         let v = s["fallback"][key]["median_t_m"].as_f64().unwrap();
         assert!(v.is_finite() && v >= 0.0, "fallback {key}: {v}");
     }

@@ -20,6 +20,7 @@ fn main() -> anyhow::Result<()> {
         samples: None,
         apr: Default::default(),
         scene: "room".into(),
+        fallback: false,
     })?;
     let DemoOutcome::Room(summary) = &done.outcome else {
         anyhow::bail!("the room's demo gave another summary");

@@ -62,6 +62,11 @@ pub struct DemoArgs {
     /// sky as a direction-only background, and the retrieval fallback for queries with S < γ).
     #[arg(long, value_parser = ["room", "street"], default_value = "room")]
     pub scene: String,
+    /// The retrieval fallback indoors too (the street's plan always runs it): queries with
+    /// S < γ also start from their most similar training image's pose, refined uniformly,
+    /// with the hierarchical and with the escalating schedule.
+    #[arg(long)]
+    pub fallback: bool,
 }
 
 /// The files of a demo folder.
@@ -90,6 +95,11 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
         );
         plan = plan.on_street(a.quick);
     }
+    anyhow::ensure!(
+        !(a.fallback && a.apr == AprKind::Mstransformer),
+        "--fallback runs with the PoseNet or DFNet on one scene, not with --apr mstransformer"
+    );
+    plan.fallback |= a.fallback;
     if let Some(grid) = &a.grid {
         plan = plan.with_grid(crate::refine::parse_grid(grid)?);
     }
@@ -395,7 +405,10 @@ impl SceneStages<'_> {
         stage(
             first + 3,
             total,
-            "refining with HR-APR's hierarchical schedule, live (10 steps if S ≥ γ, else 50)",
+            &format!(
+                "refining with HR-APR's hierarchical schedule, live ({} steps if S ≥ γ, else {})",
+                plan.hs_steps, plan.ls_steps
+            ),
         );
         refine::run_refine(refine_args(
             Some(simi.clone()),
@@ -404,7 +417,10 @@ impl SceneStages<'_> {
         stage(
             first + 4,
             total,
-            "refining with the escalating schedule, live (stop at 20 steps when reliable and converged, or stalled; else 50)",
+            &format!(
+                "refining with the escalating schedule, live (stop at {} steps when reliable and converged, or stalled; else {})",
+                plan.escalate_at, plan.ls_steps
+            ),
         );
         refine::run_refine(refine_args(
             Some(simi.clone()),
@@ -415,7 +431,7 @@ impl SceneStages<'_> {
             stage(
                 first + 5,
                 total,
-                "refining from the retrieval fallback's starts (S < γ: the most similar training image's pose): ≤ 50 steps, and the hierarchical schedule",
+                "refining from the retrieval fallback's starts (S < γ: the most similar training image's pose): ≤ 50 steps, the hierarchical and the escalating schedule",
             );
             let fallback = RefineInputs {
                 predictions: d.p("fallback.txt"),
@@ -430,8 +446,14 @@ impl SceneStages<'_> {
             ))?;
             refine::run_refine(plan.refine(
                 &fallback,
-                Some(simi),
+                Some(simi.clone()),
                 refine::ScheduleArg::Hierarchical,
+                ow,
+            ))?;
+            refine::run_refine(plan.refine(
+                &fallback,
+                Some(simi),
+                refine::ScheduleArg::Escalate,
                 ow,
             ))?;
         }

@@ -199,8 +199,8 @@ pub fn write(
     s += "<h2>Results</h2><p>Median errors: lower is better. Shares of queries within (0.25 m, 2°), (0.5 m, 5°), (5 m, 10°): higher is better. \
           Steps: refinement iterations per query.</p><table><tr><th>method</th><th>queries</th><th>median (m)</th><th>median (°)</th>\
           <th>≤0.25 m, 2° (%)</th><th>≤0.5 m, 5° (%)</th><th>≤5 m, 10° (%)</th><th>steps</th><th>note</th></tr>\n";
-    let uniform = summary.uniform_50;
-    let note_of = |row: &SummaryRow| {
+    // Steps saved, and against the ≤ 50-step run from the same starts.
+    let note_of = |row: &SummaryRow, uniform: &super::summary::MethodRow| {
         let steps = row.avg_steps.unwrap_or(f64::NAN);
         let mut note = format!(
             "{:.1}% fewer steps than 50 everywhere",
@@ -219,6 +219,10 @@ pub fn write(
         }
         note
     };
+    let fallback_uniform = summary
+        .fallback
+        .as_ref()
+        .map_or(&summary.uniform_50, |f| &f.uniform_50);
     for row in summary.rows() {
         let (name, note) = match row.kind {
             RowKind::PoseNet => (
@@ -251,14 +255,14 @@ pub fn write(
                     "hierarchical (HR-APR's rule: {} steps if S ≥ γ, else {})",
                     plan.hs_steps, plan.ls_steps
                 ),
-                note_of(&row),
+                note_of(&row, &summary.uniform_50),
             ),
             RowKind::Escalate => (
                 format!(
                     "<b>escalating</b> (stop at {} steps when reliable and converged, or stalled; else {})",
                     plan.escalate_at, plan.ls_steps
                 ),
-                note_of(&row),
+                note_of(&row, &summary.uniform_50),
             ),
             RowKind::Fallback => (
                 "retrieval fallback: where S < γ, the pose of the most similar training image".to_string(),
@@ -277,7 +281,14 @@ pub fn write(
                     "<b>fallback + hierarchical</b> ({} steps from the APR's pose if S ≥ γ, else {} from the retrieved one)",
                     plan.hs_steps, plan.ls_steps
                 ),
-                note_of(&row),
+                note_of(&row, fallback_uniform),
+            ),
+            RowKind::FallbackEscalate => (
+                format!(
+                    "<b>fallback + escalating</b> (stop at {} steps when reliable and converged, or stalled; else {})",
+                    plan.escalate_at, plan.ls_steps
+                ),
+                note_of(&row, fallback_uniform),
             ),
         };
         table_row(&mut s, &name, &row, &note);

@@ -79,6 +79,8 @@ pub struct FallbackRows {
     /// The paper's hierarchical rule from them: hs steps from the APR's pose where S ≥ γ, ls
     /// from the retrieved pose elsewhere.
     pub hierarchical: MethodRow,
+    /// The escalating schedule from them.
+    pub escalate: MethodRow,
 }
 
 /// Which method a row of the results table is.
@@ -104,6 +106,8 @@ pub enum RowKind {
     FallbackUniform50,
     /// The hierarchical rule from the fallback's starts.
     FallbackHierarchical,
+    /// The escalating schedule from the fallback's starts.
+    FallbackEscalate,
 }
 
 /// One row of the demo's results table: what the terminal and the report both render.
@@ -183,6 +187,11 @@ impl DemoSummary {
                         RowKind::FallbackHierarchical,
                         "fallback, hierarchical",
                         &f.hierarchical,
+                    ),
+                    row(
+                        RowKind::FallbackEscalate,
+                        "fallback, escalating",
+                        &f.escalate,
                     ),
                 ]
             }))
@@ -355,6 +364,7 @@ pub(crate) fn evaluate(
             starts: metrics_of(&d.p("fallback.txt"))?,
             uniform_50: run_row(&fdir, "refined_50", "refine")?.0,
             hierarchical: run_row(&fdir, "hierarchical", "hierarchical")?.0,
+            escalate: run_row(&fdir, "escalate", "escalate")?.0,
         })
     } else {
         None
