@@ -143,14 +143,16 @@ pub fn run(a: ScoreArgs) -> Result<()> {
         write_similarity_details(d, &rows)?;
     }
     if let Some(path) = &a.fallback {
-        let d = scorer.db().dim();
+        let s: Vec<f64> = scores.iter().map(|s| s.value as f64).collect();
+        let st =
+            fallback::starts(&scorer, &feats.data, &poses, &s, fallback_gamma).map_err(|e| {
+                anyhow::anyhow!("{e} (rows follow the lines of {})", a.predictions.display())
+            })?;
         let mut starts = PoseList::new();
         let mut moved = 0;
-        for (i, (e, s)) in preds.iter().zip(&scores).enumerate() {
-            let q = &feats.data[i * d..(i + 1) * d];
-            let st = fallback::start(&scorer, q, &e.pose, s.value as f64, fallback_gamma)
-                .map_err(|err| anyhow::anyhow!("query `{}`: {err}", e.name))?;
+        for (e, st) in preds.iter().zip(&st) {
             moved += st.retrieved.is_some() as usize;
+            // Names are unique: the pose file reader rejects duplicates.
             let _ = starts.push(e.name.clone(), st.pose);
         }
         write_pose_file(path, &starts)?;

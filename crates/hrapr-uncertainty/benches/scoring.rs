@@ -1,7 +1,8 @@
 //! Scoring on a redkitchen-sized case: 7000 database entries and 5000 queries at the shared
 //! redkitchen positions (DFNet's predictions, ground-truth views for the embeddings), D = 1024,
 //! d_th = 0.2 m. Compares the grid index with a brute-force scan and a kiddo KD-tree in one run,
-//! single-threaded per query and batched on all cores, and times database loading. Before the
+//! single-threaded per query and batched on all cores, the retrieval fallback's scan of every
+//! entry, and times database loading. Before the
 //! timings it prints what f16 storage and the orientation gate change.
 //!
 //! Run: `cargo bench -p hrapr-uncertainty --bench scoring` (HRAPR_SHARED points at shared/).
@@ -279,6 +280,38 @@ fn benches(cr: &mut Criterion) {
             })
         },
     );
+    g.finish();
+
+    // The retrieval fallback's global retrieval: every entry scanned for each query (the
+    // first 500 queries, one thread).
+    let mut g = cr.benchmark_group("most_similar_single_thread");
+    let m = 500.min(c.predicted.len());
+    g.throughput(Throughput::Elements(m as u64));
+    g.sample_size(10);
+    g.bench_function(BenchmarkId::new("all_entries", "f32"), |b| {
+        b.iter(|| {
+            c.queries
+                .chunks_exact(d)
+                .take(m)
+                .map(|q| c.scorer.most_similar(q).unwrap().value)
+                .sum::<f32>()
+        })
+    });
+    g.finish();
+    // The same queries together: one matrix product per block of 64, on all cores.
+    let mut g = cr.benchmark_group("most_similar_batch");
+    g.throughput(Throughput::Elements(m as u64));
+    g.sample_size(10);
+    g.bench_function(BenchmarkId::new("sgemm_blocks", "f32"), |b| {
+        b.iter(|| {
+            c.scorer
+                .most_similar_batch(&c.queries[..m * d])
+                .unwrap()
+                .iter()
+                .map(|s| s.value)
+                .sum::<f32>()
+        })
+    });
     g.finish();
 
     let mut g = cr.benchmark_group("db_load");

@@ -66,6 +66,73 @@ pub fn start(
     })
 }
 
+/// [`start`] for many queries: row `i` of `queries` (`[N, D]` row-major) belongs to
+/// `predicted[i]` and `scores[i]`; the unreliable ones are retrieved together
+/// ([`SimilarityScorer::most_similar_batch`]).
+///
+/// ```
+/// use hrapr_uncertainty::{FeatureDb, DbMetadata, EmbeddingDtype, ScoreConfig, SimilarityScorer};
+/// use hrapr_uncertainty::fallback::starts;
+/// use hrapr_io::{npy::Matrix, pose_file::parse_pose_file};
+/// let train = parse_pose_file("a.png 0 0 0 1 0 0 0\nb.png 9 0 0 1 0 0 0\n", "train.txt".as_ref()).unwrap();
+/// let feats = Matrix { rows: 2, cols: 2, data: vec![1.0, 0.0, 0.0, 1.0] };
+/// let db = FeatureDb::from_poses(&train, &feats, DbMetadata::default(), EmbeddingDtype::F32).unwrap();
+/// let scorer = SimilarityScorer::new(db, ScoreConfig::with_dth(1.5));
+/// let apr = parse_pose_file("q.png 4 0 0 1 0 0 0\nr.png 0 0 0 1 0 0 0\n", "pred.txt".as_ref()).unwrap();
+/// let apr: Vec<_> = apr.iter().map(|e| e.pose).collect();
+/// let st = starts(&scorer, &[0.0, 1.0, 1.0, 0.0], &apr, &[0.0, 1.0], 0.95).unwrap();
+/// assert_eq!((st[0].retrieved, st[1].retrieved), (Some(1), None));
+/// ```
+pub fn starts(
+    scorer: &SimilarityScorer,
+    queries: &[f32],
+    predicted: &[Pose],
+    scores: &[f64],
+    gamma: f64,
+) -> Result<Vec<Start>, DbError> {
+    let d = scorer.db().dim();
+    if queries.len() != predicted.len() * d || scores.len() != predicted.len() {
+        return Err(DbError::Query(format!(
+            "{} query values and {} scores for {} predictions of dimension {d}",
+            queries.len(),
+            scores.len(),
+            predicted.len()
+        )));
+    }
+    let unreliable: Vec<usize> = (0..predicted.len())
+        .filter(|&i| !crate::schedule::reliable(scores[i], gamma))
+        .collect();
+    // Checked here so that an error names the caller's row, not the subset's.
+    for &i in &unreliable {
+        crate::score::check_query(&queries[i * d..(i + 1) * d], d)
+            .map_err(|e| DbError::Query(format!("query row {i}: {e}")))?;
+    }
+    let rows: Vec<f32> = unreliable
+        .iter()
+        .flat_map(|&i| queries[i * d..(i + 1) * d].iter().copied())
+        .collect();
+    let best = scorer.most_similar_batch(&rows)?;
+    let mut out: Vec<Start> = predicted
+        .iter()
+        .zip(scores)
+        .map(|(p, &s)| Start {
+            pose: *p,
+            retrieved: None,
+            similarity: s as f32,
+        })
+        .collect();
+    for (&i, b) in unreliable.iter().zip(&best) {
+        if let Some(j) = b.best_match {
+            out[i] = Start {
+                pose: scorer.db().pose(j),
+                retrieved: Some(j),
+                similarity: b.value,
+            };
+        }
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -126,6 +193,35 @@ mod tests {
         }
     }
 
+    proptest! {
+        /// The batch (one matrix product per block of queries) picks what the one-query scan
+        /// picks, up to ties within rounding, with the same similarity to rounding; reliable
+        /// queries keep their pose.
+        #[test]
+        fn batched_starts_equal_one_query_starts(
+            emb in proptest::collection::vec(proptest::collection::vec(-1.0f32..1.0, 8), 1..30),
+            qs in proptest::collection::vec(proptest::collection::vec(-1.0f32..1.0, 8), 1..140),
+            s in proptest::collection::vec(0.0f64..1.0, 140),
+        ) {
+            prop_assume!(qs.iter().chain(&emb).all(|e| e.iter().map(|x| x * x).sum::<f32>() > 1e-3));
+            let positions: Vec<[f64; 3]> = (0..emb.len()).map(|i| [i as f64, 0.0, 0.0]).collect();
+            let scorer = SimilarityScorer::new(db(&positions, &emb, EmbeddingDtype::F32), ScoreConfig::with_dth(0.5));
+            let apr: Vec<Pose> = (0..qs.len())
+                .map(|i| Pose::new(Point3::new(i as f64, 1.0, 0.0), UnitQuaternion::identity()))
+                .collect();
+            let scores = &s[..qs.len()];
+            let batch = starts(&scorer, &qs.concat(), &apr, scores, 0.5).unwrap();
+            for (i, q) in qs.iter().enumerate() {
+                let one = start(&scorer, q, &apr[i], scores[i], 0.5).unwrap();
+                prop_assert!((batch[i].similarity - one.similarity).abs() < 1e-5);
+                prop_assert_eq!(batch[i].retrieved.is_some(), one.retrieved.is_some());
+                if batch[i].retrieved.is_none() {
+                    prop_assert_eq!(batch[i].pose, apr[i]);
+                }
+            }
+        }
+    }
+
     #[test]
     fn reliable_predictions_keep_their_pose_and_bad_queries_are_refused() {
         let emb = vec![vec![1.0, 0.0], vec![0.0, 1.0]];
@@ -142,5 +238,15 @@ mod tests {
         assert_eq!(moved.pose.centre, Point3::new(5.0, 0.0, 0.0));
         assert!(start(&scorer, &[0.0, 0.0], &apr, 0.0, 0.95).is_err());
         assert!(start(&scorer, &[1.0], &apr, 0.0, 0.95).is_err());
+        // Row 0 is reliable, so only row 1 is retrieved: the error names it as the caller's.
+        let err = starts(
+            &scorer,
+            &[1.0, 0.0, f32::NAN, 1.0],
+            &[apr, apr],
+            &[0.99, 0.0],
+            0.95,
+        );
+        assert!(err.unwrap_err().to_string().contains("row 1"));
+        assert!(starts(&scorer, &[1.0, 0.0], &[apr, apr], &[0.0, 0.0], 0.95).is_err());
     }
 }

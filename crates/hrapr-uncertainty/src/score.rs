@@ -68,6 +68,8 @@ pub struct SimilarityScorer {
     index: GridIndex,
     config: ScoreConfig,
     cos_half_gate: Option<f64>,
+    /// Every entry's index: the retrieved set of [`SimilarityScorer::most_similar`].
+    all: Vec<u32>,
 }
 
 impl SimilarityScorer {
@@ -82,11 +84,13 @@ impl SimilarityScorer {
         );
         let index = GridIndex::new(db.positions(), config.dth_m);
         let cos_half_gate = config.max_angle_deg.map(|a| (a.to_radians() / 2.0).cos());
+        let all = (0..db.len() as u32).collect();
         Self {
             db,
             index,
             config,
             cos_half_gate,
+            all,
         }
     }
 
@@ -177,24 +181,103 @@ impl SimilarityScorer {
     /// ```
     pub fn most_similar(&self, query: &[f32]) -> Result<Score, DbError> {
         check_query(query, self.db.dim())?;
-        let n = self.db.len();
-        if n == 0 {
+        let ids = &self.all;
+        if ids.is_empty() {
             return Ok(Score::NONE);
         }
         let norm2: f32 = dot_f32(query, query);
         let d = self.db.dim();
-        let ids: Vec<u32> = (0..n as u32).collect();
         let (best, best_i) = match self.db.embeddings() {
-            Embeddings::F32(e) => max_dot_f32(query, e, d, &ids),
-            Embeddings::F16(e) => argmax(&ids, |i| {
+            Embeddings::F32(e) => max_dot_f32(query, e, d, ids),
+            Embeddings::F16(e) => argmax(ids, |i| {
                 dot_f16(query, &e[i as usize * d..(i as usize + 1) * d])
             }),
         };
         Ok(Score {
             value: best / norm2.sqrt(),
-            neighbours: n,
+            neighbours: ids.len(),
             best_match: Some(best_i as usize),
         })
+    }
+
+    /// [`SimilarityScorer::most_similar`] for many queries (`[N, D]` row-major) on all cores.
+    /// With f32 embeddings each block of 64 queries goes through one matrix product with the
+    /// database (matrixmultiply's sgemm), which reads every entry once per block instead of
+    /// once per query; the values agree with the one-query scan to rounding. The first bad row
+    /// is the error.
+    ///
+    /// ```
+    /// use hrapr_uncertainty::{FeatureDb, DbMetadata, EmbeddingDtype, ScoreConfig, SimilarityScorer};
+    /// use hrapr_io::{npy::Matrix, pose_file::parse_pose_file};
+    /// let poses = parse_pose_file("a.png 0 0 0 1 0 0 0\nb.png 9 0 0 1 0 0 0\n", "train.txt".as_ref()).unwrap();
+    /// let feats = Matrix { rows: 2, cols: 2, data: vec![1.0, 0.0, 0.0, 1.0] };
+    /// let db = FeatureDb::from_poses(&poses, &feats, DbMetadata::default(), EmbeddingDtype::F32).unwrap();
+    /// let scorer = SimilarityScorer::new(db, ScoreConfig::with_dth(0.2));
+    /// let best = scorer.most_similar_batch(&[0.1, 2.0, 3.0, 0.5]).unwrap();
+    /// assert_eq!((best[0].best_match, best[1].best_match), (Some(1), Some(0)));
+    /// ```
+    pub fn most_similar_batch(&self, queries: &[f32]) -> Result<Vec<Score>, DbError> {
+        let d = self.db.dim();
+        if !queries.len().is_multiple_of(d) {
+            return Err(DbError::Query(format!(
+                "{} query values are not rows of dimension {d}",
+                queries.len()
+            )));
+        }
+        for (i, q) in queries.chunks_exact(d).enumerate() {
+            check_query(q, d).map_err(|e| DbError::Query(format!("query row {i}: {e}")))?;
+        }
+        let n = self.db.len();
+        let Embeddings::F32(e) = self.db.embeddings() else {
+            return queries
+                .par_chunks_exact(d)
+                .map(|q| self.most_similar(q))
+                .collect();
+        };
+        if n == 0 {
+            return Ok(vec![Score::NONE; queries.len() / d]);
+        }
+        const BLOCK: usize = 64;
+        let blocks: Vec<Vec<Score>> = queries
+            .par_chunks(BLOCK * d)
+            .map(|block| {
+                let m = block.len() / d;
+                let mut c = vec![0.0f32; m * n];
+                // C [m × n] = block [m × d] · Eᵀ (E is [n × d] row-major: Eᵀ has row stride 1,
+                // column stride d).
+                // SAFETY: the pointers and strides describe `block`, `e` and `c` exactly.
+                unsafe {
+                    matrixmultiply::sgemm(
+                        m,
+                        d,
+                        n,
+                        1.0,
+                        block.as_ptr(),
+                        d as isize,
+                        1,
+                        e.as_ptr(),
+                        1,
+                        d as isize,
+                        0.0,
+                        c.as_mut_ptr(),
+                        n as isize,
+                        1,
+                    );
+                }
+                c.chunks_exact(n)
+                    .zip(block.chunks_exact(d))
+                    .map(|(row, q)| {
+                        let (best, i) = argmax(&self.all, |i| row[i as usize]);
+                        Score {
+                            value: best / dot_f32(q, q).sqrt(),
+                            neighbours: n,
+                            best_match: Some(i as usize),
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
+        Ok(blocks.concat())
     }
 
     /// Scores many queries on all cores; row `i` of `queries` (`[N, D]` row-major) belongs
@@ -229,7 +312,7 @@ impl SimilarityScorer {
 }
 
 /// A query embedding of the database's dimension, finite and not zero.
-fn check_query(query: &[f32], dim: usize) -> Result<(), DbError> {
+pub(crate) fn check_query(query: &[f32], dim: usize) -> Result<(), DbError> {
     if query.len() != dim {
         return Err(DbError::Query(format!(
             "embedding has {} values, the database has dimension {dim}",
