@@ -320,6 +320,43 @@ impl FeatureDb {
         PyArray2::from_vec2(py, &rows).unwrap_or_else(|_| PyArray2::zeros(py, [0, 3], false))
     }
 
+    /// The training rotations `[N, 4]` (w, x, y, z; camera-to-world).
+    #[getter]
+    fn rotations<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let rows: Vec<Vec<f64>> =
+            self.with(|s| s.db().rotations().iter().map(|r| r.to_vec()).collect());
+        PyArray2::from_vec2(py, &rows).unwrap_or_else(|_| PyArray2::zeros(py, [0, 4], false))
+    }
+
+    /// The retrieval fallback's retrieval: for each query embedding, the index of the entry
+    /// most similar to it over the whole database (no radius) and that cosine similarity
+    /// (int64 `[M]`, float32 `[M]`). `positions[i]` and `rotations[i]` are where a query with
+    /// S < γ starts refinement (`hrapr score --fallback`).
+    fn most_similar<'py>(
+        &self,
+        py: Python<'py>,
+        embeddings: &Bound<'py, PyAny>,
+    ) -> PyResult<Retrieved<'py>> {
+        let (_, cols, queries) = embedding_rows("embeddings", embeddings)?;
+        let dim = self.dim();
+        if cols != dim {
+            return Err(value_error(
+                "embeddings",
+                format!("{cols} columns, the database has dimension {dim}"),
+            ));
+        }
+        let queries: &[f32] = queries.values();
+        let best = py.detach(|| self.with(|s| s.most_similar_batch(queries)));
+        let best = best.map_err(|e| value_error("embeddings", e))?;
+        Ok((
+            PyArray1::from_iter(
+                py,
+                best.iter().map(|s| s.best_match.map_or(-1, |i| i as i64)),
+            ),
+            PyArray1::from_iter(py, best.iter().map(|s| s.value)),
+        ))
+    }
+
     fn __repr__(&self) -> String {
         self.with(|s| {
             let db = s.db();
@@ -390,6 +427,9 @@ impl FeatureDb {
         Ok(PyArray1::from_iter(py, scores.iter().map(|s| s.value)))
     }
 }
+
+/// `FeatureDb.most_similar`'s indices and similarities.
+type Retrieved<'py> = (Bound<'py, PyArray1<i64>>, Bound<'py, PyArray1<f32>>);
 
 fn nalgebra_point(c: &[f64]) -> nalgebra::Point3<f64> {
     nalgebra::Point3::new(c[0], c[1], c[2])

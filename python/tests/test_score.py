@@ -104,3 +104,22 @@ def test_bad_arguments_name_themselves():
         hrapr.FeatureDb.build(np.zeros((1, 3)), np.array([[1.0, 0, 0, 0]]), np.ones((1, 4), np.float32), dtype="f8")
     with pytest.raises(FileNotFoundError):
         hrapr.FeatureDb.load("/nonexistent/db.hrdb")
+
+
+def test_most_similar_equals_numpy_and_gives_the_fallback_pose():
+    rng = np.random.default_rng(3)
+    db_pos, quats, db_emb, q_pos, q_emb = random_scene(rng, n=300, m=150, d=48)
+    db = hrapr.FeatureDb.build(db_pos, quats, db_emb)
+    idx, sim = db.most_similar(q_emb)
+    assert idx.dtype == np.int64 and sim.dtype == np.float32 and idx.shape == (150,)
+    a = db_emb / np.linalg.norm(db_emb, axis=1, keepdims=True)
+    b = q_emb / np.linalg.norm(q_emb, axis=1, keepdims=True)
+    cos = b.astype(np.float64) @ a.astype(np.float64).T
+    np.testing.assert_allclose(sim, cos.max(axis=1), atol=2e-6)
+    # The chosen entry is a best one (ties within rounding).
+    assert np.all(cos[np.arange(150), idx] >= cos.max(axis=1) - 2e-6)
+    # Its pose is the database's, the start of a query with S < γ.
+    np.testing.assert_allclose(db.positions[idx], db_pos[idx])
+    np.testing.assert_allclose(np.abs(np.sum(db.rotations[idx] * quats[idx], axis=1)), 1.0, atol=1e-12)
+    with pytest.raises(ValueError, match="embeddings"):
+        db.most_similar(q_emb[:, :10])
