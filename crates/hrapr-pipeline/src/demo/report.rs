@@ -210,7 +210,7 @@ pub fn write(
             if let Some(m) = row.metrics {
                 let _ = write!(
                     note,
-                    "; {:+.1}% steps, {:+.0}% / {:+.0}% median error against the ≤ 50-step row",
+                    "; {:+.1}% steps, {:+.0}% / {:+.0}% median error against the ≤ 50-step row from the same starts",
                     100.0 * (steps / uniform.avg_steps - 1.0),
                     100.0 * (m.median_t_m / uniform.metrics.median_t_m - 1.0),
                     100.0 * (m.median_r_deg / uniform.metrics.median_r_deg - 1.0)
