@@ -442,3 +442,79 @@ fn a_loop_over_scenes_into_the_same_names_recomputes_each_scene() {
     }
     assert_ne!(scores[0], scores[1]);
 }
+
+#[test]
+fn fallback_starts_are_the_aprs_pose_or_the_most_similar_training_pose() {
+    use hrapr_geometry::{rotation_error_deg, translation_error_m};
+    use hrapr_io::pose_file::read_pose_file;
+    use hrapr_io::similarity::read_similarity_file;
+    let Some(d) = dfnet() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let train = d.join("7Scenes/heads_train_gt.txt");
+    let pred = d.join("7Scenes/heads_predict.txt");
+    let train_poses = read_pose_file(&train).unwrap();
+    let apr = read_pose_file(&pred).unwrap();
+    let emb = embeddings(train_poses.len(), 8, 5);
+    let tf = dir.path().join("train.npy");
+    write_npy_matrix(&tf, &emb).unwrap();
+    let db = dir.path().join("heads.hrdb");
+    run_ok(&[
+        "db",
+        "build",
+        "--poses",
+        train.to_str().unwrap(),
+        "--features",
+        tf.to_str().unwrap(),
+        "--out",
+        db.to_str().unwrap(),
+    ]);
+    // Query i's embedding is training row k(i): its most similar entry anywhere is k(i).
+    let k = |i: usize| (i * 7 + 3) % train_poses.len();
+    let q = Matrix {
+        rows: apr.len(),
+        cols: 8,
+        data: (0..apr.len())
+            .flat_map(|i| emb.row(k(i)).to_vec())
+            .collect(),
+    };
+    let qf = dir.path().join("q.npy");
+    write_npy_matrix(&qf, &q).unwrap();
+    let (simi, starts) = (dir.path().join("s.txt"), dir.path().join("starts.txt"));
+    let score = |gamma: &str| {
+        hrapr()
+            .args(["score", "--db", db.to_str().unwrap(), "--predictions"])
+            .arg(&pred)
+            .args(["--features", qf.to_str().unwrap(), "--dth", "0.2", "--out"])
+            .arg(&simi)
+            .arg("--fallback")
+            .arg(&starts)
+            .args(["--fallback-gamma", gamma, "--overwrite"])
+            .output()
+            .unwrap()
+    };
+    assert!(score("0.999").status.success());
+    let s = read_similarity_file(&simi).unwrap();
+    let st = read_pose_file(&starts).unwrap();
+    let same = |a, b| translation_error_m(a, b) < 1e-6 && rotation_error_deg(a, b) < 1e-4;
+    let mut moved = 0;
+    for (i, e) in apr.iter().enumerate() {
+        let start = st.get(&e.name).unwrap();
+        if s.get(&e.name).unwrap() >= 0.999 {
+            assert!(same(start, &e.pose), "{}", e.name);
+        } else {
+            moved += 1;
+            assert!(
+                same(start, &train_poses.iter().nth(k(i)).unwrap().pose),
+                "{}",
+                e.name
+            );
+        }
+    }
+    assert!(moved > apr.len() / 2, "{moved} of {} moved", apr.len());
+    // A γ that is not a number is refused before anything is written.
+    std::fs::remove_file(&starts).unwrap();
+    let o = score("nan");
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--fallback-gamma"));
+    assert!(!starts.exists());
+}
