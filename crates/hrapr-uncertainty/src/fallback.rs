@@ -103,15 +103,18 @@ pub fn starts(
         .filter(|&i| !crate::schedule::reliable(scores[i], gamma))
         .collect();
     // Checked here so that an error names the caller's row, not the subset's.
-    for &i in &unreliable {
-        crate::score::check_query(&queries[i * d..(i + 1) * d], d)
-            .map_err(|e| DbError::Query(format!("query row {i}: {e}")))?;
-    }
+    let norms = unreliable
+        .iter()
+        .map(|&i| {
+            crate::score::check_query(&queries[i * d..(i + 1) * d], d)
+                .map_err(|e| DbError::Query(format!("query row {i}: {e}")))
+        })
+        .collect::<Result<Vec<f32>, _>>()?;
     let rows: Vec<f32> = unreliable
         .iter()
         .flat_map(|&i| queries[i * d..(i + 1) * d].iter().copied())
         .collect();
-    let best = scorer.most_similar_batch(&rows)?;
+    let best = scorer.most_similar_rows(&rows, &norms);
     let mut out: Vec<Start> = predicted
         .iter()
         .zip(scores)

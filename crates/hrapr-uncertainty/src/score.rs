@@ -137,8 +137,7 @@ impl SimilarityScorer {
         predicted: &Pose,
         retrieved: &mut Vec<u32>,
     ) -> Result<Score, DbError> {
-        check_query(query, self.db.dim())?;
-        let norm2: f32 = dot_f32(query, query);
+        let norm2 = check_query(query, self.db.dim())?;
         if let Some(c) = self.cos_half_gate {
             let q = predicted.wxyz();
             let rots = self.db.rotations();
@@ -180,12 +179,16 @@ impl SimilarityScorer {
     /// assert_eq!(s.best_match, Some(1)); // b, 9 m away from a: no radius applies
     /// ```
     pub fn most_similar(&self, query: &[f32]) -> Result<Score, DbError> {
-        check_query(query, self.db.dim())?;
+        let norm2 = check_query(query, self.db.dim())?;
+        Ok(self.most_similar_checked(query, norm2))
+    }
+
+    /// [`SimilarityScorer::most_similar`] of a checked query whose squared norm is `norm2`.
+    fn most_similar_checked(&self, query: &[f32], norm2: f32) -> Score {
         let ids = &self.all;
         if ids.is_empty() {
-            return Ok(Score::NONE);
+            return Score::NONE;
         }
-        let norm2: f32 = dot_f32(query, query);
         let d = self.db.dim();
         let (best, best_i) = match self.db.embeddings() {
             Embeddings::F32(e) => max_dot_f32(query, e, d, ids),
@@ -193,11 +196,11 @@ impl SimilarityScorer {
                 dot_f16(query, &e[i as usize * d..(i as usize + 1) * d])
             }),
         };
-        Ok(Score {
+        Score {
             value: best / norm2.sqrt(),
             neighbours: ids.len(),
             best_match: Some(best_i as usize),
-        })
+        }
     }
 
     /// [`SimilarityScorer::most_similar`] for many queries (`[N, D]` row-major) on all cores.
@@ -224,23 +227,36 @@ impl SimilarityScorer {
                 queries.len()
             )));
         }
-        for (i, q) in queries.chunks_exact(d).enumerate() {
-            check_query(q, d).map_err(|e| DbError::Query(format!("query row {i}: {e}")))?;
-        }
+        let norms = queries
+            .chunks_exact(d)
+            .enumerate()
+            .map(|(i, q)| {
+                check_query(q, d).map_err(|e| DbError::Query(format!("query row {i}: {e}")))
+            })
+            .collect::<Result<Vec<f32>, _>>()?;
+        Ok(self.most_similar_rows(queries, &norms))
+    }
+
+    /// [`SimilarityScorer::most_similar_batch`] of checked rows whose squared norms are
+    /// `norms`.
+    pub(crate) fn most_similar_rows(&self, queries: &[f32], norms: &[f32]) -> Vec<Score> {
+        let d = self.db.dim();
         let n = self.db.len();
         let Embeddings::F32(e) = self.db.embeddings() else {
             return queries
                 .par_chunks_exact(d)
-                .map(|q| self.most_similar(q))
+                .zip(norms.par_iter())
+                .map(|(q, &n2)| self.most_similar_checked(q, n2))
                 .collect();
         };
         if n == 0 {
-            return Ok(vec![Score::NONE; queries.len() / d]);
+            return vec![Score::NONE; norms.len()];
         }
         const BLOCK: usize = 64;
         let blocks: Vec<Vec<Score>> = queries
             .par_chunks(BLOCK * d)
-            .map(|block| {
+            .zip(norms.par_chunks(BLOCK))
+            .map(|(block, norms)| {
                 let m = block.len() / d;
                 let mut c = vec![0.0f32; m * n];
                 // C [m × n] = block [m × d] · Eᵀ (E is [n × d] row-major: Eᵀ has row stride 1,
@@ -265,11 +281,11 @@ impl SimilarityScorer {
                     );
                 }
                 c.chunks_exact(n)
-                    .zip(block.chunks_exact(d))
-                    .map(|(row, q)| {
+                    .zip(norms)
+                    .map(|(row, n2)| {
                         let (best, i) = argmax(&self.all, |i| row[i as usize]);
                         Score {
-                            value: best / dot_f32(q, q).sqrt(),
+                            value: best / n2.sqrt(),
                             neighbours: n,
                             best_match: Some(i as usize),
                         }
@@ -277,7 +293,7 @@ impl SimilarityScorer {
                     .collect()
             })
             .collect();
-        Ok(blocks.concat())
+        blocks.concat()
     }
 
     /// Scores many queries on all cores; row `i` of `queries` (`[N, D]` row-major) belongs
@@ -311,8 +327,8 @@ impl SimilarityScorer {
     }
 }
 
-/// A query embedding of the database's dimension, finite and not zero.
-pub(crate) fn check_query(query: &[f32], dim: usize) -> Result<(), DbError> {
+/// A query embedding of the database's dimension, finite and not zero: its squared norm.
+pub(crate) fn check_query(query: &[f32], dim: usize) -> Result<f32, DbError> {
     if query.len() != dim {
         return Err(DbError::Query(format!(
             "embedding has {} values, the database has dimension {dim}",
@@ -323,7 +339,7 @@ pub(crate) fn check_query(query: &[f32], dim: usize) -> Result<(), DbError> {
     if !norm2.is_finite() || norm2 <= 0.0 {
         return Err(DbError::Query("embedding is zero or not finite".into()));
     }
-    Ok(())
+    Ok(norm2)
 }
 
 /// The largest dot product of `query` with rows `ids` of the row-major `[N, d]` matrix `rows`,
