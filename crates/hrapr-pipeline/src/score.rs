@@ -58,7 +58,7 @@ pub struct ScoreArgs {
 pub const FALLBACK_GAMMA: f64 = 0.95;
 
 /// Runs `hrapr score`.
-pub fn run(a: ScoreArgs) -> Result<()> {
+pub fn run(mut a: ScoreArgs) -> Result<()> {
     if !(a.dth.is_finite() && a.dth > 0.0) {
         bail!("--dth must be a positive number of metres, got {}", a.dth);
     }
@@ -70,6 +70,10 @@ pub fn run(a: ScoreArgs) -> Result<()> {
     let fallback_gamma = a.fallback_gamma.unwrap_or(FALLBACK_GAMMA);
     if !fallback_gamma.is_finite() {
         bail!("--fallback-gamma must be a number, got {fallback_gamma}");
+    }
+    // The record holds the γ used, so that a changed default recomputes.
+    if a.fallback.is_some() {
+        a.fallback_gamma = Some(fallback_gamma);
     }
     let mut outputs = vec![a.out.as_path()];
     if let Some(d) = &a.details {

@@ -208,7 +208,11 @@ fn run_dfnet(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<Demo
     stage(
         5,
         total,
-        "training DFNet: pose loss, the field's synthetic views, feature matching on the test images",
+        if plan.dfnet.match_train {
+            "training DFNet: pose loss, the field's synthetic views, feature matching on the training and the test images"
+        } else {
+            "training DFNet: pose loss, the field's synthetic views, feature matching on the test images"
+        },
     );
     let dfnet = d.p("dfnet");
     let train = plan.train_dfnet(room.clone(), field, dfnet.clone(), gpu, ow);
@@ -438,24 +442,14 @@ impl SceneStages<'_> {
                 out_dir: d.p("refine_fallback"),
                 ..inputs.clone()
             };
-            refine::run_refine(plan.refine(
-                &fallback,
-                None,
-                refine::ScheduleArg::Hierarchical,
-                ow,
-            ))?;
-            refine::run_refine(plan.refine(
-                &fallback,
-                Some(simi.clone()),
-                refine::ScheduleArg::Hierarchical,
-                ow,
-            ))?;
-            refine::run_refine(plan.refine(
-                &fallback,
-                Some(simi),
-                refine::ScheduleArg::Escalate,
-                ow,
-            ))?;
+            // The same three runs as from the APR's poses: uniform, hierarchical, escalating.
+            for (similarity, schedule) in [
+                (None, refine::ScheduleArg::Hierarchical),
+                (Some(simi.clone()), refine::ScheduleArg::Hierarchical),
+                (Some(simi), refine::ScheduleArg::Escalate),
+            ] {
+                refine::run_refine(plan.refine(&fallback, similarity, schedule, ow))?;
+            }
         }
 
         stage(first + 5 + fb, total, "evaluation");
