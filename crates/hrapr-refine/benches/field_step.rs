@@ -7,9 +7,10 @@
 //! The field starts as a slab across the box (rays stop about where they stop in a fitted
 //! room); the rays start at one side and look across it.
 
+mod common;
 use burn::tensor::Device;
 use criterion::{criterion_group, criterion_main, Criterion};
-use hrapr_refine::field::{initial_levels, FieldConfig};
+use hrapr_refine::field::initial_levels;
 use hrapr_refine::fit::step::{BurnStep, GridStep, LossWeights, RayBatch};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -42,14 +43,7 @@ fn batch(b: usize, k: usize, d: usize) -> RayBatch {
 }
 
 fn field_step(c: &mut Criterion) {
-    let cfg = FieldConfig {
-        resolutions: vec![16, 32, 64],
-        feature_dim: 16,
-        bounds_min: [-3.0, -0.2, -3.0],
-        bounds_max: [3.0, 2.8, 3.0],
-        isotropic: false,
-        background: false,
-    };
+    let cfg = common::room_field_config();
     let mut levels = initial_levels(&cfg);
     let ch = cfg.channels();
     let r = 64;

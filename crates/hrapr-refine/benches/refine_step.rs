@@ -10,6 +10,7 @@
 //! terminate about where they do in a fitted room; the cost of a step does not depend on the
 //! values otherwise.
 
+mod common;
 use burn::tensor::Device;
 use criterion::{criterion_group, criterion_main, Criterion};
 use hrapr_geometry::{Intrinsics, Pose};
@@ -35,14 +36,7 @@ fn slab_field(cfg: &FieldConfig, device: &Device) -> FeatureField {
 fn refine_step(c: &mut Criterion) {
     let device = Device::flex();
     let ad = device.clone().autodiff();
-    let cfg = FieldConfig {
-        resolutions: vec![16, 32, 64],
-        feature_dim: 16,
-        bounds_min: [-3.0, -0.2, -3.0],
-        bounds_max: [3.0, 2.8, 3.0],
-        isotropic: false,
-        background: false,
-    };
+    let cfg = common::room_field_config();
     let field = slab_field(&cfg, &ad);
     let k = Intrinsics {
         width: 320,

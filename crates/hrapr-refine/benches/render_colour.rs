@@ -5,23 +5,17 @@
 //!
 //! `cargo bench --workspace --bench render_colour`
 
+mod common;
 use burn::tensor::{Device, Tensor, TensorData};
 use criterion::{criterion_group, criterion_main, Criterion};
 use hrapr_geometry::{Intrinsics, Pose};
-use hrapr_refine::field::{FeatureField, FieldConfig};
+use hrapr_refine::field::FeatureField;
 use hrapr_refine::frozen::FrozenField;
 use hrapr_refine::render::{directions_tensor, render_view, RenderConfig};
 use std::time::Duration;
 
 fn render_colour(c: &mut Criterion) {
-    let cfg = FieldConfig {
-        resolutions: vec![16, 32, 64],
-        feature_dim: 16,
-        bounds_min: [-3.0, -0.2, -3.0],
-        bounds_max: [3.0, 2.8, 3.0],
-        isotropic: false,
-        background: false,
-    };
+    let cfg = common::room_field_config();
     let device = Device::flex();
     // A slab across the box, where rays stop about where they stop in a fitted room.
     let field = FeatureField::from_fn(&cfg, &device, |_, p, out| {
