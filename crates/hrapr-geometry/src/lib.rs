@@ -21,10 +21,12 @@
 #![deny(missing_docs)]
 
 mod camera;
+mod distortion;
 mod error;
 mod pose;
 
 pub use camera::{look_at, Intrinsics};
+pub use distortion::{Camera, Distortion};
 pub use error::{
     quantile_sorted, rotation_error_deg, rotation_error_deg_upstream, translation_error_m,
     PoseError,

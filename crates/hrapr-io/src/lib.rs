@@ -31,6 +31,7 @@
 
 pub mod atomic;
 pub mod cambridge;
+mod camera_model;
 pub mod dataset;
 pub mod dsac;
 mod error;
