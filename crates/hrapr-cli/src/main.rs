@@ -62,6 +62,10 @@ enum Command {
     /// Move and turn every pose by a fixed error in random directions: starting points to measure
     /// a refiner's reach apart from any APR.
     Perturb(cmd::perturb::PerturbArgs),
+    /// Read a dataset folder as the stages do (7Scenes, Cambridge, COLMAP, instant-ngp /
+    /// nerfstudio transforms, kapture): `info` says what it holds, `gt` writes a split's poses.
+    #[command(subcommand)]
+    Dataset(cmd::dataset::DatasetCommand),
     /// Convert pose files between conventions (HR-APR, Cambridge, SfM pseudo-GT, visuallocalization.net).
     Convert(cmd::convert::ConvertArgs),
 }
@@ -84,6 +88,7 @@ fn main() -> std::process::ExitCode {
         Command::Report(a) => cmd::report::run(a),
         Command::Sweep(a) => cmd::figures::run_sweep(a).map(|out| print!("{out}")),
         Command::Iterations(a) => cmd::figures::run_iterations(a).map(|out| print!("{out}")),
+        Command::Dataset(c) => cmd::dataset::run(c).map(|out| print!("{out}")),
         Command::Db(c) => cmd::db::run(c).map(|out| print!("{out}")),
         Command::Score(a) => cmd::score::run(a),
         Command::Gamma(a) => cmd::gamma::run(a).map(|out| print!("{out}")),

@@ -1,22 +1,85 @@
-//! Image datasets in the layouts they are distributed in: 7Scenes
-//! (`seq-XX/frame-XXXXXX.{color,depth}.png` + `.pose.txt`, `TrainSplit.txt`/`TestSplit.txt`) and
-//! Cambridge Landmarks (`seqN/frameXXXXX.png`, `dataset_train.txt`/`dataset_test.txt`). The same
-//! loader reads hrapr's synthetic datasets, which add a `scene.json` with exact intrinsics.
+//! Image datasets in the layouts they are distributed in, each frame with its own camera:
+//!
+//! | layout | recognised by | cameras | split |
+//! |---|---|---|---|
+//! | 7Scenes | `TrainSplit.txt`/`TestSplit.txt` | the colour camera (f 525 at 640×480; poses moved from the depth camera to it), or `scene.json` | split files |
+//! | Cambridge Landmarks | `dataset_train.txt`/`dataset_test.txt` | per image from `reconstruction.nvm`, else estimated (with a warning), or `scene.json` | split files |
+//! | COLMAP | `sparse/0`, `sparse`, … with `cameras.txt`/`.bin` | the model's | `train.txt`/`test.txt`, else holdout |
+//! | instant-ngp / nerfstudio / Blender | `transforms.json`, `transforms_{train,test,val}.json` | the file's | the files, `train_filenames`, else holdout |
+//! | kapture | `sensors/` or `mapping/` + `query/` | `sensors.txt` | mapping/query, else holdout |
+//!
+//! Holdout: every `holdout_every`-th image in name order, from the first, is a test image
+//! (the LLFF convention). hrapr's synthetic datasets add a `scene.json` with exact intrinsics.
+//! [`Dataset::intrinsics`] is the one pinhole camera the learning stages work in; frames
+//! whose camera differs (lens distortion, another focal length or size) are remapped into it
+//! by [`Dataset::undistorted`].
 
-use crate::cambridge::read_cambridge_split;
-use crate::seven_scenes::{read_split_frames, Split};
+mod layouts;
+mod undistort;
+
+pub use undistort::{undistortion_map, UNDISTORTED_FORMAT};
+
 use crate::FormatError;
-use hrapr_geometry::{Intrinsics, Pose};
+use hrapr_geometry::{Camera, Intrinsics, Pose};
 use image::RgbImage;
 use std::path::{Path, PathBuf};
 
 /// A dataset layout.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
 pub enum Layout {
     /// Microsoft 7Scenes.
+    #[value(name = "7scenes")]
+    #[serde(rename = "7scenes")]
     SevenScenes,
     /// Cambridge Landmarks.
     Cambridge,
+    /// A COLMAP sparse model beside an `images/` folder.
+    Colmap,
+    /// NeRF `transforms*.json` (instant-ngp, nerfstudio, Blender).
+    Transforms,
+    /// kapture 1.1.
+    Kapture,
+}
+
+impl Layout {
+    /// The layout's name as `--layout` spells it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Layout::SevenScenes => "7scenes",
+            Layout::Cambridge => "cambridge",
+            Layout::Colmap => "colmap",
+            Layout::Transforms => "transforms",
+            Layout::Kapture => "kapture",
+        }
+    }
+}
+
+/// How a dataset folder is read: what its files leave open.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DatasetOptions {
+    /// The layout; detected from the folder's files when `None`.
+    pub layout: Option<Layout>,
+    /// Without a split in the folder, every this-many-th image in name order (from the
+    /// first) is a test image.
+    pub holdout_every: usize,
+    /// `fx fy cx cy` in pixels for every frame, replacing the layout's (its distortion kept).
+    pub intrinsics: Option<[f64; 4]>,
+    /// Leave out frames whose image file is missing (else an error names the first).
+    pub skip_missing: bool,
+}
+
+impl Default for DatasetOptions {
+    fn default() -> Self {
+        Self {
+            layout: None,
+            holdout_every: 8,
+            intrinsics: None,
+            skip_missing: false,
+        }
+    }
 }
 
 /// Which part of a dataset.
@@ -39,6 +102,8 @@ pub struct DatasetFrame {
     pub depth: Option<PathBuf>,
     /// Camera-to-world pose.
     pub pose: Pose,
+    /// The camera that took the image, as the layout gives it.
+    pub camera: Camera,
 }
 
 /// Frames' names with one pose each (`poses`, or their ground truth when `None`), as a pose
@@ -49,7 +114,8 @@ pub struct DatasetFrame {
 /// use hrapr_geometry::Pose;
 /// use hrapr_io::dataset::{frames_with_poses, DatasetFrame};
 /// let at = |x| Pose::from_centre_wxyz([x, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]).unwrap();
-/// let f = |n: &str| DatasetFrame { name: n.into(), image: n.into(), depth: None, pose: at(0.0) };
+/// let camera = hrapr_geometry::Camera::pinhole(hrapr_geometry::Intrinsics::seven_scenes_like(64, 48));
+/// let f = |n: &str| DatasetFrame { name: n.into(), image: n.into(), depth: None, pose: at(0.0), camera };
 /// let frames = [f("seq-01/a.png"), f("seq-01/b.png")];
 /// let gt = frames_with_poses(&frames, None).unwrap();
 /// let pred = frames_with_poses(&frames, Some(&[at(1.0), at(2.0)])).unwrap();
@@ -82,13 +148,15 @@ pub struct Dataset {
     pub root: PathBuf,
     /// Its layout.
     pub layout: Layout,
-    /// Camera intrinsics (from `scene.json`, or the dataset's published values scaled to the
-    /// image size).
+    /// The pinhole camera the learning stages work in: the most common image size's median
+    /// camera, without distortion (see [`Camera::undistorted`]).
     pub intrinsics: Intrinsics,
     /// Training frames in file order.
     pub train: Vec<DatasetFrame>,
     /// Test frames in file order.
     pub test: Vec<DatasetFrame>,
+    /// What the reader had to guess (an estimated focal length), for the stage to report.
+    pub warnings: Vec<String>,
 }
 
 /// A metric depth map.
@@ -142,81 +210,53 @@ pub fn open_scenes(root: &Path) -> Result<Vec<(String, Dataset)>, FormatError> {
 }
 
 impl Dataset {
-    /// Opens a dataset folder, detecting its layout from its split files.
+    /// Opens a dataset folder with the default options, detecting its layout.
     pub fn open(root: &Path) -> Result<Self, FormatError> {
+        Self::open_with(root, &DatasetOptions::default())
+    }
+
+    /// Opens a dataset folder.
+    pub fn open_with(root: &Path, options: &DatasetOptions) -> Result<Self, FormatError> {
         if !root.is_dir() {
             return Err(FormatError::file(root, "dataset folder does not exist"));
         }
-        let (layout, train, test) = if root.join("TrainSplit.txt").exists()
-            || root.join("TestSplit.txt").exists()
-        {
-            let frames = |s: Split| -> Result<Vec<DatasetFrame>, FormatError> {
-                Ok(read_split_frames(root, s)?
-                    .into_iter()
-                    .map(|f| DatasetFrame {
-                        name: f.name,
-                        depth: f.depth.exists().then_some(f.depth),
-                        image: f.color,
-                        pose: f.pose,
-                    })
-                    .collect())
-            };
-            (
-                Layout::SevenScenes,
-                frames(Split::Train)?,
-                frames(Split::Test)?,
-            )
-        } else if root.join("dataset_train.txt").exists() || root.join("dataset_test.txt").exists()
-        {
-            let frames = |file: &str| -> Result<Vec<DatasetFrame>, FormatError> {
-                let list = read_cambridge_split(&root.join(file))?;
-                Ok(list
-                    .iter()
-                    .map(|e| {
-                        let image = root.join(&e.name);
-                        let depth = image.with_extension("depth.png");
-                        DatasetFrame {
-                            name: e.name.clone(),
-                            depth: depth.exists().then_some(depth),
-                            image,
-                            pose: e.pose,
-                        }
-                    })
-                    .collect())
-            };
-            (
-                Layout::Cambridge,
-                frames("dataset_train.txt")?,
-                frames("dataset_test.txt")?,
-            )
-        } else {
+        if options.holdout_every < 2 {
             return Err(FormatError::file(
                 root,
-                "not a dataset folder: expected TrainSplit.txt/TestSplit.txt (7Scenes) or dataset_train.txt/dataset_test.txt (Cambridge)",
+                "the holdout must take every n-th image with n ≥ 2",
             ));
+        }
+        let layout = match options.layout {
+            Some(l) => l,
+            None => layouts::detect(root)?,
         };
-        let intrinsics = match read_scene_intrinsics(root)? {
-            Some(k) => k,
-            None => {
-                let first = train
-                    .first()
-                    .or(test.first())
-                    .ok_or_else(|| FormatError::file(root, "dataset has no frames"))?;
-                let (w, h) = image::image_dimensions(&first.image).map_err(|e| {
-                    FormatError::file(&first.image, format!("cannot read image: {e}"))
-                })?;
-                match layout {
-                    Layout::SevenScenes => Intrinsics::seven_scenes_like(w, h),
-                    Layout::Cambridge => Intrinsics::cambridge_like(w, h),
-                }
+        let mut read = layouts::read(root, layout, options)?;
+        if let Some([fx, fy, cx, cy]) = options.intrinsics {
+            if !(fx > 0.0 && fy > 0.0 && cx.is_finite() && cy.is_finite()) {
+                return Err(FormatError::file(
+                    root,
+                    "--intrinsics: fx and fy must be positive, cx and cy finite",
+                ));
             }
+            for f in read.train.iter_mut().chain(read.test.iter_mut()) {
+                let k = &mut f.camera.intrinsics;
+                (k.fx, k.fy, k.cx, k.cy) = (fx, fy, cx, cy);
+            }
+        }
+        if read.train.is_empty() && read.test.is_empty() {
+            return Err(FormatError::file(root, "dataset has no frames"));
+        }
+        let intrinsics = match read.working {
+            Some(k) if options.intrinsics.is_none() => k,
+            _ => working_camera(read.train.iter().chain(&read.test)),
         };
         Ok(Self {
             root: root.to_path_buf(),
             layout,
             intrinsics,
-            train,
-            test,
+            train: read.train,
+            test: read.test,
+            warnings: read.warnings,
         })
     }
 
@@ -227,10 +267,53 @@ impl Dataset {
             DatasetSplit::Test => &self.test,
         }
     }
+
+    /// The frames whose camera is not [`Self::intrinsics`] without distortion: those that
+    /// [`Self::undistorted`] remaps.
+    pub fn frames_to_remap(&self) -> usize {
+        let k = Camera::pinhole(self.intrinsics);
+        self.train
+            .iter()
+            .chain(&self.test)
+            .filter(|f| f.camera != k)
+            .count()
+    }
+}
+
+/// The most common image size's median focal lengths and principal point, each camera
+/// undistorted first.
+fn working_camera<'a>(frames: impl Iterator<Item = &'a DatasetFrame>) -> Intrinsics {
+    let cams: Vec<Intrinsics> = frames.map(|f| f.camera.undistorted()).collect();
+    let mut sizes: Vec<(u32, u32)> = cams.iter().map(|k| (k.width, k.height)).collect();
+    sizes.sort_unstable();
+    let mut best = (sizes[0], 0);
+    for run in sizes.chunk_by(|a, b| a == b) {
+        if run.len() > best.1 {
+            best = (run[0], run.len());
+        }
+    }
+    let (width, height) = best.0;
+    let same: Vec<&Intrinsics> = cams
+        .iter()
+        .filter(|k| (k.width, k.height) == (width, height))
+        .collect();
+    let median = |f: fn(&Intrinsics) -> f64| {
+        let mut v: Vec<f64> = same.iter().map(|k| f(k)).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    Intrinsics {
+        width,
+        height,
+        fx: median(|k| k.fx),
+        fy: median(|k| k.fy),
+        cx: median(|k| k.cx),
+        cy: median(|k| k.cy),
+    }
 }
 
 /// Intrinsics from a synthetic dataset's `scene.json`, if there is one.
-fn read_scene_intrinsics(root: &Path) -> Result<Option<Intrinsics>, FormatError> {
+pub(crate) fn read_scene_intrinsics(root: &Path) -> Result<Option<Intrinsics>, FormatError> {
     let p = root.join("scene.json");
     if !p.exists() {
         return Ok(None);

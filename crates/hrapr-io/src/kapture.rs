@@ -19,13 +19,14 @@
 //! ```
 
 use crate::atomic::{write_atomically, write_dir_atomically};
+use crate::camera_model::camera_from_model;
 use crate::parse::{fmt_f64, pose_from_world_to_camera, read_text, world_to_camera_fields, Fields};
 use crate::{FormatError, PoseList};
-use hrapr_geometry::Pose;
+use hrapr_geometry::{Camera, Pose};
 use nalgebra::{Isometry3, Translation3};
 use std::collections::HashMap;
 use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 const HEADER: &str = "# kapture format: 1.1";
 
@@ -78,6 +79,92 @@ pub fn write_kapture(dir: &Path, poses: &PoseList) -> Result<(), FormatError> {
 /// Reads the camera images that have a pose in `trajectories.txt` (directly, or through a rig
 /// of `rigs.txt`), in `records_camera.txt` order.
 pub fn read_kapture(dir: &Path) -> Result<PoseList, FormatError> {
+    let mut list = PoseList::new();
+    for r in read_records(dir)? {
+        // Names are unique: read_records refuses a repeated image.
+        let _ = list.push(r.image, r.pose);
+    }
+    Ok(list)
+}
+
+/// One camera image of a kapture folder with its camera and pose.
+#[derive(Debug, Clone, PartialEq)]
+pub struct KaptureImage {
+    /// `image_path` (relative to `sensors/records_data/`).
+    pub name: String,
+    /// The image file.
+    pub image: PathBuf,
+    /// Its camera, from `sensors.txt`.
+    pub camera: Camera,
+    /// Camera-to-world pose (through the rig where the trajectory is the rig's).
+    pub pose: Pose,
+}
+
+/// The posed camera images of a kapture folder with their cameras from `sensors.txt` (COLMAP
+/// camera models), in `records_camera.txt` order.
+pub fn read_kapture_images(dir: &Path) -> Result<Vec<KaptureImage>, FormatError> {
+    let sensors_path = dir.join("sensors").join("sensors.txt");
+    let text = read_text(&sensors_path)?;
+    let mut cameras: HashMap<String, Camera> = HashMap::new();
+    for f in csv_lines(&text, &sensors_path) {
+        f.expect(&["sensor_id", "name", "sensor_type"], true)?;
+        if f.fields[2] != "camera" {
+            continue;
+        }
+        f.expect(
+            &[
+                "sensor_id",
+                "name",
+                "sensor_type",
+                "model",
+                "width",
+                "height",
+            ],
+            true,
+        )?;
+        let size = |i: usize, n: &str| {
+            f.fields[i]
+                .parse::<u32>()
+                .map_err(|_| f.error(format!("field `{n}` is not a positive integer")))
+        };
+        let (w, h) = (size(4, "width")?, size(5, "height")?);
+        let params = (6..f.fields.len())
+            .map(|i| f.number(i, "params"))
+            .collect::<Result<Vec<_>, _>>()?;
+        let cam = camera_from_model(f.fields[3], w, h, &params).map_err(|m| f.error(m))?;
+        cameras.insert(f.fields[0].to_string(), cam);
+    }
+    let data = dir.join("sensors").join("records_data");
+    read_records(dir)?
+        .into_iter()
+        .map(|r| {
+            let camera = *cameras.get(&r.device).ok_or_else(|| {
+                FormatError::line(
+                    &r.path,
+                    r.line,
+                    format!("camera `{}` is not a camera of sensors.txt", r.device),
+                )
+            })?;
+            Ok(KaptureImage {
+                image: data.join(&r.image),
+                name: r.image,
+                camera,
+                pose: r.pose,
+            })
+        })
+        .collect()
+}
+
+/// A camera record with its pose, and where it was read.
+struct Record {
+    image: String,
+    device: String,
+    pose: Pose,
+    path: PathBuf,
+    line: usize,
+}
+
+fn read_records(dir: &Path) -> Result<Vec<Record>, FormatError> {
     let sensors = dir.join("sensors");
     let records_path = sensors.join("records_camera.txt");
     let records = read_text(&records_path)?;
@@ -98,7 +185,8 @@ pub fn read_kapture(dir: &Path) -> Result<PoseList, FormatError> {
             rigs.entry(rig).or_default().push((sensor, iso));
         }
     }
-    let mut list = PoseList::new();
+    let mut out: Vec<Record> = Vec::new();
+    let mut seen = std::collections::HashSet::new();
     for f in csv_lines(&records, &records_path) {
         f.expect(&["timestamp", "device_id", "image_path"], false)?;
         let (ts, device, image) = (f.fields[0], f.fields[1], f.fields[2]);
@@ -119,17 +207,24 @@ pub fn read_kapture(dir: &Path) -> Result<PoseList, FormatError> {
             world_to_camera.rotation,
             world_to_camera.translation.vector,
         );
-        if list.push(image.to_string(), pose).is_err() {
+        if !seen.insert(image.to_string()) {
             return Err(f.error(format!("duplicate image `{image}`")));
         }
+        out.push(Record {
+            image: image.to_string(),
+            device: device.to_string(),
+            pose,
+            path: records_path.clone(),
+            line: f.line,
+        });
     }
-    if list.is_empty() {
+    if out.is_empty() {
         return Err(FormatError::file(
             &records_path,
             "no image has a pose in trajectories.txt",
         ));
     }
-    Ok(list)
+    Ok(out)
 }
 
 /// Non-comment lines of a kapture CSV file, fields trimmed.

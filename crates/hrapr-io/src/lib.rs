@@ -32,6 +32,7 @@
 pub mod atomic;
 pub mod cambridge;
 mod camera_model;
+pub mod colmap;
 pub mod dataset;
 pub mod dsac;
 mod error;
@@ -42,6 +43,7 @@ pub mod kapture;
 pub mod mapfree;
 pub mod nefes;
 pub mod npy;
+pub mod nvm;
 mod parse;
 pub mod pose_file;
 pub mod progress;
@@ -52,6 +54,7 @@ pub mod sfm_pgt;
 pub mod similarity;
 pub mod similarity_details;
 pub mod submission;
+pub mod transforms;
 
 pub use error::FormatError;
 pub use pose_file::{NamedPose, PoseList};

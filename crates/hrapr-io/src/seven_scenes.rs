@@ -111,6 +111,40 @@ pub fn frame_name(seq: u32, frame: u32) -> String {
     format!("{}/frame-{frame:06}.color.png", sequence_dir(seq))
 }
 
+/// The colour camera's focal length in pixels at 640×480 (the depth camera's is 585).
+pub const COLOUR_FOCAL_640: f64 = 525.0;
+
+/// The Kinect's colour camera relative to its depth camera: the rig-to-sensor transform
+/// (`qw qx qy qz`, `tx ty tz` in metres) that kapture's 7-Scenes conversion ships in
+/// `rigs.txt`, the depth camera being the rig.
+const COLOUR_FROM_DEPTH: ([f64; 4], [f64; 3]) = (
+    [
+        -0.9999829690719851,
+        -0.004080640735846227,
+        0.00394659107519435,
+        0.0013543840101732576,
+    ],
+    [
+        -0.025558943178152542,
+        0.00010109636268061706,
+        0.002031832172948704,
+    ],
+);
+
+/// The colour camera's pose from a 7Scenes `.pose.txt` pose (the depth camera's):
+/// world-to-colour = depth-to-colour ∘ world-to-depth.
+pub fn colour_camera_pose(depth_pose: &Pose) -> Pose {
+    use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
+    let ([w, x, y, z], t) = COLOUR_FROM_DEPTH;
+    let depth_to_colour = Isometry3::from_parts(
+        Translation3::from(Vector3::from(t)),
+        UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
+    );
+    let (r, t) = depth_pose.to_world_to_camera();
+    let world_to_colour = depth_to_colour * Isometry3::from_parts(Translation3::from(t), r);
+    Pose::from_world_to_camera(world_to_colour.rotation, world_to_colour.translation.vector)
+}
+
 /// One frame of a 7Scenes scene.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Frame {
@@ -161,11 +195,18 @@ pub fn read_split_frames(scene_dir: &Path, split: Split) -> Result<Vec<Frame>, F
         for n in numbers {
             let stem = dir.join(format!("frame-{n:06}"));
             let pose = read_frame_pose(&stem.with_extension("pose.txt"))?;
+            // The dataset ships PNGs; re-encoded copies (kapture's samples) are JPEGs.
+            let png = stem.with_extension("color.png");
+            let jpg = stem.with_extension("color.jpg");
             frames.push(Frame {
                 seq,
                 frame: n,
                 name: frame_name(seq, n),
-                color: stem.with_extension("color.png"),
+                color: if !png.exists() && jpg.exists() {
+                    jpg
+                } else {
+                    png
+                },
                 depth: stem.with_extension("depth.png"),
                 pose,
             });

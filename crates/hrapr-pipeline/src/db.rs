@@ -34,6 +34,10 @@ pub struct BuildArgs {
     /// Dataset folder for --model.
     #[arg(long)]
     pub dataset: Option<PathBuf>,
+    /// How to read --dataset.
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub read: crate::dataset::DatasetArgs,
     /// Images per batch with --model.
     #[arg(long, default_value_t = 16)]
     pub batch: usize,
@@ -159,6 +163,7 @@ fn build_from_model(
     let (frames, inf, cfg) = crate::learn::infer_split(
         model,
         dataset,
+        &a.read.options()?,
         DatasetSplit::Train,
         a.batch,
         a.gpu,

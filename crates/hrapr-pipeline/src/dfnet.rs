@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use hrapr_geometry::Pose;
-use hrapr_io::dataset::{frames_with_poses, load_rgb, Dataset, DatasetFrame, DatasetSplit};
+use hrapr_io::dataset::{frames_with_poses, load_rgb, DatasetFrame, DatasetSplit};
 use hrapr_io::pose_file::write_pose_file;
 use hrapr_learn::data::ImageTransform;
 use hrapr_learn::dfnet::train::{train_dfnet, DfModel, DfTrainConfig, DfTrainData};
@@ -120,7 +120,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
     for f in &outputs {
         let _ = std::fs::remove_file(f);
     }
-    let ds = Dataset::open(&a.dataset)?;
+    let ds = crate::dataset::open_dataset(&a.dataset, &a.read.options()?)?;
     let weights = resolve_weights(&a.weights, EfficientNetKind::Lite0)?;
     let device = hrapr_learn::device::select(a.gpu)?;
     let field = LoadedField::load(&field_dir, &device)?;
@@ -264,7 +264,7 @@ pub fn run_predict(a: &InferArgs, model: &Path) -> Result<()> {
     }
     let device = hrapr_learn::device::select(a.gpu)?;
     let net = DfModel::load(model, &device)?;
-    let ds = Dataset::open(&a.dataset)?;
+    let ds = crate::dataset::open_dataset(&a.dataset, &a.read.options()?)?;
     let frames = ds.frames(a.split.into());
     let poses = net.predict(frames, Progress::Bars)?;
     let list = frames_with_poses(frames, Some(&poses))?;

@@ -4,7 +4,7 @@ use crate::onnx::OnnxArgs;
 use crate::util::{given, progress, Record};
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
-use hrapr_io::dataset::{Dataset, DatasetFrame, DatasetSplit};
+use hrapr_io::dataset::{DatasetFrame, DatasetSplit};
 use hrapr_io::npy::{write_npy_matrix, Matrix};
 use hrapr_io::pose_file::write_pose_file;
 use hrapr_learn::calibration::CalibrationDir;
@@ -65,6 +65,10 @@ pub struct TrainArgs {
     /// --scene indoor`).
     #[arg(long)]
     pub dataset: PathBuf,
+    /// How to read the dataset.
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub read: crate::dataset::DatasetArgs,
     /// The APR: `posenet` (E and the built-in APR), `mstransformer` (the paper's multi-scene
     /// APR, trained on a fixed backbone whose two activation maps are computed once per view;
     /// its defaults are the authors': 30 epochs, batch 8, weight decay 1e-4, learning rate
@@ -312,7 +316,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
     }
     let kind = EfficientNetKind::parse(&a.backbone)
         .with_context(|| format!("--backbone `{}`: expected lite0 or b0", a.backbone))?;
-    let ds = Dataset::open(&a.dataset)?;
+    let ds = crate::dataset::open_dataset(&a.dataset, &a.read.options()?)?;
     let cfg = ModelConfig {
         format: ModelConfig::FORMAT,
         backbone: kind,
@@ -419,6 +423,10 @@ pub struct InferArgs {
     /// Dataset folder.
     #[arg(long)]
     pub dataset: PathBuf,
+    /// How to read the dataset.
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub read: crate::dataset::DatasetArgs,
     /// Which split.
     #[arg(long, value_enum, default_value = "test")]
     pub split: SplitArg,
@@ -467,7 +475,13 @@ impl InferArgs {
         match (&self.onnx, &self.model) {
             (Some(path), _) => {
                 let config = self.onnx_io.config(poses, self.batch);
-                let (frames, out) = crate::onnx::infer_split(path, &config, &self.dataset, split)?;
+                let (frames, out) = crate::onnx::infer_split(
+                    path,
+                    &config,
+                    &self.dataset,
+                    &self.read.options()?,
+                    split,
+                )?;
                 Ok(Inferred {
                     frames,
                     poses: out.poses.unwrap_or_default(),
@@ -479,6 +493,7 @@ impl InferArgs {
                 let (frames, inf, _) = infer_split(
                     model,
                     &self.dataset,
+                    &self.read.options()?,
                     split,
                     self.batch,
                     self.gpu,
@@ -509,6 +524,7 @@ struct Inferred {
 pub fn infer_split(
     model_dir: &Path,
     dataset: &Path,
+    options: &hrapr_io::dataset::DatasetOptions,
     split: DatasetSplit,
     batch: usize,
     gpu: bool,
@@ -519,7 +535,7 @@ pub fn infer_split(
     ModelConfig,
 )> {
     let engine = engine.resolve(gpu)?;
-    let ds = Dataset::open(dataset)?;
+    let ds = crate::dataset::open_dataset(dataset, options)?;
     let frames = ds.frames(split).to_vec();
     let pb = progress(frames.len() as u64, "images");
     let (inf, config) = match engine {

@@ -18,6 +18,7 @@
 #![deny(missing_docs)]
 
 pub mod convert;
+pub mod dataset;
 pub mod db;
 pub mod demo;
 pub mod dfnet;

@@ -4,7 +4,7 @@
 use crate::util::progress;
 use anyhow::{bail, Result};
 use clap::Args;
-use hrapr_io::dataset::{load_rgb, Dataset, DatasetFrame, DatasetSplit};
+use hrapr_io::dataset::{load_rgb, DatasetFrame, DatasetSplit};
 pub use hrapr_onnx::{Normalize, RotationFormat};
 use hrapr_onnx::{OnnxConfig, OnnxModel, Outputs};
 use rayon::prelude::*;
@@ -78,10 +78,11 @@ pub fn infer_split(
     path: &Path,
     config: &OnnxConfig,
     dataset: &Path,
+    options: &hrapr_io::dataset::DatasetOptions,
     split: DatasetSplit,
 ) -> Result<(Vec<DatasetFrame>, Outputs)> {
     let model = OnnxModel::load(path, config)?;
-    let ds = Dataset::open(dataset)?;
+    let ds = crate::dataset::open_dataset(dataset, options)?;
     let frames = ds.frames(split).to_vec();
     if frames.is_empty() {
         bail!("{}: the split has no images", dataset.display());

@@ -6,7 +6,7 @@ use crate::learn::{resolve_weights, SplitArg};
 use crate::util::{given, progress, Record};
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
-use hrapr_io::dataset::{load_rgb, Dataset, DatasetSplit};
+use hrapr_io::dataset::{load_rgb, DatasetSplit};
 use hrapr_io::pose_file::{read_pose_file, write_pose_file, PoseList};
 use hrapr_io::similarity::read_similarity_file;
 use hrapr_learn::efficientnet::{EfficientNet, EfficientNetKind};
@@ -34,6 +34,9 @@ pub struct FieldTrainArgs {
     /// Dataset folder.
     #[arg(long)]
     pub dataset: PathBuf,
+    /// How to read the dataset.
+    #[command(flatten)]
+    pub read: crate::dataset::DatasetArgs,
     /// A trained model folder whose backbone gives G (else --weights).
     #[arg(long)]
     pub model: Option<PathBuf>,
@@ -49,9 +52,10 @@ pub struct FieldTrainArgs {
     /// Rays per step.
     #[arg(long, default_value_t = FieldTrainConfig::default().rays_per_step)]
     pub rays: usize,
-    /// Render grid HxW.
-    #[arg(long, default_value_t = default_grid())]
-    pub grid: String,
+    /// Render grid HxW [default: about 1200 cells at the images' aspect ratio: 30x40 at 4:3,
+    /// 46x26 for portrait 9:16].
+    #[arg(long)]
+    pub grid: Option<String>,
     /// Samples per ray.
     #[arg(long, default_value_t = FieldTrainConfig::default().samples)]
     pub samples: usize,
@@ -90,10 +94,17 @@ pub struct FieldTrainArgs {
     pub overwrite: bool,
 }
 
-/// `--grid`'s default: the field training's render grid.
-fn default_grid() -> String {
+/// `--grid`'s default: as many cells as the field training's default grid (30 × 40) at the
+/// images' aspect ratio.
+pub(crate) fn default_grid(width: u32, height: u32) -> (usize, usize) {
     let d = FieldTrainConfig::default();
-    format!("{}x{}", d.height, d.width)
+    let cells = (d.height * d.width) as f64;
+    let rows = (cells * height as f64 / width as f64)
+        .sqrt()
+        .round()
+        .max(2.0);
+    let cols = (cells / rows).round().max(2.0);
+    (rows as usize, cols as usize)
 }
 
 /// Runs a `field` subcommand.
@@ -120,7 +131,11 @@ pub(crate) fn parse_grid(s: &str) -> Result<(usize, usize)> {
 }
 
 fn field_train(a: FieldTrainArgs) -> Result<()> {
-    let (height, width) = parse_grid(&a.grid)?;
+    let raw = crate::dataset::open_checked(&a.dataset, &a.read.options()?)?;
+    let (height, width) = match &a.grid {
+        Some(g) => parse_grid(g)?,
+        None => default_grid(raw.intrinsics.width, raw.intrinsics.height),
+    };
     if !(a.depth_band >= 0.0 && a.depth_band.is_finite()) {
         bail!("--depth-band must be a finite number of metres ≥ 0");
     }
@@ -147,7 +162,7 @@ fn field_train(a: FieldTrainArgs) -> Result<()> {
     let record = Record::inside(
         &a.out,
         "field train",
-        &serde_json::json!({"train": cfg, "weights": a.weights}),
+        &serde_json::json!({"train": cfg, "weights": a.weights, "dataset": a.read}),
         &given(&[
             ("the dataset", Some(&a.dataset)),
             ("the model", a.model.as_deref()),
@@ -156,7 +171,7 @@ fn field_train(a: FieldTrainArgs) -> Result<()> {
     if record.reuse(&[&dir.meta(), &dir.grids(), &dir.backbone()], a.overwrite) {
         return Ok(());
     }
-    let ds = Dataset::open(&a.dataset)?;
+    let ds = crate::dataset::prepare(raw)?;
     let device = burn::tensor::Device::flex();
     let (backbone, kind) = match &a.model {
         Some(m) => {
@@ -229,6 +244,9 @@ pub struct RefineArgs {
     /// Dataset folder (the one the field was trained on).
     #[arg(long)]
     pub dataset: PathBuf,
+    /// How to read the dataset.
+    #[command(flatten)]
+    pub read: crate::dataset::DatasetArgs,
     /// Which split the predictions are for.
     #[arg(long, value_enum, default_value = "test")]
     pub split: SplitArg,
@@ -361,6 +379,7 @@ fn refine_settings(
         "steps": a.steps,
         "every": a.every,
         "limit": a.limit,
+        "dataset": a.read,
     })
 }
 
@@ -539,7 +558,7 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
     ) {
         return Ok(());
     }
-    let ds = Dataset::open(&a.dataset)?;
+    let ds = crate::dataset::open_dataset(&a.dataset, &a.read.options()?)?;
     let device = burn::tensor::Device::flex();
     let field = LoadedField::load(&a.field, &device)?;
     field.check_dataset(&ds)?;
@@ -703,6 +722,13 @@ fn write_text(path: &Path, text: &str) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn default_grid_keeps_the_cell_count_at_the_aspect_ratio() {
+        assert_eq!(default_grid(640, 480), (30, 40));
+        assert_eq!(default_grid(1080, 1920), (46, 26));
+        assert_eq!(default_grid(1920, 1080), (26, 46));
+    }
 
     fn args() -> RefineArgs {
         use clap::Parser;

@@ -67,6 +67,14 @@ pub struct DemoArgs {
     /// with the hierarchical and with the escalating schedule.
     #[arg(long)]
     pub fallback: bool,
+    /// Your own dataset in place of the generated scene (any layout `hrapr dataset info`
+    /// reads: COLMAP, transforms.json, kapture, 7Scenes, Cambridge): the same stages on its
+    /// images, the plan's grid at their aspect ratio and d_th at their cameras' spacing.
+    #[arg(long, conflicts_with = "scene")]
+    pub dataset: Option<PathBuf>,
+    /// How to read --dataset.
+    #[command(flatten)]
+    pub read: crate::dataset::DatasetArgs,
 }
 
 /// The files of a demo folder.
@@ -107,6 +115,17 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
         anyhow::ensure!(samples >= 2, "--samples must be at least 2");
         plan.samples = samples;
     }
+    if let Some(root) = &a.dataset {
+        anyhow::ensure!(
+            a.apr != AprKind::Mstransformer,
+            "--dataset runs the built-in PoseNet or DFNet on one scene; --apr mstransformer runs on the generated indoor scenes"
+        );
+        let ds = crate::dataset::open_checked(root, &a.read.options()?)?;
+        plan = plan.on_dataset(root.clone(), a.read.clone(), &ds);
+        if let Some(grid) = &a.grid {
+            plan = plan.with_grid(crate::refine::parse_grid(grid)?);
+        }
+    }
     let d = DemoPaths {
         root: a.out.clone(),
     };
@@ -144,14 +163,24 @@ fn scene_and_e(
     ow: bool,
 ) -> Result<(PathBuf, Dataset, PathBuf)> {
     let name = plan.scene.name();
-    let room = d.p(name);
-    stage(
-        1,
-        total,
-        &format!("generating the {name} (images, depth, poses)"),
-    );
-    synth::run(plan.synth(room.clone(), ow))?;
-    let ds = Dataset::open(&room)?;
+    let (room, ds) = match &plan.dataset {
+        Some(root) => {
+            stage(1, total, &format!("reading {}", root.display()));
+            let ds = crate::dataset::open_dataset(root, &plan.read.options()?)?;
+            (root.clone(), ds)
+        }
+        None => {
+            let room = d.p(name);
+            stage(
+                1,
+                total,
+                &format!("generating the {name} (images, depth, poses)"),
+            );
+            synth::run(plan.synth(room.clone(), ow))?;
+            let ds = Dataset::open(&room)?;
+            (room, ds)
+        }
+    };
     stage(
         2,
         total,
@@ -162,10 +191,27 @@ fn scene_and_e(
     Ok((room, ds, model))
 }
 
+/// What the demo runs on, for records and the report.
+fn dataset_label(plan: &DemoPlan) -> String {
+    match &plan.dataset {
+        Some(root) => format!("{} (your dataset)", root.display()),
+        None => format!("synthetic {}", plan.scene.name()),
+    }
+}
+
+/// `summary.json`'s `scene`: the generated scene's name, or the dataset folder's.
+fn scene_name(plan: &DemoPlan) -> String {
+    match &plan.dataset {
+        Some(root) => root
+            .file_name()
+            .map_or("dataset".into(), |n| n.to_string_lossy().into_owned()),
+        None => plan.scene.name().to_string(),
+    }
+}
+
 /// The room or the street with the built-in PoseNet as the APR.
 fn run_one(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<DemoSummary> {
     let total = 10 + plan.fallback as usize;
-    let name = plan.scene.name();
     let (room, ds, model) = scene_and_e(d, plan, total, gpu, ow)?;
 
     stage(
@@ -173,12 +219,12 @@ fn run_one(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<DemoSu
         total,
         "APR predictions and query embeddings for the test images",
     );
-    predict_with_e(&room, &model, &d.p("predictions.txt"), d, gpu, ow)?;
-    let label = format!("synthetic {name}");
+    predict_with_e(&room, plan, &model, &d.p("predictions.txt"), d, gpu, ow)?;
+    let label = dataset_label(plan);
     let scene = SceneStages {
         dir: d,
         dataset: &room,
-        scene: name,
+        scene: &scene_name(plan),
         dataset_label: &label,
         model: &model,
         apr_kind: AprKind::Posenet,
@@ -195,10 +241,9 @@ fn run_one(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<DemoSu
 /// `predictions.txt` and the scene's stages run on them.
 fn run_dfnet(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<DemoSummary> {
     let total = 13 + plan.fallback as usize;
-    let name = plan.scene.name();
     let (room, ds, model) = scene_and_e(d, plan, total, gpu, ow)?;
     stage(3, total, "E's poses and embeddings of the test images");
-    predict_with_e(&room, &model, &d.p("posenet.txt"), d, gpu, ow)?;
+    predict_with_e(&room, plan, &model, &d.p("posenet.txt"), d, gpu, ow)?;
     stage(
         4,
         total,
@@ -235,12 +280,20 @@ fn run_dfnet(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<Demo
     );
     learn::run_train(train)?;
     stage(6, total, "DFNet's poses of the test images");
-    predict_test(&room, &dfnet, &d.p("predictions.txt"), None, gpu, ow)?;
-    let label = format!("synthetic {name}");
+    predict_test(
+        &room,
+        &plan.read,
+        &dfnet,
+        &d.p("predictions.txt"),
+        None,
+        gpu,
+        ow,
+    )?;
+    let label = dataset_label(plan);
     let scene = SceneStages {
         dir: d,
         dataset: &room,
-        scene: name,
+        scene: &scene_name(plan),
         dataset_label: &label,
         model: &model,
         apr_kind: AprKind::Dfnet,
@@ -273,6 +326,7 @@ fn train_field(
 /// scene folder's `test_features.npy`.
 fn predict_with_e(
     dataset: &Path,
+    plan: &DemoPlan,
     model: &Path,
     poses: &Path,
     d: &DemoPaths,
@@ -280,13 +334,22 @@ fn predict_with_e(
     ow: bool,
 ) -> Result<()> {
     let embeddings = d.p("test_features.npy");
-    predict_test(dataset, model, poses, Some(&embeddings), gpu, ow)
+    predict_test(
+        dataset,
+        &plan.read,
+        model,
+        poses,
+        Some(&embeddings),
+        gpu,
+        ow,
+    )
 }
 
 /// `hrapr predict` of a model's poses of the test images into `poses` (and, for E, their
 /// embeddings into `embeddings`).
-fn predict_test(
+pub(crate) fn predict_test(
     dataset: &Path,
+    read: &crate::dataset::DatasetArgs,
     model: &Path,
     poses: &Path,
     embeddings: Option<&Path>,
@@ -298,6 +361,7 @@ fn predict_test(
         onnx: None,
         onnx_io: Default::default(),
         dataset: dataset.to_path_buf(),
+        read: read.clone(),
         split: learn::SplitArg::Test,
         out: poses.to_path_buf(),
         embeddings: embeddings.map(Path::to_path_buf),
@@ -357,6 +421,7 @@ impl SceneStages<'_> {
             poses: None,
             model: Some(model.clone()),
             dataset: Some(dataset.clone()),
+            read: plan.read.clone(),
             batch: 16,
             gpu: self.gpu,
             engine: Default::default(),
@@ -515,6 +580,7 @@ fn calibrate(
         poses: Some(cal.others_gt()),
         model: None,
         dataset: None,
+        read: Default::default(),
         batch: 16,
         gpu: false,
         engine: Default::default(),

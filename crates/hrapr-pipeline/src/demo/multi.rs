@@ -245,7 +245,15 @@ pub(crate) fn run(
         let sd = DemoPaths { root: d.p(name) };
         let model = sd.p("model");
         learn::run_train(plan.scene.train(data.join(name), model.clone(), gpu, ow))?;
-        predict_with_e(&data.join(name), &model, &sd.p("posenet.txt"), &sd, gpu, ow)?;
+        predict_with_e(
+            &data.join(name),
+            &plan.scene,
+            &model,
+            &sd.p("posenet.txt"),
+            &sd,
+            gpu,
+            ow,
+        )?;
     }
 
     // MS-Transformer's training keeps about one of the two cores busy, but nothing runs beside
@@ -264,6 +272,7 @@ pub(crate) fn run(
             onnx: None,
             onnx_io: Default::default(),
             dataset: data.clone(),
+            read: Default::default(),
             split: learn::SplitArg::Test,
             out: d.p(name).join("predictions.txt"),
             embeddings: None,

@@ -5,6 +5,7 @@ use crate::gamma::GammaArg;
 use crate::learn::{SplitArg, TrainArgs};
 use crate::refine::{FieldTrainArgs, OptimizerArg, RefineArgs, ScheduleArg};
 use crate::synth::{Scenes, SynthArgs};
+use hrapr_io::dataset::Dataset;
 use hrapr_refine::refine::{PoseModeConfig, PoseOptimizer};
 use hrapr_synth::generate::OutputLayout;
 use hrapr_synth::scene::SceneKind;
@@ -92,6 +93,11 @@ pub struct DemoPlan {
     pub fallback: bool,
     /// DFNet's recipe (`--apr dfnet`).
     pub dfnet: DfnetRecipe,
+    /// The user's dataset in place of the generated scene (`--dataset`), with how to read it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub dataset: Option<PathBuf>,
+    /// How to read `dataset`.
+    pub read: crate::dataset::DatasetArgs,
 }
 
 /// DFNet's training against the field in a demo: the synthetic views' perturbation and the
@@ -228,8 +234,58 @@ impl DemoPlan {
             seed: 0,
             fallback: false,
             dfnet: DfnetRecipe::indoor(),
+            dataset: None,
+            read: Default::default(),
         }
     }
+
+    /// The plan on the user's dataset: the render grid at its images' aspect ratio (as many
+    /// cells as the plan's), d_th from its training cameras' spacing (the median distance to a
+    /// camera's 5th nearest neighbour: the plan's 0.2 m assumes the room's scale), every
+    /// query refined when there are fewer than 100.
+    pub fn on_dataset(
+        mut self,
+        root: PathBuf,
+        read: crate::dataset::DatasetArgs,
+        ds: &Dataset,
+    ) -> Self {
+        let cells = (self.grid.0 * self.grid.1) as f64;
+        let k = ds.intrinsics;
+        let rows = (cells * k.height as f64 / k.width as f64)
+            .sqrt()
+            .round()
+            .max(2.0);
+        let cols = (cells / rows).round().max(2.0);
+        self = self.with_grid((rows as usize, cols as usize));
+        if let Some(d) = neighbour_spacing(ds, 5) {
+            self.dth = d;
+        }
+        if ds.test.len() < 100 {
+            self.refine_every = 1;
+        }
+        self.dataset = Some(root);
+        self.read = read;
+        self
+    }
+}
+
+/// The median over training cameras of the distance to their `k`-th nearest training camera
+/// (`None` with fewer than `k + 1` cameras).
+fn neighbour_spacing(ds: &Dataset, k: usize) -> Option<f64> {
+    let c: Vec<_> = ds.train.iter().map(|f| f.pose.centre).collect();
+    if c.len() <= k {
+        return None;
+    }
+    let mut kth: Vec<f64> = c
+        .iter()
+        .map(|a| {
+            let mut d: Vec<f64> = c.iter().map(|b| (a - b).norm()).collect();
+            d.sort_by(f64::total_cmp);
+            d[k]
+        })
+        .collect();
+    kth.sort_by(f64::total_cmp);
+    Some(kth[kth.len() / 2])
 }
 
 impl DemoPlan {
@@ -450,6 +506,7 @@ impl DemoPlan {
             gpu,
             no_test_log: false,
             dfnet: Default::default(),
+            read: self.read.clone(),
             overwrite,
         }
     }
@@ -508,7 +565,8 @@ impl DemoPlan {
             out,
             steps: self.field_steps,
             rays: self.field_rays,
-            grid: format!("{}x{}", self.grid.0, self.grid.1),
+            grid: Some(format!("{}x{}", self.grid.0, self.grid.1)),
+            read: self.read.clone(),
             samples: self.samples,
             resolutions: self.resolutions.clone(),
             feature_dim: 16,
@@ -538,6 +596,7 @@ impl DemoPlan {
             },
             field: inputs.field.clone(),
             dataset: inputs.dataset.clone(),
+            read: self.read.clone(),
             split: SplitArg::Test,
             predictions: inputs.predictions.clone(),
             steps: REFINE_STEPS.to_vec(),

@@ -388,7 +388,12 @@ pub(crate) fn evaluate(
     let uncertainty = Detection::of(&scores, &all_errors);
     let uncertainty_retrieved = Detection::of_retrieved(&scores, &all_errors);
     // Near / far from the training views, as the generator labelled them.
-    let labels = hrapr_synth::generate::read_test_labels(dataset)?;
+    // A user's dataset has no such labels: its near/far rows stay empty.
+    let labels = if dataset.join("scene.json").is_file() {
+        hrapr_synth::generate::read_test_labels(dataset)?
+    } else {
+        Default::default()
+    };
     let mut near = Vec::new();
     let mut far = Vec::new();
     for (i, n) in all.names.iter().enumerate() {

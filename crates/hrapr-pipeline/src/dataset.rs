@@ -1,0 +1,194 @@
+//! Opening a dataset for a stage (its layout's options, the warnings it gives, its frames
+//! remapped into one pinhole camera), and `hrapr dataset info|gt`.
+
+use crate::learn::SplitArg;
+use crate::util::progress;
+use anyhow::{Context, Result};
+use clap::{Args, Subcommand};
+use hrapr_io::dataset::{frames_with_poses, Dataset, DatasetOptions, Layout};
+use std::path::{Path, PathBuf};
+
+/// How to read a dataset folder: flags beside every stage's `--dataset`.
+#[derive(Args, Debug, Clone, PartialEq, serde::Serialize)]
+pub struct DatasetArgs {
+    /// The dataset's layout [default: detected from its files].
+    #[arg(long, value_enum)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub layout: Option<Layout>,
+    /// Without a split in the folder (COLMAP, a single transforms.json, kapture without
+    /// mapping/query): every N-th image in name order, from the first, is a test image.
+    #[arg(long, default_value_t = DatasetOptions::default().holdout_every)]
+    pub holdout_every: usize,
+    /// `fx,fy,cx,cy` in pixels for every image, replacing the layout's camera (its lens
+    /// distortion kept).
+    #[arg(long, value_delimiter = ',', num_args = 1, value_name = "FX,FY,CX,CY")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub intrinsics: Option<Vec<f64>>,
+    /// Leave out images that the layout lists but the folder lacks (else an error names the
+    /// first).
+    #[arg(long)]
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub skip_missing: bool,
+}
+
+impl Default for DatasetArgs {
+    fn default() -> Self {
+        Self {
+            layout: None,
+            holdout_every: DatasetOptions::default().holdout_every,
+            intrinsics: None,
+            skip_missing: false,
+        }
+    }
+}
+
+impl DatasetArgs {
+    /// The reader's options.
+    pub fn options(&self) -> Result<DatasetOptions> {
+        let intrinsics = match &self.intrinsics {
+            None => None,
+            Some(v) => Some(<[f64; 4]>::try_from(v.as_slice()).map_err(|_| {
+                anyhow::anyhow!(
+                    "--intrinsics takes four numbers fx,fy,cx,cy, found {}",
+                    v.len()
+                )
+            })?),
+        };
+        Ok(DatasetOptions {
+            layout: self.layout,
+            holdout_every: self.holdout_every,
+            intrinsics,
+            skip_missing: self.skip_missing,
+        })
+    }
+}
+
+/// Opens a dataset as the stages use it: read with `options`, its warnings logged, every
+/// frame in [`Dataset::intrinsics`]' pinhole camera (remapped frames cached under
+/// `$HRAPR_CACHE/undistorted`).
+pub fn open_dataset(root: &Path, options: &DatasetOptions) -> Result<Dataset> {
+    prepare(open_checked(root, options)?)
+}
+
+/// Reads a dataset folder and logs the reader's warnings (no image is decoded).
+pub fn open_checked(root: &Path, options: &DatasetOptions) -> Result<Dataset> {
+    let ds = Dataset::open_with(root, options)?;
+    for w in &ds.warnings {
+        tracing::warn!("{}: {w}", root.display());
+    }
+    Ok(ds)
+}
+
+/// The dataset with every frame in its working pinhole camera (remapped frames cached under
+/// `$HRAPR_CACHE/undistorted`).
+pub fn prepare(ds: Dataset) -> Result<Dataset> {
+    let root = ds.root.clone();
+    if ds.frames_to_remap() == 0 {
+        return Ok(ds);
+    }
+    let cache = hrapr_learn::weights::cache_dir().join("undistorted");
+    tracing::info!(
+        "{}: remapping {} images into one pinhole camera ({}×{}, f {:.1}/{:.1}) under {}",
+        root.display(),
+        ds.frames_to_remap(),
+        ds.intrinsics.width,
+        ds.intrinsics.height,
+        ds.intrinsics.fx,
+        ds.intrinsics.fy,
+        cache.display()
+    );
+    let pb = progress(0, "undistort");
+    let out = ds
+        .undistorted(&cache, &pb)
+        .with_context(|| format!("remapping the images of {}", root.display()))?;
+    pb.finish_and_clear();
+    Ok(out)
+}
+
+/// `hrapr dataset …`
+#[derive(Subcommand, Debug)]
+pub enum DatasetCommand {
+    /// What a dataset folder holds, as hrapr reads it: layout, split sizes, cameras, warnings.
+    Info(DatasetInfoArgs),
+    /// A split's ground-truth poses as an HR-APR pose file (camera-to-world, OpenCV axes).
+    Gt(DatasetGtArgs),
+}
+
+/// Arguments of `hrapr dataset info`.
+#[derive(Args, Debug)]
+pub struct DatasetInfoArgs {
+    /// Dataset folder.
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// How to read it.
+    #[command(flatten)]
+    pub read: DatasetArgs,
+}
+
+/// Arguments of `hrapr dataset gt`.
+#[derive(Args, Debug)]
+pub struct DatasetGtArgs {
+    /// Dataset folder.
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// How to read it.
+    #[command(flatten)]
+    pub read: DatasetArgs,
+    /// Which split.
+    #[arg(long, value_enum, default_value = "test")]
+    pub split: SplitArg,
+    /// Output pose file.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// Runs a `dataset` subcommand: what it prints.
+pub fn run(c: DatasetCommand) -> Result<String> {
+    match c {
+        DatasetCommand::Info(a) => {
+            let info = info(&a.dataset, &a.read.options()?)?;
+            Ok(format!("{}\n", serde_json::to_string_pretty(&info)?))
+        }
+        DatasetCommand::Gt(a) => {
+            let ds = Dataset::open_with(&a.dataset, &a.read.options()?)?;
+            for w in &ds.warnings {
+                tracing::warn!("{}: {w}", a.dataset.display());
+            }
+            let frames = ds.frames(a.split.into());
+            anyhow::ensure!(
+                !frames.is_empty(),
+                "{}: the {:?} split is empty",
+                a.dataset.display(),
+                a.split
+            );
+            let list = frames_with_poses(frames, None)?;
+            hrapr_io::pose_file::write_pose_file(&a.out, &list)?;
+            tracing::info!("{} poses → {}", list.len(), a.out.display());
+            Ok(String::new())
+        }
+    }
+}
+
+/// `hrapr dataset info`'s report.
+pub fn info(root: &Path, options: &DatasetOptions) -> Result<serde_json::Value> {
+    let ds = Dataset::open_with(root, options)?;
+    let mut cameras: Vec<hrapr_geometry::Camera> = Vec::new();
+    for f in ds.train.iter().chain(&ds.test) {
+        if !cameras.contains(&f.camera) {
+            cameras.push(f.camera);
+        }
+    }
+    let shown = 5;
+    Ok(serde_json::json!({
+        "dataset": root.display().to_string(),
+        "layout": ds.layout.name(),
+        "train": ds.train.len(),
+        "test": ds.test.len(),
+        "with_depth": ds.train.iter().chain(&ds.test).filter(|f| f.depth.is_some()).count(),
+        "distinct_cameras": cameras.len(),
+        "cameras": cameras.iter().take(shown).collect::<Vec<_>>(),
+        "working_camera": ds.intrinsics,
+        "frames_to_remap": ds.frames_to_remap(),
+        "warnings": ds.warnings,
+    }))
+}
