@@ -314,9 +314,7 @@ mod tests {
             msg.contains("field `fl_x`: missing (and no `camera_angle_x`)"),
             "{msg}"
         );
-        let msg = e(&format!(
-            r#"{{"camera_model": "OPENCV_FISHEYE", "frames": []}}"#
-        ));
+        let msg = e(r#"{"camera_model": "OPENCV_FISHEYE", "frames": []}"#);
         assert!(msg.contains("OPENCV_FISHEYE is not supported"), "{msg}");
         let msg = e("{\"frames\": [\n1,,]}");
         assert!(msg.contains("transforms.json:2: invalid JSON"), "{msg}");

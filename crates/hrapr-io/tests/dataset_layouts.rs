@@ -395,9 +395,9 @@ fn undistorted_frames_are_remapped_once_into_the_working_camera() {
     assert_eq!(u.frames_to_remap(), 0);
     let img = hrapr_io::dataset::load_rgb(&u.test[0]).unwrap();
     assert_eq!(img.dimensions(), (24, 40));
-    // The centre pixel shows (nearly) what the distorted image shows at the principal point.
+    // The pixel at the principal point (12.7, 19.6) shows what the distorted image shows there.
     let src = hrapr_io::dataset::load_rgb(&ds.test[0]).unwrap();
-    let c = img.get_pixel(12, 20).0;
+    let c = img.get_pixel(12, 19).0;
     let s = src.get_pixel(12, 19).0;
     assert!(
         (c[0] as i32 - s[0] as i32).abs() <= 1 && (c[1] as i32 - s[1] as i32).abs() <= 1,

@@ -21,6 +21,8 @@ fn main() -> anyhow::Result<()> {
         apr: Default::default(),
         scene: "room".into(),
         fallback: false,
+        dataset: None,
+        read: Default::default(),
     })?;
     let DemoOutcome::Room(summary) = &done.outcome else {
         anyhow::bail!("the room's demo gave another summary");

@@ -14,6 +14,8 @@ use std::path::PathBuf;
 
 /// `hrapr db …`
 #[derive(Subcommand, Debug)]
+// Parsed once per run: the variants' sizes do not matter.
+#[allow(clippy::large_enum_variant)]
 pub enum DbCommand {
     /// Build a feature database from training poses and embeddings.
     Build(BuildArgs),

@@ -10,7 +10,7 @@
 //!
 //! ```no_run
 //! use hrapr_pipeline::demo::{run, DemoArgs};
-//! run(DemoArgs { out: "results/demo".into(), quick: true, overwrite: false, gpu: false, grid: None, samples: None, apr: Default::default(), scene: "room".into(), fallback: false }).unwrap();
+//! run(DemoArgs { out: "results/demo".into(), quick: true, overwrite: false, gpu: false, grid: None, samples: None, apr: Default::default(), scene: "room".into(), fallback: false, dataset: None, read: Default::default() }).unwrap();
 //! ```
 //!
 //! This is the application layer: its functions return `anyhow` errors that carry the file and
