@@ -337,10 +337,15 @@ pub(crate) fn read_scene_intrinsics(root: &Path) -> Result<Option<Intrinsics>, F
     }))
 }
 
-/// Decodes a frame's colour image.
+/// Decodes a frame's colour image (its format from its content, whatever its extension says).
 pub fn load_rgb(frame: &DatasetFrame) -> Result<RgbImage, FormatError> {
-    let img = image::open(&frame.image)
-        .map_err(|e| FormatError::file(&frame.image, format!("cannot decode image: {e}")))?;
+    let p = &frame.image;
+    let img = image::ImageReader::open(p)
+        .map_err(|e| FormatError::io(p, e))?
+        .with_guessed_format()
+        .map_err(|e| FormatError::io(p, e))?
+        .decode()
+        .map_err(|e| FormatError::file(p, format!("cannot decode image: {e}")))?;
     Ok(img.into_rgb8())
 }
 
