@@ -268,6 +268,38 @@ impl Dataset {
         }
     }
 
+    /// Checks every image's size (from its header) against its camera's: the same size, or
+    /// the same aspect ratio within 1 % (an image stored smaller or larger than calibrated).
+    /// A mismatch is an error naming the file; a rotated image (a phone photo whose pixels
+    /// stand the other way than its camera's) says so.
+    pub fn check_image_sizes(&self) -> Result<(), FormatError> {
+        use rayon::prelude::*;
+        let frames: Vec<&DatasetFrame> = self.train.iter().chain(&self.test).collect();
+        frames.par_iter().try_for_each(|f| {
+            let (w, h) = image::image_dimensions(&f.image)
+                .map_err(|e| FormatError::file(&f.image, format!("cannot read image: {e}")))?;
+            let k = &f.camera.intrinsics;
+            let aspect = |w: u32, h: u32| w as f64 / h as f64;
+            if (w, h) == (k.width, k.height)
+                || (aspect(w, h) / aspect(k.width, k.height) - 1.0).abs() < 0.01
+            {
+                return Ok(());
+            }
+            let why = if (w, h) == (k.height, k.width) {
+                " (turned by 90°: the camera was calibrated on the pixels as stored, not as an EXIF orientation shows them)"
+            } else {
+                ""
+            };
+            Err(FormatError::file(
+                &f.image,
+                format!(
+                    "image is {w}×{h} but its camera is {}×{}{why}",
+                    k.width, k.height
+                ),
+            ))
+        })
+    }
+
     /// The frames whose camera is not [`Self::intrinsics`] without distortion: those that
     /// [`Self::undistorted`] remaps.
     pub fn frames_to_remap(&self) -> usize {

@@ -389,6 +389,7 @@ fn undistorted_frames_are_remapped_once_into_the_working_camera() {
         .collect();
     write_images(dir.path(), &names, 24, 40);
     let ds = Dataset::open(dir.path()).unwrap();
+    ds.check_image_sizes().unwrap();
     let cache = tempfile::tempdir().unwrap();
     let pb = indicatif::ProgressBar::hidden();
     let u = ds.undistorted(cache.path(), &pb).unwrap();
@@ -419,4 +420,16 @@ fn undistorted_frames_are_remapped_once_into_the_working_camera() {
     );
     assert_eq!(u.test[0].name, ds.test[0].name);
     assert_eq!(u.test[0].pose, ds.test[0].pose);
+    // An image stored the other way up than its camera is refused by name.
+    write_images(
+        dir.path(),
+        &[format!("images/{}", ds.train[1].name)],
+        40,
+        24,
+    );
+    let e = ds.check_image_sizes().unwrap_err().to_string();
+    assert!(
+        e.contains("image is 40×24 but its camera is 24×40 (turned by 90°"),
+        "{e}"
+    );
 }

@@ -73,6 +73,7 @@ pub fn open_dataset(root: &Path, options: &DatasetOptions) -> Result<Dataset> {
 /// Reads a dataset folder and logs the reader's warnings (no image is decoded).
 pub fn open_checked(root: &Path, options: &DatasetOptions) -> Result<Dataset> {
     let ds = Dataset::open_with(root, options)?;
+    // CHECK_SIZES_PENDING
     for w in &ds.warnings {
         tracing::warn!("{}: {w}", root.display());
     }
