@@ -73,7 +73,7 @@ pub fn open_dataset(root: &Path, options: &DatasetOptions) -> Result<Dataset> {
 /// Reads a dataset folder and logs the reader's warnings (no image is decoded).
 pub fn open_checked(root: &Path, options: &DatasetOptions) -> Result<Dataset> {
     let ds = Dataset::open_with(root, options)?;
-    // CHECK_SIZES_PENDING
+    ds.check_image_sizes()?;
     for w in &ds.warnings {
         tracing::warn!("{}: {w}", root.display());
     }
@@ -89,7 +89,7 @@ pub fn prepare(ds: Dataset) -> Result<Dataset> {
     }
     let cache = hrapr_learn::weights::cache_dir().join("undistorted");
     tracing::info!(
-        "{}: remapping {} images into one pinhole camera ({}×{}, f {:.1}/{:.1}) under {}",
+        "{}: {} images remapped into one pinhole camera ({}×{}, f {:.1}/{:.1}), once, cached under {}",
         root.display(),
         ds.frames_to_remap(),
         ds.intrinsics.width,

@@ -147,9 +147,6 @@ fn cambridge(root: &Path) -> Result<Read, FormatError> {
     let scene = read_scene_intrinsics(root)?;
     let split = |file: &str| -> Result<Vec<DatasetFrame>, FormatError> {
         let path = root.join(file);
-        if !path.exists() {
-            return Ok(Vec::new());
-        }
         Ok(read_cambridge_split(&path)?
             .iter()
             .map(|e| {
