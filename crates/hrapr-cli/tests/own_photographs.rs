@@ -6,24 +6,9 @@
 
 mod common;
 
-use common::hrapr;
+use common::{hrapr, stairs};
 use hrapr_io::pose_file::read_pose_file;
-use std::path::{Path, PathBuf};
-
-fn stairs() -> Option<PathBuf> {
-    let shared = std::env::var_os("HRAPR_SHARED")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared"));
-    let dir = shared.join("data/real/7scenes-stairs");
-    if dir.join("7scenes/TrainSplit.txt").exists() {
-        return Some(dir);
-    }
-    if std::env::var_os("HRAPR_SKIP_SHARED").is_some_and(|v| v == "1") {
-        eprintln!("SKIPPED: no shared 7scenes-stairs at {}", dir.display());
-        return None;
-    }
-    panic!("the shared real frames are not at {}", dir.display());
-}
+use std::path::Path;
 
 /// `field train` at test sizes, G from the pretrained Lite0 (fetched once into the user's
 /// cache); remapped images go to `cache`.

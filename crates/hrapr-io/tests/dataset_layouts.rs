@@ -125,10 +125,10 @@ fn colmap_model(n: usize) -> ColmapModel {
     }
 }
 
-#[test]
-fn colmap_text_layout_holds_out_every_eighth_image_by_name() {
+/// A COLMAP text folder of `n` images (`sparse/0`, `images/`) and its model.
+fn colmap_folder(n: usize) -> (tempfile::TempDir, ColmapModel) {
     let dir = tempfile::tempdir().unwrap();
-    let m = colmap_model(17);
+    let m = colmap_model(n);
     write_model_txt(&dir.path().join("sparse/0"), &m).unwrap();
     let names: Vec<String> = m
         .images
@@ -136,6 +136,12 @@ fn colmap_text_layout_holds_out_every_eighth_image_by_name() {
         .map(|i| format!("images/{}", i.name))
         .collect();
     write_images(dir.path(), &names, 24, 40);
+    (dir, m)
+}
+
+#[test]
+fn colmap_text_layout_holds_out_every_eighth_image_by_name() {
+    let (dir, m) = colmap_folder(17);
     let ds = Dataset::open(dir.path()).unwrap();
     assert_eq!(ds.layout, Layout::Colmap);
     let test: Vec<&str> = ds.test.iter().map(|f| f.name.as_str()).collect();
@@ -379,15 +385,7 @@ fn cambridge_focal_lengths_come_from_the_reconstruction_else_a_warning() {
 
 #[test]
 fn undistorted_frames_are_remapped_once_into_the_working_camera() {
-    let dir = tempfile::tempdir().unwrap();
-    let m = colmap_model(6);
-    write_model_txt(&dir.path().join("sparse/0"), &m).unwrap();
-    let names: Vec<String> = m
-        .images
-        .iter()
-        .map(|i| format!("images/{}", i.name))
-        .collect();
-    write_images(dir.path(), &names, 24, 40);
+    let (dir, m) = colmap_folder(6);
     let ds = Dataset::open(dir.path()).unwrap();
     ds.check_image_sizes().unwrap();
     let cache = tempfile::tempdir().unwrap();

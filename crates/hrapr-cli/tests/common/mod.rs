@@ -1,4 +1,5 @@
-//! Helpers for the end-to-end tests: the hrapr binary and the shared DFNet result files.
+//! Helpers for the end-to-end tests: the hrapr binary and the shared files (the authors'
+//! DFNet results, real 7-Scenes frames).
 #![allow(dead_code)]
 
 use std::path::PathBuf;
@@ -7,22 +8,32 @@ use std::path::PathBuf;
 /// `../shared/...` beside the repository. Panics with a clear message when absent, unless
 /// `HRAPR_SKIP_SHARED=1`, in which case it returns `None` and the test says it was skipped.
 pub fn dfnet() -> Option<PathBuf> {
+    shared_dir("data/hr-apr-results/DFNet", "7Scenes/fire_test_gt.txt")
+}
+
+/// The shared real 7-Scenes stairs frames (`$HRAPR_SHARED/data/real/7scenes-stairs`), as
+/// [`dfnet`] finds its files.
+pub fn stairs() -> Option<PathBuf> {
+    shared_dir("data/real/7scenes-stairs", "7scenes/TrainSplit.txt")
+}
+
+fn shared_dir(dir: &str, marker: &str) -> Option<PathBuf> {
     let shared = std::env::var_os("HRAPR_SHARED")
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared"));
-    let dir = shared.join("data/hr-apr-results/DFNet");
-    if dir.join("7Scenes/fire_test_gt.txt").exists() {
+    let dir = shared.join(dir);
+    if dir.join(marker).exists() {
         return Some(dir);
     }
     if std::env::var_os("HRAPR_SKIP_SHARED").is_some_and(|v| v == "1") {
         eprintln!(
-            "SKIPPED: the shared DFNet result files are not at {} (HRAPR_SKIP_SHARED=1)",
+            "SKIPPED: the shared files are not at {} (HRAPR_SKIP_SHARED=1)",
             dir.display()
         );
         return None;
     }
     panic!(
-        "the shared DFNet result files are not at {}: set HRAPR_SHARED to the folder holding data/hr-apr-results, \
+        "the shared files are not at {}: set HRAPR_SHARED to the folder holding data/, \
          or HRAPR_SKIP_SHARED=1 to skip the tests that need them",
         dir.display()
     );
