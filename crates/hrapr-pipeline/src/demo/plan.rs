@@ -263,6 +263,14 @@ impl DemoPlan {
         if ds.test.len() < 100 {
             self.refine_every = 1;
         }
+        // What the report and DFNet's synthetic views (half this size) take from the plan:
+        // the dataset's counts, and its images at the plan's pixel count.
+        (self.train_frames, self.test_frames) = (ds.train.len(), ds.test.len());
+        let s = ((self.size.0 * self.size.1) as f64 / (k.width as f64 * k.height as f64)).sqrt();
+        self.size = (
+            ((k.width as f64 * s).round() as u32).max(2),
+            ((k.height as f64 * s).round() as u32).max(2),
+        );
         self.dataset = Some(root);
         self.read = read;
         self

@@ -182,13 +182,14 @@ pub fn write(
     let _ = writeln!(
         s,
         "<h2>Setup</h2><table><tr><th>item</th><th>value</th></tr>\
-         <tr><td>scene</td><td>{} (hrapr synth), {} training / {} test images at {}×{}, with depth</td></tr>{}\
+         <tr><td>scene</td><td>{}, {} training / {} test images at {}×{}{}</td></tr>{}\
          <tr><td>{}</td><td>PoseNet (EfficientNet-Lite0 from ImageNet, {}; 1280→1024 embedding→pose), {} epochs, input {}²</td></tr>\
          <tr><td>uncertainty</td><td>γ = {}, d<sub>th</sub> = {} m, 1024-d embeddings</td></tr>\
          <tr><td>refiner</td><td>feature field (grids {:?}, 16 features, {}×{} render, {} samples/ray), NeFeS pose mode (twist on the pose, per-channel cosine loss), {}; keep the APR pose when the loss rises</td></tr>\
          <tr><td>schedules</td><td>the paper's: {} steps when S ≥ γ, {} otherwise; escalating: a query stops at step {} when S ≥ γ and its loss is ≤ {} (converged) or its loss fell by less than {} % over the last {} steps (stalled), else goes on to {}; baseline: {} steps everywhere</td></tr>\
          <tr><td>queries evaluated</td><td>{}</td></tr></table>",
         labels.scene, plan.train_frames, plan.test_frames, plan.size.0, plan.size.1,
+        if plan.dataset.is_some() { "" } else { " (hrapr synth), with depth" },
         labels.apr_setup.as_ref().map(|a| format!("<tr><td>APR</td><td>{a}</td></tr>")).unwrap_or_default(),
         if labels.apr_setup.is_some() { "extractor E" } else { "APR and extractor E" },
         trained, plan.epochs, plan.crop, plan.gamma, plan.dth,
