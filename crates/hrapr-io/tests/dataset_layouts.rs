@@ -141,7 +141,7 @@ fn colmap_folder(n: usize) -> (tempfile::TempDir, ColmapModel) {
 
 #[test]
 fn colmap_text_layout_holds_out_every_eighth_image_by_name() {
-    let (dir, m) = colmap_folder(17);
+    let (dir, _) = colmap_folder(17);
     let ds = Dataset::open(dir.path()).unwrap();
     assert_eq!(ds.layout, Layout::Colmap);
     let test: Vec<&str> = ds.test.iter().map(|f| f.name.as_str()).collect();
@@ -385,7 +385,7 @@ fn cambridge_focal_lengths_come_from_the_reconstruction_else_a_warning() {
 
 #[test]
 fn undistorted_frames_are_remapped_once_into_the_working_camera() {
-    let (dir, m) = colmap_folder(6);
+    let (dir, _) = colmap_folder(6);
     let ds = Dataset::open(dir.path()).unwrap();
     ds.check_image_sizes().unwrap();
     let cache = tempfile::tempdir().unwrap();
