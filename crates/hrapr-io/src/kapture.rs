@@ -181,7 +181,7 @@ fn read_records(dir: &Path) -> Result<Vec<Record>, FormatError> {
     if rigs_path.exists() {
         let text = read_text(&rigs_path)?;
         for f in csv_lines(&text, &rigs_path) {
-            let ((rig, sensor), iso) = keyed_transform(&f, ["rig_device_id", "sensor_device_id"])?;
+            let ((rig, sensor), iso) = rig_transform(&f)?;
             rigs.entry(rig).or_default().push((sensor, iso));
         }
     }
@@ -237,6 +237,16 @@ fn csv_lines<'a>(text: &'a str, path: &'a Path) -> impl Iterator<Item = Fields<'
             fields: l.split(',').map(str::trim).collect(),
         })
     })
+}
+
+/// A `rigs.txt` line; empty pose fields are the identity, as the kapture library reads them
+/// (its `t265` sample writes them so).
+fn rig_transform(f: &Fields<'_>) -> Result<((String, String), Isometry3<f64>), FormatError> {
+    if f.fields.len() == 9 && f.fields[2..].iter().all(|v| v.is_empty()) {
+        let keys = (f.fields[0].to_string(), f.fields[1].to_string());
+        return Ok((keys, Isometry3::identity()));
+    }
+    keyed_transform(f, ["rig_device_id", "sensor_device_id"])
 }
 
 /// `key1, key2, qw, qx, qy, qz, tx, ty, tz` → the keys and the transform.
@@ -312,6 +322,18 @@ mod tests {
         let c = poses.get("a.jpg").unwrap().centre;
         let want = r * Point3::new(1.0, 0.0, 0.0);
         assert!((c - want).norm() < 1e-12, "{c} vs {want}");
+        // Empty pose fields: the camera is the rig.
+        std::fs::write(s.join("rigs.txt"), "rig, cam1, , , , , , , \n").unwrap();
+        let c = read_kapture(dir.path())
+            .unwrap()
+            .get("a.jpg")
+            .unwrap()
+            .centre;
+        assert!(c.coords.norm() < 1e-12, "{c}");
+        // Some fields empty, others not: an error naming the field.
+        std::fs::write(s.join("rigs.txt"), "rig, cam1, 1, , , , , , \n").unwrap();
+        let e = read_kapture(dir.path()).unwrap_err().to_string();
+        assert!(e.contains("rigs.txt:1: field `qx` is not a number"), "{e}");
     }
 
     #[test]
