@@ -151,10 +151,7 @@ pub fn run(c: DatasetCommand) -> Result<String> {
             Ok(format!("{}\n", serde_json::to_string_pretty(&info)?))
         }
         DatasetCommand::Gt(a) => {
-            let ds = Dataset::open_with(&a.dataset, &a.read.options()?)?;
-            for w in &ds.warnings {
-                tracing::warn!("{}: {w}", a.dataset.display());
-            }
+            let ds = open_checked(&a.dataset, &a.read.options()?)?;
             let frames = ds.frames(a.split.into());
             anyhow::ensure!(
                 !frames.is_empty(),

@@ -98,7 +98,12 @@ pub struct FieldTrainArgs {
 /// images' aspect ratio.
 pub(crate) fn default_grid(width: u32, height: u32) -> (usize, usize) {
     let d = FieldTrainConfig::default();
-    let cells = (d.height * d.width) as f64;
+    grid_at_aspect(d.height * d.width, width, height)
+}
+
+/// A render grid of about `cells` cells at a `width × height` image's aspect ratio.
+pub(crate) fn grid_at_aspect(cells: usize, width: u32, height: u32) -> (usize, usize) {
+    let cells = cells as f64;
     let rows = (cells * height as f64 / width as f64)
         .sqrt()
         .round()

@@ -233,15 +233,31 @@ fn split_by_lists_or_holdout(
                 format!("image `{n}` is not in the dataset"),
             ));
         }
-        let (test, rest): (Vec<_>, Vec<_>) =
-            frames.into_iter().partition(|f| names.contains(&f.name));
-        let train = match train_names {
-            Some(t) => rest.into_iter().filter(|f| t.contains(&f.name)).collect(),
-            None => rest,
-        };
-        return Ok((train, test));
+        return Ok(split_by_names(frames, &names, train_names.as_deref()));
     }
     Ok(holdout(frames, every))
+}
+
+/// The frames named in `test`, and the others (only those named in `train`, when given).
+fn split_by_names(
+    frames: Vec<DatasetFrame>,
+    test: &[String],
+    train: Option<&[String]>,
+) -> (Vec<DatasetFrame>, Vec<DatasetFrame>) {
+    use std::collections::HashSet;
+    let test: HashSet<&str> = test.iter().map(String::as_str).collect();
+    let train: Option<HashSet<&str>> = train.map(|t| t.iter().map(String::as_str).collect());
+    let (test_frames, rest): (Vec<_>, Vec<_>) = frames
+        .into_iter()
+        .partition(|f| test.contains(f.name.as_str()));
+    let train_frames = match train {
+        Some(t) => rest
+            .into_iter()
+            .filter(|f| t.contains(f.name.as_str()))
+            .collect(),
+        None => rest,
+    };
+    (train_frames, test_frames)
 }
 
 fn read_name_list(path: &Path) -> Result<Vec<String>, FormatError> {
@@ -340,14 +356,7 @@ fn transforms(root: &Path, options: &DatasetOptions) -> Result<Read, FormatError
         let frames = to_frames(t);
         match lists {
             (train_names, Some(test_names)) => {
-                let (test, rest): (Vec<_>, Vec<_>) = frames
-                    .into_iter()
-                    .partition(|f| test_names.contains(&f.name));
-                let train = match train_names {
-                    Some(t) => rest.into_iter().filter(|f| t.contains(&f.name)).collect(),
-                    None => rest,
-                };
-                (train, test)
+                split_by_names(frames, &test_names, train_names.as_deref())
             }
             _ => split_by_lists_or_holdout(root, frames, options.holdout_every)?,
         }

@@ -14,6 +14,9 @@ pub const UNDISTORTED_FORMAT: u32 = 1;
 
 const MANIFEST: &str = "manifest.json";
 
+/// At most this many distinct cameras get a map computed once and shared by their frames.
+const SHARED_MAPS: usize = 8;
+
 /// For each pixel of `to` (row-major), the position in `from`'s image that it shows, in
 /// pixels with pixel centres at half-integers: the pixel's ray, distorted and projected by
 /// `from`.
@@ -150,11 +153,30 @@ impl Dataset {
         std::fs::create_dir_all(&tmp).map_err(|e| FormatError::io(&tmp, e))?;
         progress.set_length(todo.len() as u64);
         let k = self.intrinsics;
+        // One map per camera when the frames share a few (a capture's one camera), else one
+        // per frame (Cambridge's per-image focal lengths), so as not to hold hundreds.
+        let mut cameras: Vec<Camera> = Vec::new();
+        for f in todo {
+            if !cameras.contains(&f.camera) {
+                cameras.push(f.camera);
+            }
+        }
+        let shared: Vec<(Camera, Vec<[f32; 2]>)> = if cameras.len() <= SHARED_MAPS {
+            cameras
+                .par_iter()
+                .map(|c| (*c, undistortion_map(c, &k)))
+                .collect()
+        } else {
+            Vec::new()
+        };
         todo.par_iter().enumerate().try_for_each(|(i, f)| {
             let img = super::load_rgb(f)?;
             // An image stored at another size than its camera's: the camera scaled to it.
             let from = f.camera.scaled_to(img.width(), img.height());
-            let out = remap(&img, &undistortion_map(&from, &k), k.width, k.height);
+            let out = match shared.iter().find(|(c, _)| *c == from) {
+                Some((_, map)) => remap(&img, map, k.width, k.height),
+                None => remap(&img, &undistortion_map(&from, &k), k.width, k.height),
+            };
             let p = tmp.join(format!("{i:06}.png"));
             out.save(&p)
                 .map_err(|e| FormatError::file(&p, format!("cannot write image: {e}")))?;

@@ -249,14 +249,9 @@ impl DemoPlan {
         read: crate::dataset::DatasetArgs,
         ds: &Dataset,
     ) -> Self {
-        let cells = (self.grid.0 * self.grid.1) as f64;
         let k = ds.intrinsics;
-        let rows = (cells * k.height as f64 / k.width as f64)
-            .sqrt()
-            .round()
-            .max(2.0);
-        let cols = (cells / rows).round().max(2.0);
-        self = self.with_grid((rows as usize, cols as usize));
+        let grid = crate::refine::grid_at_aspect(self.grid.0 * self.grid.1, k.width, k.height);
+        self = self.with_grid(grid);
         if let Some(d) = neighbour_spacing(ds, 5) {
             self.dth = d;
         }
