@@ -8,7 +8,10 @@
 
 use hrapr_eval::scene::{Hierarchical, SceneInputs, Source};
 use hrapr_geometry::Pose;
-use hrapr_io::format::{read_poses as read_any, write_poses as write_any, PoseFormat};
+use hrapr_io::format::{
+    read_poses as read_any, write_poses as write_any, PoseFormat, WriteOptions,
+};
+use hrapr_io::kapture::SensorCamera;
 use hrapr_io::{FormatError, PoseList, SimilarityList};
 use hrapr_uncertainty::{DbMetadata, EmbeddingDtype, ScoreConfig, SimilarityScorer};
 use numpy::{PyArray1, PyArray2, PyReadonlyArray2, PyUntypedArrayMethods};
@@ -559,9 +562,11 @@ fn read_confidence<'py>(
 }
 
 /// Writes poses in any output format of `hrapr convert`; `confidence [N]` (S, row i for pose i)
-/// and `scene` belong to the map-free format.
+/// and `scene` belong to the map-free format, `image_size (w, h)` and `intrinsics (fx, fy, cx,
+/// cy)` (every image's camera; the size alone is `UNKNOWN_CAMERA`) to kapture's.
 #[pyfunction]
-#[pyo3(signature = (path, names, positions, quaternions, format="hrapr", confidence=None, scene=None))]
+#[pyo3(signature = (path, names, positions, quaternions, format="hrapr", confidence=None, scene=None, image_size=None, intrinsics=None))]
+#[allow(clippy::too_many_arguments)]
 fn write_poses(
     path: PathBuf,
     names: Vec<String>,
@@ -570,13 +575,31 @@ fn write_poses(
     format: &str,
     confidence: Option<&Bound<'_, PyAny>>,
     scene: Option<&str>,
+    image_size: Option<(u32, u32)>,
+    intrinsics: Option<[f64; 4]>,
 ) -> PyResult<()> {
     let format = pose_format(format)?;
     let poses = pose_list("poses", names.clone(), positions, quaternions)?;
     let confidence = confidence
         .map(|c| similarity_list("confidence", names, c))
         .transpose()?;
-    write_any(format, &path, &poses, confidence.as_ref(), scene).map_err(format_error)
+    let camera = match (image_size, intrinsics) {
+        (None, None) => None,
+        (None, Some(_)) => return Err(PyValueError::new_err("intrinsics need an image_size")),
+        (Some((width, height)), None) => Some(SensorCamera::Unknown { width, height }),
+        (Some((width, height)), Some(k)) => {
+            Some(SensorCamera::Model(hrapr_geometry::Camera::pinhole(
+                hrapr_geometry::Intrinsics::from_size_and_params(width, height, k),
+            )))
+        }
+    };
+    let cameras = camera.map(|c| vec![c; poses.len()]);
+    let options = WriteOptions {
+        confidence: confidence.as_ref(),
+        scene,
+        cameras: cameras.as_deref(),
+    };
+    write_any(format, &path, &poses, &options).map_err(format_error)
 }
 
 /// Reads a similarity file (`name score`): `(names, scores)`.

@@ -28,7 +28,8 @@ def test_round_trip(tmp_path, fmt):
     names = [f"seq-0{i % 3 + 1}/frame-{i:06d}.color.png" for i in range(20)]
     names, pos, q = random_poses(20, rng, names)
     out = tmp_path / ("poses" if fmt in ("dsac", "kapture") else "poses.txt")
-    hrapr.write_poses(out, names, pos, q, format=fmt)
+    camera = {"image_size": (640, 480)} if fmt == "kapture" else {}
+    hrapr.write_poses(out, names, pos, q, format=fmt, **camera)
     back_names, back_pos, back_q = hrapr.read_poses(out, format=fmt)
     index = {n: i for i, n in enumerate(back_names)}
     key = (lambda n: n.replace("/", "-").removesuffix(".color.png")) if fmt == "dsac" else (lambda n: n)

@@ -66,7 +66,7 @@ enum Command {
     /// nerfstudio transforms, kapture): `info` says what it holds, `gt` writes a split's poses.
     #[command(subcommand)]
     Dataset(cmd::dataset::DatasetCommand),
-    /// Convert pose files between conventions (HR-APR, Cambridge, SfM pseudo-GT, visuallocalization.net).
+    /// Convert pose files between conventions (HR-APR, Cambridge, SfM pseudo-GT, visuallocalization.net, map-free, NeFeS, DSAC*, ACE, kapture).
     Convert(cmd::convert::ConvertArgs),
 }
 

@@ -595,7 +595,26 @@ fn convert_round_trips_through_every_format_and_keeps_s_as_confidence() {
         );
     };
     convert("hrapr", &pred, "nefes", &p("nefes.txt"), &[]);
-    convert("nefes", &p("nefes.txt"), "kapture", &p("kapture"), &[]);
+    // kapture's sensors declare a camera: refused without one, else 7-Scenes' colour camera.
+    let e = run_err(&[
+        "convert",
+        "--from",
+        "nefes",
+        "--input",
+        &p("nefes.txt"),
+        "--to",
+        "kapture",
+        "--out",
+        &p("kapture"),
+    ]);
+    assert!(e.contains("--image-size"), "{e}");
+    let camera = ["--image-size", "640x480", "--intrinsics", "525,525,320,240"];
+    convert("nefes", &p("nefes.txt"), "kapture", &p("kapture"), &camera);
+    let sensors = std::fs::read_to_string(dir.path().join("kapture/sensors/sensors.txt")).unwrap();
+    assert!(
+        sensors.contains("\ncam0, hrapr, camera, SIMPLE_PINHOLE, 640, 480, 525, 320, 240\n"),
+        "{sensors}"
+    );
     convert("kapture", &p("kapture"), "hrapr", &p("back.txt"), &[]);
     zero_error(&pred, &p("back.txt"));
     // DSAC* names frames by flattened stems: compare against the ground truth renamed alike.
@@ -638,6 +657,41 @@ fn convert_round_trips_through_every_format_and_keeps_s_as_confidence() {
         "{e}"
     );
     assert!(!dir.path().join("x.zip").exists());
+    // --rename-frames numbers them in name order and writes the mapping.
+    convert(
+        "hrapr",
+        &pred,
+        "mapfree",
+        &p("renamed.zip"),
+        &[
+            "--similarity",
+            &sim,
+            "--scene",
+            "fire",
+            "--rename-frames",
+            &p("frames.txt"),
+        ],
+    );
+    convert(
+        "mapfree",
+        &p("renamed.zip"),
+        "hrapr",
+        &p("renamed.txt"),
+        &[],
+    );
+    let map: std::collections::HashMap<String, String> = std::fs::read_to_string(p("frames.txt"))
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .map(|l| {
+            let (new, old) = l.split_once(' ').unwrap();
+            (format!("fire/{new}"), old.to_string())
+        })
+        .collect();
+    renamed(&p("renamed.txt"), &p("renamed_back.txt"), &|_, n| {
+        map[n].clone()
+    });
+    zero_error(&pred, &p("renamed_back.txt"));
     let names: Vec<String> = std::fs::read_to_string(&pred)
         .unwrap()
         .lines()

@@ -21,6 +21,18 @@ pub struct Intrinsics {
 }
 
 impl Intrinsics {
+    /// The intrinsics of a `width × height` image from `[fx, fy, cx, cy]`.
+    pub fn from_size_and_params(width: u32, height: u32, [fx, fy, cx, cy]: [f64; 4]) -> Self {
+        Self {
+            width,
+            height,
+            fx,
+            fy,
+            cx,
+            cy,
+        }
+    }
+
     /// 7Scenes' Kinect intrinsics (f = 585 px at 640×480) scaled to `width × height`, with the
     /// principal point at the centre.
     pub fn seven_scenes_like(width: u32, height: u32) -> Self {

@@ -111,14 +111,7 @@ pub(crate) fn camera_from_model(
         ));
     }
     Ok(Camera {
-        intrinsics: Intrinsics {
-            width,
-            height,
-            fx,
-            fy,
-            cx,
-            cy,
-        },
+        intrinsics: Intrinsics::from_size_and_params(width, height, [fx, fy, cx, cy]),
         distortion: d,
     })
 }

@@ -276,8 +276,7 @@ impl Dataset {
         use rayon::prelude::*;
         let frames: Vec<&DatasetFrame> = self.train.iter().chain(&self.test).collect();
         frames.par_iter().try_for_each(|f| {
-            let (w, h) = image::image_dimensions(&f.image)
-                .map_err(|e| FormatError::file(&f.image, format!("cannot read image: {e}")))?;
+            let (w, h) = image_size(&f.image)?;
             let k = &f.camera.intrinsics;
             let aspect = |w: u32, h: u32| w as f64 / h as f64;
             if (w, h) == (k.width, k.height)
@@ -310,6 +309,19 @@ impl Dataset {
             .filter(|f| f.camera != k)
             .count()
     }
+}
+
+/// An image's width and height from its header, its format told by its content (a `.png`
+/// that holds a JPEG reads).
+pub fn image_size(path: &Path) -> Result<(u32, u32), FormatError> {
+    let err =
+        |e: &dyn std::fmt::Display| FormatError::file(path, format!("cannot read image: {e}"));
+    image::ImageReader::open(path)
+        .map_err(|e| FormatError::io(path, e))?
+        .with_guessed_format()
+        .map_err(|e| err(&e))?
+        .into_dimensions()
+        .map_err(|e| err(&e))
 }
 
 /// The most common image size's median focal lengths and principal point, each camera

@@ -2,13 +2,13 @@
 //! `hrapr convert` and the Python package alike.
 //!
 //! ```
-//! use hrapr_io::format::{read_poses, write_poses, PoseFormat};
+//! use hrapr_io::format::{read_poses, write_poses, PoseFormat, WriteOptions};
 //! use hrapr_io::PoseList;
 //! let mut poses = PoseList::new();
 //! poses.push("a.png".into(), hrapr_geometry::Pose::identity()).unwrap();
 //! let dir = tempfile::tempdir().unwrap();
 //! let out = dir.path().join("poses.txt");
-//! write_poses(PoseFormat::Nefes, &out, &poses, None, None).unwrap();
+//! write_poses(PoseFormat::Nefes, &out, &poses, &WriteOptions::default()).unwrap();
 //! let (back, confidence) = read_poses(PoseFormat::Nefes, &out).unwrap();
 //! assert_eq!((back.len(), confidence), (1, None));
 //! assert_eq!("nefes".parse::<PoseFormat>().unwrap(), PoseFormat::Nefes);
@@ -19,6 +19,7 @@
 //! }
 //! ```
 
+use crate::kapture::SensorCamera;
 use crate::{FormatError, PoseList, SimilarityList};
 use std::path::Path;
 
@@ -119,43 +120,65 @@ pub fn read_poses(
     })
 }
 
-/// Writes poses in `format`; `confidence` is map-free's column (required there) and `scene`
-/// its scene for every pose (see [`crate::mapfree::write_mapfree`]). A map-free zip is checked
-/// against the benchmark's rules after writing.
+/// What some formats carry beside the poses.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct WriteOptions<'a> {
+    /// Map-free's confidence column (required there): S per pose.
+    pub confidence: Option<&'a SimilarityList>,
+    /// Map-free: the scene of every pose (see [`crate::mapfree::write_mapfree`]).
+    pub scene: Option<&'a str>,
+    /// kapture: each pose's camera, in the poses' order (required there: kapture's sensors
+    /// declare their model and size).
+    pub cameras: Option<&'a [SensorCamera]>,
+}
+
+/// Writes poses in `format` with what the format needs of `options`; an option that belongs to
+/// another format is an error. A map-free zip is checked against the benchmark's rules before
+/// it is written.
 pub fn write_poses(
     format: PoseFormat,
     path: &Path,
     poses: &PoseList,
-    confidence: Option<&SimilarityList>,
-    scene: Option<&str>,
+    options: &WriteOptions<'_>,
 ) -> Result<(), FormatError> {
-    let only_mapfree =
-        |what: &str| FormatError::file(path, format!("{what} belongs to the map-free format only"));
+    let only = |what: &str, owner: &str| {
+        FormatError::file(path, format!("{what} belongs to the {owner} format only"))
+    };
     if format != PoseFormat::Mapfree {
-        if confidence.is_some() {
-            return Err(only_mapfree("a confidence column"));
+        if options.confidence.is_some() {
+            return Err(only("a confidence column", "map-free"));
         }
-        if scene.is_some() {
-            return Err(only_mapfree("a scene name"));
+        if options.scene.is_some() {
+            return Err(only("a scene name", "map-free"));
         }
+    }
+    if format != PoseFormat::Kapture && options.cameras.is_some() {
+        return Err(only("a camera per image", "kapture"));
     }
     match format {
         PoseFormat::Hrapr => crate::pose_file::write_pose_file(path, poses),
         PoseFormat::Cambridge => crate::cambridge::write_cambridge_split(path, poses),
         PoseFormat::Submission => crate::submission::write_submission(path, poses),
         PoseFormat::Mapfree => {
-            let confidence = confidence.ok_or_else(|| {
+            let confidence = options.confidence.ok_or_else(|| {
                 FormatError::file(
                     path,
                     "a map-free submission needs a confidence (S) per pose",
                 )
             })?;
-            crate::mapfree::write_mapfree(path, poses, confidence, scene)?;
-            crate::mapfree::check_mapfree(path).map(|_| ())
+            crate::mapfree::write_mapfree(path, poses, confidence, options.scene)
         }
         PoseFormat::Nefes => crate::nefes::write_nefes(path, poses),
         PoseFormat::Dsac => crate::dsac::write_pose_folder(path, poses),
-        PoseFormat::Kapture => crate::kapture::write_kapture(path, poses),
+        PoseFormat::Kapture => {
+            let cameras = options.cameras.ok_or_else(|| {
+                FormatError::file(
+                    path,
+                    "kapture's sensors need each image's camera (its intrinsics, or at least its size)",
+                )
+            })?;
+            crate::kapture::write_kapture(path, poses, cameras)
+        }
         PoseFormat::SfmPgt => Err(FormatError::file(
             path,
             "sfm-pgt needs a focal length per image and is an input format only",

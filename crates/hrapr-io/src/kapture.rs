@@ -4,22 +4,25 @@
 //! `rigs.txt` (`rig_id, sensor_id, qw, qx, qy, qz, tx, ty, tz`, rig-to-sensor).
 //!
 //! Images are named by their `image_path` (relative to `sensors/records_data/`). A written
-//! kapture has one camera, `cam0`, whose intrinsics hrapr does not know (`UNKNOWN_CAMERA`), and
-//! timestamps 0, 1, … in pose order.
+//! kapture has a sensor `cam0`, `cam1`, … per distinct camera of its images (kapture's format
+//! requires each camera's model and size: a COLMAP model when the intrinsics are known, else
+//! `UNKNOWN_CAMERA, width, height`), and timestamps 0, 1, … in pose order.
 //!
 //! ```
 //! use hrapr_geometry::Pose;
+//! use hrapr_io::kapture::{read_kapture, write_kapture, SensorCamera};
 //! use hrapr_io::PoseList;
 //! let mut poses = PoseList::new();
 //! poses.push("query/frame-000000.png".into(), Pose::identity()).unwrap();
 //! let dir = tempfile::tempdir().unwrap();
-//! hrapr_io::kapture::write_kapture(&dir.path().join("kapture"), &poses).unwrap();
-//! let back = hrapr_io::kapture::read_kapture(&dir.path().join("kapture")).unwrap();
+//! let camera = SensorCamera::Unknown { width: 640, height: 480 };
+//! write_kapture(&dir.path().join("kapture"), &poses, &[camera]).unwrap();
+//! let back = read_kapture(&dir.path().join("kapture")).unwrap();
 //! assert!(back.get("query/frame-000000.png").is_some());
 //! ```
 
 use crate::atomic::{write_atomically, write_dir_atomically};
-use crate::camera_model::camera_from_model;
+use crate::camera_model::{camera_from_model, model_of};
 use crate::parse::{fmt_f64, pose_from_world_to_camera, read_text, world_to_camera_fields, Fields};
 use crate::{FormatError, PoseList};
 use hrapr_geometry::{Camera, Pose};
@@ -30,9 +33,73 @@ use std::path::{Path, PathBuf};
 
 const HEADER: &str = "# kapture format: 1.1";
 
-/// Writes `dir/sensors/{sensors,records_camera,trajectories}.txt` (replacing `dir`).
-pub fn write_kapture(dir: &Path, poses: &PoseList) -> Result<(), FormatError> {
-    for e in poses {
+/// The camera a written sensor declares.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SensorCamera {
+    /// Known intrinsics (and distortion): written as the COLMAP model that holds them
+    /// (SIMPLE_PINHOLE, PINHOLE, OPENCV or FULL_OPENCV).
+    Model(Camera),
+    /// Only the image size is known: `UNKNOWN_CAMERA, width, height`.
+    Unknown {
+        /// Image width in pixels.
+        width: u32,
+        /// Image height in pixels.
+        height: u32,
+    },
+}
+
+impl SensorCamera {
+    /// The `sensors.txt` fields after `camera, `: the model, the size and the parameters.
+    fn fields(&self) -> String {
+        match self {
+            SensorCamera::Model(c) => {
+                let (model, params) = model_of(c);
+                let mut s = format!("{model}, {}, {}", c.intrinsics.width, c.intrinsics.height);
+                for p in params {
+                    s += &format!(", {}", fmt_f64(p));
+                }
+                s
+            }
+            SensorCamera::Unknown { width, height } => format!("UNKNOWN_CAMERA, {width}, {height}"),
+        }
+    }
+
+    fn check(&self) -> Result<(), String> {
+        let (w, h) = match self {
+            SensorCamera::Model(c) => (c.intrinsics.width, c.intrinsics.height),
+            SensorCamera::Unknown { width, height } => (*width, *height),
+        };
+        if w == 0 || h == 0 {
+            return Err(format!("image size {w} × {h} is empty"));
+        }
+        if let SensorCamera::Model(c) = self {
+            let (model, params) = model_of(c);
+            camera_from_model(model, w, h, &params)?;
+        }
+        Ok(())
+    }
+}
+
+/// Writes `dir/sensors/{sensors,records_camera,trajectories}.txt` (replacing `dir`);
+/// `cameras[i]` is pose `i`'s camera: images with equal cameras share a sensor.
+pub fn write_kapture(
+    dir: &Path,
+    poses: &PoseList,
+    cameras: &[SensorCamera],
+) -> Result<(), FormatError> {
+    if cameras.len() != poses.len() {
+        return Err(FormatError::file(
+            dir,
+            format!(
+                "{} poses but {} cameras: kapture needs each image's camera",
+                poses.len(),
+                cameras.len()
+            ),
+        ));
+    }
+    let mut sensors: Vec<SensorCamera> = Vec::new();
+    let mut sensor_of = Vec::with_capacity(poses.len());
+    for (e, camera) in poses.iter().zip(cameras) {
         if e.name.contains(',') || e.name.trim() != e.name {
             return Err(FormatError::file(
                 dir,
@@ -42,37 +109,57 @@ pub fn write_kapture(dir: &Path, poses: &PoseList) -> Result<(), FormatError> {
                 ),
             ));
         }
+        camera
+            .check()
+            .map_err(|m| FormatError::file(dir, format!("image `{}`: {m}", e.name)))?;
+        let i = match sensors.iter().position(|s| s == camera) {
+            Some(i) => i,
+            None => {
+                sensors.push(*camera);
+                sensors.len() - 1
+            }
+        };
+        sensor_of.push(i);
     }
     write_dir_atomically(dir, |tmp| {
-        let sensors = tmp.join("sensors");
-        write_atomically(&sensors.join("sensors.txt"), |w: &mut dyn Write| {
+        let sensors_dir = tmp.join("sensors");
+        write_atomically(&sensors_dir.join("sensors.txt"), |w: &mut dyn Write| {
             writeln!(
                 w,
                 "{HEADER}\n# sensor_device_id, name, sensor_type, [sensor_params]+"
             )?;
-            writeln!(w, "cam0, hrapr, camera, UNKNOWN_CAMERA")
-        })?;
-        write_atomically(&sensors.join("records_camera.txt"), |w: &mut dyn Write| {
-            writeln!(w, "{HEADER}\n# timestamp, device_id, image_path")?;
-            for (i, e) in poses.iter().enumerate() {
-                writeln!(w, "{i}, cam0, {}", e.name)?;
+            for (i, s) in sensors.iter().enumerate() {
+                writeln!(w, "cam{i}, hrapr, camera, {}", s.fields())?;
             }
             Ok(())
         })?;
-        write_atomically(&sensors.join("trajectories.txt"), |w: &mut dyn Write| {
-            writeln!(
-                w,
-                "{HEADER}\n# timestamp, device_id, qw, qx, qy, qz, tx, ty, tz"
-            )?;
-            for (i, e) in poses.iter().enumerate() {
-                write!(w, "{i}, cam0")?;
-                for v in world_to_camera_fields(&e.pose) {
-                    write!(w, ", {}", fmt_f64(v))?;
+        write_atomically(
+            &sensors_dir.join("records_camera.txt"),
+            |w: &mut dyn Write| {
+                writeln!(w, "{HEADER}\n# timestamp, device_id, image_path")?;
+                for (i, (e, s)) in poses.iter().zip(&sensor_of).enumerate() {
+                    writeln!(w, "{i}, cam{s}, {}", e.name)?;
                 }
-                writeln!(w)?;
-            }
-            Ok(())
-        })
+                Ok(())
+            },
+        )?;
+        write_atomically(
+            &sensors_dir.join("trajectories.txt"),
+            |w: &mut dyn Write| {
+                writeln!(
+                    w,
+                    "{HEADER}\n# timestamp, device_id, qw, qx, qy, qz, tx, ty, tz"
+                )?;
+                for (i, (e, s)) in poses.iter().zip(&sensor_of).enumerate() {
+                    write!(w, "{i}, cam{s}")?;
+                    for v in world_to_camera_fields(&e.pose) {
+                        write!(w, ", {}", fmt_f64(v))?;
+                    }
+                    writeln!(w)?;
+                }
+                Ok(())
+            },
+        )
     })
 }
 
@@ -283,9 +370,48 @@ mod tests {
         }
         let dir = tempfile::tempdir().unwrap();
         let k = dir.path().join("k");
-        write_kapture(&k, &list).unwrap();
+        let phone = Camera {
+            intrinsics: hrapr_geometry::Intrinsics {
+                width: 640,
+                height: 480,
+                fx: 500.0,
+                fy: 505.0,
+                cx: 319.5,
+                cy: 241.0,
+            },
+            distortion: hrapr_geometry::Distortion {
+                k1: -0.1,
+                k2: 0.02,
+                p1: 1e-3,
+                p2: -2e-4,
+                k3: 0.0,
+            },
+        };
+        let unknown = SensorCamera::Unknown {
+            width: 320,
+            height: 240,
+        };
+        let cameras = [
+            SensorCamera::Model(phone),
+            unknown,
+            unknown,
+            SensorCamera::Model(phone),
+        ];
+        assert!(write_kapture(&k, &list, &cameras[..3]).is_err());
+        write_kapture(&k, &list, &cameras).unwrap();
         let text = std::fs::read_to_string(k.join("sensors/trajectories.txt")).unwrap();
         assert!(text.starts_with(HEADER));
+        let sensors = std::fs::read_to_string(k.join("sensors/sensors.txt")).unwrap();
+        let lines: Vec<&str> = sensors.lines().filter(|l| !l.starts_with('#')).collect();
+        assert_eq!(
+            lines,
+            [
+                "cam0, hrapr, camera, OPENCV, 640, 480, 500, 505, 319.5, 241, -0.1, 0.02, 0.001, -0.0002",
+                "cam1, hrapr, camera, UNKNOWN_CAMERA, 320, 240",
+            ]
+        );
+        let records = std::fs::read_to_string(k.join("sensors/records_camera.txt")).unwrap();
+        assert!(records.contains("\n3, cam0, query/seq-01/frame-000003.color.png\n"));
         let back = read_kapture(&k).unwrap();
         assert_eq!(back.len(), 4);
         for (a, b) in list.iter().zip(back.iter()) {
@@ -293,6 +419,17 @@ mod tests {
             assert!((a.pose.centre - b.pose.centre).norm() < 1e-12);
             assert!(a.pose.rotation.angle_to(&b.pose.rotation) < 1e-9);
         }
+        // A kapture of known cameras reads back with them.
+        write_kapture(&k, &list, &[SensorCamera::Model(phone); 4]).unwrap();
+        for image in read_kapture_images(&k).unwrap() {
+            assert_eq!(image.camera, phone);
+        }
+        let empty = [SensorCamera::Unknown {
+            width: 0,
+            height: 240,
+        }; 4];
+        let e = write_kapture(&k, &list, &empty).unwrap_err().to_string();
+        assert!(e.contains("image size 0 × 240 is empty"), "{e}");
     }
 
     #[test]

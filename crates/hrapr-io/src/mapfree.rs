@@ -5,7 +5,8 @@
 //! The benchmark reads a frame's number from the five characters before a four-character
 //! extension (`seq1/frame_00000.jpg`) and ignores, with a warning only, every line it cannot
 //! parse; [`check_mapfree`] applies the same rules and fails on each of them instead, so that a
-//! submission loses no frame silently. In hrapr a frame is named `SCENE/frame_path`.
+//! submission loses no frame silently. A line whose first field holds `#` is a comment, which
+//! the benchmark skips too. In hrapr a frame is named `SCENE/frame_path`.
 //!
 //! ```
 //! use hrapr_geometry::Pose;
@@ -42,8 +43,8 @@ pub struct MapFreeCheck {
 ///
 /// With `scene`, every pose goes to `pose_{scene}.txt` under its own name; without, a name's
 /// first path component is its scene and the rest its frame path. Names the benchmark would
-/// ignore, a missing, negative or non-finite confidence are errors naming the image; nothing is
-/// written then.
+/// ignore, a missing, negative or non-finite confidence, or a zip that [`check_mapfree`] would
+/// refuse (two frames with one number) are errors naming the image; nothing is written then.
 pub fn write_mapfree(
     path: &Path,
     poses: &PoseList,
@@ -111,7 +112,99 @@ pub fn write_mapfree(
             .map_err(|e| FormatError::file(path, format!("zip: {e}")))?;
     }
     let bytes = zip.finish().map_err(zip_err)?.into_inner();
+    // Checked before it is written, so that a refused submission leaves no file.
+    check_scene_files(path, scene_files_in(path, std::io::Cursor::new(&bytes))?)?;
     write_bytes_atomically(path, bytes)
+}
+
+/// Poses and confidences renamed into the benchmark's `SCENE/frame_NNNNN.jpg`, with the names
+/// they had.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RenamedFrames {
+    /// The poses under their new names.
+    pub poses: PoseList,
+    /// The confidences under the new names.
+    pub confidence: SimilarityList,
+    /// `(new name, original name)` in the poses' order.
+    pub names: Vec<(String, String)>,
+}
+
+/// Renames frames so that the benchmark can read their numbers: within each scene (`scene` for
+/// every pose, else a name's first folder) the frames are numbered 0, 1, … in name order, so
+/// that the same names (a ground truth's, say) always get the same numbers. The benchmark's
+/// five digits hold at most 100 000 frames a scene.
+pub fn rename_frames(
+    path: &Path,
+    poses: &PoseList,
+    confidence: &SimilarityList,
+    scene: Option<&str>,
+) -> Result<RenamedFrames, FormatError> {
+    let mut by_scene: BTreeMap<&str, Vec<&str>> = BTreeMap::new();
+    for e in poses {
+        let s = match scene {
+            Some(s) => s,
+            None => e.name.split_once('/').map(|(s, _)| s).ok_or_else(|| {
+                FormatError::file(
+                    path,
+                    format!("image `{}`: no scene folder (give a scene)", e.name),
+                )
+            })?,
+        };
+        by_scene.entry(s).or_default().push(&e.name);
+    }
+    let mut new_name: HashMap<&str, String> = HashMap::new();
+    for (s, mut names) in by_scene {
+        if names.len() > 100_000 {
+            return Err(FormatError::file(
+                path,
+                format!(
+                    "scene `{s}` has {} frames: the benchmark's five digits number 100 000",
+                    names.len()
+                ),
+            ));
+        }
+        names.sort_unstable();
+        for (i, n) in names.into_iter().enumerate() {
+            let frame = format!("frame_{i:05}.jpg");
+            let name = match scene {
+                Some(_) => frame,
+                None => format!("{s}/{frame}"),
+            };
+            new_name.insert(n, name);
+        }
+    }
+    let mut out = RenamedFrames {
+        poses: PoseList::new(),
+        confidence: SimilarityList::new(),
+        names: Vec::with_capacity(poses.len()),
+    };
+    for e in poses {
+        let name = new_name[e.name.as_str()].clone();
+        // Unique: distinct names of a scene get distinct numbers.
+        let _ = out.poses.push(name.clone(), e.pose);
+        if let Some(c) = confidence.get(&e.name) {
+            let _ = out.confidence.push(name.clone(), c);
+        }
+        out.names.push((name, e.name.clone()));
+    }
+    Ok(out)
+}
+
+/// Writes the renaming as `new_name original_name` lines under a `#` header.
+pub fn write_frame_names(path: &Path, names: &[(String, String)]) -> Result<(), FormatError> {
+    if let Some((_, n)) = names.iter().find(|(_, n)| n.contains(char::is_whitespace)) {
+        return Err(FormatError::file(
+            path,
+            format!("image `{n}`: a name with white space cannot be listed"),
+        ));
+    }
+    crate::atomic::write_atomically(path, |w| {
+        writeln!(w, "# map-free frame name, original name")?;
+        for (new, old) in names {
+            writeln!(w, "{new} {old}")?;
+        }
+        Ok(())
+    })
 }
 
 /// Reads a submission zip into camera-to-world poses named `SCENE/frame_path` and their
@@ -121,7 +214,7 @@ pub fn read_mapfree(path: &Path) -> Result<(PoseList, SimilarityList), FormatErr
     let mut confidence = SimilarityList::new();
     for (scene, text) in scene_files(path)? {
         let member = path.join(format!("pose_{scene}.txt"));
-        for f in lines(&text, &member, 0) {
+        for f in lines(&text, &member, 0).filter(|f| !is_comment(f)) {
             let (pose, c) = parse_line(&f)?;
             let name = format!("{scene}/{}", f.fields[0]);
             if poses.push(name.clone(), pose).is_err() {
@@ -139,8 +232,15 @@ pub fn read_mapfree(path: &Path) -> Result<(PoseList, SimilarityList), FormatErr
 /// quaternion and a non-negative confidence. The first violation is the error, naming the scene
 /// file and line.
 pub fn check_mapfree(path: &Path) -> Result<MapFreeCheck, FormatError> {
+    check_scene_files(path, scene_files(path)?)
+}
+
+fn check_scene_files(
+    path: &Path,
+    files: Vec<(String, String)>,
+) -> Result<MapFreeCheck, FormatError> {
     let mut frames = BTreeMap::new();
-    for (scene, text) in scene_files(path)? {
+    for (scene, text) in files {
         let member = path.join(format!("pose_{scene}.txt"));
         let mut seen: HashMap<u32, usize> = HashMap::new();
         let mut count = 0;
@@ -154,6 +254,9 @@ pub fn check_mapfree(path: &Path) -> Result<MapFreeCheck, FormatError> {
                 line: i + 1,
                 fields: line.split(' ').collect(),
             };
+            if is_comment(&f) {
+                continue;
+            }
             let n = frame_number(f.fields[0]).map_err(|m| f.error(m))?;
             parse_line(&f)?;
             if let Some(first) = seen.insert(n, i + 1) {
@@ -174,6 +277,11 @@ pub fn check_mapfree(path: &Path) -> Result<MapFreeCheck, FormatError> {
     Ok(MapFreeCheck { frames })
 }
 
+/// A comment line, as the benchmark's reader skips it: `#` in the first field.
+fn is_comment(f: &Fields<'_>) -> bool {
+    f.fields[0].contains('#')
+}
+
 /// The frame number the benchmark reads: the 5 characters before a 4-character extension.
 fn frame_number(frame: &str) -> Result<u32, String> {
     let digits = frame
@@ -186,7 +294,8 @@ fn frame_number(frame: &str) -> Result<u32, String> {
         }
         _ => Err(format!(
             "frame path `{frame}`: the benchmark reads a frame number from the 5 characters \
-             before a 4-character extension (`seq1/frame_00000.jpg`) and allows no space or `#`"
+             before a 4-character extension (`seq1/frame_00000.jpg`) and allows no space or `#` \
+             (`hrapr convert --rename-frames` renames any frames so)"
         )),
     }
 }
@@ -219,7 +328,15 @@ fn parse_line(f: &Fields<'_>) -> Result<(hrapr_geometry::Pose, f64), FormatError
 /// an error (the benchmark would not find it).
 fn scene_files(path: &Path) -> Result<Vec<(String, String)>, FormatError> {
     let file = std::fs::File::open(path).map_err(|e| FormatError::io(path, e))?;
-    let mut zip = zip::ZipArchive::new(file)
+    scene_files_in(path, file)
+}
+
+/// [`scene_files`] of a zip held in `reader`; errors name `path`.
+fn scene_files_in(
+    path: &Path,
+    reader: impl Read + std::io::Seek,
+) -> Result<Vec<(String, String)>, FormatError> {
+    let mut zip = zip::ZipArchive::new(reader)
         .map_err(|e| FormatError::file(path, format!("not a zip archive: {e}")))?;
     let mut out = Vec::new();
     for i in 0..zip.len() {
@@ -352,6 +469,75 @@ mod tests {
             .to_string();
         assert!(e.contains("no confidence"), "{e}");
         assert!(!path.exists());
+    }
+
+    #[test]
+    fn a_refused_write_leaves_no_file() {
+        // Two frames of one scene with one number: the benchmark would keep only one.
+        let mut poses = PoseList::new();
+        let mut s = SimilarityList::new();
+        for n in ["s1/seq1/frame_00007.jpg", "s1/seq2/frame_00007.jpg"] {
+            poses.push(n.into(), Pose::identity()).unwrap();
+            s.push(n.into(), 0.5).unwrap();
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("sub.zip");
+        let e = write_mapfree(&path, &poses, &s, None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("already on line 1"), "{e}");
+        assert!(!path.exists());
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+    }
+
+    #[test]
+    fn comment_lines_are_skipped_as_the_benchmark_skips_them() {
+        let text = "# frame qw qx qy qz tx ty tz confidence\n\
+                    #seq1/frame_00001.jpg 1 0 0 0 0 0 0 1\n\
+                    seq1/frame_00000.jpg 1 0 0 0 0 0 0 0.5\n";
+        let zip = zip_of(&[("pose_s1.txt", text)]);
+        assert_eq!(check_mapfree(&zip).unwrap().frames["s1"], 1);
+        let (poses, _) = read_mapfree(&zip).unwrap();
+        assert_eq!(poses.len(), 1);
+        assert!(poses.get("s1/seq1/frame_00000.jpg").is_some());
+    }
+
+    #[test]
+    fn renamed_frames_are_numbered_in_name_order_per_scene() {
+        let mut poses = PoseList::new();
+        let mut s = SimilarityList::new();
+        let names = [
+            "chess/seq-02/frame-000010.color.png",
+            "chess/seq-01/frame-000000.color.png",
+            "fire/seq-03/frame-000005.color.png",
+        ];
+        for (i, n) in names.iter().enumerate() {
+            let p = Pose::from_centre_wxyz([i as f64, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]).unwrap();
+            poses.push(n.to_string(), p).unwrap();
+            s.push(n.to_string(), i as f64).unwrap();
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("sub.zip");
+        let r = rename_frames(&path, &poses, &s, None).unwrap();
+        let new: Vec<&str> = r.names.iter().map(|(n, _)| n.as_str()).collect();
+        assert_eq!(
+            new,
+            [
+                "chess/frame_00001.jpg",
+                "chess/frame_00000.jpg",
+                "fire/frame_00000.jpg"
+            ]
+        );
+        assert_eq!(r.poses.get("chess/frame_00001.jpg"), poses.get(names[0]));
+        assert_eq!(r.confidence.get("fire/frame_00000.jpg"), Some(2.0));
+        write_mapfree(&path, &r.poses, &r.confidence, None).unwrap();
+        assert_eq!(check_mapfree(&path).unwrap().frames["chess"], 2);
+        let one = rename_frames(&path, &poses, &s, Some("all")).unwrap();
+        assert_eq!(one.names[2].0, "frame_00002.jpg");
+        let map = dir.path().join("frames.txt");
+        write_frame_names(&map, &r.names).unwrap();
+        let text = std::fs::read_to_string(&map).unwrap();
+        assert!(text.contains("\nchess/frame_00001.jpg chess/seq-02/frame-000010.color.png\n"));
     }
 
     #[test]

@@ -15,7 +15,7 @@ use std::path::Path;
 pub struct OnnxArgs {
     /// Input width × height (default: the graph's fixed size); images are resized to it
     /// (bilinear).
-    #[arg(long, value_name = "WxH", value_parser = parse_size, requires = "onnx")]
+    #[arg(long, value_name = "WxH", value_parser = crate::util::parse_wxh, requires = "onnx")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub input_size: Option<(u32, u32)>,
     /// Pixel normalisation: imagenet (torchvision's mean/std after /255) or unit (pixel / 255).
@@ -40,19 +40,6 @@ pub struct OnnxArgs {
     #[arg(long, value_name = "NAME", requires = "onnx")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub embedding_output: Option<String>,
-}
-
-fn parse_size(s: &str) -> Result<(u32, u32), String> {
-    let (w, h) = s
-        .split_once(['x', 'X'])
-        .ok_or_else(|| format!("`{s}` is not WxH (e.g. 224x224)"))?;
-    let n = |v: &str| {
-        v.parse::<u32>()
-            .ok()
-            .filter(|&v| v > 0)
-            .ok_or_else(|| format!("`{s}`: `{v}` is not a positive whole number"))
-    };
-    Ok((n(w)?, n(h)?))
 }
 
 impl OnnxArgs {
@@ -111,16 +98,4 @@ pub fn infer_split(
     }
     pb.finish_and_clear();
     Ok((frames, all))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::parse_size;
-
-    #[test]
-    fn sizes() {
-        assert_eq!(parse_size("224x160"), Ok((224, 160)));
-        assert!(parse_size("224").unwrap_err().contains("not WxH"));
-        assert!(parse_size("0x5").unwrap_err().contains("positive"));
-    }
 }

@@ -33,7 +33,7 @@ pub struct SynthArgs {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub test_coverage: Option<[Coverage; 3]>,
     /// Image size WIDTHxHEIGHT.
-    #[arg(long, default_value = "320x240", value_parser = parse_size)]
+    #[arg(long, default_value = "320x240", value_parser = crate::util::parse_wxh)]
     pub size: (u32, u32),
     /// Seed: the same seed gives a byte-identical dataset.
     #[arg(long, default_value_t = 0)]
@@ -52,17 +52,6 @@ pub struct SynthArgs {
     #[arg(long)]
     #[serde(skip)]
     pub overwrite: bool,
-}
-
-fn parse_size(s: &str) -> Result<(u32, u32), String> {
-    let (w, h) = s
-        .split_once('x')
-        .ok_or_else(|| format!("expected WIDTHxHEIGHT, got `{s}`"))?;
-    let p = |v: &str| {
-        v.parse::<u32>()
-            .map_err(|_| format!("`{v}` is not a number of pixels"))
-    };
-    Ok((p(w)?, p(h)?))
 }
 
 /// The scenes `--scene` names, serialised as given (so that records of single-scene runs stay

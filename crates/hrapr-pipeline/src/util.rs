@@ -116,6 +116,20 @@ pub fn given<'a>(inputs: &[(&'a str, Option<&'a Path>)]) -> Vec<(&'a str, &'a Pa
 
 pub use hrapr_io::progress::bar as progress;
 
+/// Parses an image size `WxH` (`224x160`), both positive.
+pub fn parse_wxh(s: &str) -> Result<(u32, u32), String> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("`{s}` is not WxH (e.g. 224x224)"))?;
+    let n = |v: &str| {
+        v.parse::<u32>()
+            .ok()
+            .filter(|&v| v > 0)
+            .ok_or_else(|| format!("`{s}`: `{v}` is not a positive whole number"))
+    };
+    Ok((n(w)?, n(h)?))
+}
+
 /// Parses `N=FILE`.
 pub fn parse_refined(s: &str) -> Result<(u32, std::path::PathBuf), String> {
     let (n, f) = s
@@ -134,6 +148,13 @@ pub fn parse_refined(s: &str) -> Result<(u32, std::path::PathBuf), String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn sizes() {
+        assert_eq!(parse_wxh("224x160"), Ok((224, 160)));
+        assert!(parse_wxh("224").unwrap_err().contains("not WxH"));
+        assert!(parse_wxh("0x5").unwrap_err().contains("positive"));
+    }
 
     #[test]
     fn iso8601_matches_pythons_datetime() {

@@ -1,6 +1,6 @@
 //! Each layout's reader: frames with cameras and poses, and the split.
 
-use super::{read_scene_intrinsics, DatasetFrame, DatasetOptions, Layout};
+use super::{image_size, read_scene_intrinsics, DatasetFrame, DatasetOptions, Layout};
 use crate::cambridge::read_cambridge_split;
 use crate::seven_scenes::{colour_camera_pose, read_split_frames, Split, COLOUR_FOCAL_640};
 use crate::FormatError;
@@ -82,11 +82,6 @@ pub(super) fn read(
         ));
     }
     Ok(read)
-}
-
-fn image_size(path: &Path) -> Result<(u32, u32), FormatError> {
-    image::image_dimensions(path)
-        .map_err(|e| FormatError::file(path, format!("cannot read image: {e}")))
 }
 
 fn first_image(root: &Path, frames: &[&[DatasetFrame]]) -> Result<PathBuf, FormatError> {
