@@ -14,13 +14,18 @@ fn fixtures() -> PathBuf {
 
 /// A 7Scenes-layout folder: the three fixture images as seq-02's test frames.
 fn dataset(root: &Path) {
+    dataset_of(root, &fixtures())
+}
+
+/// [`dataset`] with the images of `images`.
+fn dataset_of(root: &Path, images: &Path) {
     for (seq, n) in [(1, 1), (2, 3)] {
         let dir = root.join(format!("seq-{seq:02}"));
         std::fs::create_dir_all(&dir).unwrap();
         for i in 0..n {
             let stem = dir.join(format!("frame-{i:06}"));
             std::fs::copy(
-                fixtures().join(format!("img{i}.png")),
+                images.join(format!("img{i}.png")),
                 stem.with_extension("color.png"),
             )
             .unwrap();
@@ -38,6 +43,59 @@ fn dataset(root: &Path) {
 fn reference() -> Value {
     serde_json::from_str(&std::fs::read_to_string(fixtures().join("reference.json")).unwrap())
         .unwrap()
+}
+
+/// A MobileNetV3 APR as torch's exporter writes it (a symbolic batch axis, weights in external
+/// data; `scripts/onnx_torch_exports.py`) predicts onnxruntime's poses at a batch of 2.
+#[test]
+fn a_pytorch_export_with_a_dynamic_batch_predicts_onnxruntimes_poses() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let torch = fixtures().join("torch");
+    dataset_of(&data, &torch);
+    let out = dir.path().join("pred.txt");
+    let model = torch.join("mnv3_dynamic.onnx");
+    run_ok(&[
+        "predict",
+        "--onnx",
+        &model.display().to_string(),
+        "--dataset",
+        &data.display().to_string(),
+        "--split",
+        "test",
+        "--batch",
+        "2",
+        "--out",
+        &out.display().to_string(),
+    ]);
+    let r: Value =
+        serde_json::from_str(&std::fs::read_to_string(torch.join("reference.json")).unwrap())
+            .unwrap();
+    let r = &r["models"]["mnv3_dynamic"];
+    let text = std::fs::read_to_string(&out).unwrap();
+    assert_eq!(text.lines().count(), 3);
+    for (i, l) in text.lines().enumerate() {
+        let v: Vec<f64> = l
+            .split_whitespace()
+            .skip(1)
+            .map(|v| v.parse().unwrap())
+            .collect();
+        let q: Vec<f64> = (0..4)
+            .map(|k| r["rotation"][i][k].as_f64().unwrap())
+            .collect();
+        let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let sign = if q[0] < 0.0 { -1.0 } else { 1.0 };
+        for k in 0..3 {
+            let want = r["position"][i][k].as_f64().unwrap();
+            assert!((v[k] - want).abs() < 1e-4, "position {i}: {l}");
+        }
+        for k in 0..4 {
+            assert!(
+                (v[3 + k] - sign * q[k] / n).abs() < 1e-4,
+                "quaternion {i}: {l}"
+            );
+        }
+    }
 }
 
 #[test]

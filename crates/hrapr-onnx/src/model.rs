@@ -50,17 +50,25 @@ pub struct OnnxModel {
 /// The batch a graph with a free batch dimension is run at by default (the last one is padded).
 const FREE_BATCH: usize = 8;
 
+/// The ONNX reader: the graph's shapes are inferred from the input fact hrapr fixes, not taken
+/// from its `value_info` and output shapes. Exporters write those with the symbols of a free
+/// batch or size (torch's dynamo exporter: `batch`, `s0`, expressions of them), which cannot
+/// unify with the concrete input the graph is run at.
+fn onnx_reader() -> tract_onnx::Onnx {
+    tract_onnx::onnx()
+        .with_ignore_value_info(true)
+        .with_ignore_output_shapes(true)
+}
+
 impl OnnxModel {
     /// Loads `path` and checks it against `config`: the first input must be a float NCHW batch
     /// with 3 channels, of a fixed size or the one `config` gives; the named outputs must
     /// exist with the number of values their meaning needs.
     pub fn load(path: &Path, config: &OnnxConfig) -> Result<Self, OnnxError> {
-        let model = tract_onnx::onnx()
-            .model_for_path(path)
-            .map_err(|e| OnnxError {
-                path: path.to_path_buf(),
-                message: format!("{e:#}"),
-            })?;
+        let model = onnx_reader().model_for_path(path).map_err(|e| OnnxError {
+            path: path.to_path_buf(),
+            message: format!("{e:#}"),
+        })?;
         Self::from_inference(model, path, config)
     }
 
@@ -71,7 +79,7 @@ impl OnnxModel {
         label: &Path,
         config: &OnnxConfig,
     ) -> Result<Self, OnnxError> {
-        let model = tract_onnx::onnx()
+        let model = onnx_reader()
             .model_for_proto_model(proto)
             .map_err(|e| OnnxError {
                 path: label.to_path_buf(),

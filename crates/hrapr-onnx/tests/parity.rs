@@ -4,26 +4,16 @@
 use hrapr_onnx::{Normalize, OnnxConfig, OnnxModel, RotationFormat};
 use nalgebra::Matrix3;
 use serde_json::Value;
-use std::path::{Path, PathBuf};
 
-fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures")
-        .join(name)
-}
+mod common;
+use common::fixture;
 
 fn reference() -> Value {
-    serde_json::from_str(&std::fs::read_to_string(fixture("reference.json")).unwrap()).unwrap()
+    common::reference("")
 }
 
 fn images() -> Vec<image::RgbImage> {
-    (0..3)
-        .map(|i| {
-            image::open(fixture(&format!("img{i}.png")))
-                .unwrap()
-                .to_rgb8()
-        })
-        .collect()
+    common::images("")
 }
 
 fn rows(v: &Value) -> Vec<Vec<f64>> {
