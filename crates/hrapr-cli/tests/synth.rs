@@ -101,7 +101,7 @@ fn synth_room_and_street() {
     let e = run_err(&["synth", "--scene", "garden", "--out", "x"]);
     assert!(e.contains("unknown scene `garden`"), "{e}");
     let e = run_err(&["synth", "--scene", "room", "--out", "x", "--size", "64by48"]);
-    assert!(e.contains("expected WIDTHxHEIGHT"), "{e}");
+    assert!(e.contains("is not WxH"), "{e}");
 }
 
 #[test]
@@ -165,4 +165,82 @@ fn synth_indoor_writes_one_7scenes_folder_per_scene() {
         .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("given twice"));
+}
+
+/// Every file under `dir` but the records and their locks, by relative path.
+fn files_of(dir: &std::path::Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    let mut out = std::collections::BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if !hrapr_io::record::is_record(&p) {
+                let rel = p.strip_prefix(dir).unwrap().display().to_string();
+                out.insert(rel, std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    out
+}
+
+/// Two processes writing one output folder with different seeds at once: the folder ends as
+/// one whole dataset, the one its record's seed generates.
+#[test]
+fn two_writers_of_one_output_leave_one_whole_result_and_its_record() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("room");
+    let args = |seed: &str, out: &std::path::Path| -> Vec<String> {
+        [
+            "synth",
+            "--scene",
+            "room",
+            "--train-frames",
+            "24",
+            "--test-frames",
+            "8",
+            "--size",
+            "96x72",
+            "--seed",
+            seed,
+            "--out",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([out.display().to_string()])
+        .collect()
+    };
+    let bin = assert_cmd::cargo::cargo_bin("hrapr");
+    let spawn = |seed: &str| {
+        std::process::Command::new(&bin)
+            .args(args(seed, &out))
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let (a, b) = (spawn("1"), spawn("2"));
+    for child in [a, b] {
+        let o = child.wait_with_output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let record: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("stage.record.json")).unwrap())
+            .unwrap();
+    let seed = record["settings"]["seed"].to_string();
+    let fresh = dir.path().join("fresh");
+    run_ok(
+        &args(&seed, &fresh)
+            .iter()
+            .map(|s| s.as_str())
+            .collect::<Vec<_>>(),
+    );
+    let (got, want) = (files_of(&out), files_of(&fresh));
+    assert_eq!(
+        got.keys().collect::<Vec<_>>(),
+        want.keys().collect::<Vec<_>>()
+    );
+    for (name, bytes) in &want {
+        assert!(got[name] == *bytes, "{name} differs from seed {seed}'s");
+    }
 }

@@ -30,6 +30,10 @@ use std::path::{Path, PathBuf};
 /// File names ending so are records, never inputs.
 pub const RECORD_SUFFIX: &str = ".record.json";
 
+/// File names ending so are the locks that keep two processes from writing one output at
+/// once (see `Record` in the pipeline), never inputs.
+pub const LOCK_SUFFIX: &str = ".record.lock";
+
 /// The content of an input file or folder, as far as reuse is concerned.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Fingerprint {
@@ -165,9 +169,11 @@ pub fn fingerprint(path: &Path) -> Result<Fingerprint, FormatError> {
     })
 }
 
-/// Whether `path` is a stage record (`….record.json`): never an input or an output.
+/// Whether `path` is a stage record (`….record.json`) or its lock (`….record.lock`): never an
+/// input or an output.
 pub fn is_record(path: &Path) -> bool {
-    path.to_string_lossy().ends_with(RECORD_SUFFIX)
+    let p = path.to_string_lossy();
+    p.ends_with(RECORD_SUFFIX) || p.ends_with(LOCK_SUFFIX)
 }
 
 fn collect(dir: &Path, out: &mut Vec<PathBuf>) -> Result<(), FormatError> {

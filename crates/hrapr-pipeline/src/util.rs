@@ -1,15 +1,21 @@
 //! Small helpers shared by subcommands.
 
 use anyhow::{Context, Result};
-use hrapr_io::record::{Reuse, StageRecord, RECORD_SUFFIX};
+use hrapr_io::record::{Reuse, StageRecord, LOCK_SUFFIX, RECORD_SUFFIX};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 
 /// A stage's record ([`StageRecord`]: its settings and its inputs' fingerprints) and where it
 /// lives: finished outputs are reused only when the record on disk is this one.
+///
+/// While it lives it holds an exclusive lock on `<output>.record.lock` beside the output: a
+/// second process writing the same output waits, then reuses what the first wrote or
+/// recomputes, so that the output on disk is one whole result and its record the one of the
+/// run that wrote it.
 pub struct Record {
     at: PathBuf,
     record: StageRecord,
+    _lock: std::fs::File,
 }
 
 impl Record {
@@ -21,9 +27,14 @@ impl Record {
         settings: &S,
         inputs: &[(&str, &Path)],
     ) -> Result<Self> {
-        let mut name = out.file_name().unwrap_or_default().to_os_string();
-        name.push(RECORD_SUFFIX);
-        Self::at(out.with_file_name(name), stage, settings, inputs)
+        let lock = lock_beside(out)?;
+        Self::at(
+            out.with_file_name(suffixed(out, RECORD_SUFFIX)),
+            stage,
+            settings,
+            inputs,
+            lock,
+        )
     }
 
     /// The record of a stage whose output is the folder `dir`, kept inside it.
@@ -33,11 +44,14 @@ impl Record {
         settings: &S,
         inputs: &[(&str, &Path)],
     ) -> Result<Self> {
+        // Beside the folder, not in it: a folder written whole replaces what it held.
+        let lock = lock_beside(dir)?;
         Self::at(
             dir.join(format!("stage{RECORD_SUFFIX}")),
             stage,
             settings,
             inputs,
+            lock,
         )
     }
 
@@ -46,10 +60,15 @@ impl Record {
         stage: &str,
         settings: &S,
         inputs: &[(&str, &Path)],
+        lock: std::fs::File,
     ) -> Result<Self> {
         let record = StageRecord::new(stage, settings, inputs)
             .with_context(|| format!("fingerprinting the inputs of `{stage}`"))?;
-        Ok(Record { at, record })
+        Ok(Record {
+            at,
+            record,
+            _lock: lock,
+        })
     }
 
     /// Whether the stage can be skipped: every output exists, no `--overwrite`, and the record
@@ -82,6 +101,43 @@ impl Record {
             .write(&self.at)
             .with_context(|| format!("writing {}", self.at.display()))
     }
+}
+
+fn suffixed(path: &Path, suffix: &str) -> std::ffi::OsString {
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(suffix);
+    name
+}
+
+/// Takes the exclusive lock on `<out>.record.lock`, waiting (and saying so) while another
+/// process holds it. The operating system releases it when the process ends, killed or not.
+fn lock_beside(out: &Path) -> Result<std::fs::File> {
+    let path = out.with_file_name(suffixed(out, LOCK_SUFFIX));
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("creating {}", parent.display()))?;
+    }
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .with_context(|| format!("opening {}", path.display()))?;
+    match file.try_lock() {
+        Ok(()) => {}
+        Err(std::fs::TryLockError::WouldBlock) => {
+            tracing::info!(
+                "{}: another hrapr process is writing it; waiting for it to finish",
+                out.display()
+            );
+            file.lock()
+                .with_context(|| format!("locking {}", path.display()))?;
+        }
+        Err(std::fs::TryLockError::Error(e)) => {
+            return Err(e).with_context(|| format!("locking {}", path.display()))
+        }
+    }
+    Ok(file)
 }
 
 /// A Unix time as ISO 8601 UTC (`2025-12-15T12:00:00Z`), by the days-from-civil inverse of
