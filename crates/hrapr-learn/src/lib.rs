@@ -17,6 +17,7 @@
 #![deny(missing_docs)]
 
 pub mod calibration;
+pub mod checkpoint;
 pub mod data;
 pub mod device;
 pub mod dfnet;

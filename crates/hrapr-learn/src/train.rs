@@ -471,6 +471,11 @@ pub(crate) struct Cache {
 }
 
 impl Cache {
+    /// Adds the cached activations to a checkpoint key.
+    pub(crate) fn digest_into(&self, key: &mut crate::checkpoint::KeyDigest) {
+        key.add(&self.dims).add_f32s(&self.data);
+    }
+
     /// The fixed part's output for every (augmented) view of `frames`: the input of block
     /// `from_block`, or the pooled features with `None`. On the CPU it runs on tract, one image
     /// per core (several times faster than burn's batches; docs/performance.md); elsewhere on
@@ -959,19 +964,25 @@ fn checkpoint<M: Module>(
     cfg: &ModelConfig,
     history: &[EpochRecord],
 ) -> Result<(), LearnError> {
-    let ck = dir.checkpoint();
-    save_checkpoint_module(module, &ck.join(checkpoint_name(cfg)))?;
-    optim
-        .save(ck.join("optim"))
-        .map_err(|e| LearnError::file(&ck, format!("optimizer state: {e:?}")))?;
     let state = CheckpointState {
         config: cfg.clone(),
         history: history.to_vec(),
     };
-    Ok(hrapr_io::atomic::write_bytes_atomically(
-        &ck.join("state.json"),
-        serde_json::to_string_pretty(&state).unwrap_or_default(),
-    )?)
+    let as_format = |path: &Path, e: String| hrapr_io::FormatError::file(path, e);
+    // The folder is replaced whole: a kill midway leaves the previous checkpoint, never a
+    // module of one epoch beside the state of another.
+    hrapr_io::atomic::write_dir_atomically(&dir.checkpoint(), |ck| {
+        save_checkpoint_module(module, &ck.join(checkpoint_name(cfg)))
+            .map_err(|e| as_format(ck, e.to_string()))?;
+        optim
+            .save(ck.join("optim"))
+            .map_err(|e| as_format(ck, format!("optimizer state: {e:?}")))?;
+        hrapr_io::atomic::write_bytes_atomically(
+            &ck.join("state.json"),
+            serde_json::to_string_pretty(&state).unwrap_or_default(),
+        )
+    })?;
+    Ok(())
 }
 
 pub(crate) fn write_config(path: &Path, cfg: &ModelConfig) -> Result<(), LearnError> {

@@ -80,6 +80,7 @@ fn matching_unlabelled_images_pulls_their_poses_towards_the_optimum() {
             matched_unlabelled: ds.test.len(),
             matcher: Some(&matcher),
             validation: &ds.test,
+            inputs_key: "",
         };
         let out = tmp.path().join(out);
         let report = train_dfnet(

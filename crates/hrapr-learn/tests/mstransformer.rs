@@ -229,7 +229,7 @@ fn training_on_cached_maps_learns_the_scenes_and_the_poses() {
     let pb = indicatif::ProgressBar::hidden();
     let maps = BackboneMaps::of(&backbone, &scenes, &cfg, &device, &pb).unwrap();
     assert_eq!(maps.len(), 32);
-    let (net, history) = fit(net, &maps, &cfg, &device, &pb).unwrap();
+    let (net, history) = fit(net, &maps, &cfg, &device, &pb, None).unwrap();
     assert_eq!(history.len(), 40);
     let (first, last) = (&history[0], &history[39]);
     assert!(

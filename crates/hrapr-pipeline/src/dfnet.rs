@@ -215,6 +215,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
             .as_ref()
             .map(|m| m as &dyn hrapr_learn::dfnet::train::FeatureMatcher),
         validation: &ds.test,
+        inputs_key: &record.key(),
     };
     let transform = ImageTransform {
         resize_short: a.resize,

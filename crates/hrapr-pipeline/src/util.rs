@@ -95,6 +95,12 @@ impl Record {
         false
     }
 
+    /// What the stage is computed from, as one string (its settings and its inputs'
+    /// fingerprints): a checkpoint of a run with another key is not resumed.
+    pub fn key(&self) -> String {
+        serde_json::to_string(&self.record).unwrap_or_default()
+    }
+
     /// Writes the record once the outputs are complete.
     pub fn done(&self) -> Result<()> {
         self.record

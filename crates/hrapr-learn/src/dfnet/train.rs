@@ -38,12 +38,16 @@ use serde::{Deserialize, Serialize};
 
 use super::pose::{matrix_gradient, pose_of_matrix, target_matrix};
 use super::{DfBackbone, DfNet, DfNetConfig};
+use crate::checkpoint::{pose_values, KeyDigest, Resume};
 use crate::data::{to_vec, ImageTransform, PoseNormalizer};
 use crate::efficientnet::{stage_start, EfficientNet, EfficientNetKind};
 use crate::model::{load_module, save_module};
 use crate::train::{median_errors, Cache, Progress};
 use crate::weights::load_backbone;
 use crate::LearnError;
+
+/// The checkpoint folder inside a model folder while it trains.
+const CHECKPOINT: &str = "checkpoint";
 
 /// The scene model seen from DFNet's training: how well item `i`'s image matches the scene
 /// rendered at a pose.
@@ -198,6 +202,10 @@ pub struct DfTrainData<'a> {
     pub matcher: Option<&'a dyn FeatureMatcher>,
     /// Frames whose median errors each epoch logs (the test split); may be empty.
     pub validation: &'a [DatasetFrame],
+    /// What else the run is computed from (the scene model's files, say: a stage record's
+    /// input fingerprints); a checkpoint resumes only a run with the same key, settings and
+    /// data.
+    pub inputs_key: &'a str,
 }
 
 /// One epoch's figures (a row of `history.csv`).
@@ -256,7 +264,7 @@ fn bar(len: u64, msg: &str, progress: Progress) -> ProgressBar {
 /// ```no_run
 /// # use hrapr_learn::dfnet::train::{train_dfnet, DfTrainConfig, DfTrainData};
 /// # fn f(ds: &hrapr_io::dataset::Dataset, weights: &std::path::Path) {
-/// let data = DfTrainData { train: &ds.train, synthetic: &[], matched: &[], matched_unlabelled: 0, matcher: None, validation: &ds.test };
+/// let data = DfTrainData { train: &ds.train, synthetic: &[], matched: &[], matched_unlabelled: 0, matcher: None, validation: &ds.test, inputs_key: "" };
 /// let t = hrapr_learn::data::ImageTransform { resize_short: 256, crop: 224, jitter: 0.3 };
 /// let report = train_dfnet(&data, &DfTrainConfig::default(), t, Some(weights), "room", std::path::Path::new("dfnet"),
 ///     &burn::tensor::Device::flex(), hrapr_learn::train::Progress::Bars).unwrap();
@@ -394,13 +402,25 @@ pub fn train_dfnet(
 
     let ad = device.clone().autodiff();
     let forked = backbone.clone().fork(&ad);
-    let mut head = DfHead {
+    let head = DfHead {
         backbone: if cfg.adapt_bn { forked } else { forked.train() },
         fc_pose: LinearConfig::new(crate::efficientnet::HEAD_CHANNELS, 12).init(&ad),
     };
-    let mut optim: ModuleOptimizer = AdamConfig::new()
+    let optim: ModuleOptimizer = AdamConfig::new()
         .with_weight_decay(Some(WeightDecayConfig::new(cfg.weight_decay as f32)))
         .init();
+    let mut key = KeyDigest::default();
+    key.add(cfg)
+        .add(&transform)
+        .add(&weights)
+        .add(data.inputs_key)
+        .add(&labels)
+        .add(&pose_values(&val_poses));
+    for c in [&labelled, &matched, &validation] {
+        c.digest_into(&mut key);
+    }
+    let resume = Resume::new(out.join(CHECKPOINT), key.finish());
+    let (mut head, mut optim, mut history) = resume.load(head, optim)?;
     let t1 = Instant::now();
     let feature_epochs = if matcher.is_some() {
         cfg.feature_epochs
@@ -409,9 +429,9 @@ pub fn train_dfnet(
     };
     let epochs = cfg.epochs + feature_epochs;
     let pb = bar(epochs as u64, "epochs", progress);
+    pb.set_position(history.len() as u64);
     let batch = cfg.batch_size.max(1);
-    let mut history = Vec::with_capacity(epochs);
-    for epoch in 1..=epochs {
+    for epoch in history.len() + 1..=epochs {
         ad.seed(cfg.seed.wrapping_add(1000 + epoch as u64));
         let mut rng = StdRng::seed_from_u64(cfg.seed.wrapping_add(epoch as u64));
         let mut order: Vec<usize> = (0..labelled.len()).collect();
@@ -501,6 +521,7 @@ pub fn train_dfnet(
         ));
         pb.inc(1);
         history.push(record);
+        resume.save(&head, &optim, &history)?;
     }
     pb.finish_and_clear();
     let train_secs = t1.elapsed().as_secs_f64();
@@ -531,6 +552,7 @@ pub fn train_dfnet(
     let text = serde_json::to_string_pretty(&config)
         .map_err(|e| LearnError::file(&dir.config(), e.to_string()))?;
     hrapr_io::atomic::write_bytes_atomically(&dir.config(), text)?;
+    resume.clear();
     Ok(DfTrainReport {
         history,
         cache_secs,

@@ -15,8 +15,12 @@ use serde::{Deserialize, Serialize};
 
 use super::train::{fit, BackboneMaps, MsEpoch, MsTrainConfig};
 use super::{MsTransformer, MsTransformerConfig};
+use crate::checkpoint::{KeyDigest, Resume};
 use crate::data::{load_batch, to_vec, PoseNormalizer};
 use crate::weights::load_backbone;
+
+/// The checkpoint folder inside a model folder while it trains.
+const CHECKPOINT: &str = "checkpoint";
 use crate::LearnError;
 
 /// Everything needed to rebuild and run a trained MS-Transformer; saved as `config.json`.
@@ -136,7 +140,12 @@ impl MsModel {
         }
         let frames: Vec<&[DatasetFrame]> = scenes.iter().map(|(_, f)| *f).collect();
         let maps = BackboneMaps::of(model.backbone(), &frames, &train, device, bars.0)?;
-        let (model, history) = fit(model, &maps, &train, device, bars.1)?;
+        // A checkpoint after every epoch, for this network, backbone, settings and maps only.
+        let mut key = KeyDigest::default();
+        key.add(&net).add(weights).add(&train);
+        maps.digest_into(&mut key);
+        let resume = Resume::new(dir.join(CHECKPOINT), key.finish());
+        let (model, history) = fit(model, &maps, &train, device, bars.1, Some(&resume))?;
         std::fs::create_dir_all(dir).map_err(|e| LearnError::file(dir, e.to_string()))?;
         let (config_path, weights_path, history_path) = paths(dir);
         let _ = std::fs::remove_file(&config_path);
@@ -151,6 +160,7 @@ impl MsModel {
             train,
         };
         write_config(&config_path, &config)?;
+        resume.clear();
         Ok((MsModel { config, net: model }, history))
     }
 

@@ -20,6 +20,7 @@ use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
 use super::MsTransformer;
+use crate::checkpoint::Resume;
 use crate::data::{load_batch, to_vec, ImageTransform};
 use crate::efficientnet::EfficientNet;
 use crate::loss::hemisphere;
@@ -101,6 +102,16 @@ pub struct BackboneMaps {
 const MAP_BATCH: usize = 16;
 
 impl BackboneMaps {
+    /// Adds what a training run on these maps is computed from to a checkpoint key.
+    pub(crate) fn digest_into(&self, key: &mut crate::checkpoint::KeyDigest) {
+        key.add(&self.dims3)
+            .add(&self.dims4)
+            .add(&self.scenes)
+            .add(&crate::checkpoint::pose_values(&self.poses))
+            .add_f32s(&self.r3)
+            .add_f32s(&self.r4);
+    }
+
     /// Runs `backbone` over `views` views of every frame of every scene (`scenes[i]` are the
     /// training frames of scene `i`), in batches of 16; view 0 is the centred crop, the others
     /// are augmented with seeds derived from `seed`, the view and the batch.
@@ -293,6 +304,22 @@ impl MsStep {
         (v(m.sx.val()), v(m.sq.val()))
     }
 
+    /// Resumes from `resume`'s checkpoint when it is this run's: the step with its weights and
+    /// optimiser state, and the epochs done.
+    fn resumed(self, resume: &Resume) -> Result<(Self, Vec<MsEpoch>), LearnError> {
+        let module = self.module.expect("the module is back after every step");
+        let (module, optim, history) = resume.load(module, self.optim)?;
+        let step = MsStep {
+            module: Some(module),
+            optim,
+        };
+        Ok((step, history))
+    }
+
+    fn save(&self, resume: &Resume, history: &[MsEpoch]) -> Result<(), LearnError> {
+        resume.save(self.module(), &self.optim, history)
+    }
+
     /// The trained network, off the autodiff device.
     pub fn into_net(self) -> MsTransformer {
         self.module().net.valid()
@@ -319,25 +346,39 @@ pub struct MsEpoch {
 }
 
 /// Trains `net` on `maps` for the configured epochs (shuffled per epoch with a seeded order;
-/// a last partial batch is kept) and returns it with one record per epoch.
+/// a last partial batch is kept) and returns it with one record per epoch. With `resume`, a
+/// checkpoint is written after every epoch and a run killed midway continues from its last
+/// one, to the same result as a run never stopped.
 pub fn fit(
     net: MsTransformer,
     maps: &BackboneMaps,
     cfg: &MsTrainConfig,
     device: &Device,
     pb: &ProgressBar,
+    resume: Option<&Resume>,
 ) -> Result<(MsTransformer, Vec<MsEpoch>), LearnError> {
     if maps.is_empty() {
         return Err(LearnError::Run("no training views".into()));
     }
     let ad = device.clone().autodiff();
     let mut step = MsStep::new(net, cfg, &ad);
+    let mut history = Vec::new();
+    if let Some(r) = resume {
+        (step, history) = step.resumed(r)?;
+    }
     let targets: Vec<[f32; 7]> = maps.poses.iter().map(pose_target).collect();
     let mut order: Vec<usize> = (0..maps.len()).collect();
-    let mut history = Vec::new();
-    for epoch in 1..=cfg.epochs {
-        ad.seed(cfg.seed.wrapping_add(1000 + epoch as u64));
+    let shuffle = |order: &mut Vec<usize>, epoch: usize| {
         order.shuffle(&mut StdRng::seed_from_u64(cfg.seed ^ (epoch as u64) << 20));
+    };
+    // Each epoch shuffles the last one's order: replay the epochs done.
+    for epoch in 1..=history.len() {
+        shuffle(&mut order, epoch);
+    }
+    pb.inc(history.len() as u64);
+    for epoch in history.len() + 1..=cfg.epochs {
+        ad.seed(cfg.seed.wrapping_add(1000 + epoch as u64));
+        shuffle(&mut order, epoch);
         let (mut sum, mut batches) = (MsLoss::default(), 0usize);
         for idx in order.chunks(cfg.batch_size.max(1)) {
             let scenes: Vec<usize> = idx.iter().map(|&i| maps.scenes[i]).collect();
@@ -360,6 +401,9 @@ pub fn fit(
             sx,
             sq,
         });
+        if let Some(r) = resume {
+            step.save(r, &history)?;
+        }
         pb.inc(1);
     }
     Ok((step.into_net(), history))

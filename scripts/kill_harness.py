@@ -1,0 +1,155 @@
+"""Kills hrapr's long stages midway (SIGKILL after a random delay), reruns them and checks that
+the final files equal an uninterrupted run's.
+
+Each job is a command run in its own folder with relative paths (so that the records and
+JSON files name the same paths). First it runs once uninterrupted (the reference, and its wall
+time T); then, `--kills` times, a fresh folder is started, killed at a uniform random moment in
+(0.02 T, 0.98 T), started again (killed again with `--twice`) and run to the end. The outputs
+are compared file by file: text and binary files byte for byte, safetensors by their tensors
+(burn writes its metadata in hash order), JSON with timings left out; records and locks are
+not outputs. The stage that was running at each kill is the last `hrapr` log line before it.
+
+    python3 scripts/kill_harness.py --hrapr target/release/hrapr --kills 20 --job demo
+    python3 scripts/kill_harness.py --small     # one kill of the quick demo (CI's version)
+
+Prints a JSON report (per job: kills, the stages they hit, reruns that resumed a checkpoint,
+outputs that differed) and exits 1 when any output differed.
+"""
+
+import argparse
+import json
+import os
+import random
+import shutil
+import signal
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+JOBS = {
+    "demo": ["demo", "--quick", "--out", "out"],
+    "demo-dfnet": ["demo", "--quick", "--apr", "dfnet", "--out", "out"],
+    "demo-mstransformer": ["demo", "--quick", "--apr", "mstransformer", "--out", "out"],
+}
+SKIP_SUFFIXES = (".record.json", ".record.lock", ".html")
+TIMING_WORDS = ("secs", "seconds", "elapsed", "wall", "timing", "_ms", "_s")
+
+
+def strip_timings(v):
+    if isinstance(v, dict):
+        return {k: strip_timings(x) for k, x in v.items()
+                if not any(w in k.lower() for w in TIMING_WORDS)}
+    if isinstance(v, list):
+        return [strip_timings(x) for x in v]
+    return v
+
+
+def safetensors_content(path):
+    b = path.read_bytes()
+    n = struct.unpack("<Q", b[:8])[0]
+    header = json.loads(b[8:8 + n])
+    header.pop("__metadata__", None)
+    data = b[8 + n:]
+    return {k: (h["dtype"], h["shape"], data[h["data_offsets"][0]:h["data_offsets"][1]])
+            for k, h in sorted(header.items())}
+
+
+def content(path):
+    if path.suffix == ".safetensors":
+        return safetensors_content(path)
+    if path.suffix == ".json":
+        return strip_timings(json.loads(path.read_text()))
+    return path.read_bytes()
+
+
+def outputs(folder):
+    return {str(p.relative_to(folder)): p for p in sorted(folder.rglob("*"))
+            if p.is_file() and not p.name.endswith(SKIP_SUFFIXES)
+            and "checkpoint" not in p.parts}
+
+
+def differences(ref, run):
+    a, b = outputs(ref), outputs(run)
+    diff = sorted(set(a) ^ set(b))
+    for name in sorted(set(a) & set(b)):
+        if content(a[name]) != content(b[name]):
+            diff.append(name)
+    return diff
+
+
+def start(hrapr, args, cwd, log):
+    env = dict(os.environ, NO_COLOR="1")
+    return subprocess.Popen([hrapr, *args], cwd=cwd, stdout=subprocess.DEVNULL,
+                            stderr=log, env=env, start_new_session=True)
+
+
+def last_line(log_path):
+    lines = [l for l in Path(log_path).read_text(errors="replace").splitlines() if l.strip()]
+    return lines[-1][-160:] if lines else ""
+
+
+def run_job(hrapr, name, kills, twice, rng, work):
+    args = JOBS[name]
+    ref = work / f"{name}-reference"
+    ref.mkdir()
+    t0 = time.monotonic()
+    with open(ref / "log.txt", "w") as log:
+        assert start(hrapr, args, ref, log).wait() == 0, f"{name}: the reference run failed"
+    wall = time.monotonic() - t0
+    report = {"job": name, "reference_s": round(wall, 1), "kills": [], "differ": []}
+    for k in range(kills):
+        run = work / f"{name}-{k}"
+        run.mkdir()
+        for attempt in range(2 if twice else 1):
+            delay = rng.uniform(0.02, 0.98) * wall
+            log_path = run / f"log{attempt}.txt"
+            with open(log_path, "w") as log:
+                p = start(hrapr, args, run, log)
+                try:
+                    p.wait(timeout=delay)
+                    finished = True
+                except subprocess.TimeoutExpired:
+                    os.killpg(p.pid, signal.SIGKILL)
+                    p.wait()
+                    finished = False
+            report["kills"].append({"run": k, "at_s": round(delay, 1), "finished": finished,
+                                    "during": last_line(log_path)})
+        with open(run / "log_final.txt", "w") as log:
+            code = start(hrapr, args, run, log).wait()
+        text = (run / "log_final.txt").read_text(errors="replace")
+        report["kills"][-1]["rerun_exit"] = code
+        report["kills"][-1]["resumed"] = "resuming" in text
+        diff = differences(ref / "out", run / "out") if code == 0 else ["(rerun failed)"]
+        if diff:
+            report["differ"].append({"run": k, "files": diff[:20]})
+        shutil.rmtree(run)
+    shutil.rmtree(ref)
+    return report
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--hrapr", default=os.environ.get("HRAPR_BIN", str(ROOT / "target/release/hrapr")))
+    ap.add_argument("--job", action="append", choices=sorted(JOBS))
+    ap.add_argument("--kills", type=int, default=20)
+    ap.add_argument("--twice", action="store_true", help="kill each run twice before finishing it")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--small", action="store_true", help="one kill of the quick demo")
+    a = ap.parse_args()
+    if a.small:
+        a.job, a.kills = ["demo"], 1
+    rng = random.Random(a.seed)
+    hrapr = str(Path(a.hrapr).resolve())
+    with tempfile.TemporaryDirectory() as tmp:
+        # The demo's cache of ImageNet weights and undistorted images: shared, not rebuilt.
+        reports = [run_job(hrapr, j, a.kills, a.twice, rng, Path(tmp)) for j in a.job or sorted(JOBS)]
+    print(json.dumps(reports, indent=1))
+    sys.exit(1 if any(r["differ"] for r in reports) else 0)
+
+
+if __name__ == "__main__":
+    main()
