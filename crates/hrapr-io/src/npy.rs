@@ -28,6 +28,8 @@ impl Matrix {
 /// Reads an `.npy` file as a matrix. A 1-D array of length D is one row.
 pub fn read_npy_matrix(path: &Path) -> Result<Matrix, FormatError> {
     let bytes = std::fs::read(path).map_err(|e| FormatError::io(path, e))?;
+    check_header(&bytes)
+        .map_err(|m| FormatError::file(path, format!("not a valid .npy file: {m}")))?;
     let npy = NpyFile::new(&bytes[..])
         .map_err(|e| FormatError::file(path, format!("not a valid .npy file: {e}")))?;
     let shape: Vec<usize> = npy.shape().iter().map(|&s| s as usize).collect();
@@ -57,6 +59,18 @@ pub fn read_npy_matrix(path: &Path) -> Result<Matrix, FormatError> {
             ))
         }
     };
+    // The shape is the header's claim: checked against the bytes there are before any is read.
+    let item = if dtype.ends_with('8') { 8 } else { 4 };
+    let needed = rows.checked_mul(cols).and_then(|n| n.checked_mul(item));
+    if needed.is_none_or(|n| n > bytes.len()) {
+        return Err(FormatError::file(
+            path,
+            format!(
+                "shape {shape:?} needs more data than the file's {} bytes",
+                bytes.len()
+            ),
+        ));
+    }
     let data: Vec<f32> = match dtype.as_str() {
         "<f4" | ">f4" => npy
             .into_vec::<f32>()
@@ -74,6 +88,12 @@ pub fn read_npy_matrix(path: &Path) -> Result<Matrix, FormatError> {
             ))
         }
     };
+    if data.len() != rows * cols {
+        return Err(FormatError::file(
+            path,
+            format!("shape {shape:?} but {} values", data.len()),
+        ));
+    }
     let data = if fortran && rows > 1 {
         let mut c = vec![0.0; data.len()];
         for r in 0..rows {
@@ -86,6 +106,33 @@ pub fn read_npy_matrix(path: &Path) -> Result<Matrix, FormatError> {
         data
     };
     Ok(Matrix { rows, cols, data })
+}
+
+/// The header of a plain array is one dict with one shape tuple. Anything nested is refused
+/// before npyz parses it: its parser backtracks exponentially on nested brackets (fuzzing found
+/// a 176-byte file that kept it busy for minutes).
+fn check_header(bytes: &[u8]) -> Result<(), String> {
+    if bytes.len() < 10 || !bytes.starts_with(b"\x93NUMPY") {
+        return Err("no `\\x93NUMPY` magic".into());
+    }
+    let (start, len): (usize, usize) = match bytes[6] {
+        1 => (10, u16::from_le_bytes([bytes[8], bytes[9]]) as usize),
+        2 | 3 if bytes.len() >= 12 => (
+            12,
+            u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
+        ),
+        v => return Err(format!("format version {v} is not 1, 2 or 3")),
+    };
+    let header = bytes
+        .get(start..start.saturating_add(len))
+        .ok_or("the header is longer than the file")?;
+    let count = |c: u8| header.iter().filter(|&&b| b == c).count();
+    if count(b'{') > 1 || count(b'(') > 1 || count(b'[') > 0 {
+        return Err(
+            "the header is not one dict with one shape (a structured or nested dtype?)".into(),
+        );
+    }
+    Ok(())
 }
 
 /// Writes a `[rows, cols]` float32 `.npy` file atomically.

@@ -26,7 +26,8 @@ pub fn read_nvm_focals(path: &Path) -> Result<HashMap<String, f64>, FormatError>
     let n: usize = count.fields[0]
         .parse()
         .map_err(|_| count.error("field `camera_count` is not an integer"))?;
-    let mut focals = HashMap::with_capacity(n);
+    // The count is the file's claim: room for what its lines can hold, no more.
+    let mut focals = HashMap::with_capacity(n.min(text.len() / 20));
     for _ in 0..n {
         let f = rows
             .next()

@@ -60,16 +60,40 @@ fn onnx_reader() -> tract_onnx::Onnx {
         .with_ignore_output_shapes(true)
 }
 
+/// Runs `load`, turning a panic of tract's on a malformed graph (fuzzing finds them, e.g. a
+/// node naming a missing initialiser) into an error naming the file.
+fn caught<T>(path: &Path, load: impl FnOnce() -> Result<T, OnnxError>) -> Result<T, OnnxError> {
+    // Quiet while loading: the panic becomes the error below, not a message that reads as a
+    // crash. (The hook is process-wide; graphs load before any other work starts.)
+    let hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(|_| {}));
+    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(load));
+    std::panic::set_hook(hook);
+    result.unwrap_or_else(|panic| {
+        let why = panic
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| panic.downcast_ref::<String>().cloned())
+            .unwrap_or_default();
+        Err(OnnxError {
+            path: path.to_path_buf(),
+            message: format!("not a graph hrapr can read (tract stopped on it: {why})"),
+        })
+    })
+}
+
 impl OnnxModel {
     /// Loads `path` and checks it against `config`: the first input must be a float NCHW batch
     /// with 3 channels, of a fixed size or the one `config` gives; the named outputs must
     /// exist with the number of values their meaning needs.
     pub fn load(path: &Path, config: &OnnxConfig) -> Result<Self, OnnxError> {
-        let model = onnx_reader().model_for_path(path).map_err(|e| OnnxError {
-            path: path.to_path_buf(),
-            message: format!("{e:#}"),
-        })?;
-        Self::from_inference(model, path, config)
+        caught(path, || {
+            let model = onnx_reader().model_for_path(path).map_err(|e| OnnxError {
+                path: path.to_path_buf(),
+                message: format!("{e:#}"),
+            })?;
+            Self::from_inference(model, path, config)
+        })
     }
 
     /// As [`OnnxModel::load`], from a graph built in memory ([`crate::graph::GraphBuilder`]);
@@ -79,13 +103,15 @@ impl OnnxModel {
         label: &Path,
         config: &OnnxConfig,
     ) -> Result<Self, OnnxError> {
-        let model = onnx_reader()
-            .model_for_proto_model(proto)
-            .map_err(|e| OnnxError {
-                path: label.to_path_buf(),
-                message: format!("{e:#}"),
-            })?;
-        Self::from_inference(model, label, config)
+        caught(label, || {
+            let model = onnx_reader()
+                .model_for_proto_model(proto)
+                .map_err(|e| OnnxError {
+                    path: label.to_path_buf(),
+                    message: format!("{e:#}"),
+                })?;
+            Self::from_inference(model, label, config)
+        })
     }
 
     fn from_inference(

@@ -187,3 +187,15 @@ fn bad_graphs_and_outputs_get_clear_errors() {
         .to_string();
     assert!(m.contains("needs --embedding-output"), "{m}");
 }
+
+/// A graph that fuzzing found to make tract panic (a node naming a value nothing defines) is an
+/// error naming the file.
+#[test]
+fn a_graph_that_makes_tract_panic_is_an_error() {
+    let e = OnnxModel::load(&fixture("fuzz_tract_panic.onnx"), &OnnxConfig::apr()).unwrap_err();
+    let m = e.to_string();
+    assert!(
+        m.contains("fuzz_tract_panic.onnx") && m.contains("tract stopped on it"),
+        "{m}"
+    );
+}
