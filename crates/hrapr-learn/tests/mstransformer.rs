@@ -254,4 +254,23 @@ fn training_on_cached_maps_learns_the_scenes_and_the_poses() {
         .filter(|(a, b)| a == b)
         .count();
     assert!(right >= 30, "{right} of 32 scenes right");
+
+    // A run stopped after epoch 20 and resumed from its checkpoint ends where the uninterrupted
+    // run ended: the same poses to the last bit (the same seed, one machine).
+    let ckpt = tempfile::tempdir().unwrap();
+    let resume = hrapr_learn::checkpoint::Resume::new(ckpt.path().join("ck"), "run".into());
+    let fresh = || {
+        device.seed(5);
+        net_cfg.init(&device)
+    };
+    let half = MsTrainConfig {
+        epochs: 20,
+        ..cfg.clone()
+    };
+    fit(fresh(), &maps, &half, &device, &pb, Some(&resume)).unwrap();
+    let (resumed, h) = fit(fresh(), &maps, &cfg, &device, &pb, Some(&resume)).unwrap();
+    assert_eq!(h.len(), 40);
+    let (r3, r4) = maps.batch(&all, &device);
+    let again = resumed.forward_maps(r3, r4, None).unwrap();
+    assert_eq!(to_vec(again.pose), to_vec(out.pose), "resumed run differs");
 }

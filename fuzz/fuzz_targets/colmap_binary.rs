@@ -1,0 +1,9 @@
+//! `hrapr_io::colmap::read_model` on arbitrary `cameras.bin` and `images.bin`: an error, never a
+//! panic.
+#![no_main]
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| {
+    hrapr_fuzz::with_files(&["cameras.bin", "images.bin"], data, |dir| {
+        let _ = hrapr_io::colmap::read_model(dir);
+    });
+});
