@@ -35,6 +35,14 @@ struct Variant {
     pose_given_scenes: Vec<Vec<f32>>,
 }
 
+/// burn's random numbers (initialisation, dropout) come from one generator per process: the
+/// tests of this file take turns, so that a seeded run sees only its own draws.
+static RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn rng_turn() -> std::sync::MutexGuard<'static, ()> {
+    RNG.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn reference() -> Reference {
     serde_json::from_str(include_str!("data/mstransformer_reference.json")).unwrap()
 }
@@ -60,6 +68,7 @@ fn loaded(reference: &Reference, variant: &str, heads: Heads, dir: &Path) -> MsT
 
 #[test]
 fn both_layouts_match_the_authors_pytorch_modules() {
+    let _turn = rng_turn();
     let reference = reference();
     let dir = tempfile::tempdir().unwrap();
     let device = Device::flex();
@@ -117,6 +126,7 @@ fn both_layouts_match_the_authors_pytorch_modules() {
 
 #[test]
 fn a_checkpoint_that_does_not_fit_is_refused_by_name() {
+    let _turn = rng_turn();
     let reference = reference();
     let dir = tempfile::tempdir().unwrap();
     let device = Device::flex();
@@ -159,6 +169,7 @@ fn a_checkpoint_that_does_not_fit_is_refused_by_name() {
 
 #[test]
 fn images_too_large_for_the_position_embedding_are_an_error() {
+    let _turn = rng_turn();
     let device = Device::flex();
     let mut c = MsTransformerConfig::new(2);
     c.t_layers = [1, 1];
@@ -180,6 +191,7 @@ fn images_too_large_for_the_position_embedding_are_an_error() {
 /// falls and the scene of every training view is told right afterwards.
 #[test]
 fn training_on_cached_maps_learns_the_scenes_and_the_poses() {
+    let _turn = rng_turn();
     use hrapr_learn::data::ImageTransform;
     use hrapr_learn::efficientnet::{EfficientNet, EfficientNetKind};
     use hrapr_learn::mstransformer::train::{fit, BackboneMaps, MsTrainConfig};
