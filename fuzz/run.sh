@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Runs every fuzz target (or those named) for RUNS executions each (default 10^7), two at a time,
+# Runs every fuzz target (or those named) for RUNS executions each (default 10^7), JOBS (default 2) at a time,
 # from its kept corpus (corpus/TARGET, grown here) and its seeds (seeds/TARGET), and prints a
 # line per target: executions, seconds, crashes (artifacts/TARGET/), corpus size.
 #   cargo +nightly install cargo-fuzz   # once
@@ -10,6 +10,7 @@ set -euo pipefail
 cd "$(dirname "$0")"
 RUNS="${RUNS:-10000000}"
 MAX_TIME="${MAX_TIME:-0}"
+JOBS="${JOBS:-2}"
 targets=("$@")
 if [ ${#targets[@]} -eq 0 ]; then
   mapfile -t targets < <(cargo +nightly fuzz list)
@@ -31,4 +32,4 @@ run_one() {
 export -f run_one
 export RUNS MAX_TIME
 printf 'target\texecutions\tseconds\tcrashes\tcorpus\n'
-printf '%s\n' "${targets[@]}" | xargs -P 2 -I{} bash -c 'run_one {}'
+printf '%s\n' "${targets[@]}" | xargs -P "$JOBS" -I{} bash -c 'run_one {}'

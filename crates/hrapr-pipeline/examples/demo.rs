@@ -23,6 +23,7 @@ fn main() -> anyhow::Result<()> {
         fallback: false,
         dataset: None,
         read: Default::default(),
+        train_seed: 0,
     })?;
     let DemoOutcome::Room(summary) = &done.outcome else {
         anyhow::bail!("the room's demo gave another summary");

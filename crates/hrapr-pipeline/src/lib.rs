@@ -10,7 +10,7 @@
 //!
 //! ```no_run
 //! use hrapr_pipeline::demo::{run, DemoArgs};
-//! run(DemoArgs { out: "results/demo".into(), quick: true, overwrite: false, gpu: false, grid: None, samples: None, apr: Default::default(), scene: "room".into(), fallback: false, dataset: None, read: Default::default() }).unwrap();
+//! run(DemoArgs { out: "results/demo".into(), quick: true, overwrite: false, gpu: false, grid: None, samples: None, apr: Default::default(), scene: "room".into(), fallback: false, dataset: None, read: Default::default(), train_seed: 0 }).unwrap();
 //! ```
 //!
 //! This is the application layer: its functions return `anyhow` errors that carry the file and
@@ -26,6 +26,7 @@ pub mod eval;
 pub mod figures;
 pub mod gamma;
 pub mod learn;
+pub mod memory;
 pub mod mstransformer;
 pub mod onnx;
 pub mod perturb;

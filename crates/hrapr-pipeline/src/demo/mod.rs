@@ -75,6 +75,11 @@ pub struct DemoArgs {
     /// How to read --dataset.
     #[command(flatten)]
     pub read: crate::dataset::DatasetArgs,
+    /// Seed of the learned stages (E/APR and its calibration model, DFNet, MS-Transformer, the
+    /// feature field); the generated scene stays the same. Reruns with one seed are identical
+    /// on one machine; docs/results.md gives the spread over seeds.
+    #[arg(long, default_value_t = 0)]
+    pub train_seed: u64,
 }
 
 /// The files of a demo folder.
@@ -90,7 +95,9 @@ impl DemoPaths {
 }
 
 fn stage(n: usize, total: usize, what: &str) {
-    tracing::info!("[{n}/{total}] {what}");
+    let name = format!("[{n}/{total}] {what}");
+    crate::memory::next_stage(Some(&name));
+    tracing::info!("{name}");
 }
 
 /// Runs `hrapr demo`.
@@ -108,6 +115,7 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
         "--fallback runs with the PoseNet or DFNet on one scene, not with --apr mstransformer"
     );
     plan.fallback |= a.fallback;
+    plan.train_seed = a.train_seed;
     if let Some(grid) = &a.grid {
         plan = plan.with_grid(crate::refine::parse_grid(grid)?);
     }
@@ -146,6 +154,7 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
             (DemoOutcome::Scenes(Box::new(summary)), d.p("report.html"))
         }
     };
+    crate::memory::next_stage(None);
     Ok(DemoRun {
         outcome,
         secs: t0.elapsed().as_secs_f64(),

@@ -87,6 +87,9 @@ pub struct DemoPlan {
     pub ls_steps: usize,
     /// Seed of the scene.
     pub seed: u64,
+    /// Seed of the learned stages (E/APR, calibration, DFNet, MS-Transformer and the field:
+    /// initialisation, batch order, augmentation); the scene stays `seed`'s.
+    pub train_seed: u64,
     /// The retrieval fallback: queries with S < γ also start from the pose of their most
     /// similar training image, refined uniformly and with the hierarchical rule.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
@@ -232,6 +235,7 @@ impl DemoPlan {
             hs_steps: 10,
             ls_steps: 50,
             seed: 0,
+            train_seed: 0,
             fallback: false,
             dfnet: DfnetRecipe::indoor(),
             dataset: None,
@@ -504,7 +508,7 @@ impl DemoPlan {
             crop: self.crop,
             jitter: 0.3,
             aug_copies: self.aug_copies,
-            seed: self.seed,
+            seed: self.train_seed,
             calibration_holdout: Some("last".into()),
             gpu,
             no_test_log: false,
@@ -578,7 +582,7 @@ impl DemoPlan {
             depth_band: hrapr_refine::fit::FieldTrainConfig::default().depth_band,
             isotropic: self.isotropic,
             background: self.background,
-            seed: self.seed,
+            seed: self.train_seed,
             overwrite,
         }
     }
