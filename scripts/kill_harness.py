@@ -10,7 +10,7 @@ are compared file by file: text and binary files byte for byte, safetensors by t
 not outputs. The stage that was running at each kill is the last `hrapr` log line before it.
 
     python3 scripts/kill_harness.py --hrapr target/release/hrapr --kills 20 --job demo
-    python3 scripts/kill_harness.py --small     # one kill of the quick demo (CI's version)
+    python3 scripts/kill_harness.py --small     # CI's version: the quick demo once, synth and DFNet twice
 
 Prints a JSON report (per job: kills, the stages they hit, reruns that resumed a checkpoint,
 outputs that differed) and exits 1 when any output differed.
@@ -30,11 +30,44 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+# Each job writes `out`; the stage jobs read `inputs/` (made once by INPUTS, linked into every
+# run's folder). Sizes keep each stage between a few and ~30 s in a release build.
 JOBS = {
     "demo": ["demo", "--quick", "--out", "out"],
     "demo-dfnet": ["demo", "--quick", "--apr", "dfnet", "--out", "out"],
     "demo-mstransformer": ["demo", "--quick", "--apr", "mstransformer", "--out", "out"],
+    "synth": ["synth", "--scene", "room", "--train-frames", "300", "--test-frames", "60",
+              "--size", "160x120", "--out", "out"],
+    "train": ["train", "--dataset", "inputs/room", "--weights", "none", "--epochs", "8",
+              "--batch-size", "8", "--resize", "64", "--crop", "64", "--aug-copies", "1",
+              "--train-from-stage", "6", "--calibration-holdout", "last", "--out", "out"],
+    "field": ["field", "train", "--steps", "400", "--rays", "256", "--grid", "12x16",
+              "--samples", "16", "--model", "inputs/model", "--dataset", "inputs/room",
+              "--out", "out"],
+    "refine": ["refine", "--steps", "10,50", "--field", "inputs/field", "--dataset",
+               "inputs/room", "--predictions", "inputs/pred.txt", "--out-dir", "out"],
+    "dfnet": ["train", "--apr", "dfnet", "--field", "inputs/field", "--dataset", "inputs/room",
+              "--weights", "none", "--epochs", "4", "--feature-epochs", "6",
+              "--synthetic-size", "24x32", "--resize", "64", "--crop", "48", "--batch-size", "8",
+              "--out", "out"],
+    "mstransformer": ["train", "--apr", "mstransformer", "--dataset", "inputs/indoor",
+                      "--epochs", "3", "--resize", "64", "--crop", "64", "--aug-copies", "0",
+                      "--out", "out"],
 }
+# `--small`, in CI: (job, kills).
+SMALL = [("demo", 1), ("synth", 2), ("dfnet", 2)]
+INPUTS = [
+    ["synth", "--scene", "room", "--train-frames", "60", "--test-frames", "20", "--size", "96x72",
+     "--layout", "7scenes", "--out", "room"],
+    ["synth", "--scene", "indoor", "--train-frames", "16", "--test-frames", "6", "--size",
+     "64x48", "--out", "indoor"],
+    ["train", "--dataset", "room", "--out", "model", "--weights", "none", "--epochs", "1",
+     "--batch-size", "8", "--resize", "64", "--crop", "64", "--aug-copies", "0",
+     "--train-from-stage", "6"],
+    ["predict", "--model", "model", "--dataset", "room", "--out", "pred.txt"],
+    ["field", "train", "--steps", "50", "--rays", "256", "--grid", "12x16", "--samples", "16",
+     "--model", "model", "--dataset", "room", "--out", "field"],
+]
 SKIP_SUFFIXES = (".record.json", ".record.lock", ".html")
 TIMING_WORDS = ("secs", "seconds", "elapsed", "wall", "timing", "_ms", "_s")
 
@@ -92,10 +125,26 @@ def last_line(log_path):
     return lines[-1][-160:] if lines else ""
 
 
-def run_job(hrapr, name, kills, twice, rng, work):
+def make_inputs(hrapr, work):
+    inputs = work / "inputs"
+    if not inputs.exists():
+        inputs.mkdir()
+        with open(work / "inputs.log", "w") as log:
+            for args in INPUTS:
+                assert start(hrapr, args, inputs, log).wait() == 0, f"inputs: {args} failed"
+    return inputs
+
+
+def fresh(folder, inputs):
+    folder.mkdir()
+    (folder / "inputs").symlink_to(inputs)
+
+
+def run_job(hrapr, name, kills, twice, rng, work, keep=None):
     args = JOBS[name]
+    inputs = make_inputs(hrapr, work)
     ref = work / f"{name}-reference"
-    ref.mkdir()
+    fresh(ref, inputs)
     t0 = time.monotonic()
     with open(ref / "log.txt", "w") as log:
         assert start(hrapr, args, ref, log).wait() == 0, f"{name}: the reference run failed"
@@ -103,7 +152,7 @@ def run_job(hrapr, name, kills, twice, rng, work):
     report = {"job": name, "reference_s": round(wall, 1), "kills": [], "differ": []}
     for k in range(kills):
         run = work / f"{name}-{k}"
-        run.mkdir()
+        fresh(run, inputs)
         for attempt in range(2 if twice else 1):
             delay = rng.uniform(0.02, 0.98) * wall
             log_path = run / f"log{attempt}.txt"
@@ -123,11 +172,20 @@ def run_job(hrapr, name, kills, twice, rng, work):
         text = (run / "log_final.txt").read_text(errors="replace")
         report["kills"][-1]["rerun_exit"] = code
         report["kills"][-1]["resumed"] = "resuming" in text
-        diff = differences(ref / "out", run / "out") if code == 0 else ["(rerun failed)"]
+        diff = (differences(ref / "out", run / "out") if code == 0
+                else [f"(rerun failed: {last_line(run / 'log_final.txt')})"])
         if diff:
             report["differ"].append({"run": k, "files": diff[:20]})
+            if keep:
+                kept = keep / f"{name}-{k}"
+                shutil.rmtree(kept, ignore_errors=True)
+                shutil.copytree(run, kept, symlinks=True)
+                if not (keep / f"{name}-reference").exists():
+                    shutil.copytree(ref, keep / f"{name}-reference", symlinks=True)
         shutil.rmtree(run)
     shutil.rmtree(ref)
+    report["killed"] = sum(not k["finished"] for k in report["kills"])
+    report["resumed"] = sum(bool(k.get("resumed")) for k in report["kills"])
     return report
 
 
@@ -138,15 +196,15 @@ def main():
     ap.add_argument("--kills", type=int, default=20)
     ap.add_argument("--twice", action="store_true", help="kill each run twice before finishing it")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--small", action="store_true", help="one kill of the quick demo")
+    ap.add_argument("--small", action="store_true", help="the quick demo killed once, synth and DFNet twice each")
+    ap.add_argument("--keep", type=Path, help="copy the runs whose outputs differ (and the reference) here")
     a = ap.parse_args()
-    if a.small:
-        a.job, a.kills = ["demo"], 1
     rng = random.Random(a.seed)
     hrapr = str(Path(a.hrapr).resolve())
     with tempfile.TemporaryDirectory() as tmp:
         # The demo's cache of ImageNet weights and undistorted images: shared, not rebuilt.
-        reports = [run_job(hrapr, j, a.kills, a.twice, rng, Path(tmp)) for j in a.job or sorted(JOBS)]
+        plan = SMALL if a.small else [(j, a.kills) for j in a.job or sorted(JOBS)]
+        reports = [run_job(hrapr, j, k, a.twice, rng, Path(tmp), a.keep) for j, k in plan]
     print(json.dumps(reports, indent=1))
     sys.exit(1 if any(r["differ"] for r in reports) else 0)
 

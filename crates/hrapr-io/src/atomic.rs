@@ -95,6 +95,64 @@ where
     Ok(())
 }
 
+/// Whether a file name is one of the temporaries hrapr (and burn's stores) write before a
+/// rename: `NAME.<pid>.tmp`, `NAME.<pid>.tmp.old`, `NAME.partial`, `NAME.partial.<n>.tmp`. A
+/// process killed midway leaves them behind.
+pub fn is_temporary(name: &str) -> bool {
+    name.ends_with(".tmp") || name.ends_with(".tmp.old") || name.ends_with(".partial")
+}
+
+/// Removes what killed writers of `output` left: temporaries beside it named after it and,
+/// when it is a folder, every temporary inside it. Call it while holding the output's lock
+/// (no live writer then owns them). Returns how many it removed.
+pub fn remove_stale_temporaries(output: &Path) -> usize {
+    let mut removed = 0;
+    let name = output
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let parent = output
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    if let Ok(entries) = std::fs::read_dir(parent) {
+        for e in entries.flatten() {
+            let n = e.file_name().to_string_lossy().into_owned();
+            if n.len() > name.len()
+                && n.starts_with(&name)
+                && n[name.len()..].starts_with('.')
+                && is_temporary(&n)
+            {
+                removed += remove_path(&e.path());
+            }
+        }
+    }
+    if output.is_dir() {
+        removed += remove_temporaries_in(output);
+    }
+    removed
+}
+
+fn remove_temporaries_in(dir: &Path) -> usize {
+    let mut removed = 0;
+    for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+        let path = e.path();
+        if is_temporary(&e.file_name().to_string_lossy()) {
+            removed += remove_path(&path);
+        } else if e.file_type().is_ok_and(|t| t.is_dir()) {
+            removed += remove_temporaries_in(&path);
+        }
+    }
+    removed
+}
+
+fn remove_path(path: &Path) -> usize {
+    let gone = std::fs::remove_dir_all(path)
+        .or_else(|_| std::fs::remove_file(path))
+        .is_ok();
+    usize::from(gone)
+}
+
 fn temporary_path(path: &Path) -> PathBuf {
     let mut name = path
         .file_name()
@@ -138,6 +196,37 @@ mod tests {
         write_dir_atomically(&target, |t| write_bytes_atomically(&t.join("b"), "new")).unwrap();
         assert!(!target.join("a").exists());
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+
+    #[test]
+    fn stale_temporaries_of_an_output_go_and_nothing_else() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("model");
+        let keep = [
+            "model/config.json",
+            "model/sub/a.txt",
+            "other.txt.77.tmp",
+            "modelx.1.tmp",
+        ];
+        let stale = [
+            "model.123.tmp",
+            "model.123.tmp.old",
+            "model/head.safetensors.partial",
+            "model/checkpoint.9.tmp",
+            "model/sub/b.safetensors.partial.9-20.tmp",
+        ];
+        for f in keep.iter().chain(&stale) {
+            let p = dir.path().join(f);
+            std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+            std::fs::write(&p, "x").unwrap();
+        }
+        assert_eq!(remove_stale_temporaries(&out), stale.len());
+        for f in keep {
+            assert!(dir.path().join(f).exists(), "{f} was removed");
+        }
+        for f in stale {
+            assert!(!dir.path().join(f).exists(), "{f} was left");
+        }
     }
 
     #[test]

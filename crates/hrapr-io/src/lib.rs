@@ -48,6 +48,7 @@ mod parse;
 pub mod pose_file;
 pub mod progress;
 pub mod record;
+pub mod rows;
 pub mod scenes;
 pub mod seven_scenes;
 pub mod sfm_pgt;

@@ -162,8 +162,8 @@ pub(crate) fn calibrate(
     let other_views: Vec<usize> = (0..c.views)
         .flat_map(|v| others.iter().map(move |&i| v * n + i))
         .collect();
-    let cache = c.cache.subset(&other_views);
-    let cache_held = c.cache.subset(&held);
+    let cache = c.cache.subset(&other_views)?;
+    let cache_held = c.cache.subset(&held)?;
     let poses: Vec<Pose> = other_views.iter().map(|&k| train[k % n].pose).collect();
     let held_poses: Vec<Pose> = held.iter().map(|&i| train[i].pose).collect();
     let mut cfg = c.cfg.clone();
@@ -217,7 +217,7 @@ pub(crate) fn calibrate(
 
     // Centred views (view 0) of every training frame.
     let write = |idx: &[usize], gt: &Path, emb: &Path, preds: Option<&Path>| {
-        let (es, xs, qs) = fitted.outputs(c.cache, idx, c.from_block, device);
+        let (es, xs, qs) = fitted.outputs(c.cache, idx, c.from_block, device)?;
         let frames: Vec<DatasetFrame> = idx.iter().map(|&i| train[i].clone()).collect();
         write_pose_file(gt, &frames_with_poses(&frames, None)?)?;
         if let Some(p) = preds {

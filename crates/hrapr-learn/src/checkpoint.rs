@@ -45,7 +45,18 @@ impl KeyDigest {
 
     /// Adds raw numbers (cached activations).
     pub fn add_f32s(&mut self, values: &[f32]) -> &mut Self {
-        self.0.update((values.len() as u64).to_le_bytes());
+        self.begin_f32s(values.len()).add_f32_values(values)
+    }
+
+    /// Starts `len` raw numbers that follow in pieces ([`KeyDigest::add_f32_values`]): the
+    /// same key as [`KeyDigest::add_f32s`] of them all at once.
+    pub fn begin_f32s(&mut self, len: usize) -> &mut Self {
+        self.0.update((len as u64).to_le_bytes());
+        self
+    }
+
+    /// A piece of the numbers [`KeyDigest::begin_f32s`] announced.
+    pub fn add_f32_values(&mut self, values: &[f32]) -> &mut Self {
         for v in values {
             self.0.update(v.to_le_bytes());
         }
@@ -90,7 +101,7 @@ impl Resume {
     ) -> Result<(M, ModuleOptimizer, Vec<H>), LearnError> {
         let Some(state) = std::fs::read_to_string(self.dir.join(STATE))
             .ok()
-            .and_then(|t| serde_json::from_str::<State<H>>(&t).ok())
+            .and_then(|t| parsed::<State<H>>(&self.dir.join(STATE), &t))
             .filter(|s| s.key == self.key)
         else {
             return Ok((module, optim, Vec::new()));
@@ -135,5 +146,62 @@ impl Resume {
     /// Removes the checkpoint once the run's outputs are written.
     pub(crate) fn clear(&self) {
         let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+/// A checkpoint's state parsed, or `None` with a warning (the run then starts over).
+pub(crate) fn parsed<T: DeserializeOwned>(path: &Path, text: &str) -> Option<T> {
+    match serde_json::from_str(text) {
+        Ok(state) => Some(state),
+        Err(e) => {
+            tracing::warn!(
+                "{}: unreadable checkpoint state ({e}); starting over",
+                path.display()
+            );
+            None
+        }
+    }
+}
+
+/// Serde of an epoch's `f64` figure that is NaN when there is none (no validation frames, no
+/// matching in a pose epoch): JSON has no NaN, serde_json writes it as `null` and reads `null`
+/// back only into an `Option`, so without this a checkpoint holding one never resumed.
+pub mod nan_as_null {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    /// NaN as `null`, any other value as itself.
+    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if v.is_nan() {
+            s.serialize_none()
+        } else {
+            s.serialize_some(v)
+        }
+    }
+
+    /// `null` as NaN.
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+    }
+}
+
+#[cfg(test)]
+mod nan_tests {
+    #[test]
+    fn epochs_with_nan_figures_read_back() {
+        let e = crate::dfnet::train::DfEpoch {
+            epoch: 1,
+            matching: false,
+            pose_loss: 0.25,
+            feature_loss: f64::NAN,
+            val_median_t_m: f64::NAN,
+            val_median_r_deg: 1.5,
+        };
+        let text = serde_json::to_string(&e).unwrap();
+        assert!(text.contains("\"feature_loss\":null"), "{text}");
+        let back: crate::dfnet::train::DfEpoch = serde_json::from_str(&text).unwrap();
+        assert!(back.feature_loss.is_nan() && back.val_median_t_m.is_nan());
+        assert_eq!((back.pose_loss, back.val_median_r_deg), (0.25, 1.5));
+        let path = std::path::Path::new("state.json");
+        assert!(super::parsed::<crate::dfnet::train::DfEpoch>(path, "{").is_none());
     }
 }

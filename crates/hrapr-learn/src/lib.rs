@@ -57,6 +57,9 @@ pub enum LearnError {
     /// Running a network failed (an input of the wrong size, say).
     #[error("running the network: {0}")]
     Run(String),
+    /// The temporary file that holds cached activations (in `TMPDIR`) failed.
+    #[error("the temporary file of cached activations (in {dir}): {0}", dir = std::env::temp_dir().display())]
+    Scratch(std::io::Error),
 }
 
 impl LearnError {

@@ -34,6 +34,7 @@ use crate::posenet::{PoseHead, PoseNet};
 use crate::tract::TractBackbone;
 use crate::weights::load_backbone;
 use crate::LearnError;
+use hrapr_io::rows::RowFile;
 
 /// One epoch's figures (a row of `history.csv`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -51,8 +52,10 @@ pub struct EpochRecord {
     /// `sq` at the end of the epoch.
     pub sq: f64,
     /// Median translation error on the test split (m), NaN without one.
+    #[serde(with = "crate::checkpoint::nan_as_null")]
     pub val_median_t_m: f64,
     /// Median rotation error on the test split (°), NaN without one.
+    #[serde(with = "crate::checkpoint::nan_as_null")]
     pub val_median_r_deg: f64,
 }
 
@@ -111,7 +114,7 @@ pub fn pooled_activations(
     device: &Device,
     pb: &ProgressBar,
 ) -> Result<Vec<f32>, LearnError> {
-    Ok(Cache::of(
+    Cache::of(
         backbone,
         frames,
         &cfg.transform,
@@ -121,7 +124,7 @@ pub fn pooled_activations(
         device,
         pb,
     )?
-    .data)
+    .to_vec()
 }
 
 /// Images per batch of the fixed part on burn; the augmentation seeds follow it.
@@ -131,14 +134,6 @@ const CACHE_BATCH: usize = 16;
 struct CheckpointState {
     config: ModelConfig,
     history: Vec<EpochRecord>,
-}
-
-fn rows(data: &[f32], idx: &[usize], width: usize) -> Vec<f32> {
-    let mut out = Vec::with_capacity(idx.len() * width);
-    for &i in idx {
-        out.extend_from_slice(&data[i * width..(i + 1) * width]);
-    }
-    out
 }
 
 /// Trains a model on `dataset` into `out` (a [`ModelDir`]), resuming from a checkpoint there.
@@ -217,8 +212,15 @@ pub fn train_with(
     let ckpt_state = dir.checkpoint().join("state.json");
     let resumable = std::fs::read_to_string(&ckpt_state)
         .ok()
-        .and_then(|t| serde_json::from_str::<CheckpointState>(&t).ok())
+        .and_then(|t| crate::checkpoint::parsed::<CheckpointState>(&ckpt_state, &t))
         .filter(|s| same_config(&s.config, &cfg));
+    if let Some(s) = &resumable {
+        tracing::info!(
+            "{}: resuming after epoch {}",
+            out.display(),
+            s.history.len()
+        );
+    }
     let start = Start {
         dataset,
         cfg: &cfg,
@@ -464,16 +466,39 @@ fn train_full(
 }
 
 /// Cached activations of the fixed part of the network: one `[C, H, W]` item per (frame, view),
-/// views outermost (view 0 the centred crop). Pooled activations are `[1280, 1, 1]`.
+/// views outermost (view 0 the centred crop). Pooled activations are `[1280, 1, 1]`. The items
+/// live in a temporary file ([`RowFile`]): they grow with the dataset (61 KB a view at a
+/// 224-pixel crop from Lite0's last stage), and training reads a batch of them at a time.
 pub(crate) struct Cache {
-    data: Vec<f32>,
+    rows: RowFile,
     dims: [usize; 3],
 }
 
+/// Frames whose activations are held in memory at once while the cache is written.
+const CACHE_CHUNK: usize = 256;
+
 impl Cache {
+    fn empty(dims: [usize; 3]) -> Result<Self, LearnError> {
+        let rows = RowFile::new(dims.iter().product()).map_err(LearnError::Scratch)?;
+        Ok(Cache { rows, dims })
+    }
+
+    fn push(&mut self, values: &[f32]) -> Result<(), LearnError> {
+        self.rows.extend(values).map_err(LearnError::Scratch)
+    }
+
     /// Adds the cached activations to a checkpoint key.
-    pub(crate) fn digest_into(&self, key: &mut crate::checkpoint::KeyDigest) {
-        key.add(&self.dims).add_f32s(&self.data);
+    pub(crate) fn digest_into(
+        &self,
+        key: &mut crate::checkpoint::KeyDigest,
+    ) -> Result<(), LearnError> {
+        key.add(&self.dims)
+            .begin_f32s(self.rows.len() * self.rows.width());
+        self.rows
+            .for_each_block(CACHE_CHUNK, |_, block| {
+                key.add_f32_values(block);
+            })
+            .map_err(LearnError::Scratch)
     }
 
     /// The fixed part's output for every (augmented) view of `frames`: the input of block
@@ -496,50 +521,42 @@ impl Cache {
         let seed = |view: usize, batch: usize| {
             (view > 0).then(|| base ^ ((view as u64) << 40) ^ ((batch * CACHE_BATCH) as u64))
         };
-        let mut data = Vec::new();
         if *device == Device::flex() {
             let net = TractBackbone::new(backbone, transform.crop, from_block)?;
+            let mut cache = Cache::empty(net.dims())?;
             for view in 0..views {
-                let rows: Vec<Vec<f32>> = frames
-                    .par_iter()
-                    .enumerate()
-                    .map(|(j, f)| {
-                        let mut rng = seed(view, j / CACHE_BATCH).map(|s| {
-                            StdRng::seed_from_u64(s.wrapping_add((j % CACHE_BATCH) as u64))
-                        });
-                        let x = transform.apply(&load_rgb(f)?, rng.as_mut());
-                        let out = net
-                            .forward(&x)
-                            .map_err(|e| LearnError::file(&f.image, e.to_string()))?;
-                        pb.inc(1);
-                        Ok(out)
-                    })
-                    .collect::<Result<_, LearnError>>()?;
-                data.extend(rows.concat());
+                for (c, chunk) in frames.chunks(CACHE_CHUNK).enumerate() {
+                    let rows: Vec<Vec<f32>> = chunk
+                        .par_iter()
+                        .enumerate()
+                        .map(|(k, f)| {
+                            let j = c * CACHE_CHUNK + k;
+                            let mut rng = seed(view, j / CACHE_BATCH).map(|s| {
+                                StdRng::seed_from_u64(s.wrapping_add((j % CACHE_BATCH) as u64))
+                            });
+                            let x = transform.apply(&load_rgb(f)?, rng.as_mut());
+                            let out = net
+                                .forward(&x)
+                                .map_err(|e| LearnError::file(&f.image, e.to_string()))?;
+                            pb.inc(1);
+                            Ok(out)
+                        })
+                        .collect::<Result<_, LearnError>>()?;
+                    cache.push(&rows.concat())?;
+                }
             }
-            return Ok(Cache {
-                data,
-                dims: net.dims(),
-            });
+            return Ok(cache);
         }
-        let mut dims = [HEAD_CHANNELS, 1, 1];
+        let mut cache: Option<Cache> = None;
         for view in 0..views {
             for (k, chunk) in frames.chunks(CACHE_BATCH).enumerate() {
                 let refs: Vec<&DatasetFrame> = chunk.iter().collect();
                 let x = load_batch(&refs, transform, seed(view, k), device)?;
-                match from_block {
-                    None => data.extend(to_vec(backbone.pooled(x))),
-                    Some(b) => {
-                        let f = backbone.early_features(x, b);
-                        let [_, c, h, w] = f.dims();
-                        dims = [c, h, w];
-                        data.extend(to_vec(f));
-                    }
-                }
+                cache = Some(append(cache, fixed_part(backbone, x, from_block))?);
                 pb.inc(chunk.len() as u64);
             }
         }
-        Ok(Cache { data, dims })
+        finished(cache, from_block)
     }
 
     /// The fixed part's output for in-memory images (one centred view each, no augmentation):
@@ -554,82 +571,129 @@ impl Cache {
     ) -> Result<Self, LearnError> {
         if *device == Device::flex() {
             let net = TractBackbone::new(backbone, transform.crop, from_block)?;
-            let rows: Vec<Vec<f32>> = images
-                .par_iter()
-                .map(|img| {
-                    let out = net.forward(&transform.apply(img, None))?;
-                    pb.inc(1);
-                    Ok(out)
-                })
-                .collect::<Result<_, LearnError>>()?;
-            return Ok(Cache {
-                data: rows.concat(),
-                dims: net.dims(),
-            });
+            let mut cache = Cache::empty(net.dims())?;
+            for chunk in images.chunks(CACHE_CHUNK) {
+                let rows: Vec<Vec<f32>> = chunk
+                    .par_iter()
+                    .map(|img| {
+                        let out = net.forward(&transform.apply(img, None))?;
+                        pb.inc(1);
+                        Ok(out)
+                    })
+                    .collect::<Result<_, LearnError>>()?;
+                cache.push(&rows.concat())?;
+            }
+            return Ok(cache);
         }
         let c = transform.crop as usize;
-        let mut data = Vec::new();
-        let mut dims = [HEAD_CHANNELS, 1, 1];
+        let mut cache: Option<Cache> = None;
         for chunk in images.chunks(CACHE_BATCH) {
             let planes: Vec<f32> = chunk
                 .par_iter()
                 .flat_map_iter(|img| transform.apply(img, None))
                 .collect();
             let x = Tensor::<4>::from_data(TensorData::new(planes, [chunk.len(), 3, c, c]), device);
-            match from_block {
-                None => data.extend(to_vec(backbone.pooled(x))),
-                Some(b) => {
-                    let f = backbone.early_features(x, b);
-                    let [_, ch, h, w] = f.dims();
-                    dims = [ch, h, w];
-                    data.extend(to_vec(f));
-                }
-            }
+            cache = Some(append(cache, fixed_part(backbone, x, from_block))?);
             pb.inc(chunk.len() as u64);
         }
-        Ok(Cache { data, dims })
+        finished(cache, from_block)
     }
 
     /// The items `picks` names as `(part, item)` of `parts` (all of the same dims), in order.
-    pub(crate) fn gather(parts: &[&Cache], picks: &[(usize, usize)]) -> Cache {
+    pub(crate) fn gather(parts: &[&Cache], picks: &[(usize, usize)]) -> Result<Cache, LearnError> {
         let dims = parts.first().map_or([0; 3], |c| c.dims);
-        let width: usize = dims.iter().product();
-        let mut data = Vec::with_capacity(picks.len() * width);
+        let mut out = Cache::empty(dims)?;
         for &(part, item) in picks {
             let c = parts[part];
             debug_assert_eq!(c.dims, dims);
-            data.extend_from_slice(&c.data[item * width..(item + 1) * width]);
+            out.push(&c.rows.row(item).map_err(LearnError::Scratch)?)?;
         }
-        Cache { data, dims }
+        Ok(out)
     }
 
     /// The items of `self` followed by those of `other` (same dims).
-    pub(crate) fn concat(mut self, other: &Cache) -> Cache {
-        debug_assert!(self.data.is_empty() || self.dims == other.dims);
-        self.data.extend_from_slice(&other.data);
-        self.dims = other.dims;
-        self
-    }
-
-    /// The items `idx`, in that order.
-    pub(crate) fn subset(&self, idx: &[usize]) -> Cache {
-        Cache {
-            data: rows(&self.data, idx, self.dims.iter().product()),
-            dims: self.dims,
+    pub(crate) fn concat(mut self, other: &Cache) -> Result<Cache, LearnError> {
+        if self.rows.is_empty() && self.dims != other.dims {
+            self = Cache::empty(other.dims)?;
+        }
+        debug_assert_eq!(self.dims, other.dims);
+        let mut failed = None;
+        other
+            .rows
+            .for_each_block(CACHE_CHUNK, |_, block| {
+                if failed.is_none() {
+                    failed = self.rows.extend(block).err();
+                }
+            })
+            .map_err(LearnError::Scratch)?;
+        match failed {
+            Some(e) => Err(LearnError::Scratch(e)),
+            None => Ok(self),
         }
     }
 
-    pub(crate) fn len(&self) -> usize {
-        self.data.len() / self.dims.iter().product::<usize>().max(1)
+    /// The items `idx`, in that order.
+    pub(crate) fn subset(&self, idx: &[usize]) -> Result<Cache, LearnError> {
+        let mut out = Cache::empty(self.dims)?;
+        for chunk in idx.chunks(CACHE_CHUNK) {
+            out.push(&self.rows.gather(chunk).map_err(LearnError::Scratch)?)?;
+        }
+        Ok(out)
     }
 
-    pub(crate) fn batch(&self, idx: &[usize], device: &Device) -> Tensor<4> {
-        let [c, h, w] = self.dims;
-        Tensor::<4>::from_data(
-            TensorData::new(rows(&self.data, idx, c * h * w), [idx.len(), c, h, w]),
-            device,
-        )
+    pub(crate) fn len(&self) -> usize {
+        self.rows.len()
     }
+
+    /// Every item, one after another (for small caches: pooled features).
+    fn to_vec(&self) -> Result<Vec<f32>, LearnError> {
+        let mut out = vec![0f32; self.rows.len() * self.rows.width()];
+        self.rows
+            .read_into(0, &mut out)
+            .map_err(LearnError::Scratch)?;
+        Ok(out)
+    }
+
+    pub(crate) fn batch(&self, idx: &[usize], device: &Device) -> Result<Tensor<4>, LearnError> {
+        let [c, h, w] = self.dims;
+        let rows = self.rows.gather(idx).map_err(LearnError::Scratch)?;
+        Ok(Tensor::<4>::from_data(
+            TensorData::new(rows, [idx.len(), c, h, w]),
+            device,
+        ))
+    }
+}
+
+/// The fixed part's output on burn as `[B, C, H, W]`: the input of block `from_block`, or the
+/// pooled features as `[B, 1280, 1, 1]`.
+fn fixed_part(backbone: &EfficientNet, x: Tensor<4>, from_block: Option<usize>) -> Tensor<4> {
+    let n = x.dims()[0];
+    match from_block {
+        None => backbone.pooled(x).reshape([n, HEAD_CHANNELS, 1, 1]),
+        Some(b) => backbone.early_features(x, b),
+    }
+}
+
+/// The cache written on burn, or an empty one when there were no images.
+fn finished(cache: Option<Cache>, from_block: Option<usize>) -> Result<Cache, LearnError> {
+    match cache {
+        Some(cache) => Ok(cache),
+        None => Cache::empty(match from_block {
+            None => [HEAD_CHANNELS, 1, 1],
+            Some(_) => [0, 0, 0],
+        }),
+    }
+}
+
+/// `cache` (or a new one of `f`'s item shape) with the items of `f` (`[B, C, H, W]`) after its own.
+fn append(cache: Option<Cache>, f: Tensor<4>) -> Result<Cache, LearnError> {
+    let [_, c, h, w] = f.dims();
+    let mut cache = match cache {
+        Some(cache) => cache,
+        None => Cache::empty([c, h, w])?,
+    };
+    cache.push(&to_vec(f))?;
+    Ok(cache)
 }
 
 /// `[B, C, 1, 1]` → `[B, C]`.
@@ -701,7 +765,7 @@ impl CachedRun<'_> {
             ));
             let mut sums = LossSums::default();
             for idx in order.chunks(cfg.batch_size.max(1)) {
-                let x = self.cache.batch(idx, &ad);
+                let x = self.cache.batch(idx, &ad)?;
                 let poses: Vec<Pose> = idx.iter().map(|&i| self.poses[i]).collect();
                 let o = forward(&module, x);
                 let w = weights_of(head(&module), cfg.learn_weights);
@@ -715,7 +779,7 @@ impl CachedRun<'_> {
                 let (mut xs, mut qs) = (Vec::new(), Vec::new());
                 let all: Vec<usize> = (0..self.cache_test.len()).collect();
                 for idx in all.chunks(64) {
-                    let o = forward(&valid, self.cache_test.batch(idx, &vdev));
+                    let o = forward(&valid, self.cache_test.batch(idx, &vdev)?);
                     xs.extend(to_vec(o.position));
                     qs.extend(to_vec(o.quaternion));
                 }
@@ -763,6 +827,9 @@ pub(crate) struct Fitted {
     pub(crate) fit: Fit,
 }
 
+/// Embeddings, positions and quaternions of items, one after another.
+pub(crate) type Outputs = (Vec<f32>, Vec<f32>, Vec<f32>);
+
 impl Fitted {
     /// Embeddings and poses of the cached items `idx`, 64 at a time: `[len·1024]` embeddings,
     /// `[len·3]` positions and `[len·4]` quaternions of the network's normalised output.
@@ -772,10 +839,10 @@ impl Fitted {
         idx: &[usize],
         from_block: Option<usize>,
         device: &Device,
-    ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    ) -> Result<Outputs, LearnError> {
         let (mut es, mut xs, mut qs) = (Vec::new(), Vec::new(), Vec::new());
         for chunk in idx.chunks(64) {
-            let x = cache.batch(chunk, device);
+            let x = cache.batch(chunk, device)?;
             let pooled = match from_block {
                 None => flat(x),
                 Some(b) => self.backbone.pooled_from(x, b),
@@ -785,7 +852,7 @@ impl Fitted {
             xs.extend(to_vec(o.position));
             qs.extend(to_vec(o.quaternion));
         }
-        (es, xs, qs)
+        Ok((es, xs, qs))
     }
 }
 

@@ -281,7 +281,10 @@ fn training_on_cached_maps_learns_the_scenes_and_the_poses() {
     };
     fit(fresh(), &maps, &half, &device, &pb, Some(&resume)).unwrap();
     let (resumed, h) = fit(fresh(), &maps, &cfg, &device, &pb, Some(&resume)).unwrap();
-    assert_eq!(h.len(), 40);
+    // The epochs read back from the checkpoint are the figures written (serde_json parses
+    // floats exactly only with its `float_roundtrip` feature: the history.csv of a resumed
+    // run differed in the last digit without it).
+    assert_eq!(h, history, "the resumed run's history differs");
     let (r3, r4) = maps.batch(&all, &device);
     let again = resumed.forward_maps(r3, r4, None).unwrap();
     assert_eq!(to_vec(again.pose), to_vec(out.pose), "resumed run differs");

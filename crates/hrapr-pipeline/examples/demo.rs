@@ -24,6 +24,9 @@ fn main() -> anyhow::Result<()> {
         dataset: None,
         read: Default::default(),
         train_seed: 0,
+        train_frames: None,
+        test_frames: None,
+        epochs: None,
     })?;
     let DemoOutcome::Room(summary) = &done.outcome else {
         anyhow::bail!("the room's demo gave another summary");

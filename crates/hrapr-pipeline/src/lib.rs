@@ -10,7 +10,7 @@
 //!
 //! ```no_run
 //! use hrapr_pipeline::demo::{run, DemoArgs};
-//! run(DemoArgs { out: "results/demo".into(), quick: true, overwrite: false, gpu: false, grid: None, samples: None, apr: Default::default(), scene: "room".into(), fallback: false, dataset: None, read: Default::default(), train_seed: 0 }).unwrap();
+//! run(DemoArgs { out: "results/demo".into(), quick: true, overwrite: false, gpu: false, grid: None, samples: None, apr: Default::default(), scene: "room".into(), fallback: false, dataset: None, read: Default::default(), train_seed: 0, train_frames: None, test_frames: None, epochs: None }).unwrap();
 //! ```
 //!
 //! This is the application layer: its functions return `anyhow` errors that carry the file and

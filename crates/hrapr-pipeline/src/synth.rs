@@ -1,7 +1,7 @@
 //! `hrapr synth`: a procedural relocalisation dataset in a real dataset's layout.
 
 use crate::util::{progress, Record};
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 use clap::Args;
 use hrapr_synth::generate::{generate, OutputLayout, SynthConfig};
 use hrapr_synth::scene::SceneKind;
@@ -205,17 +205,31 @@ fn write_one(a: &SynthArgs) -> Result<()> {
     let marker = out.join("scene.json");
     let record = Record::inside(out, "synth", &recorded, &[])?;
     if !record.reuse(&[&marker], a.overwrite) {
-        if out.exists() {
-            if marker.exists() {
-                std::fs::remove_dir_all(out)
-                    .with_context(|| format!("removing {}", out.display()))?;
-            } else if std::fs::read_dir(out)?.next().is_some() {
-                bail!("{} is not empty and holds no generated dataset (scene.json): refusing to write into it", out.display());
-            }
+        if out.exists() && !marker.exists() && std::fs::read_dir(out)?.next().is_some() {
+            bail!("{} is not empty and holds no generated dataset (scene.json): refusing to write into it", out.display());
         }
         let pb = progress((cfg.train_frames + cfg.test_frames) as u64, "rendering");
         let t = std::time::Instant::now();
-        let labels = generate(&cfg, out, &|| pb.inc(1))?;
+        // Into a folder beside `out` that replaces it when whole: a killed run leaves no
+        // half-generated dataset (and the next run removes the temporary folder).
+        let (mut labels, mut failure) = (Vec::new(), None);
+        let written = hrapr_io::atomic::write_dir_atomically(out, |tmp| {
+            match generate(&cfg, tmp, &|| pb.inc(1)) {
+                Ok(l) => {
+                    labels = l;
+                    Ok(())
+                }
+                Err(e) => {
+                    let message = e.to_string();
+                    failure = Some(e);
+                    Err(hrapr_io::FormatError::file(tmp, message))
+                }
+            }
+        });
+        if let Some(e) = failure {
+            return Err(e.into());
+        }
+        written?;
         pb.finish_and_clear();
         let near = labels.iter().filter(|l| l.near).count();
         tracing::info!(

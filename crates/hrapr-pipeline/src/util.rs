@@ -28,6 +28,7 @@ impl Record {
         inputs: &[(&str, &Path)],
     ) -> Result<Self> {
         let lock = lock_beside(out)?;
+        clean(out);
         Self::at(
             out.with_file_name(suffixed(out, RECORD_SUFFIX)),
             stage,
@@ -46,6 +47,7 @@ impl Record {
     ) -> Result<Self> {
         // Beside the folder, not in it: a folder written whole replaces what it held.
         let lock = lock_beside(dir)?;
+        clean(dir);
         Self::at(
             dir.join(format!("stage{RECORD_SUFFIX}")),
             stage,
@@ -106,6 +108,18 @@ impl Record {
         self.record
             .write(&self.at)
             .with_context(|| format!("writing {}", self.at.display()))
+    }
+}
+
+/// Removes the temporaries a killed run of the stage left in or beside `out` (the caller holds
+/// its lock: no live process writes them).
+fn clean(out: &Path) {
+    let n = hrapr_io::atomic::remove_stale_temporaries(out);
+    if n > 0 {
+        tracing::info!(
+            "{}: removed {n} temporary file(s) an interrupted run left",
+            out.display()
+        );
     }
 }
 

@@ -219,10 +219,13 @@ pub struct DfEpoch {
     pub pose_loss: f64,
     /// Mean matching loss (`1 − cos`, blurred as that epoch's) of its matched images; NaN in a
     /// pose epoch.
+    #[serde(with = "crate::checkpoint::nan_as_null")]
     pub feature_loss: f64,
     /// Median translation error on the validation frames (m), NaN without them.
+    #[serde(with = "crate::checkpoint::nan_as_null")]
     pub val_median_t_m: f64,
     /// Median rotation error on the validation frames (°), NaN without them.
+    #[serde(with = "crate::checkpoint::nan_as_null")]
     pub val_median_r_deg: f64,
 }
 
@@ -390,9 +393,9 @@ pub fn train_dfnet(
                 .unwrap_or_else(|| (2, next_extra.next().expect("unbounded")))
         })
         .collect();
-    let matched = Cache::gather(&[&real, &validation, &extra], &picks);
+    let matched = Cache::gather(&[&real, &validation, &extra], &picks)?;
     let cache_secs = t0.elapsed().as_secs_f64();
-    let labelled = real.concat(&synthetic);
+    let labelled = real.concat(&synthetic)?;
     let labels: Vec<[f32; 12]> = (0..views)
         .flat_map(|_| data.train.iter().map(|f| f.pose))
         .chain(data.synthetic.iter().map(|(_, p)| *p))
@@ -417,7 +420,7 @@ pub fn train_dfnet(
         .add(&labels)
         .add(&pose_values(&val_poses));
     for c in [&labelled, &matched, &validation] {
-        c.digest_into(&mut key);
+        c.digest_into(&mut key)?;
     }
     let resume = Resume::new(out.join(CHECKPOINT), key.finish());
     let (mut head, mut optim, mut history) = resume.load(head, optim)?;
@@ -440,7 +443,7 @@ pub fn train_dfnet(
         let matching = epoch > cfg.epochs;
         if !matching {
             for idx in order.chunks(batch) {
-                let out = head.forward(labelled.batch(idx, &ad), from_block);
+                let out = head.forward(labelled.batch(idx, &ad)?, from_block);
                 let loss = pose_mse(out, idx, &labels, &ad);
                 pose_sum += loss.clone().into_scalar::<f32>() as f64;
                 batches += 1;
@@ -468,7 +471,7 @@ pub fn train_dfnet(
                 // Matching: the network's poses of this batch, each one's loss gradient from
                 // the scene model, carried to the twelve outputs; a surrogate Σ out · ∂L/∂out
                 // backpropagates it.
-                let out = head.forward(matched.batch(idx, &ad), from_block);
+                let out = head.forward(matched.batch(idx, &ad)?, from_block);
                 let values = to_vec(out.clone().detach());
                 let mut grad = Vec::with_capacity(idx.len() * 12);
                 for (j, &i) in idx.iter().enumerate() {
@@ -485,7 +488,7 @@ pub fn train_dfnet(
                 let loss = if lidx.is_empty() {
                     surrogate
                 } else {
-                    let lo = head.forward(labelled.batch(lidx, &ad), from_block);
+                    let lo = head.forward(labelled.batch(lidx, &ad)?, from_block);
                     let pl = pose_mse(lo, lidx, &labels, &ad);
                     pose_sum += pl.clone().into_scalar::<f32>() as f64;
                     batches += 1;
@@ -500,7 +503,7 @@ pub fn train_dfnet(
         } else {
             let valid = head.valid();
             let vdev = valid.fc_pose.weight.val().device();
-            let poses = head_poses(&valid, &validation, from_block, &normalizer, &vdev);
+            let poses = head_poses(&valid, &validation, from_block, &normalizer, &vdev)?;
             median_errors(&poses, &val_poses)
         };
         let record = DfEpoch {
@@ -574,17 +577,17 @@ fn head_poses(
     from_block: usize,
     norm: &PoseNormalizer,
     device: &Device,
-) -> Vec<Pose> {
+) -> Result<Vec<Pose>, LearnError> {
     let all: Vec<usize> = (0..cache.len()).collect();
     let mut out = Vec::with_capacity(all.len());
     for idx in all.chunks(64) {
-        let v = to_vec(head.forward(cache.batch(idx, device), from_block));
+        let v = to_vec(head.forward(cache.batch(idx, device)?, from_block));
         for row in v.chunks_exact(12) {
             let m: [f32; 12] = std::array::from_fn(|c| row[c]);
             out.push(pose_of_matrix(&m, norm));
         }
     }
-    out
+    Ok(out)
 }
 
 fn write_history(path: &Path, history: &[DfEpoch]) -> Result<(), LearnError> {
@@ -666,12 +669,12 @@ impl DfModel {
             backbone: backbone.clone(),
             fc_pose: self.net.fc_pose.clone(),
         };
-        Ok(head_poses(
+        head_poses(
             &head,
             &cache,
             from_block,
             &self.config.normalizer,
             &self.device,
-        ))
+        )
     }
 }

@@ -327,7 +327,7 @@ impl MsStep {
 }
 
 /// One epoch's figures.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MsEpoch {
     /// Epoch number, from 1.
     pub epoch: usize,

@@ -80,6 +80,30 @@ pub struct DemoArgs {
     /// on one machine; docs/results.md gives the spread over seeds.
     #[arg(long, default_value_t = 0)]
     pub train_seed: u64,
+    /// Training frames of each generated scene in place of the plan's (1000 in the room).
+    #[arg(long, conflicts_with = "dataset")]
+    pub train_frames: Option<usize>,
+    /// Test frames of each generated scene in place of the plan's.
+    #[arg(long, conflicts_with = "dataset")]
+    pub test_frames: Option<usize>,
+    /// Epochs of E's (and DFNet's or MS-Transformer's) training in place of the plan's.
+    #[arg(long)]
+    pub epochs: Option<usize>,
+}
+
+impl DemoArgs {
+    /// The scene's size and the epochs given in place of the plan's.
+    fn scale(&self, plan: &mut DemoPlan) {
+        if let Some(n) = self.train_frames {
+            plan.train_frames = n;
+        }
+        if let Some(n) = self.test_frames {
+            plan.test_frames = n;
+        }
+        if let Some(n) = self.epochs {
+            plan.epochs = n;
+        }
+    }
 }
 
 /// The files of a demo folder.
@@ -116,6 +140,10 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
     );
     plan.fallback |= a.fallback;
     plan.train_seed = a.train_seed;
+    a.scale(&mut plan);
+    if let Some(n) = a.epochs {
+        anyhow::ensure!(n >= 1, "--epochs must be at least 1");
+    }
     if let Some(grid) = &a.grid {
         plan = plan.with_grid(crate::refine::parse_grid(grid)?);
     }
@@ -149,7 +177,11 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
             (DemoOutcome::Room(Box::new(summary)), d.p("report.html"))
         }
         AprKind::Mstransformer => {
-            let plan = MsDemoPlan::new(a.quick, plan);
+            let mut plan = MsDemoPlan::new(a.quick, plan);
+            a.scale(&mut plan.scene);
+            if let Some(n) = a.epochs {
+                plan.ms_epochs = n;
+            }
             let summary = multi::run(&d, &plan, a.gpu, a.overwrite)?;
             (DemoOutcome::Scenes(Box::new(summary)), d.p("report.html"))
         }

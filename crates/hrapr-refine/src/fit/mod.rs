@@ -14,7 +14,8 @@ use std::time::Instant;
 
 use burn::tensor::{Device, Tensor};
 use hrapr_geometry::{Intrinsics, Pose};
-use hrapr_io::dataset::{load_depth, load_rgb, Dataset};
+use hrapr_io::dataset::{load_depth, load_rgb, Dataset, DatasetFrame};
+use hrapr_io::rows::RowFile;
 use image::imageops::FilterType;
 use indicatif::ProgressBar;
 use rand::rngs::StdRng;
@@ -136,13 +137,122 @@ pub struct FitRecord {
     pub depth_l1: f64,
 }
 
-/// Per-image training targets at the render grid.
+/// Every training image's targets at the render grid, in a temporary file ([`RowFile`]: they
+/// grow with the dataset, 80 bytes a pixel at 16 feature channels, and a step reads one pixel
+/// per ray): row `i · n_pix + p` holds pixel `p` of image `i` as its colour (3), G's whitened
+/// features (`feature_dim`) and depth (1; 0 where unknown). The luma histograms stay in memory.
 struct Targets {
-    rgb: Vec<f32>,
-    features: Vec<f32>,
-    depth: Vec<f32>,
-    /// The full image's luma histogram (10 bins, shares summing to 1).
-    histogram: [f32; HISTOGRAM_BINS],
+    rows: RowFile,
+    histograms: Vec<[f32; HISTOGRAM_BINS]>,
+    n_pix: usize,
+    feature_dim: usize,
+    /// Every image has a depth map.
+    has_depth: bool,
+}
+
+impl Targets {
+    /// Values of one pixel's row.
+    fn width(&self) -> usize {
+        4 + self.feature_dim
+    }
+
+    /// Image `i`'s rows, pixel-major.
+    fn image(&self, i: usize) -> Result<Vec<f32>, RefineError> {
+        let mut out = vec![0f32; self.n_pix * self.width()];
+        self.rows
+            .read_into(i * self.n_pix, &mut out)
+            .map_err(scratch)?;
+        Ok(out)
+    }
+
+    /// Pixel `p` of image `i` into `row`.
+    fn pixel(&self, i: usize, p: usize, row: &mut [f32]) -> Result<(), RefineError> {
+        self.rows
+            .read_into(i * self.n_pix + p, row)
+            .map_err(scratch)
+    }
+}
+
+/// An error of the temporary file the targets live in.
+fn scratch(e: std::io::Error) -> RefineError {
+    RefineError::Input(format!(
+        "the temporary file of the field's targets (in {}): {e}",
+        std::env::temp_dir().display()
+    ))
+}
+
+/// G's raw maps of every training image (pixel-major, [`crate::dense::G_CHANNELS`] a pixel),
+/// colour and depth at the render grid, each image's histogram; then the PCA fitted on every
+/// `stride`-th image's map (at most ~200 images) and the targets with the projected features.
+/// Raw maps and colours wait in temporary files, so memory holds one image at a time.
+fn targets(
+    frames: &[DatasetFrame],
+    g: &DenseExtractor,
+    cfg: &FieldTrainConfig,
+    pb: &ProgressBar,
+) -> Result<(Targets, Pca), RefineError> {
+    let (h, w) = (cfg.height, cfg.width);
+    let n_pix = h * w;
+    let mut raw = RowFile::new(crate::dense::G_CHANNELS).map_err(scratch)?;
+    let mut colour = RowFile::new(4).map_err(scratch)?;
+    let mut histograms = Vec::with_capacity(frames.len());
+    let mut has_depth = true;
+    for f in frames {
+        let img = load_rgb(f)?;
+        raw.extend(&g.raw(&img, h, w)).map_err(scratch)?;
+        let small = image::imageops::resize(&img, w as u32, h as u32, FilterType::Triangle);
+        let depth = if cfg.use_depth {
+            load_depth(f)?
+                .map(|d| grid_depth(&d, h, w))
+                .unwrap_or_default()
+        } else {
+            Vec::new()
+        };
+        has_depth &= depth.len() == n_pix;
+        let rows: Vec<f32> = small
+            .pixels()
+            .enumerate()
+            .flat_map(|(p, px)| {
+                let [r, g, b] = px.0.map(|v| v as f32 / 255.0);
+                [r, g, b, depth.get(p).copied().unwrap_or(0.0)]
+            })
+            .collect();
+        colour.extend(&rows).map_err(scratch)?;
+        histograms.push(luma_histogram(&img));
+        pb.inc(1);
+    }
+    let stride = (frames.len() / 200).max(1);
+    let mut sample = Vec::new();
+    let mut block = vec![0f32; n_pix * crate::dense::G_CHANNELS];
+    for i in (0..frames.len()).step_by(stride) {
+        raw.read_into(i * n_pix, &mut block).map_err(scratch)?;
+        sample.extend_from_slice(&block);
+    }
+    let pca = Pca::fit(&sample, cfg.feature_dim);
+    drop(sample);
+    let d = cfg.feature_dim;
+    let mut rows = RowFile::new(4 + d).map_err(scratch)?;
+    let mut pixels = vec![0f32; n_pix * 4];
+    for i in 0..frames.len() {
+        raw.read_into(i * n_pix, &mut block).map_err(scratch)?;
+        colour.read_into(i * n_pix, &mut pixels).map_err(scratch)?;
+        let features = crate::dense::project(&block, &pca);
+        let mut out = Vec::with_capacity(n_pix * (4 + d));
+        for p in 0..n_pix {
+            out.extend_from_slice(&pixels[4 * p..4 * p + 3]);
+            out.extend_from_slice(&features[d * p..d * p + d]);
+            out.push(if has_depth { pixels[4 * p + 3] } else { 0.0 });
+        }
+        rows.extend(&out).map_err(scratch)?;
+    }
+    let targets = Targets {
+        rows,
+        histograms,
+        n_pix,
+        feature_dim: d,
+        has_depth,
+    };
+    Ok((targets, pca))
 }
 
 /// Bins of the luma histogram that conditions the exposure transform (NeFeS: 10).
@@ -293,51 +403,23 @@ pub(crate) fn fit_field_with(
     // 1. Targets: G's raw maps first (the PCA is fitted on them), colour, depth.
     pb.set_length((frames.len() + cfg.steps) as u64);
     pb.set_message("targets");
-    let mut raw_maps = Vec::with_capacity(frames.len());
-    let mut targets = Vec::with_capacity(frames.len());
-    for f in frames {
-        let img = load_rgb(f)?;
-        raw_maps.push(g.raw(&img, h, w));
-        let small = image::imageops::resize(&img, w as u32, h as u32, FilterType::Triangle);
-        let rgb: Vec<f32> = small
-            .pixels()
-            .flat_map(|p| p.0.map(|v| v as f32 / 255.0))
-            .collect();
-        let depth = if cfg.use_depth {
-            load_depth(f)?
-                .map(|d| grid_depth(&d, h, w))
-                .unwrap_or_default()
-        } else {
-            Vec::new()
-        };
-        targets.push(Targets {
-            rgb,
-            features: Vec::new(),
-            depth,
-            histogram: luma_histogram(&img),
-        });
-        pb.inc(1);
-    }
-    let stride = (frames.len() / 200).max(1);
-    let sample: Vec<f32> = raw_maps.iter().step_by(stride).flatten().copied().collect();
-    let pca = Pca::fit(&sample, cfg.feature_dim);
-    for (t, raw) in targets.iter_mut().zip(&raw_maps) {
-        t.features = crate::dense::project(raw, &pca);
-    }
-    drop(raw_maps);
+    let (targets, pca) = targets(frames, g, cfg, pb)?;
     g.pca = Some(pca.clone());
-    let has_depth = targets.iter().all(|t| t.depth.len() == n_pix);
+    let has_depth = targets.has_depth;
     let target_secs = t0.elapsed().as_secs_f64();
 
     // 2. Bounds and depth range.
     let mut pts: [Vec<f64>; 3] = [Vec::new(), Vec::new(), Vec::new()];
     let mut depths = Vec::new();
-    for (f, t) in frames.iter().zip(&targets) {
+    let width = targets.width();
+    for (i, f) in frames.iter().enumerate() {
         for k in 0..3 {
             pts[k].push(f.pose.centre[k]);
         }
         if has_depth {
-            for (p, &z) in t.depth.iter().enumerate().step_by(7) {
+            let t = targets.image(i)?;
+            let depth = t.chunks_exact(width).map(|row| row[width - 1]);
+            for (p, z) in depth.enumerate().step_by(7) {
                 if z > 0.0 {
                     let d = world_dir(&f.pose, dirs_cam[p]);
                     for k in 0..3 {
@@ -381,24 +463,23 @@ pub(crate) fn fit_field_with(
     // 3. Warm start of the finest level from depth.
     let mut levels = initial_levels(&field_config);
     if has_depth {
-        let poses: Vec<Pose> = frames.iter().map(|f| f.pose).collect();
-        let dirs_ref = &dirs_cam;
-        let surface = poses.iter().zip(&targets).flat_map(|(pose, t)| {
-            let d = cfg.feature_dim;
-            t.depth
-                .iter()
-                .enumerate()
-                .filter(|(_, z)| **z > 0.0)
-                .map(move |(p, &z)| {
-                    let dir = world_dir(pose, dirs_ref[p]);
-                    SurfacePoint {
-                        point: [0, 1, 2].map(|k| pose.centre[k] + z as f64 * dir[k]),
-                        rgb: &t.rgb[3 * p..3 * p + 3],
-                        features: &t.features[d * p..d * p + d],
-                    }
-                })
-        });
-        warm_start(&mut levels, &field_config, surface);
+        let mut warm = WarmStart::new(&field_config);
+        let d = cfg.feature_dim;
+        for (i, f) in frames.iter().enumerate() {
+            let t = targets.image(i)?;
+            for (p, row) in t.chunks_exact(width).enumerate() {
+                let z = row[width - 1];
+                if z > 0.0 {
+                    let dir = world_dir(&f.pose, dirs_cam[p]);
+                    warm.add(SurfacePoint {
+                        point: [0, 1, 2].map(|k| f.pose.centre[k] + z as f64 * dir[k]),
+                        rgb: &row[..3],
+                        features: &row[3..3 + d],
+                    });
+                }
+            }
+        }
+        warm.finish(&mut levels);
     }
     // 4. Optimisation.
     let t1 = Instant::now();
@@ -411,6 +492,7 @@ pub(crate) fn fit_field_with(
     let c = cfg.feature_dim;
     pb.set_message("field");
     let mut batch = RayBatch::default();
+    let mut row = vec![0f32; width];
     for step in 1..=cfg.steps {
         let b = cfg.rays_per_step;
         batch.origins.clear();
@@ -428,13 +510,11 @@ pub(crate) fn fit_field_with(
                 batch.origins.push(pose.centre[k] as f32);
                 batch.dirs.push(dw[k] as f32);
             }
-            let t = &targets[i];
-            batch.histograms.extend_from_slice(&t.histogram);
-            batch.rgb.extend_from_slice(&t.rgb[3 * p..3 * p + 3]);
-            batch
-                .features
-                .extend_from_slice(&t.features[c * p..c * p + c]);
-            batch.depth.push(if has_depth { t.depth[p] } else { 0.0 });
+            targets.pixel(i, p, &mut row)?;
+            batch.histograms.extend_from_slice(&targets.histograms[i]);
+            batch.rgb.extend_from_slice(&row[..3]);
+            batch.features.extend_from_slice(&row[3..3 + c]);
+            batch.depth.push(row[width - 1]);
         }
         let jitter: Vec<f32> = (0..b * cfg.samples).map(|_| rng.random::<f32>()).collect();
         batch.z = if has_depth && cfg.depth_band > 0.0 {
@@ -504,28 +584,65 @@ pub fn warm_start<'a>(
     cfg: &FieldConfig,
     surface: impl IntoIterator<Item = SurfacePoint<'a>>,
 ) {
-    let shapes = cfg.shapes();
-    let Some((level, &shape)) = levels.iter_mut().zip(&shapes).last() else {
-        return;
-    };
-    let c = cfg.channels();
-    let n = shape.voxels();
-    let dims = shape.0.map(|d| d as i64);
-    let row = |q: [i64; 3]| (q[0] + dims[0] * (q[1] + dims[1] * q[2])) as usize;
-    let mut sum = vec![0f64; n * (c - 1)];
-    let mut count = vec![0f64; n];
-    let mut hit = vec![false; n];
-    let mut feature_count = vec![0f64; n];
+    let mut warm = WarmStart::new(cfg);
     for sp in surface {
+        warm.add(sp);
+    }
+    warm.finish(levels);
+}
+
+/// [`warm_start`]'s sums, fed one surface point at a time.
+pub struct WarmStart {
+    dims: [i64; 3],
+    bounds_min: [f64; 3],
+    bounds_max: [f64; 3],
+    /// Channels of a voxel (density, colour, features).
+    c: usize,
+    sum: Vec<f64>,
+    count: Vec<f64>,
+    hit: Vec<bool>,
+    feature_count: Vec<f64>,
+}
+
+impl WarmStart {
+    /// Empty sums over the finest level of `cfg`'s grids.
+    pub fn new(cfg: &FieldConfig) -> Self {
+        let shape = cfg.shapes().last().copied();
+        let dims = shape.map_or([0; 3], |s| s.0.map(|d| d as i64));
+        let n = shape.map_or(0, |s| s.voxels());
+        let c = cfg.channels();
+        WarmStart {
+            dims,
+            bounds_min: cfg.bounds_min,
+            bounds_max: cfg.bounds_max,
+            c,
+            sum: vec![0f64; n * (c - 1)],
+            count: vec![0f64; n],
+            hit: vec![false; n],
+            feature_count: vec![0f64; n],
+        }
+    }
+
+    fn row(&self, q: [i64; 3]) -> usize {
+        (q[0] + self.dims[0] * (q[1] + self.dims[1] * q[2])) as usize
+    }
+
+    /// Adds one surface point.
+    pub fn add(&mut self, sp: SurfacePoint) {
+        let (dims, c) = (self.dims, self.c);
+        if self.hit.is_empty() {
+            return;
+        }
         let g: [f64; 3] = std::array::from_fn(|k| {
-            (sp.point[k] - cfg.bounds_min[k]) / (cfg.bounds_max[k] - cfg.bounds_min[k])
+            (sp.point[k] - self.bounds_min[k]) / (self.bounds_max[k] - self.bounds_min[k])
                 * (dims[k] - 1) as f64
         });
         if (0..3).any(|k| g[k] < 0.0 || g[k] > (dims[k] - 1) as f64) {
-            continue;
+            return;
         }
         let v = g.map(|x| x.round() as i64);
-        hit[row(v)] = true;
+        let centre = self.row(v);
+        self.hit[centre] = true;
         for dz in -1..=1i64 {
             for dy in -1..=1i64 {
                 for dx in -1..=1i64 {
@@ -533,38 +650,47 @@ pub fn warm_start<'a>(
                     if (0..3).any(|k| q[k] < 0 || q[k] >= dims[k]) {
                         continue;
                     }
-                    let idx = row(q);
+                    let idx = self.row(q);
                     let wgt = if dx == 0 && dy == 0 && dz == 0 {
                         1.0
                     } else {
                         0.25
                     };
-                    count[idx] += wgt;
+                    self.count[idx] += wgt;
                     for ch in 0..3 {
-                        sum[idx * (c - 1) + ch] += wgt * sp.rgb[ch] as f64;
+                        self.sum[idx * (c - 1) + ch] += wgt * sp.rgb[ch] as f64;
                     }
                     if sp.features.len() >= c - 4 {
-                        feature_count[idx] += wgt;
+                        self.feature_count[idx] += wgt;
                         for ch in 0..c - 4 {
-                            sum[idx * (c - 1) + 3 + ch] += wgt * sp.features[ch] as f64;
+                            self.sum[idx * (c - 1) + 3 + ch] += wgt * sp.features[ch] as f64;
                         }
                     }
                 }
             }
         }
     }
-    for i in 0..n {
-        if hit[i] {
-            level[i * c] = 30.0;
-        }
-        if count[i] > 0.0 {
-            for ch in 0..3 {
-                let m = (sum[i * (c - 1) + ch] / count[i]).clamp(0.02, 0.98);
-                level[i * c + 1 + ch] = (m / (1.0 - m)).ln() as f32;
+
+    /// Writes the sums into the finest of `levels`.
+    pub fn finish(self, levels: &mut [Vec<f32>]) {
+        let Some(level) = levels.last_mut() else {
+            return;
+        };
+        let c = self.c;
+        for i in 0..self.hit.len() {
+            if self.hit[i] {
+                level[i * c] = 30.0;
             }
-            if feature_count[i] > 0.0 {
-                for ch in 0..c - 4 {
-                    level[i * c + 4 + ch] = (sum[i * (c - 1) + 3 + ch] / feature_count[i]) as f32;
+            if self.count[i] > 0.0 {
+                for ch in 0..3 {
+                    let m = (self.sum[i * (c - 1) + ch] / self.count[i]).clamp(0.02, 0.98);
+                    level[i * c + 1 + ch] = (m / (1.0 - m)).ln() as f32;
+                }
+                if self.feature_count[i] > 0.0 {
+                    for ch in 0..c - 4 {
+                        level[i * c + 4 + ch] =
+                            (self.sum[i * (c - 1) + 3 + ch] / self.feature_count[i]) as f32;
+                    }
                 }
             }
         }
