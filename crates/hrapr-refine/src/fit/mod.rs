@@ -598,6 +598,8 @@ pub struct WarmStart {
     bounds_max: [f64; 3],
     /// Channels of a voxel (density, colour, features).
     c: usize,
+    /// Levels that are grids over the box (the finest last).
+    grid_levels: usize,
     sum: Vec<f64>,
     count: Vec<f64>,
     hit: Vec<bool>,
@@ -607,7 +609,8 @@ pub struct WarmStart {
 impl WarmStart {
     /// Empty sums over the finest level of `cfg`'s grids.
     pub fn new(cfg: &FieldConfig) -> Self {
-        let shape = cfg.shapes().last().copied();
+        let shapes = cfg.shapes();
+        let shape = shapes.last().copied();
         let dims = shape.map_or([0; 3], |s| s.0.map(|d| d as i64));
         let n = shape.map_or(0, |s| s.voxels());
         let c = cfg.channels();
@@ -616,6 +619,7 @@ impl WarmStart {
             bounds_min: cfg.bounds_min,
             bounds_max: cfg.bounds_max,
             c,
+            grid_levels: shapes.len(),
             sum: vec![0f64; n * (c - 1)],
             count: vec![0f64; n],
             hit: vec![false; n],
@@ -673,7 +677,8 @@ impl WarmStart {
 
     /// Writes the sums into the finest of `levels`.
     pub fn finish(self, levels: &mut [Vec<f32>]) {
-        let Some(level) = levels.last_mut() else {
+        // The finest grid level, not the direction-only background that may follow it.
+        let Some(level) = levels.iter_mut().take(self.grid_levels).last() else {
             return;
         };
         let c = self.c;
