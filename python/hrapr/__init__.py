@@ -22,8 +22,10 @@ from ._hrapr import (
     write_poses,
     write_similarity,
 )
+from .client import Client, ServiceError
 
 __all__ = [
+    "Client",
     "FeatureDb",
     "HraprError",
     "__version__",
@@ -32,6 +34,7 @@ __all__ = [
     "read_confidence",
     "read_poses",
     "read_similarity",
+    "ServiceError",
     "write_poses",
     "write_similarity",
 ]

@@ -20,8 +20,8 @@ def dfnet() -> Path:
 
 
 @pytest.fixture(scope="session")
-def hrapr_cli():
-    """Runs the `hrapr` binary (HRAPR_BIN, else target/{debug,release}/hrapr, else PATH)."""
+def hrapr_exe() -> str:
+    """The `hrapr` binary: HRAPR_BIN, else target/{debug,release}/hrapr, else PATH."""
     given = os.environ.get("HRAPR_BIN")
     candidates = [given] if given else [
         str(ROOT / "target" / "debug" / "hrapr"),
@@ -33,9 +33,15 @@ def hrapr_cli():
         if given:
             pytest.fail(f"HRAPR_BIN={given} does not exist")
         pytest.skip("no hrapr binary (cargo build -p hrapr-cli, or set HRAPR_BIN)")
+    return exe
+
+
+@pytest.fixture(scope="session")
+def hrapr_cli(hrapr_exe):
+    """Runs the `hrapr` binary."""
 
     def run(*args: str) -> str:
-        out = subprocess.run([exe, *args], capture_output=True, text=True)
+        out = subprocess.run([hrapr_exe, *args], capture_output=True, text=True)
         assert out.returncode == 0, out.stderr
         return out.stdout
 

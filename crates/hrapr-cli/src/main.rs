@@ -66,6 +66,9 @@ enum Command {
     /// nerfstudio transforms, kapture): `info` says what it holds, `gt` writes a split's poses.
     #[command(subcommand)]
     Dataset(cmd::dataset::DatasetCommand),
+    /// Relocalisation as a service: each image POSTed gets its pose, S, reliable and on request
+    /// the refined pose (`POST /v1/localize`, `POST /v1/score`, `GET /health`, `GET /metrics`).
+    Serve(hrapr_serve::ServeArgs),
     /// Convert pose files between conventions (HR-APR, Cambridge, SfM pseudo-GT, visuallocalization.net, map-free, NeFeS, DSAC*, ACE, kapture).
     Convert(cmd::convert::ConvertArgs),
 }
@@ -94,6 +97,7 @@ fn main() -> std::process::ExitCode {
         Command::Gamma(a) => cmd::gamma::run(a).map(|out| print!("{out}")),
         Command::Synth(a) => cmd::synth::run(a),
         Command::Convert(a) => cmd::convert::run(a),
+        Command::Serve(a) => hrapr_serve::run(a),
         Command::Perturb(a) => cmd::perturb::run(a),
         Command::Train(a) => cmd::learn::run_train(a),
         Command::Field(c) => cmd::refine::run_field(c),

@@ -23,6 +23,7 @@ use burn::store::{ModuleSnapshot, SafetensorsStore};
 use hrapr_io::dataset::{load_rgb, DatasetFrame};
 use hrapr_onnx::graph::{pb::ModelProto, GraphBuilder};
 use hrapr_onnx::{OnnxConfig, OnnxModel};
+use image::RgbImage;
 use indicatif::ProgressBar;
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
@@ -77,28 +78,51 @@ impl TractPoseNet {
         frames: &[DatasetFrame],
         progress: Option<&ProgressBar>,
     ) -> Result<Inference, LearnError> {
+        self.infer_with(frames, progress, |f| {
+            let image = load_rgb(f)?;
+            Ok((image, f.image.clone()))
+        })
+    }
+
+    /// Embeddings and poses of decoded images, in order, exactly as [`Self::infer`] gives them
+    /// for the same pixels: what `hrapr serve` runs on each batch of requests.
+    pub fn infer_images(&self, images: &[RgbImage]) -> Result<Inference, LearnError> {
+        self.infer_with(images, None, |img| {
+            Ok((img.clone(), PathBuf::from("request")))
+        })
+    }
+
+    /// The work of [`Self::infer`] over any items that `load` decodes (with the path that names
+    /// an item in errors).
+    fn infer_with<T: Sync>(
+        &self,
+        items: &[T],
+        progress: Option<&ProgressBar>,
+        load: impl Fn(&T) -> Result<(RgbImage, PathBuf), LearnError> + Sync,
+    ) -> Result<Inference, LearnError> {
         let transform: ImageTransform = self.config.transform;
-        let one = |f: &DatasetFrame| {
-            let x = transform.apply(&load_rgb(f)?, None);
+        let one = |item: &T| {
+            let (image, what) = load(item)?;
+            let x = transform.apply(&image, None);
             let out = self
                 .forward(&x)
-                .map_err(|e| LearnError::file(&f.image, e.to_string()))?;
+                .map_err(|e| LearnError::file(&what, e.to_string()))?;
             if let Some(pb) = progress {
                 pb.inc(1);
             }
             Ok(out)
         };
         // Fewer images than cores: one after the other, each over all cores.
-        let outputs: Vec<PoseNetOutput> = if frames.len() < rayon::current_num_threads() {
-            hrapr_onnx::multithreaded(|| frames.iter().map(one).collect::<Result<_, LearnError>>())?
+        let outputs: Vec<PoseNetOutput> = if items.len() < rayon::current_num_threads() {
+            hrapr_onnx::multithreaded(|| items.iter().map(one).collect::<Result<_, LearnError>>())?
         } else {
-            frames
+            items
                 .par_iter()
                 .map(one)
                 .collect::<Result<_, LearnError>>()?
         };
-        let mut embeddings = Vec::with_capacity(frames.len() * EMBED_DIM);
-        let mut poses = Vec::with_capacity(frames.len());
+        let mut embeddings = Vec::with_capacity(items.len() * EMBED_DIM);
+        let mut poses = Vec::with_capacity(items.len());
         for out in outputs {
             poses.push(self.config.normalizer.pose(out.position, out.quaternion));
             embeddings.extend_from_slice(&out.embedding);

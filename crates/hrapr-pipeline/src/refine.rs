@@ -292,13 +292,13 @@ pub struct RefineArgs {
     pub schedule: ScheduleArg,
     /// Escalating schedule: the largest loss at step hs that counts as converged (reliable
     /// queries only).
-    #[arg(long, default_value_t = 0.3)]
+    #[arg(long, default_value_t = RefineSchedule::ESCALATE_MAX_LOSS)]
     pub escalate_loss: f64,
     /// Escalating schedule: steps over which progress is measured at step hs (0: no stall test).
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = RefineSchedule::ESCALATE_WINDOW)]
     pub escalate_window: usize,
     /// Escalating schedule: a relative loss decrease over the window below this is a stall.
-    #[arg(long, default_value_t = 0.03)]
+    #[arg(long, default_value_t = RefineSchedule::ESCALATE_MIN_PROGRESS)]
     pub escalate_progress: f64,
     /// Keep the initial pose when the loss got worse.
     #[arg(long)]

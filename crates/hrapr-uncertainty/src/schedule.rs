@@ -94,6 +94,23 @@ pub enum RefineSchedule {
 }
 
 impl RefineSchedule {
+    /// The escalating schedule's largest converged loss unless told otherwise.
+    pub const ESCALATE_MAX_LOSS: f64 = 0.3;
+    /// The escalating schedule's progress window unless told otherwise.
+    pub const ESCALATE_WINDOW: usize = 5;
+    /// The escalating schedule's stall threshold unless told otherwise.
+    pub const ESCALATE_MIN_PROGRESS: f64 = 0.03;
+
+    /// The escalating schedule over `rule` with the default convergence and stall tests.
+    pub fn escalate(rule: Hierarchical) -> Self {
+        RefineSchedule::Escalate {
+            rule,
+            max_loss: Self::ESCALATE_MAX_LOSS,
+            window: Self::ESCALATE_WINDOW,
+            min_progress: Self::ESCALATE_MIN_PROGRESS,
+        }
+    }
+
     /// Steps for a query of score `s`.
     ///
     /// ```

@@ -1,0 +1,339 @@
+//! `hrapr serve`'s flags, and what they resolve to: the localizer's settings, the queue's limits
+//! and the address.
+
+use crate::localizer::{AprSource, LocalizerSettings, RefinementSettings};
+use anyhow::{bail, Context, Result};
+use clap::{Args, ValueEnum};
+use hrapr_pipeline::dataset::DatasetArgs;
+use hrapr_pipeline::gamma::GammaArg;
+use hrapr_pipeline::onnx::OnnxArgs;
+use hrapr_pipeline::refine::RefineRecord;
+use hrapr_refine::refine::PoseModeConfig;
+use hrapr_uncertainty::schedule::{Hierarchical, RefineSchedule};
+use hrapr_uncertainty::ScoreConfig;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// How the service batches, queues and bounds requests.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Limits {
+    /// Most images one pass of E / the APR takes.
+    pub batch: usize,
+    /// How long the first request of a batch waits for others.
+    pub batch_wait: Duration,
+    /// Requests waiting for E / the APR (and, apart, for refinement) beyond which new ones get 503.
+    pub max_queue: usize,
+    /// Per-request deadline: past it the answer is 504.
+    pub timeout: Duration,
+    /// Largest request body, bytes: beyond it 413.
+    pub max_body_bytes: usize,
+    /// Most refinement steps `refine=N` may ask for.
+    pub max_steps: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits {
+            batch: 8,
+            batch_wait: Duration::from_millis(5),
+            max_queue: 64,
+            timeout: Duration::from_secs(30),
+            max_body_bytes: 16 << 20,
+            max_steps: 200,
+        }
+    }
+}
+
+/// `--schedule` of `hrapr serve` (without `--refine-settings`).
+#[derive(ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ServeSchedule {
+    /// HR-APR's rule: hs steps when S ≥ γ, ls otherwise.
+    Hierarchical,
+    /// Every query hs steps; the unconverged and the unreliable go on to ls (`hrapr refine
+    /// --schedule escalate` with its defaults).
+    Escalate,
+}
+
+/// Arguments of `hrapr serve`.
+#[derive(Args, Debug)]
+pub struct ServeArgs {
+    /// A `hrapr demo` output folder: serve its PoseNet, database, field and dataset with its
+    /// d_th, γ and escalating schedule (`refine/escalate.json`); other flags override.
+    #[arg(long)]
+    pub demo: Option<PathBuf>,
+    /// Trained PoseNet model folder (E and the APR, `hrapr train`).
+    #[arg(long, conflicts_with = "onnx")]
+    pub model: Option<PathBuf>,
+    /// An APR exported to ONNX instead of --model (read with the `hrapr predict --onnx` flags);
+    /// its embedding output (--embedding-output) or --extractor gives the embeddings.
+    #[arg(long)]
+    pub onnx: Option<PathBuf>,
+    /// With --onnx: how to feed and read the graph.
+    #[command(flatten)]
+    pub onnx_io: OnnxArgs,
+    /// With --onnx: a PoseNet model folder whose E gives the embeddings S needs.
+    #[arg(long, requires = "onnx")]
+    pub extractor: Option<PathBuf>,
+    /// The feature database (`hrapr db build`).
+    #[arg(long)]
+    pub db: Option<PathBuf>,
+    /// Retrieval radius d_th in metres (paper: 0.2 indoors, 1.5 outdoors).
+    #[arg(long)]
+    pub dth: Option<f64>,
+    /// Keep only database entries within DEG of the predicted rotation.
+    #[arg(long, value_name = "DEG")]
+    pub max_angle: Option<f64>,
+    /// γ: S ≥ γ is reliable; `auto`: the γ `hrapr gamma` chose, read from --calibration
+    /// [default: the refine settings' γ, else 0.95].
+    #[arg(long)]
+    pub gamma: Option<GammaArg>,
+    /// With --gamma auto: the choice written by `hrapr gamma --out`.
+    #[arg(long)]
+    pub calibration: Option<PathBuf>,
+    /// Feature field (`hrapr field train`): refinement on request (`refine=auto|N`).
+    #[arg(long)]
+    pub field: Option<PathBuf>,
+    /// The dataset the field was trained on: checked against the field (its training split).
+    #[arg(long, requires = "field")]
+    pub dataset: Option<PathBuf>,
+    /// How to read --dataset.
+    #[command(flatten)]
+    pub read: DatasetArgs,
+    /// A record written by `hrapr refine` (`OUT/<schedule>.json` or `OUT/refine.json`): refine
+    /// with its pose mode, schedule and verification, as that run did.
+    #[arg(long, requires = "field")]
+    pub refine_settings: Option<PathBuf>,
+    /// Without --refine-settings: the schedule of `refine=auto`.
+    #[arg(long, value_enum, default_value = "hierarchical")]
+    pub schedule: ServeSchedule,
+    /// Without --refine-settings: steps for reliable queries.
+    #[arg(long, default_value_t = Hierarchical::INDOOR.hs_steps as usize)]
+    pub hs_steps: usize,
+    /// Without --refine-settings: steps for the others.
+    #[arg(long, default_value_t = Hierarchical::INDOOR.ls_steps as usize)]
+    pub ls_steps: usize,
+    /// Without --refine-settings: NeFeS's outdoor rates instead of the indoor ones.
+    #[arg(long)]
+    pub outdoor: bool,
+    /// Without --refine-settings: keep the APR's pose when refinement made the loss worse.
+    #[arg(long)]
+    pub verify: bool,
+    /// Address to listen on (port 0: any free port, logged at start).
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub addr: SocketAddr,
+    /// Most images one pass of E / the APR takes.
+    #[arg(long, default_value_t = Limits::default().batch)]
+    pub batch: usize,
+    /// How long the first request of a batch waits for others, ms.
+    #[arg(long, default_value_t = Limits::default().batch_wait.as_millis() as u64)]
+    pub batch_wait_ms: u64,
+    /// Requests that may wait (for the APR; refinement has a queue of its own as long); beyond,
+    /// 503 with Retry-After.
+    #[arg(long, default_value_t = Limits::default().max_queue)]
+    pub max_queue: usize,
+    /// Per-request deadline, ms: past it 504.
+    #[arg(long, default_value_t = Limits::default().timeout.as_millis() as u64)]
+    pub timeout_ms: u64,
+    /// Largest request body, bytes: beyond it 413.
+    #[arg(long, default_value_t = Limits::default().max_body_bytes)]
+    pub max_body_bytes: usize,
+    /// Most steps `refine=N` may ask for.
+    #[arg(long, default_value_t = Limits::default().max_steps)]
+    pub max_steps: usize,
+}
+
+/// What a demo's folder holds for the service (its plan's values in `summary.json`).
+struct DemoFolder {
+    model: PathBuf,
+    db: PathBuf,
+    field: PathBuf,
+    dataset: PathBuf,
+    refine_settings: PathBuf,
+    dth: f64,
+}
+
+impl DemoFolder {
+    fn read(dir: &Path) -> Result<Self> {
+        let path = dir.join("summary.json");
+        let text = std::fs::read_to_string(&path).with_context(|| {
+            format!(
+                "{}: not a finished `hrapr demo` folder (run the demo first)",
+                path.display()
+            )
+        })?;
+        let summary: serde_json::Value =
+            serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
+        let field = |key: &str| {
+            summary
+                .get(key)
+                .with_context(|| format!("{}: no `{key}`", path.display()))
+        };
+        if field("apr")?.as_str() != Some("posenet") {
+            bail!(
+                "{}: a demo of another APR; --demo serves the PoseNet demos (give --onnx for others)",
+                dir.display()
+            );
+        }
+        let scene = field("scene")?
+            .as_str()
+            .with_context(|| format!("{}: `scene` is not a string", path.display()))?;
+        let dth = field("plan")?
+            .get("dth")
+            .and_then(|v| v.as_f64())
+            .with_context(|| format!("{}: no number `plan.dth`", path.display()))?;
+        Ok(DemoFolder {
+            model: dir.join("model"),
+            db: dir.join("db.safetensors"),
+            field: dir.join("field"),
+            dataset: dir.join(scene),
+            refine_settings: dir.join("refine").join("escalate.json"),
+            dth,
+        })
+    }
+}
+
+impl ServeArgs {
+    fn limits(&self) -> Result<Limits> {
+        if self.batch == 0 || self.max_queue == 0 {
+            bail!("--batch and --max-queue must be at least 1");
+        }
+        if self.timeout_ms == 0 {
+            bail!("--timeout-ms must be positive");
+        }
+        Ok(Limits {
+            batch: self.batch,
+            batch_wait: Duration::from_millis(self.batch_wait_ms),
+            max_queue: self.max_queue,
+            timeout: Duration::from_millis(self.timeout_ms),
+            max_body_bytes: self.max_body_bytes,
+            max_steps: self.max_steps,
+        })
+    }
+
+    /// The localizer's settings, the limits and the address these flags ask for.
+    pub fn resolve(mut self) -> Result<(LocalizerSettings, Limits, SocketAddr)> {
+        if let Some(dir) = self.demo.clone() {
+            let demo = DemoFolder::read(&dir)?;
+            if self.onnx.is_none() {
+                self.model.get_or_insert(demo.model);
+            }
+            self.db.get_or_insert(demo.db);
+            self.dth.get_or_insert(demo.dth);
+            self.field.get_or_insert(demo.field);
+            self.dataset.get_or_insert(demo.dataset);
+            self.refine_settings.get_or_insert(demo.refine_settings);
+        }
+        let limits = self.limits()?;
+        let apr = self.apr()?;
+        let db = self.db.clone().context("give --db (or --demo)")?;
+        let dth = self.dth.context("give --dth (or --demo)")?;
+        if !(dth.is_finite() && dth > 0.0) {
+            bail!("--dth must be a positive number of metres, got {dth}");
+        }
+        if let Some(m) = self.max_angle {
+            if !(m.is_finite() && m > 0.0) {
+                bail!("--max-angle must be a positive number of degrees, got {m}");
+            }
+        }
+        let given_gamma = match self.gamma {
+            Some(g) => Some(g.resolve(self.calibration.as_deref())?),
+            None if self.calibration.is_some() => bail!("--calibration is for --gamma auto"),
+            None => None,
+        };
+        let refinement = self.refinement(given_gamma)?;
+        let gamma = given_gamma
+            .or(refinement.as_ref().and_then(|r| r.schedule_gamma()))
+            .unwrap_or(DEFAULT_GAMMA);
+        let settings = LocalizerSettings {
+            apr,
+            db,
+            score: ScoreConfig {
+                dth_m: dth,
+                max_angle_deg: self.max_angle,
+            },
+            gamma,
+            refinement,
+        };
+        Ok((settings, limits, self.addr))
+    }
+
+    fn apr(&self) -> Result<AprSource> {
+        match (&self.model, &self.onnx) {
+            (Some(model), None) => Ok(AprSource::PoseNet(model.clone())),
+            (None, Some(onnx)) => {
+                if self.onnx_io.embedding_output.is_none() && self.extractor.is_none() {
+                    bail!("--onnx needs --embedding-output NAME or --extractor MODEL: S needs an embedding");
+                }
+                Ok(AprSource::Onnx {
+                    path: onnx.clone(),
+                    config: self.onnx_io.config(true, 1),
+                    extractor: self.extractor.clone(),
+                })
+            }
+            (None, None) => bail!("give --model, --onnx or --demo"),
+            (Some(_), Some(_)) => bail!("give --model or --onnx, not both"),
+        }
+    }
+
+    /// The refinement `refine=auto|N` runs (none without --field).
+    fn refinement(&self, gamma: Option<f64>) -> Result<Option<RefinementSettings>> {
+        let Some(field) = &self.field else {
+            return Ok(None);
+        };
+        let (pose_mode, mut schedule, verify) = match &self.refine_settings {
+            Some(path) => {
+                let r = RefineRecord::read(path)?;
+                (r.pose_mode, r.schedule, r.verify)
+            }
+            None => self.schedule_from_flags(gamma.unwrap_or(DEFAULT_GAMMA))?,
+        };
+        if let Some(g) = gamma {
+            set_gamma(&mut schedule, g);
+        }
+        let dataset = match &self.dataset {
+            Some(d) => Some((d.clone(), self.read.options()?)),
+            None => None,
+        };
+        Ok(Some(RefinementSettings {
+            field: field.clone(),
+            dataset,
+            pose_mode,
+            schedule,
+            verify,
+        }))
+    }
+
+    fn schedule_from_flags(&self, gamma: f64) -> Result<(PoseModeConfig, RefineSchedule, bool)> {
+        if self.hs_steps == 0 || self.ls_steps == 0 {
+            bail!("--hs-steps and --ls-steps must be at least 1");
+        }
+        let rule = Hierarchical {
+            gamma,
+            hs_steps: self.hs_steps as u32,
+            ls_steps: self.ls_steps as u32,
+        };
+        let schedule = match self.schedule {
+            ServeSchedule::Hierarchical => RefineSchedule::Hierarchical(rule),
+            ServeSchedule::Escalate => RefineSchedule::escalate(rule),
+        };
+        let mode = if self.outdoor {
+            PoseModeConfig::outdoor()
+        } else {
+            PoseModeConfig::indoor()
+        };
+        Ok((mode, schedule, self.verify))
+    }
+}
+
+/// γ when neither a flag nor the refine settings give one: the low end of the paper's range.
+pub const DEFAULT_GAMMA: f64 = 0.95;
+
+fn set_gamma(schedule: &mut RefineSchedule, gamma: f64) {
+    match schedule {
+        RefineSchedule::Hierarchical(rule) | RefineSchedule::Escalate { rule, .. } => {
+            rule.gamma = gamma
+        }
+        RefineSchedule::Uniform { .. } | RefineSchedule::Continuous { .. } => {}
+    }
+}
