@@ -463,6 +463,36 @@ mod tests {
         assert!(score_queries(br#"{"position": [1, 2, 3], "embedding": [1], "x": 1}"#).is_err());
     }
 
+    async fn error_of(r: Response) -> (StatusCode, Option<String>, Value) {
+        let status = r.status();
+        let retry = r
+            .headers()
+            .get(header::RETRY_AFTER)
+            .map(|v| v.to_str().unwrap().to_string());
+        let body = axum::body::to_bytes(r.into_body(), 1 << 20).await.unwrap();
+        (status, retry, serde_json::from_slice(&body).unwrap())
+    }
+
+    #[tokio::test]
+    async fn failures_become_json_errors_with_their_status() {
+        let (status, retry, body) = error_of(panicked(Box::new("boom".to_string()))).await;
+        assert_eq!(status, StatusCode::INTERNAL_SERVER_ERROR);
+        assert!(retry.is_none());
+        assert!(body["error"].as_str().unwrap().contains("boom"));
+        let busy = ApiError::from(Failure::Busy("the queue is full")).into_response();
+        let (status, retry, body) = error_of(busy).await;
+        assert_eq!(
+            (status, retry.as_deref()),
+            (StatusCode::SERVICE_UNAVAILABLE, Some("1"))
+        );
+        assert!(body["error"]
+            .as_str()
+            .unwrap()
+            .starts_with("the queue is full"));
+        let bad = ApiError::from(Failure::BadInput("x".into())).into_response();
+        assert_eq!(error_of(bad).await.0, StatusCode::BAD_REQUEST);
+    }
+
     #[test]
     fn zero_quaternions_are_refused() {
         let q = ScoreQuery {

@@ -4,6 +4,8 @@
 use crate::localizer::{AprSource, LocalizerSettings, RefinementSettings};
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
+use hrapr_learn::dfnet::train::DfModelDir;
+use hrapr_learn::mstransformer::model::MsModel;
 use hrapr_pipeline::dataset::DatasetArgs;
 use hrapr_pipeline::gamma::GammaArg;
 use hrapr_pipeline::onnx::OnnxArgs;
@@ -260,7 +262,16 @@ impl ServeArgs {
 
     fn apr(&self) -> Result<AprSource> {
         match (&self.model, &self.onnx) {
-            (Some(model), None) => Ok(AprSource::PoseNet(model.clone())),
+            (Some(model), None) => {
+                if DfModelDir::is_dfnet(model) || MsModel::is_model_dir(model) {
+                    bail!(
+                        "{}: a DFNet or MS-Transformer model folder; `hrapr serve --model` serves \
+                         PoseNet folders (E and the APR); serve another APR as --onnx",
+                        model.display()
+                    );
+                }
+                Ok(AprSource::PoseNet(model.clone()))
+            }
             (None, Some(onnx)) => {
                 if self.onnx_io.embedding_output.is_none() && self.extractor.is_none() {
                     bail!("--onnx needs --embedding-output NAME or --extractor MODEL: S needs an embedding");

@@ -2,6 +2,8 @@
 //! DFNet results, real 7-Scenes frames).
 #![allow(dead_code)]
 
+pub mod http;
+
 use std::path::PathBuf;
 
 /// The authors' DFNet result files: `$HRAPR_SHARED/data/hr-apr-results/DFNet`, or
