@@ -10,8 +10,8 @@ batch CLI's whole-process throughput on the same images (`hrapr predict`), and S
     python3 scripts/load_test.py --hrapr target/release/hrapr --demo results/demo \
         --clients 1,2,8,32,128 --requests 400 --refine-requests 24
 
-Every answer is checked: a 200 must carry a pose and S, anything but 200/503 counts as an error
-and fails the run, as does a reset connection.
+Every answer is checked: a 200 must carry a pose and S; 503 (queue full) and 504 (past the
+deadline) are counted; anything else fails the run, as does a reset connection.
 """
 import argparse
 import http.client
@@ -83,7 +83,7 @@ def client_loop(host, port, images, path, count, deadline, results, lock):
                 if len(a["position"]) != 3 or not 0.0 <= a["similarity"] <= 1.0 + 1e-6:
                     results["errors"].append(f"bad answer: {a}")
                 results["latency"].append(elapsed)
-            elif r.status != 503:
+            elif r.status not in (503, 504):
                 results["errors"].append(f"HTTP {r.status}: {data[:200]!r}")
         i += 1
     conn.close()
@@ -105,11 +105,13 @@ def run_level(host, port, images, clients, path, count, seconds):
     lat = sorted(results["latency"])
     ok = results["status"].get(200, 0)
     busy = results["status"].get(503, 0)
+    late = results["status"].get(504, 0)
     answered = sum(results["status"].values())
     pct = lambda q: lat[min(len(lat) - 1, int(q * len(lat)))] * 1e3 if lat else float("nan")
     return {
         "clients": clients, "answered": answered, "ok": ok,
         "busy_share": busy / answered if answered else 0.0,
+        "late_share": late / answered if answered else 0.0,
         "throughput": ok / wall, "p50_ms": pct(0.50), "p99_ms": pct(0.99),
         "errors": results["errors"], "wall_s": wall,
     }
@@ -159,7 +161,7 @@ def main():
                 r["rss_mib"] = peak_rss_mib(proc.pid)
                 rows.append(r)
                 print(f"{refine:>5} {c:>4} clients: {r['ok']}/{r['answered']} ok, "
-                      f"503 {r['busy_share']:.1%}, {r['throughput']:.1f}/s, p50 {r['p50_ms']:.0f} ms, "
+                      f"503 {r['busy_share']:.1%}, 504 {r['late_share']:.1%}, {r['throughput']:.1f}/s, p50 {r['p50_ms']:.0f} ms, "
                       f"p99 {r['p99_ms']:.0f} ms, RSS {r['rss_mib']:.0f} MiB", file=sys.stderr)
                 if r["errors"]:
                     failed = True
@@ -170,10 +172,10 @@ def main():
     print(f"SIGTERM: exit {rc}", file=sys.stderr)
     cli, n, wall = predict_throughput(args.hrapr, args.demo, scene)
 
-    print("| refine | clients | answered | 503 | images/s | p50 ms | p99 ms | peak RSS MiB |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    print("| refine | clients | answered | 503 | 504 | images/s | p50 ms | p99 ms | peak RSS MiB |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['refine']} | {r['clients']} | {r['answered']} | {r['busy_share']:.1%} | "
+        print(f"| {r['refine']} | {r['clients']} | {r['answered']} | {r['busy_share']:.1%} | {r['late_share']:.1%} | "
               f"{r['throughput']:.1f} | {r['p50_ms']:.0f} | {r['p99_ms']:.0f} | {r['rss_mib']:.0f} |")
     print(f"\n`hrapr predict` on the {n} test images: {cli:.1f} images/s whole process ({wall:.1f} s)")
     eight = [r for r in rows if r["refine"] == "none" and r["clients"] == 8]
