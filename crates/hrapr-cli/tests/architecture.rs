@@ -1,0 +1,77 @@
+//! docs/ARCHITECTURE.md's list of crate dependencies is the manifests' own: every workspace
+//! crate (and `python/`) is listed with exactly the hrapr crates its `[dependencies]` name, and
+//! each appears after everything it depends on (data flows one way).
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
+
+fn root() -> &'static Path {
+    Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."))
+}
+
+/// The package name and the hrapr crates of `[dependencies]` of a manifest.
+fn manifest_deps(path: &Path) -> (String, BTreeSet<String>) {
+    let text = std::fs::read_to_string(path).unwrap();
+    let (mut name, mut deps, mut section) = (None, BTreeSet::new(), String::new());
+    for line in text.lines().map(str::trim) {
+        if line.starts_with('[') {
+            section = line.to_string();
+        } else if section == "[package]" && line.starts_with("name") {
+            name = line.split('"').nth(1).map(str::to_string);
+        } else if section == "[dependencies]" && line.starts_with("hrapr-") {
+            let dep = line
+                .split(|c: char| c == '.' || c == ' ' || c == '=')
+                .next();
+            deps.insert(dep.unwrap().to_string());
+        }
+    }
+    (name.expect("a package name"), deps)
+}
+
+/// `crate → dependencies` in the order ARCHITECTURE.md lists them.
+fn documented() -> Vec<(String, BTreeSet<String>)> {
+    let text = std::fs::read_to_string(root().join("docs/ARCHITECTURE.md")).unwrap();
+    let start = text
+        .find("<!-- crate dependencies -->")
+        .expect("the list's start marker");
+    let end = text
+        .find("<!-- end crate dependencies -->")
+        .expect("the list's end marker");
+    text[start..end]
+        .lines()
+        .filter_map(|l| l.strip_prefix("- `"))
+        .map(|l| {
+            let (name, rest) = l.split_once('`').unwrap();
+            let deps = rest
+                .split_once(':')
+                .unwrap()
+                .1
+                .split(',')
+                .map(|d| d.trim().trim_matches('`').to_string())
+                .filter(|d| d.starts_with("hrapr-"))
+                .collect();
+            (name.to_string(), deps)
+        })
+        .collect()
+}
+
+#[test]
+fn architecture_lists_the_manifests_dependencies_in_flow_order() {
+    let mut manifests: Vec<_> = std::fs::read_dir(root().join("crates"))
+        .unwrap()
+        .map(|e| e.unwrap().path().join("Cargo.toml"))
+        .filter(|p| p.is_file())
+        .collect();
+    manifests.push(root().join("python/Cargo.toml"));
+    let actual: BTreeMap<String, BTreeSet<String>> =
+        manifests.iter().map(|p| manifest_deps(p)).collect();
+    let listed = documented();
+    let as_map: BTreeMap<_, _> = listed.iter().cloned().collect();
+    assert_eq!(as_map, actual, "docs/ARCHITECTURE.md's dependency list");
+    for (i, (name, deps)) in listed.iter().enumerate() {
+        for d in deps {
+            let at = listed.iter().position(|(n, _)| n == d).unwrap();
+            assert!(at < i, "{name} depends on {d}, listed after it");
+        }
+    }
+}
