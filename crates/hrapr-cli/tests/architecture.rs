@@ -19,9 +19,7 @@ fn manifest_deps(path: &Path) -> (String, BTreeSet<String>) {
         } else if section == "[package]" && line.starts_with("name") {
             name = line.split('"').nth(1).map(str::to_string);
         } else if section == "[dependencies]" && line.starts_with("hrapr-") {
-            let dep = line
-                .split(|c: char| c == '.' || c == ' ' || c == '=')
-                .next();
+            let dep = line.split(['.', ' ', '=']).next();
             deps.insert(dep.unwrap().to_string());
         }
     }
