@@ -23,7 +23,7 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 
-use crate::learn::{resolve_weights, InferArgs, TrainArgs};
+use crate::apr_args::{resolve_weights, InferArgs, TrainArgs};
 use crate::util::{progress, Record};
 
 const OUTPUTS: [&str; 3] = ["config.json", "dfnet.safetensors", "history.csv"];
@@ -48,20 +48,6 @@ pub fn perturb_view(pose: &Pose, translation: f64, rotation_deg: f64, rng: &mut 
         pose.centre + shift,
         pose.rotation * UnitQuaternion::from_scaled_axis(turn),
     )
-}
-
-fn parse_size(s: &str) -> Result<(usize, usize)> {
-    let (h, w) = s
-        .split_once(['x', 'X'])
-        .with_context(|| format!("--synthetic-size `{s}`: expected HxW, such as 120x160"))?;
-    let (h, w): (usize, usize) = (
-        h.trim().parse().context("--synthetic-size: height")?,
-        w.trim().parse().context("--synthetic-size: width")?,
-    );
-    if h < 8 || w < 8 {
-        bail!("--synthetic-size {s}: at least 8x8");
-    }
-    Ok((h, w))
 }
 
 /// `hrapr train --apr dfnet`.
@@ -127,8 +113,8 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
     field.check_dataset(&ds)?;
 
     // Random view synthesis: the field renders each training image's perturbed poses.
-    let size = match &d.synthetic_size {
-        Some(s) => parse_size(s)?,
+    let size = match d.synthetic_size {
+        Some(s) => s,
         None => (
             (field.meta.intrinsics.height as usize / 2).max(8),
             (field.meta.intrinsics.width as usize / 2).max(8),

@@ -17,6 +17,7 @@
 //! the stage in their context; the libraries below it use typed errors.
 #![deny(missing_docs)]
 
+pub mod apr_args;
 pub mod convert;
 pub mod dataset;
 pub mod db;
@@ -31,6 +32,7 @@ pub mod mstransformer;
 pub mod onnx;
 pub mod perturb;
 pub mod refine;
+pub mod refine_dir;
 pub mod report;
 pub mod reproduce;
 pub mod score;

@@ -14,7 +14,7 @@ use hrapr_learn::mstransformer::train::MsTrainConfig;
 use hrapr_learn::mstransformer::{Heads, MsTransformerConfig};
 use hrapr_learn::train::median_errors;
 
-use crate::learn::{resolve_weights, InferArgs, TrainArgs};
+use crate::apr_args::{resolve_weights, InferArgs, TrainArgs};
 use crate::util::{progress, Record};
 
 const OUTPUTS: [&str; 3] = ["config.json", "mstransformer.safetensors", "history.csv"];

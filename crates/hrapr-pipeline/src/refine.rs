@@ -3,6 +3,7 @@
 
 use crate::gamma::GammaArg;
 use crate::learn::{resolve_weights, SplitArg};
+use crate::refine_dir::{LiveRun, RefineDir};
 use crate::util::{given, progress, Record};
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
@@ -54,8 +55,8 @@ pub struct FieldTrainArgs {
     pub rays: usize,
     /// Render grid HxW [default: about 1200 cells at the images' aspect ratio: 30x40 at 4:3,
     /// 46x26 for portrait 9:16].
-    #[arg(long)]
-    pub grid: Option<String>,
+    #[arg(long, value_name = "HxW", value_parser = parse_grid)]
+    pub grid: Option<(usize, usize)>,
     /// Samples per ray.
     #[arg(long, default_value_t = FieldTrainConfig::default().samples)]
     pub samples: usize,
@@ -119,28 +120,16 @@ pub fn run_field(c: FieldCommand) -> Result<()> {
     }
 }
 
-/// `HxW` as `(H, W)`, both at least 2.
-pub(crate) fn parse_grid(s: &str) -> Result<(usize, usize)> {
-    let (h, w) = s
-        .split_once('x')
-        .with_context(|| format!("--grid `{s}`: expected HxW, e.g. 30x40"))?;
-    let (h, w): (usize, usize) = (
-        h.trim().parse().context("--grid height")?,
-        w.trim().parse().context("--grid width")?,
-    );
-    anyhow::ensure!(
-        h >= 2 && w >= 2,
-        "--grid `{s}`: both sides must be at least 2"
-    );
-    Ok((h, w))
+/// `--grid`: a render grid `HxW`, both sides at least 2.
+pub(crate) fn parse_grid(s: &str) -> Result<(usize, usize), String> {
+    crate::util::parse_hxw(s, 2)
 }
 
 fn field_train(a: FieldTrainArgs) -> Result<()> {
     let raw = crate::dataset::open_checked(&a.dataset, &a.read.options()?)?;
-    let (height, width) = match &a.grid {
-        Some(g) => parse_grid(g)?,
-        None => default_grid(raw.intrinsics.width, raw.intrinsics.height),
-    };
+    let (height, width) = a
+        .grid
+        .unwrap_or_else(|| default_grid(raw.intrinsics.width, raw.intrinsics.height));
     if !(a.depth_band >= 0.0 && a.depth_band.is_finite()) {
         bail!("--depth-band must be a finite number of metres ≥ 0");
     }
@@ -516,40 +505,262 @@ fn schedule_of(a: &RefineArgs, gamma: f64) -> Result<RefineSchedule> {
     })
 }
 
+/// What `hrapr refine`'s flags ask for, checked: the run (uniform, or a live schedule), the pose
+/// mode, the schedule and the outputs.
+struct RefinePlan {
+    live: Option<LiveRun>,
+    pose_mode: PoseModeConfig,
+    schedule: RefineSchedule,
+    dir: RefineDir,
+    outputs: Vec<PathBuf>,
+}
+
+impl RefinePlan {
+    fn of(a: &RefineArgs) -> Result<Self> {
+        let gamma = a.gamma.resolve(a.calibration.as_deref())?;
+        let live = match (&a.similarity, &a.continuous, a.schedule) {
+            (None, _, _) => None,
+            (Some(_), Some(_), _) => Some(LiveRun::Continuous),
+            (Some(_), None, ScheduleArg::Hierarchical) => Some(LiveRun::Hierarchical),
+            (Some(_), None, ScheduleArg::Escalate) => Some(LiveRun::Escalate),
+        };
+        if a.steps.is_empty() || a.steps.contains(&0) && live.is_none() {
+            bail!("--steps needs positive step counts");
+        }
+        let dir = RefineDir::new(&a.out_dir);
+        let outputs = match live {
+            Some(run) => vec![dir.live(run), dir.live_record(run)],
+            None => a
+                .steps
+                .iter()
+                .map(|&n| dir.uniform(n))
+                .chain([dir.uniform_record()])
+                .collect(),
+        };
+        Ok(RefinePlan {
+            live,
+            pose_mode: pose_mode_of(a)?,
+            schedule: schedule_of(a, gamma)?,
+            dir,
+            outputs,
+        })
+    }
+}
+
+/// What a refinement run reads: the refiner over the field, the queries, their APR poses and
+/// (live) their scores.
+struct RefineInputs {
+    refiner: hrapr_refine::refine::FieldRefiner,
+    frames: Vec<hrapr_io::dataset::DatasetFrame>,
+    preds: PoseList,
+    scores: Option<hrapr_io::SimilarityList>,
+}
+
+impl RefineInputs {
+    fn load(a: &RefineArgs, pose_mode: PoseModeConfig) -> Result<Self> {
+        let ds = crate::dataset::open_dataset(&a.dataset, &a.read.options()?)?;
+        let device = burn::tensor::Device::flex();
+        let field = LoadedField::load(&a.field, &device)?;
+        field.check_dataset(&ds)?;
+        let frames = ds
+            .frames(DatasetSplit::from(a.split))
+            .iter()
+            .step_by(a.every.max(1))
+            .take(a.limit.unwrap_or(usize::MAX))
+            .cloned()
+            .collect();
+        Ok(RefineInputs {
+            refiner: field.refiner(pose_mode),
+            frames,
+            preds: read_pose_file(&a.predictions)?,
+            scores: a
+                .similarity
+                .as_deref()
+                .map(read_similarity_file)
+                .transpose()?,
+        })
+    }
+}
+
+/// One query's outcome: its APR pose, its score, the steps its schedule planned, and the
+/// refinement (none where the pose lay outside the field).
+struct QueryRun {
+    name: String,
+    initial: hrapr_geometry::Pose,
+    similarity: Option<f64>,
+    planned: usize,
+    refined: Option<hrapr_refine::refine::Refined>,
+}
+
+/// Refines every query of `inputs` as `plan` says, with a progress bar.
+fn refine_queries(
+    a: &RefineArgs,
+    plan: &RefinePlan,
+    inputs: &RefineInputs,
+) -> Result<Vec<QueryRun>> {
+    let pb = progress(inputs.frames.len() as u64, "refining");
+    let mut runs = Vec::with_capacity(inputs.frames.len());
+    for f in &inputs.frames {
+        let initial = *inputs.preds.get(&f.name).with_context(|| {
+            format!(
+                "{}: no prediction for test image `{}`",
+                a.predictions.display(),
+                f.name
+            )
+        })?;
+        let similarity = match &inputs.scores {
+            Some(list) => Some(
+                list.get(&f.name)
+                    .with_context(|| format!("no similarity score for `{}`", f.name))?,
+            ),
+            None => None,
+        };
+        let schedule = &plan.schedule;
+        let planned = similarity.map_or(schedule.max_steps(), |s| schedule.steps(s));
+        let img = load_rgb(f)?;
+        let stop = |p: &[hrapr_geometry::Pose], l: &[f64]| {
+            similarity.is_some_and(|s| schedule.stops_early(s, p, l))
+        };
+        let query = Query {
+            image: &img,
+            initial,
+        };
+        let refined = match inputs.refiner.refine_until(&query, planned, &stop) {
+            Ok(r) => Some(r),
+            Err(e @ RefineError::OutsideBounds { .. }) => {
+                // Nothing to render there: keep the APR's pose, and say so.
+                tracing::warn!("{}: {e}; kept unrefined", f.name);
+                None
+            }
+            Err(e) => return Err(e).with_context(|| format!("refining {}", f.name)),
+        };
+        runs.push(QueryRun {
+            name: f.name.clone(),
+            initial,
+            similarity,
+            planned,
+            refined,
+        });
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    Ok(runs)
+}
+
+/// The run's record: what it spent.
+fn refine_record(
+    a: &RefineArgs,
+    plan: &RefinePlan,
+    name: String,
+    runs: &[QueryRun],
+    wall: f64,
+) -> RefineRecord {
+    let refined = || runs.iter().filter_map(|r| r.refined.as_ref());
+    let spent: usize = refined().map(|r| r.steps()).sum();
+    let kept = refined()
+        .filter(|r| a.verify && r.losses[r.steps()] > r.losses[0])
+        .count();
+    RefineRecord {
+        refiner: name,
+        pose_mode: plan.pose_mode,
+        schedule: plan.schedule,
+        queries: runs.len(),
+        steps_spent: spent as u64,
+        avg_steps: spent as f64 / runs.len().max(1) as f64,
+        wall_s: wall,
+        s_per_step: if spent > 0 { wall / spent as f64 } else { 0.0 },
+        outside_bounds: runs.iter().filter(|r| r.refined.is_none()).count() as u64,
+        verify: a.verify,
+        kept_initial: kept as u64,
+    }
+}
+
+/// The losses CSV: a row per refined query (uniform runs add the loss after each kept step
+/// count, `loss_N`).
+fn losses_csv(a: &RefineArgs, plan: &RefinePlan, runs: &[QueryRun]) -> String {
+    let mut csv = String::from("name,steps,loss_initial,loss_final,similarity");
+    if plan.live.is_none() {
+        for n in &a.steps {
+            csv.push_str(&format!(",loss_{n}"));
+        }
+    }
+    csv.push('\n');
+    for q in runs {
+        let Some(r) = &q.refined else { continue };
+        csv.push_str(&format!(
+            "{},{},{:.6},{:.6},{}",
+            q.name,
+            r.steps(),
+            r.losses[0],
+            r.losses[r.steps()],
+            q.similarity.map_or(String::new(), |v| v.to_string())
+        ));
+        if plan.live.is_none() {
+            for &n in &a.steps {
+                csv.push_str(&format!(",{:.6}", r.losses[n.min(r.steps())]));
+            }
+        }
+        csv.push('\n');
+    }
+    csv
+}
+
+/// The poses after `steps(query)` steps (the APR's where a query was not refined).
+fn poses_after(
+    runs: &[QueryRun],
+    verify: bool,
+    steps: impl Fn(&QueryRun) -> usize,
+) -> Result<PoseList> {
+    let mut list = PoseList::new();
+    for q in runs {
+        let pose = q
+            .refined
+            .as_ref()
+            .map_or(q.initial, |r| r.pose_after(steps(q), verify));
+        list.push(q.name.clone(), pose)
+            .map_err(|_| anyhow::anyhow!("duplicate name `{}`", q.name))?;
+    }
+    Ok(list)
+}
+
+/// Writes a run's poses, losses and record.
+fn write_refine_outputs(
+    a: &RefineArgs,
+    plan: &RefinePlan,
+    runs: &[QueryRun],
+    record: &RefineRecord,
+) -> Result<()> {
+    std::fs::create_dir_all(&a.out_dir)?;
+    let csv = losses_csv(a, plan, runs);
+    let json = serde_json::to_string_pretty(record)?;
+    match plan.live {
+        Some(run) => {
+            write_text(&plan.dir.live_losses(run), &csv)?;
+            let poses = poses_after(runs, a.verify, |q| q.planned)?;
+            write_pose_file(&plan.dir.live(run), &poses)?;
+            write_text(&plan.dir.live_record(run), &json)?;
+        }
+        None => {
+            write_text(&plan.dir.uniform_losses(), &csv)?;
+            for &n in &a.steps {
+                write_pose_file(&plan.dir.uniform(n), &poses_after(runs, a.verify, |_| n)?)?;
+            }
+            write_text(&plan.dir.uniform_record(), &json)?;
+        }
+    }
+    Ok(())
+}
+
 /// Runs `hrapr refine`.
 pub fn run_refine(a: RefineArgs) -> Result<()> {
-    let live = a.similarity.is_some();
-    let gamma = a.gamma.resolve(a.calibration.as_deref())?;
-    let name = match (&a.similarity, &a.continuous, a.schedule) {
-        (Some(_), Some(_), _) => "continuous".to_string(),
-        (Some(_), None, ScheduleArg::Hierarchical) => "hierarchical".to_string(),
-        (Some(_), None, ScheduleArg::Escalate) => "escalate".to_string(),
-        (None, _, _) => String::new(),
-    };
-    let outputs: Vec<PathBuf> = if live {
-        vec![
-            a.out_dir.join(format!("{name}.txt")),
-            a.out_dir.join(format!("{name}.json")),
-        ]
-    } else {
-        a.steps
-            .iter()
-            .map(|n| a.out_dir.join(format!("refined_{n}.txt")))
-            .chain([a.out_dir.join("refine.json")])
-            .collect()
-    };
-    if a.steps.is_empty() || a.steps.contains(&0) && !live {
-        bail!("--steps needs positive step counts");
-    }
-    let pose_mode = pose_mode_of(&a)?;
-    let schedule = schedule_of(&a, gamma)?;
+    let plan = RefinePlan::of(&a)?;
     // Finished outputs are reused only when they were made from these files with these
     // settings: a run with other predictions, rates, optimiser or schedule would otherwise be
     // passed off as this one.
     let record = Record::beside(
-        outputs.last().expect("a run has outputs"),
+        plan.outputs.last().expect("a run has outputs"),
         "refine",
-        &refine_settings(&pose_mode, &schedule, a.verify, &a),
+        &refine_settings(&plan.pose_mode, &plan.schedule, a.verify, &a),
         &given(&[
             ("the field", Some(&a.field)),
             ("the dataset", Some(&a.dataset)),
@@ -558,162 +769,33 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
         ]),
     )?;
     if record.reuse(
-        &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
+        &plan
+            .outputs
+            .iter()
+            .map(PathBuf::as_path)
+            .collect::<Vec<_>>(),
         a.overwrite,
     ) {
         return Ok(());
     }
-    let ds = crate::dataset::open_dataset(&a.dataset, &a.read.options()?)?;
-    let device = burn::tensor::Device::flex();
-    let field = LoadedField::load(&a.field, &device)?;
-    field.check_dataset(&ds)?;
-    let refiner = field.refiner(pose_mode);
-    let preds = read_pose_file(&a.predictions)?;
-    let frames: Vec<_> = ds
-        .frames(DatasetSplit::from(a.split))
-        .iter()
-        .step_by(a.every.max(1))
-        .take(a.limit.unwrap_or(usize::MAX))
-        .cloned()
-        .collect();
-    let scores = match &a.similarity {
-        Some(p) => Some(read_similarity_file(p)?),
-        None => None,
-    };
-
-    std::fs::create_dir_all(&a.out_dir)?;
-    let pb = progress(frames.len() as u64, "refining");
+    let inputs = RefineInputs::load(&a, plan.pose_mode)?;
     let t0 = Instant::now();
-    let mut per_n: Vec<PoseList> = a.steps.iter().map(|_| PoseList::new()).collect();
-    let mut live_out = PoseList::new();
-    // Uniform runs add the loss after each kept step count (loss_N).
-    let mut losses_csv = String::from("name,steps,loss_initial,loss_final,similarity");
-    if !live {
-        for n in &a.steps {
-            losses_csv.push_str(&format!(",loss_{n}"));
-        }
-    }
-    losses_csv.push('\n');
-    let (mut spent, mut outside, mut kept) = (0usize, 0usize, 0usize);
-    for f in &frames {
-        let init = *preds.get(&f.name).with_context(|| {
-            format!(
-                "{}: no prediction for test image `{}`",
-                a.predictions.display(),
-                f.name
-            )
-        })?;
-        let s = match &scores {
-            Some(list) => Some(
-                list.get(&f.name)
-                    .with_context(|| format!("no similarity score for `{}`", f.name))?,
-            ),
-            None => None,
-        };
-        let steps = s.map_or(schedule.max_steps(), |s| schedule.steps(s));
-        let push = |list: &mut PoseList, pose| {
-            list.push(f.name.clone(), pose)
-                .map_err(|_| anyhow::anyhow!("duplicate name `{}`", f.name))
-        };
-        let img = load_rgb(f)?;
-        let stop = |p: &[hrapr_geometry::Pose], l: &[f64]| {
-            s.is_some_and(|s| schedule.stops_early(s, p, l))
-        };
-        let r = match refiner.refine_until(
-            &Query {
-                image: &img,
-                initial: init,
-            },
-            steps,
-            &stop,
-        ) {
-            Ok(r) => r,
-            Err(e @ RefineError::OutsideBounds { .. }) => {
-                // Nothing to render there: keep the APR's pose, and say so.
-                tracing::warn!("{}: {e}; kept unrefined", f.name);
-                outside += 1;
-                for list in per_n.iter_mut() {
-                    push(list, init)?;
-                }
-                push(&mut live_out, init)?;
-                pb.inc(1);
-                continue;
-            }
-            Err(e) => return Err(e).with_context(|| format!("refining {}", f.name)),
-        };
-        spent += r.steps();
-        if a.verify && r.losses[r.steps()] > r.losses[0] {
-            kept += 1;
-        }
-        losses_csv.push_str(&format!(
-            "{},{},{:.6},{:.6},{}",
-            f.name,
-            r.steps(),
-            r.losses[0],
-            r.losses[r.steps()],
-            s.map_or(String::new(), |v| v.to_string())
-        ));
-        if !live {
-            for &n in &a.steps {
-                losses_csv.push_str(&format!(",{:.6}", r.losses[n.min(r.steps())]));
-            }
-        }
-        losses_csv.push('\n');
-        if live {
-            push(&mut live_out, r.pose_after(steps, a.verify))?;
-        } else {
-            for (list, &n) in per_n.iter_mut().zip(&a.steps) {
-                push(list, r.pose_after(n, a.verify))?;
-            }
-        }
-        pb.inc(1);
-    }
-    pb.finish_and_clear();
-    let wall = t0.elapsed().as_secs_f64();
-    let n = frames.len().max(1);
-    let summary = RefineRecord {
-        refiner: refiner.name(),
-        pose_mode,
-        schedule,
-        queries: frames.len(),
-        steps_spent: spent as u64,
-        avg_steps: spent as f64 / n as f64,
-        wall_s: wall,
-        s_per_step: if spent > 0 { wall / spent as f64 } else { 0.0 },
-        outside_bounds: outside as u64,
-        verify: a.verify,
-        kept_initial: kept as u64,
-    };
-    write_text(
-        &a.out_dir.join(if live {
-            format!("{name}_losses.csv")
-        } else {
-            "losses.csv".into()
-        }),
-        &losses_csv,
-    )?;
-    if live {
-        write_pose_file(&a.out_dir.join(format!("{name}.txt")), &live_out)?;
-        write_text(
-            &a.out_dir.join(format!("{name}.json")),
-            &serde_json::to_string_pretty(&summary)?,
-        )?;
-    } else {
-        for (list, n) in per_n.iter().zip(&a.steps) {
-            write_pose_file(&a.out_dir.join(format!("refined_{n}.txt")), list)?;
-        }
-        write_text(
-            &a.out_dir.join("refine.json"),
-            &serde_json::to_string_pretty(&summary)?,
-        )?;
-    }
+    let runs = refine_queries(&a, &plan, &inputs)?;
+    let summary = refine_record(
+        &a,
+        &plan,
+        inputs.refiner.name(),
+        &runs,
+        t0.elapsed().as_secs_f64(),
+    );
+    write_refine_outputs(&a, &plan, &runs, &summary)?;
     tracing::info!(
         "refined {} queries with {} steps in all ({:.1} per query) in {:.1} s ({:.3} s per step); wrote {}",
-        frames.len(),
-        spent,
-        spent as f64 / n as f64,
-        wall,
-        if spent > 0 { wall / spent as f64 } else { 0.0 },
+        summary.queries,
+        summary.steps_spent,
+        summary.avg_steps,
+        summary.wall_s,
+        summary.s_per_step,
         a.out_dir.display()
     );
     record.done()

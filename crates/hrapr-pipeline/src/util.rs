@@ -192,18 +192,46 @@ pub fn given<'a>(inputs: &[(&'a str, Option<&'a Path>)]) -> Vec<(&'a str, &'a Pa
 
 pub use hrapr_io::progress::bar as progress;
 
-/// Parses an image size `WxH` (`224x160`), both positive.
-pub fn parse_wxh(s: &str) -> Result<(u32, u32), String> {
-    let (w, h) = s
+/// The two positive whole numbers of a size flag `AxB` (`x` or `X` between), in the order
+/// written; `form` names the order in errors. The one parser of every size flag.
+fn parse_axb(s: &str, form: &str) -> Result<(u32, u32), String> {
+    let (a, b) = s
         .split_once(['x', 'X'])
-        .ok_or_else(|| format!("`{s}` is not WxH (e.g. 224x224)"))?;
+        .ok_or_else(|| format!("`{s}` is not {form} (e.g. 224x160)"))?;
     let n = |v: &str| {
-        v.parse::<u32>()
+        v.trim()
+            .parse::<u32>()
             .ok()
             .filter(|&v| v > 0)
             .ok_or_else(|| format!("`{s}`: `{v}` is not a positive whole number"))
     };
-    Ok((n(w)?, n(h)?))
+    Ok((n(a)?, n(b)?))
+}
+
+/// Parses an image size `WxH` (`224x160`) as `(W, H)`, both positive.
+pub fn parse_wxh(s: &str) -> Result<(u32, u32), String> {
+    parse_axb(s, "WxH")
+}
+
+/// Parses a render grid or view size `HxW` (`30x40`) as `(H, W)`, both at least `min`.
+pub fn parse_hxw(s: &str, min: usize) -> Result<(usize, usize), String> {
+    let (h, w) = parse_axb(s, "HxW")?;
+    let (h, w) = (h as usize, w as usize);
+    if h < min || w < min {
+        return Err(format!("`{s}`: both sides must be at least {min}"));
+    }
+    Ok((h, w))
+}
+
+/// Writes an `(H, W)` as the `HxW` its flag takes (what records hold).
+pub fn serialize_hxw<S: serde::Serializer>(
+    v: &Option<(usize, usize)>,
+    s: S,
+) -> Result<S::Ok, S::Error> {
+    match v {
+        Some((h, w)) => s.serialize_some(&format!("{h}x{w}")),
+        None => s.serialize_none(),
+    }
 }
 
 /// Parses `N=FILE`.
@@ -230,6 +258,9 @@ mod tests {
         assert_eq!(parse_wxh("224x160"), Ok((224, 160)));
         assert!(parse_wxh("224").unwrap_err().contains("not WxH"));
         assert!(parse_wxh("0x5").unwrap_err().contains("positive"));
+        assert_eq!(parse_hxw("30x40", 2), Ok((30, 40)));
+        assert!(parse_hxw("1x40", 2).unwrap_err().contains("at least 2"));
+        assert!(parse_hxw("30", 2).unwrap_err().contains("not HxW"));
     }
 
     #[test]

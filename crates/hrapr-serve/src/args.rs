@@ -7,9 +7,11 @@ use clap::{Args, ValueEnum};
 use hrapr_learn::dfnet::train::DfModelDir;
 use hrapr_learn::mstransformer::model::MsModel;
 use hrapr_pipeline::dataset::DatasetArgs;
+use hrapr_pipeline::demo::DemoPaths;
 use hrapr_pipeline::gamma::GammaArg;
 use hrapr_pipeline::onnx::OnnxArgs;
 use hrapr_pipeline::refine::RefineRecord;
+use hrapr_pipeline::refine_dir::LiveRun;
 use hrapr_refine::refine::PoseModeConfig;
 use hrapr_uncertainty::schedule::{Hierarchical, RefineSchedule};
 use hrapr_uncertainty::ScoreConfig;
@@ -157,7 +159,10 @@ struct DemoFolder {
 
 impl DemoFolder {
     fn read(dir: &Path) -> Result<Self> {
-        let path = dir.join("summary.json");
+        let d = DemoPaths {
+            root: dir.to_path_buf(),
+        };
+        let path = d.summary();
         let text = std::fs::read_to_string(&path).with_context(|| {
             format!(
                 "{}: not a finished `hrapr demo` folder (run the demo first)",
@@ -185,11 +190,11 @@ impl DemoFolder {
             .and_then(|v| v.as_f64())
             .with_context(|| format!("{}: no number `plan.dth`", path.display()))?;
         Ok(DemoFolder {
-            model: dir.join("model"),
-            db: dir.join("db.safetensors"),
-            field: dir.join("field"),
-            dataset: dir.join(scene),
-            refine_settings: dir.join("refine").join("escalate.json"),
+            model: d.model(),
+            db: d.db(),
+            field: d.field(),
+            dataset: d.sub(scene),
+            refine_settings: d.refine().live_record(LiveRun::Escalate),
             dth,
         })
     }

@@ -17,6 +17,7 @@ pub use summary::{DemoSummary, GammaComparison, GammaRow};
 
 use crate::gamma;
 use crate::learn::AprKind;
+use crate::refine_dir::RefineDir;
 use crate::{db, learn, refine, score, synth};
 use anyhow::{Context, Result};
 use clap::Args;
@@ -46,8 +47,8 @@ pub struct DemoArgs {
     /// Render grid HxW of the feature field and of refinement (the plan's: 30x40; NeFeS
     /// renders 60x80). The coarse-to-fine blur keeps its angular size: a tenth of the grid's
     /// width in pixels.
-    #[arg(long, value_name = "HxW")]
-    pub grid: Option<String>,
+    #[arg(long, value_name = "HxW", value_parser = crate::refine::parse_grid)]
+    pub grid: Option<(usize, usize)>,
     /// Samples per ray of the field and of refinement (the plan's: 48; NeFeS: 64).
     #[arg(long)]
     pub samples: Option<usize>,
@@ -106,15 +107,151 @@ impl DemoArgs {
     }
 }
 
-/// The files of a demo folder.
+/// The files of a demo folder, their names defined here once.
 pub struct DemoPaths {
     /// The root.
     pub root: PathBuf,
 }
 
 impl DemoPaths {
-    pub(crate) fn p(&self, name: &str) -> PathBuf {
+    /// A folder of one scene (or a generated dataset) inside the demo's.
+    pub fn sub(&self, name: &str) -> PathBuf {
         self.root.join(name)
+    }
+
+    /// The refinement runs from the APR's poses.
+    pub fn refine(&self) -> RefineDir {
+        RefineDir::new(self.root.join("refine"))
+    }
+
+    /// The refinement runs from the retrieval fallback's starts.
+    pub fn refine_fallback(&self) -> RefineDir {
+        RefineDir::new(self.root.join("refine_fallback"))
+    }
+
+    /// The calibration model's database.
+    pub fn calibration_db(&self) -> PathBuf {
+        self.root.join("calibration_db.safetensors")
+    }
+
+    /// S of the calibration queries.
+    pub fn calibration_similarity(&self) -> PathBuf {
+        self.root.join("calibration_similarity.txt")
+    }
+
+    /// The feature database of the training images.
+    pub fn db(&self) -> PathBuf {
+        self.root.join("db.safetensors")
+    }
+
+    /// The DFNet model folder.
+    pub fn dfnet_model(&self) -> PathBuf {
+        self.root.join("dfnet")
+    }
+
+    /// The ground truth of the refined (evaluated) queries.
+    pub fn eval_gt(&self) -> PathBuf {
+        self.root.join("eval_gt.txt")
+    }
+
+    /// The retrieval fallback's starting poses.
+    pub fn fallback_starts(&self) -> PathBuf {
+        self.root.join("fallback.txt")
+    }
+
+    /// The feature field folder.
+    pub fn field(&self) -> PathBuf {
+        self.root.join("field")
+    }
+
+    /// The figures' PNG and SVG files.
+    pub fn figures(&self) -> PathBuf {
+        self.root.join("figures")
+    }
+
+    /// γ chosen on the calibration sequence.
+    pub fn gamma_auto(&self) -> PathBuf {
+        self.root.join("gamma_auto.json")
+    }
+
+    /// Error against refinement iterations.
+    pub fn iterations(&self) -> PathBuf {
+        self.root.join("iterations.json")
+    }
+
+    /// The PoseNet model folder (E and the built-in APR).
+    pub fn model(&self) -> PathBuf {
+        self.root.join("model")
+    }
+
+    /// The MS-Transformer model folder.
+    pub fn mstransformer_model(&self) -> PathBuf {
+        self.root.join("mstransformer")
+    }
+
+    /// The built-in PoseNet's poses (beside another APR's).
+    pub fn posenet_predictions(&self) -> PathBuf {
+        self.root.join("posenet.txt")
+    }
+
+    /// MS-Transformer's predicted scene per test image.
+    pub fn predicted_scenes(&self) -> PathBuf {
+        self.root.join("predictions.scenes.txt")
+    }
+
+    /// The APR's poses of the test images.
+    pub fn predictions(&self) -> PathBuf {
+        self.root.join("predictions.txt")
+    }
+
+    /// The self-contained HTML report.
+    pub fn report(&self) -> PathBuf {
+        self.root.join("report.html")
+    }
+
+    /// The risk–coverage curve.
+    pub fn risk_coverage(&self) -> PathBuf {
+        self.root.join("risk_coverage.json")
+    }
+
+    /// The generated scenes' folder (multi-scene).
+    pub fn scenes(&self) -> PathBuf {
+        self.root.join("scenes")
+    }
+
+    /// S of every test image.
+    pub fn similarity(&self) -> PathBuf {
+        self.root.join("similarity.txt")
+    }
+
+    /// Neighbour counts and best matches per test image.
+    pub fn similarity_details(&self) -> PathBuf {
+        self.root.join("similarity_details.csv")
+    }
+
+    /// Every number of the demo.
+    pub fn summary(&self) -> PathBuf {
+        self.root.join("summary.json")
+    }
+
+    /// The γ sweep.
+    pub fn sweep(&self) -> PathBuf {
+        self.root.join("sweep.json")
+    }
+
+    /// E's embeddings of the test images.
+    pub fn test_features(&self) -> PathBuf {
+        self.root.join("test_features.npy")
+    }
+
+    /// The test images' ground-truth poses.
+    pub fn test_gt(&self) -> PathBuf {
+        self.root.join("test_gt.txt")
+    }
+
+    /// The training images' ground-truth poses.
+    pub fn train_gt(&self) -> PathBuf {
+        self.root.join("train_gt.txt")
     }
 }
 
@@ -144,8 +281,8 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
     if let Some(n) = a.epochs {
         anyhow::ensure!(n >= 1, "--epochs must be at least 1");
     }
-    if let Some(grid) = &a.grid {
-        plan = plan.with_grid(crate::refine::parse_grid(grid)?);
+    if let Some(grid) = a.grid {
+        plan = plan.with_grid(grid);
     }
     if let Some(samples) = a.samples {
         anyhow::ensure!(samples >= 2, "--samples must be at least 2");
@@ -158,8 +295,8 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
         );
         let ds = crate::dataset::open_checked(root, &a.read.options()?)?;
         plan = plan.on_dataset(root.clone(), a.read.clone(), &ds);
-        if let Some(grid) = &a.grid {
-            plan = plan.with_grid(crate::refine::parse_grid(grid)?);
+        if let Some(grid) = a.grid {
+            plan = plan.with_grid(grid);
         }
     }
     let d = DemoPaths {
@@ -170,11 +307,11 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
     let (outcome, report) = match a.apr {
         AprKind::Posenet => {
             let summary = run_one(&d, &plan, a.gpu, a.overwrite)?;
-            (DemoOutcome::Room(Box::new(summary)), d.p("report.html"))
+            (DemoOutcome::Room(Box::new(summary)), d.report())
         }
         AprKind::Dfnet => {
             let summary = run_dfnet(&d, &plan, a.gpu, a.overwrite)?;
-            (DemoOutcome::Room(Box::new(summary)), d.p("report.html"))
+            (DemoOutcome::Room(Box::new(summary)), d.report())
         }
         AprKind::Mstransformer => {
             let mut plan = MsDemoPlan::new(a.quick, plan);
@@ -183,7 +320,7 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
                 plan.ms_epochs = n;
             }
             let summary = multi::run(&d, &plan, a.gpu, a.overwrite)?;
-            (DemoOutcome::Scenes(Box::new(summary)), d.p("report.html"))
+            (DemoOutcome::Scenes(Box::new(summary)), d.report())
         }
     };
     crate::memory::next_stage(None);
@@ -211,7 +348,7 @@ fn scene_and_e(
             (root.clone(), ds)
         }
         None => {
-            let room = d.p(name);
+            let room = d.sub(name);
             stage(
                 1,
                 total,
@@ -227,7 +364,7 @@ fn scene_and_e(
         total,
         "training the PoseNet (E and the APR) on the pretrained Lite0 backbone",
     );
-    let model = d.p("model");
+    let model = d.model();
     learn::run_train(plan.train(room.clone(), model.clone(), gpu, ow))?;
     Ok((room, ds, model))
 }
@@ -260,7 +397,7 @@ fn run_one(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<DemoSu
         total,
         "APR predictions and query embeddings for the test images",
     );
-    predict_with_e(&room, plan, &model, &d.p("predictions.txt"), d, gpu, ow)?;
+    predict_with_e(&room, plan, &model, &d.predictions(), d, gpu, ow)?;
     let label = dataset_label(plan);
     let scene = SceneStages {
         dir: d,
@@ -284,7 +421,7 @@ fn run_dfnet(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<Demo
     let total = 13 + plan.fallback as usize;
     let (room, ds, model) = scene_and_e(d, plan, total, gpu, ow)?;
     stage(3, total, "E's poses and embeddings of the test images");
-    predict_with_e(&room, plan, &model, &d.p("posenet.txt"), d, gpu, ow)?;
+    predict_with_e(&room, plan, &model, &d.posenet_predictions(), d, gpu, ow)?;
     stage(
         4,
         total,
@@ -300,7 +437,7 @@ fn run_dfnet(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<Demo
             "training DFNet: pose loss, the field's synthetic views, feature matching on the test images"
         },
     );
-    let dfnet = d.p("dfnet");
+    let dfnet = d.dfnet_model();
     let train = plan.train_dfnet(room.clone(), field, dfnet.clone(), gpu, ow);
     let r = &plan.dfnet;
     let setup = format!(
@@ -321,15 +458,7 @@ fn run_dfnet(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<Demo
     );
     learn::run_train(train)?;
     stage(6, total, "DFNet's poses of the test images");
-    predict_test(
-        &room,
-        &plan.read,
-        &dfnet,
-        &d.p("predictions.txt"),
-        None,
-        gpu,
-        ow,
-    )?;
+    predict_test(&room, &plan.read, &dfnet, &d.predictions(), None, gpu, ow)?;
     let label = dataset_label(plan);
     let scene = SceneStages {
         dir: d,
@@ -353,7 +482,7 @@ fn train_field(
     model: &Path,
     ow: bool,
 ) -> Result<PathBuf> {
-    let field = d.p("field");
+    let field = d.field();
     refine::run_field(refine::FieldCommand::Train(plan.field(
         dataset.to_path_buf(),
         model.to_path_buf(),
@@ -374,7 +503,7 @@ fn predict_with_e(
     gpu: bool,
     ow: bool,
 ) -> Result<()> {
-    let embeddings = d.p("test_features.npy");
+    let embeddings = d.test_features();
     predict_test(
         dataset,
         &plan.read,
@@ -449,15 +578,15 @@ impl SceneStages<'_> {
     ) -> Result<Evaluation> {
         let d = self.dir;
         let (model, dataset) = (self.model.to_path_buf(), self.dataset.to_path_buf());
-        write_split(&ds.test, &d.p("test_gt.txt"))?;
-        write_split(&ds.train, &d.p("train_gt.txt"))?;
-        let pred = d.p("predictions.txt");
+        write_split(&ds.test, &d.test_gt())?;
+        write_split(&ds.train, &d.train_gt())?;
+        let pred = d.predictions();
         stage(
             first,
             total,
             "feature database of the training images, and similarity scores S",
         );
-        let dbf = d.p("db.safetensors");
+        let dbf = d.db();
         db::run(db::DbCommand::Build(db::BuildArgs {
             poses: None,
             model: Some(model.clone()),
@@ -475,17 +604,17 @@ impl SceneStages<'_> {
             scene: Some(self.dataset_label.into()),
             overwrite: ow,
         }))?;
-        let simi = d.p("similarity.txt");
+        let simi = d.similarity();
         score::run(score::ScoreArgs {
             db: dbf,
             predictions: pred.clone(),
-            features: Some(d.p("test_features.npy")),
+            features: Some(d.test_features()),
             features_dir: None,
             dth: plan.dth,
             max_angle: None,
             out: simi.clone(),
-            details: Some(d.p("similarity_details.csv")),
-            fallback: plan.fallback.then(|| d.p("fallback.txt")),
+            details: Some(d.similarity_details()),
+            fallback: plan.fallback.then(|| d.fallback_starts()),
             fallback_gamma: plan.fallback.then_some(plan.gamma),
             overwrite: ow,
         })?;
@@ -502,7 +631,7 @@ impl SceneStages<'_> {
             field,
             dataset,
             predictions: pred,
-            out_dir: d.p("refine"),
+            out_dir: d.refine().0,
         };
         let refine_args =
             |similarity: Option<PathBuf>, schedule| plan.refine(&inputs, similarity, schedule, ow);
@@ -544,8 +673,8 @@ impl SceneStages<'_> {
                 "refining from the retrieval fallback's starts (S < γ: the most similar training image's pose): ≤ 50 steps, the hierarchical and the escalating schedule",
             );
             let fallback = RefineInputs {
-                predictions: d.p("fallback.txt"),
-                out_dir: d.p("refine_fallback"),
+                predictions: d.fallback_starts(),
+                out_dir: d.refine_fallback().0,
                 ..inputs.clone()
             };
             // The same three runs as from the APR's poses: uniform, hierarchical, escalating.
@@ -616,7 +745,7 @@ fn calibrate(
     ow: bool,
 ) -> Result<GammaChoice> {
     let cal = CalibrationDir::of(model);
-    let cal_db = d.p("calibration_db.safetensors");
+    let cal_db = d.calibration_db();
     db::run(db::DbCommand::Build(db::BuildArgs {
         poses: Some(cal.others_gt()),
         model: None,
@@ -634,7 +763,7 @@ fn calibrate(
         scene: Some(format!("{scene} without its last training sequence")),
         overwrite: ow,
     }))?;
-    let cal_simi = d.p("calibration_similarity.txt");
+    let cal_simi = d.calibration_similarity();
     score::run(score::ScoreArgs {
         db: cal_db,
         predictions: cal.holdout_predictions(),
@@ -648,7 +777,7 @@ fn calibrate(
         fallback_gamma: None,
         overwrite: ow,
     })?;
-    let out = d.p("gamma_auto.json");
+    let out = d.gamma_auto();
     gamma::run(gamma::GammaArgs {
         gt: cal.holdout_gt(),
         predictions: cal.holdout_predictions(),

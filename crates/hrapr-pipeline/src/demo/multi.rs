@@ -226,7 +226,7 @@ pub(crate) fn run(
     ow: bool,
 ) -> Result<MultiSceneSummary> {
     let total = 4;
-    let data = d.p("scenes");
+    let data = d.scenes();
     stage(
         1,
         total,
@@ -242,14 +242,14 @@ pub(crate) fn run(
     );
     for (name, _) in &scenes {
         tracing::info!("{name}: E");
-        let sd = DemoPaths { root: d.p(name) };
-        let model = sd.p("model");
+        let sd = DemoPaths { root: d.sub(name) };
+        let model = sd.model();
         learn::run_train(plan.scene.train(data.join(name), model.clone(), gpu, ow))?;
         predict_with_e(
             &data.join(name),
             &plan.scene,
             &model,
-            &sd.p("posenet.txt"),
+            &sd.posenet_predictions(),
             &sd,
             gpu,
             ow,
@@ -264,7 +264,7 @@ pub(crate) fn run(
         total,
         "training MS-Transformer over every scene, and its poses of each scene's test images",
     );
-    let ms = d.p("mstransformer");
+    let ms = d.mstransformer_model();
     learn::run_train(plan.train(data.clone(), ms.clone(), gpu, ow))?;
     for (name, _) in &scenes {
         learn::run_predict(learn::InferArgs {
@@ -274,7 +274,7 @@ pub(crate) fn run(
             dataset: data.clone(),
             read: Default::default(),
             split: learn::SplitArg::Test,
-            out: d.p(name).join("predictions.txt"),
+            out: d.sub(name).join("predictions.txt"),
             embeddings: None,
             batch: 16,
             gpu,
@@ -301,7 +301,7 @@ pub(crate) fn run(
     let mut per_scene = Vec::with_capacity(scenes.len());
     for (i, (name, ds)) in scenes.iter().enumerate() {
         tracing::info!("scene {}/{}: {name}", i + 1, scenes.len());
-        let sd = DemoPaths { root: d.p(name) };
+        let sd = DemoPaths { root: d.sub(name) };
         let dataset = data.join(name);
         let label = format!("synthetic {name} scene");
         let stages = SceneStages {
@@ -309,7 +309,7 @@ pub(crate) fn run(
             dataset: &dataset,
             scene: name,
             dataset_label: &label,
-            model: &sd.p("model"),
+            model: &sd.model(),
             apr_kind: AprKind::Mstransformer,
             apr: "MS-Transformer",
             apr_setup: Some(apr_setup.clone()),
@@ -317,7 +317,7 @@ pub(crate) fn run(
         };
         let summary = stages.run(&plan.scene, ds, (1, 7), ow)?.summary;
         let posenet = posenet_metrics(&sd)?;
-        let (scene_accuracy, test_images) = scene_accuracy(&sd.p("predictions.scenes.txt"), name)?;
+        let (scene_accuracy, test_images) = scene_accuracy(&sd.predicted_scenes(), name)?;
         per_scene.push(SceneSummary {
             name: name.clone(),
             posenet,
@@ -329,10 +329,10 @@ pub(crate) fn run(
     let pooled = pooled(d, &scenes, plan.scene.gamma)?;
     let summary = MultiSceneSummary::of(per_scene, pooled, plan)?;
     hrapr_io::atomic::write_bytes_atomically(
-        &d.p("summary.json"),
+        &d.summary(),
         serde_json::to_string_pretty(&summary)?,
     )?;
-    write_report(&d.p("report.html"), &summary)?;
+    write_report(&d.report(), &summary)?;
     Ok(summary)
 }
 
@@ -340,14 +340,14 @@ pub(crate) fn run(
 fn pooled(d: &DemoPaths, scenes: &[(String, Dataset)], gamma: f64) -> Result<Pooled> {
     let (mut all, mut kept) = (Vec::new(), Vec::new());
     for (name, _) in scenes {
-        let sd = DemoPaths { root: d.p(name) };
-        let poses = read_pose_file(&sd.p("predictions.txt"))?;
-        let scores = read_similarity_file(&sd.p("similarity.txt"))?;
-        for g in read_pose_file(&sd.p("eval_gt.txt"))?.iter() {
+        let sd = DemoPaths { root: d.sub(name) };
+        let poses = read_pose_file(&sd.predictions())?;
+        let scores = read_similarity_file(&sd.similarity())?;
+        for g in read_pose_file(&sd.eval_gt())?.iter() {
             let p = poses.get(&g.name).with_context(|| {
                 format!(
                     "{} has no pose for `{}`",
-                    sd.p("predictions.txt").display(),
+                    sd.predictions().display(),
                     g.name
                 )
             })?;

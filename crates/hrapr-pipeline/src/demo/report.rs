@@ -3,7 +3,7 @@
 //! figure beside it.
 
 use super::summary::{RowKind, SummaryRow};
-use super::{DemoPlan, DemoSummary};
+use super::{DemoPaths, DemoPlan, DemoSummary};
 use anyhow::Result;
 use base64::Engine as _;
 use hrapr_eval::iterations::GroupCurve;
@@ -74,6 +74,13 @@ pub struct Labels<'a> {
     pub apr_setup: Option<String>,
 }
 
+/// The demo folder at `root`.
+fn paths(root: &Path) -> DemoPaths {
+    DemoPaths {
+        root: root.to_path_buf(),
+    }
+}
+
 /// Writes `report.html` and the figures' PNG/SVG files into `root`.
 #[allow(clippy::too_many_arguments)]
 pub fn write(
@@ -86,9 +93,9 @@ pub fn write(
     coverage: &[CoveragePoint],
     curves: &[GroupCurve],
 ) -> Result<()> {
-    let preds = read_pose_file(&root.join("predictions.txt"))?;
-    let simi = read_similarity_file(&root.join("similarity.txt"))?;
-    let figs = root.join("figures");
+    let preds = read_pose_file(&paths(root).predictions())?;
+    let simi = read_similarity_file(&paths(root).similarity())?;
+    let figs = paths(root).figures();
     std::fs::create_dir_all(&figs)?;
 
     let sweep_fig = SweepFigure {
@@ -382,7 +389,7 @@ pub fn write(
     // Strip of queries and their best matches (Fig. 6).
     s += &strip(root, ds, plan)?;
     // Field curves.
-    let curves_svg = root.join("field").join("curves.svg");
+    let curves_svg = paths(root).field().join("curves.svg");
     if let Ok(svg) = std::fs::read_to_string(&curves_svg) {
         s += "<h2>Feature field training</h2><p>PSNR of rendered colours (higher is better) and L1 error of rendered features (lower is better) per training batch.</p>\n";
         s += &svg;
@@ -390,7 +397,7 @@ pub fn write(
     s += "<h2>Files</h2><p>Everything above comes from files in this folder: <code>summary.json</code> (every number), <code>predictions.txt</code>, \
           <code>similarity.txt</code>, <code>refine/refined_N.txt</code>, <code>refine/hierarchical.txt</code>, and <code>figures/*.png|svg</code>. \
           Rerun <code>hrapr demo</code> to reuse them, or with <code>--overwrite</code> to redo them.</p></body></html>\n";
-    let page = root.join("report.html");
+    let page = paths(root).report();
     hrapr_io::atomic::write_bytes_atomically(&page, s)?;
     Ok(())
 }
@@ -399,7 +406,7 @@ pub fn write(
 /// non-zero scores.
 fn strip(root: &Path, ds: &Dataset, plan: &DemoPlan) -> Result<String> {
     let mut rows: Vec<(String, f64, String)> =
-        read_similarity_details(&root.join("similarity_details.csv"))?
+        read_similarity_details(&paths(root).similarity_details())?
             .into_iter()
             .filter_map(|d| d.best_match.map(|b| (d.name, d.score, b)))
             .collect();
@@ -407,7 +414,7 @@ fn strip(root: &Path, ds: &Dataset, plan: &DemoPlan) -> Result<String> {
     let mut pick: Vec<&(String, f64, String)> = rows.iter().take(3).collect();
     pick.extend(rows.iter().rev().take(3).rev());
     pick.dedup_by(|a, b| a.0 == b.0);
-    let preds = read_pose_file(&root.join("predictions.txt"))?;
+    let preds = read_pose_file(&paths(root).predictions())?;
     let mut s = String::from("<h2>Queries and their best database matches (paper Fig. 6)</h2><p>Each pair: the query image (left) and the training image \
         with the highest similarity among those within d<sub>th</sub> of the predicted position (right). A high S means the prediction lands \
         where the scene looks like the query.</p><div class=\"strip\">\n");

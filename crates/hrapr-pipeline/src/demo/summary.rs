@@ -6,6 +6,7 @@ use crate::eval;
 use crate::gamma::GammaArg;
 use crate::learn::AprKind;
 use crate::refine::RefineRecord;
+use crate::refine_dir::{LiveRun, RefineDir};
 use anyhow::{Context, Result};
 use hrapr_eval::auroc::auroc;
 use hrapr_eval::gamma::{choose_gamma, GammaChoice};
@@ -284,14 +285,11 @@ pub(crate) fn evaluate(
     steps: &[usize],
     gamma_auto: GammaChoice,
 ) -> Result<Evaluation> {
-    let rdir = d.p("refine");
-    let refined: Vec<(u32, PathBuf)> = steps
-        .iter()
-        .map(|n| (*n as u32, rdir.join(format!("refined_{n}.txt"))))
-        .collect();
+    let rdir = d.refine();
+    let refined: Vec<(u32, PathBuf)> = steps.iter().map(|&n| (n as u32, rdir.uniform(n))).collect();
     // Evaluate the refined queries (all, unless the plan limits them).
-    let live = read_pose_file(&rdir.join("hierarchical.txt"))?;
-    let gt_all = read_pose_file(&d.p("test_gt.txt"))?;
+    let live = read_pose_file(&rdir.live(LiveRun::Hierarchical))?;
+    let gt_all = read_pose_file(&d.test_gt())?;
     let gt_sub = PoseList::from_entries(
         gt_all
             .iter()
@@ -299,12 +297,12 @@ pub(crate) fn evaluate(
             .cloned(),
     )
     .map_err(|n| anyhow::anyhow!("duplicate `{n}`"))?;
-    let gt_path = d.p("eval_gt.txt");
+    let gt_path = d.eval_gt();
     write_pose_file(&gt_path, &gt_sub)?;
     let args = eval::EvalArgs {
         gt: gt_path.clone(),
-        predictions: d.p("predictions.txt"),
-        similarity: Some(d.p("similarity.txt")),
+        predictions: d.predictions(),
+        similarity: Some(d.similarity()),
         gamma: GammaArg::Value(plan.gamma),
         calibration: None,
         refined: refined.clone(),
@@ -335,22 +333,21 @@ pub(crate) fn evaluate(
         }
         Metrics::from_errors(&errs).context("no query to evaluate")
     };
-    // A run's poses (`<name>.txt`) and record (`<record>.json`), as a row with the steps it
-    // spent.
-    let run_row =
-        |dir: &std::path::Path, name: &str, record: &str| -> Result<(MethodRow, RefineRecord)> {
-            let metrics = metrics_of(&dir.join(format!("{name}.txt")))?;
-            let record = RefineRecord::read(&dir.join(format!("{record}.json")))?;
-            let row = MethodRow {
-                metrics,
-                avg_steps: record.avg_steps,
-            };
-            Ok((row, record))
+    // A run's poses and record, as a row with the steps it spent.
+    let run_row = |poses: PathBuf, record: PathBuf| -> Result<(MethodRow, RefineRecord)> {
+        let metrics = metrics_of(&poses)?;
+        let record = RefineRecord::read(&record)?;
+        let row = MethodRow {
+            metrics,
+            avg_steps: record.avg_steps,
         };
-    let (hier_row, hier_json) = run_row(&rdir, "hierarchical", "hierarchical")?;
-    let (esc_row, esc_json) = run_row(&rdir, "escalate", "escalate")?;
+        Ok((row, record))
+    };
+    let live_row = |dir: &RefineDir, run: LiveRun| run_row(dir.live(run), dir.live_record(run));
+    let (hier_row, hier_json) = live_row(&rdir, LiveRun::Hierarchical)?;
+    let (esc_row, esc_json) = live_row(&rdir, LiveRun::Escalate)?;
     let fallback = if plan.fallback {
-        let fdir = d.p("refine_fallback");
+        let fdir = d.refine_fallback();
         // `hrapr score --fallback` moved exactly the queries the rule calls unreliable.
         let retrieved = scene
             .scores
@@ -361,18 +358,18 @@ pub(crate) fn evaluate(
             .count();
         Some(FallbackRows {
             retrieved,
-            starts: metrics_of(&d.p("fallback.txt"))?,
-            uniform_50: run_row(&fdir, "refined_50", "refine")?.0,
-            hierarchical: run_row(&fdir, "hierarchical", "hierarchical")?.0,
-            escalate: run_row(&fdir, "escalate", "escalate")?.0,
+            starts: metrics_of(&d.fallback_starts())?,
+            uniform_50: run_row(fdir.uniform(50), fdir.uniform_record())?.0,
+            hierarchical: live_row(&fdir, LiveRun::Hierarchical)?.0,
+            escalate: live_row(&fdir, LiveRun::Escalate)?.0,
         })
     } else {
         None
     };
-    let uni_json = RefineRecord::read(&rdir.join("refine.json"))?;
+    let uni_json = RefineRecord::read(&rdir.uniform_record())?;
     // The score's quality (AUROC, γ sweep, near/far) over every test query, refined or not.
     let all = eval::load(&eval::EvalArgs {
-        gt: d.p("test_gt.txt"),
+        gt: d.test_gt(),
         refined: Vec::new(),
         ..args.clone()
     })?;
@@ -416,14 +413,11 @@ pub(crate) fn evaluate(
     let sweep_points = sweep(&all, &gamma_grid(100));
     let c = curves(&scene, plan.gamma);
     let write_json =
-        |name: &str, text: String| hrapr_io::atomic::write_bytes_atomically(&d.p(name), text);
-    write_json("sweep.json", serde_json::to_string_pretty(&sweep_points)?)?;
+        |path: PathBuf, text: String| hrapr_io::atomic::write_bytes_atomically(&path, text);
+    write_json(d.sweep(), serde_json::to_string_pretty(&sweep_points)?)?;
     let coverage = risk_coverage(&scores, &all_errors);
-    write_json(
-        "risk_coverage.json",
-        serde_json::to_string_pretty(&coverage)?,
-    )?;
-    write_json("iterations.json", serde_json::to_string_pretty(&c)?)?;
+    write_json(d.risk_coverage(), serde_json::to_string_pretty(&coverage)?)?;
+    write_json(d.iterations(), serde_json::to_string_pretty(&c)?)?;
     let hindsight = choose_gamma(&scores, &all_errors);
     let mut gamma_rows = Vec::new();
     for (label, g) in [
@@ -489,7 +483,7 @@ pub(crate) fn evaluate(
         plan: plan.clone(),
     };
     let text = serde_json::to_string_pretty(&summary)?;
-    write_json("summary.json", text)?;
+    write_json(d.summary(), text)?;
     Ok(Evaluation {
         summary,
         sweep: sweep_points,
@@ -500,8 +494,8 @@ pub(crate) fn evaluate(
 
 /// E's own poses (`posenet.txt`) on the queries the scene's summary evaluates (`eval_gt.txt`).
 pub(crate) fn posenet_metrics(sd: &DemoPaths) -> Result<Metrics> {
-    let poses = read_pose_file(&sd.p("posenet.txt"))?;
-    let gt = read_pose_file(&sd.p("eval_gt.txt"))?;
+    let poses = read_pose_file(&sd.posenet_predictions())?;
+    let gt = read_pose_file(&sd.eval_gt())?;
     let errors = gt
         .iter()
         .map(|g| {
@@ -511,7 +505,7 @@ pub(crate) fn posenet_metrics(sd: &DemoPaths) -> Result<Metrics> {
                 .with_context(|| {
                     format!(
                         "{} has no pose for `{}`",
-                        sd.p("posenet.txt").display(),
+                        sd.posenet_predictions().display(),
                         g.name
                     )
                 })
