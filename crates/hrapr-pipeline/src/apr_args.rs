@@ -8,6 +8,7 @@ use crate::util::{given, Record};
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use hrapr_io::dataset::DatasetSplit;
+use hrapr_learn::data::ImageTransform;
 use hrapr_learn::efficientnet::EfficientNetKind;
 use hrapr_learn::weights::{cache_dir, fetch_lite0};
 use std::path::{Path, PathBuf};
@@ -139,13 +140,13 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = -3.0, allow_hyphen_values = true)]
     pub sq: f32,
     /// Shorter image side after resizing.
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = ImageTransform::default().resize_short)]
     pub resize: u32,
     /// Side of the square crop fed to the network.
-    #[arg(long, default_value_t = 224)]
+    #[arg(long, default_value_t = ImageTransform::default().crop)]
     pub crop: u32,
     /// Colour jitter strength (0 turns it off).
-    #[arg(long, default_value_t = 0.3)]
+    #[arg(long, default_value_t = ImageTransform::default().jitter)]
     pub jitter: f32,
     /// Frozen and partial modes: augmented views cached per training image besides the
     /// centred one [default: 2; dfnet 0, whose synthetic views add other poses instead].

@@ -28,7 +28,7 @@ pub struct EvalArgs {
     pub similarity: Option<PathBuf>,
     /// Similarity threshold γ: S ≥ γ is reliable; `auto`: the γ that `hrapr gamma` chose on
     /// calibration queries, read from --calibration.
-    #[arg(long, default_value = "0.95")]
+    #[arg(long, default_value_t = GammaArg::Value(Hierarchical::INDOOR.gamma))]
     pub gamma: GammaArg,
     /// With --gamma auto: the choice written by `hrapr gamma --out`.
     #[arg(long)]

@@ -258,7 +258,7 @@ pub struct RefineArgs {
     pub similarity: Option<PathBuf>,
     /// γ of the hierarchical schedule; `auto`: the γ that `hrapr gamma` chose on calibration
     /// queries, read from --calibration.
-    #[arg(long, default_value = "0.95")]
+    #[arg(long, default_value_t = GammaArg::Value(Hierarchical::INDOOR.gamma))]
     pub gamma: GammaArg,
     /// With --gamma auto: the choice written by `hrapr gamma --out`.
     #[arg(long)]
@@ -303,10 +303,10 @@ pub struct RefineArgs {
     pub lr_translation: Option<f64>,
     /// Coarse-to-fine: blur both feature maps by a Gaussian of this many render-grid pixels at
     /// the first step, falling linearly to none after --blur-steps steps (0: off, as NeFeS).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = PoseModeConfig::indoor().blur_sigma)]
     pub blur_sigma: f64,
     /// Steps over which the blur falls to none.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = PoseModeConfig::indoor().blur_steps)]
     pub blur_steps: usize,
     /// Pose optimiser: `adam` (NeFeS: --lr-rotation/--lr-translation per step) or `lm`
     /// (Levenberg–Marquardt on the least-squares form of the loss, steps clipped to
@@ -321,7 +321,7 @@ pub struct RefineArgs {
     pub max_translation_step: f64,
     /// Stop a query early once its pose moved less than --stop-translation and
     /// --stop-rotation over this many steps (after the blur has faded); 0: never.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = PoseModeConfig::indoor().stop_patience)]
     pub stop_patience: usize,
     /// Translation under which a pose counts as still (m).
     #[arg(long, default_value_t = PoseModeConfig::STOP_TRANSLATION)]

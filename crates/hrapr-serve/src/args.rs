@@ -343,7 +343,7 @@ impl ServeArgs {
 }
 
 /// γ when neither a flag nor the refine settings give one: the low end of the paper's range.
-pub const DEFAULT_GAMMA: f64 = 0.95;
+pub const DEFAULT_GAMMA: f64 = Hierarchical::INDOOR.gamma;
 
 fn set_gamma(schedule: &mut RefineSchedule, gamma: f64) {
     match schedule {
