@@ -66,7 +66,8 @@ pub struct ServeArgs {
     /// d_th, γ and escalating schedule (`refine/escalate.json`); other flags override.
     #[arg(long)]
     pub demo: Option<PathBuf>,
-    /// Trained PoseNet model folder (E and the APR, `hrapr train`).
+    /// Trained model folder: a PoseNet (E and the APR, `hrapr train`) or a DFNet (`hrapr train
+    /// --apr dfnet`, with --extractor).
     #[arg(long, conflicts_with = "onnx")]
     pub model: Option<PathBuf>,
     /// An APR exported to ONNX instead of --model (read with the `hrapr predict --onnx` flags);
@@ -76,8 +77,9 @@ pub struct ServeArgs {
     /// With --onnx: how to feed and read the graph.
     #[command(flatten)]
     pub onnx_io: OnnxArgs,
-    /// With --onnx: a PoseNet model folder whose E gives the embeddings S needs.
-    #[arg(long, requires = "onnx")]
+    /// With --onnx or a DFNet --model: a PoseNet model folder whose E gives the embeddings S
+    /// needs.
+    #[arg(long)]
     pub extractor: Option<PathBuf>,
     /// The feature database (`hrapr db build`).
     #[arg(long)]
@@ -150,6 +152,7 @@ pub struct ServeArgs {
 /// What a demo's folder holds for the service (its plan's values in `summary.json`).
 struct DemoFolder {
     model: PathBuf,
+    extractor: Option<PathBuf>,
     db: PathBuf,
     field: PathBuf,
     dataset: PathBuf,
@@ -176,12 +179,14 @@ impl DemoFolder {
                 .get(key)
                 .with_context(|| format!("{}: no `{key}`", path.display()))
         };
-        if field("apr")?.as_str() != Some("posenet") {
-            bail!(
-                "{}: a demo of another APR; --demo serves the PoseNet demos (give --onnx for others)",
+        let (model, extractor) = match field("apr")?.as_str() {
+            Some("posenet") => (d.model(), None),
+            Some("dfnet") => (d.dfnet_model(), Some(d.model())),
+            _ => bail!(
+                "{}: a demo of another APR; --demo serves the PoseNet and DFNet demos (give --onnx for others)",
                 dir.display()
-            );
-        }
+            ),
+        };
         let scene = field("scene")?
             .as_str()
             .with_context(|| format!("{}: `scene` is not a string", path.display()))?;
@@ -190,7 +195,8 @@ impl DemoFolder {
             .and_then(|v| v.as_f64())
             .with_context(|| format!("{}: no number `plan.dth`", path.display()))?;
         Ok(DemoFolder {
-            model: d.model(),
+            model,
+            extractor,
             db: d.db(),
             field: d.field(),
             dataset: d.sub(scene),
@@ -222,8 +228,11 @@ impl ServeArgs {
     pub fn resolve(mut self) -> Result<(LocalizerSettings, Limits, SocketAddr)> {
         if let Some(dir) = self.demo.clone() {
             let demo = DemoFolder::read(&dir)?;
-            if self.onnx.is_none() {
-                self.model.get_or_insert(demo.model);
+            if self.onnx.is_none() && self.model.is_none() {
+                self.model = Some(demo.model);
+                if self.extractor.is_none() {
+                    self.extractor = demo.extractor;
+                }
             }
             self.db.get_or_insert(demo.db);
             self.dth.get_or_insert(demo.dth);
@@ -268,12 +277,27 @@ impl ServeArgs {
     fn apr(&self) -> Result<AprSource> {
         match (&self.model, &self.onnx) {
             (Some(model), None) => {
-                if DfModelDir::is_dfnet(model) || MsModel::is_model_dir(model) {
+                if MsModel::is_model_dir(model) {
                     bail!(
-                        "{}: a DFNet or MS-Transformer model folder; `hrapr serve --model` serves \
-                         PoseNet folders (E and the APR); serve another APR as --onnx",
+                        "{}: an MS-Transformer model folder; `hrapr serve --model` serves PoseNet \
+                         and DFNet folders; serve MS-Transformer as --onnx",
                         model.display()
                     );
+                }
+                if DfModelDir::is_dfnet(model) {
+                    let extractor = self.extractor.clone().with_context(|| {
+                        format!(
+                            "{}: a DFNet gives poses only: give --extractor MODEL (a PoseNet folder) for S",
+                            model.display()
+                        )
+                    })?;
+                    return Ok(AprSource::DfNet {
+                        model: model.clone(),
+                        extractor,
+                    });
+                }
+                if self.extractor.is_some() {
+                    bail!("--extractor is for --onnx and DFNet models: a PoseNet is its own E");
                 }
                 Ok(AprSource::PoseNet(model.clone()))
             }

@@ -4,8 +4,12 @@
 
 use anyhow::{Context, Result};
 use hrapr_geometry::Pose;
+use hrapr_geometry::{Camera, Intrinsics};
+use hrapr_io::dataset::DatasetFrame;
 use hrapr_io::dataset::DatasetOptions;
+use hrapr_learn::dfnet::train::DfModel;
 use hrapr_learn::tract::TractPoseNet;
+use hrapr_learn::train::Progress;
 use hrapr_onnx::{OnnxConfig, OnnxModel};
 use hrapr_refine::field_dir::LoadedField;
 use hrapr_refine::refine::{FieldRefiner, PoseModeConfig, Query, Refiner};
@@ -14,6 +18,7 @@ use hrapr_uncertainty::schedule::{reliable, RefineSchedule};
 use hrapr_uncertainty::{FeatureDb, ScoreConfig, SimilarityScorer};
 use image::RgbImage;
 use std::path::PathBuf;
+use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 /// Where the APR (and E) come from.
@@ -21,6 +26,13 @@ use std::time::{Duration, Instant};
 pub enum AprSource {
     /// A PoseNet model folder: E and the APR in one pass.
     PoseNet(PathBuf),
+    /// A DFNet model folder; embeddings from a PoseNet folder's E.
+    DfNet {
+        /// The DFNet folder (`hrapr train --apr dfnet`).
+        model: PathBuf,
+        /// The PoseNet folder whose E gives the embeddings.
+        extractor: PathBuf,
+    },
     /// An ONNX APR; embeddings from its embedding output or from a PoseNet folder's E.
     Onnx {
         /// The graph.
@@ -148,6 +160,12 @@ pub enum ServeError {
 
 enum Apr {
     PoseNet(TractPoseNet),
+    /// DFNet predicts through the same code as `hrapr predict` (its cache of the backbone's
+    /// fixed part over image files), one batch at a time.
+    DfNet {
+        model: Box<Mutex<DfModel>>,
+        extractor: Box<TractPoseNet>,
+    },
     Onnx {
         model: Box<OnnxModel>,
         extractor: Option<TractPoseNet>,
@@ -275,6 +293,10 @@ impl Localizer {
                 let inf = model.infer_images(images)?;
                 Ok((inf.poses, inf.embeddings))
             }
+            Apr::DfNet { model, extractor } => {
+                let poses = dfnet_poses(model, images)?;
+                Ok((poses, extractor.infer_images(images)?.embeddings))
+            }
             Apr::Onnx { model, extractor } => {
                 let out = hrapr_onnx::multithreaded(|| model.run(images))?;
                 let poses = out.poses.context("the ONNX graph gave no poses")?;
@@ -363,6 +385,25 @@ fn load_apr(source: &AprSource) -> Result<(Apr, String)> {
             let what = format!("PoseNet {} (E and the APR)", dir.display());
             Ok((Apr::PoseNet(model), what))
         }
+        AprSource::DfNet { model, extractor } => {
+            let device = hrapr_learn::device::select(false)?;
+            let net = DfModel::load(model, &device)
+                .with_context(|| format!("loading the DFNet {}", model.display()))?;
+            let e = TractPoseNet::load(extractor)
+                .with_context(|| format!("loading the extractor {}", extractor.display()))?;
+            let what = format!(
+                "DFNet {} with E from {}",
+                model.display(),
+                extractor.display()
+            );
+            Ok((
+                Apr::DfNet {
+                    model: Box::new(Mutex::new(net)),
+                    extractor: Box::new(e),
+                },
+                what,
+            ))
+        }
         AprSource::Onnx {
             path,
             config,
@@ -391,9 +432,37 @@ fn load_apr(source: &AprSource) -> Result<(Apr, String)> {
     }
 }
 
+/// DFNet's poses of decoded images: written losslessly (PNG) to a scratch folder and read by
+/// `DfModel::predict` as `hrapr predict` reads a dataset's files, so the numbers are its own.
+fn dfnet_poses(model: &Mutex<DfModel>, images: &[RgbImage]) -> Result<Vec<Pose>> {
+    let scratch = tempfile::tempdir().context("creating a scratch folder for DFNet's images")?;
+    let frames = images
+        .iter()
+        .enumerate()
+        .map(|(i, img)| {
+            let path = scratch.path().join(format!("{i}.png"));
+            img.save(&path)
+                .with_context(|| format!("writing {}", path.display()))?;
+            let (w, h) = img.dimensions();
+            Ok(DatasetFrame {
+                name: format!("request-{i}"),
+                image: path,
+                depth: None,
+                pose: Pose::identity(),
+                camera: Camera::pinhole(Intrinsics::seven_scenes_like(w, h)),
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let net = model
+        .lock()
+        .map_err(|_| anyhow::anyhow!("an earlier DFNet pass panicked"))?;
+    Ok(net.predict(&frames, Progress::Quiet)?)
+}
+
 fn apr_embedding_dim(apr: &Apr) -> Option<usize> {
     match apr {
         Apr::PoseNet(_)
+        | Apr::DfNet { .. }
         | Apr::Onnx {
             extractor: Some(_), ..
         } => Some(hrapr_learn::posenet::EMBED_DIM),
