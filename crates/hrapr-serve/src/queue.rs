@@ -346,10 +346,24 @@ pub fn decode(bytes: &[u8]) -> Result<RgbImage, Failure> {
             "the body is a {format:?} image; send a PNG or a JPEG"
         )));
     }
-    let img = image::load_from_memory_with_format(bytes, format)
+    let mut reader = image::ImageReader::with_format(std::io::Cursor::new(bytes), format);
+    // A few kilobytes of PNG can claim gigapixels: bound what one request may make us allocate.
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(MAX_SIDE);
+    limits.max_image_height = Some(MAX_SIDE);
+    limits.max_alloc = Some(MAX_DECODED_BYTES);
+    reader.limits(limits);
+    let img = reader
+        .decode()
         .map_err(|e| Failure::BadInput(format!("cannot decode the image: {e}")))?;
     Ok(img.into_rgb8())
 }
+
+/// Longest side of an image the service decodes.
+pub const MAX_SIDE: u32 = 8192;
+
+/// Most bytes decoding one image may allocate.
+const MAX_DECODED_BYTES: u64 = 256 << 20;
 
 #[cfg(test)]
 mod tests {
@@ -369,5 +383,15 @@ mod tests {
         for bad in [&b""[..], b"not an image", &png[..png.len() / 2]] {
             assert!(matches!(decode(bad), Err(Failure::BadInput(_))), "{bad:?}");
         }
+        // Small in bytes, too wide to decode.
+        let mut wide = Vec::new();
+        image::GrayImage::new(MAX_SIDE + 1, 1)
+            .write_to(
+                &mut std::io::Cursor::new(&mut wide),
+                image::ImageFormat::Png,
+            )
+            .unwrap();
+        assert!(wide.len() < 1000);
+        assert!(matches!(decode(&wide), Err(Failure::BadInput(_))));
     }
 }
