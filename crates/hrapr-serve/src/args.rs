@@ -377,3 +377,94 @@ fn set_gamma(schedule: &mut RefineSchedule, gamma: f64) {
         RefineSchedule::Uniform { .. } | RefineSchedule::Continuous { .. } => {}
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        serve: ServeArgs,
+    }
+
+    fn resolve(args: &[&str]) -> Result<(LocalizerSettings, Limits, SocketAddr)> {
+        let mut all = vec!["hrapr"];
+        all.extend_from_slice(args);
+        Cli::try_parse_from(all)?.serve.resolve()
+    }
+
+    fn error(args: &[&str]) -> String {
+        format!("{:#}", resolve(args).unwrap_err())
+    }
+
+    #[test]
+    fn flags_resolve_to_settings_with_their_defaults() {
+        let (s, limits, addr) =
+            resolve(&["--model", "m", "--db", "d.safetensors", "--dth", "0.2"]).unwrap();
+        assert!(matches!(s.apr, AprSource::PoseNet(_)));
+        assert_eq!((s.gamma, s.score.dth_m), (DEFAULT_GAMMA, 0.2));
+        assert!(s.refinement.is_none());
+        assert_eq!(limits, Limits::default());
+        assert_eq!(addr.to_string(), "127.0.0.1:8080");
+        let (s, _, _) = resolve(&[
+            "--model",
+            "m",
+            "--db",
+            "d",
+            "--dth",
+            "1.5",
+            "--gamma",
+            "0.9",
+            "--field",
+            "f",
+            "--schedule",
+            "escalate",
+            "--hs-steps",
+            "20",
+        ])
+        .unwrap();
+        let r = s.refinement.unwrap();
+        assert_eq!(s.gamma, 0.9);
+        assert_eq!(r.schedule_gamma(), Some(0.9));
+        assert!(matches!(r.schedule, RefineSchedule::Escalate { rule, .. } if rule.hs_steps == 20));
+    }
+
+    #[test]
+    fn contradictory_or_missing_flags_are_refused_by_name() {
+        assert!(error(&["--db", "d", "--dth", "0.2"]).contains("--model"));
+        assert!(error(&["--model", "m", "--dth", "0.2"]).contains("--db"));
+        assert!(error(&["--model", "m", "--db", "d"]).contains("--dth"));
+        assert!(error(&["--model", "m", "--db", "d", "--dth", "0"]).contains("--dth"));
+        assert!(error(&["--onnx", "a.onnx", "--db", "d", "--dth", "0.2"])
+            .contains("--embedding-output"));
+        assert!(error(&[
+            "--model",
+            "m",
+            "--db",
+            "d",
+            "--dth",
+            "0.2",
+            "--calibration",
+            "c"
+        ])
+        .contains("--gamma auto"));
+        assert!(
+            error(&["--model", "m", "--db", "d", "--dth", "0.2", "--batch", "0"])
+                .contains("--batch")
+        );
+        assert!(error(&[
+            "--model",
+            "m",
+            "--db",
+            "d",
+            "--dth",
+            "0.2",
+            "--extractor",
+            "e"
+        ])
+        .contains("--extractor"));
+        assert!(error(&["--demo", "/nonexistent-demo"]).contains("summary.json"));
+    }
+}
