@@ -431,6 +431,13 @@ mod tests {
         assert!(matches!(r.schedule, RefineSchedule::Escalate { rule, .. } if rule.hs_steps == 20));
     }
 
+    /// The error of a PoseNet server's flags plus `extra`.
+    fn error_with(extra: &[&str]) -> String {
+        let mut args = vec!["--model", "m", "--db", "d", "--dth", "0.2"];
+        args.extend_from_slice(extra);
+        error(&args)
+    }
+
     #[test]
     fn contradictory_or_missing_flags_are_refused_by_name() {
         assert!(error(&["--db", "d", "--dth", "0.2"]).contains("--model"));
@@ -439,32 +446,9 @@ mod tests {
         assert!(error(&["--model", "m", "--db", "d", "--dth", "0"]).contains("--dth"));
         assert!(error(&["--onnx", "a.onnx", "--db", "d", "--dth", "0.2"])
             .contains("--embedding-output"));
-        assert!(error(&[
-            "--model",
-            "m",
-            "--db",
-            "d",
-            "--dth",
-            "0.2",
-            "--calibration",
-            "c"
-        ])
-        .contains("--gamma auto"));
-        assert!(
-            error(&["--model", "m", "--db", "d", "--dth", "0.2", "--batch", "0"])
-                .contains("--batch")
-        );
-        assert!(error(&[
-            "--model",
-            "m",
-            "--db",
-            "d",
-            "--dth",
-            "0.2",
-            "--extractor",
-            "e"
-        ])
-        .contains("--extractor"));
+        assert!(error_with(&["--calibration", "c"]).contains("--gamma auto"));
+        assert!(error_with(&["--batch", "0"]).contains("--batch"));
+        assert!(error_with(&["--extractor", "e"]).contains("--extractor"));
         assert!(error(&["--demo", "/nonexistent-demo"]).contains("summary.json"));
     }
 }
