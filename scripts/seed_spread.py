@@ -55,7 +55,8 @@ def run(hrapr, out, demo, seed, quick):
 def metrics_of(summary, key):
     """(translation m, rotation °, steps) of one column; MS-Transformer: means over scenes."""
     if "per_scene" in summary:
-        rows = [metrics_of(s["summary"], key) for s in summary["per_scene"]]
+        # Each scene's entry is that scene's own summary (with its name beside the keys).
+        rows = [metrics_of(s.get("summary", s), key) for s in summary["per_scene"]]
         rows = [r for r in rows if r is not None]
         if not rows:
             return None
@@ -66,7 +67,8 @@ def metrics_of(summary, key):
         return None
     steps = value.get("avg_steps")
     m = value.get("metrics") if "metrics" in value else value
-    if m is None:
+    if m is None or "median_t_m" not in m:
+        # A filter that kept no query has no median.
         return None
     return (m["median_t_m"], m["median_r_deg"], steps)
 
