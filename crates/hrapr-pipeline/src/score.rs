@@ -57,16 +57,25 @@ pub struct ScoreArgs {
 /// γ of `--fallback` when `--fallback-gamma` is not given: the low end of the paper's range.
 pub const FALLBACK_GAMMA: f64 = 0.95;
 
-/// Runs `hrapr score`.
-pub fn run(mut a: ScoreArgs) -> Result<()> {
-    if !(a.dth.is_finite() && a.dth > 0.0) {
-        bail!("--dth must be a positive number of metres, got {}", a.dth);
+/// The retrieval settings of `--dth` and `--max-angle`, checked (shared with `hrapr serve`).
+pub fn score_config(dth: f64, max_angle: Option<f64>) -> Result<ScoreConfig> {
+    if !(dth.is_finite() && dth > 0.0) {
+        bail!("--dth must be a positive number of metres, got {dth}");
     }
-    if let Some(m) = a.max_angle {
+    if let Some(m) = max_angle {
         if !(m.is_finite() && m > 0.0) {
             bail!("--max-angle must be a positive number of degrees, got {m}");
         }
     }
+    Ok(ScoreConfig {
+        dth_m: dth,
+        max_angle_deg: max_angle,
+    })
+}
+
+/// Runs `hrapr score`.
+pub fn run(mut a: ScoreArgs) -> Result<()> {
+    let config = score_config(a.dth, a.max_angle)?;
     let fallback_gamma = a.fallback_gamma.unwrap_or(FALLBACK_GAMMA);
     if !fallback_gamma.is_finite() {
         bail!("--fallback-gamma must be a number, got {fallback_gamma}");
@@ -112,13 +121,7 @@ pub fn run(mut a: ScoreArgs) -> Result<()> {
             db.dim()
         );
     }
-    let scorer = SimilarityScorer::new(
-        db,
-        ScoreConfig {
-            dth_m: a.dth,
-            max_angle_deg: a.max_angle,
-        },
-    );
+    let scorer = SimilarityScorer::new(db, config);
     let poses: Vec<_> = preds.iter().map(|e| e.pose).collect();
     let t = std::time::Instant::now();
     let scores = scorer.score_batch(&feats.data, &poses).map_err(|e| {

@@ -14,7 +14,6 @@ use hrapr_pipeline::refine::RefineRecord;
 use hrapr_pipeline::refine_dir::LiveRun;
 use hrapr_refine::refine::PoseModeConfig;
 use hrapr_uncertainty::schedule::{Hierarchical, RefineSchedule};
-use hrapr_uncertainty::ScoreConfig;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -244,14 +243,7 @@ impl ServeArgs {
         let apr = self.apr()?;
         let db = self.db.clone().context("give --db (or --demo)")?;
         let dth = self.dth.context("give --dth (or --demo)")?;
-        if !(dth.is_finite() && dth > 0.0) {
-            bail!("--dth must be a positive number of metres, got {dth}");
-        }
-        if let Some(m) = self.max_angle {
-            if !(m.is_finite() && m > 0.0) {
-                bail!("--max-angle must be a positive number of degrees, got {m}");
-            }
-        }
+        let score = hrapr_pipeline::score::score_config(dth, self.max_angle)?;
         let given_gamma = match self.gamma {
             Some(g) => Some(g.resolve(self.calibration.as_deref())?),
             None if self.calibration.is_some() => bail!("--calibration is for --gamma auto"),
@@ -264,10 +256,7 @@ impl ServeArgs {
         let settings = LocalizerSettings {
             apr,
             db,
-            score: ScoreConfig {
-                dth_m: dth,
-                max_angle_deg: self.max_angle,
-            },
+            score,
             gamma,
             refinement,
         };

@@ -228,9 +228,11 @@ impl Worker {
                 (decode(&j.body), t.elapsed())
             })
             .collect();
-        let images: Vec<RgbImage> = decoded
-            .iter()
-            .filter_map(|(r, _)| r.as_ref().ok().cloned())
+        // The decoded images move into the batch; each job keeps whether its image decoded.
+        let mut images = Vec::with_capacity(decoded.len());
+        let decoded: Vec<(Result<(), Failure>, Duration)> = decoded
+            .into_iter()
+            .map(|(r, t)| (r.map(|img| images.push(img)), t))
             .collect();
         self.metrics.batch(images.len());
         let located = if images.is_empty() {
@@ -243,15 +245,15 @@ impl Worker {
             self.metrics.stage("score", times.score);
         }
         let mut located = located.map(|(l, t)| (l.into_iter(), t));
+        let n = images.len();
         let mut images = images.into_iter();
-        let n = jobs.len();
         jobs.into_iter()
             .zip(decoded)
             .map(|(job, (image, decode_time))| {
                 let queue = start.duration_since(job.arrived);
                 self.metrics.stage("queue", queue);
                 self.metrics.stage("decode", decode_time);
-                let result = image.and_then(|_| {
+                let result = image.and_then(|()| {
                     let image = images.next().expect("one image per decoded job");
                     let (located, times) = match &mut located {
                         Ok((l, t)) => (l.next().expect("one answer per image"), *t),
