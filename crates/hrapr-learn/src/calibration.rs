@@ -24,11 +24,14 @@ use hrapr_io::dataset::{frames_with_poses, Dataset, DatasetFrame};
 use hrapr_io::npy::{write_npy_matrix, Matrix};
 use hrapr_io::pose_file::write_pose_file;
 
+use crate::cache::Cache;
 use crate::data::PoseNormalizer;
 use crate::efficientnet::EfficientNet;
-use crate::model::{save_module, ModelConfig, ModelDir};
+use crate::fit::{fit_on_cache, CachedRun};
+use crate::model::{save_module, write_config, ModelConfig, ModelDir};
 use crate::posenet::EMBED_DIM;
-use crate::train::{fit_on_cache, head_poses, write_config, Cache, CachedRun, Progress};
+use crate::progress::Progress;
+use crate::step::head_poses;
 use crate::LearnError;
 
 /// The files of a model's calibration folder.

@@ -16,16 +16,21 @@
 //! ```
 #![deny(missing_docs)]
 
+mod cache;
 pub mod calibration;
 pub mod checkpoint;
 pub mod data;
 pub mod device;
 pub mod dfnet;
 pub mod efficientnet;
+mod fit;
+pub mod history;
 pub mod loss;
 pub mod model;
 pub mod mstransformer;
 pub mod posenet;
+pub mod progress;
+mod step;
 pub mod tract;
 pub mod train;
 pub mod weights;

@@ -356,6 +356,13 @@ pub fn extractor_name(config: &ModelConfig) -> String {
     )
 }
 
+/// Writes a model folder's `config.json` atomically.
+pub(crate) fn write_config(path: &Path, cfg: &ModelConfig) -> Result<(), LearnError> {
+    let text =
+        serde_json::to_string_pretty(cfg).map_err(|e| LearnError::file(path, e.to_string()))?;
+    Ok(hrapr_io::atomic::write_bytes_atomically(path, text)?)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -3,33 +3,15 @@
 //! `mstransformer`), which `learn` dispatches to: they read their settings from here, not from
 //! the module that calls them.
 
+pub use crate::dataset::SplitArg;
 use crate::onnx::OnnxArgs;
 use crate::util::{given, Record};
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
-use hrapr_io::dataset::DatasetSplit;
 use hrapr_learn::data::ImageTransform;
 use hrapr_learn::efficientnet::EfficientNetKind;
 use hrapr_learn::weights::{cache_dir, fetch_lite0};
 use std::path::{Path, PathBuf};
-
-/// Which split of a dataset.
-#[derive(Debug, Clone, Copy, ValueEnum, serde::Serialize)]
-pub enum SplitArg {
-    /// Training images.
-    Train,
-    /// Test (query) images.
-    Test,
-}
-
-impl From<SplitArg> for DatasetSplit {
-    fn from(s: SplitArg) -> Self {
-        match s {
-            SplitArg::Train => DatasetSplit::Train,
-            SplitArg::Test => DatasetSplit::Test,
-        }
-    }
-}
 
 /// Which APR `hrapr train` trains.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ValueEnum, serde::Serialize)]

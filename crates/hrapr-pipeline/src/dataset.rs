@@ -1,12 +1,29 @@
 //! Opening a dataset for a stage (its layout's options, the warnings it gives, its frames
 //! remapped into one pinhole camera), and `hrapr dataset info|gt`.
 
-use crate::learn::SplitArg;
 use crate::util::progress;
 use anyhow::{Context, Result};
-use clap::{Args, Subcommand};
-use hrapr_io::dataset::{frames_with_poses, Dataset, DatasetOptions, Layout};
+use clap::{Args, Subcommand, ValueEnum};
+use hrapr_io::dataset::{frames_with_poses, Dataset, DatasetOptions, DatasetSplit, Layout};
 use std::path::{Path, PathBuf};
+
+/// Which split of a dataset.
+#[derive(Debug, Clone, Copy, ValueEnum, serde::Serialize)]
+pub enum SplitArg {
+    /// Training images.
+    Train,
+    /// Test (query) images.
+    Test,
+}
+
+impl From<SplitArg> for DatasetSplit {
+    fn from(s: SplitArg) -> Self {
+        match s {
+            SplitArg::Train => DatasetSplit::Train,
+            SplitArg::Test => DatasetSplit::Test,
+        }
+    }
+}
 
 /// How to read a dataset folder: flags beside every stage's `--dataset`.
 #[derive(Args, Debug, Clone, PartialEq, serde::Serialize)]

@@ -38,11 +38,13 @@ use serde::{Deserialize, Serialize};
 
 use super::pose::{matrix_gradient, pose_of_matrix, target_matrix};
 use super::{DfBackbone, DfNet, DfNetConfig};
+use crate::cache::Cache;
 use crate::checkpoint::{pose_values, KeyDigest, Resume};
 use crate::data::{to_vec, ImageTransform, PoseNormalizer};
 use crate::efficientnet::{stage_start, EfficientNet, EfficientNetKind};
+use crate::history::median_errors;
 use crate::model::{load_module, save_module};
-use crate::train::{median_errors, Cache, Progress};
+use crate::progress::Progress;
 use crate::weights::load_backbone;
 use crate::LearnError;
 
