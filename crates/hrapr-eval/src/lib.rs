@@ -14,6 +14,7 @@ pub mod consistency;
 pub mod gamma;
 pub mod iterations;
 pub mod metrics;
+pub mod page;
 pub mod plot;
 pub mod report;
 pub mod reproduce;

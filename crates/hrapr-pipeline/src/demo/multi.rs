@@ -15,7 +15,6 @@ use hrapr_io::dataset::{open_scenes, Dataset};
 use hrapr_io::pose_file::read_pose_file;
 use hrapr_io::scenes::read_predicted_scenes;
 use hrapr_io::similarity::read_similarity_file;
-use std::fmt::Write as _;
 use std::path::Path;
 
 /// Every number of `hrapr demo --apr mstransformer`: the average over scenes under the keys of
@@ -378,52 +377,40 @@ fn scene_accuracy(path: &Path, scene: &str) -> Result<(f64, usize)> {
 
 /// The top-level `report.html`: the Table II-shaped results, links to each scene's report.
 fn write_report(path: &Path, s: &MultiSceneSummary) -> Result<()> {
-    let mut h = String::from(
-        "<!doctype html><html><head><meta charset=\"utf-8\"><title>hrapr demo: MS-Transformer</title>\
-         <style>body{font-family:sans-serif;max-width:1150px;margin:2em auto;color:#222}table{border-collapse:collapse;margin:1em 0}\
-         td,th{border:1px solid #bbb;padding:4px 8px;text-align:right}th{background:#eee}td:first-child,th:first-child{text-align:left}</style></head><body>\n\
-         <h1>hrapr demo: HR-APR over MS-Transformer on four indoor scenes</h1>\n\
-         <p>One MS-Transformer (a multi-scene APR) regresses the poses of every scene's test images; E, the built-in PoseNet trained \
-         on each scene, gives the score S and its own poses (first row) for comparison. Median translation (m) / rotation (°) errors \
-         per scene and their mean (the paper's Table II); steps: refinement iterations per query over all scenes.</p>\n<table><tr><th>method</th>",
-    );
-    for n in &s.scenes {
-        let _ = write!(h, "<th>{n}</th>");
-    }
-    h += "<th>average</th><th>steps</th></tr>\n";
     let cell = |m: &Option<Metrics>| {
         m.map_or_else(
             || "–".to_string(),
             |m| format!("{:.3} / {:.2}", m.median_t_m, m.median_r_deg),
         )
     };
-    for r in s.rows() {
-        let _ = write!(h, "<tr><td>{}</td>", r.label);
-        for m in &r.scenes {
-            let _ = write!(h, "<td>{}</td>", cell(m));
-        }
-        let _ = writeln!(
-            h,
-            "<td><b>{}</b></td><td>{}</td></tr>",
-            cell(&r.average),
-            r.avg_steps.map_or("–".into(), |v| format!("{v:.1}"))
-        );
-    }
-    h += "</table>\n<p>";
-    let _ = write!(
-        h,
-        "Scene classified right for {:.1} % of the test images",
-        100.0 * s.scene_accuracy
-    );
-    for p in &s.per_scene {
-        let _ = write!(h, "; {} {:.1} %", p.name, 100.0 * p.scene_accuracy);
-    }
-    let _ = write!(h, ". {}", s.pooled.describe());
-    h += ".</p>\n<h2>Each scene</h2><ul>\n";
-    for n in &s.scenes {
-        let _ = writeln!(h, "<li><a href=\"{n}/report.html\">{n}</a></li>");
-    }
-    h += "</ul><p>Every number is in <code>summary.json</code>; each scene's folder holds its own summary, files and figures.</p></body></html>\n";
-    hrapr_io::atomic::write_bytes_atomically(path, h)?;
+    let rows: Vec<serde_json::Value> = s
+        .rows()
+        .iter()
+        .map(|r| {
+            serde_json::json!({
+                "label": r.label,
+                "cells": r.scenes.iter().map(cell).collect::<Vec<_>>(),
+                "average": cell(&r.average),
+                "steps": r.avg_steps.map_or("–".into(), |v| format!("{v:.1}")),
+            })
+        })
+        .collect();
+    let per_scene: Vec<serde_json::Value> = s
+        .per_scene
+        .iter()
+        .map(|p| serde_json::json!({"name": p.name, "accuracy": format!("{:.1}", 100.0 * p.scene_accuracy)}))
+        .collect();
+    let context = serde_json::json!({
+        "scenes": s.scenes,
+        "rows": rows,
+        "accuracy": format!("{:.1}", 100.0 * s.scene_accuracy),
+        "per_scene": per_scene,
+        "pooled": s.pooled.describe(),
+    });
+    let page = hrapr_eval::page::render("multi.html", TEMPLATE, context)?;
+    hrapr_io::atomic::write_bytes_atomically(path, page)?;
     Ok(())
 }
+
+/// The top-level page's template.
+const TEMPLATE: &str = include_str!("../../templates/multi.html");
