@@ -30,7 +30,6 @@ use burn::tensor::{Device, Tensor, TensorData};
 use hrapr_geometry::Pose;
 use hrapr_io::dataset::DatasetFrame;
 use image::RgbImage;
-use indicatif::ProgressBar;
 use rand::rngs::StdRng;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
@@ -44,7 +43,7 @@ use crate::data::{to_vec, ImageTransform, PoseNormalizer};
 use crate::efficientnet::{stage_start, EfficientNet, EfficientNetKind};
 use crate::history::median_errors;
 use crate::model::{load_module, save_module};
-use crate::progress::Progress;
+use crate::progress::{bar, Progress};
 use crate::weights::load_backbone;
 use crate::LearnError;
 
@@ -256,13 +255,6 @@ impl DfHead {
     }
 }
 
-fn bar(len: u64, msg: &str, progress: Progress) -> ProgressBar {
-    if progress == Progress::Quiet {
-        return ProgressBar::hidden();
-    }
-    hrapr_io::progress::bar(len, msg)
-}
-
 /// Trains a DFNet (Lite0 backbone from `weights`, a PyTorch-named file, or randomly
 /// initialised with `None`) on `data` into `out`.
 ///
@@ -293,26 +285,7 @@ pub fn train_dfnet(
     if data.train.is_empty() {
         return Err(LearnError::file(out, "the training split is empty"));
     }
-    let matcher = match (data.matched.is_empty(), data.matcher) {
-        (true, _) => None,
-        (false, Some(m)) if m.len() == data.matched.len() => Some(m),
-        (false, Some(m)) => {
-            return Err(LearnError::file(
-                out,
-                format!(
-                    "the scene model holds {} images, {} are to be matched",
-                    m.len(),
-                    data.matched.len()
-                ),
-            ))
-        }
-        (false, None) => {
-            return Err(LearnError::file(
-                out,
-                "images to match but no scene model to match them against",
-            ))
-        }
-    };
+    let matcher = checked_matcher(data, out)?;
     std::fs::create_dir_all(out).map_err(|e| LearnError::file(out, e.to_string()))?;
     let train_poses: Vec<Pose> = data.train.iter().map(|f| f.pose).collect();
     let normalizer = PoseNormalizer::fit(&train_poses);
@@ -321,83 +294,10 @@ pub fn train_dfnet(
     if let Some(w) = weights {
         load_backbone(&mut backbone, w, EfficientNetKind::Lite0.name())?;
     }
-
-    // The fixed part, once: real views (centred + augmented), synthetic views, matched images,
-    // validation images.
+    let caches = DfCaches::of(
+        &backbone, data, cfg, &transform, from_block, device, progress,
+    )?;
     let views = 1 + cfg.aug_copies;
-    let t0 = Instant::now();
-    let total = data.train.len() * views + data.synthetic.len() + data.validation.len();
-    let pb = bar(total as u64, "backbone", progress);
-    let real = Cache::of(
-        &backbone,
-        data.train,
-        &transform,
-        cfg.seed,
-        views,
-        Some(from_block),
-        device,
-        &pb,
-    )?;
-    let synthetic_images: Vec<&RgbImage> = data.synthetic.iter().map(|(i, _)| i).collect();
-    let synthetic = Cache::of_images(
-        &backbone,
-        &synthetic_images,
-        &transform,
-        Some(from_block),
-        device,
-        &pb,
-    )?;
-    let centred = |frames: &[DatasetFrame]| {
-        Cache::of(
-            &backbone,
-            frames,
-            &transform,
-            cfg.seed,
-            1,
-            Some(from_block),
-            device,
-            &pb,
-        )
-    };
-    let validation = centred(data.validation)?;
-    // Matched images are mostly training or validation frames, whose centred views (the first
-    // of `real`'s views, and `validation`) are cached already: only the others go through
-    // the backbone.
-    let known: HashMap<&Path, (usize, usize)> = data
-        .train
-        .iter()
-        .enumerate()
-        .map(|(i, f)| (f.image.as_path(), (0, i)))
-        .chain(
-            data.validation
-                .iter()
-                .enumerate()
-                .map(|(i, f)| (f.image.as_path(), (1, i))),
-        )
-        .collect();
-    let others: Vec<DatasetFrame> = data
-        .matched
-        .iter()
-        .filter(|f| !known.contains_key(f.image.as_path()))
-        .cloned()
-        .collect();
-    pb.inc_length(others.len() as u64);
-    let extra = centred(&others)?;
-    pb.finish_and_clear();
-    let mut next_extra = 0..;
-    let picks: Vec<(usize, usize)> = data
-        .matched
-        .iter()
-        .map(|f| {
-            known
-                .get(f.image.as_path())
-                .copied()
-                .unwrap_or_else(|| (2, next_extra.next().expect("unbounded")))
-        })
-        .collect();
-    let matched = Cache::gather(&[&real, &validation, &extra], &picks)?;
-    let cache_secs = t0.elapsed().as_secs_f64();
-    let labelled = real.concat(&synthetic)?;
     let labels: Vec<[f32; 12]> = (0..views)
         .flat_map(|_| data.train.iter().map(|f| f.pose))
         .chain(data.synthetic.iter().map(|(_, p)| *p))
@@ -421,128 +321,28 @@ pub fn train_dfnet(
         .add(data.inputs_key)
         .add(&labels)
         .add(&pose_values(&val_poses));
-    for c in [&labelled, &matched, &validation] {
+    for c in [&caches.labelled, &caches.matched, &caches.validation] {
         c.digest_into(&mut key)?;
     }
     let resume = Resume::new(out.join(CHECKPOINT), key.finish());
-    let (mut head, mut optim, mut history) = resume.load(head, optim)?;
-    let t1 = Instant::now();
-    let feature_epochs = if matcher.is_some() {
-        cfg.feature_epochs
-    } else {
-        0
+    let (head, optim, history) = resume.load(head, optim)?;
+    let run = DfRun {
+        cfg,
+        from_block,
+        caches: &caches,
+        labels: &labels,
+        val_poses: &val_poses,
+        normalizer: &normalizer,
+        matcher,
+        ad: &ad,
     };
-    let epochs = cfg.epochs + feature_epochs;
-    let pb = bar(epochs as u64, "epochs", progress);
-    pb.set_position(history.len() as u64);
-    let batch = cfg.batch_size.max(1);
-    for epoch in history.len() + 1..=epochs {
-        ad.seed(cfg.seed.wrapping_add(1000 + epoch as u64));
-        let mut rng = StdRng::seed_from_u64(cfg.seed.wrapping_add(epoch as u64));
-        let mut order: Vec<usize> = (0..labelled.len()).collect();
-        order.shuffle(&mut rng);
-        let (mut pose_sum, mut feature_sum, mut batches, mut matched_n) = (0.0, 0.0, 0usize, 0);
-        let matching = epoch > cfg.epochs;
-        if !matching {
-            for idx in order.chunks(batch) {
-                let out = head.forward(labelled.batch(idx, &ad)?, from_block);
-                let loss = pose_mse(out, idx, &labels, &ad);
-                pose_sum += loss.clone().into_scalar::<f32>() as f64;
-                batches += 1;
-                let grads = GradientsParams::from_grads(loss.backward(), &head);
-                head = optim.step(cfg.lr, head, grads);
-            }
-        } else {
-            let m = matcher.expect("feature epochs only with a scene model");
-            let k = epoch - cfg.epochs; // 1..=feature_epochs
-            let sigma = if feature_epochs > 1 {
-                cfg.feature_blur * (feature_epochs - k) as f64 / (feature_epochs - 1) as f64
-            } else {
-                0.0
-            };
-            let lr = if feature_epochs > 1 {
-                let f = (k - 1) as f64 / (feature_epochs - 1) as f64;
-                cfg.feature_lr * (1.0 - 0.9 * f)
-            } else {
-                cfg.feature_lr
-            };
-            let mut items: Vec<usize> = (0..matched.len()).collect();
-            items.shuffle(&mut rng);
-            let mut labelled_batches = order.chunks(batch).cycle();
-            for idx in items.chunks(batch) {
-                // Matching: the network's poses of this batch, each one's loss gradient from
-                // the scene model, carried to the twelve outputs; a surrogate Σ out · ∂L/∂out
-                // backpropagates it.
-                let out = head.forward(matched.batch(idx, &ad)?, from_block);
-                let values = to_vec(out.clone().detach());
-                let mut grad = Vec::with_capacity(idx.len() * 12);
-                for (j, &i) in idx.iter().enumerate() {
-                    let mm: [f32; 12] = std::array::from_fn(|c| values[12 * j + c]);
-                    let pose = pose_of_matrix(&mm, &normalizer);
-                    let (l, g) = m.loss_and_gradient(i, &pose, sigma);
-                    feature_sum += l;
-                    grad.extend(matrix_gradient(&mm, &g, &normalizer));
-                }
-                matched_n += idx.len();
-                let g = Tensor::<2>::from_data(TensorData::new(grad, [idx.len(), 12]), &ad);
-                let surrogate = (out * g).sum() * (cfg.feature_weight / idx.len() as f64);
-                let lidx = labelled_batches.next().unwrap_or(&[]);
-                let loss = if lidx.is_empty() {
-                    surrogate
-                } else {
-                    let lo = head.forward(labelled.batch(lidx, &ad)?, from_block);
-                    let pl = pose_mse(lo, lidx, &labels, &ad);
-                    pose_sum += pl.clone().into_scalar::<f32>() as f64;
-                    batches += 1;
-                    pl + surrogate
-                };
-                let grads = GradientsParams::from_grads(loss.backward(), &head);
-                head = optim.step(lr, head, grads);
-            }
-        }
-        let (vt, vr) = if val_poses.is_empty() {
-            (f64::NAN, f64::NAN)
-        } else {
-            let valid = head.valid();
-            let vdev = valid.fc_pose.weight.val().device();
-            let poses = head_poses(&valid, &validation, from_block, &normalizer, &vdev)?;
-            median_errors(&poses, &val_poses)
-        };
-        let record = DfEpoch {
-            epoch,
-            matching,
-            pose_loss: pose_sum / batches.max(1) as f64,
-            feature_loss: if matching {
-                feature_sum / matched_n.max(1) as f64
-            } else {
-                f64::NAN
-            },
-            val_median_t_m: vt,
-            val_median_r_deg: vr,
-        };
-        pb.set_message(format!(
-            "loss {:.4} val {:.2} m {:.1}°",
-            record.pose_loss, vt, vr
-        ));
-        pb.inc(1);
-        history.push(record);
-        resume.save(&head, &optim, &history)?;
-    }
-    pb.finish_and_clear();
+    let t1 = Instant::now();
+    let (head, history) = run.epochs(head, optim, history, &resume, progress)?;
     let train_secs = t1.elapsed().as_secs_f64();
-
-    let valid = head.valid();
-    let net_cfg = DfNetConfig::new(DfBackbone::Lite0);
-    let mut net = net_cfg.init(device);
-    net.backbone = Some(valid.backbone);
-    net.fc_pose = valid.fc_pose;
-    let dir = DfModelDir(out.to_path_buf());
-    save_module(&net, &dir.weights())?;
-    write_history(&dir.history(), &history)?;
     let config = DfModelConfig {
         format: DfModelConfig::FORMAT,
         apr: "dfnet".into(),
-        net: net_cfg,
+        net: DfNetConfig::new(DfBackbone::Lite0),
         weights: weights.map_or_else(|| "none".into(), |w| w.display().to_string()),
         transform,
         normalizer,
@@ -554,15 +354,314 @@ pub fn train_dfnet(
         },
         dataset: dataset.to_string(),
     };
-    let text = serde_json::to_string_pretty(&config)
-        .map_err(|e| LearnError::file(&dir.config(), e.to_string()))?;
-    hrapr_io::atomic::write_bytes_atomically(&dir.config(), text)?;
+    let dir = DfModelDir(out.to_path_buf());
+    write_model(&dir, head.valid(), &config, &history, device)?;
     resume.clear();
     Ok(DfTrainReport {
         history,
-        cache_secs,
+        cache_secs: caches.secs,
         train_secs,
     })
+}
+
+/// The scene model, when there are images to match and it holds exactly them.
+fn checked_matcher<'a>(
+    data: &DfTrainData<'a>,
+    out: &Path,
+) -> Result<Option<&'a dyn FeatureMatcher>, LearnError> {
+    match (data.matched.is_empty(), data.matcher) {
+        (true, _) => Ok(None),
+        (false, Some(m)) if m.len() == data.matched.len() => Ok(Some(m)),
+        (false, Some(m)) => Err(LearnError::file(
+            out,
+            format!(
+                "the scene model holds {} images, {} are to be matched",
+                m.len(),
+                data.matched.len()
+            ),
+        )),
+        (false, None) => Err(LearnError::file(
+            out,
+            "images to match but no scene model to match them against",
+        )),
+    }
+}
+
+/// The fixed part's output, computed once: the labelled items (real views, centred and
+/// augmented, then the synthetic ones), the matched images, the validation images.
+struct DfCaches {
+    labelled: Cache,
+    matched: Cache,
+    validation: Cache,
+    secs: f64,
+}
+
+impl DfCaches {
+    fn of(
+        backbone: &EfficientNet,
+        data: &DfTrainData,
+        cfg: &DfTrainConfig,
+        transform: &ImageTransform,
+        from_block: usize,
+        device: &Device,
+        progress: Progress,
+    ) -> Result<Self, LearnError> {
+        let views = 1 + cfg.aug_copies;
+        let t0 = Instant::now();
+        let total = data.train.len() * views + data.synthetic.len() + data.validation.len();
+        let pb = bar(total as u64, "backbone", progress);
+        let fb = Some(from_block);
+        let real = Cache::of(
+            backbone, data.train, transform, cfg.seed, views, fb, device, &pb,
+        )?;
+        let synthetic_images: Vec<&RgbImage> = data.synthetic.iter().map(|(i, _)| i).collect();
+        let synthetic = Cache::of_images(backbone, &synthetic_images, transform, fb, device, &pb)?;
+        let centred = |frames: &[DatasetFrame]| {
+            Cache::of(backbone, frames, transform, cfg.seed, 1, fb, device, &pb)
+        };
+        let validation = centred(data.validation)?;
+        // Matched images are mostly training or validation frames, whose centred views (the
+        // first of `real`'s views, and `validation`) are cached already: only the others go
+        // through the backbone.
+        let known: HashMap<&Path, (usize, usize)> = data
+            .train
+            .iter()
+            .enumerate()
+            .map(|(i, f)| (f.image.as_path(), (0, i)))
+            .chain(
+                data.validation
+                    .iter()
+                    .enumerate()
+                    .map(|(i, f)| (f.image.as_path(), (1, i))),
+            )
+            .collect();
+        let others: Vec<DatasetFrame> = data
+            .matched
+            .iter()
+            .filter(|f| !known.contains_key(f.image.as_path()))
+            .cloned()
+            .collect();
+        pb.inc_length(others.len() as u64);
+        let extra = centred(&others)?;
+        pb.finish_and_clear();
+        let mut next_extra = 0..;
+        let picks: Vec<(usize, usize)> = data
+            .matched
+            .iter()
+            .map(|f| {
+                known
+                    .get(f.image.as_path())
+                    .copied()
+                    .unwrap_or_else(|| (2, next_extra.next().expect("unbounded")))
+            })
+            .collect();
+        let matched = Cache::gather(&[&real, &validation, &extra], &picks)?;
+        let secs = t0.elapsed().as_secs_f64();
+        Ok(DfCaches {
+            labelled: real.concat(&synthetic)?,
+            matched,
+            validation,
+            secs,
+        })
+    }
+}
+
+/// The epochs of a DFNet run: pose epochs on the labelled items, then feature-matching epochs.
+struct DfRun<'a> {
+    cfg: &'a DfTrainConfig,
+    from_block: usize,
+    caches: &'a DfCaches,
+    labels: &'a [[f32; 12]],
+    val_poses: &'a [Pose],
+    normalizer: &'a PoseNormalizer,
+    matcher: Option<&'a dyn FeatureMatcher>,
+    ad: &'a Device,
+}
+
+/// Running sums of an epoch's losses.
+#[derive(Default)]
+struct DfSums {
+    pose: f64,
+    feature: f64,
+    batches: usize,
+    matched: usize,
+}
+
+impl DfRun<'_> {
+    /// Runs the epochs after `history`, checkpointing after each; returns the head and the
+    /// whole history.
+    fn epochs(
+        &self,
+        mut head: DfHead,
+        mut optim: ModuleOptimizer,
+        mut history: Vec<DfEpoch>,
+        resume: &Resume,
+        progress: Progress,
+    ) -> Result<(DfHead, Vec<DfEpoch>), LearnError> {
+        let cfg = self.cfg;
+        let epochs = cfg.epochs + self.feature_epochs();
+        let pb = bar(epochs as u64, "epochs", progress);
+        pb.set_position(history.len() as u64);
+        for epoch in history.len() + 1..=epochs {
+            self.ad.seed(cfg.seed.wrapping_add(1000 + epoch as u64));
+            let mut rng = StdRng::seed_from_u64(cfg.seed.wrapping_add(epoch as u64));
+            let mut order: Vec<usize> = (0..self.caches.labelled.len()).collect();
+            order.shuffle(&mut rng);
+            let mut sums = DfSums::default();
+            let matching = epoch > cfg.epochs;
+            head = if matching {
+                let k = epoch - cfg.epochs;
+                self.matching_epoch(head, &mut optim, k, &order, &mut rng, &mut sums)?
+            } else {
+                self.pose_epoch(head, &mut optim, &order, &mut sums)?
+            };
+            let (vt, vr) = self.validate(&head)?;
+            let record = DfEpoch {
+                epoch,
+                matching,
+                pose_loss: sums.pose / sums.batches.max(1) as f64,
+                feature_loss: if matching {
+                    sums.feature / sums.matched.max(1) as f64
+                } else {
+                    f64::NAN
+                },
+                val_median_t_m: vt,
+                val_median_r_deg: vr,
+            };
+            pb.set_message(format!(
+                "loss {:.4} val {:.2} m {:.1}°",
+                record.pose_loss, vt, vr
+            ));
+            pb.inc(1);
+            history.push(record);
+            resume.save(&head, &optim, &history)?;
+        }
+        pb.finish_and_clear();
+        Ok((head, history))
+    }
+
+    /// Feature-matching epochs run only with a scene model.
+    fn feature_epochs(&self) -> usize {
+        if self.matcher.is_some() {
+            self.cfg.feature_epochs
+        } else {
+            0
+        }
+    }
+
+    /// One epoch of the pose loss on the labelled items, in `order`.
+    fn pose_epoch(
+        &self,
+        mut head: DfHead,
+        optim: &mut ModuleOptimizer,
+        order: &[usize],
+        sums: &mut DfSums,
+    ) -> Result<DfHead, LearnError> {
+        for idx in order.chunks(self.cfg.batch_size.max(1)) {
+            let out = head.forward(self.caches.labelled.batch(idx, self.ad)?, self.from_block);
+            let loss = pose_mse(out, idx, self.labels, self.ad);
+            sums.pose += loss.clone().into_scalar::<f32>() as f64;
+            sums.batches += 1;
+            let grads = GradientsParams::from_grads(loss.backward(), &head);
+            head = optim.step(self.cfg.lr, head, grads);
+        }
+        Ok(head)
+    }
+
+    /// Feature-matching epoch `k` (from 1): every matched image once, each batch beside a
+    /// labelled batch's pose loss; the blur and the rate fall linearly over these epochs.
+    fn matching_epoch(
+        &self,
+        mut head: DfHead,
+        optim: &mut ModuleOptimizer,
+        k: usize,
+        order: &[usize],
+        rng: &mut StdRng,
+        sums: &mut DfSums,
+    ) -> Result<DfHead, LearnError> {
+        let cfg = self.cfg;
+        let m = self
+            .matcher
+            .expect("feature epochs only with a scene model");
+        let feature_epochs = self.feature_epochs();
+        let sigma = if feature_epochs > 1 {
+            cfg.feature_blur * (feature_epochs - k) as f64 / (feature_epochs - 1) as f64
+        } else {
+            0.0
+        };
+        let lr = if feature_epochs > 1 {
+            let f = (k - 1) as f64 / (feature_epochs - 1) as f64;
+            cfg.feature_lr * (1.0 - 0.9 * f)
+        } else {
+            cfg.feature_lr
+        };
+        let batch = cfg.batch_size.max(1);
+        let mut items: Vec<usize> = (0..self.caches.matched.len()).collect();
+        items.shuffle(rng);
+        let mut labelled_batches = order.chunks(batch).cycle();
+        for idx in items.chunks(batch) {
+            // Matching: the network's poses of this batch, each one's loss gradient from the
+            // scene model, carried to the twelve outputs; a surrogate Σ out · ∂L/∂out
+            // backpropagates it.
+            let out = head.forward(self.caches.matched.batch(idx, self.ad)?, self.from_block);
+            let values = to_vec(out.clone().detach());
+            let mut grad = Vec::with_capacity(idx.len() * 12);
+            for (j, &i) in idx.iter().enumerate() {
+                let mm: [f32; 12] = std::array::from_fn(|c| values[12 * j + c]);
+                let pose = pose_of_matrix(&mm, self.normalizer);
+                let (l, g) = m.loss_and_gradient(i, &pose, sigma);
+                sums.feature += l;
+                grad.extend(matrix_gradient(&mm, &g, self.normalizer));
+            }
+            sums.matched += idx.len();
+            let g = Tensor::<2>::from_data(TensorData::new(grad, [idx.len(), 12]), self.ad);
+            let surrogate = (out * g).sum() * (cfg.feature_weight / idx.len() as f64);
+            let lidx = labelled_batches.next().unwrap_or(&[]);
+            let loss = if lidx.is_empty() {
+                surrogate
+            } else {
+                let x = self.caches.labelled.batch(lidx, self.ad)?;
+                let pl = pose_mse(head.forward(x, self.from_block), lidx, self.labels, self.ad);
+                sums.pose += pl.clone().into_scalar::<f32>() as f64;
+                sums.batches += 1;
+                pl + surrogate
+            };
+            let grads = GradientsParams::from_grads(loss.backward(), &head);
+            head = optim.step(lr, head, grads);
+        }
+        Ok(head)
+    }
+
+    /// Median errors on the validation frames (NaN without them).
+    fn validate(&self, head: &DfHead) -> Result<(f64, f64), LearnError> {
+        if self.val_poses.is_empty() {
+            return Ok((f64::NAN, f64::NAN));
+        }
+        let valid = head.valid();
+        let vdev = valid.fc_pose.weight.val().device();
+        let cache = &self.caches.validation;
+        let poses = head_poses(&valid, cache, self.from_block, self.normalizer, &vdev)?;
+        Ok(median_errors(&poses, self.val_poses))
+    }
+}
+
+/// Writes the model folder: the whole network, its history and its configuration.
+fn write_model(
+    dir: &DfModelDir,
+    valid: DfHead,
+    config: &DfModelConfig,
+    history: &[DfEpoch],
+    device: &Device,
+) -> Result<(), LearnError> {
+    let mut net = config.net.init(device);
+    net.backbone = Some(valid.backbone);
+    net.fc_pose = valid.fc_pose;
+    save_module(&net, &dir.weights())?;
+    write_history(&dir.history(), history)?;
+    let text = serde_json::to_string_pretty(config)
+        .map_err(|e| LearnError::file(&dir.config(), e.to_string()))?;
+    hrapr_io::atomic::write_bytes_atomically(&dir.config(), text)?;
+    Ok(())
 }
 
 /// MSE over the twelve numbers of a batch of outputs against the labels of items `idx`.
