@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use hrapr_geometry::Pose;
-use hrapr_io::dataset::{frames_with_poses, load_rgb, DatasetFrame, DatasetSplit};
+use hrapr_io::dataset::{frames_with_poses, load_rgb, Dataset, DatasetFrame, DatasetSplit};
 use hrapr_io::pose_file::write_pose_file;
 use hrapr_learn::data::ImageTransform;
 use hrapr_learn::dfnet::train::{train_dfnet, DfModel, DfTrainConfig, DfTrainData};
@@ -50,8 +50,20 @@ pub fn perturb_view(pose: &Pose, translation: f64, rotation_deg: f64, rng: &mut 
     )
 }
 
-/// `hrapr train --apr dfnet`.
-pub fn run_train(a: TrainArgs) -> Result<()> {
+/// How random view synthesis perturbs the training poses.
+struct Synthesis {
+    /// Views per training image.
+    views: usize,
+    /// Largest shift per axis (m).
+    shift: f64,
+    /// Largest turn per axis (°).
+    turn: f64,
+    /// Rendered size (H, W); `None`: half the field's image size.
+    size: Option<(usize, usize)>,
+}
+
+/// `hrapr train --apr dfnet`'s flags, checked, as DFNet's settings.
+fn dfnet_settings(a: &TrainArgs) -> Result<(DfTrainConfig, Synthesis)> {
     if a.full || a.calibration_holdout.is_some() || a.fixed_weights || a.heads.is_some() {
         bail!(
             "--apr dfnet trains from --train-from-stage K (default 8) on the pretrained Lite0: \
@@ -64,10 +76,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
     if a.crop > a.resize {
         bail!("--crop {} is larger than --resize {}", a.crop, a.resize);
     }
-    let d = a.dfnet.clone();
-    let Some(field_dir) = d.field.clone() else {
-        bail!("--apr dfnet needs --field: the feature field (`hrapr field train`) of this dataset");
-    };
+    let d = &a.dfnet;
     let cfg = DfTrainConfig {
         from_stage: a.train_from_stage.map_or(8, usize::from),
         adapt_bn: a.adapt_bn,
@@ -82,14 +91,26 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         aug_copies: a.aug_copies,
         seed: a.seed,
     };
-    let views = d.synthetic_views.unwrap_or(1);
-    let (shift, turn) = (
-        d.synthetic_translation.unwrap_or(0.2),
-        d.synthetic_rotation.unwrap_or(10.0),
-    );
+    let synthesis = Synthesis {
+        views: d.synthetic_views.unwrap_or(1),
+        shift: d.synthetic_translation.unwrap_or(0.2),
+        turn: d.synthetic_rotation.unwrap_or(10.0),
+        size: d.synthetic_size,
+    };
+    let (shift, turn) = (synthesis.shift, synthesis.turn);
     if !(shift >= 0.0 && shift.is_finite() && (0.0..=180.0).contains(&turn)) {
         bail!("--synthetic-translation must be ≥ 0 m and --synthetic-rotation within 0..=180°");
     }
+    Ok((cfg, synthesis))
+}
+
+/// `hrapr train --apr dfnet`.
+pub fn run_train(a: TrainArgs) -> Result<()> {
+    let (cfg, synthesis) = dfnet_settings(&a)?;
+    let d = &a.dfnet;
+    let Some(field_dir) = d.field.clone() else {
+        bail!("--apr dfnet needs --field: the feature field (`hrapr field train`) of this dataset");
+    };
     let record = Record::inside(
         &a.out,
         "train",
@@ -111,45 +132,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
     let device = hrapr_learn::device::select(a.gpu)?;
     let field = LoadedField::load(&field_dir, &device)?;
     field.check_dataset(&ds)?;
-
-    // Random view synthesis: the field renders each training image's perturbed poses.
-    let size = match d.synthetic_size {
-        Some(s) => s,
-        None => (
-            (field.meta.intrinsics.height as usize / 2).max(8),
-            (field.meta.intrinsics.width as usize / 2).max(8),
-        ),
-    };
-    let mut rng = StdRng::seed_from_u64(a.seed ^ 0x5157);
-    let poses: Vec<Pose> = (0..views)
-        .flat_map(|_| ds.train.iter().map(|f| f.pose).collect::<Vec<_>>())
-        .map(|p| perturb_view(&p, shift, turn, &mut rng))
-        .collect();
-    let t = Instant::now();
-    let synthetic: Vec<(RgbImage, Pose)> = if poses.is_empty() {
-        Vec::new()
-    } else {
-        let frozen = field.frozen_at(size.0, size.1);
-        let pb = progress(poses.len() as u64, "synthetic views");
-        let out = poses
-            .iter()
-            .map(|p| {
-                pb.inc(1);
-                (render_image(&frozen, p), *p)
-            })
-            .collect();
-        pb.finish_and_clear();
-        out
-    };
-    if !synthetic.is_empty() {
-        tracing::info!(
-            "rendered {} synthetic views at {}x{} in {:.1} s",
-            synthetic.len(),
-            size.0,
-            size.1,
-            t.elapsed().as_secs_f64()
-        );
-    }
+    let synthetic = synthetic_views(&field, &ds, &synthesis, a.seed);
 
     // Direct feature matching: G's maps of the matched images against the field.
     let unlabelled: &[DatasetFrame] = match d.unlabelled {
@@ -167,27 +150,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         matched.extend(unlabelled.iter().cloned());
     }
     let refiner = field.refiner(PoseModeConfig::indoor());
-    let matcher = if matched.is_empty() {
-        None
-    } else {
-        let t = Instant::now();
-        let pb = progress(matched.len() as u64, "G maps");
-        let images: Vec<RgbImage> = matched
-            .par_iter()
-            .map(|f| {
-                pb.inc(1);
-                load_rgb(f)
-            })
-            .collect::<Result<_, _>>()?;
-        let m = FieldMatcher::new(&refiner, &images);
-        pb.finish_and_clear();
-        tracing::info!(
-            "G maps of {} images to match in {:.1} s",
-            matched.len(),
-            t.elapsed().as_secs_f64()
-        );
-        Some(m)
-    };
+    let matcher = field_matcher(&refiner, &matched)?;
     let data = DfTrainData {
         train: &ds.train,
         synthetic: &synthetic,
@@ -238,6 +201,74 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         a.out.display()
     );
     record.done()
+}
+
+/// Random view synthesis: the field renders each training image's perturbed poses.
+fn synthetic_views(
+    field: &LoadedField,
+    ds: &Dataset,
+    s: &Synthesis,
+    seed: u64,
+) -> Vec<(RgbImage, Pose)> {
+    let size = s.size.unwrap_or((
+        (field.meta.intrinsics.height as usize / 2).max(8),
+        (field.meta.intrinsics.width as usize / 2).max(8),
+    ));
+    let mut rng = StdRng::seed_from_u64(seed ^ 0x5157);
+    let poses: Vec<Pose> = (0..s.views)
+        .flat_map(|_| ds.train.iter().map(|f| f.pose).collect::<Vec<_>>())
+        .map(|p| perturb_view(&p, s.shift, s.turn, &mut rng))
+        .collect();
+    if poses.is_empty() {
+        return Vec::new();
+    }
+    let t = Instant::now();
+    let frozen = field.frozen_at(size.0, size.1);
+    let pb = progress(poses.len() as u64, "synthetic views");
+    let out: Vec<(RgbImage, Pose)> = poses
+        .iter()
+        .map(|p| {
+            pb.inc(1);
+            (render_image(&frozen, p), *p)
+        })
+        .collect();
+    pb.finish_and_clear();
+    tracing::info!(
+        "rendered {} synthetic views at {}x{} in {:.1} s",
+        out.len(),
+        size.0,
+        size.1,
+        t.elapsed().as_secs_f64()
+    );
+    out
+}
+
+/// The scene model of direct feature matching: G's maps of `matched` against the field
+/// (`None` with nothing to match).
+fn field_matcher(
+    refiner: &hrapr_refine::refine::FieldRefiner,
+    matched: &[DatasetFrame],
+) -> Result<Option<FieldMatcher>> {
+    if matched.is_empty() {
+        return Ok(None);
+    }
+    let t = Instant::now();
+    let pb = progress(matched.len() as u64, "G maps");
+    let images: Vec<RgbImage> = matched
+        .par_iter()
+        .map(|f| {
+            pb.inc(1);
+            load_rgb(f)
+        })
+        .collect::<Result<_, _>>()?;
+    let m = FieldMatcher::new(refiner, &images);
+    pb.finish_and_clear();
+    tracing::info!(
+        "G maps of {} images to match in {:.1} s",
+        matched.len(),
+        t.elapsed().as_secs_f64()
+    );
+    Ok(Some(m))
 }
 
 /// `hrapr predict --model DFNET`.
