@@ -12,6 +12,7 @@ use hrapr_eval::auroc::auroc;
 use hrapr_eval::gamma::{choose_gamma, GammaChoice};
 use hrapr_eval::iterations::{curves, GroupCurve};
 use hrapr_eval::metrics::Metrics;
+use hrapr_eval::scene::AlignedScene;
 use hrapr_eval::scene::FilterReport;
 use hrapr_eval::scene::{errors, Hierarchical};
 use hrapr_eval::sweep::{gamma_grid, sweep, SweepPoint};
@@ -286,34 +287,7 @@ pub(crate) fn evaluate(
     gamma_auto: GammaChoice,
 ) -> Result<Evaluation> {
     let rdir = d.refine();
-    let refined: Vec<(u32, PathBuf)> = steps.iter().map(|&n| (n as u32, rdir.uniform(n))).collect();
-    // Evaluate the refined queries (all, unless the plan limits them).
-    let live = read_pose_file(&rdir.live(LiveRun::Hierarchical))?;
-    let gt_all = read_pose_file(&d.test_gt())?;
-    let gt_sub = PoseList::from_entries(
-        gt_all
-            .iter()
-            .filter(|e| live.get(&e.name).is_some())
-            .cloned(),
-    )
-    .map_err(|n| anyhow::anyhow!("duplicate `{n}`"))?;
-    let gt_path = d.eval_gt();
-    write_pose_file(&gt_path, &gt_sub)?;
-    let args = eval::EvalArgs {
-        gt: gt_path.clone(),
-        predictions: d.predictions(),
-        similarity: Some(d.similarity()),
-        gamma: GammaArg::Value(plan.gamma),
-        calibration: None,
-        refined: refined.clone(),
-        hs_steps: plan.hs_steps as u32,
-        ls_steps: plan.ls_steps as u32,
-        train_gt: None,
-        dth: None,
-        strict: false,
-        json: true,
-        by_sequence: false,
-    };
+    let args = refined_eval_args(d, plan, steps)?;
     let scene = eval::load(&args)?;
     let schedule = Hierarchical {
         gamma: plan.gamma,
@@ -321,48 +295,10 @@ pub(crate) fn evaluate(
         ls_steps: plan.ls_steps as u32,
     };
     let report = scene.evaluate(Some(schedule))?;
-    // A pose file's metrics on the evaluated queries.
-    let metrics_of = |path: &std::path::Path| -> Result<Metrics> {
-        let poses = read_pose_file(path)?;
-        let mut errs = Vec::with_capacity(scene.names.len());
-        for (n, g) in scene.names.iter().zip(&scene.gt) {
-            let p = poses
-                .get(n)
-                .with_context(|| format!("{} has no pose for `{n}`", path.display()))?;
-            errs.push(PoseError::between(p, g));
-        }
-        Metrics::from_errors(&errs).context("no query to evaluate")
-    };
-    // A run's poses and record, as a row with the steps it spent.
-    let run_row = |poses: PathBuf, record: PathBuf| -> Result<(MethodRow, RefineRecord)> {
-        let metrics = metrics_of(&poses)?;
-        let record = RefineRecord::read(&record)?;
-        let row = MethodRow {
-            metrics,
-            avg_steps: record.avg_steps,
-        };
-        Ok((row, record))
-    };
-    let live_row = |dir: &RefineDir, run: LiveRun| run_row(dir.live(run), dir.live_record(run));
-    let (hier_row, hier_json) = live_row(&rdir, LiveRun::Hierarchical)?;
-    let (esc_row, esc_json) = live_row(&rdir, LiveRun::Escalate)?;
+    let (hier_row, hier_json) = live_row(&scene, &rdir, LiveRun::Hierarchical)?;
+    let (esc_row, esc_json) = live_row(&scene, &rdir, LiveRun::Escalate)?;
     let fallback = if plan.fallback {
-        let fdir = d.refine_fallback();
-        // `hrapr score --fallback` moved exactly the queries the rule calls unreliable.
-        let retrieved = scene
-            .scores
-            .as_ref()
-            .context("the fallback needs similarity scores")?
-            .iter()
-            .filter(|&&s| !hrapr_uncertainty::schedule::reliable(s, plan.gamma))
-            .count();
-        Some(FallbackRows {
-            retrieved,
-            starts: metrics_of(&d.fallback_starts())?,
-            uniform_50: run_row(fdir.uniform(50), fdir.uniform_record())?.0,
-            hierarchical: live_row(&fdir, LiveRun::Hierarchical)?.0,
-            escalate: live_row(&fdir, LiveRun::Escalate)?.0,
-        })
+        Some(fallback_rows(d, plan, &scene)?)
     } else {
         None
     };
@@ -380,12 +316,160 @@ pub(crate) fn evaluate(
         .zip(&all.gt)
         .map(|(p, g)| !PoseError::between(p, g).within(0.25, 5.0))
         .collect();
-    let a = auroc(&scores, &bad);
     let all_errors = errors(&all.predictions, &all.gt);
-    let uncertainty = Detection::of(&scores, &all_errors);
-    let uncertainty_retrieved = Detection::of_retrieved(&scores, &all_errors);
-    // Near / far from the training views, as the generator labelled them.
-    // A user's dataset has no such labels: its near/far rows stay empty.
+    // Curves and sweep for the report.
+    let sweep_points = sweep(&all, &gamma_grid(100));
+    let c = curves(&scene, plan.gamma);
+    let coverage = risk_coverage(&scores, &all_errors);
+    write_json(&d.sweep(), &sweep_points)?;
+    write_json(&d.risk_coverage(), &coverage)?;
+    write_json(&d.iterations(), &c)?;
+    let hindsight = choose_gamma(&scores, &all_errors);
+    let m10 = report.refined.get(&10).context("no 10-step refinement")?;
+    let m50 = report.refined.get(&50).context("no 50-step refinement")?;
+    let summary = DemoSummary {
+        scene: scene_name.to_string(),
+        apr,
+        queries: scene.names.len(),
+        original: report.original,
+        posenet: match apr {
+            AprKind::Dfnet => Some(posenet_metrics(d)?),
+            _ => None,
+        },
+        filter: report.filter.clone(),
+        hierarchical: hier_row,
+        escalate: esc_row,
+        uniform_10: MethodRow {
+            metrics: *m10,
+            avg_steps: 10.0,
+        },
+        // Steps the run spent: 50 a query, or fewer where it stopped once still.
+        uniform_50: MethodRow {
+            metrics: *m50,
+            avg_steps: uni_json.avg_steps,
+        },
+        fallback,
+        auroc: auroc(&scores, &bad),
+        uncertainty: Detection::of(&scores, &all_errors),
+        uncertainty_retrieved: Detection::of_retrieved(&scores, &all_errors),
+        gamma: gamma_comparison(&scene, schedule, hindsight, gamma_auto, plan)?,
+        near_far: near_far(dataset, &all)?,
+        timing: Timing {
+            uniform: uni_json,
+            hierarchical: hier_json,
+            escalate: esc_json,
+        },
+        plan: plan.clone(),
+    };
+    write_json(&d.summary(), &summary)?;
+    Ok(Evaluation {
+        summary,
+        sweep: sweep_points,
+        curves: c,
+        coverage,
+    })
+}
+
+/// Writes `value` as pretty JSON, atomically.
+fn write_json(path: &std::path::Path, value: &impl serde::Serialize) -> Result<()> {
+    let text = serde_json::to_string_pretty(value)?;
+    hrapr_io::atomic::write_bytes_atomically(path, text)?;
+    Ok(())
+}
+
+/// The evaluation of the refined queries (all, unless the plan limits them): their ground
+/// truth written as `eval_gt.txt`, with the uniform runs' poses after each of `steps`.
+fn refined_eval_args(d: &DemoPaths, plan: &DemoPlan, steps: &[usize]) -> Result<eval::EvalArgs> {
+    let rdir = d.refine();
+    let refined: Vec<(u32, PathBuf)> = steps.iter().map(|&n| (n as u32, rdir.uniform(n))).collect();
+    let live = read_pose_file(&rdir.live(LiveRun::Hierarchical))?;
+    let gt_all = read_pose_file(&d.test_gt())?;
+    let gt_sub = PoseList::from_entries(
+        gt_all
+            .iter()
+            .filter(|e| live.get(&e.name).is_some())
+            .cloned(),
+    )
+    .map_err(|n| anyhow::anyhow!("duplicate `{n}`"))?;
+    let gt_path = d.eval_gt();
+    write_pose_file(&gt_path, &gt_sub)?;
+    Ok(eval::EvalArgs {
+        gt: gt_path,
+        predictions: d.predictions(),
+        similarity: Some(d.similarity()),
+        gamma: GammaArg::Value(plan.gamma),
+        calibration: None,
+        refined,
+        hs_steps: plan.hs_steps as u32,
+        ls_steps: plan.ls_steps as u32,
+        train_gt: None,
+        dth: None,
+        strict: false,
+        json: true,
+        by_sequence: false,
+    })
+}
+
+/// A pose file's metrics on the queries `scene` evaluates.
+fn metrics_of(scene: &AlignedScene, path: &std::path::Path) -> Result<Metrics> {
+    let poses = read_pose_file(path)?;
+    let mut errs = Vec::with_capacity(scene.names.len());
+    for (n, g) in scene.names.iter().zip(&scene.gt) {
+        let p = poses
+            .get(n)
+            .with_context(|| format!("{} has no pose for `{n}`", path.display()))?;
+        errs.push(PoseError::between(p, g));
+    }
+    Metrics::from_errors(&errs).context("no query to evaluate")
+}
+
+/// A run's poses and record, as a row with the steps it spent.
+fn run_row(
+    scene: &AlignedScene,
+    poses: PathBuf,
+    record: PathBuf,
+) -> Result<(MethodRow, RefineRecord)> {
+    let metrics = metrics_of(scene, &poses)?;
+    let record = RefineRecord::read(&record)?;
+    let row = MethodRow {
+        metrics,
+        avg_steps: record.avg_steps,
+    };
+    Ok((row, record))
+}
+
+/// A live run's row and record.
+fn live_row(
+    scene: &AlignedScene,
+    dir: &RefineDir,
+    run: LiveRun,
+) -> Result<(MethodRow, RefineRecord)> {
+    run_row(scene, dir.live(run), dir.live_record(run))
+}
+
+/// The retrieval fallback's rows: its starts, and the runs refined from them.
+fn fallback_rows(d: &DemoPaths, plan: &DemoPlan, scene: &AlignedScene) -> Result<FallbackRows> {
+    let fdir = d.refine_fallback();
+    // `hrapr score --fallback` moved exactly the queries the rule calls unreliable.
+    let retrieved = scene
+        .scores
+        .as_ref()
+        .context("the fallback needs similarity scores")?
+        .iter()
+        .filter(|&&s| !hrapr_uncertainty::schedule::reliable(s, plan.gamma))
+        .count();
+    Ok(FallbackRows {
+        retrieved,
+        starts: metrics_of(scene, &d.fallback_starts())?,
+        uniform_50: run_row(scene, fdir.uniform(50), fdir.uniform_record())?.0,
+        hierarchical: live_row(scene, &fdir, LiveRun::Hierarchical)?.0,
+        escalate: live_row(scene, &fdir, LiveRun::Escalate)?.0,
+    })
+}
+
+/// The APR's medians near and far from the training views, as the generator labelled them.
+/// A user's dataset has no such labels: its near/far rows stay empty.
+fn near_far(dataset: &std::path::Path, all: &AlignedScene) -> Result<NearFar> {
     let labels = if dataset.join("scene.json").is_file() {
         hrapr_synth::generate::read_test_labels(dataset)?
     } else {
@@ -401,25 +485,28 @@ pub(crate) fn evaluate(
             None => {}
         }
     }
-    let nf = |v: &[PoseError]| {
+    let medians = |v: &[PoseError]| {
         Metrics::from_errors(v).map(|m| GroupMedians {
             count: m.count,
             median_t_m: m.median_t_m,
             median_r_deg: m.median_r_deg,
         })
     };
-    let filter = report.filter.clone();
-    // Curves and sweep for the report.
-    let sweep_points = sweep(&all, &gamma_grid(100));
-    let c = curves(&scene, plan.gamma);
-    let write_json =
-        |path: PathBuf, text: String| hrapr_io::atomic::write_bytes_atomically(&path, text);
-    write_json(d.sweep(), serde_json::to_string_pretty(&sweep_points)?)?;
-    let coverage = risk_coverage(&scores, &all_errors);
-    write_json(d.risk_coverage(), serde_json::to_string_pretty(&coverage)?)?;
-    write_json(d.iterations(), serde_json::to_string_pretty(&c)?)?;
-    let hindsight = choose_gamma(&scores, &all_errors);
-    let mut gamma_rows = Vec::new();
+    Ok(NearFar {
+        near: medians(&near),
+        far: medians(&far),
+    })
+}
+
+/// The filter and the paper's rule at the γ chosen without labels, in hindsight, and the plan's.
+fn gamma_comparison(
+    scene: &AlignedScene,
+    schedule: Hierarchical,
+    hindsight: Option<GammaChoice>,
+    gamma_auto: GammaChoice,
+    plan: &DemoPlan,
+) -> Result<GammaComparison> {
+    let mut rows = Vec::new();
     for (label, g) in [
         ("auto", Some(gamma_auto.gamma)),
         ("hindsight", hindsight.map(|h| h.gamma)),
@@ -430,65 +517,18 @@ pub(crate) fn evaluate(
             gamma: g,
             ..schedule
         }))?;
-        gamma_rows.push(GammaRow {
+        rows.push(GammaRow {
             label: label.into(),
             gamma: g,
             filter: r.filter,
             hierarchical: r.hierarchical,
         });
     }
-    let gamma = GammaComparison {
+    Ok(GammaComparison {
         rule: gamma_auto.rule.describe().into(),
         auto: gamma_auto,
         hindsight,
-        rows: gamma_rows,
-    };
-    let m10 = report.refined.get(&10).context("no 10-step refinement")?;
-    let m50 = report.refined.get(&50).context("no 50-step refinement")?;
-    let summary = DemoSummary {
-        scene: scene_name.to_string(),
-        apr,
-        queries: scene.names.len(),
-        original: report.original,
-        posenet: match apr {
-            AprKind::Dfnet => Some(posenet_metrics(d)?),
-            _ => None,
-        },
-        filter,
-        hierarchical: hier_row,
-        escalate: esc_row,
-        uniform_10: MethodRow {
-            metrics: *m10,
-            avg_steps: 10.0,
-        },
-        // Steps the run spent: 50 a query, or fewer where it stopped once still.
-        uniform_50: MethodRow {
-            metrics: *m50,
-            avg_steps: uni_json.avg_steps,
-        },
-        fallback,
-        auroc: a,
-        uncertainty,
-        uncertainty_retrieved,
-        gamma,
-        near_far: NearFar {
-            near: nf(&near),
-            far: nf(&far),
-        },
-        timing: Timing {
-            uniform: uni_json,
-            hierarchical: hier_json,
-            escalate: esc_json,
-        },
-        plan: plan.clone(),
-    };
-    let text = serde_json::to_string_pretty(&summary)?;
-    write_json(d.summary(), text)?;
-    Ok(Evaluation {
-        summary,
-        sweep: sweep_points,
-        curves: c,
-        coverage,
+        rows,
     })
 }
 
