@@ -13,7 +13,7 @@
 use std::time::Instant;
 
 use burn::tensor::{Device, Tensor};
-use hrapr_geometry::{Intrinsics, Pose};
+use hrapr_geometry::Pose;
 use hrapr_io::dataset::{load_depth, load_rgb, Dataset, DatasetFrame};
 use hrapr_io::rows::RowFile;
 use image::imageops::FilterType;
@@ -377,7 +377,6 @@ pub fn fit_field(
     fit_field_with(dataset, g, cfg, device, pb, engine)
 }
 
-#[allow(clippy::needless_range_loop)] // x, y, z of several arrays at once
 /// [`fit_field`] with the step's implementation chosen.
 pub(crate) fn fit_field_with(
     dataset: &Dataset,
@@ -394,10 +393,7 @@ pub(crate) fn fit_field_with(
             dataset.root.display()
         )));
     }
-    let (h, w) = (cfg.height, cfg.width);
-    let n_pix = h * w;
-    let k: &Intrinsics = &dataset.intrinsics;
-    let dirs_cam = grid_directions(k, h, w);
+    let dirs_cam = grid_directions(&dataset.intrinsics, cfg.height, cfg.width);
     let t0 = Instant::now();
 
     // 1. Targets: G's raw maps first (the PCA is fitted on them), colour, depth.
@@ -405,10 +401,66 @@ pub(crate) fn fit_field_with(
     pb.set_message("targets");
     let (targets, pca) = targets(frames, g, cfg, pb)?;
     g.pca = Some(pca.clone());
-    let has_depth = targets.has_depth;
     let target_secs = t0.elapsed().as_secs_f64();
 
     // 2. Bounds and depth range.
+    let (bounds_min, bounds_max, far) = scene_bounds(frames, &targets, &dirs_cam)?;
+    let field_config = FieldConfig {
+        resolutions: cfg.resolutions.clone(),
+        feature_dim: cfg.feature_dim,
+        bounds_min,
+        bounds_max,
+        isotropic: cfg.isotropic,
+        background: cfg.background,
+    };
+    let render = RenderConfig {
+        height: cfg.height,
+        width: cfg.width,
+        near: (far * 0.01).max(0.05),
+        far,
+        samples: cfg.samples,
+    };
+
+    // 3. Warm start of the finest level from depth.
+    let levels = warm_levels(&field_config, frames, &targets, &dirs_cam)?;
+    // 4. Optimisation.
+    let t1 = Instant::now();
+    let trainer = match engine {
+        FieldEngine::Grid => Trainer::Grid(Box::new(GridStep::new(&field_config, levels))),
+        FieldEngine::Burn => Trainer::Burn(Box::new(BurnStep::new(&field_config, levels, device))),
+    };
+    let rays = RaySource {
+        frames,
+        targets: &targets,
+        dirs_cam: &dirs_cam,
+        feature_dim: cfg.feature_dim,
+    };
+    let (trainer, history) = optimise(trainer, &rays, cfg, &render, pb)?;
+    let field = match trainer {
+        Trainer::Grid(t) => FeatureField::from_levels(&field_config, t.into_levels(), device),
+        Trainer::Burn(t) => t.into_field(),
+    };
+    let train_secs = t1.elapsed().as_secs_f64();
+    Ok(FittedField {
+        field,
+        field_config,
+        render,
+        pca,
+        history,
+        target_secs,
+        train_secs,
+    })
+}
+
+/// The box that holds the training cameras and (with depth) the surfaces they see, and the
+/// far plane: from depth, the 99.5th percentile with a margin; without, twice the cameras'
+/// span.
+#[allow(clippy::needless_range_loop)] // x, y, z of several arrays at once
+fn scene_bounds(
+    frames: &[DatasetFrame],
+    targets: &Targets,
+    dirs_cam: &[[f64; 3]],
+) -> Result<([f64; 3], [f64; 3], f64), RefineError> {
     let mut pts: [Vec<f64>; 3] = [Vec::new(), Vec::new(), Vec::new()];
     let mut depths = Vec::new();
     let width = targets.width();
@@ -416,7 +468,7 @@ pub(crate) fn fit_field_with(
         for k in 0..3 {
             pts[k].push(f.pose.centre[k]);
         }
-        if has_depth {
+        if targets.has_depth {
             let t = targets.image(i)?;
             let depth = t.chunks_exact(width).map(|row| row[width - 1]);
             for (p, z) in depth.enumerate().step_by(7) {
@@ -430,7 +482,7 @@ pub(crate) fn fit_field_with(
             }
         }
     }
-    let (far, margin) = if has_depth {
+    let (far, margin) = if targets.has_depth {
         (percentile(&mut depths, 0.995) * 1.15, 0.3)
     } else {
         let span = (0..3)
@@ -444,83 +496,110 @@ pub(crate) fn fit_field_with(
         bounds_min[k] = percentile(&mut pts[k], 0.002) - margin;
         bounds_max[k] = percentile(&mut pts[k], 0.998) + margin;
     }
-    let field_config = FieldConfig {
-        resolutions: cfg.resolutions.clone(),
-        feature_dim: cfg.feature_dim,
-        bounds_min,
-        bounds_max,
-        isotropic: cfg.isotropic,
-        background: cfg.background,
-    };
-    let render = RenderConfig {
-        height: h,
-        width: w,
-        near: (far * 0.01).max(0.05),
-        far,
-        samples: cfg.samples,
-    };
+    Ok((bounds_min, bounds_max, far))
+}
 
-    // 3. Warm start of the finest level from depth.
-    let mut levels = initial_levels(&field_config);
-    if has_depth {
-        let mut warm = WarmStart::new(&field_config);
-        let d = cfg.feature_dim;
-        for (i, f) in frames.iter().enumerate() {
-            let t = targets.image(i)?;
-            for (p, row) in t.chunks_exact(width).enumerate() {
-                let z = row[width - 1];
-                if z > 0.0 {
-                    let dir = world_dir(&f.pose, dirs_cam[p]);
-                    warm.add(SurfacePoint {
-                        point: [0, 1, 2].map(|k| f.pose.centre[k] + z as f64 * dir[k]),
-                        rgb: &row[..3],
-                        features: &row[3..3 + d],
-                    });
-                }
+/// The initial levels, the finest warm-started from the targets' depth when they have it.
+fn warm_levels(
+    field_config: &FieldConfig,
+    frames: &[DatasetFrame],
+    targets: &Targets,
+    dirs_cam: &[[f64; 3]],
+) -> Result<Vec<Vec<f32>>, RefineError> {
+    let mut levels = initial_levels(field_config);
+    if !targets.has_depth {
+        return Ok(levels);
+    }
+    let mut warm = WarmStart::new(field_config);
+    let (d, width) = (field_config.feature_dim, targets.width());
+    for (i, f) in frames.iter().enumerate() {
+        let t = targets.image(i)?;
+        for (p, row) in t.chunks_exact(width).enumerate() {
+            let z = row[width - 1];
+            if z > 0.0 {
+                let dir = world_dir(&f.pose, dirs_cam[p]);
+                warm.add(SurfacePoint {
+                    point: [0, 1, 2].map(|k| f.pose.centre[k] + z as f64 * dir[k]),
+                    rgb: &row[..3],
+                    features: &row[3..3 + d],
+                });
             }
         }
-        warm.finish(&mut levels);
     }
-    // 4. Optimisation.
-    let t1 = Instant::now();
-    let mut trainer = match engine {
-        FieldEngine::Grid => Trainer::Grid(Box::new(GridStep::new(&field_config, levels))),
-        FieldEngine::Burn => Trainer::Burn(Box::new(BurnStep::new(&field_config, levels, device))),
-    };
-    let mut rng = StdRng::seed_from_u64(cfg.seed);
-    let mut history = Vec::with_capacity(cfg.steps);
-    let c = cfg.feature_dim;
-    pb.set_message("field");
-    let mut batch = RayBatch::default();
-    let mut row = vec![0f32; width];
-    for step in 1..=cfg.steps {
-        let b = cfg.rays_per_step;
+    warm.finish(&mut levels);
+    Ok(levels)
+}
+
+/// Where a step's rays come from: random pixels of random training images, with their targets.
+struct RaySource<'a> {
+    frames: &'a [DatasetFrame],
+    targets: &'a Targets,
+    dirs_cam: &'a [[f64; 3]],
+    feature_dim: usize,
+}
+
+impl RaySource<'_> {
+    /// Refills `batch` with `rays` random rays and their targets (colour, features, depth,
+    /// the image's luma histogram).
+    fn fill(
+        &self,
+        batch: &mut RayBatch,
+        rays: usize,
+        rng: &mut StdRng,
+        row: &mut [f32],
+    ) -> Result<(), RefineError> {
+        let c = self.feature_dim;
+        let width = row.len();
         batch.origins.clear();
         batch.dirs.clear();
         batch.histograms.clear();
         batch.rgb.clear();
         batch.features.clear();
         batch.depth.clear();
-        for _ in 0..b {
-            let i = rng.random_range(0..frames.len());
-            let p = rng.random_range(0..n_pix);
-            let pose = &frames[i].pose;
-            let dw = world_dir(pose, dirs_cam[p]);
-            for k in 0..3 {
+        for _ in 0..rays {
+            let i = rng.random_range(0..self.frames.len());
+            let p = rng.random_range(0..self.dirs_cam.len());
+            let pose = &self.frames[i].pose;
+            let dw = world_dir(pose, self.dirs_cam[p]);
+            for (k, d) in dw.iter().enumerate() {
                 batch.origins.push(pose.centre[k] as f32);
-                batch.dirs.push(dw[k] as f32);
+                batch.dirs.push(*d as f32);
             }
-            targets.pixel(i, p, &mut row)?;
-            batch.histograms.extend_from_slice(&targets.histograms[i]);
+            self.targets.pixel(i, p, row)?;
+            batch
+                .histograms
+                .extend_from_slice(&self.targets.histograms[i]);
             batch.rgb.extend_from_slice(&row[..3]);
             batch.features.extend_from_slice(&row[3..3 + c]);
             batch.depth.push(row[width - 1]);
         }
+        Ok(())
+    }
+}
+
+/// The optimisation: `cfg.steps` steps of random rays, features weighted in after the colour
+/// steps, the rate decaying geometrically; returns the trainer and each step's record.
+fn optimise(
+    mut trainer: Trainer,
+    rays: &RaySource,
+    cfg: &FieldTrainConfig,
+    render: &RenderConfig,
+    pb: &ProgressBar,
+) -> Result<(Trainer, Vec<FitRecord>), RefineError> {
+    let has_depth = rays.targets.has_depth;
+    let mut rng = StdRng::seed_from_u64(cfg.seed);
+    let mut history = Vec::with_capacity(cfg.steps);
+    pb.set_message("field");
+    let mut batch = RayBatch::default();
+    let mut row = vec![0f32; rays.targets.width()];
+    for step in 1..=cfg.steps {
+        let b = cfg.rays_per_step;
+        rays.fill(&mut batch, b, &mut rng, &mut row)?;
         let jitter: Vec<f32> = (0..b * cfg.samples).map(|_| rng.random::<f32>()).collect();
         batch.z = if has_depth && cfg.depth_band > 0.0 {
-            band_depths(&render, &batch.depth, cfg.depth_band, &jitter)
+            band_depths(render, &batch.depth, cfg.depth_band, &jitter)
         } else {
-            sample_depth_values(b, &render, Some(&jitter))
+            sample_depth_values(b, render, Some(&jitter))
         };
         let weights = LossWeights {
             feature: if step > cfg.colour_steps {
@@ -548,20 +627,7 @@ pub(crate) fn fit_field_with(
         }
         pb.inc(1);
     }
-    let field = match trainer {
-        Trainer::Grid(t) => FeatureField::from_levels(&field_config, t.into_levels(), device),
-        Trainer::Burn(t) => t.into_field(),
-    };
-    let train_secs = t1.elapsed().as_secs_f64();
-    Ok(FittedField {
-        field,
-        field_config,
-        render,
-        pca,
-        history,
-        target_secs,
-        train_secs,
-    })
+    Ok((trainer, history))
 }
 
 /// A point on a surface seen in a training image (back-projected depth) with what the image
