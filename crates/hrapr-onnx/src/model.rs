@@ -119,68 +119,8 @@ impl OnnxModel {
         path: &Path,
         config: &OnnxConfig,
     ) -> Result<Self, OnnxError> {
-        let err = |message: String| OnnxError {
-            path: path.to_path_buf(),
-            message,
-        };
-        let tract = |e: TractError| err(format!("{e:#}"));
-        let inputs = model.input_outlets().map_err(tract)?.to_vec();
-        let Some(&input) = inputs.first() else {
-            return Err(err("the graph has no input".into()));
-        };
-        let input_name = model.node(input.node).name.clone();
-        let fact = model.outlet_fact(input).map_err(tract)?;
-        let dims: Option<Vec<Option<i64>>> = fact
-            .shape
-            .concretize()
-            .map(|d| d.iter().map(|x| x.to_i64().ok()).collect());
-        let dims = match dims {
-            Some(d) => d,
-            None => {
-                // Rank known, sizes free, or nothing known: only the rank can be checked.
-                match fact.shape.rank().concretize() {
-                    Some(r) => vec![None; r as usize],
-                    None => return Err(err(format!("input `{input_name}` has no known rank"))),
-                }
-            }
-        };
-        if dims.len() != 4 {
-            return Err(err(format!(
-                "input `{input_name}` has rank {} ({}); hrapr feeds a float32 NCHW RGB batch \
-                 (rank 4: batch, 3 channels, height, width)",
-                dims.len(),
-                show_dims(&dims)
-            )));
-        }
-        if let Some(c) = dims[1] {
-            if c != 3 {
-                return Err(err(format!(
-                    "input `{input_name}` ({}) has {c} channels; hrapr feeds RGB (3)",
-                    show_dims(&dims)
-                )));
-            }
-        }
-        let (width, height) = match (config.input_size, dims[3], dims[2]) {
-            (Some((w, h)), gw, gh) => {
-                if gw.is_some_and(|g| g != w as i64) || gh.is_some_and(|g| g != h as i64) {
-                    return Err(err(format!(
-                        "input `{input_name}` is fixed at {}×{} (W×H); --input-size {w}x{h} \
-                         does not fit it",
-                        gw.unwrap_or(-1),
-                        gh.unwrap_or(-1)
-                    )));
-                }
-                (w, h)
-            }
-            (None, Some(w), Some(h)) => (w as u32, h as u32),
-            (None, _, _) => {
-                return Err(err(format!(
-                    "input `{input_name}` ({}) has no fixed size: give --input-size WxH",
-                    show_dims(&dims)
-                )))
-            }
-        };
-        let batch = dims[0].map_or(config.batch.unwrap_or(FREE_BATCH).max(1), |b| b as usize);
+        let tract = |e: TractError| fail(path, format!("{e:#}"));
+        let input = input_geometry(&model, path, config)?;
         let names: Vec<String> = model
             .output_outlets()
             .map_err(tract)?
@@ -192,6 +132,7 @@ impl OnnxModel {
                     .unwrap_or_else(|| model.node(o.node).name.clone())
             })
             .collect();
+        let (batch, width, height) = (input.batch, input.width, input.height);
         let typed = model
             .with_input_fact(
                 0,
@@ -206,79 +147,17 @@ impl OnnxModel {
             let per_image = match shape {
                 Some(s) if s.first() == Some(&batch) => s[1..].iter().product(),
                 other => {
-                    return Err(err(format!(
-                        "output `{name}` has shape {other:?}, not [batch, …] for batch {batch}"
-                    )))
+                    return Err(fail(
+                        path,
+                        format!(
+                            "output `{name}` has shape {other:?}, not [batch, …] for batch {batch}"
+                        ),
+                    ))
                 }
             };
             outputs.push((name.clone(), per_image));
         }
-        let listing = || {
-            outputs
-                .iter()
-                .map(|(n, k)| format!("`{n}` ({k} values an image)"))
-                .collect::<Vec<_>>()
-                .join(", ")
-        };
-        let find = |flag: &str, want: &Option<String>, default: Option<usize>| match want {
-            Some(n) => outputs
-                .iter()
-                .position(|(o, _)| o == n)
-                .map(Some)
-                .ok_or_else(|| {
-                    err(format!(
-                        "{flag}: the graph has no output `{n}`; its outputs are {}",
-                        listing()
-                    ))
-                }),
-            None => Ok(default.filter(|&i| i < outputs.len())),
-        };
-        let (position, rotation) = if config.poses {
-            let position = find("--position-output", &config.position_output, Some(0))?;
-            let one_output = position.is_some_and(|p| matches!(outputs[p].1, 7 | 12));
-            let default_rot = if one_output { position } else { Some(1) };
-            let rotation = find("--rotation-output", &config.rotation_output, default_rot)?;
-            match (position, rotation) {
-                (Some(p), Some(r)) => (Some(p), Some(r)),
-                _ => {
-                    return Err(err(format!(
-                        "an APR needs a position and a rotation output; the graph's outputs \
-                         are {} (choose them with --position-output and --rotation-output)",
-                        listing()
-                    )))
-                }
-            }
-        } else {
-            (None, None)
-        };
-        let embedding = find("--embedding-output", &config.embedding_output, None)?;
-        if !config.poses && embedding.is_none() {
-            return Err(err(format!(
-                "a feature extractor needs --embedding-output; the graph's outputs are {}",
-                listing()
-            )));
-        }
-        if let (Some(p), Some(r)) = (position, rotation) {
-            // Check the meanings on a row of zeros-shaped values: counts only.
-            let (np, nr) = (outputs[p].1, outputs[r].1);
-            let same = p == r;
-            let ok = match config.rotation_format {
-                crate::RotationFormat::Quaternion => {
-                    (same && np == 7) || (!same && np == 3 && nr == 4)
-                }
-                _ => nr == 12 && (same || np == 3),
-            };
-            if !ok {
-                return Err(err(format!(
-                    "position `{}` ({np} values) and rotation `{}` ({nr} values) do not fit \
-                     --rotation-format {:?}; the graph's outputs are {}",
-                    outputs[p].0,
-                    outputs[r].0,
-                    config.rotation_format,
-                    listing()
-                )));
-            }
-        }
+        let (position, rotation, embedding) = choose_outputs(&outputs, path, config)?;
         let plan = typed.into_runnable().map_err(tract)?;
         Ok(Self {
             path: path.to_path_buf(),
@@ -409,4 +288,167 @@ fn show_dims(dims: &[Option<i64>]) -> String {
         .map(|d| d.map_or("?".to_string(), |v| v.to_string()))
         .collect();
     format!("[{}]", d.join(", "))
+}
+
+/// An error about the model at `path`.
+fn fail(path: &Path, message: String) -> OnnxError {
+    OnnxError {
+        path: path.to_path_buf(),
+        message,
+    }
+}
+
+/// The batch and image size the graph is run at.
+struct InputGeometry {
+    batch: usize,
+    width: u32,
+    height: u32,
+}
+
+/// The input's batch and size, from the graph's first input (rank 4, NCHW, 3 channels) and
+/// the config where the graph leaves them free.
+fn input_geometry(
+    model: &InferenceModel,
+    path: &Path,
+    config: &OnnxConfig,
+) -> Result<InputGeometry, OnnxError> {
+    let err = |message: String| fail(path, message);
+    let tract = |e: TractError| err(format!("{e:#}"));
+    let inputs = model.input_outlets().map_err(tract)?.to_vec();
+    let Some(&input) = inputs.first() else {
+        return Err(err("the graph has no input".into()));
+    };
+    let input_name = model.node(input.node).name.clone();
+    let fact = model.outlet_fact(input).map_err(tract)?;
+    let dims: Option<Vec<Option<i64>>> = fact
+        .shape
+        .concretize()
+        .map(|d| d.iter().map(|x| x.to_i64().ok()).collect());
+    let dims = match dims {
+        Some(d) => d,
+        // Rank known, sizes free, or nothing known: only the rank can be checked.
+        None => match fact.shape.rank().concretize() {
+            Some(r) => vec![None; r as usize],
+            None => return Err(err(format!("input `{input_name}` has no known rank"))),
+        },
+    };
+    if dims.len() != 4 {
+        return Err(err(format!(
+            "input `{input_name}` has rank {} ({}); hrapr feeds a float32 NCHW RGB batch \
+             (rank 4: batch, 3 channels, height, width)",
+            dims.len(),
+            show_dims(&dims)
+        )));
+    }
+    if let Some(c) = dims[1] {
+        if c != 3 {
+            return Err(err(format!(
+                "input `{input_name}` ({}) has {c} channels; hrapr feeds RGB (3)",
+                show_dims(&dims)
+            )));
+        }
+    }
+    let (width, height) = match (config.input_size, dims[3], dims[2]) {
+        (Some((w, h)), gw, gh) => {
+            if gw.is_some_and(|g| g != w as i64) || gh.is_some_and(|g| g != h as i64) {
+                return Err(err(format!(
+                    "input `{input_name}` is fixed at {}×{} (W×H); --input-size {w}x{h} \
+                     does not fit it",
+                    gw.unwrap_or(-1),
+                    gh.unwrap_or(-1)
+                )));
+            }
+            (w, h)
+        }
+        (None, Some(w), Some(h)) => (w as u32, h as u32),
+        (None, _, _) => {
+            return Err(err(format!(
+                "input `{input_name}` ({}) has no fixed size: give --input-size WxH",
+                show_dims(&dims)
+            )))
+        }
+    };
+    let batch = dims[0].map_or(config.batch.unwrap_or(FREE_BATCH).max(1), |b| b as usize);
+    Ok(InputGeometry {
+        batch,
+        width,
+        height,
+    })
+}
+
+/// Output indices of the position, rotation and embedding among `outputs` (name, values an
+/// image): the config's names, else the first (and second) output for an APR; checked against
+/// the rotation format's counts.
+#[allow(clippy::type_complexity)]
+fn choose_outputs(
+    outputs: &[(String, usize)],
+    path: &Path,
+    config: &OnnxConfig,
+) -> Result<(Option<usize>, Option<usize>, Option<usize>), OnnxError> {
+    let err = |message: String| fail(path, message);
+    let listing = || {
+        outputs
+            .iter()
+            .map(|(n, k)| format!("`{n}` ({k} values an image)"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let find = |flag: &str, want: &Option<String>, default: Option<usize>| match want {
+        Some(n) => outputs
+            .iter()
+            .position(|(o, _)| o == n)
+            .map(Some)
+            .ok_or_else(|| {
+                err(format!(
+                    "{flag}: the graph has no output `{n}`; its outputs are {}",
+                    listing()
+                ))
+            }),
+        None => Ok(default.filter(|&i| i < outputs.len())),
+    };
+    let (position, rotation) = if config.poses {
+        let position = find("--position-output", &config.position_output, Some(0))?;
+        let one_output = position.is_some_and(|p| matches!(outputs[p].1, 7 | 12));
+        let default_rot = if one_output { position } else { Some(1) };
+        let rotation = find("--rotation-output", &config.rotation_output, default_rot)?;
+        match (position, rotation) {
+            (Some(p), Some(r)) => (Some(p), Some(r)),
+            _ => {
+                return Err(err(format!(
+                    "an APR needs a position and a rotation output; the graph's outputs \
+                     are {} (choose them with --position-output and --rotation-output)",
+                    listing()
+                )))
+            }
+        }
+    } else {
+        (None, None)
+    };
+    let embedding = find("--embedding-output", &config.embedding_output, None)?;
+    if !config.poses && embedding.is_none() {
+        return Err(err(format!(
+            "a feature extractor needs --embedding-output; the graph's outputs are {}",
+            listing()
+        )));
+    }
+    if let (Some(p), Some(r)) = (position, rotation) {
+        // Check the meanings by their counts.
+        let (np, nr) = (outputs[p].1, outputs[r].1);
+        let same = p == r;
+        let ok = match config.rotation_format {
+            crate::RotationFormat::Quaternion => (same && np == 7) || (!same && np == 3 && nr == 4),
+            _ => nr == 12 && (same || np == 3),
+        };
+        if !ok {
+            return Err(err(format!(
+                "position `{}` ({np} values) and rotation `{}` ({nr} values) do not fit \
+                 --rotation-format {:?}; the graph's outputs are {}",
+                outputs[p].0,
+                outputs[r].0,
+                config.rotation_format,
+                listing()
+            )));
+        }
+    }
+    Ok((position, rotation, embedding))
 }
