@@ -8,7 +8,7 @@ use hrapr_io::dataset::{frames_with_poses, Dataset, DatasetOptions, DatasetSplit
 use std::path::{Path, PathBuf};
 
 /// Which split of a dataset.
-#[derive(Debug, Clone, Copy, ValueEnum, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, serde::Serialize)]
 pub enum SplitArg {
     /// Training images.
     Train,

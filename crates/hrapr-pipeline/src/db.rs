@@ -1,6 +1,6 @@
 //! `hrapr db build` and `hrapr db info`.
 
-use crate::util::{given, Record};
+use crate::util::Record;
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use hrapr_io::dataset::DatasetSplit;
@@ -95,37 +95,93 @@ pub fn run(c: DbCommand) -> Result<String> {
 }
 
 fn build(a: BuildArgs) -> Result<()> {
-    let record = Record::beside(
-        &a.out,
-        "db build",
-        &a,
-        &given(&[
-            ("the poses", a.poses.as_deref()),
-            ("the model", a.model.as_deref()),
-            ("the dataset", a.dataset.as_deref()),
-            ("the embeddings", a.features.as_deref()),
-            ("the embeddings folder", a.features_dir.as_deref()),
-        ]),
-    )?;
-    if record.reuse(&[&a.out], a.overwrite) {
-        return Ok(());
-    }
     if let (Some(model), Some(dataset)) = (&a.model, &a.dataset) {
-        build_from_model(&a, model, dataset)?;
-        return record.done();
+        let settings = ModelDbSettings {
+            read: a.read.clone(),
+            batch: a.batch,
+            gpu: a.gpu,
+            engine: a.engine,
+            dtype: a.dtype,
+            scene: a.scene.clone(),
+        };
+        return build_from_model(model, dataset, &settings, &a.out, a.overwrite);
     }
-    let poses_path = a
+    let poses = a
         .poses
         .clone()
         .context("--poses is required without --model")?;
-    let poses = read_pose_file(&poses_path)?;
-    let feats = read_features(
-        a.features.as_deref(),
-        a.features_dir.as_deref(),
-        &poses,
-        &poses_path,
+    let embeddings = match (a.features, a.features_dir) {
+        (Some(m), None) => Embeddings::Matrix(m),
+        (None, Some(d)) => Embeddings::Folder(d),
+        _ => anyhow::bail!("give one of --features and --features-dir"),
+    };
+    let settings = FilesDbSettings {
+        dtype: a.dtype,
+        extractor: a.extractor,
+        extractor_version: a.extractor_version,
+        scene: a.scene,
+    };
+    build_from_files(&poses, &embeddings, &settings, &a.out, a.overwrite)
+}
+
+/// Where a database's embeddings come from.
+#[derive(Debug, Clone)]
+pub enum Embeddings {
+    /// An `[N, D]` float32 .npy matrix; row i belongs to line i of the poses.
+    Matrix(PathBuf),
+    /// One .npy per image at DIR/<image name with .png → .npy>.
+    Folder(PathBuf),
+}
+
+impl Embeddings {
+    fn path(&self) -> &std::path::Path {
+        match self {
+            Embeddings::Matrix(p) | Embeddings::Folder(p) => p,
+        }
+    }
+}
+
+/// What a database built from a pose file and embeddings records about itself.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct FilesDbSettings {
+    /// Storage type of the embeddings.
+    pub dtype: EmbeddingDtype,
+    /// The feature extractor's name.
+    pub extractor: String,
+    /// Its version.
+    pub extractor_version: String,
+    /// Scene name [default: the pose file's name without `_train_gt`].
+    pub scene: Option<String>,
+}
+
+/// `db build --poses P --features F|--features-dir D`: the database at `out` (reused when it
+/// was built from these files with these settings, unless `overwrite`).
+pub fn build_from_files(
+    poses_path: &std::path::Path,
+    embeddings: &Embeddings,
+    s: &FilesDbSettings,
+    out: &std::path::Path,
+    overwrite: bool,
+) -> Result<()> {
+    let record = Record::beside(
+        out,
+        "db build",
+        s,
+        &[
+            ("the poses", poses_path),
+            ("the embeddings", embeddings.path()),
+        ],
     )?;
-    let scene = a.scene.unwrap_or_else(|| {
+    if record.reuse(&[out], overwrite) {
+        return Ok(());
+    }
+    let poses = read_pose_file(poses_path)?;
+    let (matrix, folder) = match embeddings {
+        Embeddings::Matrix(m) => (Some(m.as_path()), None),
+        Embeddings::Folder(d) => (None, Some(d.as_path())),
+    };
+    let feats = read_features(matrix, folder, &poses, poses_path)?;
+    let scene = s.scene.clone().unwrap_or_else(|| {
         poses_path
             .file_stem()
             .map(|s| {
@@ -136,40 +192,82 @@ fn build(a: BuildArgs) -> Result<()> {
             .unwrap_or_default()
     });
     let meta = DbMetadata {
-        extractor: a.extractor,
-        extractor_version: a.extractor_version,
+        extractor: s.extractor.clone(),
+        extractor_version: s.extractor_version.clone(),
         scene,
         ..Default::default()
     };
-    let db = FeatureDb::from_poses(&poses, &feats, meta, a.dtype).with_context(|| {
+    let db = FeatureDb::from_poses(&poses, &feats, meta, s.dtype).with_context(|| {
         format!(
             "building from {} and {}",
             poses_path.display(),
-            a.features
-                .as_ref()
-                .or(a.features_dir.as_ref())
-                .map(|p| p.display().to_string())
-                .unwrap_or_default()
+            embeddings.path().display()
         )
     })?;
-    save(&db, &a.out)?;
+    save(&db, out)?;
     record.done()
 }
 
-/// `db build --model MODEL --dataset DIR`: embeddings of the training split, then the database.
-fn build_from_model(
-    a: &BuildArgs,
+/// How a database is built from a trained model's embeddings of a dataset's training split.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ModelDbSettings {
+    /// How to read the dataset.
+    #[serde(flatten)]
+    pub read: crate::dataset::DatasetArgs,
+    /// Images per batch.
+    pub batch: usize,
+    /// Run the model on GPU 0.
+    pub gpu: bool,
+    /// Inference engine.
+    pub engine: crate::learn::Engine,
+    /// Storage type of the embeddings.
+    pub dtype: EmbeddingDtype,
+    /// Scene name [default: the dataset folder's name].
+    pub scene: Option<String>,
+}
+
+impl ModelDbSettings {
+    /// 16 images a batch on the CPU's default engine, float32 embeddings, the dataset read as
+    /// `read` says.
+    pub fn new(read: crate::dataset::DatasetArgs) -> Self {
+        ModelDbSettings {
+            read,
+            batch: 16,
+            gpu: false,
+            engine: Default::default(),
+            dtype: EmbeddingDtype::F32,
+            scene: None,
+        }
+    }
+}
+
+/// `db build --model MODEL --dataset DIR`: the embeddings of the training split, then the
+/// database at `out` (reused when it was built from these files with these settings, unless
+/// `overwrite`).
+pub fn build_from_model(
     model: &std::path::Path,
     dataset: &std::path::Path,
+    s: &ModelDbSettings,
+    out: &std::path::Path,
+    overwrite: bool,
 ) -> Result<()> {
+    let record = Record::beside(
+        out,
+        "db build",
+        s,
+        &[("the model", model), ("the dataset", dataset)],
+    )?;
+    if record.reuse(&[out], overwrite) {
+        return Ok(());
+    }
     let (frames, inf, cfg) = crate::learn::infer_split(
         model,
         dataset,
-        &a.read.options()?,
+        &s.read.options()?,
         DatasetSplit::Train,
-        a.batch,
-        a.gpu,
-        a.engine,
+        s.batch,
+        s.gpu,
+        s.engine,
     )?;
     let poses = hrapr_io::dataset::frames_with_poses(&frames, None)?;
     let feats = Matrix {
@@ -180,7 +278,7 @@ fn build_from_model(
     let meta = DbMetadata {
         extractor: hrapr_learn::model::extractor_name(&cfg),
         extractor_version: format!("{} {}", env!("CARGO_PKG_VERSION"), model.display()),
-        scene: a.scene.clone().unwrap_or_else(|| {
+        scene: s.scene.clone().unwrap_or_else(|| {
             dataset
                 .file_name()
                 .map(|s| s.to_string_lossy().to_string())
@@ -188,8 +286,9 @@ fn build_from_model(
         }),
         ..Default::default()
     };
-    let db = FeatureDb::from_poses(&poses, &feats, meta, a.dtype)?;
-    save(&db, &a.out)
+    let db = FeatureDb::from_poses(&poses, &feats, meta, s.dtype)?;
+    save(&db, out)?;
+    record.done()
 }
 
 fn info(a: InfoArgs) -> Result<String> {

@@ -358,22 +358,132 @@ pub enum OptimizerArg {
     Lm,
 }
 
+/// What a refinement run does, apart from the files it reads: the pose mode, the schedule
+/// (uniform, or a live one that reads scores), the kept step counts of a uniform run, whether
+/// a refined pose must lower the loss, and which queries. The record keeps these.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct RefineSettings {
+    /// The pose mode (rates, optimiser, blur, early stop).
+    pub pose_mode: PoseModeConfig,
+    /// The schedule: `Uniform` runs to its steps; the others read the similarity file.
+    pub schedule: RefineSchedule,
+    /// Keep the initial pose when the loss got worse.
+    pub verify: bool,
+    /// Which split the predictions are for.
+    pub split: SplitArg,
+    /// Uniform run: the step counts whose poses are written (the run goes to the largest).
+    pub steps: Vec<usize>,
+    /// Refine every K-th query only.
+    pub every: usize,
+    /// Refine only the first N queries.
+    pub limit: Option<usize>,
+}
+
+impl RefineSettings {
+    /// The step counts a uniform run keeps by default.
+    pub const STEPS: [usize; 3] = [10, 30, 50];
+
+    /// A run of `schedule` on every test query with `pose_mode`, verified, keeping the
+    /// default step counts.
+    pub fn new(pose_mode: PoseModeConfig, schedule: RefineSchedule) -> Self {
+        RefineSettings {
+            pose_mode,
+            schedule,
+            verify: true,
+            split: SplitArg::Test,
+            steps: Self::STEPS.to_vec(),
+            every: 1,
+            limit: None,
+        }
+    }
+
+    /// The live run `schedule` is (none for a uniform one).
+    pub fn live(&self) -> Option<LiveRun> {
+        match self.schedule {
+            RefineSchedule::Uniform { .. } => None,
+            RefineSchedule::Hierarchical(_) => Some(LiveRun::Hierarchical),
+            RefineSchedule::Escalate { .. } => Some(LiveRun::Escalate),
+            RefineSchedule::Continuous { .. } => Some(LiveRun::Continuous),
+        }
+    }
+
+    /// Checks what no type rules out.
+    fn check(&self, files: &RefineFiles) -> Result<()> {
+        if self.steps.is_empty() || self.steps.contains(&0) && self.live().is_none() {
+            bail!("--steps needs positive step counts");
+        }
+        match (&self.schedule, &files.similarity) {
+            (RefineSchedule::Uniform { steps }, None) => {
+                if Some(steps) != self.steps.iter().max() {
+                    bail!("a uniform run goes to its largest kept step count");
+                }
+            }
+            (RefineSchedule::Uniform { .. }, Some(_)) => {
+                bail!("a uniform run reads no similarity file")
+            }
+            (_, None) => bail!("a live schedule needs the similarity file"),
+            (_, Some(_)) => {}
+        }
+        Ok(())
+    }
+}
+
+/// The files a refinement run reads and the folder it writes.
+#[derive(Debug, Clone)]
+pub struct RefineFiles {
+    /// Trained field folder.
+    pub field: PathBuf,
+    /// Dataset folder (the one the field was trained on).
+    pub dataset: PathBuf,
+    /// How to read the dataset.
+    pub read: crate::dataset::DatasetArgs,
+    /// APR predictions (HR-APR pose format).
+    pub predictions: PathBuf,
+    /// Similarity scores, for a live schedule.
+    pub similarity: Option<PathBuf>,
+    /// Output folder.
+    pub out_dir: PathBuf,
+}
+
+impl RefineArgs {
+    /// The run's settings: the flags checked and turned into a pose mode and a schedule.
+    pub fn settings(&self) -> Result<RefineSettings> {
+        let gamma = self.gamma.resolve(self.calibration.as_deref())?;
+        Ok(RefineSettings {
+            pose_mode: pose_mode_of(self)?,
+            schedule: schedule_of(self, gamma)?,
+            verify: self.verify,
+            split: self.split,
+            steps: self.steps.clone(),
+            every: self.every,
+            limit: self.limit,
+        })
+    }
+
+    /// The files it reads and writes.
+    pub fn files(&self) -> RefineFiles {
+        RefineFiles {
+            field: self.field.clone(),
+            dataset: self.dataset.clone(),
+            read: self.read.clone(),
+            predictions: self.predictions.clone(),
+            similarity: self.similarity.clone(),
+            out_dir: self.out_dir.clone(),
+        }
+    }
+}
+
 /// What a refinement run's outputs depend on besides its input files.
-fn refine_settings(
-    pose_mode: &PoseModeConfig,
-    schedule: &RefineSchedule,
-    verify: bool,
-    a: &RefineArgs,
-) -> serde_json::Value {
+fn record_settings(s: &RefineSettings, files: &RefineFiles) -> serde_json::Value {
     serde_json::json!({
-        "pose_mode": pose_mode,
-        "schedule": schedule,
-        "verify": verify,
-        "split": a.split,
-        "steps": a.steps,
-        "every": a.every,
-        "limit": a.limit,
-        "dataset": a.read,
+        "pose_mode": s.pose_mode,
+        "schedule": s.schedule,
+        "verify": s.verify,
+        "split": s.split,
+        "steps": s.steps,
+        "every": s.every,
+        "limit": s.limit,
+        "dataset": files.read,
     })
 }
 
@@ -505,45 +615,16 @@ fn schedule_of(a: &RefineArgs, gamma: f64) -> Result<RefineSchedule> {
     })
 }
 
-/// What `hrapr refine`'s flags ask for, checked: the run (uniform, or a live schedule), the pose
-/// mode, the schedule and the outputs.
-struct RefinePlan {
-    live: Option<LiveRun>,
-    pose_mode: PoseModeConfig,
-    schedule: RefineSchedule,
-    dir: RefineDir,
-    outputs: Vec<PathBuf>,
-}
-
-impl RefinePlan {
-    fn of(a: &RefineArgs) -> Result<Self> {
-        let gamma = a.gamma.resolve(a.calibration.as_deref())?;
-        let live = match (&a.similarity, &a.continuous, a.schedule) {
-            (None, _, _) => None,
-            (Some(_), Some(_), _) => Some(LiveRun::Continuous),
-            (Some(_), None, ScheduleArg::Hierarchical) => Some(LiveRun::Hierarchical),
-            (Some(_), None, ScheduleArg::Escalate) => Some(LiveRun::Escalate),
-        };
-        if a.steps.is_empty() || a.steps.contains(&0) && live.is_none() {
-            bail!("--steps needs positive step counts");
-        }
-        let dir = RefineDir::new(&a.out_dir);
-        let outputs = match live {
-            Some(run) => vec![dir.live(run), dir.live_record(run)],
-            None => a
-                .steps
-                .iter()
-                .map(|&n| dir.uniform(n))
-                .chain([dir.uniform_record()])
-                .collect(),
-        };
-        Ok(RefinePlan {
-            live,
-            pose_mode: pose_mode_of(a)?,
-            schedule: schedule_of(a, gamma)?,
-            dir,
-            outputs,
-        })
+/// What a run writes: its poses and record (the last), named by its folder.
+fn outputs(s: &RefineSettings, dir: &RefineDir) -> Vec<PathBuf> {
+    match s.live() {
+        Some(run) => vec![dir.live(run), dir.live_record(run)],
+        None => s
+            .steps
+            .iter()
+            .map(|&n| dir.uniform(n))
+            .chain([dir.uniform_record()])
+            .collect(),
     }
 }
 
@@ -557,23 +638,23 @@ struct RefineInputs {
 }
 
 impl RefineInputs {
-    fn load(a: &RefineArgs, pose_mode: PoseModeConfig) -> Result<Self> {
-        let ds = crate::dataset::open_dataset(&a.dataset, &a.read.options()?)?;
+    fn load(s: &RefineSettings, files: &RefineFiles) -> Result<Self> {
+        let ds = crate::dataset::open_dataset(&files.dataset, &files.read.options()?)?;
         let device = burn::tensor::Device::flex();
-        let field = LoadedField::load(&a.field, &device)?;
+        let field = LoadedField::load(&files.field, &device)?;
         field.check_dataset(&ds)?;
         let frames = ds
-            .frames(DatasetSplit::from(a.split))
+            .frames(DatasetSplit::from(s.split))
             .iter()
-            .step_by(a.every.max(1))
-            .take(a.limit.unwrap_or(usize::MAX))
+            .step_by(s.every.max(1))
+            .take(s.limit.unwrap_or(usize::MAX))
             .cloned()
             .collect();
         Ok(RefineInputs {
-            refiner: field.refiner(pose_mode),
+            refiner: field.refiner(s.pose_mode),
             frames,
-            preds: read_pose_file(&a.predictions)?,
-            scores: a
+            preds: read_pose_file(&files.predictions)?,
+            scores: files
                 .similarity
                 .as_deref()
                 .map(read_similarity_file)
@@ -592,10 +673,10 @@ struct QueryRun {
     refined: Option<hrapr_refine::refine::Refined>,
 }
 
-/// Refines every query of `inputs` as `plan` says, with a progress bar.
+/// Refines every query of `inputs` as `schedule` says, with a progress bar.
 fn refine_queries(
-    a: &RefineArgs,
-    plan: &RefinePlan,
+    schedule: &RefineSchedule,
+    files: &RefineFiles,
     inputs: &RefineInputs,
 ) -> Result<Vec<QueryRun>> {
     let pb = progress(inputs.frames.len() as u64, "refining");
@@ -604,7 +685,7 @@ fn refine_queries(
         let initial = *inputs.preds.get(&f.name).with_context(|| {
             format!(
                 "{}: no prediction for test image `{}`",
-                a.predictions.display(),
+                files.predictions.display(),
                 f.name
             )
         })?;
@@ -615,7 +696,6 @@ fn refine_queries(
             ),
             None => None,
         };
-        let schedule = &plan.schedule;
         let planned = similarity.map_or(schedule.max_steps(), |s| schedule.steps(s));
         let img = load_rgb(f)?;
         let stop = |p: &[hrapr_geometry::Pose], l: &[f64]| {
@@ -648,39 +728,34 @@ fn refine_queries(
 }
 
 /// The run's record: what it spent.
-fn refine_record(
-    a: &RefineArgs,
-    plan: &RefinePlan,
-    name: String,
-    runs: &[QueryRun],
-    wall: f64,
-) -> RefineRecord {
+fn refine_record(s: &RefineSettings, name: String, runs: &[QueryRun], wall: f64) -> RefineRecord {
     let refined = || runs.iter().filter_map(|r| r.refined.as_ref());
     let spent: usize = refined().map(|r| r.steps()).sum();
     let kept = refined()
-        .filter(|r| a.verify && r.losses[r.steps()] > r.losses[0])
+        .filter(|r| s.verify && r.losses[r.steps()] > r.losses[0])
         .count();
     RefineRecord {
         refiner: name,
-        pose_mode: plan.pose_mode,
-        schedule: plan.schedule,
+        pose_mode: s.pose_mode,
+        schedule: s.schedule,
         queries: runs.len(),
         steps_spent: spent as u64,
         avg_steps: spent as f64 / runs.len().max(1) as f64,
         wall_s: wall,
         s_per_step: if spent > 0 { wall / spent as f64 } else { 0.0 },
         outside_bounds: runs.iter().filter(|r| r.refined.is_none()).count() as u64,
-        verify: a.verify,
+        verify: s.verify,
         kept_initial: kept as u64,
     }
 }
 
 /// The losses CSV: a row per refined query (uniform runs add the loss after each kept step
 /// count, `loss_N`).
-fn losses_csv(a: &RefineArgs, plan: &RefinePlan, runs: &[QueryRun]) -> String {
+fn losses_csv(s: &RefineSettings, runs: &[QueryRun]) -> String {
+    let uniform = s.live().is_none();
     let mut csv = String::from("name,steps,loss_initial,loss_final,similarity");
-    if plan.live.is_none() {
-        for n in &a.steps {
+    if uniform {
+        for n in &s.steps {
             csv.push_str(&format!(",loss_{n}"));
         }
     }
@@ -695,8 +770,8 @@ fn losses_csv(a: &RefineArgs, plan: &RefinePlan, runs: &[QueryRun]) -> String {
             r.losses[r.steps()],
             q.similarity.map_or(String::new(), |v| v.to_string())
         ));
-        if plan.live.is_none() {
-            for &n in &a.steps {
+        if uniform {
+            for &n in &s.steps {
                 csv.push_str(&format!(",{:.6}", r.losses[n.min(r.steps())]));
             }
         }
@@ -725,27 +800,27 @@ fn poses_after(
 
 /// Writes a run's poses, losses and record.
 fn write_refine_outputs(
-    a: &RefineArgs,
-    plan: &RefinePlan,
+    s: &RefineSettings,
+    dir: &RefineDir,
     runs: &[QueryRun],
     record: &RefineRecord,
 ) -> Result<()> {
-    std::fs::create_dir_all(&a.out_dir)?;
-    let csv = losses_csv(a, plan, runs);
+    std::fs::create_dir_all(&dir.0)?;
+    let csv = losses_csv(s, runs);
     let json = serde_json::to_string_pretty(record)?;
-    match plan.live {
+    match s.live() {
         Some(run) => {
-            write_text(&plan.dir.live_losses(run), &csv)?;
-            let poses = poses_after(runs, a.verify, |q| q.planned)?;
-            write_pose_file(&plan.dir.live(run), &poses)?;
-            write_text(&plan.dir.live_record(run), &json)?;
+            write_text(&dir.live_losses(run), &csv)?;
+            let poses = poses_after(runs, s.verify, |q| q.planned)?;
+            write_pose_file(&dir.live(run), &poses)?;
+            write_text(&dir.live_record(run), &json)?;
         }
         None => {
-            write_text(&plan.dir.uniform_losses(), &csv)?;
-            for &n in &a.steps {
-                write_pose_file(&plan.dir.uniform(n), &poses_after(runs, a.verify, |_| n)?)?;
+            write_text(&dir.uniform_losses(), &csv)?;
+            for &n in &s.steps {
+                write_pose_file(&dir.uniform(n), &poses_after(runs, s.verify, |_| n)?)?;
             }
-            write_text(&plan.dir.uniform_record(), &json)?;
+            write_text(&dir.uniform_record(), &json)?;
         }
     }
     Ok(())
@@ -753,42 +828,41 @@ fn write_refine_outputs(
 
 /// Runs `hrapr refine`.
 pub fn run_refine(a: RefineArgs) -> Result<()> {
-    let plan = RefinePlan::of(&a)?;
+    refine(&a.settings()?, &a.files(), a.overwrite)
+}
+
+/// Refines `files`' predictions as `settings` say, into `files.out_dir` (a [`RefineDir`]);
+/// finished outputs of the same inputs and settings are reused unless `overwrite`.
+pub fn refine(settings: &RefineSettings, files: &RefineFiles, overwrite: bool) -> Result<()> {
+    settings.check(files)?;
+    let dir = RefineDir::new(&files.out_dir);
+    let outputs = outputs(settings, &dir);
     // Finished outputs are reused only when they were made from these files with these
     // settings: a run with other predictions, rates, optimiser or schedule would otherwise be
     // passed off as this one.
     let record = Record::beside(
-        plan.outputs.last().expect("a run has outputs"),
+        outputs.last().expect("a run has outputs"),
         "refine",
-        &refine_settings(&plan.pose_mode, &plan.schedule, a.verify, &a),
+        &record_settings(settings, files),
         &given(&[
-            ("the field", Some(&a.field)),
-            ("the dataset", Some(&a.dataset)),
-            ("the predictions", Some(&a.predictions)),
-            ("the similarity file", a.similarity.as_deref()),
+            ("the field", Some(&files.field)),
+            ("the dataset", Some(&files.dataset)),
+            ("the predictions", Some(&files.predictions)),
+            ("the similarity file", files.similarity.as_deref()),
         ]),
     )?;
     if record.reuse(
-        &plan
-            .outputs
-            .iter()
-            .map(PathBuf::as_path)
-            .collect::<Vec<_>>(),
-        a.overwrite,
+        &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
+        overwrite,
     ) {
         return Ok(());
     }
-    let inputs = RefineInputs::load(&a, plan.pose_mode)?;
+    let inputs = RefineInputs::load(settings, files)?;
     let t0 = Instant::now();
-    let runs = refine_queries(&a, &plan, &inputs)?;
-    let summary = refine_record(
-        &a,
-        &plan,
-        inputs.refiner.name(),
-        &runs,
-        t0.elapsed().as_secs_f64(),
-    );
-    write_refine_outputs(&a, &plan, &runs, &summary)?;
+    let runs = refine_queries(&settings.schedule, files, &inputs)?;
+    let name = inputs.refiner.name();
+    let summary = refine_record(settings, name, &runs, t0.elapsed().as_secs_f64());
+    write_refine_outputs(settings, &dir, &runs, &summary)?;
     tracing::info!(
         "refined {} queries with {} steps in all ({:.1} per query) in {:.1} s ({:.3} s per step); wrote {}",
         summary.queries,
@@ -796,7 +870,7 @@ pub fn run_refine(a: RefineArgs) -> Result<()> {
         summary.avg_steps,
         summary.wall_s,
         summary.s_per_step,
-        a.out_dir.display()
+        files.out_dir.display()
     );
     record.done()
 }
@@ -841,23 +915,45 @@ mod tests {
     #[test]
     fn settings_tell_apart_what_changes_the_outputs() {
         let a = args();
-        let mode = PoseModeConfig::indoor();
-        let schedule = RefineSchedule::Uniform { steps: 50 };
-        let base = refine_settings(&mode, &schedule, true, &a);
-        assert_eq!(base, refine_settings(&mode, &schedule, true, &a));
-        assert_ne!(base, refine_settings(&mode, &schedule, false, &a));
-        let mut lm = mode;
-        lm.optimizer = PoseOptimizer::LevenbergMarquardt {
-            max_rotation: 0.1,
-            max_translation: PoseOptimizer::LM_MAX_TRANSLATION,
+        let files = a.files();
+        let base = a.settings().unwrap();
+        assert_eq!(base.schedule, RefineSchedule::Uniform { steps: 50 });
+        let key = |s: &RefineSettings| record_settings(s, &files);
+        assert_eq!(key(&base), key(&a.settings().unwrap()));
+        let changed = |f: &dyn Fn(&mut RefineSettings)| {
+            let mut s = base.clone();
+            f(&mut s);
+            key(&s)
         };
-        assert_ne!(base, refine_settings(&lm, &schedule, true, &a));
+        assert_ne!(key(&base), changed(&|s| s.verify = !s.verify));
         assert_ne!(
-            base,
-            refine_settings(&mode, &RefineSchedule::Uniform { steps: 30 }, true, &a)
+            key(&base),
+            changed(&|s| {
+                s.pose_mode.optimizer = PoseOptimizer::LevenbergMarquardt {
+                    max_rotation: 0.1,
+                    max_translation: PoseOptimizer::LM_MAX_TRANSLATION,
+                }
+            })
         );
-        let mut every = args();
-        every.every = 3;
-        assert_ne!(base, refine_settings(&mode, &schedule, true, &every));
+        assert_ne!(
+            key(&base),
+            changed(&|s| s.schedule = RefineSchedule::Uniform { steps: 30 })
+        );
+        assert_ne!(key(&base), changed(&|s| s.every = 3));
+    }
+
+    #[test]
+    fn settings_that_contradict_the_files_are_refused() {
+        let a = args();
+        let mut files = a.files();
+        let mut s = a.settings().unwrap();
+        assert!(s.check(&files).is_ok());
+        s.schedule = RefineSchedule::Uniform { steps: 30 };
+        assert!(s.check(&files).is_err(), "uniform beyond the kept steps");
+        s.schedule = RefineSchedule::Hierarchical(Hierarchical::INDOOR);
+        assert!(s.check(&files).is_err(), "live without scores");
+        files.similarity = Some("s".into());
+        assert!(s.check(&files).is_ok());
+        assert_eq!(s.live(), Some(LiveRun::Hierarchical));
     }
 }

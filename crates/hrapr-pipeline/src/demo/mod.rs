@@ -587,23 +587,12 @@ impl SceneStages<'_> {
             "feature database of the training images, and similarity scores S",
         );
         let dbf = d.db();
-        db::run(db::DbCommand::Build(db::BuildArgs {
-            poses: None,
-            model: Some(model.clone()),
-            dataset: Some(dataset.clone()),
-            read: plan.read.clone(),
-            batch: 16,
+        let db_settings = db::ModelDbSettings {
             gpu: self.gpu,
-            engine: Default::default(),
-            features: None,
-            features_dir: None,
-            out: dbf.clone(),
-            dtype: hrapr_uncertainty::EmbeddingDtype::F32,
-            extractor: "unknown".into(),
-            extractor_version: "unknown".into(),
             scene: Some(self.dataset_label.into()),
-            overwrite: ow,
-        }))?;
+            ..db::ModelDbSettings::new(plan.read.clone())
+        };
+        db::build_from_model(&model, &dataset, &db_settings, &dbf, ow)?;
         let simi = d.similarity();
         score::run(score::ScoreArgs {
             db: dbf,
@@ -633,14 +622,16 @@ impl SceneStages<'_> {
             predictions: pred,
             out_dir: d.refine().0,
         };
-        let refine_args =
-            |similarity: Option<PathBuf>, schedule| plan.refine(&inputs, similarity, schedule, ow);
+        let refine = |schedule, similarity: Option<&PathBuf>| {
+            let (settings, files) = plan.refine(&inputs, schedule, similarity.cloned());
+            refine::refine(&settings, &files, ow)
+        };
         stage(
             first + 2,
             total,
             "refining every query for 50 steps (uniform; poses kept at 5, 10, 20, 30, 40, 50)",
         );
-        refine::run_refine(refine_args(None, refine::ScheduleArg::Hierarchical))?;
+        refine(plan.uniform(), None)?;
         stage(
             first + 3,
             total,
@@ -649,10 +640,7 @@ impl SceneStages<'_> {
                 plan.hs_steps, plan.ls_steps
             ),
         );
-        refine::run_refine(refine_args(
-            Some(simi.clone()),
-            refine::ScheduleArg::Hierarchical,
-        ))?;
+        refine(plan.hierarchical(), Some(&simi))?;
         stage(
             first + 4,
             total,
@@ -661,10 +649,7 @@ impl SceneStages<'_> {
                 plan.escalate_at, plan.ls_steps
             ),
         );
-        refine::run_refine(refine_args(
-            Some(simi.clone()),
-            refine::ScheduleArg::Escalate,
-        ))?;
+        refine(plan.escalating(), Some(&simi))?;
         let fb = plan.fallback as usize;
         if plan.fallback {
             stage(
@@ -678,12 +663,13 @@ impl SceneStages<'_> {
                 ..inputs.clone()
             };
             // The same three runs as from the APR's poses: uniform, hierarchical, escalating.
-            for (similarity, schedule) in [
-                (None, refine::ScheduleArg::Hierarchical),
-                (Some(simi.clone()), refine::ScheduleArg::Hierarchical),
-                (Some(simi), refine::ScheduleArg::Escalate),
+            for (schedule, similarity) in [
+                (plan.uniform(), None),
+                (plan.hierarchical(), Some(simi.clone())),
+                (plan.escalating(), Some(simi.clone())),
             ] {
-                refine::run_refine(plan.refine(&fallback, similarity, schedule, ow))?;
+                let (settings, files) = plan.refine(&fallback, schedule, similarity);
+                refine::refine(&settings, &files, ow)?;
             }
         }
 
@@ -746,23 +732,14 @@ fn calibrate(
 ) -> Result<GammaChoice> {
     let cal = CalibrationDir::of(model);
     let cal_db = d.calibration_db();
-    db::run(db::DbCommand::Build(db::BuildArgs {
-        poses: Some(cal.others_gt()),
-        model: None,
-        dataset: None,
-        read: Default::default(),
-        batch: 16,
-        gpu: false,
-        engine: Default::default(),
-        features: Some(cal.others_embeddings()),
-        features_dir: None,
-        out: cal_db.clone(),
+    let db_settings = db::FilesDbSettings {
         dtype: hrapr_uncertainty::EmbeddingDtype::F32,
         extractor: "hrapr calibration model".into(),
         extractor_version: "unknown".into(),
         scene: Some(format!("{scene} without its last training sequence")),
-        overwrite: ow,
-    }))?;
+    };
+    let embeddings = db::Embeddings::Matrix(cal.others_embeddings());
+    db::build_from_files(&cal.others_gt(), &embeddings, &db_settings, &cal_db, ow)?;
     let cal_simi = d.calibration_similarity();
     score::run(score::ScoreArgs {
         db: cal_db,

@@ -1,12 +1,12 @@
 //! The sizes and settings of a demo run — the default plan and the quick one — and the demo's
 //! stages as the settings of the commands they are.
 
-use crate::gamma::GammaArg;
 use crate::learn::{SplitArg, TrainArgs};
-use crate::refine::{FieldTrainArgs, OptimizerArg, RefineArgs, ScheduleArg};
+use crate::refine::{FieldTrainArgs, RefineFiles, RefineSettings};
 use crate::synth::{Scenes, SynthArgs};
 use hrapr_io::dataset::Dataset;
 use hrapr_refine::refine::{PoseModeConfig, PoseOptimizer};
+use hrapr_refine::schedule::{Hierarchical, RefineSchedule};
 use hrapr_synth::generate::OutputLayout;
 use hrapr_synth::scene::SceneKind;
 use std::path::PathBuf;
@@ -587,55 +587,82 @@ impl DemoPlan {
         }
     }
 
-    /// `hrapr refine`: uniform without `similarity`, else live with `schedule`.
+    /// The refiner's pose mode: NeFeS's indoor (outdoor on the street) preset with the plan's
+    /// rates, blur, early stop and optimiser.
+    pub fn pose_mode(&self) -> PoseModeConfig {
+        let mut mode = if self.scene == SceneKind::Street {
+            PoseModeConfig::outdoor()
+        } else {
+            PoseModeConfig::indoor()
+        };
+        mode.lr_rotation = self.lr_rotation;
+        mode.lr_translation = self.lr_translation;
+        (mode.blur_sigma, mode.blur_steps) = (self.blur_sigma, self.blur_steps);
+        mode.stop_patience = self.stop_patience;
+        (mode.stop_translation, mode.stop_rotation) = (
+            PoseModeConfig::STOP_TRANSLATION,
+            PoseModeConfig::STOP_ROTATION,
+        );
+        if self.levenberg_marquardt {
+            mode.optimizer = PoseOptimizer::LevenbergMarquardt {
+                max_rotation: PoseOptimizer::LM_MAX_ROTATION,
+                max_translation: PoseOptimizer::LM_MAX_TRANSLATION,
+            };
+        }
+        mode
+    }
+
+    /// The uniform run: every query to the last of [`REFINE_STEPS`].
+    pub fn uniform(&self) -> RefineSchedule {
+        RefineSchedule::Uniform {
+            steps: *REFINE_STEPS.last().expect("steps"),
+        }
+    }
+
+    /// HR-APR's rule at the plan's γ and step counts.
+    pub fn hierarchical(&self) -> RefineSchedule {
+        RefineSchedule::Hierarchical(self.rule(self.hs_steps))
+    }
+
+    /// The escalating schedule: every query to `escalate_at`, the rest to `ls_steps`.
+    pub fn escalating(&self) -> RefineSchedule {
+        RefineSchedule::Escalate {
+            rule: self.rule(self.escalate_at),
+            max_loss: self.escalate_loss,
+            window: self.escalate_window,
+            min_progress: self.escalate_progress,
+        }
+    }
+
+    fn rule(&self, hs_steps: usize) -> Hierarchical {
+        Hierarchical {
+            gamma: self.gamma,
+            hs_steps: hs_steps as u32,
+            ls_steps: self.ls_steps as u32,
+        }
+    }
+
+    /// A refinement stage: `schedule` on every `refine_every`-th query, live runs reading
+    /// `similarity`.
     pub fn refine(
         &self,
         inputs: &RefineInputs,
+        schedule: RefineSchedule,
         similarity: Option<PathBuf>,
-        schedule: ScheduleArg,
-        overwrite: bool,
-    ) -> RefineArgs {
-        RefineArgs {
-            hs_steps: if schedule == ScheduleArg::Escalate {
-                self.escalate_at
-            } else {
-                self.hs_steps
-            },
+    ) -> (RefineSettings, RefineFiles) {
+        let settings = RefineSettings {
+            steps: REFINE_STEPS.to_vec(),
+            every: self.refine_every,
+            ..RefineSettings::new(self.pose_mode(), schedule)
+        };
+        let files = RefineFiles {
             field: inputs.field.clone(),
             dataset: inputs.dataset.clone(),
             read: self.read.clone(),
-            split: SplitArg::Test,
             predictions: inputs.predictions.clone(),
-            steps: REFINE_STEPS.to_vec(),
-            out_dir: inputs.out_dir.clone(),
             similarity,
-            gamma: GammaArg::Value(self.gamma),
-            calibration: None,
-            ls_steps: self.ls_steps,
-            continuous: None,
-            schedule,
-            escalate_loss: self.escalate_loss,
-            escalate_window: self.escalate_window,
-            escalate_progress: self.escalate_progress,
-            verify: true,
-            outdoor: self.scene == SceneKind::Street,
-            lr_rotation: Some(self.lr_rotation),
-            lr_translation: Some(self.lr_translation),
-            blur_sigma: self.blur_sigma,
-            blur_steps: self.blur_steps,
-            optimizer: if self.levenberg_marquardt {
-                OptimizerArg::Lm
-            } else {
-                OptimizerArg::Adam
-            },
-            max_rotation_step: PoseOptimizer::LM_MAX_ROTATION,
-            max_translation_step: PoseOptimizer::LM_MAX_TRANSLATION,
-            stop_patience: self.stop_patience,
-            stop_translation: PoseModeConfig::STOP_TRANSLATION,
-            stop_rotation: PoseModeConfig::STOP_ROTATION,
-            limit: None,
-            every: self.refine_every,
-            overwrite,
-        }
+            out_dir: inputs.out_dir.clone(),
+        };
+        (settings, files)
     }
 }
