@@ -586,27 +586,7 @@ impl SceneStages<'_> {
             total,
             "feature database of the training images, and similarity scores S",
         );
-        let dbf = d.db();
-        let db_settings = db::ModelDbSettings {
-            gpu: self.gpu,
-            scene: Some(self.dataset_label.into()),
-            ..db::ModelDbSettings::new(plan.read.clone())
-        };
-        db::build_from_model(&model, &dataset, &db_settings, &dbf, ow)?;
-        let simi = d.similarity();
-        score::run(score::ScoreArgs {
-            db: dbf,
-            predictions: pred.clone(),
-            features: Some(d.test_features()),
-            features_dir: None,
-            dth: plan.dth,
-            max_angle: None,
-            out: simi.clone(),
-            details: Some(d.similarity_details()),
-            fallback: plan.fallback.then(|| d.fallback_starts()),
-            fallback_gamma: plan.fallback.then_some(plan.gamma),
-            overwrite: ow,
-        })?;
+        let simi = self.score(plan, ow)?;
         let gamma_auto = calibrate(d, &model, plan, self.dataset_label, ow)?;
 
         stage(
@@ -622,57 +602,7 @@ impl SceneStages<'_> {
             predictions: pred,
             out_dir: d.refine().0,
         };
-        let refine = |schedule, similarity: Option<&PathBuf>| {
-            let (settings, files) = plan.refine(&inputs, schedule, similarity.cloned());
-            refine::refine(&settings, &files, ow)
-        };
-        stage(
-            first + 2,
-            total,
-            "refining every query for 50 steps (uniform; poses kept at 5, 10, 20, 30, 40, 50)",
-        );
-        refine(plan.uniform(), None)?;
-        stage(
-            first + 3,
-            total,
-            &format!(
-                "refining with HR-APR's hierarchical schedule, live ({} steps if S ≥ γ, else {})",
-                plan.hs_steps, plan.ls_steps
-            ),
-        );
-        refine(plan.hierarchical(), Some(&simi))?;
-        stage(
-            first + 4,
-            total,
-            &format!(
-                "refining with the escalating schedule, live (stop at {} steps when reliable and converged, or stalled; else {})",
-                plan.escalate_at, plan.ls_steps
-            ),
-        );
-        refine(plan.escalating(), Some(&simi))?;
-        let fb = plan.fallback as usize;
-        if plan.fallback {
-            stage(
-                first + 5,
-                total,
-                "refining from the retrieval fallback's starts (S < γ: the most similar training image's pose): ≤ 50 steps, the hierarchical and the escalating schedule",
-            );
-            let fallback = RefineInputs {
-                predictions: d.fallback_starts(),
-                out_dir: d.refine_fallback().0,
-                ..inputs.clone()
-            };
-            // The same three runs as from the APR's poses: uniform, hierarchical, escalating.
-            for (schedule, similarity) in [
-                (plan.uniform(), None),
-                (plan.hierarchical(), Some(simi.clone())),
-                (plan.escalating(), Some(simi.clone())),
-            ] {
-                let (settings, files) = plan.refine(&fallback, schedule, similarity);
-                refine::refine(&settings, &files, ow)?;
-            }
-        }
-
+        let fb = self.refine_stages(plan, &inputs, &simi, (first + 2, total), ow)?;
         stage(first + 5 + fb, total, "evaluation");
         let evaluation = evaluate(
             d,
@@ -698,6 +628,100 @@ impl SceneStages<'_> {
             &evaluation.curves,
         )?;
         Ok(evaluation)
+    }
+
+    /// The database of E's training embeddings and the test queries' scores S (with the
+    /// fallback's starts when the plan asks); returns the similarity file.
+    fn score(&self, plan: &DemoPlan, ow: bool) -> Result<PathBuf> {
+        let d = self.dir;
+        let dbf = d.db();
+        let db_settings = db::ModelDbSettings {
+            gpu: self.gpu,
+            scene: Some(self.dataset_label.into()),
+            ..db::ModelDbSettings::new(plan.read.clone())
+        };
+        db::build_from_model(self.model, self.dataset, &db_settings, &dbf, ow)?;
+        let simi = d.similarity();
+        score::run(score::ScoreArgs {
+            db: dbf,
+            predictions: d.predictions(),
+            features: Some(d.test_features()),
+            features_dir: None,
+            dth: plan.dth,
+            max_angle: None,
+            out: simi.clone(),
+            details: Some(d.similarity_details()),
+            fallback: plan.fallback.then(|| d.fallback_starts()),
+            fallback_gamma: plan.fallback.then_some(plan.gamma),
+            overwrite: ow,
+        })?;
+        Ok(simi)
+    }
+
+    /// The refinement stages, numbered from `first`: uniform, hierarchical and escalating from
+    /// the APR's poses, then (with the fallback) the same from its starts. Returns how many
+    /// fallback stages ran.
+    fn refine_stages(
+        &self,
+        plan: &DemoPlan,
+        inputs: &RefineInputs,
+        simi: &Path,
+        (first, total): (usize, usize),
+        ow: bool,
+    ) -> Result<usize> {
+        let d = self.dir;
+        let simi = simi.to_path_buf();
+        let refine = |schedule, similarity: Option<&PathBuf>| {
+            let (settings, files) = plan.refine(inputs, schedule, similarity.cloned());
+            refine::refine(&settings, &files, ow)
+        };
+        stage(
+            first,
+            total,
+            "refining every query for 50 steps (uniform; poses kept at 5, 10, 20, 30, 40, 50)",
+        );
+        refine(plan.uniform(), None)?;
+        stage(
+            first + 1,
+            total,
+            &format!(
+                "refining with HR-APR's hierarchical schedule, live ({} steps if S ≥ γ, else {})",
+                plan.hs_steps, plan.ls_steps
+            ),
+        );
+        refine(plan.hierarchical(), Some(&simi))?;
+        stage(
+            first + 2,
+            total,
+            &format!(
+                "refining with the escalating schedule, live (stop at {} steps when reliable and converged, or stalled; else {})",
+                plan.escalate_at, plan.ls_steps
+            ),
+        );
+        refine(plan.escalating(), Some(&simi))?;
+        if plan.fallback {
+            stage(
+                first + 3,
+                total,
+                "refining from the retrieval fallback's starts (S < γ: the most similar training image's pose): ≤ 50 steps, the hierarchical and the escalating schedule",
+            );
+            let fallback = RefineInputs {
+                predictions: d.fallback_starts(),
+                out_dir: d.refine_fallback().0,
+                ..inputs.clone()
+            };
+            // The same three runs as from the APR's poses: uniform, hierarchical, escalating.
+            for (schedule, similarity) in [
+                (plan.uniform(), None),
+                (plan.hierarchical(), Some(simi.clone())),
+                (plan.escalating(), Some(simi.clone())),
+            ] {
+                let (settings, files) = plan.refine(&fallback, schedule, similarity);
+                refine::refine(&settings, &files, ow)?;
+            }
+        }
+
+        Ok(plan.fallback as usize)
     }
 }
 
