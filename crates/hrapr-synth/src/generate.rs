@@ -255,36 +255,7 @@ pub fn generate(
             });
         }
     }
-    let opts = RenderOptions {
-        antialias: cfg.antialias,
-        parallel_rows: false,
-    };
-    jobs.par_iter()
-        .try_for_each(|j| -> Result<(), SynthError> {
-            let img = render(&scene, &j.pose, &k, opts);
-            let color = finish(&img, &j.nuisance);
-            let depth = depth_image(&img);
-            let (color_path, depth_path) = match cfg.layout {
-                OutputLayout::SevenScenes => {
-                    let stem = j.name.trim_end_matches(".color.png");
-                    write_frame_pose(&out.join(format!("{stem}.pose.txt")), &j.pose)?;
-                    (out.join(&j.name), out.join(format!("{stem}.depth.png")))
-                }
-                OutputLayout::Cambridge => (
-                    out.join(&j.name),
-                    out.join(&j.name).with_extension("depth.png"),
-                ),
-            };
-            let enc = |p: &Path, e: image::ImageError| {
-                FormatError::file(p, format!("PNG encoding failed: {e}"))
-            };
-            let c = png_bytes(&color).map_err(|e| enc(&color_path, e))?;
-            let d = png_bytes(&depth).map_err(|e| enc(&depth_path, e))?;
-            write_bytes_atomically(&color_path, &c)?;
-            write_bytes_atomically(&depth_path, &d)?;
-            tick();
-            Ok(())
-        })?;
+    render_frames(&scene, &k, cfg, &jobs, out, tick)?;
     let train_poses: Vec<Pose> = train.iter().map(|e| e.pose).collect();
     let (near_m, near_deg) = near_thresholds(cfg.scene);
     let mut labels = Vec::new();
@@ -299,6 +270,62 @@ pub fn generate(
             });
         }
     }
+    write_splits(cfg, &seqs, &train, &test, out)?;
+    let meta = scene_json(cfg, &k, &seqs, &labels);
+    let text = serde_json::to_string_pretty(&meta).expect("serialisable");
+    write_bytes_atomically(&out.join("scene.json"), text)?;
+    Ok(labels)
+}
+
+/// Renders and writes every frame (colour, depth and, in the 7-Scenes layout, its pose
+/// file), in parallel.
+fn render_frames(
+    scene: &Scene,
+    k: &Intrinsics,
+    cfg: &SynthConfig,
+    jobs: &[Job],
+    out: &Path,
+    tick: &(dyn Fn() + Sync),
+) -> Result<(), SynthError> {
+    let opts = RenderOptions {
+        antialias: cfg.antialias,
+        parallel_rows: false,
+    };
+    jobs.par_iter().try_for_each(|j| -> Result<(), SynthError> {
+        let img = render(scene, &j.pose, k, opts);
+        let color = finish(&img, &j.nuisance);
+        let depth = depth_image(&img);
+        let (color_path, depth_path) = match cfg.layout {
+            OutputLayout::SevenScenes => {
+                let stem = j.name.trim_end_matches(".color.png");
+                write_frame_pose(&out.join(format!("{stem}.pose.txt")), &j.pose)?;
+                (out.join(&j.name), out.join(format!("{stem}.depth.png")))
+            }
+            OutputLayout::Cambridge => (
+                out.join(&j.name),
+                out.join(&j.name).with_extension("depth.png"),
+            ),
+        };
+        let enc = |p: &Path, e: image::ImageError| {
+            FormatError::file(p, format!("PNG encoding failed: {e}"))
+        };
+        let c = png_bytes(&color).map_err(|e| enc(&color_path, e))?;
+        let d = png_bytes(&depth).map_err(|e| enc(&depth_path, e))?;
+        write_bytes_atomically(&color_path, &c)?;
+        write_bytes_atomically(&depth_path, &d)?;
+        tick();
+        Ok(())
+    })
+}
+
+/// The split files of the layout and both ground-truth pose files.
+fn write_splits(
+    cfg: &SynthConfig,
+    seqs: &[Sequence],
+    train: &PoseList,
+    test: &PoseList,
+    out: &Path,
+) -> Result<(), SynthError> {
     match cfg.layout {
         OutputLayout::SevenScenes => {
             let nums = |train: bool| {
@@ -311,13 +338,24 @@ pub fn generate(
             write_split_file(&out.join("TestSplit.txt"), &nums(false))?;
         }
         OutputLayout::Cambridge => {
-            write_cambridge_split(&out.join("dataset_train.txt"), &train)?;
-            write_cambridge_split(&out.join("dataset_test.txt"), &test)?;
+            write_cambridge_split(&out.join("dataset_train.txt"), train)?;
+            write_cambridge_split(&out.join("dataset_test.txt"), test)?;
         }
     }
-    write_pose_file(&out.join("train_gt.txt"), &train)?;
-    write_pose_file(&out.join("test_gt.txt"), &test)?;
-    let meta = serde_json::json!({
+    write_pose_file(&out.join("train_gt.txt"), train)?;
+    write_pose_file(&out.join("test_gt.txt"), test)?;
+    Ok(())
+}
+
+/// `scene.json`: what was generated, with every test frame's near/far label.
+fn scene_json(
+    cfg: &SynthConfig,
+    k: &Intrinsics,
+    seqs: &[Sequence],
+    labels: &[TestLabel],
+) -> serde_json::Value {
+    let (near_m, near_deg) = near_thresholds(cfg.scene);
+    serde_json::json!({
         "generator": "hrapr-synth",
         "format_version": 1,
         "scene": cfg.scene,
@@ -331,10 +369,7 @@ pub fn generate(
             "number": s.number, "coverage": s.coverage, "frames": s.poses.len(),
         })).collect::<Vec<_>>(),
         "test_frames": labels,
-    });
-    let text = serde_json::to_string_pretty(&meta).expect("serialisable");
-    write_bytes_atomically(&out.join("scene.json"), text)?;
-    Ok(labels)
+    })
 }
 
 /// The near/far label of every test frame of a generated dataset (from its `scene.json`):

@@ -120,6 +120,99 @@ pub fn chess(seed: u64) -> Scene {
         },
         wood.clone(),
     );
+    chess_set(&mut s, &mut r, (cx, cz));
+    // Two chairs facing each other across the board.
+    let fabric = Texture::Checker {
+        size: 0.06,
+        a: [0.55, 0.12, 0.1],
+        b: [0.45, 0.08, 0.08],
+    };
+    for side in [-1.0f32, 1.0] {
+        let z = cz + side * 0.85;
+        s.add(
+            bx([cx - 0.22, 0.0, z - 0.22], [cx + 0.22, 0.45, z + 0.22]),
+            fabric.clone(),
+        );
+        let back = z + side * 0.2;
+        s.add(
+            bx(
+                [cx - 0.22, 0.45, back.min(back + side * 0.05)],
+                [cx + 0.22, 0.95, back.max(back + side * 0.05)],
+            ),
+            fabric.clone(),
+        );
+    }
+    television_and_books(&mut s, &mut r, (w, d), wood);
+    poster(&mut s, &mut r, Wall::X(0.0), d * 0.35, 1.1, (0.8, 0.6));
+    poster(&mut s, &mut r, Wall::Z(0.0), w * 0.55, 1.2, (0.6, 0.8));
+    lights(&mut s, size, 1.05, (0.8, 0.2, 0.4));
+    s
+}
+
+/// A sitting room around a fireplace: a brick chimney breast with a dark hearth and a wooden
+/// mantel, two armchairs, a coffee table, a fire extinguisher and a potted plant, on
+/// floorboards with a tiled hearth.
+pub fn fire(seed: u64) -> Scene {
+    let mut r = Rng::seeded(seed, 0x0f1e_0000);
+    let (w, h, d) = (r.range(3.8, 4.3), r.range(2.5, 2.8), r.range(3.9, 4.5));
+    let size = (w, h, d);
+    let mut s = Scene::new(SceneKind::Fire, 0.17, None, walkable(size, 0.5));
+    let boards = Texture::Stripes {
+        period: 0.14,
+        angle: std::f32::consts::FRAC_PI_2,
+        a: [0.5, 0.33, 0.18],
+        b: [0.42, 0.27, 0.14],
+    };
+    let paint = noise(&mut r, 0.6, [0.62, 0.7, 0.78], [0.55, 0.62, 0.7]);
+    let warm = noise(&mut r, 0.6, [0.85, 0.78, 0.62], [0.78, 0.7, 0.55]);
+    shell(
+        &mut s,
+        size,
+        [
+            boards,
+            Texture::Solid([0.93, 0.92, 0.9]),
+            paint.clone(),
+            warm.clone(),
+            warm,
+            paint,
+        ],
+    );
+    let fx = w * r.range(0.35, 0.5);
+    chimney_breast(&mut s, &mut r, fx, (h, d));
+    armchairs_and_table(&mut s, &mut r, fx, d);
+    // A fire extinguisher by the side wall and a plant in a corner.
+    s.add(
+        Shape::Cylinder {
+            base: [w - 0.2, 0.0, d * 0.3],
+            radius: 0.08,
+            height: 0.55,
+        },
+        Texture::Solid([0.8, 0.06, 0.05]),
+    );
+    s.add(
+        Shape::Cylinder {
+            base: [0.3, 0.0, 0.3],
+            radius: 0.16,
+            height: 0.35,
+        },
+        Texture::Solid([0.7, 0.45, 0.3]),
+    );
+    s.add(
+        Shape::Sphere {
+            centre: [0.3, 0.72, 0.3],
+            radius: 0.28,
+        },
+        noise(&mut r, 0.04, [0.1, 0.4, 0.12], [0.2, 0.55, 0.18]),
+    );
+    poster(&mut s, &mut r, Wall::X(0.0), d * 0.45, 1.2, (0.9, 0.7));
+    poster(&mut s, &mut r, Wall::Z(0.0), w * 0.3, 1.1, (1.0, 0.7));
+    poster(&mut s, &mut r, Wall::X(w), d * 0.55, 1.3, (0.6, 0.5));
+    lights(&mut s, size, 0.95, (0.45, 0.8, 0.5));
+    s
+}
+
+/// The chessboard on the table at (cx, cz) and twelve pieces on it.
+fn chess_set(s: &mut Scene, r: &mut Rng, (cx, cz): (f32, f32)) {
     let sq = 0.05;
     s.add(
         bx(
@@ -160,28 +253,10 @@ pub fn chess(seed: u64) -> Scene {
         );
     }
     s.end_group();
-    // Two chairs facing each other across the board.
-    let fabric = Texture::Checker {
-        size: 0.06,
-        a: [0.55, 0.12, 0.1],
-        b: [0.45, 0.08, 0.08],
-    };
-    for side in [-1.0f32, 1.0] {
-        let z = cz + side * 0.85;
-        s.add(
-            bx([cx - 0.22, 0.0, z - 0.22], [cx + 0.22, 0.45, z + 0.22]),
-            fabric.clone(),
-        );
-        let back = z + side * 0.2;
-        s.add(
-            bx(
-                [cx - 0.22, 0.45, back.min(back + side * 0.05)],
-                [cx + 0.22, 0.95, back.max(back + side * 0.05)],
-            ),
-            fabric.clone(),
-        );
-    }
-    // A television on the far wall and a low bookcase under it.
+}
+
+/// A television on the far wall (`z = d`) and a low bookcase of `wood` under it.
+fn television_and_books(s: &mut Scene, r: &mut Rng, (w, d): (f32, f32), wood: Texture) {
     let tx = w * r.range(0.3, 0.5);
     s.add(
         bx([tx, 1.1, d - 0.06], [tx + 1.0, 1.7, d - 0.01]),
@@ -209,42 +284,10 @@ pub fn chess(seed: u64) -> Scene {
         );
     }
     s.end_group();
-    poster(&mut s, &mut r, Wall::X(0.0), d * 0.35, 1.1, (0.8, 0.6));
-    poster(&mut s, &mut r, Wall::Z(0.0), w * 0.55, 1.2, (0.6, 0.8));
-    lights(&mut s, size, 1.05, (0.8, 0.2, 0.4));
-    s
 }
 
-/// A sitting room around a fireplace: a brick chimney breast with a dark hearth and a wooden
-/// mantel, two armchairs, a coffee table, a fire extinguisher and a potted plant, on
-/// floorboards with a tiled hearth.
-pub fn fire(seed: u64) -> Scene {
-    let mut r = Rng::seeded(seed, 0x0f1e_0000);
-    let (w, h, d) = (r.range(3.8, 4.3), r.range(2.5, 2.8), r.range(3.9, 4.5));
-    let size = (w, h, d);
-    let mut s = Scene::new(SceneKind::Fire, 0.17, None, walkable(size, 0.5));
-    let boards = Texture::Stripes {
-        period: 0.14,
-        angle: std::f32::consts::FRAC_PI_2,
-        a: [0.5, 0.33, 0.18],
-        b: [0.42, 0.27, 0.14],
-    };
-    let paint = noise(&mut r, 0.6, [0.62, 0.7, 0.78], [0.55, 0.62, 0.7]);
-    let warm = noise(&mut r, 0.6, [0.85, 0.78, 0.62], [0.78, 0.7, 0.55]);
-    shell(
-        &mut s,
-        size,
-        [
-            boards,
-            Texture::Solid([0.93, 0.92, 0.9]),
-            paint.clone(),
-            warm.clone(),
-            warm,
-            paint,
-        ],
-    );
-    // The chimney breast on the far wall.
-    let fx = w * r.range(0.35, 0.5);
+/// A brick chimney breast at `fx` on the far wall with its hearth, mantel and mantel pieces.
+fn chimney_breast(s: &mut Scene, r: &mut Rng, fx: f32, (h, d): (f32, f32)) {
     let bricks = Texture::Bricks {
         w: 0.22,
         h: 0.07,
@@ -260,7 +303,7 @@ pub fn fire(seed: u64) -> Scene {
     );
     s.add(
         bx([fx - 0.1, 1.05, d - 0.5], [fx + 1.5, 1.12, d - 0.38]),
-        noise(&mut r, 0.1, [0.3, 0.17, 0.08], [0.45, 0.27, 0.12]),
+        noise(r, 0.1, [0.3, 0.17, 0.08], [0.45, 0.27, 0.12]),
     );
     s.add(
         bx([fx - 0.1, 0.0, d - 0.9], [fx + 1.5, 0.02, d - 0.4]),
@@ -288,8 +331,11 @@ pub fn fire(seed: u64) -> Scene {
         );
     }
     s.end_group();
-    // Two armchairs angled towards the hearth and a coffee table between them.
-    let velvet = noise(&mut r, 0.05, [0.15, 0.32, 0.2], [0.1, 0.25, 0.15]);
+}
+
+/// Two armchairs angled towards the hearth at `fx` and a coffee table between them.
+fn armchairs_and_table(s: &mut Scene, r: &mut Rng, fx: f32, d: f32) {
+    let velvet = noise(r, 0.05, [0.15, 0.32, 0.2], [0.1, 0.25, 0.15]);
     for (k, x) in [fx - 0.7, fx + 1.5].into_iter().enumerate() {
         let yaw = if k == 0 { 0.5 } else { -0.5 };
         s.add(
@@ -317,35 +363,6 @@ pub fn fire(seed: u64) -> Scene {
             b: [0.3, 0.2, 0.12],
         },
     );
-    // A fire extinguisher by the side wall and a plant in a corner.
-    s.add(
-        Shape::Cylinder {
-            base: [w - 0.2, 0.0, d * 0.3],
-            radius: 0.08,
-            height: 0.55,
-        },
-        Texture::Solid([0.8, 0.06, 0.05]),
-    );
-    s.add(
-        Shape::Cylinder {
-            base: [0.3, 0.0, 0.3],
-            radius: 0.16,
-            height: 0.35,
-        },
-        Texture::Solid([0.7, 0.45, 0.3]),
-    );
-    s.add(
-        Shape::Sphere {
-            centre: [0.3, 0.72, 0.3],
-            radius: 0.28,
-        },
-        noise(&mut r, 0.04, [0.1, 0.4, 0.12], [0.2, 0.55, 0.18]),
-    );
-    poster(&mut s, &mut r, Wall::X(0.0), d * 0.45, 1.2, (0.9, 0.7));
-    poster(&mut s, &mut r, Wall::Z(0.0), w * 0.3, 1.1, (1.0, 0.7));
-    poster(&mut s, &mut r, Wall::X(w), d * 0.55, 1.3, (0.6, 0.5));
-    lights(&mut s, size, 0.95, (0.45, 0.8, 0.5));
-    s
 }
 
 /// A kitchen: base units with worktops along two walls, wall cupboards above them, tiled
