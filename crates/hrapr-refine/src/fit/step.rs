@@ -318,6 +318,10 @@ impl GridStep {
 
     /// Renders ray `i`, adds its exposure gradient to `eg` and its background gradient to `bg`,
     /// and writes each sample's raw-channel gradient into `g` (`[K, C]`).
+    ///
+    /// The one long function of the crate on purpose: the hot kernel of field training, whose
+    /// forward compositing and hand-written backward pass share the ray's per-sample values
+    /// on the stack; split, they would hand them through buffers on every ray.
     #[allow(clippy::too_many_arguments)]
     fn ray(
         &self,
