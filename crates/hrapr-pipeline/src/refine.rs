@@ -125,17 +125,26 @@ pub(crate) fn parse_grid(s: &str) -> Result<(usize, usize), String> {
     crate::util::parse_hxw(s, 2)
 }
 
+/// The files a field training reads and the folder it writes.
+#[derive(Debug, Clone)]
+pub struct FieldFiles {
+    /// Dataset folder.
+    pub dataset: PathBuf,
+    /// How to read it.
+    pub read: crate::dataset::DatasetArgs,
+    /// A trained model folder whose backbone gives G (else `weights`).
+    pub model: Option<PathBuf>,
+    /// G's backbone weights without `model`: `pretrained` (Lite0) or a file.
+    pub weights: String,
+    /// Output field folder.
+    pub out: PathBuf,
+}
+
 fn field_train(a: FieldTrainArgs) -> Result<()> {
     let raw = crate::dataset::open_checked(&a.dataset, &a.read.options()?)?;
     let (height, width) = a
         .grid
         .unwrap_or_else(|| default_grid(raw.intrinsics.width, raw.intrinsics.height));
-    if !(a.depth_band >= 0.0 && a.depth_band.is_finite()) {
-        bail!("--depth-band must be a finite number of metres ≥ 0");
-    }
-    if a.resolutions.is_empty() || a.resolutions.iter().any(|r| *r < 2) {
-        bail!("--resolutions needs at least one resolution ≥ 2");
-    }
     let cfg = FieldTrainConfig {
         height,
         width,
@@ -152,40 +161,45 @@ fn field_train(a: FieldTrainArgs) -> Result<()> {
         seed: a.seed,
         ..Default::default()
     };
-    let dir = FieldDir(a.out.clone());
+    let files = FieldFiles {
+        dataset: a.dataset,
+        read: a.read,
+        model: a.model,
+        weights: a.weights,
+        out: a.out,
+    };
+    train_field(&cfg, &files, a.overwrite)
+}
+
+/// Trains a feature field as `cfg` says on `files.dataset` into `files.out` (a [`FieldDir`]);
+/// a finished field of the same inputs and settings is reused unless `overwrite`.
+pub fn train_field(cfg: &FieldTrainConfig, files: &FieldFiles, overwrite: bool) -> Result<()> {
+    if !(cfg.depth_band >= 0.0 && cfg.depth_band.is_finite()) {
+        bail!("--depth-band must be a finite number of metres ≥ 0");
+    }
+    if cfg.resolutions.is_empty() || cfg.resolutions.iter().any(|r| *r < 2) {
+        bail!("--resolutions needs at least one resolution ≥ 2");
+    }
+    let dir = FieldDir(files.out.clone());
     let record = Record::inside(
-        &a.out,
+        &files.out,
         "field train",
-        &serde_json::json!({"train": cfg, "weights": a.weights, "dataset": a.read}),
+        &serde_json::json!({"train": cfg, "weights": files.weights, "dataset": files.read}),
         &given(&[
-            ("the dataset", Some(&a.dataset)),
-            ("the model", a.model.as_deref()),
+            ("the dataset", Some(&files.dataset)),
+            ("the model", files.model.as_deref()),
         ]),
     )?;
-    if record.reuse(&[&dir.meta(), &dir.grids(), &dir.backbone()], a.overwrite) {
+    if record.reuse(&[&dir.meta(), &dir.grids(), &dir.backbone()], overwrite) {
         return Ok(());
     }
+    let raw = crate::dataset::open_checked(&files.dataset, &files.read.options()?)?;
     let ds = crate::dataset::prepare(raw)?;
     let device = burn::tensor::Device::flex();
-    let (backbone, kind) = match &a.model {
-        Some(m) => {
-            let model = TrainedModel::load(m, &device)?;
-            let kind = model.config.backbone;
-            (model.into_backbone(), kind)
-        }
-        None => {
-            let kind = EfficientNetKind::Lite0;
-            let w = resolve_weights(&a.weights, kind)?;
-            let mut net = EfficientNet::new(kind, &device);
-            if w != "none" {
-                load_backbone(&mut net, Path::new(&w), kind.name())?;
-            }
-            (net, kind)
-        }
-    };
+    let (backbone, kind) = g_backbone(files, &device)?;
     let mut g = DenseExtractor::new(backbone, &device);
     let pb = progress(0, "field");
-    let fitted = fit_field(&ds, &mut g, &cfg, &device, &pb)?;
+    let fitted = fit_field(&ds, &mut g, cfg, &device, &pb)?;
     pb.finish_and_clear();
     let tail = &fitted.history[fitted.history.len().saturating_sub(50)..];
     let mean = |f: fn(&hrapr_refine::fit::FitRecord) -> f64| {
@@ -193,20 +207,20 @@ fn field_train(a: FieldTrainArgs) -> Result<()> {
     };
     let meta = FieldMeta {
         format: FieldMeta::FORMAT,
-        dataset: a.dataset.display().to_string(),
+        dataset: files.dataset.display().to_string(),
         train_fingerprint: train_fingerprint(&ds),
         intrinsics: ds.intrinsics,
         field: fitted.field_config.clone(),
         render: fitted.render,
         pca: fitted.pca.clone(),
         backbone: kind,
-        train: cfg,
+        train: cfg.clone(),
         train_secs: fitted.target_secs + fitted.train_secs,
         final_psnr: mean(|r| r.psnr),
         final_feature_l1: mean(|r| r.feature_l1),
     };
     save_field(
-        &a.out,
+        &files.out,
         &meta,
         &fitted.field,
         &g.into_backbone(),
@@ -215,7 +229,7 @@ fn field_train(a: FieldTrainArgs) -> Result<()> {
     let fig = hrapr_refine::fit::CurvesFigure {
         history: fitted.history.clone(),
     };
-    hrapr_io::figure::save(&fig, &a.out.join("curves"))?;
+    hrapr_io::figure::save(&fig, &files.out.join("curves"))?;
     tracing::info!(
         "field trained in {:.0} s (targets {:.0} s, {} steps {:.0} s): PSNR {:.1} dB, feature L1 {:.3}; wrote {}",
         meta.train_secs,
@@ -224,9 +238,29 @@ fn field_train(a: FieldTrainArgs) -> Result<()> {
         fitted.train_secs,
         meta.final_psnr,
         meta.final_feature_l1,
-        a.out.display()
+        files.out.display()
     );
     record.done()
+}
+
+/// G's backbone: the model's, or Lite0 with `weights`.
+fn g_backbone(files: &FieldFiles, device: &burn::tensor::Device) -> Result<(EfficientNet, EfficientNetKind)> {
+    Ok(match &files.model {
+        Some(m) => {
+            let model = TrainedModel::load(m, device)?;
+            let kind = model.config.backbone;
+            (model.into_backbone(), kind)
+        }
+        None => {
+            let kind = EfficientNetKind::Lite0;
+            let w = resolve_weights(&files.weights, kind)?;
+            let mut net = EfficientNet::new(kind, device);
+            if w != "none" {
+                load_backbone(&mut net, Path::new(&w), kind.name())?;
+            }
+            (net, kind)
+        }
+    })
 }
 
 /// Arguments of `hrapr refine`.

@@ -483,12 +483,8 @@ fn train_field(
     ow: bool,
 ) -> Result<PathBuf> {
     let field = d.field();
-    refine::run_field(refine::FieldCommand::Train(plan.field(
-        dataset.to_path_buf(),
-        model.to_path_buf(),
-        field.clone(),
-        ow,
-    )))?;
+    let (cfg, files) = plan.field(dataset.to_path_buf(), model.to_path_buf(), field.clone());
+    refine::train_field(&cfg, &files, ow)?;
     Ok(field)
 }
 

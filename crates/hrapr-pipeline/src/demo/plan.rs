@@ -2,7 +2,8 @@
 //! stages as the settings of the commands they are.
 
 use crate::learn::{SplitArg, TrainArgs};
-use crate::refine::{FieldTrainArgs, RefineFiles, RefineSettings};
+use crate::refine::{FieldFiles, RefineFiles, RefineSettings};
+use hrapr_refine::fit::FieldTrainConfig;
 use crate::synth::{Scenes, SynthArgs};
 use hrapr_io::dataset::Dataset;
 use hrapr_refine::refine::{PoseModeConfig, PoseOptimizer};
@@ -557,34 +558,33 @@ impl DemoPlan {
         a
     }
 
-    /// `hrapr field train`: the feature field, G from the model's backbone.
+    /// The feature field's training, G from the model's backbone.
     pub fn field(
         &self,
         dataset: PathBuf,
         model: PathBuf,
         out: PathBuf,
-        overwrite: bool,
-    ) -> FieldTrainArgs {
-        FieldTrainArgs {
-            dataset,
-            model: Some(model),
-            weights: "pretrained".into(),
-            out,
-            steps: self.field_steps,
-            rays: self.field_rays,
-            grid: Some(self.grid),
-            read: self.read.clone(),
+    ) -> (FieldTrainConfig, FieldFiles) {
+        let cfg = FieldTrainConfig {
+            height: self.grid.0,
+            width: self.grid.1,
             samples: self.samples,
             resolutions: self.resolutions.clone(),
-            feature_dim: 16,
-            no_depth: false,
-            no_exposure: false,
-            depth_band: hrapr_refine::fit::FieldTrainConfig::default().depth_band,
+            steps: self.field_steps,
+            rays_per_step: self.field_rays,
             isotropic: self.isotropic,
             background: self.background,
             seed: self.train_seed,
-            overwrite,
-        }
+            ..Default::default()
+        };
+        let files = FieldFiles {
+            dataset,
+            read: self.read.clone(),
+            model: Some(model),
+            weights: "pretrained".into(),
+            out,
+        };
+        (cfg, files)
     }
 
     /// The refiner's pose mode: NeFeS's indoor (outdoor on the street) preset with the plan's
