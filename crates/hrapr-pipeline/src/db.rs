@@ -134,9 +134,18 @@ pub enum Embeddings {
 }
 
 impl Embeddings {
-    fn path(&self) -> &std::path::Path {
+    /// The matrix file or the folder.
+    pub fn path(&self) -> &std::path::Path {
         match self {
             Embeddings::Matrix(p) | Embeddings::Folder(p) => p,
+        }
+    }
+
+    /// (matrix, folder) as `hrapr_io::features::read_features` takes them.
+    pub(crate) fn parts(&self) -> (Option<&std::path::Path>, Option<&std::path::Path>) {
+        match self {
+            Embeddings::Matrix(m) => (Some(m), None),
+            Embeddings::Folder(d) => (None, Some(d)),
         }
     }
 }
@@ -176,10 +185,7 @@ pub fn build_from_files(
         return Ok(());
     }
     let poses = read_pose_file(poses_path)?;
-    let (matrix, folder) = match embeddings {
-        Embeddings::Matrix(m) => (Some(m.as_path()), None),
-        Embeddings::Folder(d) => (None, Some(d.as_path())),
-    };
+    let (matrix, folder) = embeddings.parts();
     let feats = read_features(matrix, folder, &poses, poses_path)?;
     let scene = s.scene.clone().unwrap_or_else(|| {
         poses_path

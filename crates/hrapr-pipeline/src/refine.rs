@@ -244,7 +244,10 @@ pub fn train_field(cfg: &FieldTrainConfig, files: &FieldFiles, overwrite: bool) 
 }
 
 /// G's backbone: the model's, or Lite0 with `weights`.
-fn g_backbone(files: &FieldFiles, device: &burn::tensor::Device) -> Result<(EfficientNet, EfficientNetKind)> {
+fn g_backbone(
+    files: &FieldFiles,
+    device: &burn::tensor::Device,
+) -> Result<(EfficientNet, EfficientNetKind)> {
     Ok(match &files.model {
         Some(m) => {
             let model = TrainedModel::load(m, device)?;

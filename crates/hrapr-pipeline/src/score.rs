@@ -1,5 +1,6 @@
 //! `hrapr score`: the similarity score S of every prediction.
 
+use crate::db::Embeddings;
 use crate::util::{given, Record};
 use anyhow::{bail, Result};
 use clap::Args;
@@ -73,60 +74,120 @@ pub fn score_config(dth: f64, max_angle: Option<f64>) -> Result<ScoreConfig> {
     })
 }
 
+/// What `hrapr score` reads and writes.
+#[derive(Debug, Clone)]
+pub struct ScoreFiles {
+    /// The feature database (`hrapr db build`).
+    pub db: PathBuf,
+    /// APR predictions (HR-APR pose format).
+    pub predictions: PathBuf,
+    /// The queries' embeddings, in the predictions' order.
+    pub embeddings: Embeddings,
+    /// Output similarity file.
+    pub out: PathBuf,
+    /// Per-query details (neighbours, best match), when given.
+    pub details: Option<PathBuf>,
+    /// The retrieval fallback's starts, when given.
+    pub fallback: Option<PathBuf>,
+}
+
+/// How S is computed, and the fallback's γ.
+#[derive(Debug, Clone, Copy)]
+pub struct ScoreSettings {
+    /// d_th and the optional viewing-angle limit.
+    pub config: ScoreConfig,
+    /// With a fallback file: queries with S below this start from the retrieved pose.
+    pub fallback_gamma: f64,
+}
+
 /// Runs `hrapr score`.
-pub fn run(mut a: ScoreArgs) -> Result<()> {
-    let config = score_config(a.dth, a.max_angle)?;
-    let fallback_gamma = a.fallback_gamma.unwrap_or(FALLBACK_GAMMA);
+pub fn run(a: ScoreArgs) -> Result<()> {
+    let settings = ScoreSettings {
+        config: score_config(a.dth, a.max_angle)?,
+        fallback_gamma: a.fallback_gamma.unwrap_or(FALLBACK_GAMMA),
+    };
+    let embeddings = match (a.features, a.features_dir) {
+        (Some(m), None) => Embeddings::Matrix(m),
+        (None, Some(d)) => Embeddings::Folder(d),
+        _ => bail!("give one of --features and --features-dir"),
+    };
+    let files = ScoreFiles {
+        db: a.db,
+        predictions: a.predictions,
+        embeddings,
+        out: a.out,
+        details: a.details,
+        fallback: a.fallback,
+    };
+    score(&settings, &files, a.overwrite)
+}
+
+/// The record's settings: the files and settings as `hrapr score`'s flags name them (the γ
+/// used, so that a changed default recomputes).
+fn record_settings(s: &ScoreSettings, f: &ScoreFiles) -> serde_json::Value {
+    let (features, features_dir) = match &f.embeddings {
+        Embeddings::Matrix(m) => (Some(m), None),
+        Embeddings::Folder(d) => (None, Some(d)),
+    };
+    let mut v = serde_json::json!({
+        "db": f.db,
+        "predictions": f.predictions,
+        "features": features,
+        "features_dir": features_dir,
+        "dth": s.config.dth_m,
+        "max_angle": s.config.max_angle_deg,
+        "out": f.out,
+        "details": f.details,
+    });
+    if let Some(fallback) = &f.fallback {
+        v["fallback"] = serde_json::json!(fallback);
+        v["fallback_gamma"] = serde_json::json!(s.fallback_gamma);
+    }
+    v
+}
+
+/// Scores `files.predictions` against the database into `files.out` (and the details and
+/// fallback files); finished outputs of the same inputs and settings are reused unless
+/// `overwrite`.
+pub fn score(s: &ScoreSettings, f: &ScoreFiles, overwrite: bool) -> Result<()> {
+    let fallback_gamma = s.fallback_gamma;
     if !fallback_gamma.is_finite() {
         bail!("--fallback-gamma must be a number, got {fallback_gamma}");
     }
-    // The record holds the γ used, so that a changed default recomputes.
-    if a.fallback.is_some() {
-        a.fallback_gamma = Some(fallback_gamma);
-    }
-    let mut outputs = vec![a.out.as_path()];
-    if let Some(d) = &a.details {
-        outputs.push(d);
-    }
-    if let Some(f) = &a.fallback {
-        outputs.push(f);
-    }
+    let mut outputs = vec![f.out.as_path()];
+    outputs.extend(f.details.as_deref());
+    outputs.extend(f.fallback.as_deref());
     let record = Record::beside(
-        &a.out,
+        &f.out,
         "score",
-        &a,
+        &record_settings(s, f),
         &given(&[
-            ("the database", Some(&a.db)),
-            ("the predictions", Some(&a.predictions)),
-            ("the query embeddings", a.features.as_deref()),
-            ("the query embeddings folder", a.features_dir.as_deref()),
+            ("the database", Some(&f.db)),
+            ("the predictions", Some(&f.predictions)),
+            ("the query embeddings", Some(f.embeddings.path())),
         ]),
     )?;
-    if record.reuse(&outputs, a.overwrite) {
+    if record.reuse(&outputs, overwrite) {
         return Ok(());
     }
-    let db = FeatureDb::load(&a.db)?;
-    let preds = read_pose_file(&a.predictions)?;
-    let feats = read_features(
-        a.features.as_deref(),
-        a.features_dir.as_deref(),
-        &preds,
-        &a.predictions,
-    )?;
+    let db = FeatureDb::load(&f.db)?;
+    let preds = read_pose_file(&f.predictions)?;
+    let (matrix, folder) = f.embeddings.parts();
+    let feats = read_features(matrix, folder, &preds, &f.predictions)?;
     if feats.cols != db.dim() {
         bail!(
             "query embeddings have dimension {}, the database {} has {}",
             feats.cols,
-            a.db.display(),
+            f.db.display(),
             db.dim()
         );
     }
-    let scorer = SimilarityScorer::new(db, config);
+    let scorer = SimilarityScorer::new(db, s.config);
     let poses: Vec<_> = preds.iter().map(|e| e.pose).collect();
     let t = std::time::Instant::now();
     let scores = scorer.score_batch(&feats.data, &poses).map_err(|e| {
         // Name the query rather than the row number alone.
-        anyhow::anyhow!("{e} (rows follow the lines of {})", a.predictions.display())
+        anyhow::anyhow!("{e} (rows follow the lines of {})", f.predictions.display())
     })?;
     let elapsed = t.elapsed();
     let mut list = SimilarityList::new();
@@ -134,8 +195,8 @@ pub fn run(mut a: ScoreArgs) -> Result<()> {
         // Names are unique: the pose file reader rejects duplicates.
         let _ = list.push(e.name.clone(), s.value as f64);
     }
-    write_similarity_file(&a.out, &list)?;
-    if let Some(d) = &a.details {
+    write_similarity_file(&f.out, &list)?;
+    if let Some(d) = &f.details {
         let names = scorer.db().names();
         let rows: Vec<SimilarityDetail> = preds
             .iter()
@@ -149,25 +210,17 @@ pub fn run(mut a: ScoreArgs) -> Result<()> {
             .collect();
         write_similarity_details(d, &rows)?;
     }
-    if let Some(path) = &a.fallback {
-        let s: Vec<f64> = scores.iter().map(|s| s.value as f64).collect();
-        let st =
-            fallback::starts(&scorer, &feats.data, &poses, &s, fallback_gamma).map_err(|e| {
-                anyhow::anyhow!("{e} (rows follow the lines of {})", a.predictions.display())
-            })?;
-        let mut starts = PoseList::new();
-        let mut moved = 0;
-        for (e, st) in preds.iter().zip(&st) {
-            moved += st.retrieved.is_some() as usize;
-            // Names are unique: the pose file reader rejects duplicates.
-            let _ = starts.push(e.name.clone(), st.pose);
-        }
-        write_pose_file(path, &starts)?;
-        tracing::info!(
-            "retrieval fallback: {moved} of {} queries (S < {fallback_gamma}) start from the most similar training image's pose; wrote {}",
-            preds.len(),
-            path.display()
-        );
+    if let Some(path) = &f.fallback {
+        let values: Vec<f64> = scores.iter().map(|s| s.value as f64).collect();
+        write_fallback(
+            &scorer,
+            &feats.data,
+            &preds,
+            &values,
+            fallback_gamma,
+            f,
+            path,
+        )?;
     }
     let none = scores.iter().filter(|s| s.neighbours == 0).count();
     tracing::info!(
@@ -176,7 +229,37 @@ pub fn run(mut a: ScoreArgs) -> Result<()> {
         elapsed.as_secs_f64() * 1e3,
         elapsed.as_secs_f64() * 1e6 / scores.len().max(1) as f64,
         none,
-        a.out.display()
+        f.out.display()
     );
     record.done()
+}
+
+/// The retrieval fallback's starts: the most similar training image's pose where S < γ.
+fn write_fallback(
+    scorer: &SimilarityScorer,
+    embeddings: &[f32],
+    preds: &PoseList,
+    scores: &[f64],
+    gamma: f64,
+    f: &ScoreFiles,
+    path: &std::path::Path,
+) -> Result<()> {
+    let poses: Vec<_> = preds.iter().map(|e| e.pose).collect();
+    let st = fallback::starts(scorer, embeddings, &poses, scores, gamma).map_err(|e| {
+        anyhow::anyhow!("{e} (rows follow the lines of {})", f.predictions.display())
+    })?;
+    let mut starts = PoseList::new();
+    let mut moved = 0;
+    for (e, st) in preds.iter().zip(&st) {
+        moved += st.retrieved.is_some() as usize;
+        // Names are unique: the pose file reader rejects duplicates.
+        let _ = starts.push(e.name.clone(), st.pose);
+    }
+    write_pose_file(path, &starts)?;
+    tracing::info!(
+        "retrieval fallback: {moved} of {} queries (S < {gamma}) start from the most similar training image's pose; wrote {}",
+        preds.len(),
+        path.display()
+    );
+    Ok(())
 }

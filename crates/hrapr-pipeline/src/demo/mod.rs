@@ -638,19 +638,19 @@ impl SceneStages<'_> {
         };
         db::build_from_model(self.model, self.dataset, &db_settings, &dbf, ow)?;
         let simi = d.similarity();
-        score::run(score::ScoreArgs {
+        let settings = score::ScoreSettings {
+            config: score::score_config(plan.dth, None)?,
+            fallback_gamma: plan.gamma,
+        };
+        let files = score::ScoreFiles {
             db: dbf,
             predictions: d.predictions(),
-            features: Some(d.test_features()),
-            features_dir: None,
-            dth: plan.dth,
-            max_angle: None,
+            embeddings: db::Embeddings::Matrix(d.test_features()),
             out: simi.clone(),
             details: Some(d.similarity_details()),
             fallback: plan.fallback.then(|| d.fallback_starts()),
-            fallback_gamma: plan.fallback.then_some(plan.gamma),
-            overwrite: ow,
-        })?;
+        };
+        score::score(&settings, &files, ow)?;
         Ok(simi)
     }
 
@@ -761,19 +761,19 @@ fn calibrate(
     let embeddings = db::Embeddings::Matrix(cal.others_embeddings());
     db::build_from_files(&cal.others_gt(), &embeddings, &db_settings, &cal_db, ow)?;
     let cal_simi = d.calibration_similarity();
-    score::run(score::ScoreArgs {
+    let settings = score::ScoreSettings {
+        config: score::score_config(plan.dth, None)?,
+        fallback_gamma: score::FALLBACK_GAMMA,
+    };
+    let files = score::ScoreFiles {
         db: cal_db,
         predictions: cal.holdout_predictions(),
-        features: Some(cal.holdout_embeddings()),
-        features_dir: None,
-        dth: plan.dth,
-        max_angle: None,
+        embeddings: db::Embeddings::Matrix(cal.holdout_embeddings()),
         out: cal_simi.clone(),
         details: None,
         fallback: None,
-        fallback_gamma: None,
-        overwrite: ow,
-    })?;
+    };
+    score::score(&settings, &files, ow)?;
     let out = d.gamma_auto();
     gamma::run(gamma::GammaArgs {
         gt: cal.holdout_gt(),

@@ -3,9 +3,9 @@
 
 use crate::learn::{SplitArg, TrainArgs};
 use crate::refine::{FieldFiles, RefineFiles, RefineSettings};
-use hrapr_refine::fit::FieldTrainConfig;
 use crate::synth::{Scenes, SynthArgs};
 use hrapr_io::dataset::Dataset;
+use hrapr_refine::fit::FieldTrainConfig;
 use hrapr_refine::refine::{PoseModeConfig, PoseOptimizer};
 use hrapr_refine::schedule::{Hierarchical, RefineSchedule};
 use hrapr_synth::generate::OutputLayout;
