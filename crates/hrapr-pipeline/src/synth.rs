@@ -6,7 +6,7 @@ use clap::Args;
 use hrapr_synth::generate::{generate, OutputLayout, SynthConfig};
 use hrapr_synth::scene::SceneKind;
 use hrapr_synth::trajectory::{Coverage, NEAR_LEAVING_FAR};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Arguments of `hrapr synth`.
 #[derive(Args, Debug, Clone, serde::Serialize)]
@@ -134,125 +134,199 @@ fn parse_layout(s: &str) -> Result<OutputLayout, String> {
     }
 }
 
-/// Runs `hrapr synth`.
-pub fn run(a: SynthArgs) -> Result<()> {
-    if !a.scene.is_multi() {
-        return write_one(&a);
-    }
-    let record = Record::inside(&a.out, "synth", &a, &[])?;
-    let folders: Vec<PathBuf> = a.scene.kinds.iter().map(|k| a.out.join(k.name())).collect();
-    let markers: Vec<PathBuf> = folders.iter().map(|f| f.join("scene.json")).collect();
-    let marker_refs: Vec<&std::path::Path> = markers.iter().map(|m| m.as_path()).collect();
-    if !record.reuse(&marker_refs, a.overwrite) {
-        if a.out.exists() {
-            let foreign = std::fs::read_dir(&a.out)?
-                .filter_map(|e| e.ok())
-                .map(|e| e.path())
-                .find(|p| !p.join("scene.json").exists() && !hrapr_io::record::is_record(p));
-            if let Some(p) = foreign {
-                bail!(
-                    "{} holds {}, which is not a generated scene: refusing to write into it",
-                    a.out.display(),
-                    p.display()
-                );
-            }
+/// What `hrapr synth` generates besides the scene: sizes, seed and layout.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct SynthSettings {
+    /// Training frames per scene.
+    pub train_frames: usize,
+    /// Test frames per scene.
+    pub test_frames: usize,
+    /// The test sequences' roles [default: the scene's].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub test_coverage: Option<[Coverage; 3]>,
+    /// Image size (W, H).
+    pub size: (u32, u32),
+    /// Seed (of the first scene; the next ones count up).
+    pub seed: u64,
+    /// 2×2 supersampling.
+    pub antialias: bool,
+    /// Output layout [default: the scene's].
+    pub layout: Option<OutputLayout>,
+}
+
+impl SynthSettings {
+    /// The generator's configuration of `scene` at `seed`.
+    fn config(&self, scene: SceneKind, seed: u64) -> SynthConfig {
+        let mut cfg = SynthConfig::new(scene, self.train_frames, self.test_frames, seed);
+        (cfg.width, cfg.height) = self.size;
+        cfg.antialias = self.antialias;
+        if let Some(l) = self.layout {
+            cfg.layout = l;
         }
-        for (i, (kind, folder)) in a.scene.kinds.iter().zip(&folders).enumerate() {
-            write_one(&a.one_scene(*kind, folder.clone(), a.seed + i as u64))?;
+        if let Some(c) = self.test_coverage {
+            cfg.test_coverage = c;
         }
-        record.done()?;
+        cfg
     }
-    Ok(())
 }
 
 impl SynthArgs {
-    /// The arguments of one scene of a multi-scene run (which has decided to regenerate).
-    fn one_scene(&self, kind: SceneKind, out: PathBuf, seed: u64) -> SynthArgs {
-        SynthArgs {
-            scene: Scenes::one(kind),
-            out,
+    /// The settings the flags give.
+    pub fn settings(&self) -> SynthSettings {
+        SynthSettings {
             train_frames: self.train_frames,
             test_frames: self.test_frames,
             test_coverage: self.test_coverage,
             size: self.size,
-            seed,
+            seed: self.seed,
             antialias: self.antialias,
             layout: self.layout,
-            preview: self.preview.as_ref().map(|p| p.join(kind.name())),
-            overwrite: true,
         }
     }
 }
 
-/// Writes the dataset of `a`'s one scene into `a.out`.
-fn write_one(a: &SynthArgs) -> Result<()> {
-    let (scene, out) = (a.scene.kinds[0], a.out.as_path());
-    let mut cfg = SynthConfig::new(scene, a.train_frames, a.test_frames, a.seed);
-    (cfg.width, cfg.height) = a.size;
-    cfg.antialias = a.antialias;
-    if let Some(l) = a.layout {
-        cfg.layout = l;
+/// What a generated dataset's record keeps (as `hrapr synth`'s flags name it).
+#[derive(serde::Serialize)]
+struct SynthRecord<'a> {
+    scene: &'a Scenes,
+    out: &'a Path,
+    #[serde(flatten)]
+    settings: SynthSettings,
+}
+
+/// Runs `hrapr synth`.
+pub fn run(a: SynthArgs) -> Result<()> {
+    synthesize(&a.scene, &a.settings(), &a.out, a.overwrite)?;
+    if let Some(dir) = &a.preview {
+        for (kind, folder) in scene_folders(&a.scene, &a.out) {
+            let preview = if a.scene.is_multi() {
+                dir.join(kind.name())
+            } else {
+                dir.clone()
+            };
+            let ds = hrapr_io::dataset::Dataset::open(&folder)?;
+            let title = format!("synthetic {}", kind.name());
+            hrapr_synth::preview::write_previews(&ds, &preview, &title)?;
+            tracing::info!(
+                "wrote {}/contact_sheet.png and trajectories.png/.svg",
+                preview.display()
+            );
+        }
     }
-    if let Some(c) = a.test_coverage {
-        cfg.test_coverage = c;
+    Ok(())
+}
+
+/// Each scene's folder: `out` itself for one scene, `out/<scene>` for several.
+fn scene_folders(scenes: &Scenes, out: &Path) -> Vec<(SceneKind, PathBuf)> {
+    if scenes.is_multi() {
+        scenes
+            .kinds
+            .iter()
+            .map(|k| (*k, out.join(k.name())))
+            .collect()
+    } else {
+        vec![(scenes.kinds[0], out.to_path_buf())]
     }
+}
+
+/// Generates `scenes` as `s` says into `out` (one folder per scene when there are several,
+/// seeds counting up from `s.seed`); a dataset already there of the same settings is reused
+/// unless `overwrite`.
+pub fn synthesize(scenes: &Scenes, s: &SynthSettings, out: &Path, overwrite: bool) -> Result<()> {
+    if !scenes.is_multi() {
+        return write_one(scenes, s, out, overwrite);
+    }
+    let recorded = SynthRecord {
+        scene: scenes,
+        out,
+        settings: *s,
+    };
+    let record = Record::inside(out, "synth", &recorded, &[])?;
+    let folders = scene_folders(scenes, out);
+    let markers: Vec<PathBuf> = folders.iter().map(|(_, f)| f.join("scene.json")).collect();
+    let marker_refs: Vec<&Path> = markers.iter().map(|m| m.as_path()).collect();
+    if record.reuse(&marker_refs, overwrite) {
+        return Ok(());
+    }
+    if out.exists() {
+        let foreign = std::fs::read_dir(out)?
+            .filter_map(|e| e.ok())
+            .map(|e| e.path())
+            .find(|p| !p.join("scene.json").exists() && !hrapr_io::record::is_record(p));
+        if let Some(p) = foreign {
+            bail!(
+                "{} holds {}, which is not a generated scene: refusing to write into it",
+                out.display(),
+                p.display()
+            );
+        }
+    }
+    for (i, (kind, folder)) in folders.iter().enumerate() {
+        let one = SynthSettings {
+            seed: s.seed + i as u64,
+            ..*s
+        };
+        write_one(&Scenes::one(*kind), &one, folder, true)?;
+    }
+    record.done()
+}
+
+/// Writes the dataset of one scene into `out`.
+fn write_one(scenes: &Scenes, s: &SynthSettings, out: &Path, overwrite: bool) -> Result<()> {
+    let scene = scenes.kinds[0];
+    let cfg = s.config(scene, s.seed);
     // The record names the test sequences whenever they are not the indoor three, so that a
     // dataset written under another default is not reused.
-    let recorded = SynthArgs {
-        test_coverage: (cfg.test_coverage != NEAR_LEAVING_FAR).then_some(cfg.test_coverage),
-        ..a.clone()
+    let recorded = SynthRecord {
+        scene: scenes,
+        out,
+        settings: SynthSettings {
+            test_coverage: (cfg.test_coverage != NEAR_LEAVING_FAR).then_some(cfg.test_coverage),
+            ..*s
+        },
     };
     let marker = out.join("scene.json");
     let record = Record::inside(out, "synth", &recorded, &[])?;
-    if !record.reuse(&[&marker], a.overwrite) {
-        if out.exists() && !marker.exists() && std::fs::read_dir(out)?.next().is_some() {
-            bail!("{} is not empty and holds no generated dataset (scene.json): refusing to write into it", out.display());
-        }
-        let pb = progress((cfg.train_frames + cfg.test_frames) as u64, "rendering");
-        let t = std::time::Instant::now();
-        // Into a folder beside `out` that replaces it when whole: a killed run leaves no
-        // half-generated dataset (and the next run removes the temporary folder).
-        let (mut labels, mut failure) = (Vec::new(), None);
-        let written = hrapr_io::atomic::write_dir_atomically(out, |tmp| {
-            match generate(&cfg, tmp, &|| pb.inc(1)) {
-                Ok(l) => {
-                    labels = l;
-                    Ok(())
-                }
-                Err(e) => {
-                    let message = e.to_string();
-                    failure = Some(e);
-                    Err(hrapr_io::FormatError::file(tmp, message))
-                }
+    if record.reuse(&[&marker], overwrite) {
+        return Ok(());
+    }
+    if out.exists() && !marker.exists() && std::fs::read_dir(out)?.next().is_some() {
+        bail!("{} is not empty and holds no generated dataset (scene.json): refusing to write into it", out.display());
+    }
+    let pb = progress((cfg.train_frames + cfg.test_frames) as u64, "rendering");
+    let t = std::time::Instant::now();
+    // Into a folder beside `out` that replaces it when whole: a killed run leaves no
+    // half-generated dataset (and the next run removes the temporary folder).
+    let (mut labels, mut failure) = (Vec::new(), None);
+    let written = hrapr_io::atomic::write_dir_atomically(out, |tmp| {
+        match generate(&cfg, tmp, &|| pb.inc(1)) {
+            Ok(l) => {
+                labels = l;
+                Ok(())
             }
-        });
-        if let Some(e) = failure {
-            return Err(e.into());
+            Err(e) => {
+                let message = e.to_string();
+                failure = Some(e);
+                Err(hrapr_io::FormatError::file(tmp, message))
+            }
         }
-        written?;
-        pb.finish_and_clear();
-        let near = labels.iter().filter(|l| l.near).count();
-        tracing::info!(
-            "wrote {} ({} train + {} test frames at {}x{}, {near} test frames near the training views) in {:.1} s",
-            out.display(),
-            cfg.train_frames,
-            cfg.test_frames,
-            cfg.width,
-            cfg.height,
-            t.elapsed().as_secs_f64()
-        );
-        record.done()?;
+    });
+    if let Some(e) = failure {
+        return Err(e.into());
     }
-    if let Some(dir) = &a.preview {
-        let ds = hrapr_io::dataset::Dataset::open(out)?;
-        let title = format!("synthetic {}", scene.name());
-        hrapr_synth::preview::write_previews(&ds, dir, &title)?;
-        tracing::info!(
-            "wrote {}/contact_sheet.png and trajectories.png/.svg",
-            dir.display()
-        );
-    }
-    Ok(())
+    written?;
+    pb.finish_and_clear();
+    let near = labels.iter().filter(|l| l.near).count();
+    tracing::info!(
+        "wrote {} ({} train + {} test frames at {}x{}, {near} test frames near the training views) in {:.1} s",
+        out.display(),
+        cfg.train_frames,
+        cfg.test_frames,
+        cfg.width,
+        cfg.height,
+        t.elapsed().as_secs_f64()
+    );
+    record.done()
 }
 
 #[cfg(test)]

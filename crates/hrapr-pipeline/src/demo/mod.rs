@@ -354,7 +354,8 @@ fn scene_and_e(
                 total,
                 &format!("generating the {name} (images, depth, poses)"),
             );
-            synth::run(plan.synth(room.clone(), ow))?;
+            let (scenes, settings) = plan.synth();
+            synth::synthesize(&scenes, &settings, &room, ow)?;
             let ds = Dataset::open(&room)?;
             (room, ds)
         }

@@ -231,7 +231,8 @@ pub(crate) fn run(
         total,
         "generating the indoor scenes (chess, fire, kitchen, stairs)",
     );
-    synth::run(plan.synth(data.clone(), ow))?;
+    let (scenes, settings) = plan.synth();
+    synth::synthesize(&scenes, &settings, &data, ow)?;
     let scenes = open_scenes(&data)?;
 
     stage(

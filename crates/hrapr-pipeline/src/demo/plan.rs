@@ -3,7 +3,7 @@
 
 use crate::learn::{SplitArg, TrainArgs};
 use crate::refine::{FieldFiles, RefineFiles, RefineSettings};
-use crate::synth::{Scenes, SynthArgs};
+use crate::synth::{Scenes, SynthSettings};
 use hrapr_io::dataset::Dataset;
 use hrapr_refine::fit::FieldTrainConfig;
 use hrapr_refine::refine::{PoseModeConfig, PoseOptimizer};
@@ -414,12 +414,9 @@ impl MsDemoPlan {
         }
     }
 
-    /// `hrapr synth --scene indoor`: one folder per scene inside `out`.
-    pub fn synth(&self, out: PathBuf, overwrite: bool) -> SynthArgs {
-        SynthArgs {
-            scene: Scenes::indoor(),
-            ..self.scene.synth(out, overwrite)
-        }
+    /// The four indoor scenes, one folder each.
+    pub fn synth(&self) -> (Scenes, SynthSettings) {
+        (Scenes::indoor(), self.scene.synth().1)
     }
 
     /// `hrapr train --apr mstransformer` over the scenes in `dataset`.
@@ -463,11 +460,9 @@ pub struct RefineInputs {
 
 /// The demo's stages as the settings of the commands they are.
 impl DemoPlan {
-    /// `hrapr synth`: the plan's scene, in its own layout.
-    pub fn synth(&self, out: PathBuf, overwrite: bool) -> SynthArgs {
-        SynthArgs {
-            scene: Scenes::one(self.scene),
-            out,
+    /// The plan's scene, in its own layout.
+    pub fn synth(&self) -> (Scenes, SynthSettings) {
+        let settings = SynthSettings {
             train_frames: self.train_frames,
             test_frames: self.test_frames,
             test_coverage: None,
@@ -479,9 +474,8 @@ impl DemoPlan {
             } else {
                 OutputLayout::SevenScenes
             }),
-            preview: None,
-            overwrite,
-        }
+        };
+        (Scenes::one(self.scene), settings)
     }
 
     /// `hrapr train`: E and the APR, and the calibration model (the last training sequence
