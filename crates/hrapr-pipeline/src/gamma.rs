@@ -133,28 +133,44 @@ pub fn choose(gt: &Path, predictions: &Path, similarity: &Path) -> Result<GammaC
     })
 }
 
-/// Runs `hrapr gamma`.
+/// The calibration queries' files γ is chosen from.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct CalibrationFiles {
+    /// Their ground truth.
+    pub gt: PathBuf,
+    /// The APR's poses of them.
+    pub predictions: PathBuf,
+    /// Their similarity scores.
+    pub similarity: PathBuf,
+}
+
+/// What the record of a written choice keeps (as `hrapr gamma`'s flags name it).
+#[derive(serde::Serialize)]
+struct GammaRecord<'a> {
+    #[serde(flatten)]
+    files: &'a CalibrationFiles,
+    out: &'a Path,
+}
+
+/// Runs `hrapr gamma`; returns what it prints (the choice, without --out).
 pub fn run(a: GammaArgs) -> Result<String> {
-    let mut stdout = String::new();
-    let record = match &a.out {
-        Some(out) => Some(Record::beside(
-            out,
-            "gamma",
-            &a,
-            &[
-                ("the ground truth", &a.gt),
-                ("the predictions", &a.predictions),
-                ("the similarity scores", &a.similarity),
-            ],
-        )?),
-        None => None,
+    let files = CalibrationFiles {
+        gt: a.gt,
+        predictions: a.predictions,
+        similarity: a.similarity,
     };
-    if let (Some(r), Some(out)) = (&record, &a.out) {
-        if r.reuse(&[out], a.overwrite) {
-            return Ok(stdout);
+    match &a.out {
+        Some(out) => {
+            write_choice(&files, out, a.overwrite)?;
+            Ok(String::new())
         }
+        None => Ok(serde_json::to_string_pretty(&chosen(&files)?)? + "\n"),
     }
-    let c = choose(&a.gt, &a.predictions, &a.similarity)?;
+}
+
+/// γ chosen on `files`, logged.
+fn chosen(files: &CalibrationFiles) -> Result<GammaChoice> {
+    let c = choose(&files.gt, &files.predictions, &files.similarity)?;
     tracing::info!(
         "γ = {:.4} ({}): over {} calibration queries, keeps {:.1} % — {:.1} % of those within the median {:.3} m and {:.1} % of the others (J = {:.3})",
         c.gamma,
@@ -166,15 +182,28 @@ pub fn run(a: GammaArgs) -> Result<String> {
         100.0 * c.fpr,
         c.youden_j
     );
-    let text = serde_json::to_string_pretty(&c)?;
-    match (&a.out, record) {
-        (Some(out), Some(r)) => {
-            hrapr_io::atomic::write_bytes_atomically(out, text)?;
-            r.done()?;
-        }
-        _ => stdout = text + "\n",
+    Ok(c)
+}
+
+/// Chooses γ on `files` and writes the choice to `out` as JSON (what `--gamma auto
+/// --calibration FILE` reads); reused when made from these files, unless `overwrite`.
+pub fn write_choice(files: &CalibrationFiles, out: &Path, overwrite: bool) -> Result<()> {
+    let record = Record::beside(
+        out,
+        "gamma",
+        &GammaRecord { files, out },
+        &[
+            ("the ground truth", &files.gt),
+            ("the predictions", &files.predictions),
+            ("the similarity scores", &files.similarity),
+        ],
+    )?;
+    if record.reuse(&[out], overwrite) {
+        return Ok(());
     }
-    Ok(stdout)
+    let text = serde_json::to_string_pretty(&chosen(files)?)?;
+    hrapr_io::atomic::write_bytes_atomically(out, text)?;
+    record.done()
 }
 
 #[cfg(test)]

@@ -776,13 +776,12 @@ fn calibrate(
     };
     score::score(&settings, &files, ow)?;
     let out = d.gamma_auto();
-    gamma::run(gamma::GammaArgs {
+    let files = gamma::CalibrationFiles {
         gt: cal.holdout_gt(),
         predictions: cal.holdout_predictions(),
         similarity: cal_simi,
-        out: Some(out.clone()),
-        overwrite: ow,
-    })?;
+    };
+    gamma::write_choice(&files, &out, ow)?;
     gamma::read_choice(&out)
 }
 
