@@ -60,8 +60,33 @@ pub struct EvalArgs {
     pub by_sequence: bool,
 }
 
-/// Reads the files of `args` and aligns them to the ground truth.
-pub fn load(args: &EvalArgs) -> Result<AlignedScene> {
+/// The files one scene's evaluation reads.
+#[derive(Debug, Clone)]
+pub struct EvalFiles {
+    /// Test ground truth; its images are the queries.
+    pub gt: PathBuf,
+    /// APR predictions.
+    pub predictions: PathBuf,
+    /// Similarity scores of the predictions.
+    pub similarity: Option<PathBuf>,
+    /// Refined poses after N steps.
+    pub refined: Vec<(u32, PathBuf)>,
+}
+
+impl EvalArgs {
+    /// The files the flags name.
+    pub fn files(&self) -> EvalFiles {
+        EvalFiles {
+            gt: self.gt.clone(),
+            predictions: self.predictions.clone(),
+            similarity: self.similarity.clone(),
+            refined: self.refined.clone(),
+        }
+    }
+}
+
+/// Reads `files` and aligns them to the ground truth.
+pub fn load(args: &EvalFiles) -> Result<AlignedScene> {
     let src = |p: &PathBuf| -> Result<Source<hrapr_io::PoseList>> {
         Ok(Source {
             path: p.clone(),
@@ -94,7 +119,7 @@ pub fn load(args: &EvalArgs) -> Result<AlignedScene> {
 pub fn run(args: EvalArgs) -> Result<String> {
     let mut stdout = String::new();
     let gamma = args.gamma.resolve(args.calibration.as_deref())?;
-    let scene = load(&args)?;
+    let scene = load(&args.files())?;
     let schedule = Hierarchical {
         gamma,
         hs_steps: args.hs_steps,

@@ -1,6 +1,6 @@
 //! `hrapr sweep` and `hrapr iterations`: the paper's Fig. 5 and Fig. 4 for one scene.
 
-use crate::eval::{load, EvalArgs};
+use crate::eval::{load, EvalFiles};
 use crate::util::{parse_refined, Record};
 use anyhow::{bail, Result};
 use clap::Args;
@@ -40,26 +40,17 @@ pub struct SweepArgs {
     pub overwrite: bool,
 }
 
-fn eval_args(
+fn eval_files(
     gt: PathBuf,
     predictions: PathBuf,
     similarity: PathBuf,
     refined: Vec<(u32, PathBuf)>,
-) -> EvalArgs {
-    EvalArgs {
+) -> EvalFiles {
+    EvalFiles {
         gt,
         predictions,
         similarity: Some(similarity),
-        gamma: crate::gamma::GammaArg::Value(0.95),
-        calibration: None,
         refined,
-        hs_steps: 10,
-        ls_steps: 50,
-        train_gt: None,
-        dth: None,
-        strict: false,
-        json: false,
-        by_sequence: false,
     }
 }
 
@@ -84,7 +75,7 @@ pub fn run_sweep(a: SweepArgs) -> Result<String> {
     if record.reuse(&[&csv, &png, &svg], a.overwrite) {
         return Ok(stdout);
     }
-    let scene = load(&eval_args(a.gt, a.predictions, a.similarity, Vec::new()))?;
+    let scene = load(&eval_files(a.gt, a.predictions, a.similarity, Vec::new()))?;
     let points = sweep(&scene, &gamma_grid(a.intervals));
     hrapr_io::atomic::write_bytes_atomically(&csv, to_csv(&points))?;
     save(
@@ -163,7 +154,7 @@ pub fn run_iterations(a: IterationsArgs) -> Result<String> {
     ) {
         return Ok(stdout);
     }
-    let scene = load(&eval_args(a.gt, a.predictions, a.similarity, a.refined))?;
+    let scene = load(&eval_files(a.gt, a.predictions, a.similarity, a.refined))?;
     let c = curves(&scene, a.gamma);
     let text = serde_json::to_string_pretty(&c)?;
     hrapr_io::atomic::write_bytes_atomically(&json, &text)?;

@@ -3,7 +3,6 @@
 
 use super::{DemoPaths, DemoPlan};
 use crate::eval;
-use crate::gamma::GammaArg;
 use crate::learn::AprKind;
 use crate::refine::RefineRecord;
 use crate::refine_dir::{LiveRun, RefineDir};
@@ -287,7 +286,7 @@ pub(crate) fn evaluate(
     gamma_auto: GammaChoice,
 ) -> Result<Evaluation> {
     let rdir = d.refine();
-    let args = refined_eval_args(d, plan, steps)?;
+    let args = refined_eval_files(d, steps)?;
     let scene = eval::load(&args)?;
     let schedule = Hierarchical {
         gamma: plan.gamma,
@@ -304,7 +303,7 @@ pub(crate) fn evaluate(
     };
     let uni_json = RefineRecord::read(&rdir.uniform_record())?;
     // The score's quality (AUROC, γ sweep, near/far) over every test query, refined or not.
-    let all = eval::load(&eval::EvalArgs {
+    let all = eval::load(&eval::EvalFiles {
         gt: d.test_gt(),
         refined: Vec::new(),
         ..args.clone()
@@ -379,7 +378,7 @@ fn write_json(path: &std::path::Path, value: &impl serde::Serialize) -> Result<(
 
 /// The evaluation of the refined queries (all, unless the plan limits them): their ground
 /// truth written as `eval_gt.txt`, with the uniform runs' poses after each of `steps`.
-fn refined_eval_args(d: &DemoPaths, plan: &DemoPlan, steps: &[usize]) -> Result<eval::EvalArgs> {
+fn refined_eval_files(d: &DemoPaths, steps: &[usize]) -> Result<eval::EvalFiles> {
     let rdir = d.refine();
     let refined: Vec<(u32, PathBuf)> = steps.iter().map(|&n| (n as u32, rdir.uniform(n))).collect();
     let live = read_pose_file(&rdir.live(LiveRun::Hierarchical))?;
@@ -393,20 +392,11 @@ fn refined_eval_args(d: &DemoPaths, plan: &DemoPlan, steps: &[usize]) -> Result<
     .map_err(|n| anyhow::anyhow!("duplicate `{n}`"))?;
     let gt_path = d.eval_gt();
     write_pose_file(&gt_path, &gt_sub)?;
-    Ok(eval::EvalArgs {
+    Ok(eval::EvalFiles {
         gt: gt_path,
         predictions: d.predictions(),
         similarity: Some(d.similarity()),
-        gamma: GammaArg::Value(plan.gamma),
-        calibration: None,
         refined,
-        hs_steps: plan.hs_steps as u32,
-        ls_steps: plan.ls_steps as u32,
-        train_gt: None,
-        dth: None,
-        strict: false,
-        json: true,
-        by_sequence: false,
     })
 }
 
