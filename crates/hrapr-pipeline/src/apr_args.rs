@@ -348,6 +348,79 @@ pub struct InferArgs {
 }
 
 impl InferArgs {
+    /// The job the flags ask for.
+    pub fn job(&self) -> PredictJob {
+        PredictJob {
+            model: self.model.clone(),
+            onnx: self.onnx.clone(),
+            onnx_io: self.onnx_io.clone(),
+            dataset: self.dataset.clone(),
+            read: self.read.clone(),
+            split: self.split,
+            out: self.out.clone(),
+            embeddings: self.embeddings.clone(),
+            batch: self.batch,
+            gpu: self.gpu,
+            engine: self.engine,
+            scene: self.scene.clone(),
+        }
+    }
+}
+
+/// A prediction (`hrapr predict`) or extraction (`hrapr extract`) of a model over a split:
+/// which model, which images, where to, and how. The record keeps it whole.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct PredictJob {
+    /// Trained model folder.
+    pub model: Option<PathBuf>,
+    /// Or an ONNX graph.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub onnx: Option<PathBuf>,
+    /// With `onnx`: how to feed and read the graph.
+    #[serde(flatten)]
+    pub onnx_io: OnnxArgs,
+    /// Dataset folder.
+    pub dataset: PathBuf,
+    /// How to read the dataset.
+    #[serde(flatten)]
+    pub read: crate::dataset::DatasetArgs,
+    /// Which split.
+    pub split: SplitArg,
+    /// Output file (or folder: an MS-Transformer over every scene).
+    pub out: PathBuf,
+    /// Predict: also the embeddings, in the same pass.
+    pub embeddings: Option<PathBuf>,
+    /// Images per batch.
+    pub batch: usize,
+    /// Run on GPU 0.
+    pub gpu: bool,
+    /// Inference engine of a trained model.
+    pub engine: Engine,
+    /// An MS-Transformer's scene of a multi-scene dataset.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scene: Option<String>,
+}
+
+impl PredictJob {
+    /// `model` over `dataset`'s test split into `out`: 16 images a batch on the CPU's default
+    /// engine, the dataset read by default.
+    pub fn new(model: PathBuf, dataset: PathBuf, out: PathBuf) -> Self {
+        PredictJob {
+            model: Some(model),
+            onnx: None,
+            onnx_io: Default::default(),
+            dataset,
+            read: Default::default(),
+            split: SplitArg::Test,
+            out,
+            embeddings: None,
+            batch: 16,
+            gpu: false,
+            engine: Default::default(),
+            scene: None,
+        }
+    }
+
     pub(crate) fn record(&self, stage: &str) -> Result<Record> {
         let model = self.onnx.as_ref().or(self.model.as_ref());
         let inputs = given(&[

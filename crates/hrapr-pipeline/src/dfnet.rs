@@ -23,7 +23,7 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 
-use crate::apr_args::{resolve_weights, InferArgs, TrainArgs};
+use crate::apr_args::{resolve_weights, PredictJob, TrainArgs};
 use crate::util::{progress, Record};
 
 const OUTPUTS: [&str; 3] = ["config.json", "dfnet.safetensors", "history.csv"];
@@ -272,12 +272,12 @@ fn field_matcher(
 }
 
 /// `hrapr predict --model DFNET`.
-pub fn run_predict(a: &InferArgs, model: &Path) -> Result<()> {
+pub fn run_predict(a: &PredictJob, model: &Path, overwrite: bool) -> Result<()> {
     if a.embeddings.is_some() || a.scene.is_some() {
         bail!("a DFNet gives poses only: --embeddings and --scene are other models'");
     }
     let record = a.record("predict")?;
-    if record.reuse(&[a.out.as_path()], a.overwrite) {
+    if record.reuse(&[a.out.as_path()], overwrite) {
         return Ok(());
     }
     let device = hrapr_learn::device::select(a.gpu)?;

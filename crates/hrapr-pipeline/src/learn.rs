@@ -1,7 +1,7 @@
 //! `hrapr train`, `hrapr extract`, `hrapr predict`: the built-in E / PoseNet on a dataset folder.
 
 pub use crate::apr_args::{
-    resolve_weights, AprKind, DfnetArgs, Engine, InferArgs, SplitArg, TrainArgs,
+    resolve_weights, AprKind, DfnetArgs, Engine, InferArgs, PredictJob, SplitArg, TrainArgs,
 };
 use crate::util::{progress, Record};
 use anyhow::{bail, Context, Result};
@@ -116,7 +116,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
 
 /// What the split gave: frames, poses (predict) and embeddings with their dimension, from the
 /// trained model or the ONNX graph.
-fn infer(a: &InferArgs, poses: bool) -> Result<Inferred> {
+fn infer(a: &PredictJob, poses: bool) -> Result<Inferred> {
     let split = a.split.into();
     match (&a.onnx, &a.model) {
         (Some(path), _) => {
@@ -203,10 +203,11 @@ fn names_path(out: &Path) -> PathBuf {
 }
 
 /// Runs `hrapr extract`: `[N, 1024]` float32 .npy in the split's order plus `<out>.names.txt`.
-pub fn run_extract(a: InferArgs) -> Result<()> {
+pub fn run_extract(args: InferArgs) -> Result<()> {
+    let (a, overwrite) = (args.job(), args.overwrite);
     let names = names_path(&a.out);
     let record = a.record("extract")?;
-    if record.reuse(&[&a.out, &names], a.overwrite) {
+    if record.reuse(&[&a.out, &names], overwrite) {
         return Ok(());
     }
     let inf = infer(&a, false)?;
@@ -245,11 +246,17 @@ fn write_embeddings(
 /// Runs `hrapr predict`: the built-in APR's (or an MS-Transformer's) poses in HR-APR's pose
 /// format.
 pub fn run_predict(a: InferArgs) -> Result<()> {
+    predict(&a.job(), a.overwrite)
+}
+
+/// Runs a prediction: the model's poses (and embeddings, when asked) of the split; finished
+/// outputs of the same job are reused unless `overwrite`.
+pub fn predict(a: &PredictJob, overwrite: bool) -> Result<()> {
     if let Some(model) = a.model.as_ref().filter(|m| DfModelDir::is_dfnet(m)) {
-        return crate::dfnet::run_predict(&a, &model.clone());
+        return crate::dfnet::run_predict(a, model, overwrite);
     }
     if let Some(model) = a.model.as_ref().filter(|m| MsModel::is_model_dir(m)) {
-        return crate::mstransformer::run_predict(&a, &model.clone());
+        return crate::mstransformer::run_predict(a, model, overwrite);
     }
     if a.scene.is_some() {
         bail!("--scene is for MS-Transformer models (a multi-scene --dataset)");
@@ -259,14 +266,14 @@ pub fn run_predict(a: InferArgs) -> Result<()> {
     let record = a.record("predict")?;
     if record.reuse(
         &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
-        a.overwrite,
+        overwrite,
     ) {
         return Ok(());
     }
     if a.embeddings.is_some() && a.onnx.is_some() && a.onnx_io.embedding_output.is_none() {
         bail!("--embeddings with --onnx needs --embedding-output NAME");
     }
-    let inf = infer(&a, true)?;
+    let inf = infer(a, true)?;
     let list = hrapr_io::dataset::frames_with_poses(&inf.frames, Some(&inf.poses))?;
     write_pose_file(&a.out, &list)?;
     tracing::info!("wrote {} ({} poses)", a.out.display(), list.len());

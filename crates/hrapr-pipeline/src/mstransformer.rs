@@ -14,7 +14,7 @@ use hrapr_learn::mstransformer::train::MsTrainConfig;
 use hrapr_learn::mstransformer::{Heads, MsTransformerConfig};
 use hrapr_learn::train::median_errors;
 
-use crate::apr_args::{resolve_weights, InferArgs, TrainArgs};
+use crate::apr_args::{resolve_weights, PredictJob, TrainArgs};
 use crate::util::{progress, Record};
 
 const OUTPUTS: [&str; 3] = ["config.json", "mstransformer.safetensors", "history.csv"];
@@ -126,7 +126,7 @@ fn summary(frames: &[DatasetFrame], p: &MsPredictions, scene: usize) -> (f64, f6
 
 /// `hrapr predict --model MS_MODEL`: poses and predicted scenes of one scene (`--scene`, into
 /// the file `--out`) or of every scene (into the folder `--out`).
-pub fn run_predict(a: &InferArgs, model_dir: &Path) -> Result<()> {
+pub fn run_predict(a: &PredictJob, model_dir: &Path, overwrite: bool) -> Result<()> {
     if a.embeddings.is_some() {
         bail!("--embeddings: an MS-Transformer gives no embeddings (E is the PoseNet's)");
     }
@@ -168,7 +168,7 @@ pub fn run_predict(a: &InferArgs, model_dir: &Path) -> Result<()> {
     let record = a.record("predict")?;
     if record.reuse(
         &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
-        a.overwrite,
+        overwrite,
     ) {
         return Ok(());
     }

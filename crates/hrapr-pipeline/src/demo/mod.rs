@@ -523,21 +523,17 @@ pub(crate) fn predict_test(
     gpu: bool,
     ow: bool,
 ) -> Result<()> {
-    learn::run_predict(learn::InferArgs {
-        model: Some(model.to_path_buf()),
-        onnx: None,
-        onnx_io: Default::default(),
-        dataset: dataset.to_path_buf(),
+    let job = learn::PredictJob {
         read: read.clone(),
-        split: learn::SplitArg::Test,
-        out: poses.to_path_buf(),
         embeddings: embeddings.map(Path::to_path_buf),
-        batch: 16,
         gpu,
-        engine: Default::default(),
-        scene: None,
-        overwrite: ow,
-    })
+        ..learn::PredictJob::new(
+            model.to_path_buf(),
+            dataset.to_path_buf(),
+            poses.to_path_buf(),
+        )
+    };
+    learn::predict(&job, ow)
 }
 
 /// The stages of one scene once the APR's poses of its test images are in `predictions.txt`

@@ -267,21 +267,16 @@ pub(crate) fn run(
     let ms = d.mstransformer_model();
     learn::run_train(plan.train(data.clone(), ms.clone(), gpu, ow))?;
     for (name, _) in &scenes {
-        learn::run_predict(learn::InferArgs {
-            model: Some(ms.clone()),
-            onnx: None,
-            onnx_io: Default::default(),
-            dataset: data.clone(),
-            read: Default::default(),
-            split: learn::SplitArg::Test,
-            out: d.sub(name).join("predictions.txt"),
-            embeddings: None,
-            batch: 16,
+        let job = learn::PredictJob {
             gpu,
-            engine: Default::default(),
             scene: Some(name.clone()),
-            overwrite: ow,
-        })?;
+            ..learn::PredictJob::new(
+                ms.clone(),
+                data.clone(),
+                d.sub(name).join("predictions.txt"),
+            )
+        };
+        learn::predict(&job, ow)?;
     }
 
     stage(
