@@ -23,7 +23,7 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 
-use crate::apr_args::{resolve_weights, PredictJob, TrainArgs};
+use crate::apr_args::{resolve_weights, PredictJob, TrainJob};
 use crate::util::{progress, Record};
 
 const OUTPUTS: [&str; 3] = ["config.json", "dfnet.safetensors", "history.csv"];
@@ -63,7 +63,7 @@ struct Synthesis {
 }
 
 /// `hrapr train --apr dfnet`'s flags, checked, as DFNet's settings.
-fn dfnet_settings(a: &TrainArgs) -> Result<(DfTrainConfig, Synthesis)> {
+fn dfnet_settings(a: &TrainJob) -> Result<(DfTrainConfig, Synthesis)> {
     if a.full || a.calibration_holdout.is_some() || a.fixed_weights || a.heads.is_some() {
         bail!(
             "--apr dfnet trains from --train-from-stage K (default 8) on the pretrained Lite0: \
@@ -105,8 +105,8 @@ fn dfnet_settings(a: &TrainArgs) -> Result<(DfTrainConfig, Synthesis)> {
 }
 
 /// `hrapr train --apr dfnet`.
-pub fn run_train(a: TrainArgs) -> Result<()> {
-    let (cfg, synthesis) = dfnet_settings(&a)?;
+pub fn run_train(a: &TrainJob, overwrite: bool) -> Result<()> {
+    let (cfg, synthesis) = dfnet_settings(a)?;
     let d = &a.dfnet;
     let Some(field_dir) = d.field.clone() else {
         bail!("--apr dfnet needs --field: the feature field (`hrapr field train`) of this dataset");
@@ -120,7 +120,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
     let outputs: Vec<PathBuf> = OUTPUTS.iter().map(|f| a.out.join(f)).collect();
     if record.reuse(
         &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
-        a.overwrite,
+        overwrite,
     ) {
         return Ok(());
     }

@@ -2,6 +2,7 @@
 
 pub use crate::apr_args::{
     resolve_weights, AprKind, DfnetArgs, Engine, InferArgs, PredictJob, SplitArg, TrainArgs,
+    TrainJob,
 };
 use crate::util::{progress, Record};
 use anyhow::{bail, Context, Result};
@@ -16,16 +17,22 @@ use hrapr_learn::model::{ModelConfig, ModelDir, TrainMode, TrainedModel};
 use hrapr_learn::mstransformer::model::MsModel;
 use hrapr_learn::posenet::EMBED_DIM;
 use hrapr_learn::tract::TractPoseNet;
-use hrapr_learn::train::{train, Progress};
+use hrapr_learn::train::Progress;
 use std::path::{Path, PathBuf};
 
 /// Runs `hrapr train`.
 pub fn run_train(a: TrainArgs) -> Result<()> {
+    train(&a.job(), a.overwrite)
+}
+
+/// Runs a training job (the built-in PoseNet, DFNet or MS-Transformer); a finished model of
+/// the same job is reused unless `overwrite`.
+pub fn train(a: &TrainJob, overwrite: bool) -> Result<()> {
     if a.apr == AprKind::Mstransformer {
-        return crate::mstransformer::run_train(a);
+        return crate::mstransformer::run_train(a, overwrite);
     }
     if a.apr == AprKind::Dfnet {
-        return crate::dfnet::run_train(a);
+        return crate::dfnet::run_train(a, overwrite);
     }
     if a.dfnet.any() {
         bail!("--field, --synthetic-*, --feature-*, --unlabelled and --no-match-train are DFNet's (--apr dfnet)");
@@ -41,7 +48,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
     }
     if record.reuse(
         &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
-        a.overwrite,
+        overwrite,
     ) {
         return Ok(());
     }
@@ -100,7 +107,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         ds.train.len(),
         a.dataset.display()
     );
-    let report = train(&ds, cfg, &a.out, &device, Progress::Bars)?;
+    let report = hrapr_learn::train::train(&ds, cfg, &a.out, &device, Progress::Bars)?;
     let last = report.history.last().context("no epoch ran")?;
     tracing::info!(
         "trained in {:.0} s (backbone pass {:.0} s); final loss {:.3}, test median {:.3} m / {:.2}°; wrote {}",

@@ -14,13 +14,13 @@ use hrapr_learn::mstransformer::train::MsTrainConfig;
 use hrapr_learn::mstransformer::{Heads, MsTransformerConfig};
 use hrapr_learn::train::median_errors;
 
-use crate::apr_args::{resolve_weights, PredictJob, TrainArgs};
+use crate::apr_args::{resolve_weights, PredictJob, TrainJob};
 use crate::util::{progress, Record};
 
 const OUTPUTS: [&str; 3] = ["config.json", "mstransformer.safetensors", "history.csv"];
 
 /// `hrapr train --apr mstransformer`.
-pub fn run_train(a: TrainArgs) -> Result<()> {
+pub fn run_train(a: &TrainJob, overwrite: bool) -> Result<()> {
     if a.full || a.train_from_stage.is_some() || a.calibration_holdout.is_some() || a.fixed_weights
     {
         bail!(
@@ -35,7 +35,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
     let outputs: Vec<PathBuf> = OUTPUTS.iter().map(|f| a.out.join(f)).collect();
     if record.reuse(
         &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
-        a.overwrite,
+        overwrite,
     ) {
         return Ok(());
     }

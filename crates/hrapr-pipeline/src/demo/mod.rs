@@ -366,7 +366,7 @@ fn scene_and_e(
         "training the PoseNet (E and the APR) on the pretrained Lite0 backbone",
     );
     let model = d.model();
-    learn::run_train(plan.train(room.clone(), model.clone(), gpu, ow))?;
+    learn::train(&plan.train(room.clone(), model.clone(), gpu), ow)?;
     Ok((room, ds, model))
 }
 
@@ -439,7 +439,7 @@ fn run_dfnet(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<Demo
         },
     );
     let dfnet = d.dfnet_model();
-    let train = plan.train_dfnet(room.clone(), field, dfnet.clone(), gpu, ow);
+    let train = plan.train_dfnet(room.clone(), field, dfnet.clone(), gpu);
     let r = &plan.dfnet;
     let setup = format!(
         "DFNet on Lite0 (from stage {}), {} epochs of the pose loss on the training images and {} synthetic view(s) each (±{} m, ±{}°), then {} of feature matching against the field on {} (rate {:e}, weight {})",
@@ -457,7 +457,7 @@ fn run_dfnet(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<Demo
         r.feature_lr,
         r.feature_weight,
     );
-    learn::run_train(train)?;
+    learn::train(&train, ow)?;
     stage(6, total, "DFNet's poses of the test images");
     predict_test(&room, &plan.read, &dfnet, &d.predictions(), None, gpu, ow)?;
     let label = dataset_label(plan);

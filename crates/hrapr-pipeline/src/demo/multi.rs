@@ -244,7 +244,7 @@ pub(crate) fn run(
         tracing::info!("{name}: E");
         let sd = DemoPaths { root: d.sub(name) };
         let model = sd.model();
-        learn::run_train(plan.scene.train(data.join(name), model.clone(), gpu, ow))?;
+        learn::train(&plan.scene.train(data.join(name), model.clone(), gpu), ow)?;
         predict_with_e(
             &data.join(name),
             &plan.scene,
@@ -265,7 +265,7 @@ pub(crate) fn run(
         "training MS-Transformer over every scene, and its poses of each scene's test images",
     );
     let ms = d.mstransformer_model();
-    learn::run_train(plan.train(data.clone(), ms.clone(), gpu, ow))?;
+    learn::train(&plan.train(data.clone(), ms.clone(), gpu), ow)?;
     for (name, _) in &scenes {
         let job = learn::PredictJob {
             gpu,

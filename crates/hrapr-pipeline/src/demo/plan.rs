@@ -1,7 +1,7 @@
 //! The sizes and settings of a demo run — the default plan and the quick one — and the demo's
 //! stages as the settings of the commands they are.
 
-use crate::learn::{SplitArg, TrainArgs};
+use crate::learn::{SplitArg, TrainJob};
 use crate::refine::{FieldFiles, RefineFiles, RefineSettings};
 use crate::synth::{Scenes, SynthSettings};
 use hrapr_io::dataset::Dataset;
@@ -420,8 +420,8 @@ impl MsDemoPlan {
     }
 
     /// `hrapr train --apr mstransformer` over the scenes in `dataset`.
-    pub fn train(&self, dataset: PathBuf, out: PathBuf, gpu: bool, overwrite: bool) -> TrainArgs {
-        TrainArgs {
+    pub fn train(&self, dataset: PathBuf, out: PathBuf, gpu: bool) -> TrainJob {
+        TrainJob {
             apr: crate::learn::AprKind::Mstransformer,
             heads: None,
             lr_step: None,
@@ -437,7 +437,7 @@ impl MsDemoPlan {
             calibration_holdout: None,
             // The demo's next stage predicts them.
             no_test_log: true,
-            ..self.scene.train(dataset, out, gpu, overwrite)
+            ..self.scene.train(dataset, out, gpu)
         }
     }
 }
@@ -480,8 +480,8 @@ impl DemoPlan {
 
     /// `hrapr train`: E and the APR, and the calibration model (the last training sequence
     /// held out).
-    pub fn train(&self, dataset: PathBuf, out: PathBuf, gpu: bool, overwrite: bool) -> TrainArgs {
-        TrainArgs {
+    pub fn train(&self, dataset: PathBuf, out: PathBuf, gpu: bool) -> TrainJob {
+        TrainJob {
             dataset,
             out,
             apr: Default::default(),
@@ -509,7 +509,6 @@ impl DemoPlan {
             no_test_log: false,
             dfnet: Default::default(),
             read: self.read.clone(),
-            overwrite,
         }
     }
 
@@ -527,9 +526,8 @@ impl DemoPlan {
         field: PathBuf,
         out: PathBuf,
         gpu: bool,
-        overwrite: bool,
-    ) -> TrainArgs {
-        let mut a = self.train(dataset, out, gpu, overwrite);
+    ) -> TrainJob {
+        let mut a = self.train(dataset, out, gpu);
         a.apr = crate::learn::AprKind::Dfnet;
         a.epochs = (self.epochs / 2).max(1);
         a.calibration_holdout = None;
