@@ -447,7 +447,7 @@ pub struct InferArgs {
     #[arg(long)]
     pub embeddings: Option<PathBuf>,
     /// Images per batch.
-    #[arg(long, default_value_t = 16)]
+    #[arg(long, default_value_t = PredictJob::BATCH)]
     pub batch: usize,
     /// Run on GPU 0 (needs the cuda feature).
     #[arg(long)]
@@ -523,6 +523,9 @@ pub struct PredictJob {
 }
 
 impl PredictJob {
+    /// Images per batch by default.
+    pub const BATCH: usize = 16;
+
     /// `model` over `dataset`'s test split into `out`: 16 images a batch on the CPU's default
     /// engine, the dataset read by default.
     pub fn new(model: PathBuf, dataset: PathBuf, out: PathBuf) -> Self {
@@ -535,7 +538,7 @@ impl PredictJob {
             split: SplitArg::Test,
             out,
             embeddings: None,
-            batch: 16,
+            batch: Self::BATCH,
             gpu: false,
             engine: Default::default(),
             scene: None,

@@ -41,7 +41,7 @@ pub struct BuildArgs {
     #[serde(flatten)]
     pub read: crate::dataset::DatasetArgs,
     /// Images per batch with --model.
-    #[arg(long, default_value_t = 16)]
+    #[arg(long, default_value_t = crate::apr_args::PredictJob::BATCH)]
     pub batch: usize,
     /// Run --model on GPU 0 (needs the cuda feature).
     #[arg(long)]
@@ -238,7 +238,7 @@ impl ModelDbSettings {
     pub fn new(read: crate::dataset::DatasetArgs) -> Self {
         ModelDbSettings {
             read,
-            batch: 16,
+            batch: crate::apr_args::PredictJob::BATCH,
             gpu: false,
             engine: Default::default(),
             dtype: EmbeddingDtype::F32,

@@ -285,7 +285,7 @@ pub struct RefineArgs {
     #[arg(long)]
     pub predictions: PathBuf,
     /// Uniform run: write OUT/refined_N.txt for every N (the run goes to the largest).
-    #[arg(long, value_delimiter = ',', default_value = "10,30,50")]
+    #[arg(long, value_delimiter = ',', default_values_t = RefineSettings::STEPS)]
     pub steps: Vec<usize>,
     /// Output folder.
     #[arg(long)]
