@@ -285,7 +285,8 @@ pub struct RefineArgs {
     #[arg(long)]
     pub predictions: PathBuf,
     /// Uniform run: write OUT/refined_N.txt for every N (the run goes to the largest).
-    #[arg(long, value_delimiter = ',', default_values_t = RefineSettings::STEPS)]
+    // The string keeps `--help` in the flag's own syntax; a test ties it to STEPS.
+    #[arg(long, value_delimiter = ',', default_value = "10,30,50")]
     pub steps: Vec<usize>,
     /// Output folder.
     #[arg(long)]
@@ -954,6 +955,7 @@ mod tests {
         let a = args();
         let files = a.files();
         let base = a.settings().unwrap();
+        assert_eq!(a.steps, RefineSettings::STEPS);
         assert_eq!(base.schedule, RefineSchedule::Uniform { steps: 50 });
         let key = |s: &RefineSettings| record_settings(s, &files);
         assert_eq!(key(&base), key(&a.settings().unwrap()));
