@@ -20,6 +20,7 @@
 //! it `nheads`, so every model they trained has the default 8 heads; [`MsTransformerConfig`]'s
 //! default is 8 for that reason.
 
+mod dropout;
 pub mod model;
 pub mod train;
 mod transformer;

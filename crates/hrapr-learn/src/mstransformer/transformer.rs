@@ -6,11 +6,11 @@
 //! arithmetic is the same.
 
 use burn::module::{Module, Param};
-use burn::nn::{
-    Dropout, DropoutConfig, Initializer, LayerNorm, LayerNormConfig, Linear, LinearConfig,
-};
+use burn::nn::{Initializer, LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::tensor::activation::{gelu, softmax};
 use burn::tensor::{Device, Distribution, Tensor};
+
+use super::dropout::Dropout;
 
 /// `nn.MultiheadAttention`: one packed `[3d, d]` input projection (query, key, value rows in
 /// that order), dropout on the attention weights, an output projection.
@@ -35,7 +35,7 @@ impl MultiheadAttention {
             )),
             in_proj_bias: Param::from_tensor(Tensor::zeros([3 * d], device)),
             out_proj: xavier_linear(d, d, device),
-            dropout: DropoutConfig::new(dropout).init(),
+            dropout: Dropout::new(dropout),
             nhead,
         }
     }
@@ -98,12 +98,12 @@ impl EncoderLayer {
         EncoderLayer {
             self_attn: MultiheadAttention::new(d, nhead, dropout, device),
             linear1: xavier_linear(d, ff, device),
-            dropout: DropoutConfig::new(dropout).init(),
+            dropout: Dropout::new(dropout),
             linear2: xavier_linear(ff, d, device),
             norm1: layer_norm(d, device),
             norm2: layer_norm(d, device),
-            dropout1: DropoutConfig::new(dropout).init(),
-            dropout2: DropoutConfig::new(dropout).init(),
+            dropout1: Dropout::new(dropout),
+            dropout2: Dropout::new(dropout),
         }
     }
 
@@ -147,14 +147,14 @@ impl DecoderLayer {
             self_attn: MultiheadAttention::new(d, nhead, dropout, device),
             multihead_attn: MultiheadAttention::new(d, nhead, dropout, device),
             linear1: xavier_linear(d, ff, device),
-            dropout: DropoutConfig::new(dropout).init(),
+            dropout: Dropout::new(dropout),
             linear2: xavier_linear(ff, d, device),
             norm1: layer_norm(d, device),
             norm2: layer_norm(d, device),
             norm3: layer_norm(d, device),
-            dropout1: DropoutConfig::new(dropout).init(),
-            dropout2: DropoutConfig::new(dropout).init(),
-            dropout3: DropoutConfig::new(dropout).init(),
+            dropout1: Dropout::new(dropout),
+            dropout2: Dropout::new(dropout),
+            dropout3: Dropout::new(dropout),
         }
     }
 
