@@ -1,7 +1,7 @@
-//! MS-Transformer's cost on the CPU (burn flex): inference of one image through the whole
-//! network at 224 × 224, and a training step (forward, backward, Adam) of the transformers and
-//! heads on cached backbone maps, batch 8, for 224 and 128 pixel inputs (the orientation
-//! encoder attends over 784 and 256 tokens). These figures size MS-Transformer's training here.
+//! MS-Transformer's cost on the CPU: inference of one image through the whole network at
+//! 224 × 224 on burn flex and on tract, and a training step (forward, backward, Adam) of the
+//! transformers and heads on cached backbone maps, batch 8, for 224 and 128 pixel inputs (the
+//! orientation encoder attends over 784 and 256 tokens). These figures size MS-Transformer's training here.
 //!
 //! `cargo bench --workspace --bench mstransformer`
 
@@ -11,7 +11,9 @@ use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use hrapr_learn::data::to_vec;
+use hrapr_learn::data::ImageTransform;
 use hrapr_learn::loss::pose_loss;
+use hrapr_learn::mstransformer::tract::TractMsTransformer;
 use hrapr_learn::mstransformer::{MsTransformer, MsTransformerConfig};
 
 const SCENES: usize = 4;
@@ -19,7 +21,8 @@ const BATCH: usize = 8;
 
 fn inference(c: &mut Criterion) {
     let device = Device::flex();
-    let net = MsTransformerConfig::new(SCENES).init(&device);
+    let config = MsTransformerConfig::new(SCENES);
+    let net = config.init(&device);
     let x: Tensor<4> = Tensor::random([1, 3, 224, 224], Distribution::Normal(0.0, 1.0), &device);
     let mut g = c.benchmark_group("mstransformer_inference");
     g.sample_size(10)
@@ -28,6 +31,18 @@ fn inference(c: &mut Criterion) {
     g.throughput(Throughput::Elements(1));
     g.bench_function("burn/224/1", |b| {
         b.iter(|| to_vec(net.forward(x.clone(), None).unwrap().pose))
+    });
+    // The same network as an ONNX graph on tract (the CPU's default engine), one image over
+    // both cores as `hrapr predict` runs a lone image.
+    let transform = ImageTransform {
+        resize_short: 224,
+        crop: 224,
+        jitter: 0.0,
+    };
+    let tract = TractMsTransformer::new(&net, &config, transform).unwrap();
+    let image = to_vec(x.clone());
+    g.bench_function("tract/224/1", |b| {
+        b.iter(|| hrapr_onnx::multithreaded(|| tract.forward(&image).unwrap().pose))
     });
     g.finish();
 }

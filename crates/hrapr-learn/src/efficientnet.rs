@@ -62,8 +62,8 @@ pub(crate) const STAGES: [(usize, usize, usize, usize, usize, usize); 7] = [
 pub(crate) const BN_EPS: f64 = 1e-3;
 
 /// Blocks up to `reduction_3` (stages 1–3) and up to `reduction_4` (stages 1–5).
-const REDUCTION_3_BLOCKS: usize = 5;
-const REDUCTION_4_BLOCKS: usize = 11;
+pub(crate) const REDUCTION_3_BLOCKS: usize = 5;
+pub(crate) const REDUCTION_4_BLOCKS: usize = 11;
 
 fn conv(
     c_in: usize,

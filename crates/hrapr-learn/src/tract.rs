@@ -48,7 +48,7 @@ impl TractPoseNet {
         let backbone = Tensors::read(&paths.backbone())?;
         let head = Tensors::read(&paths.head())?;
         let proto = posenet_graph(&backbone, &head, config.backbone, config.transform.crop)?;
-        let model = runnable(&proto, dir)?;
+        let model = runnable(&proto, dir, OUTPUT)?;
         Ok(Self { model, config })
     }
 
@@ -142,10 +142,14 @@ pub struct PoseNetOutput {
     pub embedding: Vec<f32>,
 }
 
-/// A graph with the one output [`OUTPUT`], ready to run one image at a time.
-fn runnable(proto: &ModelProto, what: &Path) -> Result<OnnxModel, LearnError> {
+/// A graph with the one output `output`, ready to run one image at a time.
+pub(crate) fn runnable(
+    proto: &ModelProto,
+    what: &Path,
+    output: &str,
+) -> Result<OnnxModel, LearnError> {
     let onnx = OnnxConfig {
-        embedding_output: Some(OUTPUT.into()),
+        embedding_output: Some(output.into()),
         batch: Some(1),
         ..OnnxConfig::default()
     };
@@ -153,7 +157,7 @@ fn runnable(proto: &ModelProto, what: &Path) -> Result<OnnxModel, LearnError> {
 }
 
 /// One preprocessed image through a [`runnable`] graph: its output's values.
-fn run_one(model: &OnnxModel, image: &[f32]) -> Result<Vec<f32>, LearnError> {
+pub(crate) fn run_one(model: &OnnxModel, image: &[f32]) -> Result<Vec<f32>, LearnError> {
     Ok(model
         .run_tensor(image, 1)
         .map_err(|e| LearnError::Run(e.to_string()))?
@@ -162,14 +166,14 @@ fn run_one(model: &OnnxModel, image: &[f32]) -> Result<Vec<f32>, LearnError> {
 }
 
 /// The float tensors of one safetensors file, by name.
-struct Tensors {
+pub(crate) struct Tensors {
     path: PathBuf,
     bytes: Vec<u8>,
 }
 
 impl Tensors {
     /// The tensors of a module in memory, by the names [`crate::model::save_module`] gives.
-    fn of_module<M: Module>(module: &M, what: &Path) -> Result<Self, LearnError> {
+    pub(crate) fn of_module<M: Module>(module: &M, what: &Path) -> Result<Self, LearnError> {
         let mut store = SafetensorsStore::from_bytes(None);
         module
             .save_into(&mut store)
@@ -200,7 +204,7 @@ impl Tensors {
     }
 
     /// Shape and values of `name` (f32).
-    fn get(&self, name: &str) -> Result<(Vec<usize>, Vec<f32>), LearnError> {
+    pub(crate) fn get(&self, name: &str) -> Result<(Vec<usize>, Vec<f32>), LearnError> {
         let st = safetensors::SafeTensors::deserialize(&self.bytes)
             .map_err(|e| LearnError::file(&self.path, e.to_string()))?;
         let t = st
@@ -231,8 +235,8 @@ fn same_padding(n: usize, k: usize, stride: usize) -> (usize, usize) {
 }
 
 /// Builds convolutions with their batch norms folded in, tracking the spatial size for "SAME".
-struct Net<'a> {
-    g: GraphBuilder,
+pub(crate) struct Net<'a> {
+    pub(crate) g: GraphBuilder,
     t: &'a Tensors,
     size: usize,
     relu6: bool,
@@ -304,58 +308,106 @@ impl Net<'_> {
 /// The backbone's stem and its first `blocks` MBConv blocks on `n.g`'s input: the output's name
 /// and channels.
 fn early_graph(n: &mut Net, blocks: usize) -> Result<(String, usize), LearnError> {
-    let t = n.t;
+    let tap = early_taps(n, &[blocks])?.remove(0);
+    Ok((tap.name, tap.channels))
+}
+
+/// A map inside the backbone's graph: the input of one MBConv block.
+pub(crate) struct Tap {
+    /// The tensor's name in the graph.
+    pub name: String,
+    /// Its channels.
+    pub channels: usize,
+    /// Its rows and columns (square crops).
+    pub size: usize,
+}
+
+/// The stem and MBConv blocks on `n.g`'s input, up to the largest of `taps` (increasing block
+/// counts; `usize::MAX`: every block): the input of each tapped block, in order.
+pub(crate) fn early_taps(n: &mut Net, taps: &[usize]) -> Result<Vec<Tap>, LearnError> {
     let x = n.g.input();
     let x = n.conv_bn(&x, "_conv_stem", "_bn0", 2, 1)?;
     let mut x = n.act(&x);
     let mut channels = STAGES[0].4;
     let mut block = 0;
+    let mut out = Vec::with_capacity(taps.len());
+    let tap = |x: &String, channels: usize, size: usize, block: usize, out: &mut Vec<Tap>| {
+        while out.len() < taps.len() && taps[out.len()] == block {
+            out.push(Tap {
+                name: x.clone(),
+                channels,
+                size,
+            });
+        }
+        out.len() == taps.len()
+    };
     for &(repeats, _k, stride, _expand, c_in, c_out) in &STAGES {
         for r in 0..repeats {
-            if block == blocks {
-                return Ok((x, channels));
+            if tap(&x, channels, n.size, block, &mut out) {
+                return Ok(out);
             }
             let (s, i) = if r == 0 { (stride, c_in) } else { (1, c_out) };
-            let p = format!("_blocks.{block}");
-            let input = x.clone();
-            let mut h = x.clone();
-            if t.has(&format!("{p}._expand_conv.weight")) {
-                h = n.conv_bn(&h, &format!("{p}._expand_conv"), &format!("{p}._bn0"), 1, 1)?;
-                h = n.act(&h);
-            }
-            let (dims, _) = t.get(&format!("{p}._depthwise_conv.weight"))?;
-            h = n.conv_bn(
-                &h,
-                &format!("{p}._depthwise_conv"),
-                &format!("{p}._bn1"),
-                s,
-                dims[0],
-            )?;
-            h = n.act(&h);
-            if t.has(&format!("{p}._se_reduce.weight")) {
-                let sq = n.g.global_average_pool(&h);
-                let sq = n.conv_bias(&sq, &format!("{p}._se_reduce"))?;
-                let sq = n.act(&sq);
-                let sq = n.conv_bias(&sq, &format!("{p}._se_expand"))?;
-                let gate = n.g.node("Sigmoid", &[&sq], vec![]);
-                h = n.g.binary("Mul", &h, &gate);
-            }
-            h = n.conv_bn(
-                &h,
-                &format!("{p}._project_conv"),
-                &format!("{p}._bn2"),
-                1,
-                1,
-            )?;
-            if s == 1 && i == c_out {
-                h = n.g.binary("Add", &h, &input);
-            }
-            x = h;
+            x = mbconv(n, &x, block, s, i, c_out)?;
             channels = c_out;
             block += 1;
         }
     }
-    Ok((x, channels))
+    let size = n.size;
+    while out.len() < taps.len() {
+        out.push(Tap {
+            name: x.clone(),
+            channels,
+            size,
+        });
+    }
+    Ok(out)
+}
+
+/// MBConv block `block` on `x`: expansion, depthwise convolution, squeeze-and-excitation,
+/// projection, and the skip where the shape allows.
+fn mbconv(
+    n: &mut Net,
+    x: &str,
+    block: usize,
+    stride: usize,
+    c_in: usize,
+    c_out: usize,
+) -> Result<String, LearnError> {
+    let t = n.t;
+    let p = format!("_blocks.{block}");
+    let mut h = x.to_string();
+    if t.has(&format!("{p}._expand_conv.weight")) {
+        h = n.conv_bn(&h, &format!("{p}._expand_conv"), &format!("{p}._bn0"), 1, 1)?;
+        h = n.act(&h);
+    }
+    let (dims, _) = t.get(&format!("{p}._depthwise_conv.weight"))?;
+    h = n.conv_bn(
+        &h,
+        &format!("{p}._depthwise_conv"),
+        &format!("{p}._bn1"),
+        stride,
+        dims[0],
+    )?;
+    h = n.act(&h);
+    if t.has(&format!("{p}._se_reduce.weight")) {
+        let sq = n.g.global_average_pool(&h);
+        let sq = n.conv_bias(&sq, &format!("{p}._se_reduce"))?;
+        let sq = n.act(&sq);
+        let sq = n.conv_bias(&sq, &format!("{p}._se_expand"))?;
+        let gate = n.g.node("Sigmoid", &[&sq], vec![]);
+        h = n.g.binary("Mul", &h, &gate);
+    }
+    h = n.conv_bn(
+        &h,
+        &format!("{p}._project_conv"),
+        &format!("{p}._bn2"),
+        1,
+        1,
+    )?;
+    if stride == 1 && c_in == c_out {
+        h = n.g.binary("Add", &h, x);
+    }
+    Ok(h)
 }
 
 /// The whole backbone's pooled features `[N, 1280]` on `n.g`'s input.
@@ -367,7 +419,7 @@ fn pooled_graph(n: &mut Net) -> Result<String, LearnError> {
     Ok(n.g.flatten(&pooled))
 }
 
-fn net<'a>(t: &'a Tensors, kind: EfficientNetKind, crop: u32) -> Net<'a> {
+pub(crate) fn net<'a>(t: &'a Tensors, kind: EfficientNetKind, crop: u32) -> Net<'a> {
     let size = crop as usize;
     Net {
         g: GraphBuilder::new("image", [1, 3, size, size]),
@@ -427,7 +479,7 @@ impl TractBackbone {
                 (out, [c, n.size, n.size])
             }
         };
-        let model = runnable(&n.g.finish(&[(OUTPUT, &out)]), what)?;
+        let model = runnable(&n.g.finish(&[(OUTPUT, &out)]), what, OUTPUT)?;
         Ok(Self { model, dims })
     }
 

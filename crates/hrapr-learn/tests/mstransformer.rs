@@ -185,6 +185,16 @@ fn images_too_large_for_the_position_embedding_are_an_error() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("scene index 2"), "{err}");
+    // The tract graph for such images is refused too, by the same rule.
+    let crop = hrapr_learn::data::ImageTransform {
+        resize_short: 416,
+        crop: 416,
+        jitter: 0.0,
+    };
+    let err = hrapr_learn::mstransformer::tract::TractMsTransformer::new(&net, &c, crop)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("52×52"), "{err}");
 }
 
 /// Trains a small MS-Transformer over ImageNet Lite0 maps of two synthetic rooms: the loss

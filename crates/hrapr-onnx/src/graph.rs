@@ -53,6 +53,15 @@ fn int(name: &str, v: i64) -> AttributeProto {
     }
 }
 
+fn float(name: &str, v: f32) -> AttributeProto {
+    AttributeProto {
+        name: name.into(),
+        r#type: AttributeType::Float as i32,
+        f: v,
+        ..Default::default()
+    }
+}
+
 fn value_info(name: &str, dims: &[usize]) -> ValueInfoProto {
     let dim = dims
         .iter()
@@ -226,6 +235,45 @@ impl GraphBuilder {
             }
             None => y,
         }
+    }
+
+    /// A matrix product with NumPy's broadcasting of leading dimensions (ONNX `MatMul`).
+    pub fn matmul(&mut self, a: &str, b: &str) -> String {
+        self.node("MatMul", &[a, b], vec![])
+    }
+
+    /// `x`'s dimensions permuted: output dimension `i` is input dimension `perm[i]`.
+    pub fn transpose(&mut self, x: &str, perm: &[i64]) -> String {
+        self.node("Transpose", &[x], vec![ints("perm", perm)])
+    }
+
+    /// `x` with the same values in row-major order under `shape`.
+    pub fn reshape(&mut self, x: &str, shape: &[usize]) -> String {
+        let name = self.fresh("shape");
+        self.initializers.push(TensorProto {
+            name: name.clone(),
+            dims: vec![shape.len() as i64],
+            data_type: DataType::Int64 as i32,
+            int64_data: shape.iter().map(|&d| d as i64).collect(),
+            ..Default::default()
+        });
+        self.node("Reshape", &[x, &name], vec![])
+    }
+
+    /// Softmax over the last dimension.
+    pub fn softmax(&mut self, x: &str) -> String {
+        self.node("Softmax", &[x], vec![int("axis", -1)])
+    }
+
+    /// Layer normalisation over the last dimension (`d` values): `(x − μ) / √(σ² + ε) · γ + β`.
+    pub fn layer_norm(&mut self, x: &str, gamma: Vec<f32>, beta: Vec<f32>, epsilon: f32) -> String {
+        let g = self.constant(&[gamma.len()], gamma);
+        let b = self.constant(&[beta.len()], beta);
+        self.node(
+            "LayerNormalization",
+            &[x, &g, &b],
+            vec![int("axis", -1), float("epsilon", epsilon)],
+        )
     }
 
     /// The model, with `outputs` as (graph output name, tensor) pairs.

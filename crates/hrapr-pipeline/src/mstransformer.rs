@@ -10,11 +10,13 @@ use hrapr_io::scenes::{write_predicted_scenes, PredictedScene};
 use hrapr_learn::data::ImageTransform;
 use hrapr_learn::efficientnet::EfficientNetKind;
 use hrapr_learn::mstransformer::model::{MsModel, MsPredictions};
+use hrapr_learn::mstransformer::tract::TractMsTransformer;
 use hrapr_learn::mstransformer::train::MsTrainConfig;
 use hrapr_learn::mstransformer::{Heads, MsTransformerConfig};
 use hrapr_learn::train::median_errors;
+use indicatif::ProgressBar;
 
-use crate::apr_args::{resolve_weights, PredictJob, TrainJob};
+use crate::apr_args::{resolve_weights, Engine, PredictJob, TrainJob};
 use crate::util::{progress, Record};
 
 const OUTPUTS: [&str; 3] = ["config.json", "mstransformer.safetensors", "history.csv"];
@@ -101,11 +103,13 @@ pub fn run_train(a: &TrainJob, overwrite: bool) -> Result<()> {
         last.loss_scene,
         a.out.display()
     );
+    let engine = if a.gpu { Engine::Burn } else { Engine::Tract };
+    let mut predictor = None;
     for (i, (name, ds)) in scenes.iter().enumerate() {
         if ds.test.is_empty() || a.no_test_log {
             continue;
         }
-        let p = model.predict(&ds.test, 16, None)?;
+        let p = predict(&model, engine, &mut predictor, &ds.test, 16, None)?;
         let (t, r, right) = summary(&ds.test, &p, i);
         tracing::info!(
             "{name}: test median {t:.3} m / {r:.2}°, scene right for {:.1} % of {} images",
@@ -122,6 +126,27 @@ fn summary(frames: &[DatasetFrame], p: &MsPredictions, scene: usize) -> (f64, f6
     let (t, r) = median_errors(&p.poses, &gt);
     let right = p.scenes.iter().filter(|&&s| s == scene).count() as f64 / frames.len() as f64;
     (t, r, right)
+}
+
+/// Poses and scenes of `frames` on `engine` (resolved): tract's graph is built on first use
+/// into `tract`, then reused.
+fn predict(
+    model: &MsModel,
+    engine: Engine,
+    tract: &mut Option<TractMsTransformer>,
+    frames: &[DatasetFrame],
+    batch: usize,
+    pb: Option<&ProgressBar>,
+) -> Result<MsPredictions> {
+    Ok(match engine {
+        Engine::Burn => model.predict(frames, batch, pb)?,
+        _ => {
+            if tract.is_none() {
+                *tract = Some(model.tract()?);
+            }
+            tract.as_ref().expect("built above").predict(frames, pb)?
+        }
+    })
 }
 
 /// `hrapr predict --model MS_MODEL`: poses and predicted scenes of one scene (`--scene`, into
@@ -172,15 +197,17 @@ pub fn run_predict(a: &PredictJob, model_dir: &Path, overwrite: bool) -> Result<
     ) {
         return Ok(());
     }
+    let engine = a.engine.resolve(a.gpu)?;
     let device = hrapr_learn::device::select(a.gpu)?;
     let model = MsModel::load(model_dir, &device)?;
+    let mut predictor = None;
     if a.scene.is_none() {
         std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     }
     for (name, ds) in chosen {
         let frames = ds.frames(a.split.into());
         let pb = progress(frames.len() as u64, "images");
-        let p = model.predict(frames, a.batch, Some(&pb))?;
+        let p = predict(&model, engine, &mut predictor, frames, a.batch, Some(&pb))?;
         pb.finish_and_clear();
         let (pose_file, scenes_file) = files(name);
         write_pose_file(&pose_file, &frames_with_poses(frames, Some(&p.poses))?)?;

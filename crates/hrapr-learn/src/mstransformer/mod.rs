@@ -22,6 +22,7 @@
 
 mod dropout;
 pub mod model;
+pub mod tract;
 pub mod train;
 mod transformer;
 
@@ -442,18 +443,19 @@ impl MsTransformer {
 fn argmax_rows(x: &Tensor<2>) -> Vec<usize> {
     let [_, s] = x.dims();
     let v = crate::data::to_vec(x.clone());
-    v.chunks(s)
-        .map(|row| {
-            row.iter()
-                .enumerate()
-                .fold((0, f32::NEG_INFINITY), |best, (i, &p)| {
-                    if p > best.1 {
-                        (i, p)
-                    } else {
-                        best
-                    }
-                })
-                .0
+    v.chunks(s).map(argmax).collect()
+}
+
+/// The first index of the largest value: the scene the network picks.
+pub(crate) fn argmax(row: &[f32]) -> usize {
+    row.iter()
+        .enumerate()
+        .fold((0, f32::NEG_INFINITY), |best, (i, &p)| {
+            if p > best.1 {
+                (i, p)
+            } else {
+                best
+            }
         })
-        .collect()
+        .0
 }

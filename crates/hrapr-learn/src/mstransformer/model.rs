@@ -13,6 +13,7 @@ use hrapr_io::dataset::DatasetFrame;
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
+use super::tract::TractMsTransformer;
 use super::train::{fit, BackboneMaps, MsEpoch, MsTrainConfig};
 use super::{MsTransformer, MsTransformerConfig};
 use crate::checkpoint::{KeyDigest, Resume};
@@ -71,6 +72,30 @@ pub struct MsPredictions {
     pub scenes: Vec<usize>,
     /// Its log-probability.
     pub scene_log_probs: Vec<f32>,
+}
+
+impl MsPredictions {
+    pub(crate) fn with_capacity(n: usize) -> Self {
+        MsPredictions {
+            poses: Vec::with_capacity(n),
+            scenes: Vec::with_capacity(n),
+            scene_log_probs: Vec::with_capacity(n),
+        }
+    }
+
+    /// Appends one frame's network output: `pose` is position (3) and quaternion (4), in the
+    /// labels' own frame (MS-Transformer regresses unnormalised positions).
+    pub(crate) fn push(&mut self, pose: &[f32], scene: usize, log_prob: f32) {
+        let identity = PoseNormalizer {
+            mean: [0.0; 3],
+            scale: 1.0,
+        };
+        let p = pose;
+        self.poses
+            .push(identity.pose([p[0], p[1], p[2]], [p[3], p[4], p[5], p[6]]));
+        self.scenes.push(scene);
+        self.scene_log_probs.push(log_prob);
+    }
 }
 
 impl MsModel {
@@ -204,7 +229,13 @@ impl MsModel {
         Ok(MsModel { config, net: model })
     }
 
-    /// Poses and scenes of `frames` (centred crops), `batch` images at a time.
+    /// The network on tract for this folder's image size, to predict on the CPU
+    /// ([`TractMsTransformer::predict`]: the same outputs within 1e-4, faster).
+    pub fn tract(&self) -> Result<TractMsTransformer, LearnError> {
+        TractMsTransformer::new(&self.net, &self.config.net, self.config.train.transform)
+    }
+
+    /// Poses and scenes of `frames` (centred crops) on burn, `batch` images at a time.
     pub fn predict(
         &self,
         frames: &[DatasetFrame],
@@ -212,15 +243,7 @@ impl MsModel {
         pb: Option<&ProgressBar>,
     ) -> Result<MsPredictions, LearnError> {
         let device = self.net.device();
-        let identity = PoseNormalizer {
-            mean: [0.0; 3],
-            scale: 1.0,
-        };
-        let mut out = MsPredictions {
-            poses: Vec::with_capacity(frames.len()),
-            scenes: Vec::with_capacity(frames.len()),
-            scene_log_probs: Vec::with_capacity(frames.len()),
-        };
+        let mut out = MsPredictions::with_capacity(frames.len());
         for chunk in frames.chunks(batch.max(1)) {
             let refs: Vec<&DatasetFrame> = chunk.iter().collect();
             let x = load_batch(&refs, &self.config.train.transform, None, &device)?;
@@ -229,11 +252,7 @@ impl MsModel {
             let logp = to_vec(o.scene_log_probs);
             let s = self.net.num_scenes();
             for (i, &scene) in o.scenes.iter().enumerate() {
-                let p = &pose[7 * i..7 * i + 7];
-                out.poses
-                    .push(identity.pose([p[0], p[1], p[2]], [p[3], p[4], p[5], p[6]]));
-                out.scenes.push(scene);
-                out.scene_log_probs.push(logp[s * i + scene]);
+                out.push(&pose[7 * i..7 * i + 7], scene, logp[s * i + scene]);
             }
             if let Some(pb) = pb {
                 pb.inc(chunk.len() as u64);
