@@ -1,7 +1,8 @@
 //! `hrapr demo --apr mstransformer --quick` end to end: four scenes, one MS-Transformer, the
 //! per-scene rows and their average recomputed here from the stages' files, the scene
-//! accuracy from the predicted-scenes files, and a rerun that reuses every output. Needs the
-//! pretrained Lite0 weights (fetched from PyPI into the cache on first use).
+//! accuracy from the predicted-scenes files, a rerun that reuses every output, and the
+//! retrieval fallback's rows averaged over the scenes. Needs the pretrained Lite0 weights
+//! (fetched from PyPI into the cache on first use).
 
 use assert_cmd::Command;
 mod common;
@@ -121,5 +122,47 @@ fn quick_mstransformer_demo_reports_every_scene_and_their_average() {
     assert_eq!(
         std::fs::metadata(&model).unwrap().modified().unwrap(),
         before
+    );
+
+    // With the retrieval fallback: each scene refines from its retrieved starts too (the
+    // trainings are reused), and the average rows are the scenes' means.
+    Command::cargo_bin("hrapr")
+        .unwrap()
+        .args([
+            "demo",
+            "--apr",
+            "mstransformer",
+            "--quick",
+            "--fallback",
+            "--out",
+        ])
+        .arg(&out)
+        .assert()
+        .success();
+    assert_eq!(
+        std::fs::metadata(&model).unwrap().modified().unwrap(),
+        before
+    );
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let per = s["per_scene"].as_array().unwrap();
+    let f = &s["fallback"];
+    let retrieved: u64 = per
+        .iter()
+        .map(|p| p["fallback"]["retrieved"].as_u64().unwrap())
+        .sum();
+    assert_eq!(f["retrieved"].as_u64().unwrap(), retrieved);
+    for key in ["starts", "uniform_50", "hierarchical", "escalate"] {
+        let mean = per
+            .iter()
+            .map(|p| p["fallback"][key]["median_t_m"].as_f64().unwrap())
+            .sum::<f64>()
+            / per.len() as f64;
+        close(f[key]["median_t_m"].as_f64().unwrap(), mean, key);
+    }
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(
+        html.contains("fallback, ≤ 50 steps"),
+        "the report's fallback rows"
     );
 }

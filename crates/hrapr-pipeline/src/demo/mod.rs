@@ -65,7 +65,8 @@ pub struct DemoArgs {
     pub scene: String,
     /// The retrieval fallback indoors too (the street's plan always runs it): queries with
     /// S < γ also start from their most similar training image's pose, refined uniformly,
-    /// with the hierarchical and with the escalating schedule.
+    /// with the hierarchical and with the escalating schedule (with `--apr mstransformer`,
+    /// in every scene, its rows averaged as the others).
     #[arg(long)]
     pub fallback: bool,
     /// Your own dataset in place of the generated scene (any layout `hrapr dataset info`
@@ -271,10 +272,6 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
         );
         plan = plan.on_street(a.quick);
     }
-    anyhow::ensure!(
-        !(a.fallback && a.apr == AprKind::Mstransformer),
-        "--fallback runs with the PoseNet or DFNet on one scene, not with --apr mstransformer"
-    );
     plan.fallback |= a.fallback;
     plan.train_seed = a.train_seed;
     a.scale(&mut plan);

@@ -3,7 +3,7 @@
 //! the room's demo trains it) gives S, a field of that scene refines, and the scene's rows
 //! join the average over scenes as in the paper's Table II.
 
-use super::summary::{posenet_metrics, MethodRow};
+use super::summary::{posenet_metrics, FallbackRows, MethodRow};
 use super::{predict_with_e, stage, DemoPaths, DemoSummary, MsDemoPlan, SceneStages};
 use crate::learn::{self, AprKind};
 use crate::synth;
@@ -43,6 +43,10 @@ pub struct MultiSceneSummary {
     pub uniform_10: MethodRow,
     /// Up to 50 steps everywhere.
     pub uniform_50: MethodRow,
+    /// The retrieval fallback (`--fallback`), averaged over the scenes like the rows above;
+    /// `retrieved` counts the queries of every scene.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fallback: Option<FallbackRows>,
     /// Mean over scenes of S's AUROC for predictions worse than (0.25 m, 5°) (scenes where it
     /// is defined).
     pub auroc: Option<f64>,
@@ -125,7 +129,7 @@ impl MultiSceneSummary {
             average: Some(avg.metrics),
             avg_steps: Some(avg.avg_steps),
         };
-        vec![
+        let mut rows = vec![
             MultiRow {
                 label: "built-in PoseNet (E)",
                 scenes: self.per_scene.iter().map(|s| Some(s.posenet)).collect(),
@@ -156,7 +160,38 @@ impl MultiSceneSummary {
                 |s| s.escalate,
                 &self.escalate,
             ),
-        ]
+        ];
+        if let Some(avg) = &self.fallback {
+            let from = |s: &DemoSummary| s.fallback.expect("every scene ran the fallback");
+            rows.push(MultiRow {
+                label: "retrieval fallback (S < γ: the retrieved pose)",
+                scenes: per(&|s| Some(from(s).starts)),
+                average: Some(avg.starts),
+                avg_steps: None,
+            });
+            let fallback = |label, f: fn(&FallbackRows) -> MethodRow, avg: &MethodRow| MultiRow {
+                label,
+                scenes: per(&|s| Some(f(&from(s)).metrics)),
+                average: Some(avg.metrics),
+                avg_steps: Some(avg.avg_steps),
+            };
+            rows.push(fallback(
+                "fallback, ≤ 50 steps",
+                |f| f.uniform_50,
+                &avg.uniform_50,
+            ));
+            rows.push(fallback(
+                "fallback + hierarchical",
+                |f| f.hierarchical,
+                &avg.hierarchical,
+            ));
+            rows.push(fallback(
+                "fallback + escalating",
+                |f| f.escalate,
+                &avg.escalate,
+            ));
+        }
+        rows
     }
 
     /// The average over scenes of their summaries.
@@ -165,20 +200,8 @@ impl MultiSceneSummary {
             Metrics::average(&per_scene.iter().map(f).collect::<Vec<_>>())
                 .context("no scene to average")
         };
-        // Steps per query over every scene's queries (the paper's Cambridge rule: total
-        // steps over total queries).
         let method = |f: fn(&DemoSummary) -> MethodRow| -> Result<MethodRow> {
-            let rows: Vec<MethodRow> = per_scene.iter().map(|s| f(&s.summary)).collect();
-            let queries: usize = rows.iter().map(|r| r.metrics.count).sum();
-            let steps: f64 = rows
-                .iter()
-                .map(|r| r.avg_steps * r.metrics.count as f64)
-                .sum();
-            Ok(MethodRow {
-                metrics: Metrics::average(&rows.iter().map(|r| r.metrics).collect::<Vec<_>>())
-                    .context("no scene to average")?,
-                avg_steps: steps / queries.max(1) as f64,
-            })
+            average_method(&per_scene.iter().map(|s| f(&s.summary)).collect::<Vec<_>>())
         };
         let filters: Vec<&FilterReport> = per_scene
             .iter()
@@ -208,6 +231,7 @@ impl MultiSceneSummary {
             escalate: method(|s| s.escalate)?,
             uniform_10: method(|s| s.uniform_10)?,
             uniform_50: method(|s| s.uniform_50)?,
+            fallback: average_fallback(&per_scene)?,
             auroc: (!aurocs.is_empty()).then(|| aurocs.iter().sum::<f64>() / aurocs.len() as f64),
             scene_accuracy: right / tested.max(1) as f64,
             pooled,
@@ -215,6 +239,43 @@ impl MultiSceneSummary {
             plan: plan.clone(),
         })
     }
+}
+
+/// Scenes' rows of one refinement method as one: the mean of their metrics, and steps per
+/// query over every scene's queries (the paper's Cambridge rule: total steps over total
+/// queries).
+fn average_method(rows: &[MethodRow]) -> Result<MethodRow> {
+    let queries: usize = rows.iter().map(|r| r.metrics.count).sum();
+    let steps: f64 = rows
+        .iter()
+        .map(|r| r.avg_steps * r.metrics.count as f64)
+        .sum();
+    Ok(MethodRow {
+        metrics: Metrics::average(&rows.iter().map(|r| r.metrics).collect::<Vec<_>>())
+            .context("no scene to average")?,
+        avg_steps: steps / queries.max(1) as f64,
+    })
+}
+
+/// The fallback's rows averaged over the scenes, when every scene ran it.
+fn average_fallback(per_scene: &[SceneSummary]) -> Result<Option<FallbackRows>> {
+    let Some(rows) = per_scene
+        .iter()
+        .map(|s| s.summary.fallback)
+        .collect::<Option<Vec<FallbackRows>>>()
+    else {
+        return Ok(None);
+    };
+    let method =
+        |f: fn(&FallbackRows) -> MethodRow| average_method(&rows.iter().map(f).collect::<Vec<_>>());
+    Ok(Some(FallbackRows {
+        retrieved: rows.iter().map(|r| r.retrieved).sum(),
+        starts: Metrics::average(&rows.iter().map(|r| r.starts).collect::<Vec<_>>())
+            .context("no scene to average")?,
+        uniform_50: method(|r| r.uniform_50)?,
+        hierarchical: method(|r| r.hierarchical)?,
+        escalate: method(|r| r.escalate)?,
+    }))
 }
 
 /// Runs the multi-scene demo into `d`.
