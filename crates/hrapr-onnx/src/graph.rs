@@ -1,6 +1,7 @@
 //! Building an ONNX graph in memory, for networks whose weights hrapr holds (its own E and APR),
 //! so that tract runs them: convolutions with batch norm folded in, the activations and pools
-//! of EfficientNet and PoseNet, fully connected layers.
+//! of EfficientNet and PoseNet, fully connected layers, and the matrix products, reshapes,
+//! softmax and layer norm of MS-Transformer's attention.
 //!
 //! ```
 //! use hrapr_onnx::graph::GraphBuilder;
