@@ -112,15 +112,7 @@ impl TractPoseNet {
             }
             Ok(out)
         };
-        // Fewer images than cores: one after the other, each over all cores.
-        let outputs: Vec<PoseNetOutput> = if items.len() < rayon::current_num_threads() {
-            hrapr_onnx::multithreaded(|| items.iter().map(one).collect::<Result<_, LearnError>>())?
-        } else {
-            items
-                .par_iter()
-                .map(one)
-                .collect::<Result<_, LearnError>>()?
-        };
+        let outputs: Vec<PoseNetOutput> = per_core(items, one)?;
         let mut embeddings = Vec::with_capacity(items.len() * EMBED_DIM);
         let mut poses = Vec::with_capacity(items.len());
         for out in outputs {
@@ -128,6 +120,20 @@ impl TractPoseNet {
             embeddings.extend_from_slice(&out.embedding);
         }
         Ok(Inference { embeddings, poses })
+    }
+}
+
+/// `one` over `items`, in order: one item per core, or with fewer items than cores one after
+/// the other, each over all cores (tract's per-image graph is faster per image than a batched
+/// one on a CPU).
+pub(crate) fn per_core<T: Sync, R: Send>(
+    items: &[T],
+    one: impl Fn(&T) -> Result<R, LearnError> + Sync + Send,
+) -> Result<Vec<R>, LearnError> {
+    if items.len() < rayon::current_num_threads() {
+        hrapr_onnx::multithreaded(|| items.iter().map(one).collect())
+    } else {
+        items.par_iter().map(one).collect()
     }
 }
 

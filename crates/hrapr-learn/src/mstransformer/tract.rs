@@ -13,13 +13,12 @@ use hrapr_io::dataset::{load_rgb, DatasetFrame};
 use hrapr_onnx::graph::GraphBuilder;
 use hrapr_onnx::OnnxModel;
 use indicatif::ProgressBar;
-use rayon::prelude::*;
 
 use super::model::MsPredictions;
 use super::{argmax, Heads, MsTransformer, MsTransformerConfig};
 use crate::data::ImageTransform;
 use crate::efficientnet::{REDUCTION_3_BLOCKS, REDUCTION_4_BLOCKS};
-use crate::tract::{early_taps, run_one, runnable, Tensors};
+use crate::tract::{early_taps, per_core, run_one, runnable, Tensors};
 use crate::LearnError;
 
 /// Graph output: `[1, 8·S]`, per scene its logit, then its heads' position (3) and quaternion
@@ -107,14 +106,7 @@ impl TractMsTransformer {
             }
             Ok(out)
         };
-        let outputs: Vec<MsImageOutput> = if frames.len() < rayon::current_num_threads() {
-            hrapr_onnx::multithreaded(|| frames.iter().map(one).collect::<Result<_, LearnError>>())?
-        } else {
-            frames
-                .par_iter()
-                .map(one)
-                .collect::<Result<_, LearnError>>()?
-        };
+        let outputs: Vec<MsImageOutput> = per_core(frames, one)?;
         let mut out = MsPredictions::with_capacity(frames.len());
         for o in outputs {
             out.push(&o.pose, o.scene, o.scene_log_probs[o.scene]);
@@ -349,10 +341,9 @@ impl Builder<'_> {
             }
             Ok(all)
         };
-        let hidden = stacked(self.t, "fc_h", "weight")?.len() / (s * d);
-        let w_h = self
-            .g
-            .constant(&[s, d, hidden], stacked(self.t, "fc_h", "weight")?);
+        let fc_h = stacked(self.t, "fc_h", "weight")?;
+        let hidden = fc_h.len() / (s * d);
+        let w_h = self.g.constant(&[s, d, hidden], fc_h);
         let b_h = self
             .g
             .constant(&[s, 1, hidden], stacked(self.t, "fc_h", "bias")?);
