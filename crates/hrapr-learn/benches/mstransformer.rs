@@ -1,7 +1,8 @@
 //! MS-Transformer's cost on the CPU: inference of one image through the whole network at
 //! 224 × 224 on burn flex and on tract, and a training step (forward, backward, Adam) of the
 //! transformers and heads on cached backbone maps, batch 8, for 224 and 128 pixel inputs (the
-//! orientation encoder attends over 784 and 256 tokens). These figures size MS-Transformer's training here.
+//! orientation encoder attends over 784 and 256 tokens), both as burn's autodiff runs it and as
+//! training runs it (`tape`: the transformers' forward and backward by hand). These figures size MS-Transformer's training here.
 //!
 //! `cargo bench --workspace --bench mstransformer`
 
@@ -14,6 +15,7 @@ use hrapr_learn::data::to_vec;
 use hrapr_learn::data::ImageTransform;
 use hrapr_learn::loss::pose_loss;
 use hrapr_learn::mstransformer::tract::TractMsTransformer;
+use hrapr_learn::mstransformer::train::{MsStep, MsTrainConfig};
 use hrapr_learn::mstransformer::{MsTransformer, MsTransformerConfig};
 
 const SCENES: usize = 4;
@@ -110,6 +112,19 @@ fn training(c: &mut Criterion) {
             b.iter(|| {
                 let n = net.take().unwrap();
                 net = Some(step(n, &mut optim, (&r3, &r4), &scenes));
+            })
+        });
+        // Training's own step: the transformers' pass by hand, the rest in burn.
+        let mut hand = MsStep::new(
+            MsTransformerConfig::new(SCENES).init(&ad),
+            &MsTrainConfig::default(),
+            &ad,
+        );
+        let targets = vec![[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]; BATCH];
+        g.bench_with_input(BenchmarkId::new("tape/cached-maps", size), &size, |b, _| {
+            b.iter(|| {
+                hand.step((r3.clone(), r4.clone()), &scenes, &targets, 1e-4)
+                    .unwrap()
             })
         });
     }

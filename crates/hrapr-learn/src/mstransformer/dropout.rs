@@ -8,7 +8,7 @@
 //! reproducible: the key is the only thing taken from burn's RNG.
 
 use burn::module::{Flag, Module, Param};
-use burn::tensor::{Distribution, Int, Tensor, TensorData};
+use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
 use rayon::prelude::*;
 
 /// Zeroes each element with probability `prob` while training and scales the rest by
@@ -35,24 +35,86 @@ impl Dropout {
 
     pub(crate) fn forward<const D: usize>(&self, input: Tensor<D>) -> Tensor<D> {
         let device = input.device();
-        if !self.training.is_enabled() || !device.is_autodiff() || self.prob == 0.0 {
+        let Some(mask) = self.mask(&device) else {
             return input;
-        }
+        };
         let shape = input.shape();
-        let key = draw_key(&input);
-        let keep = 1.0 - self.prob;
-        let values = mask(key, shape.num_elements(), keep);
+        let values = mask.values(shape.num_elements());
         let mask = Tensor::<D>::from_data(TensorData::new(values, shape), &device);
         let dtype = input.dtype();
         input * mask.cast(dtype)
+    }
+
+    /// The mask of this call on `device`, drawing its key from burn's RNG; `None` where the
+    /// dropout is the identity. The hand-written transformer pass draws its masks here, in
+    /// the order the burn modules' forward would.
+    pub(crate) fn mask(&self, device: &Device) -> Option<Mask> {
+        if !self.training.is_enabled() || !device.is_autodiff() || self.prob == 0.0 {
+            return None;
+        }
+        Some(Mask::new(draw_key(device), 1.0 - self.prob))
+    }
+}
+
+/// One dropout mask over a tensor's elements in row-major order: element `i` is `1 / keep`
+/// or 0 by a hash of `(key, i)`, so any part of it can be computed where it is needed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Mask {
+    key: u64,
+    threshold: u64,
+    scale: f32,
+}
+
+impl Mask {
+    /// The mask of `key` keeping a share `keep` in `(0, 1]`.
+    pub(crate) fn new(key: u64, keep: f64) -> Self {
+        Mask {
+            key,
+            // A draw below the threshold keeps the element (keep ≤ 1: it fits in 33 bits).
+            threshold: (keep * 4_294_967_296.0).round() as u64,
+            scale: (1.0 / keep) as f32,
+        }
+    }
+
+    /// The value of element `i`.
+    #[inline]
+    pub(crate) fn at(&self, i: usize) -> f32 {
+        let draw = splitmix64(self.key.wrapping_add((i as u64).wrapping_mul(GAMMA))) >> 32;
+        if draw < self.threshold {
+            self.scale
+        } else {
+            0.0
+        }
+    }
+
+    /// Multiplies `x`, elements `offset..offset + x.len()` of the masked tensor, by the mask.
+    #[inline]
+    pub(crate) fn apply(&self, offset: usize, x: &mut [f32]) {
+        for (j, v) in x.iter_mut().enumerate() {
+            *v *= self.at(offset + j);
+        }
+    }
+
+    /// The first `n` values, computed in parallel over fixed chunks.
+    pub(crate) fn values(&self, n: usize) -> Vec<f32> {
+        let mut out = vec![0f32; n];
+        out.par_chunks_mut(CHUNK)
+            .enumerate()
+            .for_each(|(c, chunk)| {
+                let base = c * CHUNK;
+                for (j, v) in chunk.iter_mut().enumerate() {
+                    *v = self.at(base + j);
+                }
+            });
+        out
     }
 }
 
 /// 63 bits from burn's RNG, so that `Backend::seed` fixes every mask: three integer draws
 /// below 2²¹, a range that f32 (through which burn samples) and i32 both hold exactly.
-fn draw_key<const D: usize>(like: &Tensor<D>) -> u64 {
+fn draw_key(device: &Device) -> u64 {
     let bound = (1u64 << 21) as f64;
-    let draws = Tensor::<1, Int>::random([3], Distribution::Uniform(0.0, bound), &like.device());
+    let draws = Tensor::<1, Int>::random([3], Distribution::Uniform(0.0, bound), device);
     let words = draws
         .into_data()
         .convert::<i64>()
@@ -66,22 +128,9 @@ const CHUNK: usize = 1 << 15;
 
 /// `n` mask values, `1 / keep` with probability `keep` and 0 otherwise; element `i` depends only
 /// on `(key, i)`, so the split across threads never changes the mask.
+#[cfg(test)]
 fn mask(key: u64, n: usize, keep: f64) -> Vec<f32> {
-    // keep < 1, so the threshold fits in 32 bits; a draw below it keeps the element.
-    let threshold = (keep * 4_294_967_296.0).round() as u64;
-    let scale = (1.0 / keep) as f32;
-    let mut out = vec![0f32; n];
-    out.par_chunks_mut(CHUNK)
-        .enumerate()
-        .for_each(|(c, chunk)| {
-            let base = (c * CHUNK) as u64;
-            for (j, v) in chunk.iter_mut().enumerate() {
-                let draw =
-                    splitmix64(key.wrapping_add((base + j as u64).wrapping_mul(GAMMA))) >> 32;
-                *v = if draw < threshold { scale } else { 0.0 };
-            }
-        });
-    out
+    Mask::new(key, keep).values(n)
 }
 
 /// SplitMix64's increment (2⁶⁴ / φ, odd).
@@ -99,7 +148,6 @@ fn splitmix64(x: u64) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use burn::tensor::Device;
 
     #[test]
     fn splitmix_matches_the_reference_sequence() {

@@ -28,14 +28,16 @@ mod transformer;
 
 use std::path::Path;
 
-use burn::module::Module;
+use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Embedding, EmbeddingConfig, Initializer, Linear, LinearConfig};
+use burn::optim::GradientsParams;
 use burn::store::{BurnToPyTorchAdapter, KeyRemapper, ModuleSnapshot, SafetensorsStore};
 use burn::tensor::activation::{gelu, log_softmax};
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, Gradients, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
+use crate::data::to_vec;
 use crate::efficientnet::{EfficientNet, EfficientNetKind};
 use crate::{LearnError, WeightsError};
 use transformer::{xavier_linear, Transformer, TransformerSize};
@@ -283,6 +285,54 @@ impl MsTransformer {
         reduction_4: Tensor<4>,
         scenes: Option<&[usize]>,
     ) -> Result<MsOutput, LearnError> {
+        self.check_maps(&reduction_3, scenes)?;
+        let desc_t = self.branch(
+            &self.input_proj_t,
+            &self.transformer_t,
+            &self.query_embed_t,
+            reduction_4,
+        );
+        let desc_rot = self.branch(
+            &self.input_proj_rot,
+            &self.transformer_rot,
+            &self.query_embed_rot,
+            reduction_3,
+        );
+        Ok(self.tail(desc_t, desc_rot, scenes))
+    }
+
+    /// [`Self::forward_maps`] for a training step on an autodiff device, with both
+    /// transformers' passes written by hand ([`transformer::Tape`]): the same values and, through
+    /// [`MsTape::backward`], the same gradients as burn's autodiff, in less time.
+    pub(crate) fn forward_maps_tape(
+        &self,
+        reduction_3: Tensor<4>,
+        reduction_4: Tensor<4>,
+        scenes: &[usize],
+    ) -> Result<(MsOutput, MsTape), LearnError> {
+        self.check_maps(&reduction_3, Some(scenes))?;
+        let t = self.branch_tape(
+            &self.input_proj_t,
+            &self.transformer_t,
+            &self.query_embed_t,
+            reduction_4,
+        );
+        let rot = self.branch_tape(
+            &self.input_proj_rot,
+            &self.transformer_rot,
+            &self.query_embed_rot,
+            reduction_3,
+        );
+        let out = self.tail(t.desc.clone(), rot.desc.clone(), Some(scenes));
+        Ok((out, MsTape { branches: [t, rot] }))
+    }
+
+    /// Refuses maps beyond the position embedding and scene indices that do not fit.
+    fn check_maps(
+        &self,
+        reduction_3: &Tensor<4>,
+        scenes: Option<&[usize]>,
+    ) -> Result<(), LearnError> {
         let [b, _, h3, w3] = reduction_3.dims();
         if h3.max(w3) > POSITION_EMBEDDING_SIZE {
             return Err(LearnError::Run(format!(
@@ -306,18 +356,12 @@ impl MsTransformer {
                 )));
             }
         }
-        let desc_t = self.branch(
-            &self.input_proj_t,
-            &self.transformer_t,
-            &self.query_embed_t,
-            reduction_4,
-        );
-        let desc_rot = self.branch(
-            &self.input_proj_rot,
-            &self.transformer_rot,
-            &self.query_embed_rot,
-            reduction_3,
-        );
+        Ok(())
+    }
+
+    /// The scene classifier and the chosen scene's heads on the decoders' outputs `[B, S, d]`.
+    fn tail(&self, desc_t: Tensor<3>, desc_rot: Tensor<3>, scenes: Option<&[usize]>) -> MsOutput {
+        let b = desc_t.dims()[0];
         let s = self.num_scenes;
         let logits = self
             .scene_embed
@@ -369,11 +413,11 @@ impl MsTransformer {
                 1,
             )
         };
-        Ok(MsOutput {
+        MsOutput {
             pose,
             scene_log_probs,
             scenes: chosen,
-        })
+        }
     }
 
     /// Projection, position embedding and transformer of one branch: `[B, S, d]`.
@@ -393,6 +437,58 @@ impl MsTransformer {
             .unsqueeze::<3>()
             .expand([b, h * w, d]);
         transformer.forward(src, pos, queries.weight.val())
+    }
+
+    /// [`Self::branch`] with the transformer's pass by hand: the projection and embeddings stay
+    /// in burn's graph, the decoder's output is a fresh leaf whose gradient the tape reads.
+    fn branch_tape(
+        &self,
+        proj: &Conv2d,
+        transformer: &Transformer,
+        queries: &Embedding,
+        map: Tensor<4>,
+    ) -> BranchTape {
+        let device = map.device();
+        let x = proj.forward(map);
+        let [b, d, h, w] = x.dims();
+        let src = x.reshape([b, d, h * w]).swap_dims(1, 2);
+        let pos = self.position_embedding.tokens(h, w);
+        let queries = queries.weight.val();
+        let s = queries.dims()[0];
+        let (out, tape) = transformer.forward_tape(
+            &to_vec(src.clone()),
+            &to_vec(pos.clone()),
+            &to_vec(queries.clone()),
+            b,
+            &device,
+        );
+        let desc = Tensor::<3>::from_data(TensorData::new(out, [b, s, d]), &device).require_grad();
+        BranchTape {
+            src,
+            pos,
+            queries,
+            tape,
+            desc,
+        }
+    }
+
+    /// The parameters before the transformers (projections, embeddings), which a tape's
+    /// backward reaches through burn's graph.
+    fn input_params(&self) -> Vec<ParamRef<'_>> {
+        fn conv(c: &Conv2d) -> Vec<ParamRef<'_>> {
+            let mut v = vec![ParamRef::D4(&c.weight)];
+            v.extend(c.bias.as_ref().map(ParamRef::D1));
+            v
+        }
+        let mut v = conv(&self.input_proj_t);
+        v.extend(conv(&self.input_proj_rot));
+        v.extend([
+            ParamRef::D2(&self.position_embedding.row_embed.weight),
+            ParamRef::D2(&self.position_embedding.col_embed.weight),
+            ParamRef::D2(&self.query_embed_t.weight),
+            ParamRef::D2(&self.query_embed_rot.weight),
+        ]);
+        v
     }
 
     /// Saves the network as a `.safetensors` file in the authors' layout (their names and
@@ -440,6 +536,96 @@ impl MsTransformer {
     }
 }
 
+/// One branch's hand-written pass: its inputs in burn's graph, its tape, its output leaf.
+struct BranchTape {
+    src: Tensor<3>,
+    pos: Tensor<2>,
+    queries: Tensor<2>,
+    tape: transformer::Tape,
+    desc: Tensor<3>,
+}
+
+/// A parameter of any rank, to read its gradient.
+enum ParamRef<'a> {
+    D1(&'a Param<Tensor<1>>),
+    D2(&'a Param<Tensor<2>>),
+    D4(&'a Param<Tensor<4>>),
+}
+
+/// Both branches' hand-written passes of one training step ([`MsTransformer::forward_maps_tape`]).
+pub(crate) struct MsTape {
+    branches: [BranchTape; 2],
+}
+
+impl MsTape {
+    /// The gradients of every parameter of `module` (which holds `net`) from the loss's
+    /// backward `grads`: burn's for the scene classifier and heads (and whatever else of
+    /// `module` the loss reached), the tapes' for the transformers, and burn's again for the
+    /// projections and embeddings, from the tapes' input gradients.
+    pub(crate) fn backward<M: Module>(
+        self,
+        grads: Gradients,
+        module: &M,
+        net: &MsTransformer,
+    ) -> GradientsParams {
+        let device = self.branches[0].src.device();
+        let inner = device.clone().inner();
+        let descs: Vec<Vec<f32>> = self
+            .branches
+            .iter()
+            .map(|br| {
+                to_vec(
+                    br.desc
+                        .grad(&grads)
+                        .expect("the loss depends on both decoders' outputs"),
+                )
+            })
+            .collect();
+        let mut params = GradientsParams::from_grads(grads, module);
+        let mut surrogate: Option<Tensor<1>> = None;
+        for (br, g) in self.branches.into_iter().zip(descs) {
+            let BranchTape {
+                src,
+                pos,
+                queries,
+                tape,
+                ..
+            } = br;
+            let ig = tape.backward(&g, &mut params, &inner);
+            // Σ input ⊙ its gradient: backward of this gives the parameters before the
+            // transformer their gradients through burn's graph.
+            let dot3 = |x: Tensor<3>, g: Vec<f32>| {
+                let shape = x.shape();
+                (x * Tensor::<3>::from_data(TensorData::new(g, shape), &device)).sum()
+            };
+            let dot2 = |x: Tensor<2>, g: Vec<f32>| {
+                let shape = x.shape();
+                (x * Tensor::<2>::from_data(TensorData::new(g, shape), &device)).sum()
+            };
+            let term = dot3(src, ig.src) + dot2(pos, ig.pos) + dot2(queries, ig.queries);
+            surrogate = Some(match surrogate {
+                None => term,
+                Some(s) => s + term,
+            });
+        }
+        let back = surrogate.expect("two branches").backward();
+        for p in net.input_params() {
+            match p {
+                ParamRef::D1(p) => register(&mut params, p, &back),
+                ParamRef::D2(p) => register(&mut params, p, &back),
+                ParamRef::D4(p) => register(&mut params, p, &back),
+            }
+        }
+        params
+    }
+}
+
+fn register<const D: usize>(params: &mut GradientsParams, p: &Param<Tensor<D>>, grads: &Gradients) {
+    if let Some(g) = p.val().grad(grads) {
+        params.register(p.id, g);
+    }
+}
+
 fn argmax_rows(x: &Tensor<2>) -> Vec<usize> {
     let [_, s] = x.dims();
     let v = crate::data::to_vec(x.clone());
@@ -458,4 +644,95 @@ pub(crate) fn argmax(row: &[f32]) -> usize {
             }
         })
         .0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::module::ModuleVisitor;
+    use burn::tensor::Distribution;
+
+    /// Compares every parameter's gradient in two sets.
+    struct Compare<'a> {
+        burn: &'a GradientsParams,
+        hand: &'a GradientsParams,
+        compared: usize,
+        worst: f32,
+    }
+
+    impl ModuleVisitor for Compare<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let (a, b) = (self.burn.get::<D>(param.id), self.hand.get::<D>(param.id));
+            match (a, b) {
+                (None, None) => {}
+                (Some(a), Some(b)) => {
+                    let (a, b) = (to_vec(a), to_vec(b));
+                    // Relative to the tensor's largest entry, 1e-2 at least (a lone bias whose
+                    // gradient is ~0 differs by rounding alone).
+                    let scale = a.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-2);
+                    let diff = a
+                        .iter()
+                        .zip(&b)
+                        .fold(0f32, |m, (x, y)| m.max((x - y).abs()));
+                    self.worst = self.worst.max(diff / scale);
+                    self.compared += 1;
+                }
+                (a, b) => panic!(
+                    "parameter {:?}: burn has a gradient: {}, the tape: {}",
+                    param.id,
+                    a.is_some(),
+                    b.is_some()
+                ),
+            }
+        }
+    }
+
+    /// A loss touching every output: random weights on the poses and the log-probabilities.
+    fn loss(out: &MsOutput, device: &Device) -> Tensor<1> {
+        let [b, s] = out.scene_log_probs.dims();
+        let wp = Tensor::<2>::random([b, 7], Distribution::Normal(0.0, 1.0), device);
+        let ws = Tensor::<2>::random([b, s], Distribution::Normal(0.0, 1.0), device);
+        (out.pose.clone() * wp).sum() + (out.scene_log_probs.clone() * ws).sum()
+    }
+
+    #[test]
+    fn the_hand_written_pass_equals_burns_autodiff_with_dropout() {
+        let ad = Device::flex().autodiff();
+        let mut config = MsTransformerConfig::new(3);
+        config.hidden_dim = 32;
+        config.nhead = 4;
+        config.dim_feedforward = 48;
+        config.t_layers = [2, 2];
+        config.rot_layers = [1, 2];
+        ad.seed(3);
+        let net = config.init(&ad).train();
+        let r3 = Tensor::<4>::random([2, 40, 4, 6], Distribution::Normal(0.0, 1.0), &ad);
+        let r4 = Tensor::<4>::random([2, 112, 2, 3], Distribution::Normal(0.0, 1.0), &ad);
+        let scenes = [2, 0];
+
+        ad.seed(11);
+        let out = net
+            .forward_maps(r3.clone(), r4.clone(), Some(&scenes))
+            .unwrap();
+        let burn = GradientsParams::from_grads(loss(&out, &ad).backward(), &net);
+        ad.seed(11);
+        let (out_hand, tape) = net.forward_maps_tape(r3, r4, &scenes).unwrap();
+        let hand = tape.backward(loss(&out_hand, &ad).backward(), &net, &net);
+
+        let (p, q) = (to_vec(out.pose), to_vec(out_hand.pose));
+        for (x, y) in p.iter().zip(&q) {
+            assert!((x - y).abs() < 1e-4, "{p:?} vs {q:?}");
+        }
+        let mut cmp = Compare {
+            burn: &burn,
+            hand: &hand,
+            compared: 0,
+            worst: 0.0,
+        };
+        net.visit(&mut cmp);
+        // Every tensor of the transformers, projections, embeddings, classifier and heads (the
+        // backbone is not on the path from the maps).
+        assert!(cmp.compared > 100, "{} gradients compared", cmp.compared);
+        assert!(cmp.worst < 1e-4, "worst relative difference {}", cmp.worst);
+    }
 }

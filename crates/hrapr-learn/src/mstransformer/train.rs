@@ -9,7 +9,7 @@
 
 use burn::module::{Module, Param};
 use burn::optim::decay::WeightDecayConfig;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{AdamConfig, ModuleOptimizer};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use hrapr_geometry::Pose;
 use hrapr_io::dataset::DatasetFrame;
@@ -260,7 +260,7 @@ impl MsStep {
         let device = r3.device();
         let b = scenes.len();
         let m = self.module();
-        let out = m.net.forward_maps(r3, r4, Some(scenes))?;
+        let (out, tape) = m.net.forward_maps_tape(r3, r4, scenes)?;
         let target = Tensor::<2>::from_data(
             TensorData::new(targets.iter().flatten().copied().collect(), [b, 7]),
             &device,
@@ -288,7 +288,7 @@ impl MsStep {
             rotation: scalar(lq),
             scene: scalar(nll),
         };
-        let grads = GradientsParams::from_grads(total.backward(), m);
+        let grads = tape.backward(total.backward(), m, &m.net);
         let module = self
             .module
             .take()

@@ -12,6 +12,12 @@ use burn::tensor::{Device, Distribution, Tensor};
 
 use super::dropout::Dropout;
 
+mod attention;
+mod backprop;
+mod kernels;
+
+pub(crate) use backprop::Tape;
+
 /// `nn.MultiheadAttention`: one packed `[3d, d]` input projection (query, key, value rows in
 /// that order), dropout on the attention weights, an output projection.
 #[derive(Module, Debug)]
