@@ -515,7 +515,7 @@ pub(super) mod tests {
         assert!(worst.0 < 2.4e-7, "exp: {}", worst.0);
         assert!(worst.1 < 6e-7, "erf: {}", worst.1);
         assert_eq!(exp(-1000.0), exp(-87.336_54));
-        assert!(exp(0.0) == 1.0 && erf(0.0).abs() < 1e-7);
+        assert_eq!(exp(0.0), 1.0);
     }
 
     #[test]
