@@ -346,12 +346,13 @@ pub(crate) fn run(
         "per scene: S, the field, refinement, evaluation and report",
     );
     let apr_setup = format!(
-        "MS-Transformer over all {} scenes (EfficientNet-Lite0 from ImageNet, fixed; its two maps cached for {} view(s) per image), {} epochs, batch {}, Adam {}, input {}²",
+        "MS-Transformer over all {} scenes (EfficientNet-Lite0 from ImageNet, fixed; its two maps cached for {} view(s) per image), {} epochs, batch {}, Adam {} (× 0.1 every {} epochs), input {}²",
         scenes.len(),
         plan.ms_aug_copies + 1,
         plan.ms_epochs,
         plan.ms_batch,
         plan.ms_lr,
+        plan.ms_lr_step,
         plan.ms_crop
     );
     let mut per_scene = Vec::with_capacity(scenes.len());
