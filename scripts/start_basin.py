@@ -23,6 +23,7 @@ reads the files with numpy and a safetensors header parser of its own.
 import argparse
 import json
 import struct
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -61,6 +62,16 @@ def rotation_deg(q, qs):
     return np.degrees(2 * np.arccos(np.clip(np.abs(qs @ q), 0.0, 1.0)))
 
 
+NEEDED = ["db.safetensors", "test_features.npy", "test_features.names.txt", "test_gt.txt",
+          "predictions.txt", "refine/refined_50.txt"]
+
+
+def check(folder):
+    missing = [n for n in NEEDED if not (folder / n).is_file()]
+    if missing:
+        sys.exit(f"{folder}: not an `hrapr demo` scene folder (no {', '.join(missing)})")
+
+
 def scene(folder, basin_t, basin_r):
     db = safetensors(folder / "db.safetensors")
     positions, rotations = db["positions"], db["rotations"]
@@ -97,19 +108,13 @@ def errors(poses, gt, names):
     return t, r
 
 
-def fallback_starts(folder):
-    """The fallback's starts: `fallback.txt` where `hrapr score --fallback` wrote it."""
-    path = folder / "fallback.txt"
-    return pose_file(path) if path.exists() else None
-
-
 def by_sequence(folders):
     rows = {}
     for f in folders:
         gt, apr = pose_file(f / "test_gt.txt"), pose_file(f / "predictions.txt")
         refined = pose_file(f / "refine" / "refined_50.txt")
         fb_end = f / "refine_fallback" / "refined_50.txt"
-        starts = fallback_starts(f)
+        starts = pose_file(f / "fallback.txt") if (f / "fallback.txt").exists() else None
         for seq in sorted({n.split("/")[0] for n in refined}):
             names = [n for n in refined if n.split("/")[0] == seq]
             cells = [errors(apr, gt, names), errors(refined, gt, names)]
@@ -133,6 +138,8 @@ def main():
     p.add_argument("--basin", type=float, nargs=2, default=[0.5, 10.0], metavar=("M", "DEG"))
     a = p.parse_args()
     folders = [a.demo / s for s in SCENES if (a.demo / s / "refine" / "refined_50.txt").exists()] or [a.demo]
+    for f in folders:
+        check(f)
     print(f"starts within {a.basin[0]} m and {a.basin[1]}° of the ground truth (% of the refined queries)")
     header = None
     for f in folders:
