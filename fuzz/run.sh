@@ -15,13 +15,21 @@ targets=("$@")
 if [ ${#targets[@]} -eq 0 ]; then
   mapfile -t targets < <(cargo +nightly fuzz list)
 fi
-cargo +nightly fuzz build --sanitizer none -O
+# tract (the `onnx` feature) is most of the build, about 15 minutes on a fresh machine: it is
+# built only when the onnx target runs.
+features=()
+if [ $# -eq 0 ] || printf '%s\n' "${targets[@]}" | grep -qx onnx; then features=(--features onnx); fi
+if [ $# -eq 0 ]; then
+  cargo +nightly fuzz build --sanitizer none -O "${features[@]}"
+else
+  for t in "${targets[@]}"; do cargo +nightly fuzz build --sanitizer none -O "${features[@]}" "$t"; done
+fi
 mkdir -p logs
 run_one() {
   local t=$1
   mkdir -p "corpus/$t" "artifacts/$t"
   local start=$SECONDS
-  cargo +nightly fuzz run --sanitizer none -O "$t" "corpus/$t" "seeds/$t" -- \
+  cargo +nightly fuzz run --sanitizer none -O $FEATURES "$t" "corpus/$t" "seeds/$t" -- \
     -runs="$RUNS" -max_total_time="$MAX_TIME" -rss_limit_mb=2048 -malloc_limit_mb=2048 -timeout=10 -max_len=65536 \
     -dict=separator.dict -print_final_stats=1 >"logs/$t.log" 2>&1 || true
   local execs crashes
@@ -30,6 +38,7 @@ run_one() {
   printf '%s\t%s\t%s\t%s\t%s\n' "$t" "${execs:-0}" "$((SECONDS - start))" "$crashes" "$(ls "corpus/$t" | wc -l)"
 }
 export -f run_one
-export RUNS MAX_TIME
+FEATURES="${features[*]:-}"
+export RUNS MAX_TIME FEATURES
 printf 'target\texecutions\tseconds\tcrashes\tcorpus\n'
 printf '%s\n' "${targets[@]}" | xargs -P "$JOBS" -I{} bash -c 'run_one {}'

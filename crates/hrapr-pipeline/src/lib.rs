@@ -30,6 +30,7 @@ pub mod learn;
 pub mod memory;
 pub mod mstransformer;
 pub mod onnx;
+pub mod output_lock;
 pub mod perturb;
 pub mod refine;
 pub mod refine_dir;

@@ -1,7 +1,8 @@
 //! Small helpers shared by subcommands.
 
+use crate::output_lock::OutputLock;
 use anyhow::{Context, Result};
-use hrapr_io::record::{Reuse, StageRecord, LOCK_SUFFIX, RECORD_SUFFIX};
+use hrapr_io::record::{Reuse, StageRecord, RECORD_SUFFIX};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 
@@ -11,11 +12,11 @@ use std::path::{Path, PathBuf};
 /// While it lives it holds an exclusive lock on `<output>.record.lock` beside the output: a
 /// second process writing the same output waits, then reuses what the first wrote or
 /// recomputes, so that the output on disk is one whole result and its record the one of the
-/// run that wrote it.
+/// run that wrote it ([`OutputLock`]: the lock file is removed when the `Record` drops).
 pub struct Record {
     at: PathBuf,
     record: StageRecord,
-    _lock: std::fs::File,
+    _lock: OutputLock,
 }
 
 impl Record {
@@ -27,7 +28,7 @@ impl Record {
         settings: &S,
         inputs: &[(&str, &Path)],
     ) -> Result<Self> {
-        let lock = lock_beside(out)?;
+        let lock = OutputLock::beside(out)?;
         clean(out);
         Self::at(
             out.with_file_name(suffixed(out, RECORD_SUFFIX)),
@@ -46,7 +47,7 @@ impl Record {
         inputs: &[(&str, &Path)],
     ) -> Result<Self> {
         // Beside the folder, not in it: a folder written whole replaces what it held.
-        let lock = lock_beside(dir)?;
+        let lock = OutputLock::beside(dir)?;
         clean(dir);
         Self::at(
             dir.join(format!("stage{RECORD_SUFFIX}")),
@@ -62,7 +63,7 @@ impl Record {
         stage: &str,
         settings: &S,
         inputs: &[(&str, &Path)],
-        lock: std::fs::File,
+        lock: OutputLock,
     ) -> Result<Self> {
         let record = StageRecord::new(stage, settings, inputs)
             .with_context(|| format!("fingerprinting the inputs of `{stage}`"))?;
@@ -127,37 +128,6 @@ fn suffixed(path: &Path, suffix: &str) -> std::ffi::OsString {
     let mut name = path.file_name().unwrap_or_default().to_os_string();
     name.push(suffix);
     name
-}
-
-/// Takes the exclusive lock on `<out>.record.lock`, waiting (and saying so) while another
-/// process holds it. The operating system releases it when the process ends, killed or not.
-fn lock_beside(out: &Path) -> Result<std::fs::File> {
-    let path = out.with_file_name(suffixed(out, LOCK_SUFFIX));
-    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent)
-            .with_context(|| format!("creating {}", parent.display()))?;
-    }
-    let file = std::fs::OpenOptions::new()
-        .create(true)
-        .truncate(false)
-        .write(true)
-        .open(&path)
-        .with_context(|| format!("opening {}", path.display()))?;
-    match file.try_lock() {
-        Ok(()) => {}
-        Err(std::fs::TryLockError::WouldBlock) => {
-            tracing::info!(
-                "{}: another hrapr process is writing it; waiting for it to finish",
-                out.display()
-            );
-            file.lock()
-                .with_context(|| format!("locking {}", path.display()))?;
-        }
-        Err(std::fs::TryLockError::Error(e)) => {
-            return Err(e).with_context(|| format!("locking {}", path.display()))
-        }
-    }
-    Ok(file)
 }
 
 /// A Unix time as ISO 8601 UTC (`2025-12-15T12:00:00Z`), by the days-from-civil inverse of
