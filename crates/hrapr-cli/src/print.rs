@@ -36,6 +36,7 @@ fn print_summary(s: &DemoSummary) {
             f(row.avg_steps, 1),
         );
     }
+    print_sequences(s);
     for r in &s.gamma.rows {
         let (kept, med) = r
             .filter
@@ -70,6 +71,41 @@ fn print_summary(s: &DemoSummary) {
     }
     if let Some(u) = &s.uncertainty_retrieved {
         eprintln!("only queries with S > 0: {}", detection_line(u));
+    }
+}
+
+/// The rows per test sequence, median m / ° of each run over its refined queries.
+fn print_sequences(s: &DemoSummary) {
+    if s.sequences.is_empty() {
+        return;
+    }
+    let fallback = s.fallback.is_some();
+    let mut head = format!(
+        "\n{:<14} {:>7} {:>14} {:>14} {:>14}",
+        "sequence (m/°)", "queries", "APR", "50 steps", "escalating"
+    );
+    if fallback {
+        head += &format!(" {:>14} {:>14}", "fallback", "50 from it");
+    }
+    eprintln!("{head}");
+    let cell = |t: f64, r: f64| format!("{t:.3}/{r:.1}");
+    for r in &s.sequences {
+        let mut line = format!(
+            "{:<14} {:>7} {:>14} {:>14} {:>14}",
+            r.sequence,
+            r.queries,
+            cell(r.original.median_t_m, r.original.median_r_deg),
+            cell(r.uniform_50.median_t_m, r.uniform_50.median_r_deg),
+            cell(r.escalate.median_t_m, r.escalate.median_r_deg)
+        );
+        if let (Some(a), Some(b)) = (&r.fallback_starts, &r.fallback_uniform_50) {
+            line += &format!(
+                " {:>14} {:>14}",
+                cell(a.median_t_m, a.median_r_deg),
+                cell(b.median_t_m, b.median_r_deg)
+            );
+        }
+        eprintln!("{line}");
     }
 }
 

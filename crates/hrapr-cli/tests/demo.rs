@@ -154,6 +154,93 @@ fn quick_demo_runs_end_to_end_and_resumes() {
     assert_eq!(before, after);
 }
 
+/// `name x y z qw qx qy qz` lines, read here by hand rather than by hrapr's reader.
+fn poses_by_hand(path: &Path) -> std::collections::HashMap<String, [f64; 7]> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.trim().is_empty() && !l.starts_with('#'))
+        .map(|l| {
+            let f: Vec<&str> = l.split_whitespace().collect();
+            let v: Vec<f64> = f[1..8].iter().map(|x| x.parse().unwrap()).collect();
+            (f[0].to_string(), v.try_into().unwrap())
+        })
+        .collect()
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// The summary's rows per test sequence equal the medians computed here from the demo's
+/// files: each sequence's refined queries, the APR's, the 50-step run's and the escalating
+/// run's poses against the ground truth.
+#[test]
+fn the_rows_per_test_sequence_are_each_sequences_own_medians() {
+    let out = quick_demo();
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let gt = poses_by_hand(&out.join("eval_gt.txt"));
+    let runs = [
+        ("original", poses_by_hand(&out.join("predictions.txt"))),
+        (
+            "uniform_50",
+            poses_by_hand(&out.join("refine").join("refined_50.txt")),
+        ),
+        (
+            "escalate",
+            poses_by_hand(&out.join("refine").join("escalate.txt")),
+        ),
+    ];
+    let rows = summary["sequences"].as_array().unwrap();
+    let mut seqs: Vec<&str> = gt.keys().map(|n| n.split('/').next().unwrap()).collect();
+    seqs.sort();
+    seqs.dedup();
+    assert!(seqs.len() >= 2, "the quick room has several test sequences");
+    let named: Vec<&str> = rows
+        .iter()
+        .map(|r| r["sequence"].as_str().unwrap())
+        .collect();
+    assert_eq!(named, seqs);
+    let mut total = 0;
+    for row in rows {
+        let seq = row["sequence"].as_str().unwrap();
+        let names: Vec<&String> = gt
+            .keys()
+            .filter(|n| n.starts_with(&format!("{seq}/")))
+            .collect();
+        assert_eq!(row["queries"].as_u64().unwrap() as usize, names.len());
+        total += names.len();
+        for (key, poses) in &runs {
+            let (mut t, mut r) = (Vec::new(), Vec::new());
+            for n in &names {
+                let (g, p) = (gt[*n], poses[*n]);
+                t.push(
+                    ((g[0] - p[0]).powi(2) + (g[1] - p[1]).powi(2) + (g[2] - p[2]).powi(2)).sqrt(),
+                );
+                let norm = |q: &[f64]| q.iter().map(|x| x * x).sum::<f64>().sqrt();
+                let dot: f64 =
+                    (3..7).map(|i| g[i] * p[i]).sum::<f64>() / (norm(&g[3..]) * norm(&p[3..]));
+                r.push(2.0 * dot.abs().min(1.0).acos().to_degrees());
+            }
+            let m = &row[*key];
+            let (mt, mr) = (
+                m["median_t_m"].as_f64().unwrap(),
+                m["median_r_deg"].as_f64().unwrap(),
+            );
+            assert!((mt - median(t)).abs() < 1e-9, "{seq} {key}: {mt}");
+            assert!((mr - median(r)).abs() < 1e-6, "{seq} {key}: {mr}°");
+        }
+    }
+    assert_eq!(total, summary["queries"].as_u64().unwrap() as usize);
+}
+
 #[test]
 fn serve_answers_as_the_batch_commands_and_survives_bad_requests_and_bursts() {
     let demo = quick_demo();

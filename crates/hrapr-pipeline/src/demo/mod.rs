@@ -8,6 +8,7 @@
 pub mod multi;
 pub mod plan;
 pub mod report;
+pub mod sequences;
 pub mod summary;
 
 pub use multi::MultiSceneSummary;

@@ -80,6 +80,8 @@ pub fn write(
         "auroc": summary.auroc.map_or_else(|| "undefined".into(), |a| format!("{a:.3}")),
         "near": group(&nf.near),
         "far": group(&nf.far),
+        "sequences": sequence_rows(summary),
+        "fallback": summary.fallback.is_some(),
         "detector": detector_rows(summary),
         "gamma": gamma_context(&summary.gamma),
         "timing": timing(&summary.timing),
@@ -342,6 +344,32 @@ fn group(g: &Option<super::summary::GroupMedians>) -> serde_json::Value {
         (g.median_t_m, g.median_r_deg, g.count)
     });
     serde_json::json!({"t": format!("{t:.3}"), "r": format!("{r:.2}"), "count": count})
+}
+
+/// The rows per test sequence: each run's medians as `t / r` cells.
+fn sequence_rows(summary: &DemoSummary) -> Vec<serde_json::Value> {
+    let cell = |m: Option<&hrapr_eval::metrics::Metrics>| {
+        m.map_or_else(String::new, |m| {
+            format!("{:.3} / {:.2}", m.median_t_m, m.median_r_deg)
+        })
+    };
+    summary
+        .sequences
+        .iter()
+        .map(|r| {
+            serde_json::json!({
+                "sequence": r.sequence,
+                "count": r.queries,
+                "cells": [
+                    cell(Some(&r.original)),
+                    cell(Some(&r.uniform_50)),
+                    cell(Some(&r.escalate)),
+                    cell(r.fallback_starts.as_ref()),
+                    cell(r.fallback_uniform_50.as_ref()),
+                ],
+            })
+        })
+        .collect()
 }
 
 /// S as a detector: over all queries, and over those that retrieved something.

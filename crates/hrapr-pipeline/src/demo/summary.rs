@@ -1,6 +1,7 @@
 //! The demo's evaluation: every number of its tables, computed from the stages' files and
 //! written to `summary.json`.
 
+use super::sequences::{errors_of, sequence_rows, SequenceRow, SequenceRuns};
 use super::{DemoPaths, DemoPlan};
 use crate::eval;
 use crate::learn::AprKind;
@@ -60,6 +61,8 @@ pub struct DemoSummary {
     pub gamma: GammaComparison,
     /// Median errors of test frames near the training views and far from them (the APR).
     pub near_far: NearFar,
+    /// The refined queries' rows per test sequence (none for a single sequence).
+    pub sequences: Vec<SequenceRow>,
     /// Wall time and steps of the three refinement runs.
     pub timing: Timing,
     /// The plan.
@@ -353,6 +356,7 @@ pub(crate) fn evaluate(
         uncertainty_retrieved: Detection::of_retrieved(&scores, &all_errors),
         gamma: gamma_comparison(&scene, schedule, hindsight, gamma_auto, plan)?,
         near_far: near_far(dataset, &all)?,
+        sequences: sequences(d, plan, &scene)?,
         timing: Timing {
             uniform: uni_json,
             hierarchical: hier_json,
@@ -402,15 +406,22 @@ fn refined_eval_files(d: &DemoPaths, steps: &[usize]) -> Result<eval::EvalFiles>
 
 /// A pose file's metrics on the queries `scene` evaluates.
 fn metrics_of(scene: &AlignedScene, path: &std::path::Path) -> Result<Metrics> {
-    let poses = read_pose_file(path)?;
-    let mut errs = Vec::with_capacity(scene.names.len());
-    for (n, g) in scene.names.iter().zip(&scene.gt) {
-        let p = poses
-            .get(n)
-            .with_context(|| format!("{} has no pose for `{n}`", path.display()))?;
-        errs.push(PoseError::between(p, g));
-    }
-    Metrics::from_errors(&errs).context("no query to evaluate")
+    Metrics::from_errors(&errors_of(scene, path)?).context("no query to evaluate")
+}
+
+/// The rows per test sequence of the uniform, escalating and fallback runs.
+fn sequences(d: &DemoPaths, plan: &DemoPlan, scene: &AlignedScene) -> Result<Vec<SequenceRow>> {
+    let (rdir, fdir) = (d.refine(), d.refine_fallback());
+    let (uniform, escalate) = (rdir.uniform(50), rdir.live(LiveRun::Escalate));
+    let fallback = (d.fallback_starts(), fdir.uniform(50));
+    sequence_rows(
+        scene,
+        &SequenceRuns {
+            uniform_50: &uniform,
+            escalate: &escalate,
+            fallback: plan.fallback.then_some((&fallback.0, &fallback.1)),
+        },
+    )
 }
 
 /// A run's poses and record, as a row with the steps it spent.
