@@ -60,15 +60,33 @@ fn onnx_reader() -> tract_onnx::Onnx {
         .with_ignore_output_shapes(true)
 }
 
+thread_local! {
+    /// Set while this thread loads a graph: its panics become errors, not printed messages.
+    static LOADING: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Wraps the process's panic hook, once, so that a panic on a thread that is loading a graph is
+/// not printed; every other thread's panic reaches the hook as before (a server keeps its
+/// messages while a request loads a model).
+fn quiet_while_loading() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let previous = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if !LOADING.with(std::cell::Cell::get) {
+                previous(info);
+            }
+        }));
+    });
+}
+
 /// Runs `load`, turning a panic of tract's on a malformed graph (fuzzing finds them, e.g. a
 /// node naming a missing initialiser) into an error naming the file.
 fn caught<T>(path: &Path, load: impl FnOnce() -> Result<T, OnnxError>) -> Result<T, OnnxError> {
-    // Quiet while loading: the panic becomes the error below, not a message that reads as a
-    // crash. (The hook is process-wide; graphs load before any other work starts.)
-    let hook = std::panic::take_hook();
-    std::panic::set_hook(Box::new(|_| {}));
+    quiet_while_loading();
+    let was = LOADING.with(|l| l.replace(true));
     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(load));
-    std::panic::set_hook(hook);
+    LOADING.with(|l| l.set(was));
     result.unwrap_or_else(|panic| {
         let why = panic
             .downcast_ref::<&str>()
