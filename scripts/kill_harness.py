@@ -3,11 +3,13 @@ the final files equal an uninterrupted run's.
 
 Each job is a command run in its own folder with relative paths (so that the records and
 JSON files name the same paths). First it runs once uninterrupted (the reference, and its wall
-time T); then, `--kills` times, a fresh folder is started, killed at a uniform random moment in
-(0.02 T, 0.98 T), started again (killed again with `--twice`) and run to the end. The outputs
-are compared file by file: text and binary files byte for byte, safetensors by their tensors
-(burn writes its metadata in hash order), JSON with timings left out; records and locks are
-not outputs. The stage that was running at each kill is the last `hrapr` log line before it.
+time T); then, until `--kills` kill moments have landed, a fresh folder is started, killed at a
+uniform random moment in (0.02 T, 0.98 T) (T: the fastest uninterrupted run seen), started
+again (with `--twice` killed again, within (0.02, 0.98) of the rest, T minus the first moment)
+and run to the end. A moment after the run had finished kills nothing and does not count.
+The outputs are compared file by file: text and binary files byte for byte, safetensors by
+their tensors (burn writes its metadata in hash order), JSON with timings left out; records and
+locks are not outputs. The stage that was running at each kill is the last `hrapr` log line before it.
 
     python3 scripts/kill_harness.py --hrapr target/release/hrapr --kills 20 --job demo
     python3 scripts/kill_harness.py --small     # CI's version: the quick demo once, synth and DFNet twice
@@ -150,12 +152,19 @@ def run_job(hrapr, name, kills, twice, rng, work, keep=None):
         assert start(hrapr, args, ref, log).wait() == 0, f"{name}: the reference run failed"
     wall = time.monotonic() - t0
     report = {"job": name, "reference_s": round(wall, 1), "kills": [], "differ": []}
-    for k in range(kills):
+    landed, k = 0, 0
+    # Runs go on until `kills` moments have landed (a moment after the run had finished kills
+    # nothing), at most 3 × kills runs.
+    while landed < kills and k < 3 * kills:
         run = work / f"{name}-{k}"
         fresh(run, inputs)
+        # A fresh run takes about `wall` (the fastest uninterrupted one seen); a rerun after a
+        # kill at d about the rest, wall - d: each moment is drawn within the run it kills.
+        span = wall
         for attempt in range(2 if twice else 1):
-            delay = rng.uniform(0.02, 0.98) * wall
+            delay = rng.uniform(0.02, 0.98) * span
             log_path = run / f"log{attempt}.txt"
+            t1 = time.monotonic()
             with open(log_path, "w") as log:
                 p = start(hrapr, args, run, log)
                 try:
@@ -165,8 +174,14 @@ def run_job(hrapr, name, kills, twice, rng, work, keep=None):
                     os.killpg(p.pid, signal.SIGKILL)
                     p.wait()
                     finished = False
+            if finished and attempt == 0 and p.returncode == 0:
+                wall = min(wall, time.monotonic() - t1)
+            landed += not finished
             report["kills"].append({"run": k, "at_s": round(delay, 1), "finished": finished,
                                     "during": last_line(log_path)})
+            if finished:
+                break
+            span = max(span - delay, 0.05 * wall)
         with open(run / "log_final.txt", "w") as log:
             code = start(hrapr, args, run, log).wait()
         text = (run / "log_final.txt").read_text(errors="replace")
@@ -183,6 +198,7 @@ def run_job(hrapr, name, kills, twice, rng, work, keep=None):
                 if not (keep / f"{name}-reference").exists():
                     shutil.copytree(ref, keep / f"{name}-reference", symlinks=True)
         shutil.rmtree(run)
+        k += 1
     shutil.rmtree(ref)
     report["killed"] = sum(not k["finished"] for k in report["kills"])
     report["resumed"] = sum(bool(k.get("resumed")) for k in report["kills"])
@@ -193,7 +209,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--hrapr", default=os.environ.get("HRAPR_BIN", str(ROOT / "target/release/hrapr")))
     ap.add_argument("--job", action="append", choices=sorted(JOBS))
-    ap.add_argument("--kills", type=int, default=20)
+    ap.add_argument("--kills", type=int, default=20, help="kill moments that land, per job")
     ap.add_argument("--twice", action="store_true", help="kill each run twice before finishing it")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--small", action="store_true", help="the quick demo killed once, synth and DFNet twice each")
