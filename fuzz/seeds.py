@@ -109,9 +109,44 @@ def seeds():
         tmp.unlink()
     except ImportError:
         pass
+    s["map"] = [map_file()]
     onnx = ROOT.parent / "crates" / "hrapr-onnx" / "tests" / "fixtures"
     s["onnx"] = [(onnx / "tiny_apr.onnx").read_bytes(), (onnx / "bad_rank.onnx").read_bytes()]
     return s
+
+
+def map_file():
+    """A two-image map (`hrapr_io::map`) laid out by hand: safetensors with a CRC-32 over the
+    header JSON and every tensor's bytes, in name order."""
+    import zlib
+
+    header = {
+        "names": ["seq-01/frame-000000.color.png", "seq-01/frame-000001.color.png"],
+        "dim": 4,
+        "intrinsics": {"width": 64, "height": 48, "fx": 58.5, "fy": 58.5, "cx": 32.0, "cy": 24.0},
+        "descriptor": "rootsift-u8",
+        "descriptor_scale": 512.0,
+        "source": "depth",
+        "settings": {},
+    }
+    tensors = {
+        "descriptors": ("U8", [3, 4], bytes(range(12))),
+        "keypoints": ("F32", [3, 2], struct.pack("<6f", 1.5, 2.5, 3.5, 4.5, 10.5, 20.5)),
+        "offsets": ("U64", [3], struct.pack("<3Q", 0, 2, 3)),
+        "points": ("F64", [3, 3], struct.pack("<9d", 0, 0, 2, 0.1, 0, 2, 0, 0.2, 3)),
+        "poses": ("F64", [2, 7], struct.pack("<14d", 0, 0, 0, 1, 0, 0, 0, 0.1, 0, 0, 1, 0, 0, 0)),
+    }
+    text = json.dumps(header, separators=(",", ":"))
+    crc = zlib.crc32(text.encode())
+    head, data = {}, b""
+    for name, (dtype, shape, raw) in tensors.items():
+        crc = zlib.crc32(raw, crc)
+        head[name] = {"dtype": dtype, "shape": shape, "data_offsets": [len(data), len(data) + len(raw)]}
+        data += raw
+    head["__metadata__"] = {"format": "hrapr-map", "format_version": "1", "header": text, "crc32": f"{crc:08x}"}
+    h = json.dumps(head).encode()
+    h += b" " * (-len(h) % 8)
+    return struct.pack("<Q", len(h)) + h + data
 
 
 def main():

@@ -5,6 +5,7 @@
 use clap::{Parser, Subcommand};
 use hrapr_pipeline as cmd;
 
+mod map;
 mod print;
 
 /// HR-APR: tell which absolute-pose-regressor predictions to trust, and spend refinement
@@ -57,7 +58,12 @@ enum Command {
     /// Train a feature field for test-time refinement.
     #[command(subcommand)]
     Field(cmd::refine::FieldCommand),
-    /// Refine APR poses against a feature field: uniformly, or live with HR-APR's schedule.
+    /// The geometric refiner's map of a dataset's training images (keypoints, descriptors,
+    /// 3D points), for `hrapr refine --map`.
+    #[command(subcommand)]
+    Map(map::MapCommand),
+    /// Refine APR poses against a feature field: uniformly, or live with HR-APR's schedule;
+    /// with `--map`, each query ends with the geometric step (matching + PnP).
     Refine(cmd::refine::RefineArgs),
     /// Move and turn every pose by a fixed error in random directions: starting points to measure
     /// a refiner's reach apart from any APR.
@@ -101,6 +107,7 @@ fn main() -> std::process::ExitCode {
         Command::Perturb(a) => cmd::perturb::run(a),
         Command::Train(a) => cmd::learn::run_train(a),
         Command::Field(c) => cmd::refine::run_field(c),
+        Command::Map(c) => map::run(c).map(|out| print!("{out}")),
         Command::Refine(a) => cmd::refine::run_refine(a),
         Command::Extract(a) => cmd::learn::run_extract(a),
         Command::Predict(a) => cmd::learn::run_predict(a),

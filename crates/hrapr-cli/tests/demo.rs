@@ -41,6 +41,8 @@ fn quick_demo_runs_end_to_end_and_resumes() {
         "hierarchical",
         "escalate",
         "uniform_50",
+        "geometric",
+        "escalate_geometric",
     ] {
         for m in [
             "median_t_m",
@@ -197,6 +199,14 @@ fn the_rows_per_test_sequence_are_each_sequences_own_medians() {
             "escalate",
             poses_by_hand(&out.join("refine").join("escalate.txt")),
         ),
+        (
+            "geometric",
+            poses_by_hand(&out.join("refine_geometric").join("refined_0.txt")),
+        ),
+        (
+            "escalate_geometric",
+            poses_by_hand(&out.join("refine_escalate_geometric").join("refined_0.txt")),
+        ),
     ];
     let rows = summary["sequences"].as_array().unwrap();
     let mut seqs: Vec<&str> = gt.keys().map(|n| n.split('/').next().unwrap()).collect();
@@ -239,6 +249,74 @@ fn the_rows_per_test_sequence_are_each_sequences_own_medians() {
         }
     }
     assert_eq!(total, summary["queries"].as_u64().unwrap() as usize);
+}
+
+/// `geometric_confidence.auroc` equals the AUROC computed here (every pair of a wrong and a
+/// right final pose, ties half) from the escalating-then-geometric poses and the inliers in
+/// its CSV; a rejected geometric pose left the escalating run's pose as it was.
+#[test]
+fn the_geometric_confidence_is_the_auroc_of_the_inliers() {
+    let out = quick_demo();
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let gt = poses_by_hand(&out.join("eval_gt.txt"));
+    let dir = out.join("refine_escalate_geometric");
+    let poses = poses_by_hand(&dir.join("refined_0.txt"));
+    let before = poses_by_hand(&out.join("refine").join("escalate.txt"));
+    let csv = std::fs::read_to_string(dir.join("refined_0_geometric.csv")).unwrap();
+    let (mut good, mut bad) = (Vec::new(), Vec::new());
+    let mut rows = 0;
+    for line in csv.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let (name, accepted, inliers) = (f[0], f[2] == "true", f[3].parse::<f64>().unwrap());
+        let Some(g) = gt.get(name) else { continue };
+        rows += 1;
+        let p = poses[name];
+        if !accepted {
+            let moved = p
+                .iter()
+                .zip(&before[name])
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            assert!(
+                moved < 1e-12,
+                "{name}: a rejected pose replaced the previous one"
+            );
+        }
+        let t = ((g[0] - p[0]).powi(2) + (g[1] - p[1]).powi(2) + (g[2] - p[2]).powi(2)).sqrt();
+        let norm = |q: &[f64]| q.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let dot: f64 = (3..7).map(|i| g[i] * p[i]).sum::<f64>() / (norm(&g[3..]) * norm(&p[3..]));
+        let r = 2.0 * dot.abs().min(1.0).acos().to_degrees();
+        if t <= 0.05 && r <= 5.0 {
+            good.push(inliers);
+        } else {
+            bad.push(inliers);
+        }
+    }
+    assert_eq!(rows, summary["queries"].as_u64().unwrap() as usize);
+    let conf = &summary["geometric_confidence"];
+    assert_eq!(conf["wrong"].as_u64().unwrap() as usize, bad.len());
+    if good.is_empty() || bad.is_empty() {
+        assert!(conf["auroc"].is_null());
+        return;
+    }
+    let mut wins = 0.0;
+    for g in &good {
+        for b in &bad {
+            wins += if g > b {
+                1.0
+            } else if g == b {
+                0.5
+            } else {
+                0.0
+            };
+        }
+    }
+    let auroc = wins / (good.len() * bad.len()) as f64;
+    assert!(
+        (conf["auroc"].as_f64().unwrap() - auroc).abs() < 1e-9,
+        "{conf} vs {auroc}"
+    );
 }
 
 #[test]

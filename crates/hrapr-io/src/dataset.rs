@@ -398,6 +398,11 @@ pub fn load_depth(frame: &DatasetFrame) -> Result<Option<DepthMap>, FormatError>
     let Some(p) = &frame.depth else {
         return Ok(None);
     };
+    read_depth_png(p).map(Some)
+}
+
+/// Decodes a depth PNG (uint16 millimetres; 0 and 65535 are invalid, as in 7Scenes).
+pub fn read_depth_png(p: &Path) -> Result<DepthMap, FormatError> {
     let img = image::open(p)
         .map_err(|e| FormatError::file(p, format!("cannot decode depth image: {e}")))?;
     let img = match img {
@@ -421,9 +426,9 @@ pub fn load_depth(frame: &DatasetFrame) -> Result<Option<DepthMap>, FormatError>
             }
         })
         .collect();
-    Ok(Some(DepthMap {
+    Ok(DepthMap {
         width,
         height,
         metres,
-    }))
+    })
 }

@@ -15,6 +15,8 @@
 //! | [`kapture`] | kapture `sensors/` trajectories and camera records | world-to-camera |
 //! | [`npy`] | NumPy `.npy` feature matrices | – |
 //! | [`scenes`] | a multi-scene APR's `name scene log_probability` | – |
+//! | [`correspondences`] | 2D–3D correspondences of one camera, `u v X Y Z` | – |
+//! | [`map`] | the geometric refiner's map: keypoints, descriptors, 3D points per training image | camera-to-world |
 //! | [`record`] | stage records (inputs' fingerprints and settings) for safe reuse | – |
 //!
 //! Every writer goes through [`atomic::write_atomically`]: a temporary file that is renamed into
@@ -33,6 +35,7 @@ pub mod atomic;
 pub mod cambridge;
 mod camera_model;
 pub mod colmap;
+pub mod correspondences;
 pub mod dataset;
 pub mod dsac;
 mod error;
@@ -40,6 +43,7 @@ pub mod features;
 pub mod figure;
 pub mod format;
 pub mod kapture;
+pub mod map;
 pub mod mapfree;
 pub mod nefes;
 pub mod npy;

@@ -4,9 +4,10 @@
 //! Frames are named as HR-APR's pose files name them: `seq-XX/frame-XXXXXX.color.png`.
 
 use crate::atomic::write_atomically;
+use crate::dataset::DepthMap;
 use crate::parse::{fmt_f64, lines, read_text};
 use crate::{FormatError, PoseList};
-use hrapr_geometry::Pose;
+use hrapr_geometry::{Intrinsics, Pose};
 use nalgebra::Matrix4;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -131,15 +132,81 @@ const COLOUR_FROM_DEPTH: ([f64; 4], [f64; 3]) = (
     ],
 );
 
+/// The depth camera's focal length in pixels at 640×480.
+pub const DEPTH_FOCAL_640: f64 = 585.0;
+
+/// The rig transform `x_colour = T · x_depth`.
+pub fn depth_to_colour() -> nalgebra::Isometry3<f64> {
+    use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
+    let ([w, x, y, z], t) = COLOUR_FROM_DEPTH;
+    Isometry3::from_parts(
+        Translation3::from(Vector3::from(t)),
+        UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
+    )
+}
+
+/// The raw depth camera of a `width × height` depth image (f 585 at 640×480, centred).
+pub fn depth_camera(width: u32, height: u32) -> Intrinsics {
+    let f = DEPTH_FOCAL_640 * width as f64 / 640.0;
+    Intrinsics::from_size_and_params(
+        width,
+        height,
+        [f, f, width as f64 / 2.0, height as f64 / 2.0],
+    )
+}
+
+/// Raw 7Scenes depth registered into the colour camera `colour`: each valid depth pixel
+/// back-projected through the depth camera, moved by the rig's depth-to-colour transform,
+/// projected into the colour image and written to the pixel it lands in, the nearest surface
+/// kept where several land (a z-buffer). Pixels nothing lands in stay 0 (invalid).
+pub fn register_depth(raw: &DepthMap, colour: &Intrinsics) -> DepthMap {
+    let k = depth_camera(raw.width, raw.height);
+    let t = depth_to_colour();
+    let (w, h) = (colour.width as usize, colour.height as usize);
+    let mut metres = vec![f32::INFINITY; w * h];
+    for (i, &z) in raw.metres.iter().enumerate() {
+        if z <= 0.0 {
+            continue;
+        }
+        let (u, v) = (
+            (i % raw.width as usize) as f64 + 0.5,
+            (i / raw.width as usize) as f64 + 0.5,
+        );
+        let p = t * nalgebra::Point3::from(k.ray(u, v) * z as f64);
+        let Some((x, y)) = colour.project(&p) else {
+            continue;
+        };
+        if x < 0.0 || y < 0.0 || x >= w as f64 || y >= h as f64 {
+            continue;
+        }
+        let j = y as usize * w + x as usize;
+        metres[j] = metres[j].min(p.z as f32);
+    }
+    for m in &mut metres {
+        if !m.is_finite() {
+            *m = 0.0;
+        }
+    }
+    DepthMap {
+        width: colour.width,
+        height: colour.height,
+        metres,
+    }
+}
+
+/// The raw depth image beside a 7Scenes colour image (`frame-000000.color.png` →
+/// `frame-000000.depth.png`), when the folder has it.
+pub fn raw_depth_beside(colour: &Path) -> Option<PathBuf> {
+    let name = colour.file_name()?.to_str()?;
+    let (stem, _) = name.split_once(".color.")?;
+    Some(colour.with_file_name(format!("{stem}.depth.png"))).filter(|p| p.is_file())
+}
+
 /// The colour camera's pose from a 7Scenes `.pose.txt` pose (the depth camera's):
 /// world-to-colour = depth-to-colour ∘ world-to-depth.
 pub fn colour_camera_pose(depth_pose: &Pose) -> Pose {
-    use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
-    let ([w, x, y, z], t) = COLOUR_FROM_DEPTH;
-    let depth_to_colour = Isometry3::from_parts(
-        Translation3::from(Vector3::from(t)),
-        UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
-    );
+    use nalgebra::{Isometry3, Translation3};
+    let depth_to_colour = depth_to_colour();
     let (r, t) = depth_pose.to_world_to_camera();
     let world_to_colour = depth_to_colour * Isometry3::from_parts(Translation3::from(t), r);
     Pose::from_world_to_camera(world_to_colour.rotation, world_to_colour.translation.vector)

@@ -8,22 +8,10 @@ use hrapr_io::dataset::{Dataset, DatasetOptions, Layout};
 use nalgebra::{Point3, UnitQuaternion};
 use std::path::{Path, PathBuf};
 
+mod common;
+
 fn stairs() -> Option<PathBuf> {
-    let shared = std::env::var_os("HRAPR_SHARED")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared"));
-    let dir = shared.join("data/real/7scenes-stairs");
-    if dir.join("7scenes/TrainSplit.txt").exists() {
-        return Some(dir);
-    }
-    if std::env::var_os("HRAPR_SKIP_SHARED").is_some_and(|v| v == "1") {
-        eprintln!("SKIPPED: no shared 7scenes-stairs at {}", dir.display());
-        return None;
-    }
-    panic!(
-        "the shared real frames are not at {}: set HRAPR_SHARED (or HRAPR_SKIP_SHARED=1)",
-        dir.display()
-    );
+    common::shared("data/real/7scenes-stairs", "7scenes/TrainSplit.txt")
 }
 
 #[test]

@@ -27,6 +27,7 @@ pub mod eval;
 pub mod figures;
 pub mod gamma;
 pub mod learn;
+pub mod map;
 pub mod memory;
 pub mod mstransformer;
 pub mod onnx;

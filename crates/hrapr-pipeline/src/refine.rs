@@ -13,6 +13,7 @@ use hrapr_io::similarity::read_similarity_file;
 use hrapr_learn::efficientnet::{EfficientNet, EfficientNetKind};
 use hrapr_learn::model::TrainedModel;
 use hrapr_learn::weights::load_backbone;
+use hrapr_localize::{GeometricOutcome, GeometricRefiner, GeometricSettings};
 use hrapr_refine::dense::DenseExtractor;
 use hrapr_refine::field_dir::{save_field, train_fingerprint, FieldDir, FieldMeta, LoadedField};
 use hrapr_refine::fit::{fit_field, FieldTrainConfig};
@@ -269,9 +270,10 @@ fn g_backbone(
 /// Arguments of `hrapr refine`.
 #[derive(Args, Debug)]
 pub struct RefineArgs {
-    /// Trained field folder (`hrapr field train`).
+    /// Trained field folder (`hrapr field train`); not needed for the geometric step alone
+    /// (`--map MAP --steps 0`).
     #[arg(long)]
-    pub field: PathBuf,
+    pub field: Option<PathBuf>,
     /// Dataset folder (the one the field was trained on).
     #[arg(long)]
     pub dataset: PathBuf,
@@ -367,6 +369,34 @@ pub struct RefineArgs {
     /// Rotation under which a pose counts as still (degrees).
     #[arg(long, default_value_t = PoseModeConfig::STOP_ROTATION)]
     pub stop_rotation: f64,
+    /// A map (`hrapr map build`): each query ends with the geometric step — its SIFT
+    /// keypoints matched to the map's training images nearest its pose, PnP in RANSAC — whose
+    /// pose replaces the field's when it has --min-inliers inliers (`--steps 0`: the geometric
+    /// step alone).
+    #[arg(long)]
+    pub map: Option<PathBuf>,
+    /// With --map: training images matched per query (the nearest to its pose).
+    #[arg(long, default_value_t = GeometricSettings::default().references)]
+    pub references: usize,
+    /// With --map: a feature database (`hrapr db build`) whose embeddings retrieve, for each
+    /// query, the --retrieved training images most like it over the whole map (hloc's global
+    /// retrieval), matched besides those nearest its pose; needs --embeddings.
+    #[arg(long, requires = "embeddings")]
+    pub retrieval_db: Option<PathBuf>,
+    /// With --retrieval-db: the queries' embeddings (`hrapr extract`: `[N, D]` .npy, row i
+    /// belonging to the split's i-th image).
+    #[arg(long, requires = "retrieval_db")]
+    pub embeddings: Option<PathBuf>,
+    /// With --retrieval-db: training images retrieved per query.
+    #[arg(long, default_value_t = GeometricSettings::default().retrieved)]
+    pub retrieved: usize,
+    /// With --map and --similarity: reliable queries (S ≥ γ) skip the field's steps and go
+    /// straight to the geometric step; the others get the schedule's steps, then it.
+    #[arg(long, requires = "map")]
+    pub geometric_when_reliable: bool,
+    /// With --map: the fewest PnP inliers that let the geometric pose replace the previous one.
+    #[arg(long, default_value_t = GeometricSettings::default().min_inliers)]
+    pub min_inliers: usize,
     /// Refine only the first N queries (a quick look).
     #[arg(long)]
     pub limit: Option<usize>,
@@ -415,6 +445,12 @@ pub struct RefineSettings {
     pub every: usize,
     /// Refine only the first N queries.
     pub limit: Option<usize>,
+    /// With a map: the geometric step that ends each query (matching + PnP).
+    pub geometric: GeometricSettings,
+    /// With a map and a live schedule: reliable queries (S ≥ γ) take no field steps, only the
+    /// geometric step (the hierarchy by S that measured best: the field's steps pay before
+    /// matching only where the APR's pose is off).
+    pub geometric_when_reliable: bool,
 }
 
 impl RefineSettings {
@@ -432,6 +468,8 @@ impl RefineSettings {
             steps: Self::STEPS.to_vec(),
             every: 1,
             limit: None,
+            geometric: GeometricSettings::default(),
+            geometric_when_reliable: false,
         }
     }
 
@@ -447,8 +485,22 @@ impl RefineSettings {
 
     /// Checks what no type rules out.
     fn check(&self, files: &RefineFiles) -> Result<()> {
-        if self.steps.is_empty() || self.steps.contains(&0) && self.live().is_none() {
-            bail!("--steps needs positive step counts");
+        let geometric_only = files.map.is_some() && self.steps == [0];
+        if self.steps.is_empty()
+            || self.steps.contains(&0) && self.live().is_none() && !geometric_only
+        {
+            bail!("--steps needs positive step counts (or 0 alone with a map: the geometric step alone)");
+        }
+        if files.map.is_some() {
+            self.geometric.validate()?;
+        } else if files.retrieval.is_some() || self.geometric_when_reliable {
+            bail!("retrieval and the geometric step for reliable queries need the map");
+        }
+        if self.geometric_when_reliable && self.live().is_none() {
+            bail!("the geometric step alone for reliable queries needs a live schedule (the scores say which are reliable)");
+        }
+        if files.field.is_none() && self.schedule.max_steps() > 0 {
+            bail!("refining with the field needs --field (only the geometric step alone, --map with --steps 0, runs without one)");
         }
         match (&self.schedule, &files.similarity) {
             (RefineSchedule::Uniform { steps }, None) => {
@@ -469,8 +521,8 @@ impl RefineSettings {
 /// The files a refinement run reads and the folder it writes.
 #[derive(Debug, Clone)]
 pub struct RefineFiles {
-    /// Trained field folder.
-    pub field: PathBuf,
+    /// Trained field folder (none for the geometric step alone).
+    pub field: Option<PathBuf>,
     /// Dataset folder (the one the field was trained on).
     pub dataset: PathBuf,
     /// How to read the dataset.
@@ -479,8 +531,21 @@ pub struct RefineFiles {
     pub predictions: PathBuf,
     /// Similarity scores, for a live schedule.
     pub similarity: Option<PathBuf>,
+    /// A map (`hrapr map build`): each query ends with the geometric step.
+    pub map: Option<PathBuf>,
+    /// With a map: the training images retrieved by appearance for each query.
+    pub retrieval: Option<RetrievalFiles>,
     /// Output folder.
     pub out_dir: PathBuf,
+}
+
+/// What the geometric step's global retrieval reads.
+#[derive(Debug, Clone)]
+pub struct RetrievalFiles {
+    /// The feature database of the training images.
+    pub db: PathBuf,
+    /// The queries' embeddings, row i for the split's i-th image.
+    pub embeddings: PathBuf,
 }
 
 impl RefineArgs {
@@ -495,6 +560,13 @@ impl RefineArgs {
             steps: self.steps.clone(),
             every: self.every,
             limit: self.limit,
+            geometric: GeometricSettings {
+                references: self.references,
+                retrieved: self.retrieved,
+                min_inliers: self.min_inliers,
+                ..GeometricSettings::default()
+            },
+            geometric_when_reliable: self.geometric_when_reliable,
         })
     }
 
@@ -506,6 +578,14 @@ impl RefineArgs {
             read: self.read.clone(),
             predictions: self.predictions.clone(),
             similarity: self.similarity.clone(),
+            map: self.map.clone(),
+            retrieval: match (&self.retrieval_db, &self.embeddings) {
+                (Some(db), Some(e)) => Some(RetrievalFiles {
+                    db: db.clone(),
+                    embeddings: e.clone(),
+                }),
+                _ => None,
+            },
             out_dir: self.out_dir.clone(),
         }
     }
@@ -513,7 +593,7 @@ impl RefineArgs {
 
 /// What a refinement run's outputs depend on besides its input files.
 fn record_settings(s: &RefineSettings, files: &RefineFiles) -> serde_json::Value {
-    serde_json::json!({
+    let mut v = serde_json::json!({
         "pose_mode": s.pose_mode,
         "schedule": s.schedule,
         "verify": s.verify,
@@ -522,7 +602,16 @@ fn record_settings(s: &RefineSettings, files: &RefineFiles) -> serde_json::Value
         "every": s.every,
         "limit": s.limit,
         "dataset": files.read,
-    })
+    });
+    // Only runs with a map carry the geometric step's settings: records of runs without one
+    // stay as they were.
+    if files.map.is_some() {
+        v["geometric"] = serde_json::json!(s.geometric);
+    }
+    if s.geometric_when_reliable {
+        v["geometric_when_reliable"] = serde_json::json!(true);
+    }
+    v
 }
 
 /// What a refinement run spent, written as `refine.json` (uniform) or `<schedule>.json` (live).
@@ -550,6 +639,24 @@ pub struct RefineRecord {
     pub verify: bool,
     /// Queries whose initial pose was kept by the verification.
     pub kept_initial: u64,
+    /// With a map: what the geometric step did.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub geometric: Option<GeometricRecord>,
+}
+
+/// What the geometric step did over a run (over every kept step count of a uniform run).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct GeometricRecord {
+    /// Geometric steps taken.
+    pub solves: usize,
+    /// Those whose pose passed the inlier threshold (the others keep their pose, unverified).
+    pub accepted: usize,
+    /// Median inliers.
+    pub median_inliers: f64,
+    /// Mean wall time of one query's geometric step: its keypoints, matching, RANSAC (ms).
+    pub ms_per_query: f64,
+    /// Median of the same (ms).
+    pub p50_ms: f64,
 }
 
 impl RefineRecord {
@@ -669,8 +776,11 @@ fn outputs(s: &RefineSettings, dir: &RefineDir) -> Vec<PathBuf> {
 /// What a refinement run reads: the refiner over the field, the queries, their APR poses and
 /// (live) their scores.
 struct RefineInputs {
-    refiner: hrapr_refine::refine::FieldRefiner,
-    frames: Vec<hrapr_io::dataset::DatasetFrame>,
+    refiner: Option<hrapr_refine::refine::FieldRefiner>,
+    geometric: Option<GeometricRefiner>,
+    retrieval: Option<Retrieval>,
+    /// The queries, each with its row in the split (and so in the embeddings).
+    frames: Vec<(usize, hrapr_io::dataset::DatasetFrame)>,
     preds: PoseList,
     scores: Option<hrapr_io::SimilarityList>,
 }
@@ -678,18 +788,48 @@ struct RefineInputs {
 impl RefineInputs {
     fn load(s: &RefineSettings, files: &RefineFiles) -> Result<Self> {
         let ds = crate::dataset::open_dataset(&files.dataset, &files.read.options()?)?;
-        let device = burn::tensor::Device::flex();
-        let field = LoadedField::load(&files.field, &device)?;
-        field.check_dataset(&ds)?;
-        let frames = ds
-            .frames(DatasetSplit::from(s.split))
+        let refiner = match &files.field {
+            Some(path) => {
+                let field = LoadedField::load(path, &burn::tensor::Device::flex())?;
+                field.check_dataset(&ds)?;
+                Some(field.refiner(s.pose_mode))
+            }
+            None => None,
+        };
+        let split = ds.frames(DatasetSplit::from(s.split));
+        let frames = split
             .iter()
+            .cloned()
+            .enumerate()
             .step_by(s.every.max(1))
             .take(s.limit.unwrap_or(usize::MAX))
-            .cloned()
             .collect();
+        let geometric = match &files.map {
+            Some(path) => {
+                let map = hrapr_io::map::Map::load(path)?;
+                if map.header().intrinsics != ds.intrinsics {
+                    bail!(
+                        "{}: the map's camera {:?} is not the dataset's {:?}: build it from this dataset",
+                        path.display(),
+                        map.header().intrinsics,
+                        ds.intrinsics
+                    );
+                }
+                Some(
+                    GeometricRefiner::new(map, s.geometric)
+                        .with_context(|| path.display().to_string())?,
+                )
+            }
+            None => None,
+        };
+        let retrieval = match (&files.retrieval, &geometric) {
+            (Some(r), Some(g)) => Some(Retrieval::load(r, g, split.len())?),
+            _ => None,
+        };
         Ok(RefineInputs {
-            refiner: field.refiner(s.pose_mode),
+            geometric,
+            retrieval,
+            refiner,
             frames,
             preds: read_pose_file(&files.predictions)?,
             scores: files
@@ -701,6 +841,53 @@ impl RefineInputs {
     }
 }
 
+/// The geometric step's global retrieval: the training images' embeddings, the queries', and
+/// each database entry's image in the map.
+struct Retrieval {
+    db: hrapr_uncertainty::FeatureDb,
+    queries: hrapr_io::npy::Matrix,
+    in_map: Vec<Option<usize>>,
+}
+
+impl Retrieval {
+    fn load(r: &RetrievalFiles, g: &GeometricRefiner, split_len: usize) -> Result<Self> {
+        let db = hrapr_uncertainty::FeatureDb::load(&r.db)?;
+        let queries = hrapr_io::npy::read_npy_matrix(&r.embeddings)?;
+        if queries.rows != split_len || queries.cols != db.dim() {
+            bail!(
+                "{}: {} × {} embeddings, but the split has {split_len} images and {} has dimension {}",
+                r.embeddings.display(),
+                queries.rows,
+                queries.cols,
+                r.db.display(),
+                db.dim()
+            );
+        }
+        let map = g.map();
+        let by_name: std::collections::HashMap<&str, usize> =
+            (0..map.len()).map(|i| (map.image(i).name, i)).collect();
+        let in_map = db
+            .names()
+            .iter()
+            .map(|n| by_name.get(n.as_str()).copied())
+            .collect();
+        Ok(Retrieval {
+            db,
+            queries,
+            in_map,
+        })
+    }
+
+    /// The map images of the training images most like query `row`.
+    fn references(&self, row: usize, k: usize) -> Vec<usize> {
+        let q = &self.queries.data[row * self.queries.cols..(row + 1) * self.queries.cols];
+        hrapr_uncertainty::fallback::retrieve(&self.db, q, k)
+            .into_iter()
+            .filter_map(|(i, _)| self.in_map[i])
+            .collect()
+    }
+}
+
 /// One query's outcome: its APR pose, its score, the steps its schedule planned, and the
 /// refinement (none where the pose lay outside the field).
 struct QueryRun {
@@ -709,17 +896,20 @@ struct QueryRun {
     similarity: Option<f64>,
     planned: usize,
     refined: Option<hrapr_refine::refine::Refined>,
+    /// With a map: the geometric step after each kept step count, and its wall time (ms).
+    geometric: Vec<(usize, GeometricOutcome, f64)>,
 }
 
 /// Refines every query of `inputs` as `schedule` says, with a progress bar.
 fn refine_queries(
-    schedule: &RefineSchedule,
+    s: &RefineSettings,
     files: &RefineFiles,
     inputs: &RefineInputs,
 ) -> Result<Vec<QueryRun>> {
+    let schedule = &s.schedule;
     let pb = progress(inputs.frames.len() as u64, "refining");
     let mut runs = Vec::with_capacity(inputs.frames.len());
-    for f in &inputs.frames {
+    for (row, f) in &inputs.frames {
         let initial = *inputs.preds.get(&f.name).with_context(|| {
             format!(
                 "{}: no prediction for test image `{}`",
@@ -734,7 +924,13 @@ fn refine_queries(
             ),
             None => None,
         };
-        let planned = similarity.map_or(schedule.max_steps(), |s| schedule.steps(s));
+        let direct =
+            s.geometric_when_reliable && similarity.is_some_and(|v| reliable_under(schedule, v));
+        let planned = match similarity {
+            _ if direct => 0,
+            Some(v) => schedule.steps(v),
+            None => schedule.max_steps(),
+        };
         let img = load_rgb(f)?;
         let stop = |p: &[hrapr_geometry::Pose], l: &[f64]| {
             similarity.is_some_and(|s| schedule.stops_early(s, p, l))
@@ -743,14 +939,33 @@ fn refine_queries(
             image: &img,
             initial,
         };
-        let refined = match inputs.refiner.refine_until(&query, planned, &stop) {
-            Ok(r) => Some(r),
-            Err(e @ RefineError::OutsideBounds { .. }) => {
+        let field = inputs.refiner.as_ref().filter(|_| planned > 0);
+        let refined = match field.map(|r| r.refine_until(&query, planned, &stop)) {
+            None => None,
+            Some(Ok(r)) => Some(r),
+            Some(Err(e @ RefineError::OutsideBounds { .. })) => {
                 // Nothing to render there: keep the APR's pose, and say so.
                 tracing::warn!("{}: {e}; kept unrefined", f.name);
                 None
             }
-            Err(e) => return Err(e).with_context(|| format!("refining {}", f.name)),
+            Some(Err(e)) => return Err(e).with_context(|| format!("refining {}", f.name)),
+        };
+        let geometric = match &inputs.geometric {
+            Some(g) => {
+                let counts = kept_counts(s, planned);
+                let after = |n| {
+                    refined
+                        .as_ref()
+                        .map_or(initial, |r| r.pose_after(n, s.verify))
+                };
+                let extra = inputs
+                    .retrieval
+                    .as_ref()
+                    .map_or_else(Vec::new, |r| r.references(*row, s.geometric.retrieved));
+                geometric_steps(g, &img, &counts, &extra, after)
+                    .with_context(|| format!("the geometric step of {}", f.name))?
+            }
+            None => Vec::new(),
         };
         runs.push(QueryRun {
             name: f.name.clone(),
@@ -758,11 +973,89 @@ fn refine_queries(
             similarity,
             planned,
             refined,
+            geometric,
         });
         pb.inc(1);
     }
     pb.finish_and_clear();
     Ok(runs)
+}
+
+/// Whether a score counts as reliable under a live schedule's γ (its upper score for the
+/// continuous one).
+fn reliable_under(schedule: &RefineSchedule, s: f64) -> bool {
+    match schedule {
+        RefineSchedule::Uniform { .. } => false,
+        RefineSchedule::Hierarchical(h) | RefineSchedule::Escalate { rule: h, .. } => h.reliable(s),
+        RefineSchedule::Continuous { s_high, .. } => s >= *s_high,
+    }
+}
+
+/// The step counts after which a query's pose is written: a uniform run's kept ones, a live
+/// run's planned one.
+fn kept_counts(s: &RefineSettings, planned: usize) -> Vec<usize> {
+    match s.live() {
+        Some(_) => vec![planned],
+        None => s.steps.clone(),
+    }
+}
+
+/// The geometric step from the pose after each of `counts` field steps (the query's keypoints
+/// found once; each step's time includes them).
+fn geometric_steps(
+    g: &GeometricRefiner,
+    img: &image::RgbImage,
+    counts: &[usize],
+    extra: &[usize],
+    after: impl Fn(usize) -> hrapr_geometry::Pose,
+) -> Result<Vec<(usize, GeometricOutcome, f64)>> {
+    let t0 = Instant::now();
+    let q = hrapr_localize::features::detect(img, &g.settings().sift)?;
+    let detect_ms = t0.elapsed().as_secs_f64() * 1e3;
+    counts
+        .iter()
+        .map(|&n| {
+            let t = Instant::now();
+            let o = g.refine_features(&q, &after(n), extra)?;
+            Ok((n, o, detect_ms + t.elapsed().as_secs_f64() * 1e3))
+        })
+        .collect()
+}
+
+/// What the geometric steps of a run did.
+fn geometric_record(runs: &[QueryRun]) -> Option<GeometricRecord> {
+    let all: Vec<&(usize, GeometricOutcome, f64)> =
+        runs.iter().flat_map(|r| &r.geometric).collect();
+    if all.is_empty() {
+        return None;
+    }
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        hrapr_geometry::quantile_sorted(&v, 0.5)
+    };
+    Some(GeometricRecord {
+        solves: all.len(),
+        accepted: all.iter().filter(|g| g.1.accepted).count(),
+        median_inliers: median(all.iter().map(|g| g.1.inliers as f64).collect()),
+        ms_per_query: all.iter().map(|g| g.2).sum::<f64>() / all.len() as f64,
+        p50_ms: median(all.iter().map(|g| g.2).collect()),
+    })
+}
+
+/// The geometric step's CSV after `steps` field steps: a row per query.
+fn geometric_csv(runs: &[QueryRun], steps: impl Fn(&QueryRun) -> usize) -> String {
+    let mut csv =
+        String::from("name,steps,accepted,inliers,correspondences,inlier_ratio,rms_px,ms\n");
+    for q in runs {
+        let n = steps(q);
+        if let Some((_, o, ms)) = q.geometric.iter().find(|g| g.0 == n) {
+            csv.push_str(&format!(
+                "{},{n},{},{},{},{:.6},{:.4},{:.3}\n",
+                q.name, o.accepted, o.inliers, o.correspondences, o.inlier_ratio, o.rms_px, ms
+            ));
+        }
+    }
+    csv
 }
 
 /// The run's record: what it spent.
@@ -781,9 +1074,14 @@ fn refine_record(s: &RefineSettings, name: String, runs: &[QueryRun], wall: f64)
         avg_steps: spent as f64 / runs.len().max(1) as f64,
         wall_s: wall,
         s_per_step: if spent > 0 { wall / spent as f64 } else { 0.0 },
-        outside_bounds: runs.iter().filter(|r| r.refined.is_none()).count() as u64,
+        // A run of no field steps (the geometric step alone) renders nothing.
+        outside_bounds: runs
+            .iter()
+            .filter(|r| r.refined.is_none() && r.planned > 0)
+            .count() as u64,
         verify: s.verify,
         kept_initial: kept as u64,
+        geometric: geometric_record(runs),
     }
 }
 
@@ -826,10 +1124,14 @@ fn poses_after(
 ) -> Result<PoseList> {
     let mut list = PoseList::new();
     for q in runs {
-        let pose = q
-            .refined
-            .as_ref()
-            .map_or(q.initial, |r| r.pose_after(steps(q), verify));
+        let n = steps(q);
+        let pose = match q.geometric.iter().find(|g| g.0 == n) {
+            Some((_, o, _)) => o.pose,
+            None => q
+                .refined
+                .as_ref()
+                .map_or(q.initial, |r| r.pose_after(n, verify)),
+        };
         list.push(q.name.clone(), pose)
             .map_err(|_| anyhow::anyhow!("duplicate name `{}`", q.name))?;
     }
@@ -851,12 +1153,21 @@ fn write_refine_outputs(
             write_text(&dir.live_losses(run), &csv)?;
             let poses = poses_after(runs, s.verify, |q| q.planned)?;
             write_pose_file(&dir.live(run), &poses)?;
+            if record.geometric.is_some() {
+                write_text(
+                    &dir.geometric(&dir.live(run)),
+                    &geometric_csv(runs, |q| q.planned),
+                )?;
+            }
             write_text(&dir.live_record(run), &json)?;
         }
         None => {
             write_text(&dir.uniform_losses(), &csv)?;
             for &n in &s.steps {
                 write_pose_file(&dir.uniform(n), &poses_after(runs, s.verify, |_| n)?)?;
+                if record.geometric.is_some() {
+                    write_text(&dir.geometric(&dir.uniform(n)), &geometric_csv(runs, |_| n))?;
+                }
             }
             write_text(&dir.uniform_record(), &json)?;
         }
@@ -883,10 +1194,19 @@ pub fn refine(settings: &RefineSettings, files: &RefineFiles, overwrite: bool) -
         "refine",
         &record_settings(settings, files),
         &given(&[
-            ("the field", Some(&files.field)),
+            ("the field", files.field.as_deref()),
             ("the dataset", Some(&files.dataset)),
             ("the predictions", Some(&files.predictions)),
             ("the similarity file", files.similarity.as_deref()),
+            ("the map", files.map.as_deref()),
+            (
+                "the retrieval database",
+                files.retrieval.as_ref().map(|r| r.db.as_path()),
+            ),
+            (
+                "the query embeddings",
+                files.retrieval.as_ref().map(|r| r.embeddings.as_path()),
+            ),
         ]),
     )?;
     if record.reuse(
@@ -897,8 +1217,11 @@ pub fn refine(settings: &RefineSettings, files: &RefineFiles, overwrite: bool) -
     }
     let inputs = RefineInputs::load(settings, files)?;
     let t0 = Instant::now();
-    let runs = refine_queries(&settings.schedule, files, &inputs)?;
-    let name = inputs.refiner.name();
+    let runs = refine_queries(settings, files, &inputs)?;
+    let name = inputs
+        .refiner
+        .as_ref()
+        .map_or_else(|| "geometric".to_string(), |r| r.name());
     let summary = refine_record(settings, name, &runs, t0.elapsed().as_secs_f64());
     write_refine_outputs(settings, &dir, &runs, &summary)?;
     tracing::info!(

@@ -72,6 +72,13 @@ impl RefineDir {
         self.0.join(format!("{}.json", run.name()))
     }
 
+    /// The geometric step's rows (inliers, inlier ratio, reprojection RMS, time) beside the
+    /// poses file `poses` of a run with a map: `refined_50_geometric.csv`, `escalate_geometric.csv`.
+    pub fn geometric(&self, poses: &Path) -> PathBuf {
+        let stem = poses.file_stem().unwrap_or_default().to_string_lossy();
+        self.0.join(format!("{stem}_geometric.csv"))
+    }
+
     /// A live run's losses per query.
     pub fn live_losses(&self, run: LiveRun) -> PathBuf {
         self.0.join(format!("{}_losses.csv", run.name()))

@@ -5,6 +5,7 @@
 //! whose record matches (hloc's way), so an interrupted demo resumes and `--overwrite` redoes
 //! everything. [`plan`] holds its sizes, [`summary`] its numbers, [`report`] the HTML page.
 
+pub mod geometric;
 pub mod multi;
 pub mod plan;
 pub mod report;
@@ -18,7 +19,7 @@ pub use summary::{DemoSummary, GammaComparison, GammaRow};
 
 use crate::gamma;
 use crate::learn::AprKind;
-use crate::refine_dir::RefineDir;
+use crate::refine_dir::{LiveRun, RefineDir};
 use crate::{db, learn, refine, score, synth};
 use anyhow::{Context, Result};
 use clap::Args;
@@ -129,6 +130,27 @@ impl DemoPaths {
     /// The refinement runs from the retrieval fallback's starts.
     pub fn refine_fallback(&self) -> RefineDir {
         RefineDir::new(self.root.join("refine_fallback"))
+    }
+
+    /// The geometric refiner's map of the training images.
+    pub fn map(&self) -> PathBuf {
+        self.root.join("map.safetensors")
+    }
+
+    /// The geometric step alone from the APR's poses (`refined_0.txt`).
+    pub fn refine_geometric(&self) -> RefineDir {
+        RefineDir::new(self.root.join("refine_geometric"))
+    }
+
+    /// The geometric step after the escalating schedule (`refined_0.txt`).
+    pub fn refine_escalate_geometric(&self) -> RefineDir {
+        RefineDir::new(self.root.join("refine_escalate_geometric"))
+    }
+
+    /// The escalating schedule live with the geometric step, reliable queries straight to it
+    /// (`escalate.txt`).
+    pub fn refine_hierarchical_geometric(&self) -> RefineDir {
+        RefineDir::new(self.root.join("refine_hierarchical_geometric"))
     }
 
     /// The calibration model's database.
@@ -388,7 +410,7 @@ fn scene_name(plan: &DemoPlan) -> String {
 
 /// The room or the street with the built-in PoseNet as the APR.
 fn run_one(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<DemoSummary> {
-    let total = 10 + plan.fallback as usize;
+    let total = 11 + plan.fallback as usize;
     let (room, ds, model) = scene_and_e(d, plan, total, gpu, ow)?;
 
     stage(
@@ -417,7 +439,7 @@ fn run_one(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<DemoSu
 /// trained before the APR, since DFNet trains against it; DFNet's poses go to
 /// `predictions.txt` and the scene's stages run on them.
 fn run_dfnet(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<DemoSummary> {
-    let total = 13 + plan.fallback as usize;
+    let total = 14 + plan.fallback as usize;
     let (room, ds, model) = scene_and_e(d, plan, total, gpu, ow)?;
     stage(3, total, "E's poses and embeddings of the test images");
     predict_with_e(&room, plan, &model, &d.posenet_predictions(), d, gpu, ow)?;
@@ -594,7 +616,7 @@ impl SceneStages<'_> {
             out_dir: d.refine().0,
         };
         let fb = self.refine_stages(plan, &inputs, &simi, (first + 2, total), ow)?;
-        stage(first + 5 + fb, total, "evaluation");
+        stage(first + 6 + fb, total, "evaluation");
         let evaluation = evaluate(
             d,
             (self.dataset, self.scene),
@@ -603,7 +625,7 @@ impl SceneStages<'_> {
             REFINE_STEPS,
             gamma_auto,
         )?;
-        stage(first + 6 + fb, total, "report");
+        stage(first + 7 + fb, total, "report");
         report::write(
             &d.root,
             &report::Labels {
@@ -712,7 +734,47 @@ impl SceneStages<'_> {
             }
         }
 
-        Ok(plan.fallback as usize)
+        let fb = plan.fallback as usize;
+        stage(
+            first + 3 + fb,
+            total,
+            "the map of the training images (SIFT keypoints, 3D points from depth or triangulation), and the geometric step (matching + PnP) from the APR's poses and after the escalating schedule",
+        );
+        let map = d.map();
+        crate::map::build(&plan.map_build()?, &inputs.dataset, &map, ow)?;
+        let retrieval = refine::RetrievalFiles {
+            db: d.db(),
+            embeddings: d.test_features(),
+        };
+        for (predictions, out) in [
+            (inputs.predictions.clone(), d.refine_geometric()),
+            (
+                d.refine().live(LiveRun::Escalate),
+                d.refine_escalate_geometric(),
+            ),
+        ] {
+            let from = RefineInputs {
+                predictions,
+                out_dir: out.0,
+                ..inputs.clone()
+            };
+            let (settings, mut files) = plan.geometric(&from, map.clone());
+            files.retrieval = Some(retrieval.clone());
+            refine::refine(&settings, &files, ow)?;
+        }
+        // The hierarchy by S: reliable queries straight to matching, the others after the
+        // escalating schedule's steps (docs/results.md, "Geometric refinement": the order that
+        // measured best).
+        let hier = RefineInputs {
+            out_dir: d.refine_hierarchical_geometric().0,
+            ..inputs.clone()
+        };
+        let (mut settings, mut files) = plan.refine(&hier, plan.escalating(), Some(simi.clone()));
+        settings.geometric_when_reliable = true;
+        files.map = Some(map.clone());
+        files.retrieval = Some(retrieval);
+        refine::refine(&settings, &files, ow)?;
+        Ok(fb)
     }
 }
 

@@ -653,13 +653,32 @@ impl DemoPlan {
             ..RefineSettings::new(self.pose_mode(), schedule)
         };
         let files = RefineFiles {
-            field: inputs.field.clone(),
+            field: Some(inputs.field.clone()),
             dataset: inputs.dataset.clone(),
             read: self.read.clone(),
             predictions: inputs.predictions.clone(),
             similarity,
+            map: None,
+            retrieval: None,
             out_dir: inputs.out_dir.clone(),
         };
+        (settings, files)
+    }
+
+    /// `hrapr map build` of the scene's training images.
+    pub fn map_build(&self) -> anyhow::Result<crate::map::MapBuildSettings> {
+        Ok(crate::map::MapBuildSettings {
+            map: Default::default(),
+            read: self.read.options()?,
+        })
+    }
+
+    /// `hrapr refine --map MAP --steps 0`: the geometric step alone from `inputs`' poses.
+    pub fn geometric(&self, inputs: &RefineInputs, map: PathBuf) -> (RefineSettings, RefineFiles) {
+        let (mut settings, mut files) =
+            self.refine(inputs, RefineSchedule::Uniform { steps: 0 }, None);
+        settings.steps = vec![0];
+        files.map = Some(map);
         (settings, files)
     }
 }

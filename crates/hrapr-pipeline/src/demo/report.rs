@@ -332,10 +332,30 @@ fn result_rows(labels: &Labels, plan: &DemoPlan, summary: &DemoSummary) -> Vec<s
                     format!("<b>fallback + escalating</b> (stop at {at} steps when reliable and converged, or stalled; else {ls})"),
                     steps_note(plan, &row, fallback_uniform),
                 ),
+                RowKind::Geometric => (
+                    "<b>geometric</b>: SIFT keypoints matched to the map's training images nearest the APR's pose, PnP in RANSAC".to_string(),
+                    geometric_note(&summary.geometric, summary.queries),
+                ),
+                RowKind::EscalateGeometric => (
+                    "<b>escalating, then geometric</b>".to_string(),
+                    geometric_note(&summary.escalate_geometric, summary.queries),
+                ),
+                RowKind::HierarchicalGeometric => (
+                    "<b>hierarchical + geometric</b>: S ≥ γ straight to matching, else the escalating schedule's steps, then matching".to_string(),
+                    geometric_note(&summary.hierarchical_geometric, summary.queries),
+                ),
             };
             result_row(name, &row, note)
         })
         .collect()
+}
+
+/// How many geometric poses passed the inlier threshold, and the time a query took.
+fn geometric_note(g: &super::geometric::GeometricRow, queries: usize) -> String {
+    format!(
+        "{} of {queries} accepted; {:.0} ms a query",
+        g.accepted, g.ms_per_query
+    )
 }
 
 /// The APR's median errors of a group of test images (near or far from the training views).

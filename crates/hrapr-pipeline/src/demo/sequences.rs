@@ -2,6 +2,7 @@
 //! from (`seq-02/…`), so that a report shows where refinement pays (a sequence near the
 //! training views) and where no start lies within the field's reach (one that leaves them).
 
+use super::geometric::{GeometricRow, GeometricRuns};
 use anyhow::{Context, Result};
 use hrapr_eval::metrics::Metrics;
 use hrapr_eval::scene::{errors, sequence_of, AlignedScene};
@@ -29,6 +30,15 @@ pub struct SequenceRow {
     /// Up to 50 steps from the fallback's starts.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub fallback_uniform_50: Option<Metrics>,
+    /// The geometric step alone from the APR's poses.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub geometric: Option<GeometricRow>,
+    /// The escalating schedule, then the geometric step.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub escalate_geometric: Option<GeometricRow>,
+    /// Reliable queries: the geometric step alone; the others: the escalating schedule, then it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub hierarchical_geometric: Option<GeometricRow>,
 }
 
 /// The pose files of the runs a row holds, each with a pose for every query of the scene.
@@ -39,6 +49,8 @@ pub(super) struct SequenceRuns<'a> {
     pub escalate: &'a Path,
     /// The fallback's starts and 50 steps from them.
     pub fallback: Option<(&'a Path, &'a Path)>,
+    /// The runs that end with the geometric step.
+    pub geometric: Option<&'a GeometricRuns>,
 }
 
 /// A row per test sequence of `scene`'s queries, in name order; none when the queries come
@@ -65,18 +77,24 @@ pub(super) fn sequence_rows(scene: &AlignedScene, runs: &SequenceRuns) -> Result
         let some: Vec<PoseError> = idx.iter().map(|&i| all[i]).collect();
         Metrics::from_errors(&some).expect("a group holds a query")
     };
-    Ok(groups
+    groups
         .into_iter()
-        .map(|(seq, idx)| SequenceRow {
-            sequence: seq.to_string(),
-            queries: idx.len(),
-            original: pick(&original, &idx),
-            uniform_50: pick(&uniform, &idx),
-            escalate: pick(&escalate, &idx),
-            fallback_starts: fallback.as_ref().map(|(s, _)| pick(s, &idx)),
-            fallback_uniform_50: fallback.as_ref().map(|(_, r)| pick(r, &idx)),
+        .map(|(seq, idx)| {
+            let geo = runs.geometric.map(|g| g.rows(scene, &idx)).transpose()?;
+            Ok(SequenceRow {
+                sequence: seq.to_string(),
+                queries: idx.len(),
+                original: pick(&original, &idx),
+                uniform_50: pick(&uniform, &idx),
+                escalate: pick(&escalate, &idx),
+                fallback_starts: fallback.as_ref().map(|(s, _)| pick(s, &idx)),
+                fallback_uniform_50: fallback.as_ref().map(|(_, r)| pick(r, &idx)),
+                geometric: geo.map(|g| g.alone),
+                escalate_geometric: geo.map(|g| g.escalate),
+                hierarchical_geometric: geo.map(|g| g.hierarchical),
+            })
         })
-        .collect())
+        .collect()
 }
 
 /// The errors of a pose file's poses for `scene`'s queries, in its order.
@@ -139,6 +157,7 @@ mod tests {
             uniform_50: &uni,
             escalate: &esc,
             fallback: None,
+            geometric: None,
         };
         let rows = sequence_rows(&scene, &runs).unwrap();
         let seqs: Vec<&str> = rows.iter().map(|r| r.sequence.as_str()).collect();

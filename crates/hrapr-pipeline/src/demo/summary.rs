@@ -1,6 +1,7 @@
 //! The demo's evaluation: every number of its tables, computed from the stages' files and
 //! written to `summary.json`.
 
+use super::geometric::{GeometricConfidence, GeometricRow, GeometricRuns};
 use super::sequences::{errors_of, sequence_rows, SequenceRow, SequenceRuns};
 use super::{DemoPaths, DemoPlan};
 use crate::eval;
@@ -49,6 +50,15 @@ pub struct DemoSummary {
     /// The retrieval fallback (the plan's `fallback`): its starts and refinement from them.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub fallback: Option<FallbackRows>,
+    /// The geometric step alone, one shot from the APR's poses (matching + PnP against the map).
+    pub geometric: GeometricRow,
+    /// The escalating schedule, then the geometric step.
+    pub escalate_geometric: GeometricRow,
+    /// The hierarchy by S with the geometric step: reliable queries (S ≥ γ) go straight to
+    /// it, the others get the escalating schedule's field steps first.
+    pub hierarchical_geometric: GeometricRow,
+    /// The geometric step's inliers as the final pose's confidence.
+    pub geometric_confidence: GeometricConfidence,
     /// AUROC of S for detecting predictions worse than (0.25 m, 5°).
     pub auroc: Option<f64>,
     /// S as a detector of predictions with errors ≤ the median, over all test queries.
@@ -112,6 +122,12 @@ pub enum RowKind {
     FallbackHierarchical,
     /// The escalating schedule from the fallback's starts.
     FallbackEscalate,
+    /// The geometric step alone from the APR's poses.
+    Geometric,
+    /// The escalating schedule, then the geometric step.
+    EscalateGeometric,
+    /// Reliable: the geometric step alone; the others: the escalating schedule, then it.
+    HierarchicalGeometric,
 }
 
 /// One row of the demo's results table: what the terminal and the report both render.
@@ -173,6 +189,21 @@ impl DemoSummary {
                     "escalating (HR-APR + refiner)",
                     &self.escalate,
                 ),
+                geo_row(
+                    RowKind::Geometric,
+                    "geometric (matching + PnP)",
+                    &self.geometric,
+                ),
+                geo_row(
+                    RowKind::EscalateGeometric,
+                    "escalating, then geometric",
+                    &self.escalate_geometric,
+                ),
+                geo_row(
+                    RowKind::HierarchicalGeometric,
+                    "hierarchical + geometric",
+                    &self.hierarchical_geometric,
+                ),
             ])
             .chain(self.fallback.iter().flat_map(|f| {
                 [
@@ -200,6 +231,15 @@ impl DemoSummary {
                 ]
             }))
             .collect()
+    }
+}
+
+fn geo_row(kind: RowKind, label: &'static str, g: &GeometricRow) -> SummaryRow {
+    SummaryRow {
+        kind,
+        label,
+        metrics: Some(g.metrics),
+        avg_steps: Some(g.avg_steps),
     }
 }
 
@@ -327,6 +367,9 @@ pub(crate) fn evaluate(
     write_json(&d.risk_coverage(), &coverage)?;
     write_json(&d.iterations(), &c)?;
     let hindsight = choose_gamma(&scores, &all_errors);
+    let geo = GeometricRuns::read(d, &scene)?;
+    let every: Vec<usize> = (0..scene.names.len()).collect();
+    let geo_rows = geo.rows(&scene, &every)?;
     let m10 = report.refined.get(&10).context("no 10-step refinement")?;
     let m50 = report.refined.get(&50).context("no 50-step refinement")?;
     let summary = DemoSummary {
@@ -351,12 +394,16 @@ pub(crate) fn evaluate(
             avg_steps: uni_json.avg_steps,
         },
         fallback,
+        geometric: geo_rows.alone,
+        escalate_geometric: geo_rows.escalate,
+        hierarchical_geometric: geo_rows.hierarchical,
+        geometric_confidence: geo.confidence(&scene)?,
         auroc: auroc(&scores, &bad),
         uncertainty: Detection::of(&scores, &all_errors),
         uncertainty_retrieved: Detection::of_retrieved(&scores, &all_errors),
         gamma: gamma_comparison(&scene, schedule, hindsight, gamma_auto, plan)?,
         near_far: near_far(dataset, &all)?,
-        sequences: sequences(d, plan, &scene)?,
+        sequences: sequences(d, plan, &scene, &geo)?,
         timing: Timing {
             uniform: uni_json,
             hierarchical: hier_json,
@@ -410,7 +457,12 @@ fn metrics_of(scene: &AlignedScene, path: &std::path::Path) -> Result<Metrics> {
 }
 
 /// The rows per test sequence of the uniform, escalating and fallback runs.
-fn sequences(d: &DemoPaths, plan: &DemoPlan, scene: &AlignedScene) -> Result<Vec<SequenceRow>> {
+fn sequences(
+    d: &DemoPaths,
+    plan: &DemoPlan,
+    scene: &AlignedScene,
+    geo: &GeometricRuns,
+) -> Result<Vec<SequenceRow>> {
     let (rdir, fdir) = (d.refine(), d.refine_fallback());
     let (uniform, escalate) = (rdir.uniform(50), rdir.live(LiveRun::Escalate));
     let fallback = (d.fallback_starts(), fdir.uniform(50));
@@ -420,6 +472,7 @@ fn sequences(d: &DemoPaths, plan: &DemoPlan, scene: &AlignedScene) -> Result<Vec
             uniform_50: &uniform,
             escalate: &escalate,
             fallback: plan.fallback.then_some((&fallback.0, &fallback.1)),
+            geometric: Some(geo),
         },
     )
 }
