@@ -2,7 +2,7 @@
 //! hierarchical run spends fewer steps than 50 everywhere, and a rerun reuses every output.
 //! Then `hrapr serve` on the same folder: the service's poses and S equal the demo's
 //! `predictions.txt` / `similarity.txt` (one at a time and in concurrent batches), `/v1/score`
-//! equals S from the demo's embeddings, `refine=auto` equals the demo's escalating run, bad
+//! equals S from the demo's embeddings, `refine=auto` equals the demo's hierarchy with the geometric step (its inliers too), bad
 //! requests get 4xx JSON errors, a burst gets only 200s and 503s, the deadline gives 504,
 //! `/metrics` counts, and SIGTERM exits 0. Needs the pretrained Lite0 weights (fetched from PyPI
 //! into the cache on first use).
@@ -405,14 +405,41 @@ fn serve_answers_as_the_batch_commands_and_survives_bad_requests_and_bursts() {
     );
     assert_eq!(r.json().as_array().map(Vec::len), Some(2));
 
-    // refine=auto: the demo's escalating run for the same query, to the last digit.
-    let escalate = table(&demo.join("refine").join("escalate.txt"));
-    let (name, refined) = &escalate[0];
-    let r = localize(&addr, &image(name), "?refine=auto");
-    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
-    let a = r.json();
-    assert_close(&pose_of(&a["refined"]), refined, 1e-9, name);
-    assert!(a["refined"]["steps"].as_u64().unwrap() > 0);
+    // refine=auto: the demo's hierarchy with the geometric step (reliable queries straight to
+    // it, the others after the escalating schedule's steps) for the same queries, to the last
+    // digit, with the geometric step's inliers as in its CSV.
+    let dir = demo.join("refine_hierarchical_geometric");
+    let hier = table(&dir.join("escalate.txt"));
+    let csv = std::fs::read_to_string(dir.join("escalate_geometric.csv")).unwrap();
+    for (name, refined) in hier.iter().take(3) {
+        let r = localize(&addr, &image(name), "?refine=auto");
+        assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+        let a = r.json();
+        assert_close(&pose_of(&a["refined"]), refined, 1e-9, name);
+        let row: Vec<&str> = csv
+            .lines()
+            .find(|l| l.starts_with(&format!("{name},")))
+            .unwrap()
+            .split(',')
+            .collect();
+        assert_eq!(
+            a["refined"]["inliers"].as_u64().unwrap().to_string(),
+            row[3],
+            "{name}"
+        );
+        assert_eq!(
+            a["refined"]["geometric"]["accepted"]
+                .as_bool()
+                .unwrap()
+                .to_string(),
+            row[2]
+        );
+        assert_eq!(
+            a["refined"]["steps"].as_u64().unwrap().to_string(),
+            row[1],
+            "{name}"
+        );
+    }
 
     // Bad requests: 4xx JSON errors naming what is wrong.
     let png = image(&predictions[0].0);

@@ -219,11 +219,18 @@ mod tests {
     use super::*;
     use hrapr_geometry::look_at;
 
-    /// A camera looking at a cloud of points, half of whose pixels are replaced by others.
-    fn scene(
-        seed: u64,
-        outliers: f64,
-    ) -> (Pose, Intrinsics, Vec<[f64; 3]>, Vec<[f64; 2]>, Vec<bool>) {
+    /// The truth, the camera, the correspondences and which of them are true.
+    struct Scene {
+        truth: Pose,
+        k: Intrinsics,
+        world: Vec<[f64; 3]>,
+        pixels: Vec<[f64; 2]>,
+        good: Vec<bool>,
+    }
+
+    /// A camera looking at a cloud of points, a share `outliers` of whose pixels are replaced
+    /// by random ones.
+    fn scene(seed: u64, outliers: f64) -> Scene {
         let k = Intrinsics::seven_scenes_like(320, 240);
         let truth = look_at(Point3::new(0.3, 1.2, -2.0), Point3::new(0.1, 0.9, 1.5), 0.1);
         let mut x = seed | 1;
@@ -248,13 +255,25 @@ mod tests {
             pixels.push(px);
             good.push(inlier);
         }
-        (truth, k, world, pixels, good)
+        Scene {
+            truth,
+            k,
+            world,
+            pixels,
+            good,
+        }
     }
 
     #[test]
     fn half_outliers_and_the_pose_is_exact() {
         for seed in [1, 2, 3] {
-            let (truth, k, world, pixels, good) = scene(seed, 0.5);
+            let Scene {
+                truth,
+                k,
+                world,
+                pixels,
+                good,
+            } = scene(seed, 0.5);
             let sol = solve(&world, &pixels, &k, &PnpSettings::default())
                 .unwrap()
                 .unwrap();
@@ -276,7 +295,7 @@ mod tests {
 
     #[test]
     fn noise_only_finds_no_confident_pose() {
-        let (_, k, world, _, _) = scene(9, 0.0);
+        let Scene { k, world, .. } = scene(9, 0.0);
         let mut x = 77u64;
         let pixels: Vec<[f64; 2]> = world
             .iter()

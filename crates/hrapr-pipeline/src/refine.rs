@@ -642,11 +642,16 @@ pub struct RefineRecord {
     /// With a map: what the geometric step did.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub geometric: Option<GeometricRecord>,
+    /// Reliable queries went straight to the geometric step.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub geometric_when_reliable: bool,
 }
 
 /// What the geometric step did over a run (over every kept step count of a uniform run).
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct GeometricRecord {
+    /// Its settings.
+    pub settings: GeometricSettings,
     /// Geometric steps taken.
     pub solves: usize,
     /// Those whose pose passed the inlier threshold (the others keep their pose, unverified).
@@ -1023,7 +1028,7 @@ fn geometric_steps(
 }
 
 /// What the geometric steps of a run did.
-fn geometric_record(runs: &[QueryRun]) -> Option<GeometricRecord> {
+fn geometric_record(s: &RefineSettings, runs: &[QueryRun]) -> Option<GeometricRecord> {
     let all: Vec<&(usize, GeometricOutcome, f64)> =
         runs.iter().flat_map(|r| &r.geometric).collect();
     if all.is_empty() {
@@ -1034,6 +1039,7 @@ fn geometric_record(runs: &[QueryRun]) -> Option<GeometricRecord> {
         hrapr_geometry::quantile_sorted(&v, 0.5)
     };
     Some(GeometricRecord {
+        settings: s.geometric,
         solves: all.len(),
         accepted: all.iter().filter(|g| g.1.accepted).count(),
         median_inliers: median(all.iter().map(|g| g.1.inliers as f64).collect()),
@@ -1048,9 +1054,12 @@ fn geometric_csv(runs: &[QueryRun], steps: impl Fn(&QueryRun) -> usize) -> Strin
         String::from("name,steps,accepted,inliers,correspondences,inlier_ratio,rms_px,ms\n");
     for q in runs {
         let n = steps(q);
+        // The field steps the query took before the geometric step (fewer than planned where it
+        // stopped early).
+        let taken = q.refined.as_ref().map_or(0, |r| r.steps().min(n));
         if let Some((_, o, ms)) = q.geometric.iter().find(|g| g.0 == n) {
             csv.push_str(&format!(
-                "{},{n},{},{},{},{:.6},{:.4},{:.3}\n",
+                "{},{taken},{},{},{},{:.6},{:.4},{:.3}\n",
                 q.name, o.accepted, o.inliers, o.correspondences, o.inlier_ratio, o.rms_px, ms
             ));
         }
@@ -1081,7 +1090,8 @@ fn refine_record(s: &RefineSettings, name: String, runs: &[QueryRun], wall: f64)
             .count() as u64,
         verify: s.verify,
         kept_initial: kept as u64,
-        geometric: geometric_record(runs),
+        geometric: geometric_record(s, runs),
+        geometric_when_reliable: s.geometric_when_reliable,
     }
 }
 

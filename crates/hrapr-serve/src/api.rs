@@ -276,12 +276,23 @@ fn pose_json(p: &Pose) -> (Value, Value) {
 
 fn refined_json(r: &RefinedPose) -> Value {
     let (position, quaternion) = pose_json(&r.pose);
-    json!({
+    let mut v = json!({
         "position": position,
         "quaternion": quaternion,
         "steps": r.steps,
         "outside_bounds": r.outside_bounds,
-    })
+    });
+    if let Some(g) = &r.geometric {
+        v["inliers"] = json!(g.inliers);
+        v["geometric"] = json!({
+            "accepted": g.accepted,
+            "inliers": g.inliers,
+            "correspondences": g.correspondences,
+            "inlier_ratio": g.inliers as f64 / g.correspondences.max(1) as f64,
+            "rms_px": g.rms_px,
+        });
+    }
+    v
 }
 
 fn answer_json(a: &Answer, arrived: Instant) -> Value {

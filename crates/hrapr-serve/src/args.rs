@@ -1,11 +1,12 @@
 //! `hrapr serve`'s flags, and what they resolve to: the localizer's settings, the queue's limits
 //! and the address.
 
-use crate::localizer::{AprSource, LocalizerSettings, RefinementSettings};
+use crate::localizer::{AprSource, GeometricServing, LocalizerSettings, RefinementSettings};
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use hrapr_learn::dfnet::train::DfModelDir;
 use hrapr_learn::mstransformer::model::MsModel;
+use hrapr_localize::GeometricSettings;
 use hrapr_pipeline::dataset::DatasetArgs;
 use hrapr_pipeline::demo::DemoPaths;
 use hrapr_pipeline::gamma::GammaArg;
@@ -109,6 +110,14 @@ pub struct ServeArgs {
     /// with its pose mode, schedule and verification, as that run did.
     #[arg(long, requires = "field")]
     pub refine_settings: Option<PathBuf>,
+    /// A map (`hrapr map build`): every refinement ends with the geometric step (matching +
+    /// PnP; the answer's `refined` carries its `inliers`); with --refine-settings of a run
+    /// with a map, that run's geometric settings.
+    #[arg(long, requires = "field")]
+    pub map: Option<PathBuf>,
+    /// With --map: `refine=auto` sends reliable queries (S ≥ γ) straight to the geometric step.
+    #[arg(long, requires = "map")]
+    pub geometric_when_reliable: bool,
     /// Without --refine-settings: the schedule of `refine=auto`.
     #[arg(long, value_enum, default_value = "hierarchical")]
     pub schedule: ServeSchedule,
@@ -156,6 +165,7 @@ struct DemoFolder {
     field: PathBuf,
     dataset: PathBuf,
     refine_settings: PathBuf,
+    map: Option<PathBuf>,
     dth: f64,
 }
 
@@ -193,13 +203,23 @@ impl DemoFolder {
             .get("dth")
             .and_then(|v| v.as_f64())
             .with_context(|| format!("{}: no number `plan.dth`", path.display()))?;
+        // The demo's hierarchy with the geometric step where it ran; else the escalating run.
+        let geometric = d
+            .refine_hierarchical_geometric()
+            .live_record(LiveRun::Escalate);
+        let (refine_settings, map) = if geometric.is_file() && d.map().is_file() {
+            (geometric, Some(d.map()))
+        } else {
+            (d.refine().live_record(LiveRun::Escalate), None)
+        };
         Ok(DemoFolder {
             model,
             extractor,
             db: d.db(),
             field: d.field(),
             dataset: d.sub(scene),
-            refine_settings: d.refine().live_record(LiveRun::Escalate),
+            refine_settings,
+            map,
             dth,
         })
     }
@@ -238,6 +258,9 @@ impl ServeArgs {
             self.field.get_or_insert(demo.field);
             self.dataset.get_or_insert(demo.dataset);
             self.refine_settings.get_or_insert(demo.refine_settings);
+            if self.map.is_none() {
+                self.map = demo.map;
+            }
         }
         let limits = self.limits()?;
         let apr = self.apr()?;
@@ -310,13 +333,23 @@ impl ServeArgs {
         let Some(field) = &self.field else {
             return Ok(None);
         };
-        let (pose_mode, mut schedule, verify) = match &self.refine_settings {
-            Some(path) => {
-                let r = RefineRecord::read(path)?;
-                (r.pose_mode, r.schedule, r.verify)
-            }
+        let record = match &self.refine_settings {
+            Some(path) => Some(RefineRecord::read(path)?),
+            None => None,
+        };
+        let (pose_mode, mut schedule, verify) = match &record {
+            Some(r) => (r.pose_mode, r.schedule, r.verify),
             None => self.schedule_from_flags(gamma.unwrap_or(DEFAULT_GAMMA))?,
         };
+        let geometric = self.map.as_ref().map(|map| GeometricServing {
+            map: map.clone(),
+            settings: record
+                .as_ref()
+                .and_then(|r| r.geometric.as_ref())
+                .map_or_else(GeometricSettings::default, |g| g.settings),
+            when_reliable: self.geometric_when_reliable
+                || record.as_ref().is_some_and(|r| r.geometric_when_reliable),
+        });
         if let Some(g) = gamma {
             set_gamma(&mut schedule, g);
         }
@@ -330,6 +363,7 @@ impl ServeArgs {
             pose_mode,
             schedule,
             verify,
+            geometric,
         }))
     }
 

@@ -23,8 +23,8 @@ pub mod queue;
 
 pub use args::{Limits, ServeArgs};
 pub use localizer::{
-    AprSource, Localized, Localizer, LocalizerSettings, RefineRequest, RefinedPose,
-    RefinementSettings, ServeError,
+    AprSource, GeometricAnswer, GeometricServing, Localized, Localizer, LocalizerSettings,
+    RefineRequest, RefinedPose, RefinementSettings, ServeError,
 };
 pub use queue::Answer;
 

@@ -10,6 +10,7 @@ use hrapr_io::dataset::DatasetOptions;
 use hrapr_learn::dfnet::train::DfModel;
 use hrapr_learn::tract::TractPoseNet;
 use hrapr_learn::train::Progress;
+use hrapr_localize::{GeometricRefiner, GeometricSettings};
 use hrapr_onnx::{OnnxConfig, OnnxModel};
 use hrapr_refine::field_dir::LoadedField;
 use hrapr_refine::refine::{FieldRefiner, PoseModeConfig, Query, Refiner};
@@ -57,6 +58,20 @@ pub struct RefinementSettings {
     pub schedule: RefineSchedule,
     /// Keep the APR's pose when the loss got worse.
     pub verify: bool,
+    /// A map: each refinement ends with the geometric step (as `hrapr refine --map`).
+    pub geometric: Option<GeometricServing>,
+}
+
+/// The geometric step the service ends each refinement with.
+#[derive(Debug, Clone)]
+pub struct GeometricServing {
+    /// The map (`hrapr map build`).
+    pub map: PathBuf,
+    /// References, matching, RANSAC, the inlier threshold; `retrieved` training images are
+    /// found by the query's embedding over the database (its entries named as the map's images).
+    pub settings: GeometricSettings,
+    /// `refine=auto`: reliable queries (S ≥ γ) take no field steps.
+    pub when_reliable: bool,
 }
 
 impl RefinementSettings {
@@ -116,7 +131,7 @@ impl std::str::FromStr for RefineRequest {
 }
 
 /// One image's pose and score.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Localized {
     /// The APR's pose (camera centre, camera-to-world rotation).
     pub pose: Pose,
@@ -124,6 +139,21 @@ pub struct Localized {
     pub similarity: f64,
     /// S ≥ γ.
     pub reliable: bool,
+    /// With a map: the map images retrieved by the query's embedding for the geometric step.
+    pub retrieved: Vec<usize>,
+}
+
+/// What the geometric step said of a refined pose.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GeometricAnswer {
+    /// Its pose passed the inlier threshold and replaced the field's.
+    pub accepted: bool,
+    /// PnP inliers.
+    pub inliers: usize,
+    /// 2D–3D correspondences.
+    pub correspondences: usize,
+    /// RMS reprojection error of the inliers (pixels).
+    pub rms_px: f64,
 }
 
 /// A refined pose.
@@ -136,6 +166,8 @@ pub struct RefinedPose {
     pub steps: usize,
     /// The APR's pose lay outside the field's bounds: kept unrefined.
     pub outside_bounds: bool,
+    /// With a map: the geometric step's verdict.
+    pub geometric: Option<GeometricAnswer>,
 }
 
 /// Time spent on one batch, by stage.
@@ -178,6 +210,14 @@ struct Refinement {
     verify: bool,
     /// The field's camera: refinement renders at its intrinsics, so queries must have its size.
     size: (u32, u32),
+    geometric: Option<Geometric>,
+}
+
+struct Geometric {
+    refiner: GeometricRefiner,
+    when_reliable: bool,
+    /// Each database entry's image in the map.
+    in_map: Vec<Option<usize>>,
 }
 
 /// The loaded models and database, shared by every request.
@@ -203,7 +243,7 @@ impl Localizer {
             );
         }
         let refinement = match &settings.refinement {
-            Some(r) => Some(load_refinement(r)?),
+            Some(r) => Some(load_refinement(r, &db)?),
             None => None,
         };
         tracing::info!(
@@ -267,10 +307,16 @@ impl Localizer {
         let apr = t.elapsed();
         let t = Instant::now();
         let scores = self.scorer.score_batch(&embeddings, &poses)?;
+        let dim = self.scorer.db().dim();
         let located = poses
             .into_iter()
             .zip(scores)
-            .map(|(pose, s)| self.localized(pose, s.value as f64))
+            .enumerate()
+            .map(|(i, (pose, s))| {
+                let mut l = self.localized(pose, s.value as f64);
+                l.retrieved = self.retrieved(&embeddings[i * dim..(i + 1) * dim]);
+                l
+            })
             .collect();
         let times = BatchTimes {
             apr,
@@ -284,7 +330,20 @@ impl Localizer {
             pose,
             similarity,
             reliable: reliable(similarity, self.gamma),
+            retrieved: Vec::new(),
         }
+    }
+
+    /// The map images most like a query by its embedding (none without a map).
+    fn retrieved(&self, embedding: &[f32]) -> Vec<usize> {
+        let Some(g) = self.refinement.as_ref().and_then(|r| r.geometric.as_ref()) else {
+            return Vec::new();
+        };
+        let k = g.refiner.settings().retrieved;
+        hrapr_uncertainty::fallback::retrieve(self.scorer.db(), embedding, k)
+            .into_iter()
+            .filter_map(|(i, _)| g.in_map[i])
+            .collect()
     }
 
     fn infer(&self, images: &[RgbImage]) -> Result<(Vec<Pose>, Vec<f32>)> {
@@ -341,8 +400,13 @@ impl Localizer {
             };
         };
         let s = start.similarity;
+        let direct = r
+            .geometric
+            .as_ref()
+            .is_some_and(|g| g.when_reliable && start.reliable);
         let (steps, by_schedule) = match request {
             RefineRequest::None => return Ok(None),
+            RefineRequest::Auto if direct => (0, true),
             RefineRequest::Auto => (r.schedule.steps(s), true),
             RefineRequest::Steps(n) => (n, false),
         };
@@ -361,18 +425,32 @@ impl Localizer {
             image,
             initial: start.pose,
         };
-        match r.refiner.refine_until(&query, steps, &stop) {
-            Ok(out) => Ok(Some(RefinedPose {
-                pose: out.pose_after(steps, r.verify),
-                steps: out.steps(),
-                outside_bounds: false,
-            })),
-            Err(RefineError::OutsideBounds { .. }) => Ok(Some(RefinedPose {
+        let field = match steps {
+            0 => Ok(RefinedPose {
                 pose: start.pose,
                 steps: 0,
-                outside_bounds: true,
-            })),
-            Err(e) => Err(ServeError::Internal(e.into())),
+                outside_bounds: false,
+                geometric: None,
+            }),
+            _ => match r.refiner.refine_until(&query, steps, &stop) {
+                Ok(out) => Ok(RefinedPose {
+                    pose: out.pose_after(steps, r.verify),
+                    steps: out.steps(),
+                    outside_bounds: false,
+                    geometric: None,
+                }),
+                Err(RefineError::OutsideBounds { .. }) => Ok(RefinedPose {
+                    pose: start.pose,
+                    steps: 0,
+                    outside_bounds: true,
+                    geometric: None,
+                }),
+                Err(e) => Err(ServeError::Internal(e.into())),
+            },
+        }?;
+        match &r.geometric {
+            Some(g) if !cancelled() => Ok(Some(geometric_step(g, image, field, &start.retrieved)?)),
+            _ => Ok(Some(field)),
         }
     }
 }
@@ -470,7 +548,57 @@ fn apr_embedding_dim(apr: &Apr) -> Option<usize> {
     }
 }
 
-fn load_refinement(s: &RefinementSettings) -> Result<Refinement> {
+/// The geometric step after the field's: its pose replaces the field's when accepted.
+fn geometric_step(
+    g: &Geometric,
+    image: &RgbImage,
+    field: RefinedPose,
+    retrieved: &[usize],
+) -> Result<RefinedPose, ServeError> {
+    let q = hrapr_localize::features::detect(image, &g.refiner.settings().sift)
+        .map_err(|e| ServeError::Internal(e.into()))?;
+    let o = g
+        .refiner
+        .refine_features(&q, &field.pose, retrieved)
+        .map_err(|e| ServeError::Internal(e.into()))?;
+    Ok(RefinedPose {
+        pose: o.pose,
+        geometric: Some(GeometricAnswer {
+            accepted: o.accepted,
+            inliers: o.inliers,
+            correspondences: o.correspondences,
+            rms_px: o.rms_px,
+        }),
+        ..field
+    })
+}
+
+fn load_geometric(g: &GeometricServing, db: &FeatureDb, size: (u32, u32)) -> Result<Geometric> {
+    let map = hrapr_io::map::Map::load(&g.map)?;
+    let k = map.header().intrinsics;
+    if (k.width, k.height) != size {
+        anyhow::bail!(
+            "{}: the map's camera is {}×{}, the field's {}×{}",
+            g.map.display(),
+            k.width,
+            k.height,
+            size.0,
+            size.1
+        );
+    }
+    let by_name: std::collections::HashMap<String, usize> = (0..map.len())
+        .map(|i| (map.image(i).name.to_string(), i))
+        .collect();
+    let in_map = db.names().iter().map(|n| by_name.get(n).copied()).collect();
+    Ok(Geometric {
+        refiner: GeometricRefiner::new(map, g.settings)
+            .with_context(|| g.map.display().to_string())?,
+        when_reliable: g.when_reliable,
+        in_map,
+    })
+}
+
+fn load_refinement(s: &RefinementSettings, db: &FeatureDb) -> Result<Refinement> {
     let device = burn::tensor::Device::flex();
     let field = LoadedField::load(&s.field, &device)?;
     if let Some((dataset, options)) = &s.dataset {
@@ -479,10 +607,15 @@ fn load_refinement(s: &RefinementSettings) -> Result<Refinement> {
     }
     let k = &field.meta.intrinsics;
     let size = (k.width, k.height);
+    let geometric = match &s.geometric {
+        Some(g) => Some(load_geometric(g, db, size)?),
+        None => None,
+    };
     Ok(Refinement {
         refiner: field.refiner(s.pose_mode),
         schedule: s.schedule,
         verify: s.verify,
         size,
+        geometric,
     })
 }

@@ -136,6 +136,47 @@ pub fn starts(
     Ok(out)
 }
 
+/// The `k` database entries most similar to `query` by cosine similarity over the whole
+/// database (hloc's global retrieval), most similar first (ties by index); fewer when the
+/// database holds fewer.
+///
+/// ```
+/// use hrapr_uncertainty::{FeatureDb, DbMetadata, EmbeddingDtype};
+/// use hrapr_uncertainty::fallback::retrieve;
+/// use hrapr_io::{npy::Matrix, pose_file::parse_pose_file};
+/// let train = parse_pose_file("a.png 0 0 0 1 0 0 0\nb.png 9 0 0 1 0 0 0\nc.png 1 0 0 1 0 0 0\n", "t.txt".as_ref()).unwrap();
+/// let feats = Matrix { rows: 3, cols: 2, data: vec![1.0, 0.0, 0.0, 1.0, 0.6, 0.8] };
+/// let db = FeatureDb::from_poses(&train, &feats, DbMetadata::default(), EmbeddingDtype::F32).unwrap();
+/// let top: Vec<usize> = retrieve(&db, &[0.0, 2.0], 2).iter().map(|r| r.0).collect();
+/// assert_eq!(top, vec![1, 2]);
+/// ```
+pub fn retrieve(db: &crate::FeatureDb, query: &[f32], k: usize) -> Vec<(usize, f32)> {
+    let d = db.dim();
+    let qn = query.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
+    // Entries are stored L2-normalised: the dot product over |q| is the cosine.
+    let mut sims: Vec<(usize, f32)> = match db.embeddings() {
+        crate::db::Embeddings::F32(e) => e
+            .chunks_exact(d)
+            .map(|row| row.iter().zip(query).map(|(a, b)| a * b).sum::<f32>())
+            .enumerate()
+            .collect(),
+        crate::db::Embeddings::F16(e) => e
+            .chunks_exact(d)
+            .map(|row| {
+                row.iter()
+                    .zip(query)
+                    .map(|(a, b)| a.to_f32() * b)
+                    .sum::<f32>()
+            })
+            .enumerate()
+            .collect(),
+    };
+    sims.iter_mut().for_each(|s| s.1 /= qn);
+    sims.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+    sims.truncate(k);
+    sims
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -252,45 +293,4 @@ mod tests {
         assert!(err.unwrap_err().to_string().contains("row 1"));
         assert!(starts(&scorer, &[1.0, 0.0], &[apr, apr], &[0.0, 0.0], 0.95).is_err());
     }
-}
-
-/// The `k` database entries most similar to `query` by cosine similarity over the whole
-/// database (hloc's global retrieval), most similar first (ties by index); fewer when the
-/// database holds fewer.
-///
-/// ```
-/// use hrapr_uncertainty::{FeatureDb, DbMetadata, EmbeddingDtype};
-/// use hrapr_uncertainty::fallback::retrieve;
-/// use hrapr_io::{npy::Matrix, pose_file::parse_pose_file};
-/// let train = parse_pose_file("a.png 0 0 0 1 0 0 0\nb.png 9 0 0 1 0 0 0\nc.png 1 0 0 1 0 0 0\n", "t.txt".as_ref()).unwrap();
-/// let feats = Matrix { rows: 3, cols: 2, data: vec![1.0, 0.0, 0.0, 1.0, 0.6, 0.8] };
-/// let db = FeatureDb::from_poses(&train, &feats, DbMetadata::default(), EmbeddingDtype::F32).unwrap();
-/// let top: Vec<usize> = retrieve(&db, &[0.0, 2.0], 2).iter().map(|r| r.0).collect();
-/// assert_eq!(top, vec![1, 2]);
-/// ```
-pub fn retrieve(db: &crate::FeatureDb, query: &[f32], k: usize) -> Vec<(usize, f32)> {
-    let d = db.dim();
-    let qn = query.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
-    // Entries are stored L2-normalised: the dot product over |q| is the cosine.
-    let mut sims: Vec<(usize, f32)> = match db.embeddings() {
-        crate::db::Embeddings::F32(e) => e
-            .chunks_exact(d)
-            .map(|row| row.iter().zip(query).map(|(a, b)| a * b).sum::<f32>())
-            .enumerate()
-            .collect(),
-        crate::db::Embeddings::F16(e) => e
-            .chunks_exact(d)
-            .map(|row| {
-                row.iter()
-                    .zip(query)
-                    .map(|(a, b)| a.to_f32() * b)
-                    .sum::<f32>()
-            })
-            .enumerate()
-            .collect(),
-    };
-    sims.iter_mut().for_each(|s| s.1 /= qn);
-    sims.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
-    sims.truncate(k);
-    sims
 }
