@@ -264,11 +264,23 @@ fn the_geometric_confidence_is_the_auroc_of_the_inliers() {
     let poses = poses_by_hand(&dir.join("refined_0.txt"));
     let before = poses_by_hand(&out.join("refine").join("escalate.txt"));
     let csv = std::fs::read_to_string(dir.join("refined_0_geometric.csv")).unwrap();
+    // The inliers as a confidence file (`name score`), for the map-free writer.
+    let conf: std::collections::HashMap<String, f64> =
+        std::fs::read_to_string(dir.join("refined_0_confidence.txt"))
+            .unwrap()
+            .lines()
+            .filter(|l| !l.trim().is_empty() && !l.starts_with('#'))
+            .map(|l| {
+                let (n, v) = l.split_once(' ').unwrap();
+                (n.to_string(), v.trim().parse().unwrap())
+            })
+            .collect();
     let (mut good, mut bad) = (Vec::new(), Vec::new());
     let mut rows = 0;
     for line in csv.lines().skip(1) {
         let f: Vec<&str> = line.split(',').collect();
         let (name, accepted, inliers) = (f[0], f[2] == "true", f[3].parse::<f64>().unwrap());
+        assert_eq!(conf[name], inliers, "{name}");
         let Some(g) = gt.get(name) else { continue };
         rows += 1;
         let p = poses[name];

@@ -457,6 +457,25 @@ mod tests {
         assert!(e.to_string().contains("truncated"), "{e}");
     }
 
+    proptest::proptest! {
+        /// Any byte changed, any tail cut: an error or a map that holds together, never a
+        /// panic (`fuzz/fuzz_targets/map.rs` runs the same on libFuzzer's inputs).
+        #[test]
+        fn damaged_files_are_errors_not_panics(at in 0usize..4096, byte in 0u8..=255, cut in 0usize..4096) {
+            let bytes = sample().to_bytes().unwrap();
+            let mut flipped = bytes.clone();
+            let i = at % flipped.len();
+            flipped[i] = byte;
+            if let Ok(m) = Map::from_bytes(&flipped, "m".as_ref()) {
+                for j in 0..m.len() {
+                    let im = m.image(j);
+                    proptest::prop_assert_eq!(im.points.len(), im.keypoints.len());
+                }
+            }
+            let _ = Map::from_bytes(&bytes[..cut % bytes.len()], "m".as_ref());
+        }
+    }
+
     #[test]
     fn inconsistent_images_are_refused() {
         let header = sample().header().clone();

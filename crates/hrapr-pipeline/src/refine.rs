@@ -650,7 +650,8 @@ pub struct RefineRecord {
 /// What the geometric step did over a run (over every kept step count of a uniform run).
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct GeometricRecord {
-    /// Its settings.
+    /// Its settings (the defaults in records written before they were kept).
+    #[serde(default)]
     pub settings: GeometricSettings,
     /// Geometric steps taken.
     pub solves: usize,
@@ -1048,6 +1049,26 @@ fn geometric_record(s: &RefineSettings, runs: &[QueryRun]) -> Option<GeometricRe
     })
 }
 
+/// The geometric step's CSV and inliers (as a confidence file) beside the poses file `poses`.
+fn write_geometric(
+    dir: &RefineDir,
+    poses: &Path,
+    runs: &[QueryRun],
+    steps: impl Fn(&QueryRun) -> usize + Copy,
+) -> Result<()> {
+    write_text(&dir.geometric(poses), &geometric_csv(runs, steps))?;
+    let mut conf = hrapr_io::SimilarityList::new();
+    for q in runs {
+        let n = steps(q);
+        if let Some((_, o, _)) = q.geometric.iter().find(|g| g.0 == n) {
+            conf.push(q.name.clone(), o.inliers as f64)
+                .map_err(|_| anyhow::anyhow!("duplicate name `{}`", q.name))?;
+        }
+    }
+    hrapr_io::similarity::write_similarity_file(&dir.confidence(poses), &conf)?;
+    Ok(())
+}
+
 /// The geometric step's CSV after `steps` field steps: a row per query.
 fn geometric_csv(runs: &[QueryRun], steps: impl Fn(&QueryRun) -> usize) -> String {
     let mut csv =
@@ -1164,10 +1185,7 @@ fn write_refine_outputs(
             let poses = poses_after(runs, s.verify, |q| q.planned)?;
             write_pose_file(&dir.live(run), &poses)?;
             if record.geometric.is_some() {
-                write_text(
-                    &dir.geometric(&dir.live(run)),
-                    &geometric_csv(runs, |q| q.planned),
-                )?;
+                write_geometric(dir, &dir.live(run), runs, |q| q.planned)?;
             }
             write_text(&dir.live_record(run), &json)?;
         }
@@ -1176,7 +1194,7 @@ fn write_refine_outputs(
             for &n in &s.steps {
                 write_pose_file(&dir.uniform(n), &poses_after(runs, s.verify, |_| n)?)?;
                 if record.geometric.is_some() {
-                    write_text(&dir.geometric(&dir.uniform(n)), &geometric_csv(runs, |_| n))?;
+                    write_geometric(dir, &dir.uniform(n), runs, |_| n)?;
                 }
             }
             write_text(&dir.uniform_record(), &json)?;

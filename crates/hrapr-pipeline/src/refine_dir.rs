@@ -79,6 +79,14 @@ impl RefineDir {
         self.0.join(format!("{stem}_geometric.csv"))
     }
 
+    /// The geometric step's inliers per query in HR-APR's `name score` format beside the poses
+    /// file `poses` (`refined_0_confidence.txt`): the confidence `hrapr convert --to mapfree
+    /// --similarity` writes.
+    pub fn confidence(&self, poses: &Path) -> PathBuf {
+        let stem = poses.file_stem().unwrap_or_default().to_string_lossy();
+        self.0.join(format!("{stem}_confidence.txt"))
+    }
+
     /// A live run's losses per query.
     pub fn live_losses(&self, run: LiveRun) -> PathBuf {
         self.0.join(format!("{}_losses.csv", run.name()))

@@ -29,6 +29,16 @@ pub struct GeometricRow {
     pub accepted: usize,
 }
 
+impl GeometricRow {
+    /// Its metrics and field steps, as the other refinement rows have them.
+    pub fn method(&self) -> super::summary::MethodRow {
+        super::summary::MethodRow {
+            metrics: self.metrics,
+            avg_steps: self.avg_steps,
+        }
+    }
+}
+
 /// The inlier count as the confidence of the final pose.
 #[derive(Debug, Clone, Copy, serde::Serialize)]
 pub struct GeometricConfidence {

@@ -43,6 +43,13 @@ pub struct MultiSceneSummary {
     pub uniform_10: MethodRow,
     /// Up to 50 steps everywhere.
     pub uniform_50: MethodRow,
+    /// The geometric step alone from the APR's poses, averaged the same way.
+    pub geometric: MethodRow,
+    /// The escalating schedule, then the geometric step.
+    pub escalate_geometric: MethodRow,
+    /// Reliable queries straight to the geometric step, the others after the escalating
+    /// schedule's steps.
+    pub hierarchical_geometric: MethodRow,
     /// The retrieval fallback (`--fallback`), averaged over the scenes like the rows above;
     /// `retrieved` counts the queries of every scene.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -160,6 +167,21 @@ impl MultiSceneSummary {
                 |s| s.escalate,
                 &self.escalate,
             ),
+            refined(
+                "geometric (matching + PnP)",
+                |s| s.geometric.method(),
+                &self.geometric,
+            ),
+            refined(
+                "escalating, then geometric",
+                |s| s.escalate_geometric.method(),
+                &self.escalate_geometric,
+            ),
+            refined(
+                "hierarchical + geometric",
+                |s| s.hierarchical_geometric.method(),
+                &self.hierarchical_geometric,
+            ),
         ];
         if let Some(avg) = &self.fallback {
             let from = |s: &DemoSummary| s.fallback.expect("every scene ran the fallback");
@@ -231,6 +253,9 @@ impl MultiSceneSummary {
             escalate: method(|s| s.escalate)?,
             uniform_10: method(|s| s.uniform_10)?,
             uniform_50: method(|s| s.uniform_50)?,
+            geometric: method(|s| s.geometric.method())?,
+            escalate_geometric: method(|s| s.escalate_geometric.method())?,
+            hierarchical_geometric: method(|s| s.hierarchical_geometric.method())?,
             fallback: average_fallback(&per_scene)?,
             auroc: (!aurocs.is_empty()).then(|| aurocs.iter().sum::<f64>() / aurocs.len() as f64),
             scene_accuracy: right / tested.max(1) as f64,
@@ -372,7 +397,7 @@ pub(crate) fn run(
             apr_setup: Some(apr_setup.clone()),
             gpu,
         };
-        let summary = stages.run(&plan.scene, ds, (1, 7), ow)?.summary;
+        let summary = stages.run(&plan.scene, ds, (1, 8), ow)?.summary;
         let posenet = posenet_metrics(&sd)?;
         let (scene_accuracy, test_images) = scene_accuracy(&sd.predicted_scenes(), name)?;
         per_scene.push(SceneSummary {
