@@ -47,7 +47,8 @@ def main():
     params.score = cv2.SCORE_METHOD_MSAC
 
     def solve():
-        ok, r, t, inl = cv2.solvePnPRansac(world, pixels, k, None, params=params)
+        # The USAC overload also returns the camera matrix.
+        ok, _, r, t, inl = cv2.solvePnPRansac(world, pixels, k, None, params=params)
         if ok and inl is not None and len(inl) >= 4:
             idx = inl[:, 0]
             cv2.solvePnPRefineLM(world[idx], pixels[idx], k, None, r, t)
