@@ -7,7 +7,8 @@ time T); then, until `--kills` kill moments have landed, a fresh folder is start
 uniform random moment in (0.02 T, 0.98 T) (T: the fastest uninterrupted run seen), started
 again (with `--twice` killed again, within (0.02, 0.98) of the rest, T minus the first moment)
 and run to the end. A moment after the run had finished kills nothing and does not count.
-The outputs are compared file by file: text and binary files byte for byte, safetensors by
+The outputs are compared file by file: text and binary files byte for byte (CSV files without
+their time columns), safetensors by
 their tensors (burn writes its metadata in hash order), JSON with timings left out; records and
 locks are not outputs. The stage that was running at each kill is the last `hrapr` log line before it.
 
@@ -71,7 +72,9 @@ INPUTS = [
      "--model", "model", "--dataset", "room", "--out", "field"],
 ]
 SKIP_SUFFIXES = (".record.json", ".record.lock", ".html")
-TIMING_WORDS = ("secs", "seconds", "elapsed", "wall", "timing", "_ms", "_s")
+TIMING_WORDS = ("secs", "seconds", "elapsed", "wall", "timing", "_ms", "_s", "ms_per")
+# Columns of a CSV that hold times (the geometric step's `ms`).
+TIMING_COLUMNS = ("ms",)
 
 
 def strip_timings(v):
@@ -93,9 +96,19 @@ def safetensors_content(path):
             for k, h in sorted(header.items())}
 
 
+def csv_content(path):
+    rows = [line.split(",") for line in path.read_text().splitlines()]
+    if not rows:
+        return rows
+    keep = [i for i, h in enumerate(rows[0]) if h not in TIMING_COLUMNS]
+    return [[r[i] for i in keep if i < len(r)] for r in rows]
+
+
 def content(path):
     if path.suffix == ".safetensors":
         return safetensors_content(path)
+    if path.suffix == ".csv":
+        return csv_content(path)
     if path.suffix == ".json":
         return strip_timings(json.loads(path.read_text()))
     return path.read_bytes()

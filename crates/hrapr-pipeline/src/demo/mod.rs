@@ -6,6 +6,7 @@
 //! everything. [`plan`] holds its sizes, [`summary`] its numbers, [`report`] the HTML page.
 
 pub mod geometric;
+mod matches;
 pub mod multi;
 pub mod plan;
 pub mod report;

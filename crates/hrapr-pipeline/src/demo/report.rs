@@ -87,6 +87,7 @@ pub fn write(
         "timing": timing(&summary.timing),
         "figures": figures,
         "strip": strip(root, ds, plan)?,
+        "matches": matches_context(root, ds)?,
         "field_curves": std::fs::read_to_string(paths(root).field().join("curves.svg")).ok(),
     });
     let page = hrapr_eval::page::render("demo.html", TEMPLATE, context)?;
@@ -457,6 +458,20 @@ fn timing(t: &super::summary::Timing) -> serde_json::Value {
         "escalate_s": format!("{:.0}", t.escalate.wall_s),
         "escalate_steps": t.escalate.steps_spent,
     })
+}
+
+/// One query's matches against the training image nearest its geometric pose.
+fn matches_context(root: &Path, ds: &Dataset) -> Result<Option<serde_json::Value>> {
+    let Some(m) = super::matches::picture(&paths(root), ds)? else {
+        return Ok(None);
+    };
+    Ok(Some(serde_json::json!({
+        "png": png_data_uri(&m.image, m.image.width().min(960))?,
+        "query": m.query,
+        "reference": m.reference,
+        "inliers": m.inliers,
+        "matches": m.matches,
+    })))
 }
 
 /// Queries beside their best-matching database images: the three highest and three lowest
