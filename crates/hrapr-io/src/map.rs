@@ -201,6 +201,21 @@ impl Map {
         &self.poses
     }
 
+    /// Each of `names`' image in the map (`None` where the map has no image of that name):
+    /// a feature database's entries as map images.
+    pub fn indices_of(&self, names: &[String]) -> Vec<Option<usize>> {
+        let by_name: HashMap<&str, usize> = self
+            .names
+            .iter()
+            .enumerate()
+            .map(|(i, n)| (n.as_str(), i))
+            .collect();
+        names
+            .iter()
+            .map(|n| by_name.get(n.as_str()).copied())
+            .collect()
+    }
+
     /// Image `i`.
     pub fn image(&self, i: usize) -> MapImageRef<'_> {
         let (a, b) = (self.offsets[i], self.offsets[i + 1]);
@@ -440,6 +455,8 @@ mod tests {
         assert_eq!(back.image(2).descriptors, &[0, 1, 2, 3, 4, 5, 6, 7]);
         assert!((back.image(0).pose.centre.y - 2.0).abs() < 1e-15);
         assert_eq!(back.header(), map.header());
+        let names = ["c", "x", "a"].map(String::from);
+        assert_eq!(back.indices_of(&names), vec![Some(2), None, Some(0)]);
     }
 
     #[test]

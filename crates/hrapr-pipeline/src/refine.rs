@@ -869,14 +869,7 @@ impl Retrieval {
                 db.dim()
             );
         }
-        let map = g.map();
-        let by_name: std::collections::HashMap<&str, usize> =
-            (0..map.len()).map(|i| (map.image(i).name, i)).collect();
-        let in_map = db
-            .names()
-            .iter()
-            .map(|n| by_name.get(n.as_str()).copied())
-            .collect();
+        let in_map = g.map().indices_of(db.names());
         Ok(Retrieval {
             db,
             queries,

@@ -586,10 +586,7 @@ fn load_geometric(g: &GeometricServing, db: &FeatureDb, size: (u32, u32)) -> Res
             size.1
         );
     }
-    let by_name: std::collections::HashMap<String, usize> = (0..map.len())
-        .map(|i| (map.image(i).name.to_string(), i))
-        .collect();
-    let in_map = db.names().iter().map(|n| by_name.get(n).copied()).collect();
+    let in_map = map.indices_of(db.names());
     Ok(Geometric {
         refiner: GeometricRefiner::new(map, g.settings)
             .with_context(|| g.map.display().to_string())?,
