@@ -16,6 +16,17 @@ distributed with openMVG as its sample data; the photos stay out of this reposit
     git clone https://github.com/openMVG/ImageDataset_SceauxCastle /tmp/sceaux-src
     python3 scripts/colmap_capture.py /tmp/sceaux-src/images /tmp/sceaux --holdout-every 4
     hrapr map build --dataset /tmp/sceaux/registered --holdout-every 4 --out /tmp/sceaux/registered.map
+
+and for Strecha et al.'s Herz-Jesu-P25 (25 photos along a church facade, 3072 × 2048, with
+LIDAR-registered metric cameras; "On Benchmarking Camera Calibration and Multi-View Stereo for
+High Resolution Imagery", CVPR 2008, EPFL CVLab's multi-view data, free for research use, as
+openMVG's SfM_quality_evaluation repository re-hosts it). `--gt-cameras` reads the benchmark's
+`.camera` files and prints COLMAP's metres per unit (the median ratio of camera distances), the
+value for hrapr's `--metres-per-unit`:
+
+    git clone https://github.com/openMVG/SfM_quality_evaluation /tmp/strecha
+    H=/tmp/strecha/Benchmarking_Camera_Calibration_2008/Herz-Jesus-P25
+    python3 scripts/colmap_capture.py $H/images /tmp/herzjesu --holdout-every 4 --gt-cameras $H/gt_dense_cameras
 """
 
 import argparse
@@ -23,6 +34,7 @@ import pathlib
 import shutil
 
 import cv2
+import numpy as np
 import pycolmap
 
 
@@ -68,12 +80,34 @@ def write_layout(rec, images, out):
     print(f"{out}: {rec.num_reg_images()} images registered, {rec.num_points3D()} points")
 
 
+def metres_per_unit(rec, gt_dir):
+    """The median ratio of metric (Strecha `.camera` files: K, distortion, R, centre) to model
+    camera distances over every pair of images both hold."""
+    gt = {}
+    for f in sorted(gt_dir.glob("*.camera")):
+        v = np.array(f.read_text().split(), float)
+        gt[f.name[: -len(".camera")]] = v[21:24]
+    model = {}
+    for img in rec.images.values():
+        pose = img.cam_from_world() if callable(img.cam_from_world) else img.cam_from_world
+        model[img.name] = -pose.rotation.matrix().T @ pose.translation
+    names = sorted(set(gt) & set(model))
+    a = np.array([gt[n] for n in names])
+    b = np.array([model[n] for n in names])
+    da = np.linalg.norm(a[:, None] - a[None], axis=2)
+    db = np.linalg.norm(b[:, None] - b[None], axis=2)
+    ratio = da[db > 0] / db[db > 0]
+    return float(np.median(ratio)), np.percentile(ratio, [5, 95])
+
+
 def main():
     a = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     a.add_argument("images", type=pathlib.Path)
     a.add_argument("out", type=pathlib.Path)
     a.add_argument("--holdout-every", type=int, default=8)
     a.add_argument("--max-size", type=int, default=1600)
+    a.add_argument("--gt-cameras", type=pathlib.Path,
+                   help="a folder of metric Strecha .camera files: print the model's metres per unit")
     args = a.parse_args()
     work = args.out / "work"
     images = work / "images"
@@ -102,6 +136,10 @@ def main():
     if missing:
         print(f"not registered: {missing}")
     write_layout(reg, images, args.out / "registered")
+    if args.gt_cameras:
+        for label, rec in [("joint", joint), ("registered", reg)]:
+            s, (lo, hi) = metres_per_unit(rec, args.gt_cameras)
+            print(f"{label}: --metres-per-unit {s:.4f} (5-95 % of the pairs: {lo:.4f}-{hi:.4f})")
 
 
 if __name__ == "__main__":

@@ -14,9 +14,15 @@ pub fn demo(run: &DemoRun) {
 }
 
 fn print_summary(s: &DemoSummary) {
+    let u = s.units.translation;
     eprintln!(
         "\n{:<30} {:>7} {:>9} {:>9} {:>20} {:>7}",
-        "method", "queries", "median m", "median °", "(0.25m,2°)/(0.5m,5°)", "steps"
+        "method",
+        "queries",
+        format!("median {u}"),
+        "median °",
+        format!("(0.25{u},2°)/(0.5{u},5°)"),
+        "steps"
     );
     let f = |v: Option<f64>, d: usize| v.map_or_else(|| "–".to_string(), |v| format!("{v:.d$}"));
     for row in s.rows() {
@@ -54,7 +60,7 @@ fn print_summary(s: &DemoSummary) {
             .map(|h| (h.metrics.median_t_m, h.avg_steps))
             .unwrap_or((f64::NAN, f64::NAN));
         eprintln!(
-            "γ {:<9} {:.4}: filter keeps {:>5.1} % at {:.3} m; hierarchical (offline) {:.3} m at {:.1} steps",
+            "γ {:<9} {:.4}: filter keeps {:>5.1} % at {:.3} {u}; hierarchical (offline) {:.3} {u} at {:.1} steps",
             r.label,
             r.gamma,
             100.0 * kept,
@@ -64,7 +70,10 @@ fn print_summary(s: &DemoSummary) {
         );
     }
     if let Some(a) = s.auroc {
-        eprintln!("AUROC of S for predictions worse than (0.25 m, 5°): {a:.3}");
+        eprintln!("AUROC of S for predictions worse than (0.25 {u}, 5°): {a:.3}");
+    }
+    for w in &s.warnings {
+        eprintln!("warning: {w}");
     }
     if let Some(u) = &s.uncertainty {
         eprintln!("{}", detection_line(u));

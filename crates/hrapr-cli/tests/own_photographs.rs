@@ -117,11 +117,16 @@ fn distorted_colmap_folder_is_undistorted_for_the_field() {
             name,
             camera_id: 1,
             pose: f.pose,
+            id: images.len() as u32 + 1,
         });
     }
     hrapr_io::colmap::write_model_txt(
         &root.join("sparse/0"),
-        &hrapr_io::colmap::ColmapModel { cameras, images },
+        &hrapr_io::colmap::ColmapModel {
+            cameras,
+            images,
+            points: Vec::new(),
+        },
     )
     .unwrap();
     let info = hrapr()

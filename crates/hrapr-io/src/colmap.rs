@@ -1,9 +1,11 @@
-//! COLMAP sparse models, text (`cameras.txt`, `images.txt`) and binary (`cameras.bin`,
-//! `images.bin`): each registered image's camera and world-to-camera pose. The 3D points are
-//! not read.
+//! COLMAP sparse models, text (`cameras.txt`, `images.txt`, `points3D.txt`) and binary
+//! (`cameras.bin`, `images.bin`, `points3D.bin`): each registered image's camera and
+//! world-to-camera pose, and the 3D points with the images that saw them (what bounds the
+//! scene when there is no depth). A model without a points file has no points.
 //!
 //! `images.txt` holds two lines per image, `IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME` and
-//! its 2D points (possibly an empty line); `#` lines are comments.
+//! its 2D points (possibly an empty line); `points3D.txt` one line per point,
+//! `POINT3D_ID X Y Z R G B ERROR (IMAGE_ID POINT2D_IDX)…`; `#` lines are comments.
 
 use crate::camera_model::{camera_from_model, model_of, MODEL_IDS};
 use crate::parse::{fmt_f64, pose_from_world_to_camera, read_text, world_to_camera_fields, Fields};
@@ -22,6 +24,17 @@ pub struct ColmapImage {
     pub camera_id: u32,
     /// Camera-to-world pose.
     pub pose: Pose,
+    /// The image's id, as the points' tracks name it.
+    pub id: u32,
+}
+
+/// One triangulated point of a model.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ColmapPoint {
+    /// World position.
+    pub position: [f64; 3],
+    /// The ids of the images that saw it, each once, ascending.
+    pub images: Vec<u32>,
 }
 
 /// A sparse model's cameras and images.
@@ -31,6 +44,8 @@ pub struct ColmapModel {
     pub cameras: BTreeMap<u32, Camera>,
     /// Registered images in the file's order.
     pub images: Vec<ColmapImage>,
+    /// The triangulated points (empty without `points3D.txt` / `points3D.bin`).
+    pub points: Vec<ColmapPoint>,
 }
 
 impl ColmapModel {
@@ -58,14 +73,28 @@ pub fn find_model(root: &Path) -> Option<PathBuf> {
 
 /// Reads a model folder, text when `cameras.txt` is there, else binary.
 pub fn read_model(dir: &Path) -> Result<ColmapModel, FormatError> {
-    let (cameras, images) = if dir.join("cameras.txt").is_file() {
+    let (cameras, images, points) = if dir.join("cameras.txt").is_file() {
         let cameras = parse_cameras_txt(&dir.join("cameras.txt"))?;
-        (cameras, parse_images_txt(&dir.join("images.txt"))?)
+        let points = dir.join("points3D.txt");
+        let points = match points.is_file() {
+            true => parse_points_txt(&points)?,
+            false => Vec::new(),
+        };
+        (cameras, parse_images_txt(&dir.join("images.txt"))?, points)
     } else {
         let cameras = read_cameras_bin(&dir.join("cameras.bin"))?;
-        (cameras, read_images_bin(&dir.join("images.bin"))?)
+        let points = dir.join("points3D.bin");
+        let points = match points.is_file() {
+            true => read_points_bin(&points)?,
+            false => Vec::new(),
+        };
+        (cameras, read_images_bin(&dir.join("images.bin"))?, points)
     };
-    let model = ColmapModel { cameras, images };
+    let model = ColmapModel {
+        cameras,
+        images,
+        points,
+    };
     check_cameras(&model, dir)?;
     Ok(model)
 }
@@ -136,7 +165,7 @@ fn parse_images_txt(path: &Path) -> Result<Vec<ColmapImage>, FormatError> {
             ],
             true,
         )?;
-        integer(&f, 0, "IMAGE_ID")?;
+        let id = integer(&f, 0, "IMAGE_ID")?;
         let pose = pose_from_world_to_camera(&f, 1)?;
         let camera_id = integer(&f, 8, "CAMERA_ID")?;
         // A name may hold spaces: everything after CAMERA_ID.
@@ -145,6 +174,7 @@ fn parse_images_txt(path: &Path) -> Result<Vec<ColmapImage>, FormatError> {
             name,
             camera_id,
             pose,
+            id,
         });
         rows.next(); // its POINTS2D line
     }
@@ -235,7 +265,7 @@ fn read_images_bin(path: &Path) -> Result<Vec<ColmapImage>, FormatError> {
     let n = b.u64("the image count")?;
     let mut images = Vec::new();
     for _ in 0..n {
-        b.i32("image_id")?;
+        let id = b.i32("image_id")? as u32;
         let mut q = [0.0; 4];
         for v in &mut q {
             *v = b.f64("qvec")?;
@@ -272,9 +302,73 @@ fn read_images_bin(path: &Path) -> Result<Vec<ColmapImage>, FormatError> {
             name,
             camera_id,
             pose,
+            id,
         });
     }
     Ok(images)
+}
+
+fn parse_points_txt(path: &Path) -> Result<Vec<ColmapPoint>, FormatError> {
+    let text = read_text(path)?;
+    let mut points = Vec::new();
+    for (line, l) in comment_free(&text) {
+        let fields: Vec<&str> = l.split_whitespace().collect();
+        if fields.is_empty() {
+            continue;
+        }
+        let f = Fields { path, line, fields };
+        f.expect(&["POINT3D_ID", "X", "Y", "Z", "R", "G", "B", "ERROR"], true)?;
+        let position = f.numbers(1, ["X", "Y", "Z"])?;
+        let track = &f.fields[8..];
+        if !track.len().is_multiple_of(2) {
+            return Err(
+                f.error("the track has an odd number of fields (IMAGE_ID POINT2D_IDX pairs)")
+            );
+        }
+        let mut images = (0..track.len() / 2)
+            .map(|k| integer(&f, 8 + 2 * k, "IMAGE_ID"))
+            .collect::<Result<Vec<_>, _>>()?;
+        images.sort_unstable();
+        images.dedup();
+        points.push(ColmapPoint { position, images });
+    }
+    Ok(points)
+}
+
+fn read_points_bin(path: &Path) -> Result<Vec<ColmapPoint>, FormatError> {
+    let data = read_bytes(path)?;
+    let mut b = Bytes {
+        path,
+        data: &data,
+        at: 0,
+    };
+    let n = b.u64("the point count")?;
+    let mut points = Vec::new();
+    for _ in 0..n {
+        b.u64("point3D_id")?;
+        let mut position = [0.0; 3];
+        for v in &mut position {
+            *v = b.f64("xyz")?;
+        }
+        b.take(3, "rgb")?;
+        b.take(8, "error")?;
+        let len = b.u64("the track length")?;
+        // Each track element is 8 bytes: a count the file cannot hold is an error, not an
+        // allocation.
+        let len = usize::try_from(len)
+            .ok()
+            .filter(|l| l.checked_mul(8).is_some_and(|s| s <= b.data.len() - b.at))
+            .ok_or_else(|| b.error(format!("a track of {len} elements overruns the file")))?;
+        let mut images = Vec::with_capacity(len);
+        for _ in 0..len {
+            images.push(b.i32("a track's image_id")? as u32);
+            b.i32("a track's point2D_idx")?;
+        }
+        images.sort_unstable();
+        images.dedup();
+        points.push(ColmapPoint { position, images });
+    }
+    Ok(points)
 }
 
 /// Checks that every image's camera exists (the error names the file and the image).
@@ -293,8 +387,9 @@ fn check_cameras(model: &ColmapModel, dir: &Path) -> Result<(), FormatError> {
     Ok(())
 }
 
-/// Writes a text model (`cameras.txt`, `images.txt` with empty point lines, an empty
-/// `points3D.txt`) into `dir`.
+/// Writes a text model into `dir`: `cameras.txt`, `images.txt` and `points3D.txt`. Each
+/// image's 2D points are its points' projections through its camera, so that tracks and 2D
+/// points agree as in a model COLMAP writes.
 pub fn write_model_txt(dir: &Path, model: &ColmapModel) -> Result<(), FormatError> {
     std::fs::create_dir_all(dir).map_err(|e| FormatError::io(dir, e))?;
     crate::atomic::write_atomically(&dir.join("cameras.txt"), |w: &mut dyn Write| {
@@ -308,26 +403,69 @@ pub fn write_model_txt(dir: &Path, model: &ColmapModel) -> Result<(), FormatErro
         }
         Ok(())
     })?;
+    // Per image, (point index, track position): the 2D point's index is its place in the line.
+    let mut seen: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
+    for (p, point) in model.points.iter().enumerate() {
+        for id in &point.images {
+            seen.entry(*id).or_default().push(p);
+        }
+    }
+    let index_in = |image: u32, point: usize| -> usize {
+        seen[&image].iter().position(|q| *q == point).unwrap_or(0)
+    };
     crate::atomic::write_atomically(&dir.join("images.txt"), |w: &mut dyn Write| {
         writeln!(w, "# IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME")?;
         writeln!(w, "# POINTS2D[] as (X, Y, POINT3D_ID)")?;
-        for (i, img) in model.images.iter().enumerate() {
+        for img in &model.images {
             let v: Vec<String> = world_to_camera_fields(&img.pose)
                 .into_iter()
                 .map(fmt_f64)
                 .collect();
             writeln!(
                 w,
-                "{} {} {} {}\n",
-                i + 1,
+                "{} {} {} {}",
+                img.id,
                 v.join(" "),
                 img.camera_id,
                 img.name
             )?;
+            let camera = model.camera_of(img);
+            let points2d: Vec<String> = seen
+                .get(&img.id)
+                .into_iter()
+                .flatten()
+                .map(|&p| {
+                    let [x, y] = project(&camera, &img.pose, model.points[p].position);
+                    format!("{} {} {}", fmt_f64(x), fmt_f64(y), p + 1)
+                })
+                .collect();
+            writeln!(w, "{}", points2d.join(" "))?;
         }
         Ok(())
     })?;
-    crate::atomic::write_atomically(&dir.join("points3D.txt"), |_| Ok(()))
+    crate::atomic::write_atomically(&dir.join("points3D.txt"), |w: &mut dyn Write| {
+        writeln!(
+            w,
+            "# POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)"
+        )?;
+        for (p, point) in model.points.iter().enumerate() {
+            let [x, y, z] = point.position.map(fmt_f64);
+            let track: Vec<String> = point
+                .images
+                .iter()
+                .map(|id| format!("{id} {}", index_in(*id, p)))
+                .collect();
+            writeln!(w, "{} {x} {y} {z} 128 128 128 0 {}", p + 1, track.join(" "))?;
+        }
+        Ok(())
+    })
+}
+
+/// A world point's pixel in an image (pinhole and distortion), wherever it falls.
+fn project(camera: &Camera, pose: &Pose, p: [f64; 3]) -> [f64; 2] {
+    let c = pose.rotation.inverse() * (nalgebra::Point3::from(p) - pose.centre);
+    let (x, y) = camera.project_normalised(c.x / c.z, c.y / c.z);
+    [x, y]
 }
 
 #[cfg(test)]
@@ -368,13 +506,28 @@ mod tests {
                     Point3::new(i as f64, -0.5, 2.0),
                     UnitQuaternion::from_euler_angles(0.1 * i as f64, 0.7, -0.3),
                 ),
+                id: 10 + i,
             })
             .collect();
-        ColmapModel { cameras, images }
+        let points = vec![
+            ColmapPoint {
+                position: [0.5, 0.0, 4.0],
+                images: vec![10, 12],
+            },
+            ColmapPoint {
+                position: [1.0, -0.5, 5.0],
+                images: vec![11],
+            },
+        ];
+        ColmapModel {
+            cameras,
+            images,
+            points,
+        }
     }
 
     #[test]
-    fn text_model_round_trips_with_spaces_and_empty_point_lines() {
+    fn text_model_round_trips_with_spaces_points_and_empty_point_lines() {
         let dir = tempfile::tempdir().unwrap();
         let m = model();
         write_model_txt(dir.path(), &m).unwrap();
@@ -382,9 +535,71 @@ mod tests {
         assert_eq!(back.cameras, m.cameras);
         assert_eq!(back.images.len(), 3);
         for (a, b) in m.images.iter().zip(&back.images) {
-            assert_eq!((&a.name, a.camera_id), (&b.name, b.camera_id));
+            assert_eq!((&a.name, a.camera_id, a.id), (&b.name, b.camera_id, b.id));
             assert!((a.pose.centre - b.pose.centre).norm() < 1e-12);
         }
+        assert_eq!(back.points, m.points);
+        // Image 12 sees point 1 alone; its 2D point is the projection, by hand: the
+        // camera frame's point through fx, cx (no distortion on camera 1).
+        let text = std::fs::read_to_string(dir.path().join("images.txt")).unwrap();
+        let line = text
+            .lines()
+            .skip_while(|l| !l.starts_with("12 "))
+            .nth(1)
+            .unwrap();
+        let f: Vec<f64> = line.split(' ').map(|v| v.parse().unwrap()).collect();
+        let img = &m.images[2];
+        let c = img.pose.rotation.inverse() * (Point3::new(0.5, 0.0, 4.0) - img.pose.centre);
+        assert!((f[0] - (500.0 * c.x / c.z + 321.0)).abs() < 1e-9, "{line}");
+        assert!((f[1] - (505.0 * c.y / c.z + 239.0)).abs() < 1e-9, "{line}");
+        assert_eq!((f.len(), f[2]), (3, 1.0));
+        // Image 11 (the second point's only view) and its track index agree.
+        let points = std::fs::read_to_string(dir.path().join("points3D.txt")).unwrap();
+        assert!(points
+            .lines()
+            .any(|l| l.starts_with("2 1 -0.5 5 ") && l.ends_with(" 11 0")));
+    }
+
+    #[test]
+    fn points_bin_and_bad_points_lines() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("points3D.bin");
+        // Two points; the second seen twice by image 4 (counted once) and by image 2.
+        let mut b = 2u64.to_le_bytes().to_vec();
+        for (id, xyz, track) in [
+            (1u64, [1.0, 2.0, 3.0], vec![(3i32, 0i32), (5, 1)]),
+            (7, [-1.0, 0.5, 9.0], vec![(4, 2), (2, 0), (4, 3)]),
+        ] {
+            b.extend_from_slice(&id.to_le_bytes());
+            push_f64s(&mut b, &xyz);
+            b.extend_from_slice(&[10, 20, 30]);
+            push_f64s(&mut b, &[0.5]);
+            b.extend_from_slice(&(track.len() as u64).to_le_bytes());
+            for (i, k) in track {
+                b.extend_from_slice(&i.to_le_bytes());
+                b.extend_from_slice(&k.to_le_bytes());
+            }
+        }
+        std::fs::write(&p, &b).unwrap();
+        let points = read_points_bin(&p).unwrap();
+        assert_eq!(points[0].images, [3, 5]);
+        assert_eq!(
+            (points[1].position, &points[1].images[..]),
+            ([-1.0, 0.5, 9.0], &[2, 4][..])
+        );
+        // A track length the file cannot hold is an error, not an allocation.
+        let mut huge = b[..8 + 8 + 24 + 3 + 8].to_vec();
+        huge.extend_from_slice(&u64::MAX.to_le_bytes());
+        std::fs::write(&p, &huge).unwrap();
+        let e = read_points_bin(&p).unwrap_err().to_string();
+        assert!(
+            e.contains("points3D.bin") && e.contains("overruns the file"),
+            "{e}"
+        );
+        let t = dir.path().join("points3D.txt");
+        std::fs::write(&t, "# x\n1 0 0 1 0 0 0 0.1 3 0 4\n").unwrap();
+        let e = parse_points_txt(&t).unwrap_err().to_string();
+        assert!(e.ends_with("points3D.txt:2: the track has an odd number of fields (IMAGE_ID POINT2D_IDX pairs)"), "{e}");
     }
 
     fn push_f64s(out: &mut Vec<u8>, v: &[f64]) {

@@ -14,6 +14,7 @@
 //! whose camera differs (lens distortion, another focal length or size) are remapped into it
 //! by [`Dataset::undistorted`].
 
+pub mod extent;
 mod layouts;
 mod undistort;
 
@@ -69,6 +70,9 @@ pub struct DatasetOptions {
     pub intrinsics: Option<[f64; 4]>,
     /// Leave out frames whose image file is missing (else an error names the first).
     pub skip_missing: bool,
+    /// The dataset's scale: its coordinates are multiplied into metres on reading.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scale: Option<Scale>,
 }
 
 impl Default for DatasetOptions {
@@ -78,6 +82,45 @@ impl Default for DatasetOptions {
             holdout_every: 8,
             intrinsics: None,
             skip_missing: false,
+            scale: None,
+        }
+    }
+}
+
+/// How a dataset's units relate to metres (a COLMAP or transforms.json capture has none of its
+/// own).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Scale {
+    /// Metres per unit of the dataset's coordinates.
+    MetresPerUnit(f64),
+    /// Two images whose cameras lie this many metres apart.
+    From {
+        /// One image's name.
+        a: String,
+        /// The other's.
+        b: String,
+        /// The distance between their camera centres, in metres.
+        metres: f64,
+    },
+}
+
+/// What a dataset's coordinates measure.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Units {
+    /// Metres: the layout's own (7-Scenes, Cambridge, kapture, hrapr's scenes) or scaled.
+    Metres,
+    /// A reconstruction's arbitrary units (COLMAP, transforms.json without a scale).
+    Scene,
+}
+
+impl Units {
+    /// The label beside a translation: `m` or `units`.
+    pub fn label(self) -> &'static str {
+        match self {
+            Units::Metres => "m",
+            Units::Scene => "units",
         }
     }
 }
@@ -157,6 +200,14 @@ pub struct Dataset {
     pub test: Vec<DatasetFrame>,
     /// What the reader had to guess (an estimated focal length), for the stage to report.
     pub warnings: Vec<String>,
+    /// The sparse points at least two training images saw (a COLMAP model's `points3D`), in
+    /// world coordinates; empty for layouts without them.
+    pub points: Vec<[f64; 3]>,
+    /// What its coordinates measure.
+    pub units: Units,
+    /// The factor [`DatasetOptions::scale`] multiplied the coordinates by (`None`: read as
+    /// written).
+    pub metres_per_unit: Option<f64>,
 }
 
 /// A metric depth map.
@@ -250,14 +301,75 @@ impl Dataset {
             Some(k) if options.intrinsics.is_none() => k,
             _ => working_camera(read.train.iter().chain(&read.test)),
         };
-        Ok(Self {
+        let native = match layout {
+            Layout::Colmap | Layout::Transforms => Units::Scene,
+            _ => Units::Metres,
+        };
+        let mut ds = Self {
             root: root.to_path_buf(),
             layout,
             intrinsics,
             train: read.train,
             test: read.test,
             warnings: read.warnings,
-        })
+            points: read.points,
+            units: native,
+            metres_per_unit: None,
+        };
+        if let Some(scale) = &options.scale {
+            let s = ds.metres_per_unit_of(scale)?;
+            ds.rescale(s);
+        }
+        Ok(ds)
+    }
+
+    /// The factor a [`Scale`] stands for in this dataset.
+    fn metres_per_unit_of(&self, scale: &Scale) -> Result<f64, FormatError> {
+        let s = match scale {
+            Scale::MetresPerUnit(s) => *s,
+            Scale::From { a, b, metres } => {
+                let centre = |n: &str| {
+                    self.train
+                        .iter()
+                        .chain(&self.test)
+                        .find(|f| f.name == n)
+                        .map(|f| f.pose.centre)
+                        .ok_or_else(|| {
+                            FormatError::file(
+                                &self.root,
+                                format!("the scale's image `{n}` is not in the dataset"),
+                            )
+                        })
+                };
+                let d = (centre(a)? - centre(b)?).norm();
+                if d <= 0.0 {
+                    return Err(FormatError::file(
+                        &self.root,
+                        format!("the scale's images `{a}` and `{b}` share one camera centre"),
+                    ));
+                }
+                metres / d
+            }
+        };
+        if !(s > 0.0 && s.is_finite()) {
+            return Err(FormatError::file(
+                &self.root,
+                format!("the scale must be a positive number of metres per unit, found {s}"),
+            ));
+        }
+        Ok(s)
+    }
+
+    /// Multiplies every camera centre and point by `s` (metres per unit).
+    fn rescale(&mut self, s: f64) {
+        for f in self.train.iter_mut().chain(self.test.iter_mut()) {
+            f.pose.centre.coords *= s;
+        }
+        for p in &mut self.points {
+            *p = p.map(|v| v * s);
+        }
+        self.units = Units::Metres;
+        self.metres_per_unit = Some(s);
     }
 
     /// The frames of a split.

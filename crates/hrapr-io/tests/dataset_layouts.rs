@@ -108,8 +108,10 @@ fn colmap_model(n: usize) -> ColmapModel {
                 name: format!("IMG_{:04}.jpg", (i * 7) % n),
                 camera_id: 1,
                 pose: pose((i * 7) % n),
+                id: i as u32 + 1,
             })
             .collect(),
+        points: Vec::new(),
     }
 }
 

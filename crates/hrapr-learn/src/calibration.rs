@@ -91,7 +91,8 @@ pub fn sequence_of(name: &str) -> &str {
 /// Indices of the training frames of sequence `holdout` (`last`: the last frame's sequence) and
 /// of the others; an error when either is empty. A capture of one sequence (a phone's photos,
 /// a COLMAP folder) has no sequence to spare: `last` then holds out its last quarter of
-/// frames, a stretch of the capture as a sequence would be.
+/// frames, a stretch of the capture as a sequence would be. Names without a folder
+/// (`0001.jpg`, as COLMAP's `images/` holds them) are one sequence.
 ///
 /// ```
 /// use hrapr_learn::calibration::split_holdout;
@@ -101,11 +102,15 @@ pub fn sequence_of(name: &str) -> &str {
 /// assert!(split_holdout(&names, "seq-09").is_err());
 /// let photos = ["images/1.jpg", "images/2.jpg", "images/3.jpg", "images/4.jpg", "images/5.jpg"];
 /// assert_eq!(split_holdout(&photos, "last").unwrap(), (vec![3, 4], vec![0, 1, 2]));
+/// let flat = ["0001.jpg", "0002.jpg", "0003.jpg", "0004.jpg", "0005.jpg"];
+/// assert_eq!(split_holdout(&flat, "last").unwrap(), (vec![3, 4], vec![0, 1, 2]));
 /// ```
 pub fn split_holdout(names: &[&str], holdout: &str) -> Result<(Vec<usize>, Vec<usize>), String> {
-    let one_sequence = names
-        .first()
-        .is_some_and(|f| names.iter().all(|n| sequence_of(n) == sequence_of(f)));
+    let flat = names.iter().all(|n| !n.contains('/'));
+    let one_sequence = flat
+        || names
+            .first()
+            .is_some_and(|f| names.iter().all(|n| sequence_of(n) == sequence_of(f)));
     if holdout == "last" && one_sequence && names.len() >= 2 {
         let held = names.len().div_ceil(4);
         let cut = names.len() - held;

@@ -40,10 +40,10 @@ fn main() -> anyhow::Result<()> {
             None => println!("{:<30} kept nothing", row.label),
         }
     }
-    println!(
-        "γ chosen without test labels: {:.4}",
-        summary.gamma.auto.gamma
-    );
+    match &summary.gamma.auto {
+        Some(g) => println!("γ chosen without test labels: {:.4}", g.gamma),
+        None => println!("γ not calibrated: {}", summary.warnings.join("; ")),
+    }
     println!("report: {}", done.report.display());
     Ok(())
 }

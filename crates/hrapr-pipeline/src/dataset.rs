@@ -46,6 +46,17 @@ pub struct DatasetArgs {
     #[arg(long)]
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub skip_missing: bool,
+    /// Metres per unit of the dataset's coordinates (a COLMAP or transforms.json capture has
+    /// arbitrary units): positions are scaled into metres on reading, and the thresholds,
+    /// tables and report speak of metres.
+    #[arg(long, value_name = "X", conflicts_with = "scale_from")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub metres_per_unit: Option<f64>,
+    /// The scale from two images and the distance between their cameras in metres, e.g.
+    /// `IMG_0001.jpg,IMG_0020.jpg,4.5` (as --metres-per-unit).
+    #[arg(long, value_name = "A,B,DIST", value_parser = parse_scale_from)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scale_from: Option<(String, String, f64)>,
 }
 
 impl Default for DatasetArgs {
@@ -55,8 +66,33 @@ impl Default for DatasetArgs {
             holdout_every: DatasetOptions::default().holdout_every,
             intrinsics: None,
             skip_missing: false,
+            metres_per_unit: None,
+            scale_from: None,
         }
     }
+}
+
+/// `--scale-from A,B,DIST`: two image names and a positive distance in metres.
+fn parse_scale_from(s: &str) -> Result<(String, String, f64), String> {
+    let parts: Vec<&str> = s.rsplitn(2, ',').collect();
+    let [dist, names] = parts[..] else {
+        return Err(
+            "expected A,B,DIST: two image names and their cameras' distance in metres".into(),
+        );
+    };
+    let Some((a, b)) = names.split_once(',') else {
+        return Err(
+            "expected A,B,DIST: two image names and their cameras' distance in metres".into(),
+        );
+    };
+    let d: f64 = dist
+        .trim()
+        .parse()
+        .map_err(|_| format!("the distance `{dist}` is not a number of metres"))?;
+    if !(d > 0.0 && d.is_finite()) {
+        return Err(format!("the distance must be positive, found {d}"));
+    }
+    Ok((a.trim().to_string(), b.trim().to_string(), d))
 }
 
 impl DatasetArgs {
@@ -71,11 +107,21 @@ impl DatasetArgs {
                 )
             })?),
         };
+        let scale = match (&self.metres_per_unit, &self.scale_from) {
+            (Some(s), _) => Some(hrapr_io::dataset::Scale::MetresPerUnit(*s)),
+            (None, Some((a, b, metres))) => Some(hrapr_io::dataset::Scale::From {
+                a: a.clone(),
+                b: b.clone(),
+                metres: *metres,
+            }),
+            (None, None) => None,
+        };
         Ok(DatasetOptions {
             layout: self.layout,
             holdout_every: self.holdout_every,
             intrinsics,
             skip_missing: self.skip_missing,
+            scale,
         })
     }
 }
@@ -204,6 +250,10 @@ pub fn info(root: &Path, options: &DatasetOptions) -> Result<serde_json::Value> 
         "cameras": cameras.iter().take(shown).collect::<Vec<_>>(),
         "working_camera": ds.intrinsics,
         "frames_to_remap": ds.frames_to_remap(),
+        "units": ds.units.label(),
+        "metres_per_unit": ds.metres_per_unit,
+        "points": ds.points.len(),
+        "extent": ds.extent(),
         "warnings": ds.warnings,
     }))
 }

@@ -88,12 +88,39 @@ pub struct FieldTrainArgs {
     /// paint the sky onto density inside the box.
     #[arg(long)]
     pub background: bool,
+    /// Whether the scene reaches beyond the field's box: `on` adds the direction-only
+    /// background (and near-cubic voxels for a long box); `auto` is on when the box comes from
+    /// COLMAP's sparse points, off when depth or the cameras bound it.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub unbounded: Switch,
     /// Seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Retrain when the field exists.
     #[arg(long)]
     pub overwrite: bool,
+}
+
+/// A setting that is on, off, or chosen from the data.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Switch {
+    /// Chosen from the data.
+    Auto,
+    /// On.
+    On,
+    /// Off.
+    Off,
+}
+
+impl Switch {
+    /// `None` for auto.
+    pub fn choice(self) -> Option<bool> {
+        match self {
+            Switch::Auto => None,
+            Switch::On => Some(true),
+            Switch::Off => Some(false),
+        }
+    }
 }
 
 /// `--grid`'s default: as many cells as the field training's default grid (30 × 40) at the
@@ -159,6 +186,7 @@ fn field_train(a: FieldTrainArgs) -> Result<()> {
         depth_band: a.depth_band,
         isotropic: a.isotropic,
         background: a.background,
+        unbounded: a.unbounded.choice(),
         seed: a.seed,
         ..Default::default()
     };
@@ -219,7 +247,29 @@ pub fn train_field(cfg: &FieldTrainConfig, files: &FieldFiles, overwrite: bool) 
         train_secs: fitted.target_secs + fitted.train_secs,
         final_psnr: mean(|r| r.psnr),
         final_feature_l1: mean(|r| r.feature_l1),
+        extent: fitted.extent.clone(),
+        units: ds.units,
     };
+    if let Some(e) = &fitted.extent {
+        tracing::info!(
+            "field box from {} ({} points): {:.2?} – {:.2?} {}, rays {:.2}–{:.2}; {}",
+            serde_json::to_value(e.source)?.as_str().unwrap_or_default(),
+            e.points,
+            e.min,
+            e.max,
+            ds.units.label(),
+            e.near,
+            e.far,
+            match (
+                fitted.field_config.background,
+                fitted.field_config.isotropic
+            ) {
+                (true, true) => "unbounded: a direction-only background, near-cubic voxels",
+                (true, false) => "unbounded: a direction-only background",
+                _ => "bounded",
+            }
+        );
+    }
     save_field(
         &files.out,
         &meta,

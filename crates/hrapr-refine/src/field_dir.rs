@@ -47,6 +47,21 @@ pub struct FieldMeta {
     pub final_psnr: f64,
     /// Mean feature L1 of the last 50 steps' batches.
     pub final_feature_l1: f64,
+    /// The capture's box and depth range as measured from its sparse points or cameras, and
+    /// whether it counted as unbounded (absent when depth bounded the field).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub extent: Option<hrapr_io::dataset::extent::SceneExtent>,
+    /// What the dataset's coordinates measure (`m` or `units`).
+    #[serde(default = "metres", skip_serializing_if = "is_metres")]
+    pub units: hrapr_io::dataset::Units,
+}
+
+fn metres() -> hrapr_io::dataset::Units {
+    hrapr_io::dataset::Units::Metres
+}
+
+fn is_metres(u: &hrapr_io::dataset::Units) -> bool {
+    *u == hrapr_io::dataset::Units::Metres
 }
 
 impl FieldMeta {

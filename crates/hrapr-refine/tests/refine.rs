@@ -470,6 +470,8 @@ fn on_a_fitted_room_the_loss_is_lowest_at_the_truth_and_refinement_moves_towards
         train_secs: 0.0,
         final_psnr: last,
         final_feature_l1: 0.0,
+        extent: fitted.extent.clone(),
+        units: ds.units,
     };
     save_field(
         &dir,

@@ -14,6 +14,8 @@ pub(super) struct Read {
     /// The working camera when the layout fixes it (`scene.json`).
     pub working: Option<Intrinsics>,
     pub warnings: Vec<String>,
+    /// The sparse points seen by at least two training images.
+    pub points: Vec<[f64; 3]>,
 }
 
 const TRANSFORMS: [&str; 4] = [
@@ -135,6 +137,7 @@ fn seven_scenes(root: &Path) -> Result<Read, FormatError> {
         test,
         working: scene,
         warnings: Vec::new(),
+        points: Vec::new(),
     })
 }
 
@@ -202,6 +205,7 @@ fn cambridge(root: &Path) -> Result<Read, FormatError> {
         test,
         working: scene,
         warnings,
+        points: Vec::new(),
     })
 }
 
@@ -305,12 +309,35 @@ fn colmap(root: &Path, options: &DatasetOptions) -> Result<Read, FormatError> {
         })
         .collect();
     let (train, test) = split_by_lists_or_holdout(root, frames, options.holdout_every)?;
+    let points = points_seen_in_training(&model, &train);
     Ok(Read {
         train,
         test,
         working: None,
         warnings: Vec::new(),
+        points,
     })
+}
+
+/// The model's points that at least two training images saw: the test images' observations
+/// never shape what the stages learn from.
+fn points_seen_in_training(
+    model: &crate::colmap::ColmapModel,
+    train: &[DatasetFrame],
+) -> Vec<[f64; 3]> {
+    let names: std::collections::HashSet<&str> = train.iter().map(|f| f.name.as_str()).collect();
+    let training: std::collections::HashSet<u32> = model
+        .images
+        .iter()
+        .filter(|i| names.contains(i.name.as_str()))
+        .map(|i| i.id)
+        .collect();
+    model
+        .points
+        .iter()
+        .filter(|p| p.images.iter().filter(|i| training.contains(i)).count() >= 2)
+        .map(|p| p.position)
+        .collect()
 }
 
 fn transforms(root: &Path, options: &DatasetOptions) -> Result<Read, FormatError> {
@@ -361,6 +388,7 @@ fn transforms(root: &Path, options: &DatasetOptions) -> Result<Read, FormatError
         test,
         working: None,
         warnings: Vec::new(),
+        points: Vec::new(),
     })
 }
 
@@ -393,5 +421,6 @@ fn kapture(root: &Path, options: &DatasetOptions) -> Result<Read, FormatError> {
         test,
         working: None,
         warnings: Vec::new(),
+        points: Vec::new(),
     })
 }

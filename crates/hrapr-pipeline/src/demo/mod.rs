@@ -601,7 +601,11 @@ impl SceneStages<'_> {
             "feature database of the training images, and similarity scores S",
         );
         let simi = self.score(plan, ow)?;
-        let gamma_auto = calibrate(d, &model, plan, self.dataset_label, ow)?;
+        let mut warnings = Warnings::default();
+        for w in &ds.warnings {
+            warnings.push(format!("{}: {w}", ds.root.display()));
+        }
+        let gamma_auto = calibrate(d, &model, plan, self.dataset_label, (ow, &mut warnings))?;
 
         stage(
             first + 1,
@@ -624,7 +628,11 @@ impl SceneStages<'_> {
             self.apr_kind,
             plan,
             REFINE_STEPS,
-            gamma_auto,
+            (
+                gamma_auto,
+                warnings.into_vec(),
+                summary::UnitsReport::of(ds),
+            ),
         )?;
         stage(first + 7 + fb, total, "report");
         report::write(
@@ -799,16 +807,29 @@ pub enum DemoOutcome {
     Scenes(Box<MultiSceneSummary>),
 }
 
+/// Fewer held-out calibration queries than this choose no γ: the demo keeps the plan's.
+pub const MIN_CALIBRATION_QUERIES: usize = 8;
+
 /// γ without test labels: the calibration model's held-out training sequence scored against a
 /// database of its embeddings of the other sequences, and γ chosen on it by `hrapr gamma`'s rule.
+/// `None`, with a warning, when there are too few held-out queries or no γ separates them.
 fn calibrate(
     d: &DemoPaths,
     model: &Path,
     plan: &DemoPlan,
     scene: &str,
-    ow: bool,
-) -> Result<GammaChoice> {
+    (ow, warnings): (bool, &mut Warnings),
+) -> Result<Option<GammaChoice>> {
     let cal = CalibrationDir::of(model);
+    let held = hrapr_io::pose_file::read_pose_file(&cal.holdout_gt())?.len();
+    if held < MIN_CALIBRATION_QUERIES {
+        warnings.push(format!(
+            "γ is not calibrated: {held} held-out training images are too few (at least \
+             {MIN_CALIBRATION_QUERIES}); the plan's γ = {} is used",
+            plan.gamma
+        ));
+        return Ok(None);
+    }
     let cal_db = d.calibration_db();
     let db_settings = db::FilesDbSettings {
         dtype: hrapr_uncertainty::EmbeddingDtype::F32,
@@ -838,8 +859,32 @@ fn calibrate(
         predictions: cal.holdout_predictions(),
         similarity: cal_simi,
     };
-    gamma::write_choice(&files, &out, ow)?;
-    gamma::read_choice(&out)
+    if let Err(e) = gamma::write_choice(&files, &out, ow) {
+        warnings.push(format!(
+            "γ is not calibrated ({e:#}); the plan's γ = {} is used",
+            plan.gamma
+        ));
+        return Ok(None);
+    }
+    gamma::read_choice(&out).map(Some)
+}
+
+/// What a run had to decide for itself because its data fell short: each said once in the
+/// terminal as it happens, and kept for `summary.json`'s `warnings`.
+#[derive(Debug, Default, Clone)]
+pub struct Warnings(Vec<String>);
+
+impl Warnings {
+    /// Logs `w` and keeps it.
+    pub fn push(&mut self, w: String) {
+        tracing::warn!("{w}");
+        self.0.push(w);
+    }
+
+    /// The warnings so far.
+    pub fn into_vec(self) -> Vec<String> {
+        self.0
+    }
 }
 
 fn write_split(frames: &[hrapr_io::dataset::DatasetFrame], out: &Path) -> Result<()> {

@@ -89,6 +89,8 @@ pub fn write(
         "strip": strip(root, ds, plan)?,
         "matches": matches_context(root, ds)?,
         "field_curves": std::fs::read_to_string(paths(root).field().join("curves.svg")).ok(),
+        "unit": summary.units.translation,
+        "warnings": summary.warnings,
     });
     let page = hrapr_eval::page::render("demo.html", TEMPLATE, context)?;
     hrapr_io::atomic::write_bytes_atomically(&paths(root).report(), page)?;
@@ -440,10 +442,11 @@ fn gamma_context(g: &super::summary::GammaComparison) -> serde_json::Value {
         .collect();
     serde_json::json!({
         "rule": g.rule,
-        "count": g.auto.count,
-        "gamma": format!("{:.4}", g.auto.gamma),
-        "retained": format!("{:.1}", 100.0 * g.auto.retained),
-        "youden_j": format!("{:.3}", g.auto.youden_j),
+        "calibrated": g.auto.is_some(),
+        "count": g.auto.as_ref().map(|a| a.count),
+        "gamma": g.auto.as_ref().map(|a| format!("{:.4}", a.gamma)),
+        "retained": g.auto.as_ref().map(|a| format!("{:.1}", 100.0 * a.retained)),
+        "youden_j": g.auto.as_ref().map(|a| format!("{:.3}", a.youden_j)),
         "rows": rows,
     })
 }
@@ -505,7 +508,9 @@ fn strip(root: &Path, ds: &Dataset, plan: &DemoPlan) -> Result<Vec<serde_json::V
             "colour": format!("{},{},{}", c.0, c.1, c.2),
             "score": format!("{score:.3}"),
             "reliable": *score >= plan.gamma,
-            "error": err.map(|e| format!("{:.2} m / {:.1}°", e.translation_m, e.rotation_deg)).unwrap_or_default(),
+            "error": err
+                .map(|e| format!("{:.2} {} / {:.1}°", e.translation_m, ds.units.label(), e.rotation_deg))
+                .unwrap_or_default(),
             "name": name,
             "best": best,
         }));

@@ -10,7 +10,7 @@ use crate::refine::RefineRecord;
 use crate::refine_dir::{LiveRun, RefineDir};
 use anyhow::{Context, Result};
 use hrapr_eval::auroc::auroc;
-use hrapr_eval::gamma::{choose_gamma, GammaChoice};
+use hrapr_eval::gamma::{choose_gamma, GammaChoice, GammaRule};
 use hrapr_eval::iterations::{curves, GroupCurve};
 use hrapr_eval::metrics::Metrics;
 use hrapr_eval::scene::AlignedScene;
@@ -77,6 +77,30 @@ pub struct DemoSummary {
     pub timing: Timing,
     /// The plan.
     pub plan: DemoPlan,
+    /// What the dataset's translations measure: `m`, or `units` for a reconstruction without
+    /// a scale (then every `_m` figure is in its units).
+    pub units: UnitsReport,
+    /// What the run decided for itself because the data fell short (also logged as it ran).
+    pub warnings: Vec<String>,
+}
+
+/// The units of a demo's translations.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct UnitsReport {
+    /// `m` or `units`.
+    pub translation: &'static str,
+    /// The scale applied on reading (`--metres-per-unit`, `--scale-from`).
+    pub metres_per_unit: Option<f64>,
+}
+
+impl UnitsReport {
+    /// A dataset's units.
+    pub fn of(ds: &hrapr_io::dataset::Dataset) -> Self {
+        Self {
+            translation: ds.units.label(),
+            metres_per_unit: ds.metres_per_unit,
+        }
+    }
 }
 
 /// The retrieval fallback's rows: queries with S < γ start from the pose of the training image
@@ -291,8 +315,9 @@ pub struct Timing {
 pub struct GammaComparison {
     /// The rule of `auto` and `hindsight`.
     pub rule: String,
-    /// Chosen on the calibration model's held-out training sequence.
-    pub auto: GammaChoice,
+    /// Chosen on the calibration model's held-out training sequence; `None` (and a warning)
+    /// when there were too few held-out images or no γ separated them.
+    pub auto: Option<GammaChoice>,
     /// The same rule on the test queries' own errors (not available in practice).
     pub hindsight: Option<GammaChoice>,
     /// One row per γ: `auto`, `hindsight`, `plan`.
@@ -326,7 +351,7 @@ pub(crate) fn evaluate(
     apr: AprKind,
     plan: &DemoPlan,
     steps: &[usize],
-    gamma_auto: GammaChoice,
+    (gamma_auto, warnings, units): (Option<GammaChoice>, Vec<String>, UnitsReport),
 ) -> Result<Evaluation> {
     let rdir = d.refine();
     let args = refined_eval_files(d, steps)?;
@@ -410,6 +435,8 @@ pub(crate) fn evaluate(
             escalate: esc_json,
         },
         plan: plan.clone(),
+        units,
+        warnings,
     };
     write_json(&d.summary(), &summary)?;
     Ok(Evaluation {
@@ -557,12 +584,12 @@ fn gamma_comparison(
     scene: &AlignedScene,
     schedule: Hierarchical,
     hindsight: Option<GammaChoice>,
-    gamma_auto: GammaChoice,
+    gamma_auto: Option<GammaChoice>,
     plan: &DemoPlan,
 ) -> Result<GammaComparison> {
     let mut rows = Vec::new();
     for (label, g) in [
-        ("auto", Some(gamma_auto.gamma)),
+        ("auto", gamma_auto.as_ref().map(|a| a.gamma)),
         ("hindsight", hindsight.map(|h| h.gamma)),
         ("plan", Some(plan.gamma)),
     ] {
@@ -579,7 +606,7 @@ fn gamma_comparison(
         });
     }
     Ok(GammaComparison {
-        rule: gamma_auto.rule.describe().into(),
+        rule: GammaRule::Youden.describe().into(),
         auto: gamma_auto,
         hindsight,
         rows,

@@ -14,6 +14,7 @@ use std::time::Instant;
 
 use burn::tensor::{Device, Tensor};
 use hrapr_geometry::Pose;
+use hrapr_io::dataset::extent::{extent_of, SceneExtent, ELONGATED};
 use hrapr_io::dataset::{load_depth, load_rgb, Dataset, DatasetFrame};
 use hrapr_io::rows::RowFile;
 use image::imageops::FilterType;
@@ -93,6 +94,13 @@ pub struct FieldTrainConfig {
     /// with sky.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub background: bool,
+    /// Whether the scene reaches beyond the box: on, the field gets the direction-only
+    /// background, and near-cubic voxels when the box is long
+    /// ([`hrapr_io::dataset::extent::ELONGATED`]). `None`: from the capture — on when the box
+    /// comes from sparse points ([`SceneExtent::unbounded`]), off when depth or the cameras
+    /// bound it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub unbounded: Option<bool>,
 }
 
 fn default_true() -> bool {
@@ -120,6 +128,7 @@ impl Default for FieldTrainConfig {
             depth_band: 0.0,
             isotropic: false,
             background: false,
+            unbounded: None,
         }
     }
 }
@@ -321,6 +330,8 @@ pub struct FittedField {
     pub target_secs: f64,
     /// Seconds spent optimising.
     pub train_secs: f64,
+    /// The box and depth range as measured without depth (`None` when depth bounded it).
+    pub extent: Option<SceneExtent>,
 }
 
 fn grid_depth(depth: &hrapr_io::dataset::DepthMap, h: usize, w: usize) -> Vec<f32> {
@@ -403,20 +414,32 @@ pub(crate) fn fit_field_with(
     g.pca = Some(pca.clone());
     let target_secs = t0.elapsed().as_secs_f64();
 
-    // 2. Bounds and depth range.
-    let (bounds_min, bounds_max, far) = scene_bounds(frames, &targets, &dirs_cam)?;
+    // 2. Bounds and depth range: from depth when the targets have it, else from the
+    // capture's sparse points or cameras.
+    let (extent, bounds_min, bounds_max, near, far) = if targets.has_depth {
+        let (lo, hi, far) = depth_bounds(frames, &targets, &dirs_cam)?;
+        (None, lo, hi, (far * 0.01).max(0.05), far)
+    } else {
+        let e = extent_of(frames, &dataset.points).expect("training frames checked above");
+        let (lo, hi, near, far) = (e.min, e.max, e.near, e.far);
+        (Some(e), lo, hi, near, far)
+    };
+    let unbounded = cfg
+        .unbounded
+        .unwrap_or(extent.as_ref().is_some_and(|e| e.unbounded));
+    let elongated = extent.as_ref().is_some_and(|e| e.elongation > ELONGATED);
     let field_config = FieldConfig {
         resolutions: cfg.resolutions.clone(),
         feature_dim: cfg.feature_dim,
         bounds_min,
         bounds_max,
-        isotropic: cfg.isotropic,
-        background: cfg.background,
+        isotropic: cfg.isotropic || (unbounded && elongated),
+        background: cfg.background || unbounded,
     };
     let render = RenderConfig {
         height: cfg.height,
         width: cfg.width,
-        near: (far * 0.01).max(0.05),
+        near,
         far,
         samples: cfg.samples,
     };
@@ -449,14 +472,14 @@ pub(crate) fn fit_field_with(
         history,
         target_secs,
         train_secs,
+        extent,
     })
 }
 
-/// The box that holds the training cameras and (with depth) the surfaces they see, and the
-/// far plane: from depth, the 99.5th percentile with a margin; without, twice the cameras'
-/// span.
+/// The box that holds the training cameras and the surfaces their depth sees, and the far
+/// plane: the 0.2–99.8 % box with a 0.3 margin, far at 1.15 × the 99.5th depth percentile.
 #[allow(clippy::needless_range_loop)] // x, y, z of several arrays at once
-fn scene_bounds(
+fn depth_bounds(
     frames: &[DatasetFrame],
     targets: &Targets,
     dirs_cam: &[[f64; 3]],
@@ -468,28 +491,24 @@ fn scene_bounds(
         for k in 0..3 {
             pts[k].push(f.pose.centre[k]);
         }
-        if targets.has_depth {
-            let t = targets.image(i)?;
-            let depth = t.chunks_exact(width).map(|row| row[width - 1]);
-            for (p, z) in depth.enumerate().step_by(7) {
-                if z > 0.0 {
-                    let d = world_dir(&f.pose, dirs_cam[p]);
-                    for k in 0..3 {
-                        pts[k].push(f.pose.centre[k] + z as f64 * d[k]);
-                    }
-                    depths.push(z as f64);
+        let t = targets.image(i)?;
+        let depth = t.chunks_exact(width).map(|row| row[width - 1]);
+        for (p, z) in depth.enumerate().step_by(7) {
+            if z > 0.0 {
+                let d = world_dir(&f.pose, dirs_cam[p]);
+                for k in 0..3 {
+                    pts[k].push(f.pose.centre[k] + z as f64 * d[k]);
                 }
+                depths.push(z as f64);
             }
         }
     }
-    let (far, margin) = if targets.has_depth {
-        (percentile(&mut depths, 0.995) * 1.15, 0.3)
-    } else {
-        let span = (0..3)
-            .map(|k| percentile(&mut pts[k].clone(), 1.0) - percentile(&mut pts[k].clone(), 0.0))
-            .fold(0.0, f64::max);
-        (span.max(1.0) * 2.0, span.max(1.0))
-    };
+    if depths.is_empty() {
+        return Err(RefineError::Input(
+            "the training images' depth maps hold no valid reading".into(),
+        ));
+    }
+    let (far, margin) = (percentile(&mut depths, 0.995) * 1.15, 0.3);
     let mut bounds_min = [0.0; 3];
     let mut bounds_max = [0.0; 3];
     for k in 0..3 {
