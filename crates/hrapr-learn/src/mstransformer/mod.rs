@@ -22,6 +22,7 @@
 
 mod dropout;
 pub mod model;
+mod predictions;
 pub mod tract;
 pub mod train;
 mod transformer;

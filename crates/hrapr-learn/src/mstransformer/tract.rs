@@ -14,7 +14,7 @@ use hrapr_onnx::graph::GraphBuilder;
 use hrapr_onnx::OnnxModel;
 use indicatif::ProgressBar;
 
-use super::model::MsPredictions;
+use super::predictions::MsPredictions;
 use super::{argmax, Heads, MsTransformer, MsTransformerConfig};
 use crate::data::ImageTransform;
 use crate::efficientnet::{REDUCTION_3_BLOCKS, REDUCTION_4_BLOCKS};
