@@ -315,6 +315,7 @@ pub fn run(a: DemoArgs) -> Result<DemoRun> {
             "--dataset runs the built-in PoseNet or DFNet on one scene; --apr mstransformer runs on the generated indoor scenes"
         );
         let ds = crate::dataset::open_checked(root, &a.read.options()?)?;
+        check_capture(&ds)?;
         plan = plan.on_dataset(root.clone(), a.read.clone(), &ds);
         if let Some(grid) = a.grid {
             plan = plan.with_grid(grid);
@@ -605,6 +606,7 @@ impl SceneStages<'_> {
         for w in &ds.warnings {
             warnings.push(format!("{}: {w}", ds.root.display()));
         }
+        capture_warnings(ds, &mut warnings);
         let gamma_auto = calibrate(d, &model, plan, self.dataset_label, (ow, &mut warnings))?;
 
         stage(
@@ -805,6 +807,41 @@ pub enum DemoOutcome {
     Room(Box<DemoSummary>),
     /// The indoor scenes with MS-Transformer.
     Scenes(Box<MultiSceneSummary>),
+}
+
+/// Fewer training images than this get a warning: the field, the map and E learn from few
+/// views.
+pub const FEW_TRAINING_IMAGES: usize = 10;
+
+/// What no run can do without: two training images (one to train on, one to hold out for
+/// γ) and a test image. Checked before any work.
+fn check_capture(ds: &Dataset) -> Result<()> {
+    anyhow::ensure!(
+        ds.train.len() >= 2 && !ds.test.is_empty(),
+        "{}: {} training and {} test images; the demo needs at least 2 training images and 1 \
+         test image (--holdout-every N, or test.txt naming the test images)",
+        ds.root.display(),
+        ds.train.len(),
+        ds.test.len()
+    );
+    Ok(())
+}
+
+/// The warnings a small capture gets before its stages run.
+fn capture_warnings(ds: &Dataset, warnings: &mut Warnings) {
+    let n = ds.train.len();
+    if n < FEW_TRAINING_IMAGES {
+        warnings.push(format!(
+            "{n} training images (fewer than {FEW_TRAINING_IMAGES}): E, the field and the map \
+             learn from few views, and queries away from them refine poorly"
+        ));
+    }
+    if ds.test.len() < 2 {
+        warnings.push(format!(
+            "{} test image: S's AUROC, the detector lines and γ's hindsight row are undefined",
+            ds.test.len()
+        ));
+    }
 }
 
 /// Fewer held-out calibration queries than this choose no γ: the demo keeps the plan's.
