@@ -331,7 +331,7 @@ impl DemoPlan {
             dfnet: DfnetRecipe::street(),
             // The street's APRs are off by 2–5 m along the repeated facades, beyond the
             // refiner's reach, where their most similar training image is within about 1 m
-            // and 3° (docs/results.md, "The retrieval fallback").
+            // and 3° (docs/results.md, "The street").
             fallback: true,
             ..self
         }
