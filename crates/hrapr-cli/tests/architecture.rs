@@ -73,3 +73,29 @@ fn architecture_lists_the_manifests_dependencies_in_flow_order() {
         }
     }
 }
+
+/// The crates whose flags have not moved into hrapr-cli yet (issue 46): the list only shrinks.
+const CLAP_NOT_YET_MOVED: [&str; 2] = ["hrapr-pipeline", "hrapr-serve"];
+
+/// Flags are the binary's: `clap` is a dependency of hrapr-cli and of the crates still listed
+/// in [`CLAP_NOT_YET_MOVED`], of no other manifest (the libraries know nothing of flags).
+#[test]
+fn clap_is_the_binarys() {
+    let mut with_clap = BTreeSet::new();
+    let mut manifests: Vec<_> = std::fs::read_dir(root().join("crates"))
+        .unwrap()
+        .map(|e| e.unwrap().path().join("Cargo.toml"))
+        .filter(|p| p.is_file())
+        .collect();
+    manifests.push(root().join("python/Cargo.toml"));
+    for m in &manifests {
+        let text = std::fs::read_to_string(m).unwrap();
+        let (name, _) = manifest_deps(m);
+        if text.lines().any(|l| l.trim_start().starts_with("clap")) {
+            with_clap.insert(name);
+        }
+    }
+    let mut allowed: BTreeSet<String> = CLAP_NOT_YET_MOVED.iter().map(|s| s.to_string()).collect();
+    allowed.insert("hrapr-cli".into());
+    assert_eq!(with_clap, allowed, "the manifests that depend on clap");
+}

@@ -26,13 +26,10 @@ use image::RgbImage;
 use std::path::{Path, PathBuf};
 
 /// A dataset layout.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Layout {
     /// Microsoft 7Scenes.
-    #[value(name = "7scenes")]
     #[serde(rename = "7scenes")]
     SevenScenes,
     /// Cambridge Landmarks.
@@ -46,6 +43,15 @@ pub enum Layout {
 }
 
 impl Layout {
+    /// Every layout.
+    pub const ALL: [Layout; 5] = [
+        Layout::SevenScenes,
+        Layout::Cambridge,
+        Layout::Colmap,
+        Layout::Transforms,
+        Layout::Kapture,
+    ];
+
     /// The layout's name as `--layout` spells it.
     pub fn name(self) -> &'static str {
         match self {

@@ -12,10 +12,9 @@
 //! let (back, confidence) = read_poses(PoseFormat::Nefes, &out).unwrap();
 //! assert_eq!((back.len(), confidence), (1, None));
 //! assert_eq!("nefes".parse::<PoseFormat>().unwrap(), PoseFormat::Nefes);
-//! // The names are clap's: `--to sfm-pgt` and `"sfm-pgt".parse()` agree.
+//! // Names and parsing agree: `"sfm-pgt".parse()` is `PoseFormat::SfmPgt`.
 //! for f in PoseFormat::ALL {
-//!     let clap_name = clap::ValueEnum::to_possible_value(&f).unwrap();
-//!     assert_eq!(clap_name.get_name(), f.name());
+//!     assert_eq!(f.name().parse::<PoseFormat>().unwrap(), f);
 //! }
 //! ```
 
@@ -24,7 +23,7 @@ use crate::{FormatError, PoseList, SimilarityList};
 use std::path::Path;
 
 /// A pose file format.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum PoseFormat {
     /// HR-APR `name x y z qw qx qy qz` (centre, camera-to-world).

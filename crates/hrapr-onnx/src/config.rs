@@ -1,7 +1,7 @@
 //! How images enter the graph and which of its outputs mean what.
 
 /// Pixel normalisation before the graph.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Normalize {
     /// `(pixel / 255 − mean) / std` per channel with ImageNet's mean (0.485, 0.456, 0.406) and
@@ -13,7 +13,7 @@ pub enum Normalize {
 }
 
 /// What the rotation output holds.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum RotationFormat {
     /// A quaternion `w x y z` of the camera-to-world rotation (normalised here), 4 values; or 7

@@ -13,6 +13,10 @@ use hrapr_io::PoseList;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
+fn formats() -> impl clap::builder::TypedValueParser<Value = PoseFormat> {
+    crate::arg_enums::parser::<crate::arg_enums::FormatFlag, PoseFormat>()
+}
+
 /// Arguments of `hrapr convert`.
 #[derive(Args, Debug, serde::Serialize)]
 pub struct ConvertArgs {
@@ -20,10 +24,10 @@ pub struct ConvertArgs {
     #[arg(long)]
     pub input: PathBuf,
     /// Its format.
-    #[arg(long, value_enum, default_value = "hrapr")]
+    #[arg(long, default_value = "hrapr", value_parser = formats())]
     pub from: PoseFormat,
     /// Output format.
-    #[arg(long, value_enum)]
+    #[arg(long, value_parser = formats())]
     pub to: PoseFormat,
     /// Output file (a folder for dsac and kapture, a .zip for mapfree).
     #[arg(long)]

@@ -29,7 +29,7 @@ impl From<SplitArg> for DatasetSplit {
 #[derive(Args, Debug, Clone, PartialEq, serde::Serialize)]
 pub struct DatasetArgs {
     /// The dataset's layout [default: detected from its files].
-    #[arg(long, value_enum)]
+    #[arg(long, value_parser = crate::arg_enums::parser::<crate::arg_enums::LayoutFlag, Layout>())]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub layout: Option<Layout>,
     /// Without a split in the folder (COLMAP, a single transforms.json, kapture without

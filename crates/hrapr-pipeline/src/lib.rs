@@ -18,6 +18,7 @@
 #![deny(missing_docs)]
 
 pub mod apr_args;
+pub mod arg_enums;
 pub mod convert;
 pub mod dataset;
 pub mod db;

@@ -19,7 +19,7 @@ pub struct OnnxArgs {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub input_size: Option<(u32, u32)>,
     /// Pixel normalisation: imagenet (torchvision's mean/std after /255) or unit (pixel / 255).
-    #[arg(long, value_enum, requires = "onnx")]
+    #[arg(long, requires = "onnx", value_parser = crate::arg_enums::parser::<crate::arg_enums::NormalizeFlag, Normalize>())]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub normalize: Option<Normalize>,
     /// The output holding the position (default: the first).
@@ -33,7 +33,7 @@ pub struct OnnxArgs {
     pub rotation_output: Option<String>,
     /// quaternion (w x y z, camera-to-world), matrix (3 × 4 camera-to-world, row-major) or
     /// matrix-opengl (the same in NeRF's camera axes, as DFNet regresses it).
-    #[arg(long, value_enum, requires = "onnx")]
+    #[arg(long, requires = "onnx", value_parser = crate::arg_enums::parser::<crate::arg_enums::RotationFormatFlag, RotationFormat>())]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub rotation_format: Option<RotationFormat>,
     /// The output holding the embedding (needed by extract, and by predict --embeddings).
