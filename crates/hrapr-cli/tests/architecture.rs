@@ -26,6 +26,17 @@ fn manifest_deps(path: &Path) -> (String, BTreeSet<String>) {
     (name.expect("a package name"), deps)
 }
 
+/// Every workspace crate's manifest and `python/`'s.
+fn manifests() -> Vec<std::path::PathBuf> {
+    let mut manifests: Vec<_> = std::fs::read_dir(root().join("crates"))
+        .unwrap()
+        .map(|e| e.unwrap().path().join("Cargo.toml"))
+        .filter(|p| p.is_file())
+        .collect();
+    manifests.push(root().join("python/Cargo.toml"));
+    manifests
+}
+
 /// `crate → dependencies` in the order ARCHITECTURE.md lists them.
 fn documented() -> Vec<(String, BTreeSet<String>)> {
     let text = std::fs::read_to_string(root().join("docs/ARCHITECTURE.md")).unwrap();
@@ -55,12 +66,7 @@ fn documented() -> Vec<(String, BTreeSet<String>)> {
 
 #[test]
 fn architecture_lists_the_manifests_dependencies_in_flow_order() {
-    let mut manifests: Vec<_> = std::fs::read_dir(root().join("crates"))
-        .unwrap()
-        .map(|e| e.unwrap().path().join("Cargo.toml"))
-        .filter(|p| p.is_file())
-        .collect();
-    manifests.push(root().join("python/Cargo.toml"));
+    let manifests = manifests();
     let actual: BTreeMap<String, BTreeSet<String>> =
         manifests.iter().map(|p| manifest_deps(p)).collect();
     let listed = documented();
@@ -82,12 +88,7 @@ const CLAP_NOT_YET_MOVED: [&str; 2] = ["hrapr-pipeline", "hrapr-serve"];
 #[test]
 fn clap_is_the_binarys() {
     let mut with_clap = BTreeSet::new();
-    let mut manifests: Vec<_> = std::fs::read_dir(root().join("crates"))
-        .unwrap()
-        .map(|e| e.unwrap().path().join("Cargo.toml"))
-        .filter(|p| p.is_file())
-        .collect();
-    manifests.push(root().join("python/Cargo.toml"));
+    let manifests = manifests();
     for m in &manifests {
         let text = std::fs::read_to_string(m).unwrap();
         let (name, _) = manifest_deps(m);
