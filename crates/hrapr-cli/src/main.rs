@@ -91,7 +91,7 @@ fn main() -> std::process::ExitCode {
         .init();
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Demo(a) => cmd::demo::run(a).map(|r| print::demo(&r)),
+        Command::Demo(a) => cmd::demo::run(&a.into()).map(|r| print::demo(&r)),
         Command::Eval(a) => cmd::eval::run(a).map(|out| print!("{out}")),
         Command::Reproduce(a) => cmd::reproduce::run(a).map(|out| print!("{out}")),
         Command::Report(a) => cmd::report::run(a),

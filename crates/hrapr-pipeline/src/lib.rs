@@ -4,13 +4,15 @@
 //!
 //! Every stage reads and writes files, and reuses its finished outputs only when the record
 //! written beside them ([`util::Record`]: the stage, its settings, hrapr's version and a
-//! fingerprint of every input file) matches the run asked for; `overwrite` redoes. Each stage's
-//! settings are one struct that the `hrapr` command line parses its flags into (they derive
-//! `clap::Args`) and that library users fill directly:
+//! fingerprint of every input file) matches the run asked for; `overwrite` redoes. A stage is a
+//! library call on its settings and files (`refine(RefineSettings, RefineFiles)`,
+//! `train_field(FieldTrainConfig, FieldFiles)`, `demo::run(DemoSettings)`, …); the flag
+//! structs (`*Args`, deriving `clap::Args`) still live beside some of them until they move into
+//! hrapr-cli (issue 46):
 //!
 //! ```no_run
-//! use hrapr_pipeline::demo::{run, DemoArgs};
-//! run(DemoArgs { out: "results/demo".into(), quick: true, overwrite: false, gpu: false, grid: None, samples: None, apr: Default::default(), scene: "room".into(), fallback: false, dataset: None, read: Default::default(), train_seed: 0, train_frames: None, test_frames: None, epochs: None }).unwrap();
+//! use hrapr_pipeline::demo::{run, DemoSettings};
+//! run(&DemoSettings { quick: true, ..Default::default() }).unwrap();
 //! ```
 //!
 //! This is the application layer: its functions return `anyhow` errors that carry the file and

@@ -26,6 +26,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use hrapr_eval::gamma::GammaChoice;
 use hrapr_io::dataset::Dataset;
+use hrapr_synth::scene::SceneKind;
 use hrapr_io::pose_file::write_pose_file;
 use hrapr_learn::calibration::CalibrationDir;
 use std::path::{Path, PathBuf};
@@ -96,7 +97,101 @@ pub struct DemoArgs {
     pub epochs: Option<usize>,
 }
 
-impl DemoArgs {
+/// What a demo runs: the plan of its APR and scene, with the caller's changes. The one place
+/// the demo's defaults are written; `hrapr demo`'s flags build it.
+///
+/// ```no_run
+/// use hrapr_pipeline::demo::{run, DemoSettings};
+/// let done = run(&DemoSettings { quick: true, ..Default::default() }).unwrap();
+/// println!("{}", done.report.display());
+/// ```
+#[derive(Debug, Clone, PartialEq)]
+pub struct DemoSettings {
+    /// Output folder.
+    pub out: PathBuf,
+    /// The quick plan: a smaller scene, smaller images, shorter training.
+    pub quick: bool,
+    /// Redo every stage.
+    pub overwrite: bool,
+    /// Run the networks on GPU 0 (needs the cuda feature).
+    pub gpu: bool,
+    /// Render grid (rows, columns) in place of the plan's.
+    pub grid: Option<(usize, usize)>,
+    /// Samples a ray in place of the plan's.
+    pub samples: Option<usize>,
+    /// The APR.
+    pub apr: AprKind,
+    /// The generated scene of the PoseNet's or DFNet's demo: the room or the street.
+    pub scene: SceneKind,
+    /// The retrieval fallback indoors too (the street's plan always runs it).
+    pub fallback: bool,
+    /// A user's dataset in place of the generated scene, and how to read it.
+    pub dataset: Option<(PathBuf, crate::dataset::DatasetArgs)>,
+    /// Seed of the learned stages.
+    pub train_seed: u64,
+    /// Training frames of each generated scene in place of the plan's.
+    pub train_frames: Option<usize>,
+    /// Test frames of each generated scene in place of the plan's.
+    pub test_frames: Option<usize>,
+    /// Epochs of the networks' training in place of the plan's.
+    pub epochs: Option<usize>,
+}
+
+impl Default for DemoSettings {
+    fn default() -> Self {
+        Self {
+            out: PathBuf::from("results/demo"),
+            quick: false,
+            overwrite: false,
+            gpu: false,
+            grid: None,
+            samples: None,
+            apr: AprKind::Posenet,
+            scene: SceneKind::Room,
+            fallback: false,
+            dataset: None,
+            train_seed: 0,
+            train_frames: None,
+            test_frames: None,
+            epochs: None,
+        }
+    }
+}
+
+impl DemoSettings {
+    /// Checks the settings against each other, before any work.
+    pub fn validate(&self) -> Result<()> {
+        anyhow::ensure!(
+            matches!(self.scene, SceneKind::Room | SceneKind::Street),
+            "the demo generates the room or the street, not {}",
+            self.scene.name()
+        );
+        let ms = self.apr == AprKind::Mstransformer;
+        anyhow::ensure!(
+            !(ms && self.scene == SceneKind::Street),
+            "MS-Transformer's demo runs on the generated indoor scenes, not the street"
+        );
+        anyhow::ensure!(
+            !(ms && self.dataset.is_some()),
+            "MS-Transformer's demo runs on the generated indoor scenes; a user's dataset runs \
+             the built-in PoseNet or DFNet on one scene"
+        );
+        anyhow::ensure!(
+            !(self.dataset.is_some() && (self.train_frames.is_some() || self.test_frames.is_some())),
+            "a user's dataset has its own frames: the generated scene's counts do not apply"
+        );
+        anyhow::ensure!(self.epochs != Some(0), "training needs at least one epoch");
+        anyhow::ensure!(
+            self.samples.is_none_or(|s| s >= 2),
+            "a ray needs at least 2 samples"
+        );
+        anyhow::ensure!(
+            self.grid.is_none_or(|(h, w)| h >= 2 && w >= 2),
+            "the render grid needs at least 2 × 2 cells"
+        );
+        Ok(())
+    }
+
     /// The scene's size and the epochs given in place of the plan's.
     fn scale(&self, plan: &mut DemoPlan) {
         if let Some(n) = self.train_frames {
@@ -286,37 +381,51 @@ fn stage(n: usize, total: usize, what: &str) {
     tracing::info!("{name}");
 }
 
-/// Runs `hrapr demo`.
-pub fn run(a: DemoArgs) -> Result<DemoRun> {
+impl From<DemoArgs> for DemoSettings {
+    fn from(a: DemoArgs) -> Self {
+        Self {
+            out: a.out,
+            quick: a.quick,
+            overwrite: a.overwrite,
+            gpu: a.gpu,
+            grid: a.grid,
+            samples: a.samples,
+            apr: a.apr,
+            scene: if a.scene == "street" {
+                SceneKind::Street
+            } else {
+                SceneKind::Room
+            },
+            fallback: a.fallback,
+            dataset: a.dataset.map(|d| (d, a.read)),
+            train_seed: a.train_seed,
+            train_frames: a.train_frames,
+            test_frames: a.test_frames,
+            epochs: a.epochs,
+        }
+    }
+}
+
+/// Runs the demo `a` describes (see [`DemoSettings`]).
+pub fn run(a: &DemoSettings) -> Result<DemoRun> {
+    a.validate()?;
     let mut plan = DemoPlan::new(a.quick);
-    if a.scene == "street" {
-        anyhow::ensure!(
-            a.apr != AprKind::Mstransformer,
-            "--scene street runs the built-in PoseNet or DFNet; --apr mstransformer runs indoors"
-        );
+    if a.scene == SceneKind::Street {
         plan = plan.on_street(a.quick);
     }
     plan.fallback |= a.fallback;
     plan.train_seed = a.train_seed;
     a.scale(&mut plan);
-    if let Some(n) = a.epochs {
-        anyhow::ensure!(n >= 1, "--epochs must be at least 1");
-    }
     if let Some(grid) = a.grid {
         plan = plan.with_grid(grid);
     }
     if let Some(samples) = a.samples {
-        anyhow::ensure!(samples >= 2, "--samples must be at least 2");
         plan.samples = samples;
     }
-    if let Some(root) = &a.dataset {
-        anyhow::ensure!(
-            a.apr != AprKind::Mstransformer,
-            "--dataset runs the built-in PoseNet or DFNet on one scene; --apr mstransformer runs on the generated indoor scenes"
-        );
-        let ds = crate::dataset::open_checked(root, &a.read.options()?)?;
+    if let Some((root, read)) = &a.dataset {
+        let ds = crate::dataset::open_checked(root, &read.options()?)?;
         check_capture(&ds)?;
-        plan = plan.on_dataset(root.clone(), a.read.clone(), &ds);
+        plan = plan.on_dataset(root.clone(), read.clone(), &ds);
         if let Some(grid) = a.grid {
             plan = plan.with_grid(grid);
         }
