@@ -4,25 +4,26 @@
 use hrapr_pipeline::demo::{run, DemoOutcome, DemoSettings};
 
 fn main() -> anyhow::Result<()> {
-    let out = std::env::args().nth(1).unwrap_or("results/demo-quick".into());
-    let done = run(&DemoSettings {
-        out: out.into(),
+    let arg = std::env::args().nth(1);
+    let settings = DemoSettings {
+        out: arg.unwrap_or("results/demo-quick".into()).into(),
         quick: true,
         ..Default::default()
-    })?;
-    let DemoOutcome::Room(summary) = &done.outcome else {
+    };
+    let done = run(&settings)?;
+    let DemoOutcome::Room(s) = &done.outcome else {
         anyhow::bail!("the room's demo gave another summary");
     };
-    for row in summary.rows() {
-        if let Some(m) = row.metrics {
-            let u = summary.units.translation;
-            println!("{:<30} {:.3} {u} {:.2}°", row.label, m.median_t_m, m.median_r_deg);
-        }
+    let u = s.units.translation;
+    for (row, m) in s.rows().iter().filter_map(|r| Some((r, r.metrics?))) {
+        println!(
+            "{:<30} {:.3} {u} {:.2}°",
+            row.label, m.median_t_m, m.median_r_deg
+        );
     }
-    if let Some(g) = &summary.gamma.auto {
-        println!("γ chosen without test labels: {:.4}", g.gamma);
+    for w in &s.warnings {
+        println!("warning: {w}");
     }
-    summary.warnings.iter().for_each(|w| println!("warning: {w}"));
     println!("report: {}", done.report.display());
     Ok(())
 }

@@ -1,16 +1,16 @@
-//! Refinement alone as a library call: a demo folder's APR poses refined by its feature field
-//! for 20 steps, each ending with the geometric step against its map (run the demo example
-//! first): `cargo run --release -p hrapr-pipeline --example refine -- /tmp/hrapr-demo`.
+//! Refinement alone as a library call: a demo folder's APR poses, 20 field steps, then the
+//! geometric step against its map (after the demo example):
+//! `cargo run --release -p hrapr-pipeline --example refine -- /tmp/hrapr-demo`.
 
 use hrapr_pipeline::refine::{refine, RefineFiles, RefineSettings};
-use hrapr_refine::refine::PoseModeConfig;
-use hrapr_refine::schedule::RefineSchedule;
+use hrapr_refine::{refine::PoseModeConfig, schedule::RefineSchedule};
 use std::path::PathBuf;
 
 fn main() -> anyhow::Result<()> {
-    let demo = PathBuf::from(std::env::args().nth(1).unwrap_or("results/demo-quick".into()));
-    let mut settings =
-        RefineSettings::new(PoseModeConfig::indoor(), RefineSchedule::Uniform { steps: 20 });
+    let arg = std::env::args().nth(1);
+    let demo = PathBuf::from(arg.unwrap_or("results/demo-quick".into()));
+    let uniform = RefineSchedule::Uniform { steps: 20 };
+    let mut settings = RefineSettings::new(PoseModeConfig::indoor(), uniform);
     settings.steps = vec![5, 20];
     let files = RefineFiles {
         field: Some(demo.join("field")),
@@ -23,7 +23,6 @@ fn main() -> anyhow::Result<()> {
         out_dir: demo.join("refine_example"),
     };
     refine(&settings, &files, false)?;
-    let refined = hrapr_io::pose_file::read_pose_file(&files.out_dir.join("refined_20.txt"))?;
-    println!("{} poses refined into {}", refined.len(), files.out_dir.display());
+    println!("refined poses in {}", files.out_dir.display());
     Ok(())
 }

@@ -26,9 +26,9 @@ use anyhow::{Context, Result};
 use clap::Args;
 use hrapr_eval::gamma::GammaChoice;
 use hrapr_io::dataset::Dataset;
-use hrapr_synth::scene::SceneKind;
 use hrapr_io::pose_file::write_pose_file;
 use hrapr_learn::calibration::CalibrationDir;
+use hrapr_synth::scene::SceneKind;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -177,7 +177,8 @@ impl DemoSettings {
              the built-in PoseNet or DFNet on one scene"
         );
         anyhow::ensure!(
-            !(self.dataset.is_some() && (self.train_frames.is_some() || self.test_frames.is_some())),
+            !(self.dataset.is_some()
+                && (self.train_frames.is_some() || self.test_frames.is_some())),
             "a user's dataset has its own frames: the generated scene's counts do not apply"
         );
         anyhow::ensure!(self.epochs != Some(0), "training needs at least one epoch");
