@@ -203,12 +203,7 @@ fn field_train(a: FieldTrainArgs) -> Result<()> {
 /// Trains a feature field as `cfg` says on `files.dataset` into `files.out` (a [`FieldDir`]);
 /// a finished field of the same inputs and settings is reused unless `overwrite`.
 pub fn train_field(cfg: &FieldTrainConfig, files: &FieldFiles, overwrite: bool) -> Result<()> {
-    if !(cfg.depth_band >= 0.0 && cfg.depth_band.is_finite()) {
-        bail!("--depth-band must be a finite number of metres ≥ 0");
-    }
-    if cfg.resolutions.is_empty() || cfg.resolutions.iter().any(|r| *r < 2) {
-        bail!("--resolutions needs at least one resolution ≥ 2");
-    }
+    cfg.validate()?;
     let dir = FieldDir(files.out.clone());
     let record = Record::inside(
         &files.out,
@@ -535,11 +530,12 @@ impl RefineSettings {
 
     /// Checks what no type rules out.
     fn check(&self, files: &RefineFiles) -> Result<()> {
+        self.pose_mode.validate()?;
         let geometric_only = files.map.is_some() && self.steps == [0];
         if self.steps.is_empty()
             || self.steps.contains(&0) && self.live().is_none() && !geometric_only
         {
-            bail!("--steps needs positive step counts (or 0 alone with a map: the geometric step alone)");
+            bail!("a run keeps positive step counts (or 0 alone with a map: the geometric step alone)");
         }
         if files.map.is_some() {
             self.geometric.validate()?;
@@ -550,7 +546,7 @@ impl RefineSettings {
             bail!("the geometric step alone for reliable queries needs a live schedule (the scores say which are reliable)");
         }
         if files.field.is_none() && self.schedule.max_steps() > 0 {
-            bail!("refining with the field needs --field (only the geometric step alone, --map with --steps 0, runs without one)");
+            bail!("refining with the field needs a field folder (only the geometric step alone, a map with 0 steps, runs without one)");
         }
         match (&self.schedule, &files.similarity) {
             (RefineSchedule::Uniform { steps }, None) => {
@@ -738,28 +734,13 @@ fn pose_mode_of(a: &RefineArgs) -> Result<PoseModeConfig> {
     if let Some(lr) = a.lr_translation {
         pose_mode.lr_translation = lr;
     }
-    if !(pose_mode.lr_rotation > 0.0 && pose_mode.lr_translation > 0.0) {
-        bail!("--lr-rotation and --lr-translation must be positive");
-    }
-    if !(a.blur_sigma >= 0.0 && a.blur_sigma.is_finite()) {
-        bail!("--blur-sigma must be a finite number ≥ 0");
-    }
-    if (a.blur_sigma > 0.0) != (a.blur_steps > 0) {
-        bail!("--blur-sigma and --blur-steps go together (both positive, or both 0)");
-    }
     (pose_mode.blur_sigma, pose_mode.blur_steps) = (a.blur_sigma, a.blur_steps);
-    if !(a.stop_translation >= 0.0 && a.stop_rotation >= 0.0) {
-        bail!("--stop-translation and --stop-rotation must be ≥ 0");
-    }
     (
         pose_mode.stop_patience,
         pose_mode.stop_translation,
         pose_mode.stop_rotation,
     ) = (a.stop_patience, a.stop_translation, a.stop_rotation);
     if a.optimizer == OptimizerArg::Lm {
-        if !(a.max_rotation_step > 0.0 && a.max_translation_step > 0.0) {
-            bail!("--max-rotation-step and --max-translation-step must be positive");
-        }
         pose_mode.optimizer = PoseOptimizer::LevenbergMarquardt {
             max_rotation: a.max_rotation_step,
             max_translation: a.max_translation_step,

@@ -142,6 +142,34 @@ impl PoseModeConfig {
     /// Default rotation under which a pose counts as still (°).
     pub const STOP_ROTATION: f64 = 0.1;
 
+    /// Checks what the types leave open: positive rates, a blur that has both a width and a
+    /// duration (or neither), non-negative stillness thresholds, a positive step clip.
+    pub fn validate(&self) -> Result<(), RefineError> {
+        let bad = |m: &str| Err(RefineError::Input(m.into()));
+        if !(self.lr_rotation > 0.0 && self.lr_translation > 0.0) {
+            return bad("the pose's rotation and translation rates must be positive");
+        }
+        if !(self.blur_sigma >= 0.0 && self.blur_sigma.is_finite()) {
+            return bad("the blur's width must be a finite number of pixels ≥ 0");
+        }
+        if (self.blur_sigma > 0.0) != (self.blur_steps > 0) {
+            return bad("a blur needs both a width and the steps it fades over (or neither)");
+        }
+        if !(self.stop_translation >= 0.0 && self.stop_rotation >= 0.0) {
+            return bad("the early stop's translation and rotation must be ≥ 0");
+        }
+        if let PoseOptimizer::LevenbergMarquardt {
+            max_rotation,
+            max_translation,
+        } = self.optimizer
+        {
+            if !(max_rotation > 0.0 && max_translation > 0.0) {
+                return bad("Levenberg–Marquardt's largest rotation and translation of a step must be positive");
+            }
+        }
+        Ok(())
+    }
+
     /// NeFeS's indoor rates.
     pub fn indoor() -> Self {
         PoseModeConfig {

@@ -103,6 +103,30 @@ pub struct FieldTrainConfig {
     pub unbounded: Option<bool>,
 }
 
+impl FieldTrainConfig {
+    /// Checks what the types leave open: a render grid, rays and samples to train with, grid
+    /// resolutions of at least 2 voxels, a finite depth band.
+    pub fn validate(&self) -> Result<(), RefineError> {
+        let bad = |m: &str| Err(RefineError::Input(m.into()));
+        if self.height < 2 || self.width < 2 {
+            return bad("the render grid needs at least 2 × 2 cells");
+        }
+        if self.samples < 2 || self.rays_per_step == 0 || self.steps == 0 {
+            return bad("field training needs steps, rays a step and at least 2 samples a ray");
+        }
+        if self.resolutions.is_empty() || self.resolutions.iter().any(|r| *r < 2) {
+            return bad("a field needs at least one grid resolution of 2 voxels or more");
+        }
+        if !(self.depth_band >= 0.0 && self.depth_band.is_finite()) {
+            return bad("the depth band must be a finite number of metres ≥ 0");
+        }
+        if !(self.lr > 0.0 && self.lr_final > 0.0) {
+            return bad("the field's learning rates must be positive");
+        }
+        Ok(())
+    }
+}
+
 fn default_true() -> bool {
     true
 }
@@ -397,6 +421,7 @@ pub(crate) fn fit_field_with(
     pb: &ProgressBar,
     engine: FieldEngine,
 ) -> Result<FittedField, RefineError> {
+    cfg.validate()?;
     let frames = &dataset.train;
     if frames.is_empty() {
         return Err(RefineError::Input(format!(
