@@ -474,9 +474,12 @@ fn working_camera<'a>(frames: impl Iterator<Item = &'a DatasetFrame>) -> Intrins
     }
 }
 
-/// Intrinsics from a synthetic dataset's `scene.json`, if there is one.
+/// The file that marks hrapr's generated datasets (their camera, seed and sequences' roles).
+pub const SCENE_FILE: &str = "scene.json";
+
+/// Intrinsics from a synthetic dataset's [`SCENE_FILE`], if there is one.
 pub(crate) fn read_scene_intrinsics(root: &Path) -> Result<Option<Intrinsics>, FormatError> {
-    let p = root.join("scene.json");
+    let p = root.join(SCENE_FILE);
     if !p.exists() {
         return Ok(None);
     }

@@ -275,7 +275,7 @@ pub fn train_field(cfg: &FieldTrainConfig, files: &FieldFiles, overwrite: bool) 
     let fig = hrapr_refine::fit::CurvesFigure {
         history: fitted.history.clone(),
     };
-    hrapr_io::figure::save(&fig, &files.out.join("curves"))?;
+    hrapr_io::figure::save(&fig, &dir.curves())?;
     tracing::info!(
         "field trained in {:.0} s (targets {:.0} s, {} steps {:.0} s): PSNR {:.1} dB, feature L1 {:.3}; wrote {}",
         meta.train_secs,

@@ -77,6 +77,32 @@ pub(crate) fn results_record<S: serde::Serialize>(
     )
 }
 
+/// The files `hrapr reproduce --out` writes, their names defined here once.
+pub struct ReproduceDir<'a>(pub &'a Path);
+
+impl ReproduceDir<'_> {
+    /// The tables as Markdown, as the command prints them.
+    pub fn tables_md(&self) -> std::path::PathBuf {
+        self.0.join("tables.md")
+    }
+    /// Every figure of the report as JSON (the record sits beside it).
+    pub fn tables_json(&self) -> std::path::PathBuf {
+        self.0.join("tables.json")
+    }
+    /// Table I as CSV.
+    pub fn table_filter_csv(&self) -> std::path::PathBuf {
+        self.0.join("table_filter.csv")
+    }
+    /// Tables II and III as CSV.
+    pub fn table_medians_csv(&self) -> std::path::PathBuf {
+        self.0.join("table_medians.csv")
+    }
+    /// A scene's γ sweep, without its extension (`.csv`, `.png`, `.svg`).
+    pub fn sweep(&self, scene: &str) -> std::path::PathBuf {
+        self.0.join(format!("{scene}_sweep"))
+    }
+}
+
 /// Runs `hrapr reproduce`.
 pub fn run(args: ReproduceArgs) -> Result<String> {
     let mut stdout = String::new();
@@ -84,7 +110,7 @@ pub fn run(args: ReproduceArgs) -> Result<String> {
     let config = load_config(args.config.as_deref())?;
     let record = match &args.out {
         Some(out) => {
-            let json = out.join("tables.json");
+            let json = ReproduceDir(out).tables_json();
             let record = results_record(
                 &json,
                 "reproduce",
@@ -93,12 +119,9 @@ pub fn run(args: ReproduceArgs) -> Result<String> {
                 &args.apr,
                 args.config.as_deref(),
             )?;
-            if record.reuse(&[&json, &out.join("tables.md")], args.overwrite) {
-                let _ = write!(
-                    stdout,
-                    "{}",
-                    std::fs::read_to_string(out.join("tables.md"))?
-                );
+            let md = ReproduceDir(out).tables_md();
+            if record.reuse(&[&json, &md], args.overwrite) {
+                let _ = write!(stdout, "{}", std::fs::read_to_string(md)?);
                 return Ok(stdout);
             }
             Some(record)
@@ -124,13 +147,14 @@ pub fn run(args: ReproduceArgs) -> Result<String> {
     let md = report.markdown();
     let _ = write!(stdout, "{md}");
     if let Some(out) = &args.out {
-        let w = |name: &str, text: &str| -> Result<()> {
-            hrapr_io::atomic::write_bytes_atomically(&out.join(name), text)?;
+        let dir = ReproduceDir(out);
+        let w = |path: std::path::PathBuf, text: &str| -> Result<()> {
+            hrapr_io::atomic::write_bytes_atomically(&path, text)?;
             Ok(())
         };
-        w("tables.md", &md)?;
-        w("table_filter.csv", &report.table_filter_csv())?;
-        w("table_medians.csv", &report.table_medians_csv())?;
+        w(dir.tables_md(), &md)?;
+        w(dir.table_filter_csv(), &report.table_filter_csv())?;
+        w(dir.table_medians_csv(), &report.table_medians_csv())?;
         let mut json = serde_json::to_value(&report)?;
         let rows: serde_json::Map<String, serde_json::Value> = report
             .datasets()
@@ -138,11 +162,11 @@ pub fn run(args: ReproduceArgs) -> Result<String> {
             .map(|d| Ok((d.clone(), serde_json::to_value(report.median_rows(d))?)))
             .collect::<Result<_>>()?;
         json["median_tables"] = serde_json::Value::Object(rows);
-        w("tables.json", &serde_json::to_string_pretty(&json)?)?;
+        w(dir.tables_json(), &serde_json::to_string_pretty(&json)?)?;
         if args.figures {
             for s in &report.scenes {
-                let stem = out.join(format!("{}_sweep", s.settings.name));
-                w(&format!("{}_sweep.csv", s.settings.name), &to_csv(&s.sweep))?;
+                let stem = dir.sweep(&s.settings.name);
+                w(stem.with_extension("csv"), &to_csv(&s.sweep))?;
                 save(
                     &SweepFigure {
                         title: format!(

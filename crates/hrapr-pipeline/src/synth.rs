@@ -243,7 +243,10 @@ pub fn synthesize(scenes: &Scenes, s: &SynthSettings, out: &Path, overwrite: boo
     };
     let record = Record::inside(out, "synth", &recorded, &[])?;
     let folders = scene_folders(scenes, out);
-    let markers: Vec<PathBuf> = folders.iter().map(|(_, f)| f.join("scene.json")).collect();
+    let markers: Vec<PathBuf> = folders
+        .iter()
+        .map(|(_, f)| f.join(hrapr_io::dataset::SCENE_FILE))
+        .collect();
     let marker_refs: Vec<&Path> = markers.iter().map(|m| m.as_path()).collect();
     if record.reuse(&marker_refs, overwrite) {
         return Ok(());
@@ -252,7 +255,9 @@ pub fn synthesize(scenes: &Scenes, s: &SynthSettings, out: &Path, overwrite: boo
         let foreign = std::fs::read_dir(out)?
             .filter_map(|e| e.ok())
             .map(|e| e.path())
-            .find(|p| !p.join("scene.json").exists() && !hrapr_io::record::is_record(p));
+            .find(|p| {
+                !p.join(hrapr_io::dataset::SCENE_FILE).exists() && !hrapr_io::record::is_record(p)
+            });
         if let Some(p) = foreign {
             bail!(
                 "{} holds {}, which is not a generated scene: refusing to write into it",
@@ -285,7 +290,7 @@ fn write_one(scenes: &Scenes, s: &SynthSettings, out: &Path, overwrite: bool) ->
             ..*s
         },
     };
-    let marker = out.join("scene.json");
+    let marker = out.join(hrapr_io::dataset::SCENE_FILE);
     let record = Record::inside(out, "synth", &recorded, &[])?;
     if record.reuse(&[&marker], overwrite) {
         return Ok(());

@@ -92,6 +92,14 @@ pub fn train_fingerprint(ds: &Dataset) -> String {
 pub struct FieldDir(pub PathBuf);
 
 impl FieldDir {
+    /// The training curves' figure, without its extension (`curves.png`, `curves.svg`).
+    pub fn curves(&self) -> PathBuf {
+        self.0.join("curves")
+    }
+    /// `curves.svg`.
+    pub fn curves_svg(&self) -> PathBuf {
+        self.curves().with_extension("svg")
+    }
     /// `field.json`.
     pub fn meta(&self) -> PathBuf {
         self.0.join("field.json")

@@ -273,7 +273,7 @@ pub fn generate(
     write_splits(cfg, &seqs, &train, &test, out)?;
     let meta = scene_json(cfg, &k, &seqs, &labels);
     let text = serde_json::to_string_pretty(&meta).expect("serialisable");
-    write_bytes_atomically(&out.join("scene.json"), text)?;
+    write_bytes_atomically(&out.join(hrapr_io::dataset::SCENE_FILE), text)?;
     Ok(labels)
 }
 
@@ -382,7 +382,7 @@ fn scene_json(
 pub fn read_test_labels(
     root: &Path,
 ) -> Result<std::collections::HashMap<String, bool>, hrapr_io::FormatError> {
-    let path = root.join("scene.json");
+    let path = root.join(hrapr_io::dataset::SCENE_FILE);
     let text = std::fs::read_to_string(&path)
         .map_err(|e| hrapr_io::FormatError::file(&path, format!("cannot read: {e}")))?;
     let v: serde_json::Value = serde_json::from_str(&text)

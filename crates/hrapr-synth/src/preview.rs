@@ -54,7 +54,7 @@ pub struct TrajectoryFigure {
 impl TrajectoryFigure {
     /// From a generated dataset (its `scene.json` gives the near/far labels).
     pub fn from_dataset(ds: &Dataset, title: String) -> Result<Self, SynthError> {
-        let p = ds.root.join("scene.json");
+        let p = ds.root.join(hrapr_io::dataset::SCENE_FILE);
         let text = std::fs::read_to_string(&p)
             .map_err(|e| FormatError::file(&p, format!("cannot read: {e}")))?;
         let v: serde_json::Value = serde_json::from_str(&text)

@@ -88,7 +88,7 @@ pub fn write(
         "figures": figures,
         "strip": strip(root, ds, plan)?,
         "matches": matches_context(root, ds)?,
-        "field_curves": std::fs::read_to_string(paths(root).field().join("curves.svg")).ok(),
+        "field_curves": std::fs::read_to_string(hrapr_refine::field_dir::FieldDir(paths(root).field()).curves_svg()).ok(),
         "unit": summary.units.translation,
         "warnings": summary.warnings,
     });

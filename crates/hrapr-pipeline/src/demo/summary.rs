@@ -551,7 +551,7 @@ fn fallback_rows(d: &DemoPaths, plan: &DemoPlan, scene: &AlignedScene) -> Result
 /// The APR's medians near and far from the training views, as the generator labelled them.
 /// A user's dataset has no such labels: its near/far rows stay empty.
 fn near_far(dataset: &std::path::Path, all: &AlignedScene) -> Result<NearFar> {
-    let labels = if dataset.join("scene.json").is_file() {
+    let labels = if dataset.join(hrapr_io::dataset::SCENE_FILE).is_file() {
         hrapr_synth::generate::read_test_labels(dataset)?
     } else {
         Default::default()
