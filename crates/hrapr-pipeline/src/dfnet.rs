@@ -26,8 +26,6 @@ use rayon::prelude::*;
 use crate::apr_args::{resolve_weights, PredictJob, TrainJob};
 use crate::util::{progress, Record};
 
-const OUTPUTS: [&str; 3] = ["config.json", "dfnet.safetensors", "history.csv"];
-
 /// `pose` moved by a uniform draw in `±translation` metres per world axis and turned by a
 /// uniform draw in `±rotation_deg` about each camera axis (the authors' random view synthesis).
 ///
@@ -117,7 +115,7 @@ pub fn run_train(a: &TrainJob, overwrite: bool) -> Result<()> {
         &a,
         &[("the dataset", &a.dataset), ("the field", &field_dir)],
     )?;
-    let outputs: Vec<PathBuf> = OUTPUTS.iter().map(|f| a.out.join(f)).collect();
+    let outputs = hrapr_learn::dfnet::train::DfModelDir(a.out.clone()).files();
     if record.reuse(
         &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
         overwrite,

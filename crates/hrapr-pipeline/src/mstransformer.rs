@@ -19,8 +19,6 @@ use indicatif::ProgressBar;
 use crate::apr_args::{resolve_weights, Engine, PredictJob, TrainJob};
 use crate::util::{progress, Record};
 
-const OUTPUTS: [&str; 3] = ["config.json", "mstransformer.safetensors", "history.csv"];
-
 /// `hrapr train --apr mstransformer`.
 pub fn run_train(a: &TrainJob, overwrite: bool) -> Result<()> {
     if a.full || a.train_from_stage.is_some() || a.calibration_holdout.is_some() || a.fixed_weights
@@ -34,7 +32,7 @@ pub fn run_train(a: &TrainJob, overwrite: bool) -> Result<()> {
         bail!("--crop {} is larger than --resize {}", a.crop, a.resize);
     }
     let record = Record::inside(&a.out, "train", &a, &[("the dataset", &a.dataset)])?;
-    let outputs: Vec<PathBuf> = OUTPUTS.iter().map(|f| a.out.join(f)).collect();
+    let outputs = hrapr_learn::mstransformer::model::MsModelDir(a.out.clone()).files();
     if record.reuse(
         &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
         overwrite,
@@ -277,7 +275,8 @@ pub struct ImportArgs {
 /// checked by name and shape.
 pub fn run_import(a: ImportArgs) -> Result<()> {
     let record = Record::inside(&a.out, "import", &a, &[("the checkpoint", &a.checkpoint)])?;
-    let outputs: Vec<PathBuf> = OUTPUTS[..2].iter().map(|f| a.out.join(f)).collect();
+    let dir = hrapr_learn::mstransformer::model::MsModelDir(a.out.clone());
+    let outputs = [dir.config(), dir.weights()];
     if record.reuse(
         &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
         a.overwrite,

@@ -179,6 +179,11 @@ impl DfModelDir {
         self.0.join("history.csv")
     }
 
+    /// The three, in that order.
+    pub fn files(&self) -> [PathBuf; 3] {
+        [self.config(), self.weights(), self.history()]
+    }
+
     /// Whether `dir` holds a DFNet (its `config.json` says `"apr": "dfnet"`).
     pub fn is_dfnet(dir: &Path) -> bool {
         std::fs::read_to_string(dir.join("config.json"))

@@ -54,13 +54,33 @@ pub struct MsModel {
     pub net: MsTransformer,
 }
 
+/// An MS-Transformer model folder: `config.json`, `mstransformer.safetensors`, `history.csv`.
+#[derive(Debug, Clone)]
+pub struct MsModelDir(pub PathBuf);
+
+impl MsModelDir {
+    /// `config.json`.
+    pub fn config(&self) -> PathBuf {
+        self.0.join("config.json")
+    }
+    /// `mstransformer.safetensors`.
+    pub fn weights(&self) -> PathBuf {
+        self.0.join("mstransformer.safetensors")
+    }
+    /// `history.csv`.
+    pub fn history(&self) -> PathBuf {
+        self.0.join("history.csv")
+    }
+    /// The three, in that order.
+    pub fn files(&self) -> [PathBuf; 3] {
+        [self.config(), self.weights(), self.history()]
+    }
+}
+
 /// The files of a model folder.
 fn paths(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
-    (
-        dir.join("config.json"),
-        dir.join("mstransformer.safetensors"),
-        dir.join("history.csv"),
-    )
+    let d = MsModelDir(dir.to_path_buf());
+    (d.config(), d.weights(), d.history())
 }
 
 impl MsModel {
