@@ -21,10 +21,10 @@ pub struct SynthArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Training frames (4 sequences).
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = SynthSettings::default().train_frames)]
     pub train_frames: usize,
     /// Test frames (3 sequences, whose roles --test-coverage sets).
-    #[arg(long, default_value_t = 300)]
+    #[arg(long, default_value_t = SynthSettings::default().test_frames)]
     pub test_frames: usize,
     /// What test sequences 5, 6 and 7 do, each `near` (along the training walks), `leaving`
     /// (walking out of them) or `far` (away from them), e.g. `near,near,leaving` [default:
@@ -152,6 +152,22 @@ pub struct SynthSettings {
     pub antialias: bool,
     /// Output layout [default: the scene's].
     pub layout: Option<OutputLayout>,
+}
+
+impl Default for SynthSettings {
+    /// 7-Scenes' size: 1000 training and 300 test frames of 320 × 240, seed 0, each scene's
+    /// own test sequences and layout.
+    fn default() -> Self {
+        Self {
+            train_frames: 1000,
+            test_frames: 300,
+            test_coverage: None,
+            size: (320, 240),
+            seed: 0,
+            antialias: false,
+            layout: None,
+        }
+    }
 }
 
 impl SynthSettings {
