@@ -929,7 +929,7 @@ fn check_capture(ds: &Dataset) -> Result<()> {
     anyhow::ensure!(
         ds.train.len() >= 2 && !ds.test.is_empty(),
         "{}: {} training and {} test images; the demo needs at least 2 training images and 1 \
-         test image (--holdout-every N, or test.txt naming the test images)",
+         test image (hold out images for testing, or name them in test.txt)",
         ds.root.display(),
         ds.train.len(),
         ds.test.len()
