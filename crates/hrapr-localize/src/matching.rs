@@ -93,31 +93,42 @@ mod tests {
         v
     }
 
-    /// The definition, pair by pair.
-    fn brute(q: &[f32], r: &[f32], ratio: f32) -> Vec<(usize, usize)> {
+    /// The definition, pair by pair, in f64; also whether any decision lies within float
+    /// rounding of its threshold (a near tie or a ratio at the bound), where f32 may go
+    /// either way.
+    fn brute(q: &[f32], r: &[f32], ratio: f64) -> (Vec<(usize, usize)>, bool) {
         let d = |a: &[f32], b: &[f32]| {
             a.iter()
                 .zip(b)
-                .map(|(x, y)| (x - y) * (x - y))
-                .sum::<f32>()
+                .map(|(&x, &y)| (x as f64 - y as f64).powi(2))
+                .sum::<f64>()
                 .sqrt()
         };
         let (n, m) = (q.len() / DIM, r.len() / DIM);
         let nearest = |a: &[f32], set: &[f32], k: usize| {
-            let mut ds: Vec<(f32, usize)> = (0..k)
+            let mut ds: Vec<(f64, usize)> = (0..k)
                 .map(|j| (d(a, &set[j * DIM..(j + 1) * DIM]), j))
                 .collect();
             ds.sort_by(|x, y| x.partial_cmp(y).unwrap());
             ds
         };
-        (0..n)
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-4;
+        let mut ambiguous = false;
+        let pairs = (0..n)
             .filter_map(|i| {
                 let ds = nearest(&q[i * DIM..(i + 1) * DIM], r, m);
                 let j = ds[0].1;
-                let back = nearest(&r[j * DIM..(j + 1) * DIM], q, n)[0].1;
-                (back == i && (m == 1 || ds[0].0 < ratio * ds[1].0)).then_some((i, j))
+                let back = nearest(&r[j * DIM..(j + 1) * DIM], q, n);
+                if m > 1 {
+                    ambiguous |= close(ds[0].0, ds[1].0) || close(ds[0].0, ratio * ds[1].0);
+                }
+                if n > 1 {
+                    ambiguous |= close(back[0].0, back[1].0);
+                }
+                (back[0].1 == i && (m == 1 || ds[0].0 < ratio * ds[1].0)).then_some((i, j))
             })
-            .collect()
+            .collect();
+        (pairs, ambiguous)
     }
 
     proptest! {
@@ -127,11 +138,16 @@ mod tests {
             // Half of the reference rows are near-copies of query rows.
             let r: Vec<f32> = (0..m).flat_map(|j| {
                 let mut v = if j % 2 == 0 && j / 2 < n { unit(seed * 100 + (j / 2) as u64) } else { unit(seed * 7919 + 5000 + j as u64) };
+                // Perturbed, then unit again: the function's premise.
                 v[j % DIM] += 0.01;
+                let norm = v.iter().map(|a| a * a).sum::<f32>().sqrt();
+                v.iter_mut().for_each(|a| *a /= norm);
                 v
             }).collect();
+            let (want, ambiguous) = brute(&q, &r, 0.8);
+            prop_assume!(!ambiguous);
             let got: Vec<(usize, usize)> = mutual_matches(&q, &r, 0.8).iter().map(|m| (m.query, m.reference)).collect();
-            prop_assert_eq!(got, brute(&q, &r, 0.8));
+            prop_assert_eq!(got, want);
         }
     }
 
