@@ -5,7 +5,11 @@
 use clap::{Parser, Subcommand};
 use hrapr_pipeline as cmd;
 
+mod eval;
+mod figures;
+mod gamma;
 mod map;
+mod parse;
 mod print;
 
 /// HR-APR: tell which absolute-pose-regressor predictions to trust, and spend refinement
@@ -24,20 +28,20 @@ enum Command {
     /// (`--scene street`: outdoors; `--apr mstransformer`: four indoor scenes, one MS-Transformer).
     Demo(cmd::demo::DemoArgs),
     /// Evaluate one scene: the APR alone, the filter, each refinement and the hierarchical schedule.
-    Eval(cmd::eval::EvalArgs),
+    Eval(eval::EvalArgs),
     /// Reproduce the paper's Tables I-III from result files in the authors' layout.
     Reproduce(cmd::reproduce::ReproduceArgs),
     /// The paper's tables and figures from result files, as one self-contained HTML page.
     Report(cmd::report::ReportArgs),
     /// Sweep γ from 0 to 1: retained share and normalised mean errors (paper Fig. 5).
-    Sweep(cmd::figures::SweepArgs),
+    Sweep(figures::SweepArgs),
     /// Plot median error against refinement iterations for reliable and unreliable queries (Fig. 4).
-    Iterations(cmd::figures::IterationsArgs),
+    Iterations(figures::IterationsArgs),
     /// Build or inspect a feature database.
     #[command(subcommand)]
     Db(cmd::db::DbCommand),
     /// Choose γ on calibration queries (no test labels): Youden's J of S ≥ γ for good predictions.
-    Gamma(cmd::gamma::GammaArgs),
+    Gamma(gamma::GammaArgs),
     /// Score APR predictions against a feature database: S per query.
     Score(cmd::score::ScoreArgs),
     /// Generate a procedural relocalisation dataset (room, street, or several indoor scenes) in a
@@ -92,15 +96,15 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Demo(a) => cmd::demo::run(&a.into()).map(|r| print::demo(&r)),
-        Command::Eval(a) => cmd::eval::run(a).map(|out| print!("{out}")),
+        Command::Eval(a) => eval::run(a).map(|out| print!("{out}")),
         Command::Reproduce(a) => cmd::reproduce::run(a).map(|out| print!("{out}")),
         Command::Report(a) => cmd::report::run(a),
-        Command::Sweep(a) => cmd::figures::run_sweep(a).map(|out| print!("{out}")),
-        Command::Iterations(a) => cmd::figures::run_iterations(a).map(|out| print!("{out}")),
+        Command::Sweep(a) => figures::sweep(a).map(|out| print!("{out}")),
+        Command::Iterations(a) => figures::iterations(a).map(|out| print!("{out}")),
         Command::Dataset(c) => cmd::dataset::run(c).map(|out| print!("{out}")),
         Command::Db(c) => cmd::db::run(c).map(|out| print!("{out}")),
         Command::Score(a) => cmd::score::run(a),
-        Command::Gamma(a) => cmd::gamma::run(a).map(|out| print!("{out}")),
+        Command::Gamma(a) => gamma::run(a).map(|out| print!("{out}")),
         Command::Synth(a) => cmd::synth::run(a),
         Command::Convert(a) => cmd::convert::run(a),
         Command::Serve(a) => hrapr_serve::run(a),

@@ -1,10 +1,9 @@
-//! `hrapr eval`: one scene.
+//! One scene's evaluation (`hrapr eval`): the APR alone, the filter, each refinement and the
+//! hierarchical schedule, from pose and similarity files aligned by image name.
 
-use crate::gamma::GammaArg;
-use crate::util::parse_refined;
+use crate::gamma::GammaSource;
 use anyhow::{bail, Context, Result};
-use clap::Args;
-use hrapr_eval::consistency::check_similarity;
+use hrapr_eval::consistency::{check_similarity, ConsistencyReport};
 use hrapr_eval::metrics::Metrics;
 use hrapr_eval::scene::{AlignedScene, Hierarchical, SceneInputs, SceneReport, Source};
 use hrapr_eval::uncertainty::Detection;
@@ -14,50 +13,79 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
-/// Arguments of `hrapr eval`.
-#[derive(Args, Debug, Clone)]
-pub struct EvalArgs {
-    /// Test ground truth (HR-APR pose file); its images are the queries.
-    #[arg(long)]
-    pub gt: PathBuf,
-    /// APR predictions (HR-APR pose file).
-    #[arg(long)]
-    pub predictions: PathBuf,
-    /// Similarity scores of the predictions (`name score`).
-    #[arg(long)]
-    pub similarity: Option<PathBuf>,
-    /// Similarity threshold γ: S ≥ γ is reliable; `auto`: the γ that `hrapr gamma` chose on
-    /// calibration queries, read from --calibration.
-    #[arg(long, default_value_t = GammaArg::Value(Hierarchical::INDOOR.gamma))]
-    pub gamma: GammaArg,
-    /// With --gamma auto: the choice written by `hrapr gamma --out`.
-    #[arg(long)]
-    pub calibration: Option<PathBuf>,
-    /// Refined poses after N steps, as N=FILE (repeatable).
-    #[arg(long = "refined", value_parser = parse_refined)]
-    pub refined: Vec<(u32, PathBuf)>,
-    /// Steps for reliable (high-similarity) queries in the hierarchical schedule.
-    #[arg(long, default_value_t = Hierarchical::INDOOR.hs_steps)]
+/// How one scene is evaluated besides the files it reads.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EvalSettings {
+    /// Where γ comes from: S ≥ γ is reliable.
+    pub gamma: GammaSource,
+    /// Steps for reliable queries in the hierarchical schedule.
     pub hs_steps: u32,
-    /// Steps for unreliable (low-similarity) queries.
-    #[arg(long, default_value_t = Hierarchical::INDOOR.ls_steps)]
+    /// Steps for unreliable queries.
     pub ls_steps: u32,
-    /// Training ground truth, to check that the similarity file belongs to the predictions.
-    #[arg(long)]
-    pub train_gt: Option<PathBuf>,
-    /// Retrieval radius d_th (m) of the similarity file, for the consistency check.
-    #[arg(long)]
-    pub dth: Option<f64>,
-    /// Fail (instead of warning) when the similarity file cannot belong to the predictions.
-    #[arg(long)]
-    pub strict: bool,
-    /// Print one JSON object instead of a table.
-    #[arg(long)]
-    pub json: bool,
-    /// Also evaluate each sequence (the first folder of the image names) on its own: a table
-    /// per sequence, or `by_sequence` in the JSON.
-    #[arg(long)]
+    /// Check that the similarity file can belong to the predictions.
+    pub consistency: Option<ConsistencyCheck>,
+    /// Also evaluate each sequence (the first folder of the image names) on its own.
     pub by_sequence: bool,
+}
+
+impl Default for EvalSettings {
+    /// The paper's indoor schedule, no consistency check, the scene as a whole.
+    fn default() -> Self {
+        Self {
+            gamma: GammaSource::default(),
+            hs_steps: Hierarchical::INDOOR.hs_steps,
+            ls_steps: Hierarchical::INDOOR.ls_steps,
+            consistency: None,
+            by_sequence: false,
+        }
+    }
+}
+
+/// The check that a similarity file can belong to the predictions: every score must come from
+/// training images within d_th of its prediction.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConsistencyCheck {
+    /// Training ground truth (HR-APR pose file).
+    pub train_gt: PathBuf,
+    /// Retrieval radius d_th of the similarity file (in the dataset's units).
+    pub dth: f64,
+    /// Fail, instead of warning, when the similarity file cannot belong to the predictions.
+    pub strict: bool,
+}
+
+/// One scene's evaluation: the report, the consistency check's outcome, the sequences'.
+#[derive(Debug, Clone)]
+pub struct Evaluation {
+    /// The scene's report.
+    pub report: SceneReport,
+    /// The consistency check, when asked for.
+    pub consistency: Option<ConsistencyReport>,
+    /// Each sequence's report, when asked for.
+    pub by_sequence: Option<BTreeMap<String, SceneReport>>,
+}
+
+impl Evaluation {
+    /// The report as one JSON object (`consistency` and `by_sequence` beside its keys).
+    pub fn json(&self) -> Result<serde_json::Value> {
+        let mut v = serde_json::to_value(&self.report)?;
+        if let Some(c) = &self.consistency {
+            v["consistency"] = serde_json::to_value(c)?;
+        }
+        if let Some(b) = &self.by_sequence {
+            v["by_sequence"] = serde_json::to_value(b)?;
+        }
+        Ok(v)
+    }
+
+    /// The readable tables: the scene's, then each sequence's.
+    pub fn tables(&self) -> String {
+        let mut out = table(&self.report);
+        for (seq, r) in self.by_sequence.iter().flatten() {
+            let name = if seq.is_empty() { "(no folder)" } else { seq };
+            let _ = write!(out, "\nsequence {name}: {}", table(r));
+        }
+        out
+    }
 }
 
 /// The files one scene's evaluation reads.
@@ -73,18 +101,6 @@ pub struct EvalFiles {
     pub refined: Vec<(u32, PathBuf)>,
 }
 
-impl EvalArgs {
-    /// The files the flags name.
-    pub fn files(&self) -> EvalFiles {
-        EvalFiles {
-            gt: self.gt.clone(),
-            predictions: self.predictions.clone(),
-            similarity: self.similarity.clone(),
-            refined: self.refined.clone(),
-        }
-    }
-}
-
 /// Reads `files` and aligns them to the ground truth.
 pub fn load(args: &EvalFiles) -> Result<AlignedScene> {
     let src = |p: &PathBuf| -> Result<Source<hrapr_io::PoseList>> {
@@ -96,7 +112,7 @@ pub fn load(args: &EvalFiles) -> Result<AlignedScene> {
     let mut refined = BTreeMap::new();
     for (n, f) in &args.refined {
         if refined.insert(*n, src(f)?).is_some() {
-            bail!("--refined {n}= is given twice");
+            bail!("refined poses after {n} steps are given twice");
         }
     }
     let similarity = match &args.similarity {
@@ -115,69 +131,53 @@ pub fn load(args: &EvalFiles) -> Result<AlignedScene> {
     Ok(inputs.align()?)
 }
 
-/// Runs `hrapr eval`.
-pub fn run(args: EvalArgs) -> Result<String> {
-    let mut stdout = String::new();
-    let gamma = args.gamma.resolve(args.calibration.as_deref())?;
-    let scene = load(&args.files())?;
+/// Evaluates one scene: the APR alone, the filter, each refinement and the hierarchical
+/// schedule (when `files` has similarity scores), S as a detector of errors.
+pub fn run(s: &EvalSettings, files: &EvalFiles) -> Result<Evaluation> {
+    let gamma = s.gamma.resolve()?;
+    let scene = load(files)?;
     let schedule = Hierarchical {
         gamma,
-        hs_steps: args.hs_steps,
-        ls_steps: args.ls_steps,
+        hs_steps: s.hs_steps,
+        ls_steps: s.ls_steps,
     };
-    let has_sim = scene.scores.is_some();
-    let mut report = scene.evaluate(has_sim.then_some(schedule))?;
-    let mut consistency = None;
-    match (&args.train_gt, args.dth, &scene.scores) {
-        (Some(train), Some(dth), Some(scores)) => {
-            let train = read_pose_file(train).with_context(|| "reading --train-gt")?;
+    let schedule = scene.scores.is_some().then_some(schedule);
+    let mut report = scene.evaluate(schedule)?;
+    let consistency = match (&s.consistency, &scene.scores) {
+        (Some(check), Some(scores)) => {
+            let train = read_pose_file(&check.train_gt)
+                .with_context(|| format!("reading {}", check.train_gt.display()))?;
             let train: Vec<_> = train.iter().map(|e| e.pose).collect();
-            let c = check_similarity(&train, &scene.predictions, &scene.names, scores, dth);
+            let c = check_similarity(&train, &scene.predictions, &scene.names, scores, check.dth);
             if !c.consistent() {
-                if args.strict {
-                    bail!("{}", c.summary(dth));
+                if check.strict {
+                    bail!("{}", c.summary(check.dth));
                 }
-                report.warnings.push(c.summary(dth));
+                report.warnings.push(c.summary(check.dth));
             }
-            consistency = Some(c);
+            Some(c)
         }
-        (Some(_), None, _) | (None, Some(_), _) => {
-            bail!("the consistency check needs both --train-gt and --dth")
-        }
-        (Some(_), Some(_), None) => bail!("the consistency check needs --similarity"),
-        _ if args.strict => bail!("--strict needs --train-gt, --dth and --similarity"),
-        _ => {}
-    }
+        (Some(_), None) => bail!("the consistency check needs similarity scores"),
+        (None, _) => None,
+    };
     for w in &report.warnings {
         tracing::warn!("{w}");
     }
-    let by_sequence = if args.by_sequence {
-        let schedule = has_sim.then_some(schedule);
-        scene
-            .by_sequence()
-            .into_iter()
-            .map(|(seq, s)| Ok((seq, s.evaluate(schedule)?)))
-            .collect::<Result<BTreeMap<_, _>>>()?
-    } else {
-        BTreeMap::new()
-    };
-    if args.json {
-        let mut v = serde_json::to_value(&report)?;
-        if let Some(c) = consistency {
-            v["consistency"] = serde_json::to_value(c)?;
-        }
-        if args.by_sequence {
-            v["by_sequence"] = serde_json::to_value(&by_sequence)?;
-        }
-        let _ = writeln!(stdout, "{}", serde_json::to_string_pretty(&v)?);
-    } else {
-        let _ = write!(stdout, "{}", table(&report));
-        for (seq, r) in &by_sequence {
-            let name = if seq.is_empty() { "(no folder)" } else { seq };
-            let _ = write!(stdout, "\nsequence {name}: {}", table(r));
-        }
-    }
-    Ok(stdout)
+    let by_sequence = s
+        .by_sequence
+        .then(|| {
+            scene
+                .by_sequence()
+                .into_iter()
+                .map(|(seq, sub)| Ok((seq, sub.evaluate(schedule)?)))
+                .collect::<Result<BTreeMap<_, _>>>()
+        })
+        .transpose()?;
+    Ok(Evaluation {
+        report,
+        consistency,
+        by_sequence,
+    })
 }
 
 fn row(label: &str, m: &Metrics, steps: Option<f64>) -> String {

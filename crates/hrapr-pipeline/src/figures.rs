@@ -1,92 +1,136 @@
-//! `hrapr sweep` and `hrapr iterations`: the paper's Fig. 5 and Fig. 4 for one scene.
+//! The paper's Fig. 5 (γ sweep) and Fig. 4 (median error against refinement iterations) for one
+//! scene: the numbers as CSV / JSON beside the plots (`hrapr sweep`, `hrapr iterations`).
 
 use crate::eval::{load, EvalFiles};
-use crate::util::{parse_refined, Record};
-use anyhow::{bail, Result};
-use clap::Args;
+use crate::util::Record;
+use anyhow::{bail, Context, Result};
 use hrapr_eval::iterations::curves;
 use hrapr_eval::plot::{save, IterationsFigure, SweepFigure};
 use hrapr_eval::sweep::{gamma_grid, sweep, to_csv};
-use std::fmt::Write as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
-/// Arguments of `hrapr sweep`.
-#[derive(Args, Debug, serde::Serialize)]
-pub struct SweepArgs {
-    /// Test ground truth.
-    #[arg(long)]
-    pub gt: PathBuf,
-    /// APR predictions.
-    #[arg(long)]
-    pub predictions: PathBuf,
-    /// Similarity scores.
-    #[arg(long)]
-    pub similarity: PathBuf,
-    /// Number of γ intervals between 0 and 1.
-    #[arg(long, default_value_t = 100)]
+/// How the γ sweep is drawn.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct SweepSettings {
+    /// Number of γ intervals between 0 and 1 (at least 1).
     pub intervals: usize,
     /// A γ to mark on the plot.
-    #[arg(long)]
     pub gamma: Option<f64>,
-    /// Output stem: writes STEM.csv, STEM.png and STEM.svg.
-    #[arg(long)]
-    pub out: PathBuf,
     /// Plot title.
-    #[arg(long, default_value = "γ sweep")]
     pub title: String,
-    /// Redo outputs that already exist.
-    #[arg(long)]
-    #[serde(skip)]
-    pub overwrite: bool,
 }
 
-fn eval_files(
-    gt: PathBuf,
-    predictions: PathBuf,
-    similarity: PathBuf,
-    refined: Vec<(u32, PathBuf)>,
-) -> EvalFiles {
-    EvalFiles {
-        gt,
-        predictions,
-        similarity: Some(similarity),
-        refined,
+impl Default for SweepSettings {
+    fn default() -> Self {
+        Self {
+            intervals: 100,
+            gamma: None,
+            title: "γ sweep".into(),
+        }
     }
 }
 
-/// Runs `hrapr sweep`.
-pub fn run_sweep(a: SweepArgs) -> Result<String> {
-    let mut stdout = String::new();
-    if a.intervals == 0 {
-        bail!("--intervals must be at least 1");
+/// The files a figure reads, and the stem it writes (`STEM.csv` or `STEM.json`, `STEM.png`,
+/// `STEM.svg`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct FigureFiles {
+    /// Test ground truth.
+    pub gt: PathBuf,
+    /// APR predictions (iteration 0).
+    pub predictions: PathBuf,
+    /// Similarity scores.
+    pub similarity: PathBuf,
+    /// Refined poses after N steps (the iterations figure's points).
+    pub refined: Vec<(u32, PathBuf)>,
+    /// Output stem.
+    pub out: PathBuf,
+}
+
+impl FigureFiles {
+    fn eval_files(&self) -> EvalFiles {
+        EvalFiles {
+            gt: self.gt.clone(),
+            predictions: self.predictions.clone(),
+            similarity: Some(self.similarity.clone()),
+            refined: self.refined.clone(),
+        }
     }
-    let csv = a.out.with_extension("csv");
-    let (png, svg) = (a.out.with_extension("png"), a.out.with_extension("svg"));
-    let record = Record::beside(
-        &csv,
-        "sweep",
-        &a,
-        &[
-            ("the ground truth", &a.gt),
-            ("the predictions", &a.predictions),
-            ("the similarity file", &a.similarity),
-        ],
-    )?;
-    if record.reuse(&[&csv, &png, &svg], a.overwrite) {
-        return Ok(stdout);
+
+    fn inputs(&self) -> Vec<(String, PathBuf)> {
+        let mut inputs = vec![
+            ("the ground truth".to_string(), self.gt.clone()),
+            ("the predictions".to_string(), self.predictions.clone()),
+            ("the similarity file".to_string(), self.similarity.clone()),
+        ];
+        for (n, f) in &self.refined {
+            inputs.push((format!("the refined poses after {n} steps"), f.clone()));
+        }
+        inputs
     }
-    let scene = load(&eval_files(a.gt, a.predictions, a.similarity, Vec::new()))?;
-    let points = sweep(&scene, &gamma_grid(a.intervals));
-    hrapr_io::atomic::write_bytes_atomically(&csv, to_csv(&points))?;
+
+    /// The record beside `written` for this figure's settings and files.
+    fn record(
+        &self,
+        stage: &str,
+        settings: &impl serde::Serialize,
+        written: &Path,
+    ) -> Result<Record> {
+        #[derive(serde::Serialize)]
+        struct Inputs<'a, S> {
+            #[serde(flatten)]
+            settings: &'a S,
+            #[serde(flatten)]
+            files: &'a FigureFiles,
+        }
+        let inputs = self.inputs();
+        let named: Vec<(&str, &Path)> = inputs
+            .iter()
+            .map(|(n, p)| (n.as_str(), p.as_path()))
+            .collect();
+        Record::beside(
+            written,
+            stage,
+            &Inputs {
+                settings,
+                files: self,
+            },
+            &named,
+        )
+    }
+}
+
+fn read_back(path: &Path) -> Result<String> {
+    std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))
+}
+
+/// The γ sweep (Fig. 5): retained share and normalised mean errors for γ from 0 to 1, written
+/// as `STEM.csv` and plotted; returns the CSV. A finished sweep of the same inputs and settings
+/// is reused unless `overwrite`.
+pub fn run_sweep(s: &SweepSettings, files: &FigureFiles, overwrite: bool) -> Result<String> {
+    if s.intervals == 0 {
+        bail!("a γ sweep needs at least 1 interval");
+    }
+    let csv = files.out.with_extension("csv");
+    let (png, svg) = (
+        files.out.with_extension("png"),
+        files.out.with_extension("svg"),
+    );
+    let record = files.record("sweep", s, &csv)?;
+    if record.reuse(&[&csv, &png, &svg], overwrite) {
+        return read_back(&csv);
+    }
+    let scene = load(&files.eval_files())?;
+    let points = sweep(&scene, &gamma_grid(s.intervals));
+    let text = to_csv(&points);
+    hrapr_io::atomic::write_bytes_atomically(&csv, &text)?;
     save(
         &SweepFigure {
-            title: a.title,
+            title: s.title.clone(),
             points: &points,
-            gamma: a.gamma,
+            gamma: s.gamma,
         },
-        &a.out,
+        &files.out,
     )?;
-    let _ = write!(stdout, "{}", to_csv(&points));
     tracing::info!(
         "wrote {}, {} and {}",
         csv.display(),
@@ -94,76 +138,47 @@ pub fn run_sweep(a: SweepArgs) -> Result<String> {
         svg.display()
     );
     record.done()?;
-    Ok(stdout)
+    Ok(text)
 }
 
-/// Arguments of `hrapr iterations`.
-#[derive(Args, Debug, serde::Serialize)]
-pub struct IterationsArgs {
-    /// Test ground truth.
-    #[arg(long)]
-    pub gt: PathBuf,
-    /// APR predictions (iteration 0).
-    #[arg(long)]
-    pub predictions: PathBuf,
-    /// Similarity scores.
-    #[arg(long)]
-    pub similarity: PathBuf,
+/// How the iterations figure is drawn.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct IterationsSettings {
     /// γ splitting reliable (S ≥ γ) from unreliable queries.
-    #[arg(long)]
     pub gamma: f64,
-    /// Refined poses after N steps, as N=FILE (repeatable).
-    #[arg(long = "refined", value_parser = parse_refined, required = true)]
-    pub refined: Vec<(u32, PathBuf)>,
-    /// Output stem: writes STEM.json, STEM.png and STEM.svg.
-    #[arg(long)]
-    pub out: PathBuf,
     /// Plot title prefix (APR · scene).
-    #[arg(long, default_value = "APR")]
     pub title: String,
-    /// Redo outputs that already exist.
-    #[arg(long)]
-    #[serde(skip)]
-    pub overwrite: bool,
 }
 
-/// Runs `hrapr iterations`.
-pub fn run_iterations(a: IterationsArgs) -> Result<String> {
-    let mut stdout = String::new();
-    let json = a.out.with_extension("json");
-    let mut inputs = vec![
-        ("the ground truth".to_string(), a.gt.clone()),
-        ("the predictions".to_string(), a.predictions.clone()),
-        ("the similarity file".to_string(), a.similarity.clone()),
+/// Median error against refinement iterations for reliable and unreliable queries (Fig. 4),
+/// written as `STEM.json` and plotted; returns the JSON. Reused as the sweep is.
+pub fn run_iterations(
+    s: &IterationsSettings,
+    files: &FigureFiles,
+    overwrite: bool,
+) -> Result<String> {
+    if files.refined.is_empty() {
+        bail!("the iterations figure needs refined poses after at least one step count");
+    }
+    let json = files.out.with_extension("json");
+    let record = files.record("iterations", s, &json)?;
+    let written = [
+        json.clone(),
+        files.out.with_extension("png"),
+        files.out.with_extension("svg"),
     ];
-    for (n, f) in &a.refined {
-        inputs.push((format!("the refined poses after {n} steps"), f.clone()));
+    if record.reuse(&written.each_ref().map(PathBuf::as_path), overwrite) {
+        return read_back(&json);
     }
-    let named: Vec<(&str, &std::path::Path)> = inputs
-        .iter()
-        .map(|(n, p)| (n.as_str(), p.as_path()))
-        .collect();
-    let record = Record::beside(&json, "iterations", &a, &named)?;
-    if record.reuse(
-        &[
-            &json,
-            &a.out.with_extension("png"),
-            &a.out.with_extension("svg"),
-        ],
-        a.overwrite,
-    ) {
-        return Ok(stdout);
-    }
-    let scene = load(&eval_files(a.gt, a.predictions, a.similarity, a.refined))?;
-    let c = curves(&scene, a.gamma);
-    let text = serde_json::to_string_pretty(&c)?;
+    let scene = load(&files.eval_files())?;
+    let c = curves(&scene, s.gamma);
+    let text = serde_json::to_string_pretty(&c)? + "\n";
     hrapr_io::atomic::write_bytes_atomically(&json, &text)?;
     let title = format!(
         "{}: median error vs refinement iterations (γ = {})",
-        a.title, a.gamma
+        s.title, s.gamma
     );
-    save(&IterationsFigure { title, curves: &c }, &a.out)?;
-    let _ = writeln!(stdout, "{text}");
+    save(&IterationsFigure { title, curves: &c }, &files.out)?;
     record.done()?;
-    Ok(stdout)
+    Ok(text)
 }

@@ -1,9 +1,8 @@
-//! `hrapr gamma`: γ chosen on calibration queries (no test labels), and the `--gamma auto`
-//! argument of `eval` and `refine` that reads the choice back.
+//! γ chosen on calibration queries (no test labels; `hrapr gamma`), and where `eval` and
+//! `refine` take γ from: a number, or that choice read back.
 
 use crate::util::Record;
 use anyhow::{bail, Context, Result};
-use clap::Args;
 use hrapr_eval::gamma::{choose_gamma, GammaChoice};
 use hrapr_eval::scene::{errors, SceneInputs, Source};
 use hrapr_io::pose_file::read_pose_file;
@@ -11,26 +10,31 @@ use hrapr_io::similarity::read_similarity_file;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-/// Arguments of `hrapr gamma`.
-#[derive(Args, Debug, serde::Serialize)]
-pub struct GammaArgs {
-    /// Ground truth of the calibration queries (e.g. `<model>/calibration/holdout_gt.txt`).
-    #[arg(long)]
-    pub gt: PathBuf,
-    /// The APR's poses of them (`<model>/calibration/holdout_predictions.txt`).
-    #[arg(long)]
-    pub predictions: PathBuf,
-    /// Their similarity scores (`hrapr score` against a database without them).
-    #[arg(long)]
-    pub similarity: PathBuf,
-    /// Write the choice here as JSON (what `--gamma auto --calibration FILE` reads); printed
-    /// otherwise.
-    #[arg(long)]
-    pub out: Option<PathBuf>,
-    /// Recompute when --out exists.
-    #[arg(long)]
-    #[serde(skip)]
-    pub overwrite: bool,
+/// Where the threshold γ of `eval` and `refine` comes from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum GammaSource {
+    /// This threshold, within 0..1.
+    Value(f64),
+    /// The choice [`write_choice`] wrote to this file (`hrapr gamma --out`).
+    Calibrated(PathBuf),
+}
+
+impl Default for GammaSource {
+    /// The paper's indoor γ.
+    fn default() -> Self {
+        GammaSource::Value(hrapr_eval::scene::Hierarchical::INDOOR.gamma)
+    }
+}
+
+impl GammaSource {
+    /// The threshold: the number (checked), or γ of the calibration file.
+    pub fn resolve(&self) -> Result<f64> {
+        match self {
+            GammaSource::Value(g) if (0.0..=1.0).contains(g) => Ok(*g),
+            GammaSource::Value(g) => bail!("γ = {g} is not within 0..1"),
+            GammaSource::Calibrated(p) => Ok(read_choice(p)?.gamma),
+        }
+    }
 }
 
 /// γ of `eval` and `refine`: a number, or `auto` — the choice `hrapr gamma` wrote to the file
@@ -41,6 +45,13 @@ pub enum GammaArg {
     Value(f64),
     /// From calibration queries.
     Auto,
+}
+
+impl Default for GammaArg {
+    /// [`GammaSource::default`]'s number.
+    fn default() -> Self {
+        GammaArg::Value(hrapr_eval::scene::Hierarchical::INDOOR.gamma)
+    }
 }
 
 impl std::str::FromStr for GammaArg {
@@ -78,18 +89,23 @@ impl serde::Serialize for GammaArg {
 }
 
 impl GammaArg {
-    /// The threshold: the number, or γ of the calibration file.
-    pub fn resolve(self, calibration: Option<&Path>) -> Result<f64> {
+    /// Where γ comes from: the number, or the calibration file `--gamma auto` reads.
+    pub fn source(self, calibration: Option<&Path>) -> Result<GammaSource> {
         match (self, calibration) {
-            (GammaArg::Value(g), None) => Ok(g),
+            (GammaArg::Value(g), None) => Ok(GammaSource::Value(g)),
             (GammaArg::Value(_), Some(_)) => {
                 bail!("--calibration is for --gamma auto; give one or the other")
             }
             (GammaArg::Auto, None) => {
                 bail!("--gamma auto needs --calibration FILE (written by `hrapr gamma --out`)")
             }
-            (GammaArg::Auto, Some(p)) => Ok(read_choice(p)?.gamma),
+            (GammaArg::Auto, Some(p)) => Ok(GammaSource::Calibrated(p.to_path_buf())),
         }
+    }
+
+    /// The threshold: the number, or γ of the calibration file.
+    pub fn resolve(self, calibration: Option<&Path>) -> Result<f64> {
+        self.source(calibration)?.resolve()
     }
 }
 
@@ -152,24 +168,8 @@ struct GammaRecord<'a> {
     out: &'a Path,
 }
 
-/// Runs `hrapr gamma`; returns what it prints (the choice, without --out).
-pub fn run(a: GammaArgs) -> Result<String> {
-    let files = CalibrationFiles {
-        gt: a.gt,
-        predictions: a.predictions,
-        similarity: a.similarity,
-    };
-    match &a.out {
-        Some(out) => {
-            write_choice(&files, out, a.overwrite)?;
-            Ok(String::new())
-        }
-        None => Ok(serde_json::to_string_pretty(&chosen(&files)?)? + "\n"),
-    }
-}
-
 /// γ chosen on `files`, logged.
-fn chosen(files: &CalibrationFiles) -> Result<GammaChoice> {
+pub fn choose_logged(files: &CalibrationFiles) -> Result<GammaChoice> {
     let c = choose(&files.gt, &files.predictions, &files.similarity)?;
     tracing::info!(
         "γ = {:.4} ({}): over {} calibration queries, keeps {:.1} % — {:.1} % of those within the median {:.3} m and {:.1} % of the others (J = {:.3})",
@@ -201,7 +201,7 @@ pub fn write_choice(files: &CalibrationFiles, out: &Path, overwrite: bool) -> Re
     if record.reuse(&[out], overwrite) {
         return Ok(());
     }
-    let text = serde_json::to_string_pretty(&chosen(files)?)?;
+    let text = serde_json::to_string_pretty(&choose_logged(files)?)?;
     hrapr_io::atomic::write_bytes_atomically(out, text)?;
     record.done()
 }
@@ -219,5 +219,6 @@ mod tests {
         assert!(GammaArg::Auto.resolve(None).is_err());
         assert!(GammaArg::Value(0.9).resolve(Some(Path::new("x"))).is_err());
         assert_eq!(GammaArg::Value(0.9).resolve(None).unwrap(), 0.9);
+        assert!(GammaSource::Value(1.5).resolve().is_err());
     }
 }

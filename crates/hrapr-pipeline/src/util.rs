@@ -204,21 +204,6 @@ pub fn serialize_hxw<S: serde::Serializer>(
     }
 }
 
-/// Parses `N=FILE`.
-pub fn parse_refined(s: &str) -> Result<(u32, std::path::PathBuf), String> {
-    let (n, f) = s
-        .split_once('=')
-        .ok_or_else(|| format!("expected STEPS=FILE, got `{s}`"))?;
-    let n: u32 = n
-        .trim()
-        .parse()
-        .map_err(|_| format!("`{n}` is not a number of steps"))?;
-    if f.is_empty() {
-        return Err("empty file name".into());
-    }
-    Ok((n, f.into()))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
