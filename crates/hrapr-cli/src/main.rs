@@ -11,6 +11,7 @@ mod gamma;
 mod map;
 mod parse;
 mod print;
+mod reproduce;
 
 /// HR-APR: tell which absolute-pose-regressor predictions to trust, and spend refinement
 /// compute where it is needed.
@@ -30,9 +31,9 @@ enum Command {
     /// Evaluate one scene: the APR alone, the filter, each refinement and the hierarchical schedule.
     Eval(eval::EvalArgs),
     /// Reproduce the paper's Tables I-III from result files in the authors' layout.
-    Reproduce(cmd::reproduce::ReproduceArgs),
+    Reproduce(reproduce::ReproduceArgs),
     /// The paper's tables and figures from result files, as one self-contained HTML page.
-    Report(cmd::report::ReportArgs),
+    Report(reproduce::ReportArgs),
     /// Sweep γ from 0 to 1: retained share and normalised mean errors (paper Fig. 5).
     Sweep(figures::SweepArgs),
     /// Plot median error against refinement iterations for reliable and unreliable queries (Fig. 4).
@@ -97,8 +98,8 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Demo(a) => cmd::demo::run(&a.into()).map(|r| print::demo(&r)),
         Command::Eval(a) => eval::run(a).map(|out| print!("{out}")),
-        Command::Reproduce(a) => cmd::reproduce::run(a).map(|out| print!("{out}")),
-        Command::Report(a) => cmd::report::run(a),
+        Command::Reproduce(a) => reproduce::reproduce(a).map(|out| print!("{out}")),
+        Command::Report(a) => reproduce::page(a),
         Command::Sweep(a) => figures::sweep(a).map(|out| print!("{out}")),
         Command::Iterations(a) => figures::iterations(a).map(|out| print!("{out}")),
         Command::Dataset(c) => cmd::dataset::run(c).map(|out| print!("{out}")),

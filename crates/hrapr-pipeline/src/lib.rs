@@ -38,7 +38,6 @@ pub mod output_lock;
 pub mod perturb;
 pub mod refine;
 pub mod refine_dir;
-pub mod report;
 pub mod reproduce;
 pub mod score;
 pub mod synth;

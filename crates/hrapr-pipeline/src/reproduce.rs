@@ -1,12 +1,11 @@
-//! `hrapr reproduce`: the paper's tables for every scene of one APR.
+//! The paper's tables, figures and report for every scene of one APR, from result files in the
+//! authors' layout (`hrapr reproduce`, `hrapr report`).
 
 use crate::util::{given, Record};
 use anyhow::{bail, Context, Result};
-use clap::Args;
 use hrapr_eval::plot::{save, IterationsFigure, SweepFigure};
-use hrapr_eval::reproduce::{reproduce, ReproduceConfig};
+use hrapr_eval::reproduce::{reproduce, ReproduceConfig, ReproduceReport};
 use hrapr_eval::sweep::to_csv;
-use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 /// Where the authors' result files are by default: `$HRAPR_SHARED/data/hr-apr-results`, or
@@ -18,63 +17,76 @@ pub fn default_results() -> PathBuf {
         .join("data/hr-apr-results")
 }
 
-/// Arguments of `hrapr reproduce`.
-#[derive(Args, Debug, serde::Serialize)]
-pub struct ReproduceArgs {
-    /// Folder holding `APR/{7Scenes,Cambridge,simi_ranking}` [default: $HRAPR_SHARED/data/hr-apr-results or ../shared/data/hr-apr-results].
-    #[arg(long)]
-    pub results: Option<PathBuf>,
-    /// APR folder name inside --results.
-    #[arg(long, default_value = "DFNet")]
+/// Which result files: an APR's folder in the authors' layout, and the scenes' settings.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct ResultFiles {
+    /// Folder holding `APR/{7Scenes,Cambridge,simi_ranking}`.
+    pub results: PathBuf,
+    /// The APR's folder name inside `results`.
     pub apr: String,
-    /// Settings per scene (γ, d_th, steps) [default: the paper's, shipped with hrapr].
-    #[arg(long)]
+    /// Settings per scene (γ, d_th, steps); `None`: the paper's, shipped with hrapr.
     pub config: Option<PathBuf>,
-    /// Write tables.md, tables.json, table_filter.csv, table_medians.csv and, with --figures,
-    /// per-scene sweep and iteration plots into this folder.
-    #[arg(long)]
-    pub out: Option<PathBuf>,
-    /// Also draw the figures (γ sweep and error vs iterations, per scene).
-    #[arg(long)]
+}
+
+impl Default for ResultFiles {
+    /// DFNet's files under [`default_results`], the paper's settings.
+    fn default() -> Self {
+        Self {
+            results: default_results(),
+            apr: "DFNet".into(),
+            config: None,
+        }
+    }
+}
+
+impl ResultFiles {
+    /// The record beside `out` of a stage over these files.
+    fn record<S: serde::Serialize>(&self, out: &Path, stage: &str, settings: &S) -> Result<Record> {
+        #[derive(serde::Serialize)]
+        struct Inputs<'a, S> {
+            #[serde(flatten)]
+            files: &'a ResultFiles,
+            #[serde(flatten)]
+            settings: &'a S,
+        }
+        Record::beside(
+            out,
+            stage,
+            &Inputs {
+                files: self,
+                settings,
+            },
+            &given(&[
+                ("the results", Some(&self.results.join(&self.apr))),
+                ("the configuration", self.config.as_deref()),
+            ]),
+        )
+    }
+
+    /// The scenes' settings: the file given, or the paper's.
+    fn load_config(&self) -> Result<ReproduceConfig> {
+        Ok(match &self.config {
+            Some(p) => ReproduceConfig::parse(
+                &std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
+                p,
+            )?,
+            None => ReproduceConfig::paper(),
+        })
+    }
+
+    /// Every scene's tables and figures, as the paper computes them.
+    pub fn reproduce(&self) -> Result<ReproduceReport> {
+        Ok(reproduce(&self.results, &self.apr, &self.load_config()?)?)
+    }
+}
+
+/// What `reproduce` writes besides the tables.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct ReproduceSettings {
+    /// Also draw each scene's γ sweep and error against iterations.
     pub figures: bool,
     /// Fail when a similarity file cannot belong to its predictions.
-    #[arg(long)]
     pub strict: bool,
-    /// Redo outputs that already exist.
-    #[arg(long)]
-    #[serde(skip)]
-    pub overwrite: bool,
-}
-
-/// The scenes' settings: the file given, or the paper's.
-pub(crate) fn load_config(path: Option<&Path>) -> Result<ReproduceConfig> {
-    Ok(match path {
-        Some(p) => ReproduceConfig::parse(
-            &std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
-            p,
-        )?,
-        None => ReproduceConfig::paper(),
-    })
-}
-
-/// The record of a stage over an APR's result files (and the configuration, when given).
-pub(crate) fn results_record<S: serde::Serialize>(
-    out: &Path,
-    stage: &str,
-    settings: &S,
-    results: &Path,
-    apr: &str,
-    config: Option<&Path>,
-) -> Result<Record> {
-    Record::beside(
-        out,
-        stage,
-        settings,
-        &given(&[
-            ("the results", Some(&results.join(apr))),
-            ("the configuration", config),
-        ]),
-    )
 }
 
 /// The files `hrapr reproduce --out` writes, their names defined here once.
@@ -101,34 +113,35 @@ impl ReproduceDir<'_> {
     pub fn sweep(&self, scene: &str) -> std::path::PathBuf {
         self.0.join(format!("{scene}_sweep"))
     }
+    /// A scene's error against iterations, without its extension (`.png`, `.svg`).
+    pub fn iterations(&self, scene: &str) -> std::path::PathBuf {
+        self.0.join(format!("{scene}_iterations"))
+    }
 }
 
-/// Runs `hrapr reproduce`.
-pub fn run(args: ReproduceArgs) -> Result<String> {
-    let mut stdout = String::new();
-    let results = args.results.clone().unwrap_or_else(default_results);
-    let config = load_config(args.config.as_deref())?;
-    let record = match &args.out {
+/// The paper's tables for every scene of one APR, as Markdown; with `out`, also written there
+/// as [`ReproduceDir`] names them (reused when made from the same files and settings, unless
+/// `overwrite`).
+pub fn run(
+    files: &ResultFiles,
+    s: &ReproduceSettings,
+    out: Option<&Path>,
+    overwrite: bool,
+) -> Result<String> {
+    let record = match out {
         Some(out) => {
-            let json = ReproduceDir(out).tables_json();
-            let record = results_record(
-                &json,
-                "reproduce",
-                &args,
-                &results,
-                &args.apr,
-                args.config.as_deref(),
-            )?;
-            let md = ReproduceDir(out).tables_md();
-            if record.reuse(&[&json, &md], args.overwrite) {
-                let _ = write!(stdout, "{}", std::fs::read_to_string(md)?);
-                return Ok(stdout);
+            let dir = ReproduceDir(out);
+            let (json, md) = (dir.tables_json(), dir.tables_md());
+            let record = files.record(&json, "reproduce", s)?;
+            if record.reuse(&[&json, &md], overwrite) {
+                return std::fs::read_to_string(&md)
+                    .with_context(|| format!("reading {}", md.display()));
             }
             Some(record)
         }
         None => None,
     };
-    let report = reproduce(&results, &args.apr, &config)?;
+    let report = files.reproduce()?;
     let mut bad = Vec::new();
     for s in &report.scenes {
         for w in &s.report.warnings {
@@ -138,15 +151,14 @@ pub fn run(args: ReproduceArgs) -> Result<String> {
             bad.push(s.settings.name.clone());
         }
     }
-    if args.strict && !bad.is_empty() {
+    if s.strict && !bad.is_empty() {
         bail!(
             "similarity files inconsistent with their predictions: {}",
             bad.join(", ")
         );
     }
     let md = report.markdown();
-    let _ = write!(stdout, "{md}");
-    if let Some(out) = &args.out {
+    if let Some(out) = out {
         let dir = ReproduceDir(out);
         let w = |path: std::path::PathBuf, text: &str| -> Result<()> {
             hrapr_io::atomic::write_bytes_atomically(&path, text)?;
@@ -163,7 +175,7 @@ pub fn run(args: ReproduceArgs) -> Result<String> {
             .collect::<Result<_>>()?;
         json["median_tables"] = serde_json::Value::Object(rows);
         w(dir.tables_json(), &serde_json::to_string_pretty(&json)?)?;
-        if args.figures {
+        if s.figures {
             for s in &report.scenes {
                 let stem = dir.sweep(&s.settings.name);
                 w(stem.with_extension("csv"), &to_csv(&s.sweep))?;
@@ -187,18 +199,35 @@ pub fn run(args: ReproduceArgs) -> Result<String> {
                         title,
                         curves: &s.curves,
                     },
-                    &out.join(format!("{}_iterations", s.settings.name)),
+                    &dir.iterations(&s.settings.name),
                 )?;
             }
         }
         tracing::info!(
             "wrote tables{} to {}",
-            if args.figures { " and figures" } else { "" },
+            if s.figures { " and figures" } else { "" },
             out.display()
         );
     }
     if let Some(r) = record {
         r.done()?;
     }
-    Ok(stdout)
+    Ok(md)
+}
+
+/// The paper's tables and figures from `files` as one self-contained page, `out/report.html`
+/// (reused as `run`'s tables are); returns the page.
+pub fn report(files: &ResultFiles, out: &Path, overwrite: bool) -> Result<PathBuf> {
+    let page = out.join("report.html");
+    let record = files.record(&page, "report", &())?;
+    if record.reuse(&[&page], overwrite) {
+        return Ok(page);
+    }
+    let report = files.reproduce()?;
+    let html = hrapr_eval::report::html(&report)
+        .map_err(|e| anyhow::anyhow!("drawing the figures: {e}"))?;
+    hrapr_io::atomic::write_bytes_atomically(&page, html)?;
+    tracing::info!("wrote {} ({} scenes)", page.display(), report.scenes.len());
+    record.done()?;
+    Ok(page)
 }
