@@ -5,6 +5,7 @@
 use clap::{Parser, Subcommand};
 use hrapr_pipeline as cmd;
 
+mod convert;
 mod eval;
 mod figures;
 mod gamma;
@@ -81,7 +82,7 @@ enum Command {
     /// the refined pose (`POST /v1/localize`, `POST /v1/score`, `GET /health`, `GET /metrics`).
     Serve(hrapr_serve::ServeArgs),
     /// Convert pose files between conventions (HR-APR, Cambridge, SfM pseudo-GT, visuallocalization.net, map-free, NeFeS, DSAC*, ACE, kapture).
-    Convert(cmd::convert::ConvertArgs),
+    Convert(convert::ConvertArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -107,7 +108,7 @@ fn main() -> std::process::ExitCode {
         Command::Score(a) => cmd::score::run(a),
         Command::Gamma(a) => gamma::run(a).map(|out| print!("{out}")),
         Command::Synth(a) => cmd::synth::run(a),
-        Command::Convert(a) => cmd::convert::run(a),
+        Command::Convert(a) => convert::run(a),
         Command::Serve(a) => hrapr_serve::run(a),
         Command::Perturb(a) => cmd::perturb::run(a),
         Command::Train(a) => cmd::learn::run_train(a),
