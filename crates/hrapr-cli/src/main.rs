@@ -13,6 +13,7 @@ mod map;
 mod parse;
 mod print;
 mod reproduce;
+mod score;
 
 /// HR-APR: tell which absolute-pose-regressor predictions to trust, and spend refinement
 /// compute where it is needed.
@@ -45,7 +46,7 @@ enum Command {
     /// Choose γ on calibration queries (no test labels): Youden's J of S ≥ γ for good predictions.
     Gamma(gamma::GammaArgs),
     /// Score APR predictions against a feature database: S per query.
-    Score(cmd::score::ScoreArgs),
+    Score(score::ScoreArgs),
     /// Generate a procedural relocalisation dataset (room, street, or several indoor scenes) in a
     /// real layout.
     Synth(cmd::synth::SynthArgs),
@@ -73,7 +74,7 @@ enum Command {
     Refine(cmd::refine::RefineArgs),
     /// Move and turn every pose by a fixed error in random directions: starting points to measure
     /// a refiner's reach apart from any APR.
-    Perturb(cmd::perturb::PerturbArgs),
+    Perturb(score::PerturbArgs),
     /// Read a dataset folder as the stages do (7Scenes, Cambridge, COLMAP, instant-ngp /
     /// nerfstudio transforms, kapture): `info` says what it holds, `gt` writes a split's poses.
     #[command(subcommand)]
@@ -105,12 +106,12 @@ fn main() -> std::process::ExitCode {
         Command::Iterations(a) => figures::iterations(a).map(|out| print!("{out}")),
         Command::Dataset(c) => cmd::dataset::run(c).map(|out| print!("{out}")),
         Command::Db(c) => cmd::db::run(c).map(|out| print!("{out}")),
-        Command::Score(a) => cmd::score::run(a),
+        Command::Score(a) => score::run_score(a),
         Command::Gamma(a) => gamma::run(a).map(|out| print!("{out}")),
         Command::Synth(a) => cmd::synth::run(a),
         Command::Convert(a) => convert::run(a),
         Command::Serve(a) => hrapr_serve::run(a),
-        Command::Perturb(a) => cmd::perturb::run(a),
+        Command::Perturb(a) => score::run_perturb(a),
         Command::Train(a) => cmd::learn::run_train(a),
         Command::Field(c) => cmd::refine::run_field(c),
         Command::Map(c) => map::run(c).map(|out| print!("{out}")),

@@ -17,6 +17,15 @@ pub fn parse_refined(s: &str) -> Result<(u32, PathBuf), String> {
     Ok((n, f.into()))
 }
 
+/// Parses a number within 0..1 (a similarity threshold).
+pub fn unit_interval(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if (0.0..=1.0).contains(&v) => Ok(v),
+        Ok(v) => Err(format!("{v} is not within 0..1")),
+        Err(_) => Err(format!("`{s}` is not a number")),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -29,5 +38,12 @@ mod tests {
             .unwrap_err()
             .contains("number of steps"));
         assert!(parse_refined("10=").is_err());
+    }
+
+    #[test]
+    fn thresholds_are_numbers_within_0_and_1() {
+        assert_eq!(unit_interval("0.95"), Ok(0.95));
+        assert!(unit_interval("nan").is_err());
+        assert!(unit_interval("1.5").unwrap_err().contains("0..1"));
     }
 }

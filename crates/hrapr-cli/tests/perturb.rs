@@ -76,6 +76,6 @@ fn perturbed_poses_are_at_the_asked_error() {
         .assert()
         .failure()
         .stderr(predicates::str::contains(
-            "--rotation must be between 0 and 180",
+            "rotation must be between 0 and 180",
         ));
 }

@@ -1,44 +1,46 @@
-//! `hrapr perturb`: poses moved by a fixed distance and turned by a fixed angle in random
+//! Poses moved by a fixed distance and turned by a fixed angle in random
 //! directions — starting points at a known error, to measure a refiner's reach apart from any
-//! APR (the refine issue's "true poses perturbed by 1 m / 5°").
+//! APR (the refine issue's "true poses perturbed by 1 m / 5°"; `hrapr perturb`).
 
 use crate::util::{given, Record};
 use anyhow::{bail, Result};
-use clap::Args;
 use hrapr_geometry::Pose;
 use hrapr_io::format::{read_poses, PoseFormat};
 use hrapr_io::pose_file::{write_pose_file, PoseList};
 use nalgebra::{Unit, UnitQuaternion, Vector3};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
-use std::path::PathBuf;
+use std::path::Path;
 
-/// Arguments of `hrapr perturb`.
-#[derive(Args, Debug, serde::Serialize)]
-pub struct PerturbArgs {
-    /// Pose file, e.g. a test split's ground truth (Cambridge's `dataset_test.txt` with
-    /// `--from cambridge`).
-    #[arg(long)]
-    pub poses: PathBuf,
-    /// Its format (any `hrapr convert` reads).
-    #[arg(long, value_enum, default_value = "hrapr")]
-    pub from: PoseFormat,
-    /// Distance every camera centre moves (m), in a uniformly random direction.
-    #[arg(long)]
+/// A perturbation: every pose moved by one distance and turned by one angle.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct PerturbSettings {
+    /// Distance every camera centre moves (in the poses' units), in a uniformly random
+    /// direction.
     pub translation: f64,
     /// Angle every camera turns (°), about a uniformly random axis.
-    #[arg(long)]
     pub rotation: f64,
     /// Seed of the directions.
-    #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Output pose file.
-    #[arg(long)]
-    pub out: PathBuf,
-    /// Redo when --out exists.
-    #[arg(long)]
-    #[serde(skip)]
-    pub overwrite: bool,
+}
+
+impl PerturbSettings {
+    /// A finite distance ≥ 0 and an angle within 0..180°.
+    pub fn validate(&self) -> Result<()> {
+        if !(self.translation >= 0.0 && self.translation.is_finite()) {
+            bail!(
+                "the translation must be a finite distance ≥ 0, got {}",
+                self.translation
+            );
+        }
+        if !(0.0..=180.0).contains(&self.rotation) {
+            bail!(
+                "the rotation must be between 0 and 180 degrees, got {}",
+                self.rotation
+            );
+        }
+        Ok(())
+    }
 }
 
 /// A uniformly random unit vector.
@@ -80,40 +82,56 @@ pub fn perturbed(
     )
 }
 
-/// Runs `hrapr perturb`.
-pub fn run(a: PerturbArgs) -> Result<()> {
-    if !(a.translation >= 0.0 && a.translation.is_finite()) {
-        bail!("--translation must be a finite number of metres ≥ 0");
+/// Perturbs the poses of `input` (in `format`) into the pose file `out`; reused when made
+/// from the same file and settings, unless `overwrite`.
+pub fn run(
+    s: &PerturbSettings,
+    input: &Path,
+    format: PoseFormat,
+    out: &Path,
+    overwrite: bool,
+) -> Result<()> {
+    s.validate()?;
+    #[derive(serde::Serialize)]
+    struct Inputs<'a> {
+        poses: &'a Path,
+        from: PoseFormat,
+        #[serde(flatten)]
+        settings: &'a PerturbSettings,
+        out: &'a Path,
     }
-    if !(0.0..=180.0).contains(&a.rotation) {
-        bail!("--rotation must be between 0 and 180 degrees");
-    }
+    let inputs = Inputs {
+        poses: input,
+        from: format,
+        settings: s,
+        out,
+    };
     let record = Record::beside(
-        &a.out,
+        out,
         "perturb",
-        &a,
-        &given(&[("the poses", Some(&a.poses))]),
+        &inputs,
+        &given(&[("the poses", Some(input))]),
     )?;
-    if record.reuse(&[a.out.as_path()], a.overwrite) {
+    if record.reuse(&[out], overwrite) {
         return Ok(());
     }
-    let (poses, _) = read_poses(a.from, &a.poses)?;
-    let mut rng = StdRng::seed_from_u64(a.seed);
-    let out = PoseList::from_entries(poses.iter().map(|e| {
+    let (poses, _) = read_poses(format, input)?;
+    let mut rng = StdRng::seed_from_u64(s.seed);
+    let perturbed_poses = PoseList::from_entries(poses.iter().map(|e| {
         let (dir, axis) = (direction(&mut rng), direction(&mut rng));
         hrapr_io::NamedPose {
             name: e.name.clone(),
-            pose: perturbed(&e.pose, a.translation, dir, a.rotation, axis),
+            pose: perturbed(&e.pose, s.translation, dir, s.rotation, axis),
         }
     }))
-    .map_err(|n| anyhow::anyhow!("duplicate `{n}` in {}", a.poses.display()))?;
-    write_pose_file(&a.out, &out)?;
+    .map_err(|n| anyhow::anyhow!("duplicate `{n}` in {}", input.display()))?;
+    write_pose_file(out, &perturbed_poses)?;
     tracing::info!(
-        "wrote {} poses, each {} m and {}° from its input, to {}",
-        out.len(),
-        a.translation,
-        a.rotation,
-        a.out.display()
+        "wrote {} poses, each {} and {}° from its input, to {}",
+        perturbed_poses.len(),
+        s.translation,
+        s.rotation,
+        out.display()
     );
     record.done()
 }

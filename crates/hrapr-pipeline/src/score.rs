@@ -1,9 +1,8 @@
-//! `hrapr score`: the similarity score S of every prediction.
+//! The similarity score S of every prediction against a feature database (`hrapr score`).
 
 use crate::db::Embeddings;
 use crate::util::{given, Record};
 use anyhow::{bail, Result};
-use clap::Args;
 use hrapr_io::features::read_features;
 use hrapr_io::pose_file::{read_pose_file, write_pose_file};
 use hrapr_io::similarity::write_similarity_file;
@@ -12,60 +11,17 @@ use hrapr_io::{PoseList, SimilarityList};
 use hrapr_uncertainty::{fallback, FeatureDb, ScoreConfig, SimilarityScorer};
 use std::path::PathBuf;
 
-/// Arguments of `hrapr score`.
-#[derive(Args, Debug, serde::Serialize)]
-pub struct ScoreArgs {
-    /// The feature database (`hrapr db build`).
-    #[arg(long)]
-    pub db: PathBuf,
-    /// APR predictions (HR-APR pose file).
-    #[arg(long)]
-    pub predictions: PathBuf,
-    /// Query embeddings, `[N, D]` float32 .npy; row i belongs to line i of --predictions.
-    #[arg(long)]
-    pub features: Option<PathBuf>,
-    /// Folder with one .npy per query image (DIR/<name with .png → .npy>).
-    #[arg(long)]
-    pub features_dir: Option<PathBuf>,
-    /// Retrieval radius d_th in metres (paper: 0.2 indoors, 1.5 outdoors).
-    #[arg(long)]
-    pub dth: f64,
-    /// Keep only database entries whose rotation is within DEG of the predicted one.
-    #[arg(long, value_name = "DEG")]
-    pub max_angle: Option<f64>,
-    /// Output similarity file (`name score`).
-    #[arg(long)]
-    pub out: PathBuf,
-    /// Also write a CSV with the neighbour count and best-matching database image per query.
-    #[arg(long)]
-    pub details: Option<PathBuf>,
-    /// Also write the retrieval fallback's starting poses to this pose file: the APR's pose
-    /// where S ≥ --fallback-gamma, else the pose of the training image whose embedding is the
-    /// most similar to the query's over the whole database (no radius).
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub fallback: Option<PathBuf>,
-    /// γ of --fallback [default: 0.95].
-    #[arg(long, requires = "fallback")]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub fallback_gamma: Option<f64>,
-    /// Redo outputs that already exist.
-    #[arg(long)]
-    #[serde(skip)]
-    pub overwrite: bool,
-}
-
-/// γ of `--fallback` when `--fallback-gamma` is not given: the low end of the paper's range.
+/// γ of the retrieval fallback when none is given: the low end of the paper's range.
 pub const FALLBACK_GAMMA: f64 = 0.95;
 
-/// The retrieval settings of `--dth` and `--max-angle`, checked (shared with `hrapr serve`).
+/// The retrieval settings d_th and the viewing-angle limit, checked (shared with `hrapr serve`).
 pub fn score_config(dth: f64, max_angle: Option<f64>) -> Result<ScoreConfig> {
     if !(dth.is_finite() && dth > 0.0) {
-        bail!("--dth must be a positive number of metres, got {dth}");
+        bail!("the retrieval radius d_th must be a positive distance, got {dth}");
     }
     if let Some(m) = max_angle {
         if !(m.is_finite() && m > 0.0) {
-            bail!("--max-angle must be a positive number of degrees, got {m}");
+            bail!("the viewing-angle limit must be a positive number of degrees, got {m}");
         }
     }
     Ok(ScoreConfig {
@@ -100,26 +56,18 @@ pub struct ScoreSettings {
     pub fallback_gamma: f64,
 }
 
-/// Runs `hrapr score`.
-pub fn run(a: ScoreArgs) -> Result<()> {
-    let settings = ScoreSettings {
-        config: score_config(a.dth, a.max_angle)?,
-        fallback_gamma: a.fallback_gamma.unwrap_or(FALLBACK_GAMMA),
-    };
-    let embeddings = match (a.features, a.features_dir) {
-        (Some(m), None) => Embeddings::Matrix(m),
-        (None, Some(d)) => Embeddings::Folder(d),
-        _ => bail!("give one of --features and --features-dir"),
-    };
-    let files = ScoreFiles {
-        db: a.db,
-        predictions: a.predictions,
-        embeddings,
-        out: a.out,
-        details: a.details,
-        fallback: a.fallback,
-    };
-    score(&settings, &files, a.overwrite)
+impl ScoreSettings {
+    /// d_th (and the angle limit) as [`score_config`] checks them, γ of the fallback within 0..1.
+    pub fn validate(&self) -> Result<()> {
+        score_config(self.config.dth_m, self.config.max_angle_deg)?;
+        if !(0.0..=1.0).contains(&self.fallback_gamma) {
+            bail!(
+                "the retrieval fallback's γ must be within 0..1, got {}",
+                self.fallback_gamma
+            );
+        }
+        Ok(())
+    }
 }
 
 /// The record's settings: the files and settings as `hrapr score`'s flags name them (the γ
@@ -150,10 +98,8 @@ fn record_settings(s: &ScoreSettings, f: &ScoreFiles) -> serde_json::Value {
 /// fallback files); finished outputs of the same inputs and settings are reused unless
 /// `overwrite`.
 pub fn score(s: &ScoreSettings, f: &ScoreFiles, overwrite: bool) -> Result<()> {
+    s.validate()?;
     let fallback_gamma = s.fallback_gamma;
-    if !fallback_gamma.is_finite() {
-        bail!("--fallback-gamma must be a number, got {fallback_gamma}");
-    }
     let mut outputs = vec![f.out.as_path()];
     outputs.extend(f.details.as_deref());
     outputs.extend(f.fallback.as_deref());
