@@ -14,6 +14,7 @@ mod parse;
 mod print;
 mod reproduce;
 mod score;
+mod synth;
 
 /// HR-APR: tell which absolute-pose-regressor predictions to trust, and spend refinement
 /// compute where it is needed.
@@ -49,7 +50,7 @@ enum Command {
     Score(score::ScoreArgs),
     /// Generate a procedural relocalisation dataset (room, street, or several indoor scenes) in a
     /// real layout.
-    Synth(cmd::synth::SynthArgs),
+    Synth(synth::SynthArgs),
     /// Train the built-in PoseNet (feature extractor E and APR) on a dataset's training split,
     /// MS-Transformer on every scene of a multi-scene dataset (`--apr mstransformer`), or DFNet
     /// against the scene's feature field (`--apr dfnet --field FIELD`).
@@ -108,7 +109,7 @@ fn main() -> std::process::ExitCode {
         Command::Db(c) => cmd::db::run(c).map(|out| print!("{out}")),
         Command::Score(a) => score::run_score(a),
         Command::Gamma(a) => gamma::run(a).map(|out| print!("{out}")),
-        Command::Synth(a) => cmd::synth::run(a),
+        Command::Synth(a) => synth::run(a),
         Command::Convert(a) => convert::run(a),
         Command::Serve(a) => hrapr_serve::run(a),
         Command::Perturb(a) => score::run_perturb(a),

@@ -1,60 +1,16 @@
-//! `hrapr synth`: a procedural relocalisation dataset in a real dataset's layout.
+//! A procedural relocalisation dataset in a real dataset's layout (`hrapr synth`): one scene,
+//! or several in one folder each.
 
 use crate::util::{progress, Record};
 use anyhow::{bail, Result};
-use clap::Args;
-use hrapr_synth::generate::{generate, OutputLayout, SynthConfig};
+pub use hrapr_synth::generate::OutputLayout;
+use hrapr_synth::generate::{generate, SynthConfig};
 use hrapr_synth::scene::SceneKind;
-use hrapr_synth::trajectory::{Coverage, NEAR_LEAVING_FAR};
+pub use hrapr_synth::trajectory::Coverage;
+use hrapr_synth::trajectory::NEAR_LEAVING_FAR;
 use std::path::{Path, PathBuf};
 
-/// Arguments of `hrapr synth`.
-#[derive(Args, Debug, Clone, serde::Serialize)]
-pub struct SynthArgs {
-    /// Scene: `room` (7Scenes-sized, 7Scenes layout), `street` (Cambridge-sized, Cambridge
-    /// layout), one of the indoor scenes `chess`, `fire`, `kitchen`, `stairs`, or several:
-    /// `indoor` (those four) or a comma-separated list, written as one dataset folder per scene
-    /// inside --out (`OUT/chess/seq-01/…`, as 7Scenes is distributed; scene i gets seed + i).
-    #[arg(long, value_parser = parse_scenes)]
-    pub scene: Scenes,
-    /// Output folder.
-    #[arg(long)]
-    pub out: PathBuf,
-    /// Training frames (4 sequences).
-    #[arg(long, default_value_t = SynthSettings::default().train_frames)]
-    pub train_frames: usize,
-    /// Test frames (3 sequences, whose roles --test-coverage sets).
-    #[arg(long, default_value_t = SynthSettings::default().test_frames)]
-    pub test_frames: usize,
-    /// What test sequences 5, 6 and 7 do, each `near` (along the training walks), `leaving`
-    /// (walking out of them) or `far` (away from them), e.g. `near,near,leaving` [default:
-    /// indoors near,leaving,far; on the street near,near,leaving].
-    #[arg(long, value_parser = parse_test_coverage)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub test_coverage: Option<[Coverage; 3]>,
-    /// Image size WIDTHxHEIGHT.
-    #[arg(long, default_value = "320x240", value_parser = crate::util::parse_wxh)]
-    pub size: (u32, u32),
-    /// Seed: the same seed gives a byte-identical dataset.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// 2×2 supersampling (4× slower).
-    #[arg(long)]
-    pub antialias: bool,
-    /// Layout: `7scenes` or `cambridge` [default: the scene's own].
-    #[arg(long, value_parser = parse_layout)]
-    pub layout: Option<OutputLayout>,
-    /// Also write a contact sheet and a top-down trajectory plot into this folder.
-    #[arg(long)]
-    #[serde(skip)]
-    pub preview: Option<PathBuf>,
-    /// Regenerate when --out already holds a generated dataset.
-    #[arg(long)]
-    #[serde(skip)]
-    pub overwrite: bool,
-}
-
-/// The scenes `--scene` names, serialised as given (so that records of single-scene runs stay
+/// The scenes to generate, serialised as named (so that records of single-scene runs stay
 /// as they were).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Scenes {
@@ -93,44 +49,25 @@ impl Scenes {
     }
 }
 
-fn parse_scenes(s: &str) -> Result<Scenes, String> {
-    let kinds = if s == "indoor" {
-        SceneKind::MULTI.to_vec()
-    } else {
-        s.split(',')
-            .map(|n| n.trim().parse::<SceneKind>())
-            .collect::<Result<Vec<_>, _>>()?
-    };
-    let mut seen = std::collections::HashSet::new();
-    if let Some(k) = kinds.iter().find(|k| !seen.insert(**k)) {
-        return Err(format!("scene `{}` is given twice", k.name()));
-    }
-    Ok(Scenes {
-        text: s.into(),
-        kinds,
-    })
-}
-
-fn parse_test_coverage(s: &str) -> Result<[Coverage; 3], String> {
-    let list = s
-        .split(',')
-        .map(|c| c.trim().parse::<Coverage>())
-        .collect::<Result<Vec<_>, _>>()?;
-    <[Coverage; 3]>::try_from(list).map_err(|l| {
-        format!(
-            "--test-coverage names the 3 test sequences, got {} in `{s}`",
-            l.len()
-        )
-    })
-}
-
-fn parse_layout(s: &str) -> Result<OutputLayout, String> {
-    match s {
-        "7scenes" => Ok(OutputLayout::SevenScenes),
-        "cambridge" => Ok(OutputLayout::Cambridge),
-        o => Err(format!(
-            "unknown layout `{o}` (expected 7scenes or cambridge)"
-        )),
+impl std::str::FromStr for Scenes {
+    type Err = String;
+    /// `indoor` (the four indoor scenes), or scene names separated by commas, each once.
+    fn from_str(s: &str) -> Result<Self, String> {
+        let kinds = if s == "indoor" {
+            SceneKind::MULTI.to_vec()
+        } else {
+            s.split(',')
+                .map(|n| n.trim().parse::<SceneKind>())
+                .collect::<Result<Vec<_>, _>>()?
+        };
+        let mut seen = std::collections::HashSet::new();
+        if let Some(k) = kinds.iter().find(|k| !seen.insert(**k)) {
+            return Err(format!("scene `{}` is given twice", k.name()));
+        }
+        Ok(Scenes {
+            text: s.into(),
+            kinds,
+        })
     }
 }
 
@@ -186,21 +123,6 @@ impl SynthSettings {
     }
 }
 
-impl SynthArgs {
-    /// The settings the flags give.
-    pub fn settings(&self) -> SynthSettings {
-        SynthSettings {
-            train_frames: self.train_frames,
-            test_frames: self.test_frames,
-            test_coverage: self.test_coverage,
-            size: self.size,
-            seed: self.seed,
-            antialias: self.antialias,
-            layout: self.layout,
-        }
-    }
-}
-
 /// What a generated dataset's record keeps (as `hrapr synth`'s flags name it).
 #[derive(serde::Serialize)]
 struct SynthRecord<'a> {
@@ -210,24 +132,22 @@ struct SynthRecord<'a> {
     settings: SynthSettings,
 }
 
-/// Runs `hrapr synth`.
-pub fn run(a: SynthArgs) -> Result<()> {
-    synthesize(&a.scene, &a.settings(), &a.out, a.overwrite)?;
-    if let Some(dir) = &a.preview {
-        for (kind, folder) in scene_folders(&a.scene, &a.out) {
-            let preview = if a.scene.is_multi() {
-                dir.join(kind.name())
-            } else {
-                dir.clone()
-            };
-            let ds = hrapr_io::dataset::Dataset::open(&folder)?;
-            let title = format!("synthetic {}", kind.name());
-            hrapr_synth::preview::write_previews(&ds, &preview, &title)?;
-            tracing::info!(
-                "wrote {}/contact_sheet.png and trajectories.png/.svg",
-                preview.display()
-            );
-        }
+/// A contact sheet and a top-down trajectory plot of each scene generated into `out`, written
+/// into `dir` (`dir/<scene>` for several scenes).
+pub fn write_previews(scenes: &Scenes, out: &Path, dir: &Path) -> Result<()> {
+    for (kind, folder) in scene_folders(scenes, out) {
+        let preview = if scenes.is_multi() {
+            dir.join(kind.name())
+        } else {
+            dir.to_path_buf()
+        };
+        let ds = hrapr_io::dataset::Dataset::open(&folder)?;
+        let title = format!("synthetic {}", kind.name());
+        hrapr_synth::preview::write_previews(&ds, &preview, &title)?;
+        tracing::info!(
+            "wrote {}/contact_sheet.png and trajectories.png/.svg",
+            preview.display()
+        );
     }
     Ok(())
 }
@@ -355,14 +275,15 @@ mod tests {
     use super::*;
 
     #[test]
-    fn test_coverage_names_three_known_roles() {
-        assert_eq!(
-            parse_test_coverage("near, near,leaving"),
-            Ok([Coverage::Near, Coverage::Near, Coverage::Leaving])
-        );
-        let err = parse_test_coverage("near,far").unwrap_err();
-        assert!(err.contains("got 2"), "{err}");
-        let err = parse_test_coverage("near,train,far").unwrap_err();
-        assert!(err.contains("`train`"), "{err}");
+    fn scenes_are_indoor_or_a_list_without_repeats() {
+        let s: Scenes = "indoor".parse().unwrap();
+        assert!(s.is_multi() && s.kinds == SceneKind::MULTI);
+        let s: Scenes = "room".parse().unwrap();
+        assert!(!s.is_multi() && s == Scenes::one(SceneKind::Room));
+        assert!("chess,fire,chess"
+            .parse::<Scenes>()
+            .unwrap_err()
+            .contains("twice"));
+        assert!("attic".parse::<Scenes>().is_err());
     }
 }
