@@ -6,6 +6,7 @@ use clap::{Parser, Subcommand};
 use hrapr_pipeline as cmd;
 
 mod convert;
+mod db;
 mod eval;
 mod figures;
 mod gamma;
@@ -43,7 +44,7 @@ enum Command {
     Iterations(figures::IterationsArgs),
     /// Build or inspect a feature database.
     #[command(subcommand)]
-    Db(cmd::db::DbCommand),
+    Db(db::DbCommand),
     /// Choose γ on calibration queries (no test labels): Youden's J of S ≥ γ for good predictions.
     Gamma(gamma::GammaArgs),
     /// Score APR predictions against a feature database: S per query.
@@ -106,7 +107,7 @@ fn main() -> std::process::ExitCode {
         Command::Sweep(a) => figures::sweep(a).map(|out| print!("{out}")),
         Command::Iterations(a) => figures::iterations(a).map(|out| print!("{out}")),
         Command::Dataset(c) => cmd::dataset::run(c).map(|out| print!("{out}")),
-        Command::Db(c) => cmd::db::run(c).map(|out| print!("{out}")),
+        Command::Db(c) => db::run(c).map(|out| print!("{out}")),
         Command::Score(a) => score::run_score(a),
         Command::Gamma(a) => gamma::run(a).map(|out| print!("{out}")),
         Command::Synth(a) => synth::run(a),

@@ -1,128 +1,17 @@
-//! `hrapr db build` and `hrapr db info`.
+//! The feature database (`hrapr db build|info`): built from a pose file and embeddings, or
+//! from a trained model run over a dataset's training split; described.
 
 use crate::util::Record;
 use anyhow::{Context, Result};
-use clap::{Args, Subcommand};
-use hrapr_io::dataset::DatasetSplit;
+use hrapr_io::dataset::{DatasetOptions, DatasetSplit};
 use hrapr_io::features::read_features;
 use hrapr_io::npy::Matrix;
 use hrapr_io::pose_file::read_pose_file;
 use hrapr_learn::posenet::EMBED_DIM;
-use hrapr_uncertainty::{DbMetadata, EmbeddingDtype, FeatureDb};
+pub use hrapr_uncertainty::EmbeddingDtype;
+use hrapr_uncertainty::{DbMetadata, FeatureDb};
 use std::fmt::Write as _;
-use std::path::PathBuf;
-
-/// `hrapr db …`
-#[derive(Subcommand, Debug)]
-// Parsed once per run: the variants' sizes do not matter.
-#[allow(clippy::large_enum_variant)]
-pub enum DbCommand {
-    /// Build a feature database from training poses and embeddings.
-    Build(BuildArgs),
-    /// Print what a database holds.
-    Info(InfoArgs),
-}
-
-/// Arguments of `hrapr db build`.
-#[derive(Args, Debug, serde::Serialize)]
-pub struct BuildArgs {
-    /// Training ground truth (HR-APR pose file); with --model the dataset's training poses are used.
-    #[arg(long, required_unless_present = "model")]
-    pub poses: Option<PathBuf>,
-    /// A trained model folder (`hrapr train`): extract the embeddings of --dataset's training
-    /// images and build the database from them in one go.
-    #[arg(long, requires = "dataset", conflicts_with_all = ["poses", "features", "features_dir"])]
-    pub model: Option<PathBuf>,
-    /// Dataset folder for --model.
-    #[arg(long)]
-    pub dataset: Option<PathBuf>,
-    /// How to read --dataset.
-    #[command(flatten)]
-    #[serde(flatten)]
-    pub read: crate::dataset::DatasetArgs,
-    /// Images per batch with --model.
-    #[arg(long, default_value_t = crate::apr_args::PredictJob::BATCH)]
-    pub batch: usize,
-    /// Run --model on GPU 0 (needs the cuda feature).
-    #[arg(long)]
-    pub gpu: bool,
-    /// Inference engine of --model.
-    #[arg(long, value_enum, default_value = "auto")]
-    pub engine: crate::learn::Engine,
-    /// `[N, D]` float32 .npy matrix; row i belongs to line i of --poses.
-    #[arg(long)]
-    pub features: Option<PathBuf>,
-    /// Folder with one .npy per image at DIR/<image name with .png → .npy>.
-    #[arg(long)]
-    pub features_dir: Option<PathBuf>,
-    /// Output database file.
-    #[arg(long)]
-    pub out: PathBuf,
-    /// Storage type of the embeddings: f32 or f16 (half the memory).
-    #[arg(long, default_value = "f32")]
-    pub dtype: EmbeddingDtype,
-    /// Name of the feature extractor, recorded in the database.
-    #[arg(long, default_value = "unknown")]
-    pub extractor: String,
-    /// Version of the feature extractor.
-    #[arg(long, default_value = "unknown")]
-    pub extractor_version: String,
-    /// Scene name.
-    #[arg(long)]
-    pub scene: Option<String>,
-    /// Rebuild when --out exists.
-    #[arg(long)]
-    #[serde(skip)]
-    pub overwrite: bool,
-}
-
-/// Arguments of `hrapr db info`.
-#[derive(Args, Debug)]
-pub struct InfoArgs {
-    /// The database file.
-    pub db: PathBuf,
-    /// Print JSON.
-    #[arg(long)]
-    pub json: bool,
-}
-
-/// Runs a `db` subcommand; returns what it prints (nothing for `build`).
-pub fn run(c: DbCommand) -> Result<String> {
-    match c {
-        DbCommand::Build(a) => build(a).map(|()| String::new()),
-        DbCommand::Info(a) => info(a),
-    }
-}
-
-fn build(a: BuildArgs) -> Result<()> {
-    if let (Some(model), Some(dataset)) = (&a.model, &a.dataset) {
-        let settings = ModelDbSettings {
-            read: a.read.clone(),
-            batch: a.batch,
-            gpu: a.gpu,
-            engine: a.engine,
-            dtype: a.dtype,
-            scene: a.scene.clone(),
-        };
-        return build_from_model(model, dataset, &settings, &a.out, a.overwrite);
-    }
-    let poses = a
-        .poses
-        .clone()
-        .context("--poses is required without --model")?;
-    let embeddings = match (a.features, a.features_dir) {
-        (Some(m), None) => Embeddings::Matrix(m),
-        (None, Some(d)) => Embeddings::Folder(d),
-        _ => anyhow::bail!("give one of --features and --features-dir"),
-    };
-    let settings = FilesDbSettings {
-        dtype: a.dtype,
-        extractor: a.extractor,
-        extractor_version: a.extractor_version,
-        scene: a.scene,
-    };
-    build_from_files(&poses, &embeddings, &settings, &a.out, a.overwrite)
-}
+use std::path::{Path, PathBuf};
 
 /// Where a database's embeddings come from.
 #[derive(Debug, Clone)]
@@ -219,7 +108,7 @@ pub fn build_from_files(
 pub struct ModelDbSettings {
     /// How to read the dataset.
     #[serde(flatten)]
-    pub read: crate::dataset::DatasetArgs,
+    pub read: DatasetOptions,
     /// Images per batch.
     pub batch: usize,
     /// Run the model on GPU 0.
@@ -235,7 +124,7 @@ pub struct ModelDbSettings {
 impl ModelDbSettings {
     /// 16 images a batch on the CPU's default engine, float32 embeddings, the dataset read as
     /// `read` says.
-    pub fn new(read: crate::dataset::DatasetArgs) -> Self {
+    pub fn new(read: DatasetOptions) -> Self {
         ModelDbSettings {
             read,
             batch: crate::apr_args::PredictJob::BATCH,
@@ -269,7 +158,7 @@ pub fn build_from_model(
     let (frames, inf, cfg) = crate::learn::infer_split(
         model,
         dataset,
-        &s.read.options()?,
+        &s.read,
         DatasetSplit::Train,
         s.batch,
         s.gpu,
@@ -297,10 +186,35 @@ pub fn build_from_model(
     record.done()
 }
 
-fn info(a: InfoArgs) -> Result<String> {
-    let mut stdout = String::new();
-    let db = FeatureDb::load(&a.db)?;
-    let m = db.metadata();
+/// What a database file holds, as `hrapr db info` shows it.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct DbDescription {
+    /// The file.
+    pub file: PathBuf,
+    /// Training images in it.
+    pub entries: usize,
+    /// Embedding dimension.
+    pub dim: usize,
+    /// Storage type of the embeddings.
+    pub dtype: EmbeddingDtype,
+    /// Bytes the embeddings take.
+    pub embedding_bytes: usize,
+    /// Extractor, scene, creation time.
+    pub metadata: DbMetadata,
+    /// The file format's version.
+    pub format_version: u32,
+    /// The smallest position on each axis.
+    pub bounds_min: [f64; 3],
+    /// The largest position on each axis.
+    pub bounds_max: [f64; 3],
+    /// The first entry's image name.
+    #[serde(skip)]
+    pub first: Option<String>,
+}
+
+/// Reads a database file and describes it.
+pub fn describe(path: &Path) -> Result<DbDescription> {
+    let db = FeatureDb::load(path)?;
     let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
     for p in db.positions() {
         for k in 0..3 {
@@ -308,52 +222,63 @@ fn info(a: InfoArgs) -> Result<String> {
             hi[k] = hi[k].max(p[k]);
         }
     }
-    if a.json {
-        let v = serde_json::json!({
-            "file": a.db, "entries": db.len(), "dim": db.dim(), "dtype": db.dtype(),
-            "embedding_bytes": db.embedding_bytes(), "metadata": m,
-            "format_version": hrapr_uncertainty::db::FORMAT_VERSION,
-            "bounds_min": lo, "bounds_max": hi,
-        });
-        let _ = writeln!(stdout, "{}", serde_json::to_string_pretty(&v)?);
-        return Ok(stdout);
-    }
-    let _ = writeln!(stdout, "file:        {}", a.db.display());
-    let _ = writeln!(
-        stdout,
-        "format:      {} v{}",
-        hrapr_uncertainty::db::FORMAT,
-        hrapr_uncertainty::db::FORMAT_VERSION
-    );
-    let _ = writeln!(stdout, "scene:       {}", m.scene);
-    let _ = writeln!(
-        stdout,
-        "extractor:   {} ({})",
-        m.extractor, m.extractor_version
-    );
-    let _ = writeln!(
-        stdout,
-        "created:     {} ({} unix seconds)",
-        crate::util::iso8601_utc(m.created_unix_s),
-        m.created_unix_s
-    );
-    let _ = writeln!(stdout, "entries:     {}", db.len());
-    let _ = writeln!(stdout, "dimension:   {}", db.dim());
-    let _ = writeln!(
-        stdout,
-        "dtype:       {} ({:.1} MiB of embeddings)",
-        db.dtype(),
-        db.embedding_bytes() as f64 / (1 << 20) as f64
-    );
-    if !db.is_empty() {
+    Ok(DbDescription {
+        file: path.to_path_buf(),
+        entries: db.len(),
+        dim: db.dim(),
+        dtype: db.dtype(),
+        embedding_bytes: db.embedding_bytes(),
+        metadata: db.metadata().clone(),
+        format_version: hrapr_uncertainty::db::FORMAT_VERSION,
+        bounds_min: lo,
+        bounds_max: hi,
+        first: db.names().first().cloned(),
+    })
+}
+
+impl DbDescription {
+    /// The description as aligned `key: value` lines.
+    pub fn text(&self) -> String {
+        let m = &self.metadata;
+        let mut out = String::new();
+        let _ = writeln!(out, "file:        {}", self.file.display());
         let _ = writeln!(
-            stdout,
-            "positions:   x {:.3}..{:.3}  y {:.3}..{:.3}  z {:.3}..{:.3} m",
-            lo[0], hi[0], lo[1], hi[1], lo[2], hi[2]
+            out,
+            "format:      {} v{}",
+            hrapr_uncertainty::db::FORMAT,
+            self.format_version
         );
-        let _ = writeln!(stdout, "first entry: {}", db.names()[0]);
+        let _ = writeln!(out, "scene:       {}", m.scene);
+        let _ = writeln!(
+            out,
+            "extractor:   {} ({})",
+            m.extractor, m.extractor_version
+        );
+        let _ = writeln!(
+            out,
+            "created:     {} ({} unix seconds)",
+            crate::util::iso8601_utc(m.created_unix_s),
+            m.created_unix_s
+        );
+        let _ = writeln!(out, "entries:     {}", self.entries);
+        let _ = writeln!(out, "dimension:   {}", self.dim);
+        let _ = writeln!(
+            out,
+            "dtype:       {} ({:.1} MiB of embeddings)",
+            self.dtype,
+            self.embedding_bytes as f64 / (1 << 20) as f64
+        );
+        if let Some(first) = &self.first {
+            let (lo, hi) = (self.bounds_min, self.bounds_max);
+            let _ = writeln!(
+                out,
+                "positions:   x {:.3}..{:.3}  y {:.3}..{:.3}  z {:.3}..{:.3} m",
+                lo[0], hi[0], lo[1], hi[1], lo[2], hi[2]
+            );
+            let _ = writeln!(out, "first entry: {first}");
+        }
+        out
     }
-    Ok(stdout)
 }
 
 /// Writes the database and says what was written.

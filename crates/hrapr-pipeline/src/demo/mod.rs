@@ -772,7 +772,7 @@ impl SceneStages<'_> {
         let db_settings = db::ModelDbSettings {
             gpu: self.gpu,
             scene: Some(self.dataset_label.into()),
-            ..db::ModelDbSettings::new(plan.read.clone())
+            ..db::ModelDbSettings::new(plan.read.options()?)
         };
         db::build_from_model(self.model, self.dataset, &db_settings, &dbf, ow)?;
         let simi = d.similarity();
