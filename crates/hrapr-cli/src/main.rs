@@ -6,6 +6,7 @@ use clap::{Parser, Subcommand};
 use hrapr_pipeline as cmd;
 
 mod convert;
+mod dataset;
 mod db;
 mod eval;
 mod figures;
@@ -80,7 +81,7 @@ enum Command {
     /// Read a dataset folder as the stages do (7Scenes, Cambridge, COLMAP, instant-ngp /
     /// nerfstudio transforms, kapture): `info` says what it holds, `gt` writes a split's poses.
     #[command(subcommand)]
-    Dataset(cmd::dataset::DatasetCommand),
+    Dataset(dataset::DatasetCommand),
     /// Relocalisation as a service: each image POSTed gets its pose, S, reliable and on request
     /// the refined pose (`POST /v1/localize`, `POST /v1/score`, `GET /health`, `GET /metrics`).
     Serve(hrapr_serve::ServeArgs),
@@ -106,7 +107,7 @@ fn main() -> std::process::ExitCode {
         Command::Report(a) => reproduce::page(a),
         Command::Sweep(a) => figures::sweep(a).map(|out| print!("{out}")),
         Command::Iterations(a) => figures::iterations(a).map(|out| print!("{out}")),
-        Command::Dataset(c) => cmd::dataset::run(c).map(|out| print!("{out}")),
+        Command::Dataset(c) => dataset::run(c).map(|out| print!("{out}")),
         Command::Db(c) => db::run(c).map(|out| print!("{out}")),
         Command::Score(a) => score::run_score(a),
         Command::Gamma(a) => gamma::run(a).map(|out| print!("{out}")),

@@ -3,9 +3,9 @@
 
 use crate::util::progress;
 use anyhow::{Context, Result};
-use clap::{Args, Subcommand, ValueEnum};
+use clap::{Args, ValueEnum};
 use hrapr_io::dataset::{frames_with_poses, Dataset, DatasetOptions, DatasetSplit, Layout};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// Which split of a dataset.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, serde::Serialize)]
@@ -169,65 +169,25 @@ pub fn prepare(ds: Dataset) -> Result<Dataset> {
     Ok(out)
 }
 
-/// `hrapr dataset …`
-#[derive(Subcommand, Debug)]
-pub enum DatasetCommand {
-    /// What a dataset folder holds, as hrapr reads it: layout, split sizes, cameras, warnings.
-    Info(DatasetInfoArgs),
-    /// A split's ground-truth poses as an HR-APR pose file (camera-to-world, OpenCV axes).
-    Gt(DatasetGtArgs),
-}
-
-/// Arguments of `hrapr dataset info`.
-#[derive(Args, Debug)]
-pub struct DatasetInfoArgs {
-    /// Dataset folder.
-    #[arg(long)]
-    pub dataset: PathBuf,
-    /// How to read it.
-    #[command(flatten)]
-    pub read: DatasetArgs,
-}
-
-/// Arguments of `hrapr dataset gt`.
-#[derive(Args, Debug)]
-pub struct DatasetGtArgs {
-    /// Dataset folder.
-    #[arg(long)]
-    pub dataset: PathBuf,
-    /// How to read it.
-    #[command(flatten)]
-    pub read: DatasetArgs,
-    /// Which split.
-    #[arg(long, value_enum, default_value = "test")]
-    pub split: SplitArg,
-    /// Output pose file.
-    #[arg(long)]
-    pub out: PathBuf,
-}
-
-/// Runs a `dataset` subcommand: what it prints.
-pub fn run(c: DatasetCommand) -> Result<String> {
-    match c {
-        DatasetCommand::Info(a) => {
-            let info = info(&a.dataset, &a.read.options()?)?;
-            Ok(format!("{}\n", serde_json::to_string_pretty(&info)?))
-        }
-        DatasetCommand::Gt(a) => {
-            let ds = open_checked(&a.dataset, &a.read.options()?)?;
-            let frames = ds.frames(a.split.into());
-            anyhow::ensure!(
-                !frames.is_empty(),
-                "{}: the {:?} split is empty",
-                a.dataset.display(),
-                a.split
-            );
-            let list = frames_with_poses(frames, None)?;
-            hrapr_io::pose_file::write_pose_file(&a.out, &list)?;
-            tracing::info!("{} poses → {}", list.len(), a.out.display());
-            Ok(String::new())
-        }
-    }
+/// Writes a split's ground-truth poses as an HR-APR pose file (camera-to-world, OpenCV axes);
+/// returns how many.
+pub fn write_gt(
+    root: &Path,
+    options: &DatasetOptions,
+    split: DatasetSplit,
+    out: &Path,
+) -> Result<usize> {
+    let ds = open_checked(root, options)?;
+    let frames = ds.frames(split);
+    anyhow::ensure!(
+        !frames.is_empty(),
+        "{}: the {split:?} split is empty",
+        root.display()
+    );
+    let list = frames_with_poses(frames, None)?;
+    hrapr_io::pose_file::write_pose_file(out, &list)?;
+    tracing::info!("{} poses → {}", list.len(), out.display());
+    Ok(list.len())
 }
 
 /// `hrapr dataset info`'s report.
