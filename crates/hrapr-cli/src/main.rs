@@ -11,6 +11,7 @@ mod db;
 mod eval;
 mod figures;
 mod gamma;
+mod import;
 mod map;
 mod parse;
 mod print;
@@ -64,7 +65,7 @@ enum Command {
     Predict(cmd::learn::InferArgs),
     /// A model folder from an APR's published checkpoint (MS-Transformer's, in its authors'
     /// layout), for `hrapr predict`.
-    Import(cmd::mstransformer::ImportArgs),
+    Import(import::ImportArgs),
     /// Train a feature field for test-time refinement.
     #[command(subcommand)]
     Field(cmd::refine::FieldCommand),
@@ -121,7 +122,7 @@ fn main() -> std::process::ExitCode {
         Command::Refine(a) => cmd::refine::run_refine(a),
         Command::Extract(a) => cmd::learn::run_extract(a),
         Command::Predict(a) => cmd::learn::run_predict(a),
-        Command::Import(a) => cmd::mstransformer::run_import(a),
+        Command::Import(a) => import::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -1,5 +1,6 @@
 //! `hrapr train --apr mstransformer` and `hrapr predict` with an MS-Transformer model: one
-//! network over every scene of a multi-scene dataset folder.
+//! network over every scene of a multi-scene dataset folder; and a model folder imported from
+//! its authors' checkpoint (`hrapr import`).
 
 use std::path::{Path, PathBuf};
 
@@ -8,11 +9,12 @@ use hrapr_io::dataset::{frames_with_poses, open_scenes, Dataset, DatasetFrame};
 use hrapr_io::pose_file::write_pose_file;
 use hrapr_io::scenes::{write_predicted_scenes, PredictedScene};
 use hrapr_learn::data::ImageTransform;
-use hrapr_learn::efficientnet::EfficientNetKind;
+pub use hrapr_learn::efficientnet::EfficientNetKind;
 use hrapr_learn::mstransformer::model::{MsModel, MsPredictions};
 use hrapr_learn::mstransformer::tract::TractMsTransformer;
 use hrapr_learn::mstransformer::train::MsTrainConfig;
-use hrapr_learn::mstransformer::{Heads, MsTransformerConfig};
+pub use hrapr_learn::mstransformer::Heads;
+use hrapr_learn::mstransformer::MsTransformerConfig;
 use hrapr_learn::train::median_errors;
 use indicatif::ProgressBar;
 
@@ -235,86 +237,107 @@ pub fn run_predict(a: &PredictJob, model_dir: &Path, overwrite: bool) -> Result<
     record.done()
 }
 
-/// Arguments of `hrapr import`.
-#[derive(clap::Args, Debug, serde::Serialize)]
-pub struct ImportArgs {
-    /// The APR of the checkpoint (only `mstransformer` today).
-    #[arg(long, value_parser = ["mstransformer"])]
-    pub apr: String,
-    /// The authors' checkpoint: a `.pth` state_dict of MSTransPoseNet or EMSTransPoseNet (or a
-    /// `.safetensors` with their names).
-    #[arg(long)]
-    pub checkpoint: PathBuf,
-    /// The scenes in the checkpoint's order, comma-separated (the authors number the scenes of
-    /// their labels file alphabetically: chess,fire,heads,office,pumpkin,redkitchen,stairs for
-    /// 7Scenes).
-    #[arg(long, value_delimiter = ',', required = true)]
+/// How an MS-Transformer checkpoint of its authors is read: what its file does not say.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ImportSettings {
+    /// The scenes in the checkpoint's order (the authors number the scenes of their labels
+    /// file alphabetically).
     pub scenes: Vec<String>,
-    /// `shared` (EMSTransPoseNet, their released checkpoints) or `per-scene` (MSTransPoseNet).
-    #[arg(long, value_parser = ["per-scene", "shared"], default_value = "shared")]
-    pub heads: String,
-    /// The backbone the checkpoint holds (theirs: b0).
-    #[arg(long, default_value = "b0")]
-    pub backbone: String,
-    /// Shorter image side after resizing (theirs: 256).
-    #[arg(long, default_value_t = 256)]
+    /// `Shared` (EMSTransPoseNet, their released checkpoints) or `PerScene` (MSTransPoseNet).
+    pub heads: Heads,
+    /// The backbone the checkpoint holds.
+    pub backbone: EfficientNetKind,
+    /// Shorter image side after resizing.
     pub resize: u32,
-    /// Side of the centred crop (theirs: 224).
-    #[arg(long, default_value_t = 224)]
+    /// Side of the centred crop.
     pub crop: u32,
-    /// Output model folder, for `hrapr predict --model`.
-    #[arg(long)]
-    pub out: PathBuf,
-    /// Redo when the folder exists.
-    #[arg(long)]
-    #[serde(skip)]
-    pub overwrite: bool,
 }
 
-/// `hrapr import --apr mstransformer`: a model folder from the authors' checkpoint, every tensor
-/// checked by name and shape.
-pub fn run_import(a: ImportArgs) -> Result<()> {
-    let record = Record::inside(&a.out, "import", &a, &[("the checkpoint", &a.checkpoint)])?;
-    let dir = hrapr_learn::mstransformer::model::MsModelDir(a.out.clone());
+impl ImportSettings {
+    /// The authors' released configuration (shared heads, B0, resize 256, crop 224) for these
+    /// scenes.
+    pub fn authors(scenes: Vec<String>) -> Self {
+        Self {
+            scenes,
+            heads: Heads::Shared,
+            backbone: EfficientNetKind::B0,
+            resize: 256,
+            crop: 224,
+        }
+    }
+
+    /// At least one scene, each named once; the crop within the resized image.
+    pub fn validate(&self) -> Result<()> {
+        if self.scenes.is_empty() {
+            bail!("a checkpoint holds at least one scene; none is named");
+        }
+        let mut seen = std::collections::HashSet::new();
+        if let Some(s) = self.scenes.iter().find(|s| !seen.insert(*s)) {
+            bail!("scene `{s}` is named twice");
+        }
+        if self.crop > self.resize {
+            bail!(
+                "the crop ({} pixels) is larger than the resized image's shorter side ({})",
+                self.crop,
+                self.resize
+            );
+        }
+        Ok(())
+    }
+}
+
+/// What an import's record keeps (as `hrapr import`'s flags name it).
+#[derive(serde::Serialize)]
+struct ImportRecord<'a> {
+    apr: &'static str,
+    checkpoint: &'a Path,
+    scenes: &'a [String],
+    heads: Heads,
+    backbone: &'static str,
+    resize: u32,
+    crop: u32,
+    out: &'a Path,
+}
+
+/// A model folder `out` from the authors' MS-Transformer checkpoint, every tensor checked by
+/// name and shape (reused when imported from the same file and settings, unless `overwrite`).
+pub fn import(s: &ImportSettings, checkpoint: &Path, out: &Path, overwrite: bool) -> Result<()> {
+    s.validate()?;
+    let recorded = ImportRecord {
+        apr: "mstransformer",
+        checkpoint,
+        scenes: &s.scenes,
+        heads: s.heads,
+        backbone: s.backbone.name(),
+        resize: s.resize,
+        crop: s.crop,
+        out,
+    };
+    let record = Record::inside(out, "import", &recorded, &[("the checkpoint", checkpoint)])?;
+    let dir = hrapr_learn::mstransformer::model::MsModelDir(out.to_path_buf());
     let outputs = [dir.config(), dir.weights()];
     if record.reuse(
         &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
-        a.overwrite,
+        overwrite,
     ) {
         return Ok(());
     }
-    if a.crop > a.resize {
-        bail!("--crop {} is larger than --resize {}", a.crop, a.resize);
-    }
-    let kind = EfficientNetKind::parse(&a.backbone)
-        .with_context(|| format!("--backbone `{}`: expected lite0 or b0", a.backbone))?;
-    let mut net = MsTransformerConfig::new(a.scenes.len());
-    net.backbone = kind;
-    net.heads = if a.heads == "shared" {
-        Heads::Shared
-    } else {
-        Heads::PerScene
-    };
+    let mut net = MsTransformerConfig::new(s.scenes.len());
+    net.backbone = s.backbone;
+    net.heads = s.heads;
     let transform = ImageTransform {
-        resize_short: a.resize,
-        crop: a.crop,
+        resize_short: s.resize,
+        crop: s.crop,
         jitter: 0.0,
     };
     let device = hrapr_learn::device::select(false)?;
-    MsModel::import(
-        &a.checkpoint,
-        net,
-        a.scenes.clone(),
-        transform,
-        &a.out,
-        &device,
-    )?;
+    MsModel::import(checkpoint, net, s.scenes.clone(), transform, out, &device)?;
     tracing::info!(
         "imported {} ({} scenes: {}) into {}",
-        a.checkpoint.display(),
-        a.scenes.len(),
-        a.scenes.join(", "),
-        a.out.display()
+        checkpoint.display(),
+        s.scenes.len(),
+        s.scenes.join(", "),
+        out.display()
     );
     record.done()
 }

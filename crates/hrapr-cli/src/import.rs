@@ -1,0 +1,61 @@
+//! `hrapr import`: the flags of a checkpoint import.
+
+use anyhow::Context;
+use clap::Args;
+use hrapr_pipeline::mstransformer::{import, EfficientNetKind, Heads, ImportSettings};
+use std::path::PathBuf;
+
+/// Arguments of `hrapr import`.
+#[derive(Args, Debug)]
+pub struct ImportArgs {
+    /// The APR of the checkpoint (only `mstransformer` today).
+    #[arg(long, value_parser = ["mstransformer"])]
+    pub apr: String,
+    /// The authors' checkpoint: a `.pth` state_dict of MSTransPoseNet or EMSTransPoseNet (or a
+    /// `.safetensors` with their names).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// The scenes in the checkpoint's order, comma-separated (the authors number the scenes of
+    /// their labels file alphabetically: chess,fire,heads,office,pumpkin,redkitchen,stairs for
+    /// 7Scenes).
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub scenes: Vec<String>,
+    /// `shared` (EMSTransPoseNet, their released checkpoints) or `per-scene` (MSTransPoseNet).
+    #[arg(long, value_parser = ["per-scene", "shared"], default_value = "shared")]
+    pub heads: String,
+    /// The backbone the checkpoint holds (theirs: b0).
+    #[arg(long, default_value = "b0")]
+    pub backbone: String,
+    /// Shorter image side after resizing (theirs: 256).
+    #[arg(long, default_value_t = ImportSettings::authors(Vec::new()).resize)]
+    pub resize: u32,
+    /// Side of the centred crop (theirs: 224).
+    #[arg(long, default_value_t = ImportSettings::authors(Vec::new()).crop)]
+    pub crop: u32,
+    /// Output model folder, for `hrapr predict --model`.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Redo when the folder exists.
+    #[arg(long)]
+    pub overwrite: bool,
+}
+
+/// Runs `hrapr import`.
+pub fn run(a: ImportArgs) -> anyhow::Result<()> {
+    if a.crop > a.resize {
+        anyhow::bail!("--crop {} is larger than --resize {}", a.crop, a.resize);
+    }
+    let settings = ImportSettings {
+        heads: if a.heads == "shared" {
+            Heads::Shared
+        } else {
+            Heads::PerScene
+        },
+        backbone: EfficientNetKind::parse(&a.backbone)
+            .with_context(|| format!("--backbone `{}`: expected lite0 or b0", a.backbone))?,
+        resize: a.resize,
+        crop: a.crop,
+        ..ImportSettings::authors(a.scenes)
+    };
+    import(&settings, &a.checkpoint, &a.out, a.overwrite)
+}
