@@ -72,7 +72,7 @@ impl ConvertArgs {
         if self.rename_frames.is_some() && self.to != PoseFormat::Mapfree {
             bail!("--rename-frames belongs to --to mapfree");
         }
-        let read = self.read.options()?;
+        let read = self.read.options();
         let camera_flags = self.dataset.is_some()
             || self.images.is_some()
             || self.image_size.is_some()

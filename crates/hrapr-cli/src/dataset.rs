@@ -45,11 +45,11 @@ pub struct DatasetGtArgs {
 pub fn run(c: DatasetCommand) -> anyhow::Result<String> {
     match c {
         DatasetCommand::Info(a) => {
-            let info = info(&a.dataset, &a.read.options()?)?;
+            let info = info(&a.dataset, &a.read.options())?;
             Ok(format!("{}\n", serde_json::to_string_pretty(&info)?))
         }
         DatasetCommand::Gt(a) => {
-            write_gt(&a.dataset, &a.read.options()?, a.split.into(), &a.out)?;
+            write_gt(&a.dataset, &a.read.options(), a.split.into(), &a.out)?;
             Ok(String::new())
         }
     }

@@ -107,7 +107,7 @@ fn build(a: BuildArgs) -> anyhow::Result<()> {
             engine: a.engine,
             dtype: a.dtype,
             scene: a.scene.clone(),
-            ..ModelDbSettings::new(a.read.options()?)
+            ..ModelDbSettings::new(a.read.options())
         };
         return build_from_model(model, dataset, &settings, &a.out, a.overwrite);
     }

@@ -15,6 +15,7 @@ mod import;
 mod map;
 mod parse;
 mod print;
+mod refine;
 mod reproduce;
 mod score;
 mod synth;
@@ -68,14 +69,14 @@ enum Command {
     Import(import::ImportArgs),
     /// Train a feature field for test-time refinement.
     #[command(subcommand)]
-    Field(cmd::refine::FieldCommand),
+    Field(refine::FieldCommand),
     /// The geometric refiner's map of a dataset's training images (keypoints, descriptors,
     /// 3D points), for `hrapr refine --map`.
     #[command(subcommand)]
     Map(map::MapCommand),
     /// Refine APR poses against a feature field: uniformly, or live with HR-APR's schedule;
     /// with `--map`, each query ends with the geometric step (matching + PnP).
-    Refine(cmd::refine::RefineArgs),
+    Refine(refine::RefineArgs),
     /// Move and turn every pose by a fixed error in random directions: starting points to measure
     /// a refiner's reach apart from any APR.
     Perturb(score::PerturbArgs),
@@ -117,9 +118,9 @@ fn main() -> std::process::ExitCode {
         Command::Serve(a) => hrapr_serve::run(a),
         Command::Perturb(a) => score::run_perturb(a),
         Command::Train(a) => cmd::learn::run_train(a),
-        Command::Field(c) => cmd::refine::run_field(c),
+        Command::Field(c) => refine::run_field(c),
         Command::Map(c) => map::run(c).map(|out| print!("{out}")),
-        Command::Refine(a) => cmd::refine::run_refine(a),
+        Command::Refine(a) => refine::run_refine(a),
         Command::Extract(a) => cmd::learn::run_extract(a),
         Command::Predict(a) => cmd::learn::run_predict(a),
         Command::Import(a) => import::run(a),

@@ -74,7 +74,7 @@ pub fn run(c: MapCommand) -> anyhow::Result<String> {
             map.triangulation.pairs = a.pairs;
             let settings = MapBuildSettings {
                 map,
-                read: a.read.options()?,
+                read: a.read.options(),
             };
             Ok(describe(&build(
                 &settings,

@@ -68,13 +68,16 @@ impl Layout {
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DatasetOptions {
     /// The layout; detected from the folder's files when `None`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub layout: Option<Layout>,
     /// Without a split in the folder, every this-many-th image in name order (from the
     /// first) is a test image.
     pub holdout_every: usize,
     /// `fx fy cx cy` in pixels for every frame, replacing the layout's (its distortion kept).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub intrinsics: Option<[f64; 4]>,
     /// Leave out frames whose image file is missing (else an error names the first).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub skip_missing: bool,
     /// The dataset's scale: its coordinates are multiplied into metres on reading.
     #[serde(default, skip_serializing_if = "Option::is_none")]

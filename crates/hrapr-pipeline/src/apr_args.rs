@@ -166,7 +166,7 @@ impl TrainArgs {
     pub fn job(&self) -> TrainJob {
         TrainJob {
             dataset: self.dataset.clone(),
-            read: self.read.clone(),
+            read: self.read.options(),
             apr: self.apr,
             heads: self.heads.clone(),
             lr_step: self.lr_step,
@@ -206,7 +206,7 @@ pub struct TrainJob {
     pub dataset: PathBuf,
     /// How to read the dataset.
     #[serde(flatten)]
-    pub read: crate::dataset::DatasetArgs,
+    pub read: hrapr_io::dataset::DatasetOptions,
     /// The APR: `posenet` (E and the built-in APR), `mstransformer` (the paper's multi-scene
     /// APR, trained on a fixed backbone whose two activation maps are computed once per view;
     /// its defaults are the authors': 30 epochs, batch 8, weight decay 1e-4, learning rate
@@ -476,7 +476,7 @@ impl InferArgs {
             onnx: self.onnx.clone(),
             onnx_io: self.onnx_io.clone(),
             dataset: self.dataset.clone(),
-            read: self.read.clone(),
+            read: self.read.options(),
             split: self.split,
             out: self.out.clone(),
             embeddings: self.embeddings.clone(),
@@ -504,7 +504,7 @@ pub struct PredictJob {
     pub dataset: PathBuf,
     /// How to read the dataset.
     #[serde(flatten)]
-    pub read: crate::dataset::DatasetArgs,
+    pub read: hrapr_io::dataset::DatasetOptions,
     /// Which split.
     pub split: SplitArg,
     /// Output file (or folder: an MS-Transformer over every scene).

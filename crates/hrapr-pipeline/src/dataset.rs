@@ -38,9 +38,9 @@ pub struct DatasetArgs {
     pub holdout_every: usize,
     /// `fx,fy,cx,cy` in pixels for every image, replacing the layout's camera (its lens
     /// distortion kept).
-    #[arg(long, value_delimiter = ',', num_args = 1, value_name = "FX,FY,CX,CY")]
+    #[arg(long, value_name = "FX,FY,CX,CY", value_parser = parse_intrinsics)]
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub intrinsics: Option<Vec<f64>>,
+    pub intrinsics: Option<[f64; 4]>,
     /// Leave out images that the layout lists but the folder lacks (else an error names the
     /// first).
     #[arg(long)]
@@ -72,6 +72,24 @@ impl Default for DatasetArgs {
     }
 }
 
+/// `--intrinsics FX,FY,CX,CY`: four numbers of pixels.
+fn parse_intrinsics(s: &str) -> Result<[f64; 4], String> {
+    let v = s
+        .split(',')
+        .map(|x| {
+            x.trim()
+                .parse::<f64>()
+                .map_err(|_| format!("`{x}` is not a number"))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    <[f64; 4]>::try_from(v.as_slice()).map_err(|_| {
+        format!(
+            "--intrinsics takes four numbers fx,fy,cx,cy, found {}",
+            v.len()
+        )
+    })
+}
+
 /// `--scale-from A,B,DIST`: two image names and a positive distance in metres.
 fn parse_scale_from(s: &str) -> Result<(String, String, f64), String> {
     let parts: Vec<&str> = s.rsplitn(2, ',').collect();
@@ -97,16 +115,7 @@ fn parse_scale_from(s: &str) -> Result<(String, String, f64), String> {
 
 impl DatasetArgs {
     /// The reader's options.
-    pub fn options(&self) -> Result<DatasetOptions> {
-        let intrinsics = match &self.intrinsics {
-            None => None,
-            Some(v) => Some(<[f64; 4]>::try_from(v.as_slice()).map_err(|_| {
-                anyhow::anyhow!(
-                    "--intrinsics takes four numbers fx,fy,cx,cy, found {}",
-                    v.len()
-                )
-            })?),
-        };
+    pub fn options(&self) -> DatasetOptions {
         let scale = match (&self.metres_per_unit, &self.scale_from) {
             (Some(s), _) => Some(hrapr_io::dataset::Scale::MetresPerUnit(*s)),
             (None, Some((a, b, metres))) => Some(hrapr_io::dataset::Scale::From {
@@ -116,13 +125,13 @@ impl DatasetArgs {
             }),
             (None, None) => None,
         };
-        Ok(DatasetOptions {
+        DatasetOptions {
             layout: self.layout,
             holdout_every: self.holdout_every,
-            intrinsics,
+            intrinsics: self.intrinsics,
             skip_missing: self.skip_missing,
             scale,
-        })
+        }
     }
 }
 

@@ -125,7 +125,7 @@ pub fn run_train(a: &TrainJob, overwrite: bool) -> Result<()> {
     for f in &outputs {
         let _ = std::fs::remove_file(f);
     }
-    let ds = crate::dataset::open_dataset(&a.dataset, &a.read.options()?)?;
+    let ds = crate::dataset::open_dataset(&a.dataset, &a.read)?;
     let weights = resolve_weights(&a.weights, EfficientNetKind::Lite0)?;
     let device = hrapr_learn::device::select(a.gpu)?;
     let field = LoadedField::load(&field_dir, &device)?;
@@ -280,7 +280,7 @@ pub fn run_predict(a: &PredictJob, model: &Path, overwrite: bool) -> Result<()> 
     }
     let device = hrapr_learn::device::select(a.gpu)?;
     let net = DfModel::load(model, &device)?;
-    let ds = crate::dataset::open_dataset(&a.dataset, &a.read.options()?)?;
+    let ds = crate::dataset::open_dataset(&a.dataset, &a.read)?;
     let frames = ds.frames(a.split.into());
     let poses = net.predict(frames, Progress::Bars)?;
     let list = frames_with_poses(frames, Some(&poses))?;

@@ -60,7 +60,7 @@ pub fn train(a: &TrainJob, overwrite: bool) -> Result<()> {
     }
     let kind = EfficientNetKind::parse(&a.backbone)
         .with_context(|| format!("--backbone `{}`: expected lite0 or b0", a.backbone))?;
-    let ds = crate::dataset::open_dataset(&a.dataset, &a.read.options()?)?;
+    let ds = crate::dataset::open_dataset(&a.dataset, &a.read)?;
     let cfg = ModelConfig {
         format: ModelConfig::FORMAT,
         backbone: kind,
@@ -129,7 +129,7 @@ fn infer(a: &PredictJob, poses: bool) -> Result<Inferred> {
         (Some(path), _) => {
             let config = a.onnx_io.config(poses, a.batch);
             let (frames, out) =
-                crate::onnx::infer_split(path, &config, &a.dataset, &a.read.options()?, split)?;
+                crate::onnx::infer_split(path, &config, &a.dataset, &a.read, split)?;
             Ok(Inferred {
                 frames,
                 poses: out.poses.unwrap_or_default(),
@@ -138,15 +138,8 @@ fn infer(a: &PredictJob, poses: bool) -> Result<Inferred> {
             })
         }
         (None, Some(model)) => {
-            let (frames, inf, _) = infer_split(
-                model,
-                &a.dataset,
-                &a.read.options()?,
-                split,
-                a.batch,
-                a.gpu,
-                a.engine,
-            )?;
+            let (frames, inf, _) =
+                infer_split(model, &a.dataset, &a.read, split, a.batch, a.gpu, a.engine)?;
             Ok(Inferred {
                 frames,
                 poses: inf.poses,

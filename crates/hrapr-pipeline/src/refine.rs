@@ -1,131 +1,32 @@
-//! `hrapr field train` and `hrapr refine`: the feature field and test-time pose refinement,
-//! uniform or with HR-APR's schedule, live.
+//! The feature field (`hrapr field train`) and test-time pose refinement against it
+//! (`hrapr refine`): uniform, or with HR-APR's schedule, live; with a map, the geometric step.
 
-use crate::gamma::GammaArg;
 use crate::learn::{resolve_weights, SplitArg};
 use crate::refine_dir::{LiveRun, RefineDir};
 use crate::util::{given, progress, Record};
 use anyhow::{bail, Context, Result};
-use clap::{Args, Subcommand};
-use hrapr_io::dataset::{load_rgb, DatasetSplit};
+use hrapr_io::dataset::{load_rgb, DatasetOptions, DatasetSplit};
 use hrapr_io::pose_file::{read_pose_file, write_pose_file, PoseList};
 use hrapr_io::similarity::read_similarity_file;
 use hrapr_learn::efficientnet::{EfficientNet, EfficientNetKind};
 use hrapr_learn::model::TrainedModel;
 use hrapr_learn::weights::load_backbone;
-use hrapr_localize::{GeometricOutcome, GeometricRefiner, GeometricSettings};
+pub use hrapr_localize::GeometricSettings;
+use hrapr_localize::{GeometricOutcome, GeometricRefiner};
 use hrapr_refine::dense::DenseExtractor;
 use hrapr_refine::field_dir::{save_field, train_fingerprint, FieldDir, FieldMeta, LoadedField};
-use hrapr_refine::fit::{fit_field, FieldTrainConfig};
-use hrapr_refine::refine::{PoseModeConfig, PoseOptimizer, Query, Refiner};
-use hrapr_refine::schedule::{Hierarchical, RefineSchedule};
+use hrapr_refine::fit::fit_field;
+pub use hrapr_refine::fit::FieldTrainConfig;
+pub use hrapr_refine::refine::{PoseModeConfig, PoseOptimizer};
+use hrapr_refine::refine::{Query, Refiner};
+pub use hrapr_refine::schedule::{Hierarchical, RefineSchedule};
 use hrapr_refine::RefineError;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// `hrapr field …`
-#[derive(Subcommand, Debug)]
-pub enum FieldCommand {
-    /// Train a feature field from a dataset's training images and poses.
-    Train(FieldTrainArgs),
-}
-
-/// Arguments of `hrapr field train`.
-#[derive(Args, Debug)]
-pub struct FieldTrainArgs {
-    /// Dataset folder.
-    #[arg(long)]
-    pub dataset: PathBuf,
-    /// How to read the dataset.
-    #[command(flatten)]
-    pub read: crate::dataset::DatasetArgs,
-    /// A trained model folder whose backbone gives G (else --weights).
-    #[arg(long)]
-    pub model: Option<PathBuf>,
-    /// Backbone weights for G without --model: `pretrained` (Lite0) or a file.
-    #[arg(long, default_value = "pretrained")]
-    pub weights: String,
-    /// Output field folder.
-    #[arg(long)]
-    pub out: PathBuf,
-    /// Optimisation steps.
-    #[arg(long, default_value_t = FieldTrainConfig::default().steps)]
-    pub steps: usize,
-    /// Rays per step.
-    #[arg(long, default_value_t = FieldTrainConfig::default().rays_per_step)]
-    pub rays: usize,
-    /// Render grid HxW [default: about 1200 cells at the images' aspect ratio: 30x40 at 4:3,
-    /// 46x26 for portrait 9:16].
-    #[arg(long, value_name = "HxW", value_parser = parse_grid)]
-    pub grid: Option<(usize, usize)>,
-    /// Samples per ray.
-    #[arg(long, default_value_t = FieldTrainConfig::default().samples)]
-    pub samples: usize,
-    /// Grid resolutions, coarse to fine.
-    #[arg(long, default_values_t = FieldTrainConfig::default().resolutions, value_delimiter = ',')]
-    pub resolutions: Vec<usize>,
-    /// Feature channels D_f.
-    #[arg(long, default_value_t = FieldTrainConfig::default().feature_dim)]
-    pub feature_dim: usize,
-    /// Ignore the dataset's depth (no depth loss, no warm start).
-    #[arg(long)]
-    pub no_depth: bool,
-    /// No exposure compensation (NeFeS's histogram-conditioned colour transform): for images
-    /// taken at one fixed exposure.
-    #[arg(long)]
-    pub no_exposure: bool,
-    /// With depth: half of each training ray's samples within ± this many metres of its depth
-    /// (samples concentrated where density is); 0 = uniform stratified samples only.
-    #[arg(long, default_value_t = FieldTrainConfig::default().depth_band)]
-    pub depth_band: f64,
-    /// Near-cubic voxels: each of --resolutions counts the voxels along the box's longest side
-    /// and the other sides get as many as their extent needs (for long scenes such as a
-    /// street; off: R × R × R over the box, whatever its shape).
-    #[arg(long)]
-    pub isotropic: bool,
-    /// A background behind the field's box that depends on the ray's direction only (the
-    /// sky): light that leaves the box shows it, instead of black, so that the field need not
-    /// paint the sky onto density inside the box.
-    #[arg(long)]
-    pub background: bool,
-    /// Whether the scene reaches beyond the field's box: `on` adds the direction-only
-    /// background (and near-cubic voxels for a long box); `auto` is on when the box comes from
-    /// COLMAP's sparse points, off when depth or the cameras bound it.
-    #[arg(long, value_enum, default_value = "auto")]
-    pub unbounded: Switch,
-    /// Seed.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Retrain when the field exists.
-    #[arg(long)]
-    pub overwrite: bool,
-}
-
-/// A setting that is on, off, or chosen from the data.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Switch {
-    /// Chosen from the data.
-    Auto,
-    /// On.
-    On,
-    /// Off.
-    Off,
-}
-
-impl Switch {
-    /// `None` for auto.
-    pub fn choice(self) -> Option<bool> {
-        match self {
-            Switch::Auto => None,
-            Switch::On => Some(true),
-            Switch::Off => Some(false),
-        }
-    }
-}
-
 /// `--grid`'s default: as many cells as the field training's default grid (30 × 40) at the
 /// images' aspect ratio.
-pub(crate) fn default_grid(width: u32, height: u32) -> (usize, usize) {
+pub fn default_grid(width: u32, height: u32) -> (usize, usize) {
     let d = FieldTrainConfig::default();
     grid_at_aspect(d.height * d.width, width, height)
 }
@@ -141,63 +42,19 @@ pub(crate) fn grid_at_aspect(cells: usize, width: u32, height: u32) -> (usize, u
     (rows as usize, cols as usize)
 }
 
-/// Runs a `field` subcommand.
-pub fn run_field(c: FieldCommand) -> Result<()> {
-    match c {
-        FieldCommand::Train(a) => field_train(a),
-    }
-}
-
-/// `--grid`: a render grid `HxW`, both sides at least 2.
-pub(crate) fn parse_grid(s: &str) -> Result<(usize, usize), String> {
-    crate::util::parse_hxw(s, 2)
-}
-
 /// The files a field training reads and the folder it writes.
 #[derive(Debug, Clone)]
 pub struct FieldFiles {
     /// Dataset folder.
     pub dataset: PathBuf,
     /// How to read it.
-    pub read: crate::dataset::DatasetArgs,
+    pub read: DatasetOptions,
     /// A trained model folder whose backbone gives G (else `weights`).
     pub model: Option<PathBuf>,
     /// G's backbone weights without `model`: `pretrained` (Lite0) or a file.
     pub weights: String,
     /// Output field folder.
     pub out: PathBuf,
-}
-
-fn field_train(a: FieldTrainArgs) -> Result<()> {
-    let raw = crate::dataset::open_checked(&a.dataset, &a.read.options()?)?;
-    let (height, width) = a
-        .grid
-        .unwrap_or_else(|| default_grid(raw.intrinsics.width, raw.intrinsics.height));
-    let cfg = FieldTrainConfig {
-        height,
-        width,
-        samples: a.samples,
-        resolutions: a.resolutions.clone(),
-        feature_dim: a.feature_dim,
-        steps: a.steps,
-        rays_per_step: a.rays,
-        use_depth: !a.no_depth,
-        exposure: !a.no_exposure,
-        depth_band: a.depth_band,
-        isotropic: a.isotropic,
-        background: a.background,
-        unbounded: a.unbounded.choice(),
-        seed: a.seed,
-        ..Default::default()
-    };
-    let files = FieldFiles {
-        dataset: a.dataset,
-        read: a.read,
-        model: a.model,
-        weights: a.weights,
-        out: a.out,
-    };
-    train_field(&cfg, &files, a.overwrite)
 }
 
 /// Trains a feature field as `cfg` says on `files.dataset` into `files.out` (a [`FieldDir`]);
@@ -217,7 +74,7 @@ pub fn train_field(cfg: &FieldTrainConfig, files: &FieldFiles, overwrite: bool) 
     if record.reuse(&[&dir.meta(), &dir.grids(), &dir.backbone()], overwrite) {
         return Ok(());
     }
-    let raw = crate::dataset::open_checked(&files.dataset, &files.read.options()?)?;
+    let raw = crate::dataset::open_checked(&files.dataset, &files.read)?;
     let ds = crate::dataset::prepare(raw)?;
     let device = burn::tensor::Device::flex();
     let (backbone, kind) = g_backbone(files, &device)?;
@@ -312,165 +169,6 @@ fn g_backbone(
     })
 }
 
-/// Arguments of `hrapr refine`.
-#[derive(Args, Debug)]
-pub struct RefineArgs {
-    /// Trained field folder (`hrapr field train`); not needed for the geometric step alone
-    /// (`--map MAP --steps 0`).
-    #[arg(long)]
-    pub field: Option<PathBuf>,
-    /// Dataset folder (the one the field was trained on).
-    #[arg(long)]
-    pub dataset: PathBuf,
-    /// How to read the dataset.
-    #[command(flatten)]
-    pub read: crate::dataset::DatasetArgs,
-    /// Which split the predictions are for.
-    #[arg(long, value_enum, default_value = "test")]
-    pub split: SplitArg,
-    /// APR predictions (HR-APR pose format).
-    #[arg(long)]
-    pub predictions: PathBuf,
-    /// Uniform run: write OUT/refined_N.txt for every N (the run goes to the largest).
-    // The string keeps `--help` in the flag's own syntax; a test ties it to STEPS.
-    #[arg(long, value_delimiter = ',', default_value = "10,30,50")]
-    pub steps: Vec<usize>,
-    /// Output folder.
-    #[arg(long)]
-    pub out_dir: PathBuf,
-    /// Similarity scores (`hrapr score`): refine with the hierarchical schedule, live.
-    #[arg(long)]
-    pub similarity: Option<PathBuf>,
-    /// γ of the hierarchical schedule; `auto`: the γ that `hrapr gamma` chose on calibration
-    /// queries, read from --calibration.
-    #[arg(long, default_value_t = GammaArg::Value(Hierarchical::INDOOR.gamma))]
-    pub gamma: GammaArg,
-    /// With --gamma auto: the choice written by `hrapr gamma --out`.
-    #[arg(long)]
-    pub calibration: Option<PathBuf>,
-    /// Steps for reliable queries (S ≥ γ).
-    #[arg(long, default_value_t = Hierarchical::INDOOR.hs_steps as usize)]
-    pub hs_steps: usize,
-    /// Steps for the others.
-    #[arg(long, default_value_t = Hierarchical::INDOOR.ls_steps as usize)]
-    pub ls_steps: usize,
-    /// With --similarity: a continuous schedule S_LOW,S_HIGH instead (ls steps at S ≤ S_LOW,
-    /// hs at S ≥ S_HIGH, linear between).
-    #[arg(long, value_delimiter = ',', conflicts_with = "schedule")]
-    pub continuous: Option<Vec<f64>>,
-    /// With --similarity: `hierarchical` (the paper's: hs steps when S ≥ γ, else ls) or
-    /// `escalate` (every query gets hs steps and stops there when S ≥ γ and its loss is
-    /// ≤ --escalate-loss, or when its loss fell by less than --escalate-progress over the last
-    /// --escalate-window steps; the others go on to ls).
-    #[arg(long, value_enum, default_value = "hierarchical")]
-    pub schedule: ScheduleArg,
-    /// Escalating schedule: the largest loss at step hs that counts as converged (reliable
-    /// queries only).
-    #[arg(long, default_value_t = RefineSchedule::ESCALATE_MAX_LOSS)]
-    pub escalate_loss: f64,
-    /// Escalating schedule: steps over which progress is measured at step hs (0: no stall test).
-    #[arg(long, default_value_t = RefineSchedule::ESCALATE_WINDOW)]
-    pub escalate_window: usize,
-    /// Escalating schedule: a relative loss decrease over the window below this is a stall.
-    #[arg(long, default_value_t = RefineSchedule::ESCALATE_MIN_PROGRESS)]
-    pub escalate_progress: f64,
-    /// Keep the initial pose when the loss got worse.
-    #[arg(long)]
-    pub verify: bool,
-    /// NeFeS's outdoor learning rates (rotation 0.01, translation 0.1) instead of the indoor ones.
-    #[arg(long)]
-    pub outdoor: bool,
-    /// Adam rate of the rotation (axis-angle, rad), instead of the preset's.
-    #[arg(long)]
-    pub lr_rotation: Option<f64>,
-    /// Adam rate of the translation (m), instead of the preset's.
-    #[arg(long)]
-    pub lr_translation: Option<f64>,
-    /// Coarse-to-fine: blur both feature maps by a Gaussian of this many render-grid pixels at
-    /// the first step, falling linearly to none after --blur-steps steps (0: off, as NeFeS).
-    #[arg(long, default_value_t = PoseModeConfig::indoor().blur_sigma)]
-    pub blur_sigma: f64,
-    /// Steps over which the blur falls to none.
-    #[arg(long, default_value_t = PoseModeConfig::indoor().blur_steps)]
-    pub blur_steps: usize,
-    /// Pose optimiser: `adam` (NeFeS: --lr-rotation/--lr-translation per step) or `lm`
-    /// (Levenberg–Marquardt on the least-squares form of the loss, steps clipped to
-    /// --max-rotation-step / --max-translation-step).
-    #[arg(long, value_enum, default_value = "adam")]
-    pub optimizer: OptimizerArg,
-    /// Largest rotation of one Levenberg–Marquardt step (rad).
-    #[arg(long, default_value_t = PoseOptimizer::LM_MAX_ROTATION)]
-    pub max_rotation_step: f64,
-    /// Largest translation of one Levenberg–Marquardt step (m).
-    #[arg(long, default_value_t = PoseOptimizer::LM_MAX_TRANSLATION)]
-    pub max_translation_step: f64,
-    /// Stop a query early once its pose moved less than --stop-translation and
-    /// --stop-rotation over this many steps (after the blur has faded); 0: never.
-    #[arg(long, default_value_t = PoseModeConfig::indoor().stop_patience)]
-    pub stop_patience: usize,
-    /// Translation under which a pose counts as still (m).
-    #[arg(long, default_value_t = PoseModeConfig::STOP_TRANSLATION)]
-    pub stop_translation: f64,
-    /// Rotation under which a pose counts as still (degrees).
-    #[arg(long, default_value_t = PoseModeConfig::STOP_ROTATION)]
-    pub stop_rotation: f64,
-    /// A map (`hrapr map build`): each query ends with the geometric step — its SIFT
-    /// keypoints matched to the map's training images nearest its pose, PnP in RANSAC — whose
-    /// pose replaces the field's when it has --min-inliers inliers (`--steps 0`: the geometric
-    /// step alone).
-    #[arg(long)]
-    pub map: Option<PathBuf>,
-    /// With --map: training images matched per query (the nearest to its pose).
-    #[arg(long, default_value_t = GeometricSettings::default().references)]
-    pub references: usize,
-    /// With --map: a feature database (`hrapr db build`) whose embeddings retrieve, for each
-    /// query, the --retrieved training images most like it over the whole map (hloc's global
-    /// retrieval), matched besides those nearest its pose; needs --embeddings.
-    #[arg(long, requires = "embeddings")]
-    pub retrieval_db: Option<PathBuf>,
-    /// With --retrieval-db: the queries' embeddings (`hrapr extract`: `[N, D]` .npy, row i
-    /// belonging to the split's i-th image).
-    #[arg(long, requires = "retrieval_db")]
-    pub embeddings: Option<PathBuf>,
-    /// With --retrieval-db: training images retrieved per query.
-    #[arg(long, default_value_t = GeometricSettings::default().retrieved)]
-    pub retrieved: usize,
-    /// With --map and --similarity: reliable queries (S ≥ γ) skip the field's steps and go
-    /// straight to the geometric step; the others get the schedule's steps, then it.
-    #[arg(long, requires = "map")]
-    pub geometric_when_reliable: bool,
-    /// With --map: the fewest PnP inliers that let the geometric pose replace the previous one.
-    #[arg(long, default_value_t = GeometricSettings::default().min_inliers)]
-    pub min_inliers: usize,
-    /// Refine only the first N queries (a quick look).
-    #[arg(long)]
-    pub limit: Option<usize>,
-    /// Refine every K-th query only (an even subset of the split).
-    #[arg(long, default_value_t = 1)]
-    pub every: usize,
-    /// Redo when the outputs exist.
-    #[arg(long)]
-    pub overwrite: bool,
-}
-
-/// `--schedule` values.
-#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ScheduleArg {
-    /// HR-APR's two-level rule.
-    Hierarchical,
-    /// hs steps for all; ls unless reliable and converged, or stalled.
-    Escalate,
-}
-
-/// `--optimizer` values.
-#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum OptimizerArg {
-    /// Adam with a rate for rotation and one for translation (NeFeS).
-    Adam,
-    /// Levenberg–Marquardt.
-    Lm,
-}
-
 /// What a refinement run does, apart from the files it reads: the pose mode, the schedule
 /// (uniform, or a live one that reads scores), the kept step counts of a uniform run, whether
 /// a refined pose must lower the loss, and which queries. The record keeps these.
@@ -502,13 +200,13 @@ impl RefineSettings {
     /// The step counts a uniform run keeps by default.
     pub const STEPS: [usize; 3] = [10, 30, 50];
 
-    /// A run of `schedule` on every test query with `pose_mode`, verified, keeping the
-    /// default step counts.
+    /// A run of `schedule` on every test query with `pose_mode`, keeping the default step
+    /// counts, without verification (as NeFeS, and as `hrapr refine` without `--verify`).
     pub fn new(pose_mode: PoseModeConfig, schedule: RefineSchedule) -> Self {
         RefineSettings {
             pose_mode,
             schedule,
-            verify: true,
+            verify: false,
             split: SplitArg::Test,
             steps: Self::STEPS.to_vec(),
             every: 1,
@@ -531,6 +229,7 @@ impl RefineSettings {
     /// Checks what no type rules out.
     fn check(&self, files: &RefineFiles) -> Result<()> {
         self.pose_mode.validate()?;
+        check_schedule(&self.schedule)?;
         let geometric_only = files.map.is_some() && self.steps == [0];
         if self.steps.is_empty()
             || self.steps.contains(&0) && self.live().is_none() && !geometric_only
@@ -564,6 +263,38 @@ impl RefineSettings {
     }
 }
 
+/// The schedule's numbers within their ranges.
+fn check_schedule(schedule: &RefineSchedule) -> Result<()> {
+    match *schedule {
+        RefineSchedule::Escalate {
+            rule,
+            max_loss,
+            window,
+            min_progress,
+        } => {
+            if !(max_loss.is_finite() && max_loss >= 0.0) {
+                bail!("the escalating schedule's converged loss must be a finite number ≥ 0, got {max_loss}");
+            }
+            if !(min_progress.is_finite() && min_progress >= 0.0) {
+                bail!("the escalating schedule's least progress must be a finite number ≥ 0, got {min_progress}");
+            }
+            if window > rule.hs_steps as usize {
+                bail!(
+                    "the escalating schedule measures progress over {window} steps, more than the {} steps of reliable queries",
+                    rule.hs_steps
+                );
+            }
+        }
+        RefineSchedule::Continuous { s_low, s_high, .. }
+            if s_low.is_nan() || s_high.is_nan() || s_low >= s_high =>
+        {
+            bail!("the continuous schedule needs S_LOW < S_HIGH, got {s_low} and {s_high}");
+        }
+        _ => {}
+    }
+    Ok(())
+}
+
 /// The files a refinement run reads and the folder it writes.
 #[derive(Debug, Clone)]
 pub struct RefineFiles {
@@ -572,7 +303,7 @@ pub struct RefineFiles {
     /// Dataset folder (the one the field was trained on).
     pub dataset: PathBuf,
     /// How to read the dataset.
-    pub read: crate::dataset::DatasetArgs,
+    pub read: DatasetOptions,
     /// APR predictions (HR-APR pose format).
     pub predictions: PathBuf,
     /// Similarity scores, for a live schedule.
@@ -592,49 +323,6 @@ pub struct RetrievalFiles {
     pub db: PathBuf,
     /// The queries' embeddings, row i for the split's i-th image.
     pub embeddings: PathBuf,
-}
-
-impl RefineArgs {
-    /// The run's settings: the flags checked and turned into a pose mode and a schedule.
-    pub fn settings(&self) -> Result<RefineSettings> {
-        let gamma = self.gamma.resolve(self.calibration.as_deref())?;
-        Ok(RefineSettings {
-            pose_mode: pose_mode_of(self)?,
-            schedule: schedule_of(self, gamma)?,
-            verify: self.verify,
-            split: self.split,
-            steps: self.steps.clone(),
-            every: self.every,
-            limit: self.limit,
-            geometric: GeometricSettings {
-                references: self.references,
-                retrieved: self.retrieved,
-                min_inliers: self.min_inliers,
-                ..GeometricSettings::default()
-            },
-            geometric_when_reliable: self.geometric_when_reliable,
-        })
-    }
-
-    /// The files it reads and writes.
-    pub fn files(&self) -> RefineFiles {
-        RefineFiles {
-            field: self.field.clone(),
-            dataset: self.dataset.clone(),
-            read: self.read.clone(),
-            predictions: self.predictions.clone(),
-            similarity: self.similarity.clone(),
-            map: self.map.clone(),
-            retrieval: match (&self.retrieval_db, &self.embeddings) {
-                (Some(db), Some(e)) => Some(RetrievalFiles {
-                    db: db.clone(),
-                    embeddings: e.clone(),
-                }),
-                _ => None,
-            },
-            out_dir: self.out_dir.clone(),
-        }
-    }
 }
 
 /// What a refinement run's outputs depend on besides its input files.
@@ -721,82 +409,6 @@ impl RefineRecord {
     }
 }
 
-/// The pose mode `a` asks for: the indoor or outdoor preset with the flags' changes.
-fn pose_mode_of(a: &RefineArgs) -> Result<PoseModeConfig> {
-    let mut pose_mode = if a.outdoor {
-        PoseModeConfig::outdoor()
-    } else {
-        PoseModeConfig::indoor()
-    };
-    if let Some(lr) = a.lr_rotation {
-        pose_mode.lr_rotation = lr;
-    }
-    if let Some(lr) = a.lr_translation {
-        pose_mode.lr_translation = lr;
-    }
-    (pose_mode.blur_sigma, pose_mode.blur_steps) = (a.blur_sigma, a.blur_steps);
-    (
-        pose_mode.stop_patience,
-        pose_mode.stop_translation,
-        pose_mode.stop_rotation,
-    ) = (a.stop_patience, a.stop_translation, a.stop_rotation);
-    if a.optimizer == OptimizerArg::Lm {
-        pose_mode.optimizer = PoseOptimizer::LevenbergMarquardt {
-            max_rotation: a.max_rotation_step,
-            max_translation: a.max_translation_step,
-        };
-    }
-    Ok(pose_mode)
-}
-
-/// The schedule `a` asks for: uniform without scores; the paper's rule, the escalating or the
-/// continuous one with them.
-fn schedule_of(a: &RefineArgs, gamma: f64) -> Result<RefineSchedule> {
-    let hierarchical = Hierarchical {
-        gamma,
-        hs_steps: a.hs_steps as u32,
-        ls_steps: a.ls_steps as u32,
-    };
-    Ok(match (&a.similarity, &a.continuous) {
-        (None, _) => RefineSchedule::Uniform {
-            steps: *a.steps.iter().max().unwrap_or(&50),
-        },
-        (Some(_), None) if a.schedule == ScheduleArg::Escalate => {
-            if !(a.escalate_loss.is_finite() && a.escalate_loss >= 0.0) {
-                bail!("--escalate-loss must be a finite number ≥ 0");
-            }
-            if !(a.escalate_progress.is_finite() && a.escalate_progress >= 0.0) {
-                bail!("--escalate-progress must be a finite number ≥ 0");
-            }
-            if a.escalate_window > a.hs_steps {
-                bail!(
-                    "--escalate-window {} is longer than --hs-steps {}",
-                    a.escalate_window,
-                    a.hs_steps
-                );
-            }
-            RefineSchedule::Escalate {
-                rule: hierarchical,
-                max_loss: a.escalate_loss,
-                window: a.escalate_window,
-                min_progress: a.escalate_progress,
-            }
-        }
-        (Some(_), None) => RefineSchedule::Hierarchical(hierarchical),
-        (Some(_), Some(c)) => {
-            if c.len() != 2 || c[0].is_nan() || c[1].is_nan() || c[0] >= c[1] {
-                bail!("--continuous S_LOW,S_HIGH with S_LOW < S_HIGH");
-            }
-            RefineSchedule::Continuous {
-                s_low: c[0],
-                s_high: c[1],
-                min: a.hs_steps,
-                max: a.ls_steps,
-            }
-        }
-    })
-}
-
 /// What a run writes: its poses and record (the last), named by its folder.
 fn outputs(s: &RefineSettings, dir: &RefineDir) -> Vec<PathBuf> {
     match s.live() {
@@ -824,7 +436,7 @@ struct RefineInputs {
 
 impl RefineInputs {
     fn load(s: &RefineSettings, files: &RefineFiles) -> Result<Self> {
-        let ds = crate::dataset::open_dataset(&files.dataset, &files.read.options()?)?;
+        let ds = crate::dataset::open_dataset(&files.dataset, &files.read)?;
         let refiner = match &files.field {
             Some(path) => {
                 let field = LoadedField::load(path, &burn::tensor::Device::flex())?;
@@ -1227,11 +839,6 @@ fn write_refine_outputs(
     Ok(())
 }
 
-/// Runs `hrapr refine`.
-pub fn run_refine(a: RefineArgs) -> Result<()> {
-    refine(&a.settings()?, &a.files(), a.overwrite)
-}
-
 /// Refines `files`' predictions as `settings` say, into `files.out_dir` (a [`RefineDir`]);
 /// finished outputs of the same inputs and settings are reused unless `overwrite`.
 pub fn refine(settings: &RefineSettings, files: &RefineFiles, overwrite: bool) -> Result<()> {
@@ -1304,36 +911,30 @@ mod tests {
         assert_eq!(default_grid(1920, 1080), (26, 46));
     }
 
-    fn args() -> RefineArgs {
-        use clap::Parser;
-        #[derive(Parser)]
-        struct Cli {
-            #[command(flatten)]
-            refine: RefineArgs,
-        }
-        Cli::parse_from([
-            "hrapr",
-            "--field",
-            "f",
-            "--dataset",
-            "d",
-            "--predictions",
-            "p",
-            "--out-dir",
-            "o",
-        ])
-        .refine
+    fn defaults() -> (RefineSettings, RefineFiles) {
+        let uniform = RefineSchedule::Uniform { steps: 50 };
+        let files = RefineFiles {
+            field: Some("f".into()),
+            dataset: "d".into(),
+            read: Default::default(),
+            predictions: "p".into(),
+            similarity: None,
+            map: None,
+            retrieval: None,
+            out_dir: "o".into(),
+        };
+        (
+            RefineSettings::new(PoseModeConfig::indoor(), uniform),
+            files,
+        )
     }
 
     #[test]
     fn settings_tell_apart_what_changes_the_outputs() {
-        let a = args();
-        let files = a.files();
-        let base = a.settings().unwrap();
-        assert_eq!(a.steps, RefineSettings::STEPS);
-        assert_eq!(base.schedule, RefineSchedule::Uniform { steps: 50 });
+        let (base, files) = defaults();
+        assert_eq!(base.steps, RefineSettings::STEPS);
         let key = |s: &RefineSettings| record_settings(s, &files);
-        assert_eq!(key(&base), key(&a.settings().unwrap()));
+        assert_eq!(key(&base), key(&defaults().0));
         let changed = |f: &dyn Fn(&mut RefineSettings)| {
             let mut s = base.clone();
             f(&mut s);
@@ -1358,9 +959,7 @@ mod tests {
 
     #[test]
     fn settings_that_contradict_the_files_are_refused() {
-        let a = args();
-        let mut files = a.files();
-        let mut s = a.settings().unwrap();
+        let (mut s, mut files) = defaults();
         assert!(s.check(&files).is_ok());
         s.schedule = RefineSchedule::Uniform { steps: 30 };
         assert!(s.check(&files).is_err(), "uniform beyond the kept steps");
@@ -1369,5 +968,19 @@ mod tests {
         files.similarity = Some("s".into());
         assert!(s.check(&files).is_ok());
         assert_eq!(s.live(), Some(LiveRun::Hierarchical));
+        s.schedule = RefineSchedule::Continuous {
+            s_low: 0.9,
+            s_high: 0.8,
+            min: 5,
+            max: 50,
+        };
+        assert!(s.check(&files).is_err(), "S_LOW above S_HIGH");
+        s.schedule = RefineSchedule::Escalate {
+            rule: Hierarchical::INDOOR,
+            max_loss: RefineSchedule::ESCALATE_MAX_LOSS,
+            window: Hierarchical::INDOOR.hs_steps as usize + 1,
+            min_progress: RefineSchedule::ESCALATE_MIN_PROGRESS,
+        };
+        assert!(s.check(&files).is_err(), "a window longer than hs steps");
     }
 }

@@ -181,8 +181,9 @@ impl PoseModeConfig {
             blur_steps: 0,
             optimizer: PoseOptimizer::Adam,
             stop_patience: 0,
-            stop_translation: 0.0,
-            stop_rotation: 0.0,
+            // Inert until a patience is set; then the thresholds a patience means by default.
+            stop_translation: Self::STOP_TRANSLATION,
+            stop_rotation: Self::STOP_ROTATION,
         }
     }
     /// NeFeS's outdoor rates.

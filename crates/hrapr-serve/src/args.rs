@@ -353,10 +353,10 @@ impl ServeArgs {
         if let Some(g) = gamma {
             set_gamma(&mut schedule, g);
         }
-        let dataset = match &self.dataset {
-            Some(d) => Some((d.clone(), self.read.options()?)),
-            None => None,
-        };
+        let dataset = self
+            .dataset
+            .as_ref()
+            .map(|d| (d.clone(), self.read.options()));
         Ok(Some(RefinementSettings {
             field: field.clone(),
             dataset,

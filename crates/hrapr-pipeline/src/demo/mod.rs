@@ -51,7 +51,7 @@ pub struct DemoArgs {
     /// Render grid HxW of the feature field and of refinement (the plan's: 30x40; NeFeS
     /// renders 60x80). The coarse-to-fine blur keeps its angular size: a tenth of the grid's
     /// width in pixels.
-    #[arg(long, value_name = "HxW", value_parser = crate::refine::parse_grid)]
+    #[arg(long, value_name = "HxW", value_parser = |s: &str| crate::util::parse_hxw(s, 2))]
     pub grid: Option<(usize, usize)>,
     /// Samples per ray of the field and of refinement (the plan's: 48; NeFeS: 64).
     #[arg(long)]
@@ -126,7 +126,7 @@ pub struct DemoSettings {
     /// The retrieval fallback indoors too (the street's plan always runs it).
     pub fallback: bool,
     /// A user's dataset in place of the generated scene, and how to read it.
-    pub dataset: Option<(PathBuf, crate::dataset::DatasetArgs)>,
+    pub dataset: Option<(PathBuf, hrapr_io::dataset::DatasetOptions)>,
     /// Seed of the learned stages.
     pub train_seed: u64,
     /// Training frames of each generated scene in place of the plan's.
@@ -398,7 +398,7 @@ impl From<DemoArgs> for DemoSettings {
                 SceneKind::Room
             },
             fallback: a.fallback,
-            dataset: a.dataset.map(|d| (d, a.read)),
+            dataset: a.dataset.map(|d| (d, a.read.options())),
             train_seed: a.train_seed,
             train_frames: a.train_frames,
             test_frames: a.test_frames,
@@ -424,7 +424,7 @@ pub fn run(a: &DemoSettings) -> Result<DemoRun> {
         plan.samples = samples;
     }
     if let Some((root, read)) = &a.dataset {
-        let ds = crate::dataset::open_checked(root, &read.options()?)?;
+        let ds = crate::dataset::open_checked(root, read)?;
         check_capture(&ds)?;
         plan = plan.on_dataset(root.clone(), read.clone(), &ds);
         if let Some(grid) = a.grid {
@@ -476,7 +476,7 @@ fn scene_and_e(
     let (room, ds) = match &plan.dataset {
         Some(root) => {
             stage(1, total, &format!("reading {}", root.display()));
-            let ds = crate::dataset::open_dataset(root, &plan.read.options()?)?;
+            let ds = crate::dataset::open_dataset(root, &plan.read)?;
             (root.clone(), ds)
         }
         None => {
@@ -648,7 +648,7 @@ fn predict_with_e(
 /// embeddings into `embeddings`).
 pub(crate) fn predict_test(
     dataset: &Path,
-    read: &crate::dataset::DatasetArgs,
+    read: &hrapr_io::dataset::DatasetOptions,
     model: &Path,
     poses: &Path,
     embeddings: Option<&Path>,
@@ -772,7 +772,7 @@ impl SceneStages<'_> {
         let db_settings = db::ModelDbSettings {
             gpu: self.gpu,
             scene: Some(self.dataset_label.into()),
-            ..db::ModelDbSettings::new(plan.read.options()?)
+            ..db::ModelDbSettings::new(plan.read.clone())
         };
         db::build_from_model(self.model, self.dataset, &db_settings, &dbf, ow)?;
         let simi = d.similarity();

@@ -101,7 +101,7 @@ pub struct DemoPlan {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub dataset: Option<PathBuf>,
     /// How to read `dataset`.
-    pub read: crate::dataset::DatasetArgs,
+    pub read: hrapr_io::dataset::DatasetOptions,
 }
 
 /// DFNet's training against the field in a demo: the synthetic views' perturbation and the
@@ -251,7 +251,7 @@ impl DemoPlan {
     pub fn on_dataset(
         mut self,
         root: PathBuf,
-        read: crate::dataset::DatasetArgs,
+        read: hrapr_io::dataset::DatasetOptions,
         ds: &Dataset,
     ) -> Self {
         let k = ds.intrinsics;
@@ -669,7 +669,7 @@ impl DemoPlan {
     pub fn map_build(&self) -> anyhow::Result<crate::map::MapBuildSettings> {
         Ok(crate::map::MapBuildSettings {
             map: Default::default(),
-            read: self.read.options()?,
+            read: self.read.clone(),
         })
     }
 
