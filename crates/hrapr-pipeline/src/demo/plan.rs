@@ -650,6 +650,8 @@ impl DemoPlan {
         let settings = RefineSettings {
             steps: REFINE_STEPS.to_vec(),
             every: self.refine_every,
+            // A refined pose is kept only when it lowers the loss.
+            verify: true,
             ..RefineSettings::new(self.pose_mode(), schedule)
         };
         let files = RefineFiles {
