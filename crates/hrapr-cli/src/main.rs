@@ -8,6 +8,7 @@ use hrapr_pipeline as cmd;
 mod convert;
 mod dataset;
 mod db;
+mod demo;
 mod eval;
 mod figures;
 mod gamma;
@@ -34,7 +35,7 @@ enum Command {
     /// The whole pipeline on an embedded default scene: synthetic room → PoseNet → scores →
     /// filter → feature field → hierarchical refinement → report.html and summary.json
     /// (`--scene street`: outdoors; `--apr mstransformer`: four indoor scenes, one MS-Transformer).
-    Demo(cmd::demo::DemoArgs),
+    Demo(demo::DemoArgs),
     /// Evaluate one scene: the APR alone, the filter, each refinement and the hierarchical schedule.
     Eval(eval::EvalArgs),
     /// Reproduce the paper's Tables I-III from result files in the authors' layout.
