@@ -13,12 +13,14 @@ mod eval;
 mod figures;
 mod gamma;
 mod import;
+mod learn;
 mod map;
 mod parse;
 mod print;
 mod refine;
 mod reproduce;
 mod score;
+mod serve;
 mod synth;
 
 /// HR-APR: tell which absolute-pose-regressor predictions to trust, and spend refinement
@@ -59,12 +61,12 @@ enum Command {
     /// Train the built-in PoseNet (feature extractor E and APR) on a dataset's training split,
     /// MS-Transformer on every scene of a multi-scene dataset (`--apr mstransformer`), or DFNet
     /// against the scene's feature field (`--apr dfnet --field FIELD`).
-    Train(cmd::learn::TrainArgs),
+    Train(learn::TrainArgs),
     /// Embeddings of a dataset split from a trained model, as an [N, 1024] .npy.
-    Extract(cmd::learn::InferArgs),
+    Extract(learn::InferArgs),
     /// Poses of a dataset split from a trained model (the built-in APR, DFNet, or
     /// MS-Transformer on a multi-scene dataset), in HR-APR's format.
-    Predict(cmd::learn::InferArgs),
+    Predict(learn::InferArgs),
     /// A model folder from an APR's published checkpoint (MS-Transformer's, in its authors'
     /// layout), for `hrapr predict`.
     Import(import::ImportArgs),
@@ -87,7 +89,7 @@ enum Command {
     Dataset(dataset::DatasetCommand),
     /// Relocalisation as a service: each image POSTed gets its pose, S, reliable and on request
     /// the refined pose (`POST /v1/localize`, `POST /v1/score`, `GET /health`, `GET /metrics`).
-    Serve(hrapr_serve::ServeArgs),
+    Serve(serve::ServeArgs),
     /// Convert pose files between conventions (HR-APR, Cambridge, SfM pseudo-GT, visuallocalization.net, map-free, NeFeS, DSAC*, ACE, kapture).
     Convert(convert::ConvertArgs),
 }
@@ -116,14 +118,14 @@ fn main() -> std::process::ExitCode {
         Command::Gamma(a) => gamma::run(a).map(|out| print!("{out}")),
         Command::Synth(a) => synth::run(a),
         Command::Convert(a) => convert::run(a),
-        Command::Serve(a) => hrapr_serve::run(a),
+        Command::Serve(a) => serve::run(a),
         Command::Perturb(a) => score::run_perturb(a),
-        Command::Train(a) => cmd::learn::run_train(a),
+        Command::Train(a) => learn::train(a),
         Command::Field(c) => refine::run_field(c),
         Command::Map(c) => map::run(c).map(|out| print!("{out}")),
         Command::Refine(a) => refine::run_refine(a),
-        Command::Extract(a) => cmd::learn::run_extract(a),
-        Command::Predict(a) => cmd::learn::run_predict(a),
+        Command::Extract(a) => learn::extract(a),
+        Command::Predict(a) => learn::predict(a),
         Command::Import(a) => import::run(a),
     };
     match result {

@@ -81,7 +81,7 @@ fn architecture_lists_the_manifests_dependencies_in_flow_order() {
 }
 
 /// The crates whose flags have not moved into hrapr-cli yet (issue 46): the list only shrinks.
-const CLAP_NOT_YET_MOVED: [&str; 2] = ["hrapr-pipeline", "hrapr-serve"];
+const CLAP_NOT_YET_MOVED: [&str; 1] = ["hrapr-pipeline"];
 
 /// Flags are the binary's: `clap` is a dependency of hrapr-cli and of the crates still listed
 /// in [`CLAP_NOT_YET_MOVED`], of no other manifest (the libraries know nothing of flags).

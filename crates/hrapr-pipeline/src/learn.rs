@@ -1,8 +1,8 @@
-//! `hrapr train`, `hrapr extract`, `hrapr predict`: the built-in E / PoseNet on a dataset folder.
+//! Training, prediction and extraction (`hrapr train|predict|extract`): the built-in E /
+//! PoseNet on a dataset folder, dispatching to DFNet and MS-Transformer.
 
 pub use crate::apr_args::{
-    resolve_weights, AprKind, DfnetArgs, Engine, InferArgs, PredictJob, SplitArg, TrainArgs,
-    TrainJob,
+    resolve_weights, AprKind, DfnetOptions, Engine, PredictJob, SplitArg, TrainJob,
 };
 use crate::util::{progress, Record};
 use anyhow::{bail, Context, Result};
@@ -10,20 +10,16 @@ use hrapr_io::dataset::{DatasetFrame, DatasetSplit};
 use hrapr_io::npy::{write_npy_matrix, Matrix};
 use hrapr_io::pose_file::write_pose_file;
 use hrapr_learn::calibration::CalibrationDir;
-use hrapr_learn::data::{ImageTransform, PoseNormalizer};
-use hrapr_learn::dfnet::train::DfModelDir;
+pub use hrapr_learn::data::ImageTransform;
+use hrapr_learn::data::PoseNormalizer;
+pub use hrapr_learn::dfnet::train::DfModelDir;
 use hrapr_learn::efficientnet::EfficientNetKind;
 use hrapr_learn::model::{ModelConfig, ModelDir, TrainMode, TrainedModel};
-use hrapr_learn::mstransformer::model::MsModel;
+pub use hrapr_learn::mstransformer::model::MsModel;
 use hrapr_learn::posenet::EMBED_DIM;
 use hrapr_learn::tract::TractPoseNet;
 use hrapr_learn::train::Progress;
 use std::path::{Path, PathBuf};
-
-/// Runs `hrapr train`.
-pub fn run_train(a: TrainArgs) -> Result<()> {
-    train(&a.job(), a.overwrite)
-}
 
 /// Runs a training job (the built-in PoseNet, DFNet or MS-Transformer); a finished model of
 /// the same job is reused unless `overwrite`.
@@ -202,15 +198,15 @@ fn names_path(out: &Path) -> PathBuf {
     out.with_file_name(name)
 }
 
-/// Runs `hrapr extract`: `[N, 1024]` float32 .npy in the split's order plus `<out>.names.txt`.
-pub fn run_extract(args: InferArgs) -> Result<()> {
-    let (a, overwrite) = (args.job(), args.overwrite);
+/// The model's embeddings of the split (`hrapr extract`): an `[N, D]` float32 .npy in the
+/// split's order plus `<out>.names.txt`; reused as [`predict`]'s outputs are.
+pub fn extract(a: &PredictJob, overwrite: bool) -> Result<()> {
     let names = names_path(&a.out);
     let record = a.record("extract")?;
     if record.reuse(&[&a.out, &names], overwrite) {
         return Ok(());
     }
-    let inf = infer(&a, false)?;
+    let inf = infer(a, false)?;
     let embeddings = inf.embeddings.context("the model gave no embeddings")?;
     write_embeddings(&a.out, &inf.frames, embeddings, inf.dim)?;
     record.done()
@@ -241,12 +237,6 @@ fn write_embeddings(
         names.display()
     );
     Ok(())
-}
-
-/// Runs `hrapr predict`: the built-in APR's (or an MS-Transformer's) poses in HR-APR's pose
-/// format.
-pub fn run_predict(a: InferArgs) -> Result<()> {
-    predict(&a.job(), a.overwrite)
 }
 
 /// Runs a prediction: the model's poses (and embeddings, when asked) of the split; finished

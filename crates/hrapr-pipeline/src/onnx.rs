@@ -3,46 +3,39 @@
 
 use crate::util::progress;
 use anyhow::{bail, Result};
-use clap::Args;
 use hrapr_io::dataset::{load_rgb, DatasetFrame, DatasetSplit};
 pub use hrapr_onnx::{Normalize, RotationFormat};
 use hrapr_onnx::{OnnxConfig, OnnxModel, Outputs};
 use rayon::prelude::*;
 use std::path::Path;
 
-/// How to feed and read an ONNX graph (with `--onnx`).
-#[derive(Args, Debug, Clone, Default, serde::Serialize)]
-pub struct OnnxArgs {
+/// How to feed and read an ONNX graph: what the graph itself does not say.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct OnnxIo {
     /// Input width × height (default: the graph's fixed size); images are resized to it
     /// (bilinear).
-    #[arg(long, value_name = "WxH", value_parser = crate::util::parse_wxh, requires = "onnx")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub input_size: Option<(u32, u32)>,
     /// Pixel normalisation: imagenet (torchvision's mean/std after /255) or unit (pixel / 255).
-    #[arg(long, requires = "onnx", value_parser = crate::arg_enums::parser::<crate::arg_enums::NormalizeFlag, Normalize>())]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub normalize: Option<Normalize>,
     /// The output holding the position (default: the first).
-    #[arg(long, value_name = "NAME", requires = "onnx")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub position_output: Option<String>,
     /// The output holding the rotation (default: the second, or the first when it has 7 or 12
     /// values an image).
-    #[arg(long, value_name = "NAME", requires = "onnx")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub rotation_output: Option<String>,
     /// quaternion (w x y z, camera-to-world), matrix (3 × 4 camera-to-world, row-major) or
     /// matrix-opengl (the same in NeRF's camera axes, as DFNet regresses it).
-    #[arg(long, requires = "onnx", value_parser = crate::arg_enums::parser::<crate::arg_enums::RotationFormatFlag, RotationFormat>())]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub rotation_format: Option<RotationFormat>,
     /// The output holding the embedding (needed by extract, and by predict --embeddings).
-    #[arg(long, value_name = "NAME", requires = "onnx")]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub embedding_output: Option<String>,
 }
 
-impl OnnxArgs {
+impl OnnxIo {
     /// The model's configuration; `poses`: an APR (else a feature extractor); `batch`: images
     /// a run when the graph's batch is free.
     pub fn config(&self, poses: bool, batch: usize) -> OnnxConfig {

@@ -16,12 +16,12 @@
 #![deny(missing_docs)]
 
 pub mod api;
-mod args;
+mod limits;
 mod localizer;
 pub mod metrics;
 pub mod queue;
 
-pub use args::{Limits, ServeArgs};
+pub use limits::Limits;
 pub use localizer::{
     AprSource, GeometricAnswer, GeometricServing, Localized, Localizer, LocalizerSettings,
     RefineRequest, RefinedPose, RefinementSettings, ServeError,
@@ -32,10 +32,10 @@ use anyhow::{Context, Result};
 use std::net::SocketAddr;
 use std::sync::Arc;
 
-/// Runs `hrapr serve` until SIGTERM or Ctrl-C.
-pub fn run(args: ServeArgs) -> Result<()> {
-    let (settings, limits, addr) = args.resolve()?;
-    let localizer = Arc::new(Localizer::load(&settings)?);
+/// Loads the localizer `settings` describe and serves it on `addr` within `limits` until
+/// SIGTERM or Ctrl-C (`hrapr serve`).
+pub fn run(settings: &LocalizerSettings, limits: Limits, addr: SocketAddr) -> Result<()> {
+    let localizer = Arc::new(Localizer::load(settings)?);
     tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()

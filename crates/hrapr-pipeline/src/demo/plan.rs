@@ -539,7 +539,7 @@ impl DemoPlan {
         a.train_from_stage = Some(8);
         a.adapt_bn = false;
         let r = &self.dfnet;
-        a.dfnet = crate::learn::DfnetArgs {
+        a.dfnet = crate::learn::DfnetOptions {
             field: Some(field),
             synthetic_views: Some(1),
             synthetic_translation: Some(r.synthetic_translation),

@@ -1,53 +1,21 @@
 //! `hrapr serve`'s flags, and what they resolve to: the localizer's settings, the queue's limits
 //! and the address.
 
-use crate::localizer::{AprSource, GeometricServing, LocalizerSettings, RefinementSettings};
+use crate::learn::OnnxArgs;
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
-use hrapr_learn::dfnet::train::DfModelDir;
-use hrapr_learn::mstransformer::model::MsModel;
-use hrapr_localize::GeometricSettings;
 use hrapr_pipeline::dataset::DatasetArgs;
 use hrapr_pipeline::demo::DemoPaths;
 use hrapr_pipeline::gamma::GammaArg;
-use hrapr_pipeline::onnx::OnnxArgs;
-use hrapr_pipeline::refine::RefineRecord;
+use hrapr_pipeline::learn::{DfModelDir, MsModel};
+use hrapr_pipeline::refine::{
+    GeometricSettings, Hierarchical, PoseModeConfig, RefineRecord, RefineSchedule,
+};
 use hrapr_pipeline::refine_dir::LiveRun;
-use hrapr_refine::refine::PoseModeConfig;
-use hrapr_uncertainty::schedule::{Hierarchical, RefineSchedule};
+use hrapr_serve::{AprSource, GeometricServing, Limits, LocalizerSettings, RefinementSettings};
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
-
-/// How the service batches, queues and bounds requests.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Limits {
-    /// Most images one pass of E / the APR takes.
-    pub batch: usize,
-    /// How long the first request of a batch waits for others.
-    pub batch_wait: Duration,
-    /// Requests waiting for E / the APR (and, apart, for refinement) beyond which new ones get 503.
-    pub max_queue: usize,
-    /// Per-request deadline: past it the answer is 504.
-    pub timeout: Duration,
-    /// Largest request body, bytes: beyond it 413.
-    pub max_body_bytes: usize,
-    /// Most refinement steps `refine=N` may ask for.
-    pub max_steps: usize,
-}
-
-impl Default for Limits {
-    fn default() -> Self {
-        Limits {
-            batch: 8,
-            batch_wait: Duration::from_millis(5),
-            max_queue: 64,
-            timeout: Duration::from_secs(30),
-            max_body_bytes: 16 << 20,
-            max_steps: 200,
-        }
-    }
-}
 
 /// `--schedule` of `hrapr serve` (without `--refine-settings`).
 #[derive(ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -266,6 +234,9 @@ impl ServeArgs {
         let apr = self.apr()?;
         let db = self.db.clone().context("give --db (or --demo)")?;
         let dth = self.dth.context("give --dth (or --demo)")?;
+        if !(dth.is_finite() && dth > 0.0) {
+            bail!("--dth must be a positive number of metres, got {dth}");
+        }
         let score = hrapr_pipeline::score::score_config(dth, self.max_angle)?;
         let given_gamma = match self.gamma {
             Some(g) => Some(g.resolve(self.calibration.as_deref())?),
@@ -319,7 +290,7 @@ impl ServeArgs {
                 }
                 Ok(AprSource::Onnx {
                     path: onnx.clone(),
-                    config: self.onnx_io.config(true, 1),
+                    config: self.onnx_io.io().config(true, 1),
                     extractor: self.extractor.clone(),
                 })
             }
@@ -399,6 +370,12 @@ fn set_gamma(schedule: &mut RefineSchedule, gamma: f64) {
         }
         RefineSchedule::Uniform { .. } | RefineSchedule::Continuous { .. } => {}
     }
+}
+
+/// Runs `hrapr serve` until SIGTERM or Ctrl-C.
+pub fn run(args: ServeArgs) -> Result<()> {
+    let (settings, limits, addr) = args.resolve()?;
+    hrapr_serve::run(&settings, limits, addr)
 }
 
 #[cfg(test)]
