@@ -1,10 +1,10 @@
 //! `hrapr convert`: the flags of a pose-file conversion.
 
+use crate::arg_enums::{parser, FormatFlag};
+use crate::dataset::DatasetArgs;
 use anyhow::bail;
 use clap::Args;
-use hrapr_pipeline::arg_enums::{parser, FormatFlag};
 use hrapr_pipeline::convert::{run as convert, Conversion, PoseFormat, Sensors};
-use hrapr_pipeline::dataset::DatasetArgs;
 use std::path::PathBuf;
 
 fn formats() -> impl clap::builder::TypedValueParser<Value = PoseFormat> {

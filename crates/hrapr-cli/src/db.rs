@@ -1,9 +1,10 @@
 //! `hrapr db build|info`: the flags of the feature database.
 
+use crate::arg_enums::{parser, EngineFlag};
+use crate::dataset::DatasetArgs;
 use anyhow::{bail, Context};
 use clap::{Args, Subcommand};
 use hrapr_pipeline::apr_args::PredictJob;
-use hrapr_pipeline::dataset::DatasetArgs;
 use hrapr_pipeline::db::{
     build_from_files, build_from_model, describe, EmbeddingDtype, Embeddings, FilesDbSettings,
     ModelDbSettings,
@@ -46,7 +47,7 @@ pub struct BuildArgs {
     #[arg(long)]
     pub gpu: bool,
     /// Inference engine of --model.
-    #[arg(long, value_enum, default_value = "auto")]
+    #[arg(long, default_value = "auto", value_parser = parser::<EngineFlag, Engine>())]
     pub engine: Engine,
     /// `[N, D]` float32 .npy matrix; row i belongs to line i of --poses.
     #[arg(long)]

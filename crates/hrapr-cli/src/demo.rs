@@ -1,8 +1,9 @@
 //! `hrapr demo`: the flags of the whole pipeline's run, turned into its settings.
 
+use crate::arg_enums::{parser, AprFlag};
+use crate::dataset::DatasetArgs;
 use clap::Args;
 use hrapr_pipeline::apr_args::AprKind;
-use hrapr_pipeline::dataset::DatasetArgs;
 use hrapr_pipeline::demo::{DemoSettings, SceneKind};
 use std::path::PathBuf;
 
@@ -34,7 +35,7 @@ pub struct DemoArgs {
     /// MS-Transformer over the four indoor scenes, per-scene rows and their average as the
     /// paper's Table II) or `dfnet` (DFNet on the room or the street, trained against the
     /// field; E stays the PoseNet, whose own poses `summary.json` gives as `posenet`).
-    #[arg(long, value_enum, default_value = "posenet")]
+    #[arg(long, default_value = "posenet", value_parser = parser::<AprFlag, AprKind>())]
     pub apr: AprKind,
     /// The scene of the PoseNet's or DFNet's demo: `room` (7Scenes-sized) or `street`
     /// (Cambridge-sized, with the paper's outdoor settings, a field of near-cubic voxels, the

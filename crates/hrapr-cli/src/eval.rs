@@ -1,10 +1,10 @@
 //! `hrapr eval`: one scene's evaluation, as a table or JSON.
 
 use crate::parse::parse_refined;
+use crate::parse::GammaArg;
 use anyhow::bail;
 use clap::Args;
 use hrapr_pipeline::eval::{run as evaluate, ConsistencyCheck, EvalFiles, EvalSettings};
-use hrapr_pipeline::gamma::GammaArg;
 use std::path::PathBuf;
 
 /// Arguments of `hrapr eval`.

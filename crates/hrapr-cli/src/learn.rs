@@ -1,8 +1,9 @@
 //! `hrapr train`, `hrapr predict` and `hrapr extract`: the flags of the APR stages, turned
 //! into their jobs.
 
+use crate::arg_enums::{parser, AprFlag, EngineFlag, NormalizeFlag, RotationFormatFlag, SplitFlag};
+use crate::dataset::DatasetArgs;
 use clap::Args;
-use hrapr_pipeline::dataset::DatasetArgs;
 use hrapr_pipeline::learn::{
     AprKind, DfnetOptions, Engine, ImageTransform, PredictJob, SplitArg, TrainJob,
 };
@@ -27,7 +28,7 @@ pub struct TrainArgs {
     /// × 0.1 after every third of the epochs) or `dfnet` (DFNet on Lite0 from stage 8 —
     /// --train-from-stage, --adapt-bn — trained against --field: pose loss, synthetic views,
     /// feature matching).
-    #[arg(long, value_enum, default_value = "posenet")]
+    #[arg(long, default_value = "posenet", value_parser = parser::<AprFlag, AprKind>())]
     pub apr: AprKind,
     /// MS-Transformer's pose heads: `per-scene` (the authors' MSTransPoseNet) or `shared`
     /// (their EMSTransPoseNet) [default: per-scene].
@@ -204,7 +205,7 @@ pub struct DfnetArgs {
     pub feature_blur: Option<f64>,
     /// DFNet: also match the images of this split, without their labels (`test`: the queries,
     /// as the authors' DFNet_dm).
-    #[arg(long, value_enum)]
+    #[arg(long, value_parser = parser::<SplitFlag, SplitArg>())]
     pub unlabelled: Option<SplitArg>,
     /// DFNet: match only the --unlabelled images, not the training images.
     #[arg(long)]
@@ -236,7 +237,7 @@ pub struct InferArgs {
     #[command(flatten)]
     pub read: DatasetArgs,
     /// Which split.
-    #[arg(long, value_enum, default_value = "test")]
+    #[arg(long, default_value = "test", value_parser = parser::<SplitFlag, SplitArg>())]
     pub split: SplitArg,
     /// Output file.
     #[arg(long)]
@@ -251,7 +252,7 @@ pub struct InferArgs {
     #[arg(long)]
     pub gpu: bool,
     /// Inference engine of a trained model (--model).
-    #[arg(long, value_enum, default_value = "auto", conflicts_with = "onnx")]
+    #[arg(long, default_value = "auto", conflicts_with = "onnx", value_parser = parser::<EngineFlag, Engine>())]
     pub engine: Engine,
     /// `hrapr predict` with an MS-Transformer model: the scene folder of the multi-scene
     /// --dataset to predict, written to the pose file --out (with the predicted scenes in
@@ -292,7 +293,7 @@ pub struct OnnxArgs {
     #[arg(long, value_name = "WxH", value_parser = hrapr_pipeline::util::parse_wxh, requires = "onnx")]
     pub input_size: Option<(u32, u32)>,
     /// Pixel normalisation: imagenet (torchvision's mean/std after /255) or unit (pixel / 255).
-    #[arg(long, requires = "onnx", value_parser = hrapr_pipeline::arg_enums::parser::<hrapr_pipeline::arg_enums::NormalizeFlag, Normalize>())]
+    #[arg(long, requires = "onnx", value_parser = parser::<NormalizeFlag, Normalize>())]
     pub normalize: Option<Normalize>,
     /// The output holding the position (default: the first).
     #[arg(long, value_name = "NAME", requires = "onnx")]
@@ -303,7 +304,7 @@ pub struct OnnxArgs {
     pub rotation_output: Option<String>,
     /// quaternion (w x y z, camera-to-world), matrix (3 × 4 camera-to-world, row-major) or
     /// matrix-opengl (the same in NeRF's camera axes, as DFNet regresses it).
-    #[arg(long, requires = "onnx", value_parser = hrapr_pipeline::arg_enums::parser::<hrapr_pipeline::arg_enums::RotationFormatFlag, RotationFormat>())]
+    #[arg(long, requires = "onnx", value_parser = parser::<RotationFormatFlag, RotationFormat>())]
     pub rotation_format: Option<RotationFormat>,
     /// The output holding the embedding (needed by extract, and by predict --embeddings).
     #[arg(long, value_name = "NAME", requires = "onnx")]

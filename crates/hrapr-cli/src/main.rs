@@ -5,6 +5,7 @@
 use clap::{Parser, Subcommand};
 use hrapr_pipeline as cmd;
 
+mod arg_enums;
 mod convert;
 mod dataset;
 mod db;

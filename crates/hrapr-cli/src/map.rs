@@ -1,7 +1,7 @@
 //! `hrapr map …`: the flags of the geometric refiner's map, turned into its stage's settings.
 
+use crate::dataset::DatasetArgs;
 use clap::{Args, Subcommand};
-use hrapr_pipeline::dataset::DatasetArgs;
 use hrapr_pipeline::map::{build, solve, MapBuildSettings, MapBuilt, MapSettings, PnpSettings};
 use std::path::PathBuf;
 

@@ -1,10 +1,13 @@
 //! `hrapr field train` and `hrapr refine`: the flags of the feature field and of
 //! refinement, turned into their stages' settings.
 
+use crate::arg_enums::{parser, SplitFlag};
+use crate::dataset::DatasetArgs;
+use crate::parse::GammaArg;
 use anyhow::{bail, Result};
 use clap::{Args, Subcommand};
-use hrapr_pipeline::dataset::{open_checked, DatasetArgs, SplitArg};
-use hrapr_pipeline::gamma::GammaArg;
+use hrapr_pipeline::dataset::open_checked;
+use hrapr_pipeline::dataset::SplitArg;
 use hrapr_pipeline::refine::{
     default_grid, refine, train_field, FieldFiles, FieldTrainConfig, GeometricSettings,
     Hierarchical, PoseModeConfig, PoseOptimizer, RefineFiles, RefineSchedule, RefineSettings,
@@ -171,7 +174,7 @@ pub struct RefineArgs {
     #[command(flatten)]
     pub read: DatasetArgs,
     /// Which split the predictions are for.
-    #[arg(long, value_enum, default_value = "test")]
+    #[arg(long, default_value = "test", value_parser = parser::<SplitFlag, SplitArg>())]
     pub split: SplitArg,
     /// APR predictions (HR-APR pose format).
     #[arg(long)]

@@ -1,9 +1,9 @@
 //! `hrapr score` and `hrapr perturb`: the flags of the two pose-file stages that need no
 //! model.
 
+use crate::arg_enums::{parser, FormatFlag};
 use anyhow::bail;
 use clap::Args;
-use hrapr_pipeline::arg_enums::{parser, FormatFlag};
 use hrapr_pipeline::convert::PoseFormat;
 use hrapr_pipeline::db::Embeddings;
 use hrapr_pipeline::perturb::PerturbSettings;

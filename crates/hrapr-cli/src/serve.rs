@@ -1,12 +1,12 @@
 //! `hrapr serve`'s flags, and what they resolve to: the localizer's settings, the queue's limits
 //! and the address.
 
+use crate::dataset::DatasetArgs;
 use crate::learn::OnnxArgs;
+use crate::parse::GammaArg;
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
-use hrapr_pipeline::dataset::DatasetArgs;
 use hrapr_pipeline::demo::DemoPaths;
-use hrapr_pipeline::gamma::GammaArg;
 use hrapr_pipeline::learn::{DfModelDir, MsModel};
 use hrapr_pipeline::refine::{
     GeometricSettings, Hierarchical, PoseModeConfig, RefineRecord, RefineSchedule,

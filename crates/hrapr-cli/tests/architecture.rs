@@ -80,11 +80,8 @@ fn architecture_lists_the_manifests_dependencies_in_flow_order() {
     }
 }
 
-/// The crates whose flags have not moved into hrapr-cli yet (issue 46): the list only shrinks.
-const CLAP_NOT_YET_MOVED: [&str; 1] = ["hrapr-pipeline"];
-
-/// Flags are the binary's: `clap` is a dependency of hrapr-cli and of the crates still listed
-/// in [`CLAP_NOT_YET_MOVED`], of no other manifest (the libraries know nothing of flags).
+/// Flags are the binary's: `clap` is a dependency of hrapr-cli and of no other manifest (the
+/// libraries know nothing of flags; their settings own their defaults).
 #[test]
 fn clap_is_the_binarys() {
     let mut with_clap = BTreeSet::new();
@@ -96,7 +93,6 @@ fn clap_is_the_binarys() {
             with_clap.insert(name);
         }
     }
-    let mut allowed: BTreeSet<String> = CLAP_NOT_YET_MOVED.iter().map(|s| s.to_string()).collect();
-    allowed.insert("hrapr-cli".into());
+    let allowed = BTreeSet::from(["hrapr-cli".to_string()]);
     assert_eq!(with_clap, allowed, "the manifests that depend on clap");
 }

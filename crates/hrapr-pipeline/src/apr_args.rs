@@ -7,13 +7,12 @@ pub use crate::dataset::SplitArg;
 use crate::onnx::OnnxIo;
 use crate::util::{given, Record};
 use anyhow::{bail, Context, Result};
-use clap::ValueEnum;
 use hrapr_learn::efficientnet::EfficientNetKind;
 use hrapr_learn::weights::{cache_dir, fetch_lite0};
 use std::path::{Path, PathBuf};
 
 /// Which APR `hrapr train` trains.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ValueEnum, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum AprKind {
     /// The built-in PoseNet: E and the APR, one scene.
@@ -208,7 +207,7 @@ pub fn resolve_weights(weights: &str, kind: EfficientNetKind) -> Result<String> 
 }
 
 /// Which inference engine runs a trained model.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ValueEnum, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Engine {
     /// tract on the CPU, burn with --gpu.

@@ -37,78 +37,6 @@ impl GammaSource {
     }
 }
 
-/// γ of `eval` and `refine`: a number, or `auto` — the choice `hrapr gamma` wrote to the file
-/// given with `--calibration`.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum GammaArg {
-    /// This threshold.
-    Value(f64),
-    /// From calibration queries.
-    Auto,
-}
-
-impl Default for GammaArg {
-    /// [`GammaSource::default`]'s number.
-    fn default() -> Self {
-        GammaArg::Value(hrapr_eval::scene::Hierarchical::INDOOR.gamma)
-    }
-}
-
-impl std::str::FromStr for GammaArg {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        if s == "auto" {
-            return Ok(GammaArg::Auto);
-        }
-        let g: f64 = s
-            .parse()
-            .map_err(|_| format!("`{s}`: expected a number within 0..1 or `auto`"))?;
-        if !(0.0..=1.0).contains(&g) {
-            return Err(format!("{g} is not within 0..1"));
-        }
-        Ok(GammaArg::Value(g))
-    }
-}
-
-impl std::fmt::Display for GammaArg {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            GammaArg::Value(g) => write!(f, "{g}"),
-            GammaArg::Auto => f.write_str("auto"),
-        }
-    }
-}
-
-impl serde::Serialize for GammaArg {
-    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        match self {
-            GammaArg::Value(g) => s.serialize_f64(*g),
-            GammaArg::Auto => s.serialize_str("auto"),
-        }
-    }
-}
-
-impl GammaArg {
-    /// Where γ comes from: the number, or the calibration file `--gamma auto` reads.
-    pub fn source(self, calibration: Option<&Path>) -> Result<GammaSource> {
-        match (self, calibration) {
-            (GammaArg::Value(g), None) => Ok(GammaSource::Value(g)),
-            (GammaArg::Value(_), Some(_)) => {
-                bail!("--calibration is for --gamma auto; give one or the other")
-            }
-            (GammaArg::Auto, None) => {
-                bail!("--gamma auto needs --calibration FILE (written by `hrapr gamma --out`)")
-            }
-            (GammaArg::Auto, Some(p)) => Ok(GammaSource::Calibrated(p.to_path_buf())),
-        }
-    }
-
-    /// The threshold: the number, or γ of the calibration file.
-    pub fn resolve(self, calibration: Option<&Path>) -> Result<f64> {
-        self.source(calibration)?.resolve()
-    }
-}
-
 /// Reads a choice written by `hrapr gamma --out`.
 pub fn read_choice(path: &Path) -> Result<GammaChoice> {
     let text =
@@ -211,14 +139,11 @@ mod tests {
     use super::*;
 
     #[test]
-    fn gamma_parses_numbers_and_auto_only() {
-        assert_eq!("0.95".parse::<GammaArg>(), Ok(GammaArg::Value(0.95)));
-        assert_eq!("auto".parse::<GammaArg>(), Ok(GammaArg::Auto));
-        assert!("1.5".parse::<GammaArg>().is_err());
-        assert!("high".parse::<GammaArg>().is_err());
-        assert!(GammaArg::Auto.resolve(None).is_err());
-        assert!(GammaArg::Value(0.9).resolve(Some(Path::new("x"))).is_err());
-        assert_eq!(GammaArg::Value(0.9).resolve(None).unwrap(), 0.9);
+    fn a_given_gamma_is_within_0_and_1() {
+        assert_eq!(GammaSource::Value(0.9).resolve().unwrap(), 0.9);
         assert!(GammaSource::Value(1.5).resolve().is_err());
+        assert!(GammaSource::Calibrated("/nonexistent/gamma.json".into())
+            .resolve()
+            .is_err());
     }
 }

@@ -6,9 +6,9 @@
 //! written beside them ([`util::Record`]: the stage, its settings, hrapr's version and a
 //! fingerprint of every input file) matches the run asked for; `overwrite` redoes. A stage is a
 //! library call on its settings and files (`refine(RefineSettings, RefineFiles)`,
-//! `train_field(FieldTrainConfig, FieldFiles)`, `demo::run(DemoSettings)`, …); the flag
-//! structs (`*Args`, deriving `clap::Args`) still live beside some of them until they move into
-//! hrapr-cli (issue 46):
+//! `train_field(FieldTrainConfig, FieldFiles)`, `demo::run(DemoSettings)`, …) whose settings
+//! own their defaults and check themselves; flags live in hrapr-cli alone, which turns them
+//! into these settings:
 //!
 //! ```no_run
 //! use hrapr_pipeline::demo::{run, DemoSettings};
@@ -20,7 +20,6 @@
 #![deny(missing_docs)]
 
 pub mod apr_args;
-pub mod arg_enums;
 pub mod convert;
 pub mod dataset;
 pub mod db;

@@ -1,12 +1,14 @@
 //! The flag spellings of the libraries' enums (`--layout`, `--from` / `--to`, `--normalize`,
-//! `--rotation-format`): the libraries know nothing of flags, so each enum's values and their
-//! help live here, mapped onto the library's type by a value parser.
+//! `--rotation-format`, `--split`, `--apr`, `--engine`): the libraries know nothing of flags,
+//! so each enum's values and their help live here, mapped onto the library's type by a value
+//! parser.
 
 use clap::builder::{EnumValueParser, TypedValueParser};
 use clap::ValueEnum;
-use hrapr_io::dataset::Layout;
-use hrapr_io::format::PoseFormat;
-use hrapr_onnx::{Normalize, RotationFormat};
+use hrapr_pipeline::convert::PoseFormat;
+use hrapr_pipeline::dataset::Layout;
+use hrapr_pipeline::learn::{AprKind, Engine, SplitArg};
+use hrapr_pipeline::onnx::{Normalize, RotationFormat};
 
 /// `--layout`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -117,6 +119,68 @@ impl From<RotationFormatFlag> for RotationFormat {
     }
 }
 
+/// `--split`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum SplitFlag {
+    /// Training images.
+    Train,
+    /// Test (query) images.
+    Test,
+}
+
+impl From<SplitFlag> for SplitArg {
+    fn from(f: SplitFlag) -> Self {
+        match f {
+            SplitFlag::Train => SplitArg::Train,
+            SplitFlag::Test => SplitArg::Test,
+        }
+    }
+}
+
+/// `--apr`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum AprFlag {
+    /// The built-in PoseNet: E and the APR, one scene.
+    Posenet,
+    /// MS-Transformer: one network for every scene of a multi-scene dataset folder.
+    Mstransformer,
+    /// DFNet: pose regression trained with the feature field's synthetic views and direct
+    /// feature matching against it (`--field`).
+    Dfnet,
+}
+
+impl From<AprFlag> for AprKind {
+    fn from(f: AprFlag) -> Self {
+        match f {
+            AprFlag::Posenet => AprKind::Posenet,
+            AprFlag::Mstransformer => AprKind::Mstransformer,
+            AprFlag::Dfnet => AprKind::Dfnet,
+        }
+    }
+}
+
+/// `--engine`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum EngineFlag {
+    /// tract on the CPU, burn with --gpu.
+    Auto,
+    /// The network as an ONNX graph run by tract, batch norms folded, one image per core (the
+    /// fastest on a CPU; docs/performance.md).
+    Tract,
+    /// The training backend, in batches of --batch.
+    Burn,
+}
+
+impl From<EngineFlag> for Engine {
+    fn from(f: EngineFlag) -> Self {
+        match f {
+            EngineFlag::Auto => Engine::Auto,
+            EngineFlag::Tract => Engine::Tract,
+            EngineFlag::Burn => Engine::Burn,
+        }
+    }
+}
+
 /// The value parser of a flag enum, giving the library's type.
 pub fn parser<F, T>() -> impl TypedValueParser<Value = T>
 where
@@ -164,6 +228,20 @@ mod tests {
         for f in RotationFormatFlag::value_variants() {
             let json = serde_json::to_value(RotationFormat::from(*f)).unwrap();
             assert_eq!(json, f.to_possible_value().unwrap().get_name());
+        }
+        // So do the APR stages' (`--apr` in lower case, the others as their records have them).
+        for f in AprFlag::value_variants() {
+            let json = serde_json::to_value(AprKind::from(*f)).unwrap();
+            assert_eq!(json, f.to_possible_value().unwrap().get_name());
+        }
+        for f in EngineFlag::value_variants() {
+            let json = serde_json::to_value(Engine::from(*f)).unwrap();
+            assert_eq!(json, f.to_possible_value().unwrap().get_name());
+        }
+        for f in SplitFlag::value_variants() {
+            let name = f.to_possible_value().unwrap().get_name().to_string();
+            let json = serde_json::to_value(SplitArg::from(*f)).unwrap();
+            assert_eq!(json.as_str().map(str::to_lowercase), Some(name));
         }
     }
 }
