@@ -75,7 +75,7 @@ pub struct IterationsArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Plot title prefix (APR · scene).
-    #[arg(long, default_value = "APR")]
+    #[arg(long, default_value_t = IterationsSettings::default().title)]
     pub title: String,
     /// Redo outputs that already exist.
     #[arg(long)]

@@ -456,11 +456,7 @@ mod tests {
     #[test]
     fn the_flags_defaults_are_the_librarys() {
         let a = args(&[]);
-        let uniform = RefineSchedule::Uniform { steps: 50 };
-        assert_eq!(
-            a.settings().unwrap(),
-            RefineSettings::new(PoseModeConfig::indoor(), uniform)
-        );
+        assert_eq!(a.settings().unwrap(), RefineSettings::default());
         let files = a.files().unwrap();
         assert_eq!(files.read, Default::default());
         let live = args(&["--similarity", "s"]).settings().unwrap();

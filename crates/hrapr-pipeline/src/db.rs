@@ -52,6 +52,18 @@ pub struct FilesDbSettings {
     pub scene: Option<String>,
 }
 
+impl Default for FilesDbSettings {
+    /// Float32 embeddings of an unnamed extractor, the scene named after the pose file.
+    fn default() -> Self {
+        Self {
+            dtype: EmbeddingDtype::F32,
+            extractor: "unknown".into(),
+            extractor_version: "unknown".into(),
+            scene: None,
+        }
+    }
+}
+
 /// `db build --poses P --features F|--features-dir D`: the database at `out` (reused when it
 /// was built from these files with these settings, unless `overwrite`).
 pub fn build_from_files(
@@ -136,6 +148,21 @@ impl ModelDbSettings {
     }
 }
 
+impl Default for ModelDbSettings {
+    /// [`ModelDbSettings::new`] with the dataset read by default.
+    fn default() -> Self {
+        Self::new(DatasetOptions::default())
+    }
+}
+
+impl ModelDbSettings {
+    /// At least one image a batch.
+    pub fn validate(&self) -> Result<()> {
+        anyhow::ensure!(self.batch >= 1, "a batch holds at least one image");
+        Ok(())
+    }
+}
+
 /// `db build --model MODEL --dataset DIR`: the embeddings of the training split, then the
 /// database at `out` (reused when it was built from these files with these settings, unless
 /// `overwrite`).
@@ -146,6 +173,7 @@ pub fn build_from_model(
     out: &std::path::Path,
     overwrite: bool,
 ) -> Result<()> {
+    s.validate()?;
     let record = Record::beside(
         out,
         "db build",

@@ -41,6 +41,26 @@ impl Default for EvalSettings {
     }
 }
 
+impl EvalSettings {
+    /// A given γ within 0..1; the consistency check's d_th a positive distance.
+    pub fn validate(&self) -> Result<()> {
+        if let GammaSource::Value(g) = self.gamma {
+            if !(0.0..=1.0).contains(&g) {
+                bail!("γ = {g} is not within 0..1");
+            }
+        }
+        if let Some(c) = &self.consistency {
+            if !(c.dth.is_finite() && c.dth > 0.0) {
+                bail!(
+                    "the consistency check's d_th must be a positive distance, got {}",
+                    c.dth
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
 /// The check that a similarity file can belong to the predictions: every score must come from
 /// training images within d_th of its prediction.
 #[derive(Debug, Clone, PartialEq)]
@@ -134,6 +154,7 @@ pub fn load(args: &EvalFiles) -> Result<AlignedScene> {
 /// Evaluates one scene: the APR alone, the filter, each refinement and the hierarchical
 /// schedule (when `files` has similarity scores), S as a detector of errors.
 pub fn run(s: &EvalSettings, files: &EvalFiles) -> Result<Evaluation> {
+    s.validate()?;
     let gamma = s.gamma.resolve()?;
     let scene = load(files)?;
     let schedule = Hierarchical {

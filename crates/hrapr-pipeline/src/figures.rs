@@ -30,6 +30,23 @@ impl Default for SweepSettings {
     }
 }
 
+impl SweepSettings {
+    /// At least one interval; a marked γ within 0..1.
+    pub fn validate(&self) -> Result<()> {
+        if self.intervals == 0 {
+            bail!("a γ sweep needs at least 1 interval");
+        }
+        check_gamma(self.gamma)
+    }
+}
+
+fn check_gamma(gamma: Option<f64>) -> Result<()> {
+    match gamma {
+        Some(g) if !(0.0..=1.0).contains(&g) => bail!("γ = {g} is not within 0..1"),
+        _ => Ok(()),
+    }
+}
+
 /// The files a figure reads, and the stem it writes (`STEM.csv` or `STEM.json`, `STEM.png`,
 /// `STEM.svg`).
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -107,9 +124,7 @@ fn read_back(path: &Path) -> Result<String> {
 /// as `STEM.csv` and plotted; returns the CSV. A finished sweep of the same inputs and settings
 /// is reused unless `overwrite`.
 pub fn run_sweep(s: &SweepSettings, files: &FigureFiles, overwrite: bool) -> Result<String> {
-    if s.intervals == 0 {
-        bail!("a γ sweep needs at least 1 interval");
-    }
+    s.validate()?;
     let csv = files.out.with_extension("csv");
     let (png, svg) = (
         files.out.with_extension("png"),
@@ -150,6 +165,23 @@ pub struct IterationsSettings {
     pub title: String,
 }
 
+impl Default for IterationsSettings {
+    /// The paper's indoor γ, titled "APR".
+    fn default() -> Self {
+        Self {
+            gamma: hrapr_eval::scene::Hierarchical::INDOOR.gamma,
+            title: "APR".into(),
+        }
+    }
+}
+
+impl IterationsSettings {
+    /// γ within 0..1.
+    pub fn validate(&self) -> Result<()> {
+        check_gamma(Some(self.gamma))
+    }
+}
+
 /// Median error against refinement iterations for reliable and unreliable queries (Fig. 4),
 /// written as `STEM.json` and plotted; returns the JSON. Reused as the sweep is.
 pub fn run_iterations(
@@ -157,6 +189,7 @@ pub fn run_iterations(
     files: &FigureFiles,
     overwrite: bool,
 ) -> Result<String> {
+    s.validate()?;
     if files.refined.is_empty() {
         bail!("the iterations figure needs refined poses after at least one step count");
     }

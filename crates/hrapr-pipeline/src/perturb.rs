@@ -24,6 +24,17 @@ pub struct PerturbSettings {
     pub seed: u64,
 }
 
+impl Default for PerturbSettings {
+    /// The refine issue's start: 1 m and 5° from the truth, seed 0.
+    fn default() -> Self {
+        Self {
+            translation: 1.0,
+            rotation: 5.0,
+            seed: 0,
+        }
+    }
+}
+
 impl PerturbSettings {
     /// A finite distance ≥ 0 and an angle within 0..180°.
     pub fn validate(&self) -> Result<()> {

@@ -196,6 +196,16 @@ pub struct RefineSettings {
     pub geometric_when_reliable: bool,
 }
 
+impl Default for RefineSettings {
+    /// NeFeS's indoor pose mode, a uniform run of 50 steps keeping 10, 30 and 50.
+    fn default() -> Self {
+        Self::new(
+            PoseModeConfig::indoor(),
+            RefineSchedule::Uniform { steps: 50 },
+        )
+    }
+}
+
 impl RefineSettings {
     /// The step counts a uniform run keeps by default.
     pub const STEPS: [usize; 3] = [10, 30, 50];
@@ -226,10 +236,20 @@ impl RefineSettings {
         }
     }
 
-    /// Checks what no type rules out.
-    fn check(&self, files: &RefineFiles) -> Result<()> {
+    /// Checks what no type rules out, apart from the files: the pose mode, the schedule's
+    /// ranges, a positive query stride.
+    pub fn validate(&self) -> Result<()> {
         self.pose_mode.validate()?;
         check_schedule(&self.schedule)?;
+        if self.every == 0 {
+            bail!("a run refines every K-th query for some K ≥ 1, got 0");
+        }
+        Ok(())
+    }
+
+    /// [`Self::validate`], then the settings against the files.
+    fn check(&self, files: &RefineFiles) -> Result<()> {
+        self.validate()?;
         let geometric_only = files.map.is_some() && self.steps == [0];
         if self.steps.is_empty()
             || self.steps.contains(&0) && self.live().is_none() && !geometric_only

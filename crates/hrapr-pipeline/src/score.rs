@@ -56,6 +56,19 @@ pub struct ScoreSettings {
     pub fallback_gamma: f64,
 }
 
+impl Default for ScoreSettings {
+    /// The paper's indoor d_th (0.2 m), no angle limit, the fallback's γ [`FALLBACK_GAMMA`].
+    fn default() -> Self {
+        Self {
+            config: ScoreConfig {
+                dth_m: 0.2,
+                max_angle_deg: None,
+            },
+            fallback_gamma: FALLBACK_GAMMA,
+        }
+    }
+}
+
 impl ScoreSettings {
     /// d_th (and the angle limit) as [`score_config`] checks them, γ of the fallback within 0..1.
     pub fn validate(&self) -> Result<()> {

@@ -90,3 +90,55 @@ fn synth_field_and_refine_as_library_calls() {
         assert!(err.translation_m < 0.2, "{}: {err:?}", e.name);
     }
 }
+
+/// Every settings type's defaults pass its own checks, and a value no run could use is refused
+/// in the domain's words (no flag named).
+#[test]
+fn defaults_validate_and_bad_values_are_refused_in_domain_terms() {
+    use hrapr_pipeline::db::ModelDbSettings;
+    use hrapr_pipeline::demo::DemoSettings;
+    use hrapr_pipeline::eval::EvalSettings;
+    use hrapr_pipeline::figures::{IterationsSettings, SweepSettings};
+    use hrapr_pipeline::perturb::PerturbSettings;
+    use hrapr_pipeline::score::ScoreSettings;
+    EvalSettings::default().validate().unwrap();
+    SweepSettings::default().validate().unwrap();
+    IterationsSettings::default().validate().unwrap();
+    PerturbSettings::default().validate().unwrap();
+    ScoreSettings::default().validate().unwrap();
+    ModelDbSettings::default().validate().unwrap();
+    RefineSettings::default().validate().unwrap();
+    FieldTrainConfig::default().validate().unwrap();
+    DemoSettings::default().validate().unwrap();
+    let refused = [
+        SweepSettings {
+            intervals: 0,
+            ..Default::default()
+        }
+        .validate(),
+        PerturbSettings {
+            rotation: 200.0,
+            ..Default::default()
+        }
+        .validate(),
+        ScoreSettings {
+            fallback_gamma: 1.5,
+            ..Default::default()
+        }
+        .validate(),
+        ModelDbSettings {
+            batch: 0,
+            ..Default::default()
+        }
+        .validate(),
+        RefineSettings {
+            every: 0,
+            ..Default::default()
+        }
+        .validate(),
+    ];
+    for e in refused {
+        let e = e.unwrap_err().to_string();
+        assert!(!e.contains("--"), "a flag in a library error: {e}");
+    }
+}
