@@ -1,5 +1,5 @@
 //! The flag spellings of the libraries' enums (`--layout`, `--from` / `--to`, `--normalize`,
-//! `--rotation-format`, `--split`, `--apr`, `--engine`): the libraries know nothing of flags,
+//! `--rotation-format`, `--split`, `--apr`, `--engine`, `--backbone`, `--heads`): the libraries know nothing of flags,
 //! so each enum's values and their help live here, mapped onto the library's type by a value
 //! parser.
 
@@ -7,7 +7,7 @@ use clap::builder::{EnumValueParser, TypedValueParser};
 use clap::ValueEnum;
 use hrapr_pipeline::convert::PoseFormat;
 use hrapr_pipeline::dataset::Layout;
-use hrapr_pipeline::learn::{AprKind, Engine, SplitArg};
+use hrapr_pipeline::learn::{AprKind, EfficientNetKind, Engine, Heads, SplitArg};
 use hrapr_pipeline::onnx::{Normalize, RotationFormat};
 
 /// `--layout`.
@@ -159,6 +159,44 @@ impl From<AprFlag> for AprKind {
     }
 }
 
+/// `--backbone`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum BackboneFlag {
+    /// EfficientNet-Lite0 (ReLU6, no squeeze-and-excitation): ImageNet weights ship on PyPI.
+    #[value(alias = "efficientnet-lite0")]
+    Lite0,
+    /// EfficientNet-B0 (swish, squeeze-and-excitation): the paper's; its weights from a file.
+    #[value(alias = "efficientnet-b0")]
+    B0,
+}
+
+impl From<BackboneFlag> for EfficientNetKind {
+    fn from(f: BackboneFlag) -> Self {
+        match f {
+            BackboneFlag::Lite0 => EfficientNetKind::Lite0,
+            BackboneFlag::B0 => EfficientNetKind::B0,
+        }
+    }
+}
+
+/// `--heads`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum HeadsFlag {
+    /// One pair of pose heads per scene (the authors' MSTransPoseNet).
+    PerScene,
+    /// One pair shared by every scene (their EMSTransPoseNet).
+    Shared,
+}
+
+impl From<HeadsFlag> for Heads {
+    fn from(f: HeadsFlag) -> Self {
+        match f {
+            HeadsFlag::PerScene => Heads::PerScene,
+            HeadsFlag::Shared => Heads::Shared,
+        }
+    }
+}
+
 /// `--engine`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum EngineFlag {
@@ -236,6 +274,14 @@ mod tests {
         }
         for f in EngineFlag::value_variants() {
             let json = serde_json::to_value(Engine::from(*f)).unwrap();
+            assert_eq!(json, f.to_possible_value().unwrap().get_name());
+        }
+        for f in BackboneFlag::value_variants() {
+            let json = serde_json::to_value(EfficientNetKind::from(*f)).unwrap();
+            assert_eq!(json, f.to_possible_value().unwrap().get_name());
+        }
+        for f in HeadsFlag::value_variants() {
+            let json = serde_json::to_value(Heads::from(*f)).unwrap();
             assert_eq!(json, f.to_possible_value().unwrap().get_name());
         }
         for f in SplitFlag::value_variants() {

@@ -4,12 +4,12 @@ use crate::arg_enums::{parser, EngineFlag};
 use crate::dataset::DatasetArgs;
 use anyhow::{bail, Context};
 use clap::{Args, Subcommand};
-use hrapr_pipeline::apr_args::PredictJob;
 use hrapr_pipeline::db::{
     build_from_files, build_from_model, describe, EmbeddingDtype, Embeddings, FilesDbSettings,
     ModelDbSettings,
 };
 use hrapr_pipeline::learn::Engine;
+use hrapr_pipeline::learn::PredictJob;
 
 use std::path::PathBuf;
 

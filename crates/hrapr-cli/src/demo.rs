@@ -3,8 +3,8 @@
 use crate::arg_enums::{parser, AprFlag};
 use crate::dataset::DatasetArgs;
 use clap::Args;
-use hrapr_pipeline::apr_args::AprKind;
 use hrapr_pipeline::demo::{DemoSettings, SceneKind};
+use hrapr_pipeline::learn::AprKind;
 use std::path::PathBuf;
 
 /// Arguments of `hrapr demo`.

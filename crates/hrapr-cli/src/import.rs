@@ -1,6 +1,6 @@
 //! `hrapr import`: the flags of a checkpoint import.
 
-use anyhow::Context;
+use crate::arg_enums::{parser, BackboneFlag, HeadsFlag};
 use clap::Args;
 use hrapr_pipeline::mstransformer::{import, EfficientNetKind, Heads, ImportSettings};
 use std::path::PathBuf;
@@ -21,11 +21,11 @@ pub struct ImportArgs {
     #[arg(long, value_delimiter = ',', required = true)]
     pub scenes: Vec<String>,
     /// `shared` (EMSTransPoseNet, their released checkpoints) or `per-scene` (MSTransPoseNet).
-    #[arg(long, value_parser = ["per-scene", "shared"], default_value = "shared")]
-    pub heads: String,
+    #[arg(long, value_parser = parser::<HeadsFlag, Heads>(), default_value = "shared")]
+    pub heads: Heads,
     /// The backbone the checkpoint holds (theirs: b0).
-    #[arg(long, default_value = "b0")]
-    pub backbone: String,
+    #[arg(long, value_parser = parser::<BackboneFlag, EfficientNetKind>(), default_value = "b0")]
+    pub backbone: EfficientNetKind,
     /// Shorter image side after resizing (theirs: 256).
     #[arg(long, default_value_t = ImportSettings::authors(Vec::new()).resize)]
     pub resize: u32,
@@ -46,13 +46,8 @@ pub fn run(a: ImportArgs) -> anyhow::Result<()> {
         anyhow::bail!("--crop {} is larger than --resize {}", a.crop, a.resize);
     }
     let settings = ImportSettings {
-        heads: if a.heads == "shared" {
-            Heads::Shared
-        } else {
-            Heads::PerScene
-        },
-        backbone: EfficientNetKind::parse(&a.backbone)
-            .with_context(|| format!("--backbone `{}`: expected lite0 or b0", a.backbone))?,
+        heads: a.heads,
+        backbone: a.backbone,
         resize: a.resize,
         crop: a.crop,
         ..ImportSettings::authors(a.scenes)

@@ -1,17 +1,24 @@
 //! `hrapr train`, `hrapr predict` and `hrapr extract`: the flags of the APR stages, turned
 //! into their jobs.
 
-use crate::arg_enums::{parser, AprFlag, EngineFlag, NormalizeFlag, RotationFormatFlag, SplitFlag};
+use crate::arg_enums::{
+    parser, AprFlag, BackboneFlag, EngineFlag, HeadsFlag, NormalizeFlag, RotationFormatFlag,
+    SplitFlag,
+};
 use crate::dataset::DatasetArgs;
 use clap::Args;
 use hrapr_pipeline::learn::{
-    AprKind, DfnetOptions, Engine, ImageTransform, PredictJob, SplitArg, TrainJob,
+    AprKind, DfnetSettings, EfficientNetKind, Engine, FeatureMatching, Heads, Holdout,
+    ImageTransform, MsTransformerSettings, Optimisation, PoseLoss, PoseNetSettings, PredictJob,
+    SplitArg, Synthesis, TrainJob, TrainMode, TrainSettings, Weights,
 };
 use hrapr_pipeline::onnx::{Normalize, OnnxIo, RotationFormat};
 
 use std::path::PathBuf;
 
-/// Arguments of `hrapr train`.
+/// Arguments of `hrapr train`. The flags a user leaves out take the chosen APR's defaults
+/// (`PoseNetSettings`, `MsTransformerSettings`, `DfnetSettings`); a flag of another APR is
+/// refused.
 #[derive(Args, Debug)]
 pub struct TrainArgs {
     /// Dataset folder (7Scenes or Cambridge layout, real or from `hrapr synth`); with --apr
@@ -30,10 +37,9 @@ pub struct TrainArgs {
     /// feature matching).
     #[arg(long, default_value = "posenet", value_parser = parser::<AprFlag, AprKind>())]
     pub apr: AprKind,
-    /// MS-Transformer's pose heads: `per-scene` (the authors' MSTransPoseNet) or `shared`
-    /// (their EMSTransPoseNet) [default: per-scene].
-    #[arg(long, value_parser = ["per-scene", "shared"])]
-    pub heads: Option<String>,
+    /// MS-Transformer's pose heads [default: per-scene].
+    #[arg(long, value_parser = parser::<HeadsFlag, Heads>())]
+    pub heads: Option<Heads>,
     /// MS-Transformer: epochs between learning-rate drops (× 0.1) [default: a third of the
     /// epochs, 10 of the authors' 30].
     #[arg(long)]
@@ -41,20 +47,21 @@ pub struct TrainArgs {
     /// Output model folder.
     #[arg(long)]
     pub out: PathBuf,
-    /// Backbone: lite0 (pretrained weights from PyPI) or b0 (the paper's; needs --weights for
-    /// pretrained weights).
-    #[arg(long, default_value = "lite0")]
-    pub backbone: String,
+    /// Backbone [default: lite0; dfnet trains on lite0 only].
+    #[arg(long, value_parser = parser::<BackboneFlag, EfficientNetKind>())]
+    pub backbone: Option<EfficientNetKind>,
     /// Backbone weights: a .pth/.safetensors file with PyTorch EfficientNet names, `pretrained`
-    /// (Lite0's ImageNet weights, fetched once into the cache) or `none` (random).
-    #[arg(long, default_value = "pretrained")]
-    pub weights: String,
-    /// Fine-tune the whole network instead of training the head on a frozen backbone.
+    /// (Lite0's ImageNet weights, fetched once into the cache) or `none` (random)
+    /// [default: pretrained].
+    #[arg(long)]
+    pub weights: Option<Weights>,
+    /// PoseNet: fine-tune the whole network instead of training the head on a frozen backbone.
     #[arg(long, conflicts_with = "train_from_stage")]
     pub full: bool,
     /// Partial fine-tuning: keep the stem and stages 1..K−1 fixed (their output is computed
     /// once per cached view), train stages K..=7, the head convolution and the head. K is 1..=8
-    /// (8: the 1×1 head convolution alone; Lite0/B0 stage 6 starts at block 11, 7 at 15).
+    /// (8: the 1×1 head convolution alone; Lite0/B0 stage 6 starts at block 11, 7 at 15)
+    /// [default: PoseNet the frozen backbone; dfnet 8].
     #[arg(long, value_name = "K", value_parser = clap::value_parser!(u8).range(1..=8))]
     pub train_from_stage: Option<u8>,
     /// With --train-from-stage K: keep the weights of stages K.. fixed too and only
@@ -63,38 +70,26 @@ pub struct TrainArgs {
     pub adapt_bn: bool,
     /// Epochs (DFNet: of the pose loss, before its feature-matching epochs) [default: 300;
     /// mstransformer 30; dfnet 40].
-    #[arg(
-        long,
-        default_value_t = 300,
-        default_value_ifs([("apr", "mstransformer", "30"), ("apr", "dfnet", "40")])
-    )]
-    pub epochs: usize,
-    /// Batch size.
-    #[arg(
-        long,
-        default_value_t = 64,
-        default_value_if("apr", "mstransformer", "8")
-    )]
-    pub batch_size: usize,
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Batch size [default: 64; mstransformer 8].
+    #[arg(long)]
+    pub batch_size: Option<usize>,
     /// Adam learning rate [default: 1e-4; dfnet 5e-4].
-    #[arg(long, default_value_t = 1e-4, default_value_if("apr", "dfnet", "5e-4"))]
-    pub lr: f64,
-    /// Adam weight decay.
-    #[arg(
-        long,
-        default_value_t = 5e-4,
-        default_value_if("apr", "mstransformer", "1e-4")
-    )]
-    pub weight_decay: f64,
-    /// Keep sx, sq fixed at their initial values.
+    #[arg(long)]
+    pub lr: Option<f64>,
+    /// Adam weight decay [default: 5e-4; mstransformer 1e-4].
+    #[arg(long)]
+    pub weight_decay: Option<f64>,
+    /// PoseNet: keep sx, sq fixed at their initial values.
     #[arg(long)]
     pub fixed_weights: bool,
-    /// Initial sx.
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
-    pub sx: f32,
-    /// Initial sq.
-    #[arg(long, default_value_t = -3.0, allow_hyphen_values = true)]
-    pub sq: f32,
+    /// Initial sx [default: 0].
+    #[arg(long, allow_hyphen_values = true)]
+    pub sx: Option<f32>,
+    /// Initial sq [default: -3].
+    #[arg(long, allow_hyphen_values = true)]
+    pub sq: Option<f32>,
     /// Shorter image side after resizing.
     #[arg(long, default_value_t = ImageTransform::default().resize_short)]
     pub resize: u32,
@@ -106,17 +101,18 @@ pub struct TrainArgs {
     pub jitter: f32,
     /// Frozen and partial modes: augmented views cached per training image besides the
     /// centred one [default: 2; dfnet 0, whose synthetic views add other poses instead].
-    #[arg(long, default_value_t = 2, default_value_if("apr", "dfnet", "0"))]
-    pub aug_copies: usize,
+    #[arg(long)]
+    pub aug_copies: Option<usize>,
     /// Seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Also train a calibration model the same way on every training sequence but SEQ (`last`:
-    /// the last one), from the activations already cached, and write its predictions and
-    /// embeddings of the held-out sequence and the others' embeddings to OUT/calibration/ —
-    /// what `hrapr gamma` needs to choose γ without test labels. Not with --full.
+    /// PoseNet: also train a calibration model the same way on every training sequence but
+    /// SEQ (`last`: the last one), from the activations already cached, and write its
+    /// predictions and embeddings of the held-out sequence and the others' embeddings to
+    /// OUT/calibration/ — what `hrapr gamma` needs to choose γ without test labels. Not with
+    /// --full.
     #[arg(long, value_name = "SEQ", conflicts_with = "full")]
-    pub calibration_holdout: Option<String>,
+    pub calibration_holdout: Option<Holdout>,
     /// Run on GPU 0 (needs the cuda feature).
     #[arg(long)]
     pub gpu: bool,
@@ -133,38 +129,166 @@ pub struct TrainArgs {
 }
 
 impl TrainArgs {
-    /// The job the flags ask for.
-    pub fn job(&self) -> TrainJob {
-        TrainJob {
+    /// The job the flags ask for: the APR's defaults where a flag is left out.
+    pub fn job(&self) -> anyhow::Result<TrainJob> {
+        let settings = match self.apr {
+            AprKind::Posenet => TrainSettings::Posenet(self.posenet()?),
+            AprKind::Mstransformer => TrainSettings::Mstransformer(self.mstransformer()?),
+            AprKind::Dfnet => self.dfnet()?,
+        };
+        Ok(TrainJob {
             dataset: self.dataset.clone(),
             read: self.read.options(),
-            apr: self.apr,
-            heads: self.heads.clone(),
-            lr_step: self.lr_step,
             out: self.out.clone(),
-            backbone: self.backbone.clone(),
-            weights: self.weights.clone(),
-            full: self.full,
-            train_from_stage: self.train_from_stage,
-            adapt_bn: self.adapt_bn,
-            epochs: self.epochs,
-            batch_size: self.batch_size,
-            lr: self.lr,
-            weight_decay: self.weight_decay,
-            fixed_weights: self.fixed_weights,
-            sx: self.sx,
-            sq: self.sq,
-            resize: self.resize,
-            crop: self.crop,
-            jitter: self.jitter,
-            aug_copies: self.aug_copies,
+            settings,
             seed: self.seed,
-            calibration_holdout: self.calibration_holdout.clone(),
             gpu: self.gpu,
-            no_test_log: self.no_test_log,
-            dfnet: self.dfnet.options(),
+        })
+    }
+
+    fn posenet(&self) -> anyhow::Result<PoseNetSettings> {
+        refuse(
+            "the built-in PoseNet",
+            &[
+                ("--heads", self.heads.is_some()),
+                ("--lr-step", self.lr_step.is_some()),
+                ("--no-test-log", self.no_test_log),
+            ],
+        )?;
+        self.dfnet.refuse("the built-in PoseNet")?;
+        let d = PoseNetSettings::default();
+        let mode = match (self.full, self.train_from_stage) {
+            (true, _) => TrainMode::Full,
+            (false, Some(k)) if self.adapt_bn => TrainMode::Adapted {
+                from_stage: k.into(),
+            },
+            (false, Some(k)) => TrainMode::Partial {
+                from_stage: k.into(),
+            },
+            (false, None) => TrainMode::Frozen,
+        };
+        Ok(PoseNetSettings {
+            backbone: self.backbone.unwrap_or(d.backbone),
+            weights: self.weights.clone().unwrap_or(d.weights),
+            mode,
+            optimisation: self.optimisation(d.optimisation),
+            loss: self.loss(d.loss),
+            learn_loss_weights: !self.fixed_weights,
+            transform: self.transform(),
+            aug_copies: self.aug_copies.unwrap_or(d.aug_copies),
+            calibration_holdout: self.calibration_holdout.clone(),
+        })
+    }
+
+    fn mstransformer(&self) -> anyhow::Result<MsTransformerSettings> {
+        refuse(
+            "MS-Transformer, which trains its transformers and heads on a fixed backbone,",
+            &[
+                ("--full", self.full),
+                ("--train-from-stage", self.train_from_stage.is_some()),
+                ("--adapt-bn", self.adapt_bn),
+                ("--calibration-holdout", self.calibration_holdout.is_some()),
+                ("--fixed-weights", self.fixed_weights),
+            ],
+        )?;
+        self.dfnet.refuse("MS-Transformer")?;
+        let d = MsTransformerSettings::default();
+        Ok(MsTransformerSettings {
+            backbone: self.backbone.unwrap_or(d.backbone),
+            weights: self.weights.clone().unwrap_or(d.weights),
+            heads: self.heads.unwrap_or(d.heads),
+            optimisation: self.optimisation(d.optimisation),
+            lr_step: self.lr_step,
+            loss: self.loss(d.loss),
+            transform: self.transform(),
+            aug_copies: self.aug_copies.unwrap_or(d.aug_copies),
+            test_log: !self.no_test_log,
+        })
+    }
+
+    fn dfnet(&self) -> anyhow::Result<TrainSettings> {
+        refuse(
+            "DFNet, which trains from --train-from-stage K (default 8) on Lite0,",
+            &[
+                ("--full", self.full),
+                ("--calibration-holdout", self.calibration_holdout.is_some()),
+                ("--fixed-weights", self.fixed_weights),
+                ("--heads", self.heads.is_some()),
+                ("--lr-step", self.lr_step.is_some()),
+                ("--no-test-log", self.no_test_log),
+                ("--sx", self.sx.is_some()),
+                ("--sq", self.sq.is_some()),
+                (
+                    "--backbone b0 (VGG-16's ImageNet weights ship in no registry package; load an authors' VGG-16 checkpoint instead)",
+                    self.backbone.is_some_and(|b| b != EfficientNetKind::Lite0),
+                ),
+            ],
+        )?;
+        let Some(field) = self.dfnet.field.clone() else {
+            anyhow::bail!("--apr dfnet needs --field: the feature field (`hrapr field train`) of this dataset");
+        };
+        let d = DfnetSettings::default();
+        let f = &self.dfnet;
+        let settings = DfnetSettings {
+            weights: self.weights.clone().unwrap_or(d.weights),
+            from_stage: self.train_from_stage.unwrap_or(d.from_stage),
+            adapt_bn: self.adapt_bn,
+            optimisation: self.optimisation(d.optimisation),
+            transform: self.transform(),
+            aug_copies: self.aug_copies.unwrap_or(d.aug_copies),
+            synthesis: Synthesis {
+                views: f.synthetic_views.unwrap_or(d.synthesis.views),
+                translation: f.synthetic_translation.unwrap_or(d.synthesis.translation),
+                rotation_deg: f.synthetic_rotation.unwrap_or(d.synthesis.rotation_deg),
+                size: f.synthetic_size,
+            },
+            matching: FeatureMatching {
+                epochs: f.feature_epochs.unwrap_or(d.matching.epochs),
+                lr: f.feature_lr.unwrap_or(d.matching.lr),
+                weight: f.feature_weight.unwrap_or(d.matching.weight),
+                blur: f.feature_blur.unwrap_or(d.matching.blur),
+                unlabelled: f.unlabelled,
+                match_train: !f.no_match_train,
+            },
+        };
+        if !settings.matching.match_train && settings.matching.unlabelled.is_none() {
+            anyhow::bail!("--no-match-train leaves nothing to match: give --unlabelled test");
+        }
+        Ok(TrainSettings::Dfnet { field, settings })
+    }
+
+    fn optimisation(&self, d: Optimisation) -> Optimisation {
+        Optimisation {
+            epochs: self.epochs.unwrap_or(d.epochs),
+            batch_size: self.batch_size.unwrap_or(d.batch_size),
+            lr: self.lr.unwrap_or(d.lr),
+            weight_decay: self.weight_decay.unwrap_or(d.weight_decay),
         }
     }
+
+    fn loss(&self, d: PoseLoss) -> PoseLoss {
+        PoseLoss {
+            sx: self.sx.unwrap_or(d.sx),
+            sq: self.sq.unwrap_or(d.sq),
+        }
+    }
+
+    fn transform(&self) -> ImageTransform {
+        ImageTransform {
+            resize_short: self.resize,
+            crop: self.crop,
+            jitter: self.jitter,
+        }
+    }
+}
+
+/// Refuses the flags given that `apr` does not take.
+fn refuse(apr: &str, flags: &[(&str, bool)]) -> anyhow::Result<()> {
+    let given: Vec<&str> = flags.iter().filter(|(_, g)| *g).map(|(f, _)| *f).collect();
+    if !given.is_empty() {
+        anyhow::bail!("{apr} takes no {}", given.join(", "));
+    }
+    Ok(())
 }
 
 /// `hrapr train`'s settings of `--apr dfnet` (none given: every field's default).
@@ -210,6 +334,31 @@ pub struct DfnetArgs {
     /// DFNet: match only the --unlabelled images, not the training images.
     #[arg(long)]
     pub no_match_train: bool,
+}
+
+impl DfnetArgs {
+    /// Refuses DFNet's flags for another APR.
+    fn refuse(&self, apr: &str) -> anyhow::Result<()> {
+        refuse(
+            apr,
+            &[
+                ("--field", self.field.is_some()),
+                ("--synthetic-views", self.synthetic_views.is_some()),
+                (
+                    "--synthetic-translation",
+                    self.synthetic_translation.is_some(),
+                ),
+                ("--synthetic-rotation", self.synthetic_rotation.is_some()),
+                ("--synthetic-size", self.synthetic_size.is_some()),
+                ("--feature-epochs", self.feature_epochs.is_some()),
+                ("--feature-lr", self.feature_lr.is_some()),
+                ("--feature-weight", self.feature_weight.is_some()),
+                ("--feature-blur", self.feature_blur.is_some()),
+                ("--unlabelled", self.unlabelled.is_some()),
+                ("--no-match-train", self.no_match_train),
+            ],
+        )
+    }
 }
 
 /// `--synthetic-size`: `HxW`, both sides at least 8.
@@ -311,24 +460,6 @@ pub struct OnnxArgs {
     pub embedding_output: Option<String>,
 }
 
-impl DfnetArgs {
-    fn options(&self) -> DfnetOptions {
-        DfnetOptions {
-            field: self.field.clone(),
-            synthetic_views: self.synthetic_views,
-            synthetic_translation: self.synthetic_translation,
-            synthetic_rotation: self.synthetic_rotation,
-            synthetic_size: self.synthetic_size,
-            feature_epochs: self.feature_epochs,
-            feature_lr: self.feature_lr,
-            feature_weight: self.feature_weight,
-            feature_blur: self.feature_blur,
-            unlabelled: self.unlabelled,
-            no_match_train: self.no_match_train,
-        }
-    }
-}
-
 impl OnnxArgs {
     /// How the flags feed and read the graph.
     pub(crate) fn io(&self) -> OnnxIo {
@@ -345,7 +476,7 @@ impl OnnxArgs {
 
 /// Runs `hrapr train`.
 pub fn train(a: TrainArgs) -> anyhow::Result<()> {
-    hrapr_pipeline::learn::train(&a.job(), a.overwrite)
+    hrapr_pipeline::learn::train(&a.job()?, a.overwrite)
 }
 
 /// Runs `hrapr predict`.
@@ -356,4 +487,102 @@ pub fn predict(a: InferArgs) -> anyhow::Result<()> {
 /// Runs `hrapr extract`.
 pub fn extract(a: InferArgs) -> anyhow::Result<()> {
     hrapr_pipeline::learn::extract(&a.job(), a.overwrite)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    fn args(extra: &[&str]) -> TrainArgs {
+        #[derive(Parser)]
+        struct Cli {
+            #[command(flatten)]
+            train: TrainArgs,
+        }
+        let base = ["hrapr", "--dataset", "d", "--out", "o"];
+        Cli::try_parse_from(base.iter().chain(extra)).unwrap().train
+    }
+
+    /// The flags left out are each APR's library defaults.
+    #[test]
+    fn the_flags_defaults_are_the_librarys() {
+        let job = args(&[]).job().unwrap();
+        assert_eq!(job.settings, TrainSettings::default());
+        assert_eq!((job.seed, job.gpu), (0, false));
+        assert_eq!(job.read, Default::default());
+        assert_eq!(
+            args(&["--apr", "mstransformer"]).job().unwrap().settings,
+            TrainSettings::Mstransformer(Default::default())
+        );
+        assert_eq!(
+            args(&["--apr", "dfnet", "--field", "f"])
+                .job()
+                .unwrap()
+                .settings,
+            TrainSettings::Dfnet {
+                field: "f".into(),
+                settings: Default::default()
+            }
+        );
+    }
+
+    #[test]
+    fn flags_become_typed_settings() {
+        let job = args(&[
+            "--weights",
+            "none",
+            "--train-from-stage",
+            "6",
+            "--adapt-bn",
+            "--calibration-holdout",
+            "last",
+            "--epochs",
+            "7",
+        ])
+        .job()
+        .unwrap();
+        let TrainSettings::Posenet(s) = job.settings else {
+            panic!("{:?}", job.settings)
+        };
+        assert_eq!(s.weights, Weights::Random);
+        assert_eq!(s.mode, TrainMode::Adapted { from_stage: 6 });
+        assert_eq!(s.calibration_holdout, Some(Holdout::Last));
+        assert_eq!(s.optimisation.epochs, 7);
+        let ms = args(&[
+            "--apr",
+            "mstransformer",
+            "--heads",
+            "shared",
+            "--backbone",
+            "b0",
+        ]);
+        let TrainSettings::Mstransformer(m) = ms.job().unwrap().settings else {
+            panic!("not MS-Transformer")
+        };
+        assert_eq!((m.heads, m.backbone), (Heads::Shared, EfficientNetKind::B0));
+    }
+
+    #[test]
+    fn another_aprs_flags_are_refused_by_name() {
+        let e = args(&["--heads", "shared"]).job().unwrap_err().to_string();
+        assert!(e.contains("--heads"), "{e}");
+        let e = args(&["--apr", "mstransformer", "--fixed-weights"])
+            .job()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("--fixed-weights"), "{e}");
+        let e = args(&["--apr", "dfnet"]).job().unwrap_err().to_string();
+        assert!(e.contains("--field"), "{e}");
+        let e = args(&["--apr", "dfnet", "--field", "f", "--backbone", "b0"])
+            .job()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("--backbone b0"), "{e}");
+        let e = args(&["--synthetic-views", "2"])
+            .job()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("--synthetic-views"), "{e}");
+    }
 }

@@ -8,6 +8,7 @@ use anyhow::{bail, Result};
 use clap::{Args, Subcommand};
 use hrapr_pipeline::dataset::open_checked;
 use hrapr_pipeline::dataset::SplitArg;
+use hrapr_pipeline::learn::Weights;
 use hrapr_pipeline::refine::{
     default_grid, refine, train_field, FieldFiles, FieldTrainConfig, GeometricSettings,
     Hierarchical, PoseModeConfig, PoseOptimizer, RefineFiles, RefineSchedule, RefineSettings,
@@ -36,7 +37,7 @@ pub struct FieldTrainArgs {
     pub model: Option<PathBuf>,
     /// Backbone weights for G without --model: `pretrained` (Lite0) or a file.
     #[arg(long, default_value = "pretrained")]
-    pub weights: String,
+    pub weights: Weights,
     /// Output field folder.
     #[arg(long)]
     pub out: PathBuf,

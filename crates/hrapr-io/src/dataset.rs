@@ -295,7 +295,7 @@ impl Dataset {
             if !(fx > 0.0 && fy > 0.0 && cx.is_finite() && cy.is_finite()) {
                 return Err(FormatError::file(
                     root,
-                    "--intrinsics: fx and fy must be positive, cx and cy finite",
+                    "intrinsics: fx and fy must be positive, cx and cy finite",
                 ));
             }
             for f in read.train.iter_mut().chain(read.test.iter_mut()) {

@@ -22,7 +22,7 @@ pub fn select(gpu: bool) -> Result<Device, LearnError> {
     #[cfg(not(feature = "cuda"))]
     {
         Err(LearnError::Device(
-            "--gpu needs hrapr built with `--features cuda`".into(),
+            "a GPU run needs hrapr built with `--features cuda`".into(),
         ))
     }
 }

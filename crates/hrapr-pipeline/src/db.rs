@@ -139,7 +139,7 @@ impl ModelDbSettings {
     pub fn new(read: DatasetOptions) -> Self {
         ModelDbSettings {
             read,
-            batch: crate::apr_args::PredictJob::BATCH,
+            batch: crate::predict_job::PredictJob::BATCH,
             gpu: false,
             engine: Default::default(),
             dtype: EmbeddingDtype::F32,

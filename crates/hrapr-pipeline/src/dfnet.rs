@@ -10,7 +10,6 @@ use anyhow::{bail, Context, Result};
 use hrapr_geometry::Pose;
 use hrapr_io::dataset::{frames_with_poses, load_rgb, Dataset, DatasetFrame, DatasetSplit};
 use hrapr_io::pose_file::write_pose_file;
-use hrapr_learn::data::ImageTransform;
 use hrapr_learn::dfnet::train::{train_dfnet, DfModel, DfTrainConfig, DfTrainData};
 use hrapr_learn::efficientnet::EfficientNetKind;
 use hrapr_learn::train::{median_errors, Progress};
@@ -23,7 +22,7 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 
-use crate::apr_args::{resolve_weights, PredictJob, TrainJob};
+use crate::learn::{DfnetSettings, PredictJob, Synthesis, TrainJob};
 use crate::util::{progress, Record};
 
 /// `pose` moved by a uniform draw in `±translation` metres per world axis and turned by a
@@ -48,73 +47,35 @@ pub fn perturb_view(pose: &Pose, translation: f64, rotation_deg: f64, rng: &mut 
     )
 }
 
-/// How random view synthesis perturbs the training poses.
-struct Synthesis {
-    /// Views per training image.
-    views: usize,
-    /// Largest shift per axis (m).
-    shift: f64,
-    /// Largest turn per axis (°).
-    turn: f64,
-    /// Rendered size (H, W); `None`: half the field's image size.
-    size: Option<(usize, usize)>,
+/// DFNet's training settings as hrapr-learn takes them.
+fn train_config(s: &DfnetSettings, seed: u64) -> DfTrainConfig {
+    let o = &s.optimisation;
+    DfTrainConfig {
+        from_stage: s.from_stage.into(),
+        adapt_bn: s.adapt_bn,
+        epochs: o.epochs,
+        feature_epochs: s.matching.epochs,
+        batch_size: o.batch_size,
+        lr: o.lr,
+        feature_lr: s.matching.lr,
+        weight_decay: o.weight_decay,
+        feature_weight: s.matching.weight,
+        feature_blur: s.matching.blur,
+        aug_copies: s.aug_copies,
+        seed,
+    }
 }
 
-/// `hrapr train --apr dfnet`'s flags, checked, as DFNet's settings.
-fn dfnet_settings(a: &TrainJob) -> Result<(DfTrainConfig, Synthesis)> {
-    if a.full || a.calibration_holdout.is_some() || a.fixed_weights || a.heads.is_some() {
-        bail!(
-            "--apr dfnet trains from --train-from-stage K (default 8) on the pretrained Lite0: \
-             --full, --calibration-holdout, --fixed-weights and --heads are other APRs'"
-        );
-    }
-    if a.backbone != "lite0" {
-        bail!("--apr dfnet trains on lite0 (VGG-16's ImageNet weights ship in no registry package; load an authors' VGG-16 checkpoint instead)");
-    }
-    if a.crop > a.resize {
-        bail!("--crop {} is larger than --resize {}", a.crop, a.resize);
-    }
-    let d = &a.dfnet;
-    let cfg = DfTrainConfig {
-        from_stage: a.train_from_stage.map_or(8, usize::from),
-        adapt_bn: a.adapt_bn,
-        epochs: a.epochs,
-        feature_epochs: d.feature_epochs.unwrap_or(10),
-        batch_size: a.batch_size,
-        lr: a.lr,
-        feature_lr: d.feature_lr.unwrap_or(5e-4),
-        weight_decay: a.weight_decay,
-        feature_weight: d.feature_weight.unwrap_or(1.0),
-        feature_blur: d.feature_blur.unwrap_or(4.0),
-        aug_copies: a.aug_copies,
-        seed: a.seed,
-    };
-    let synthesis = Synthesis {
-        views: d.synthetic_views.unwrap_or(1),
-        shift: d.synthetic_translation.unwrap_or(0.2),
-        turn: d.synthetic_rotation.unwrap_or(10.0),
-        size: d.synthetic_size,
-    };
-    let (shift, turn) = (synthesis.shift, synthesis.turn);
-    if !(shift >= 0.0 && shift.is_finite() && (0.0..=180.0).contains(&turn)) {
-        bail!("--synthetic-translation must be ≥ 0 m and --synthetic-rotation within 0..=180°");
-    }
-    Ok((cfg, synthesis))
-}
-
-/// `hrapr train --apr dfnet`.
-pub fn run_train(a: &TrainJob, overwrite: bool) -> Result<()> {
-    let (cfg, synthesis) = dfnet_settings(a)?;
-    let d = &a.dfnet;
-    let Some(field_dir) = d.field.clone() else {
-        bail!("--apr dfnet needs --field: the feature field (`hrapr field train`) of this dataset");
-    };
-    let record = Record::inside(
-        &a.out,
-        "train",
-        &a,
-        &[("the dataset", &a.dataset), ("the field", &field_dir)],
-    )?;
+/// `hrapr train --apr dfnet`: DFNet with `settings` against the feature field in `field_dir`.
+pub fn run_train(
+    a: &TrainJob,
+    field_dir: &Path,
+    settings: &DfnetSettings,
+    overwrite: bool,
+) -> Result<()> {
+    settings.validate()?;
+    let cfg = train_config(settings, a.seed);
+    let record = Record::inside(&a.out, "train", a, &a.inputs())?;
     let outputs = hrapr_learn::dfnet::train::DfModelDir(a.out.clone()).files();
     if record.reuse(
         &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
@@ -126,23 +87,27 @@ pub fn run_train(a: &TrainJob, overwrite: bool) -> Result<()> {
         let _ = std::fs::remove_file(f);
     }
     let ds = crate::dataset::open_dataset(&a.dataset, &a.read)?;
-    let weights = resolve_weights(&a.weights, EfficientNetKind::Lite0)?;
+    let weights = settings.weights.resolve(EfficientNetKind::Lite0)?;
     let device = hrapr_learn::device::select(a.gpu)?;
-    let field = LoadedField::load(&field_dir, &device)?;
+    let field = LoadedField::load(field_dir, &device)?;
     field.check_dataset(&ds)?;
-    let synthetic = synthetic_views(&field, &ds, &synthesis, a.seed);
+    let synthetic = synthetic_views(&field, &ds, &settings.synthesis, a.seed);
+    let d = &settings.matching;
 
     // Direct feature matching: G's maps of the matched images against the field.
     let unlabelled: &[DatasetFrame] = match d.unlabelled {
         Some(s) => ds.frames(DatasetSplit::from(s)),
         None => &ds.train[..0],
     };
-    if d.no_match_train && unlabelled.is_empty() {
-        bail!("--no-match-train leaves nothing to match: give --unlabelled test");
+    if !d.match_train && unlabelled.is_empty() {
+        bail!(
+            "{}: feature matching without the training images has no unlabelled images to match",
+            a.dataset.display()
+        );
     }
     let mut matched: Vec<DatasetFrame> = Vec::new();
     if cfg.feature_epochs > 0 {
-        if !d.no_match_train {
+        if d.match_train {
             matched.extend(ds.train.iter().cloned());
         }
         matched.extend(unlabelled.iter().cloned());
@@ -164,11 +129,7 @@ pub fn run_train(a: &TrainJob, overwrite: bool) -> Result<()> {
         validation: &ds.test,
         inputs_key: &record.key(),
     };
-    let transform = ImageTransform {
-        resize_short: a.resize,
-        crop: a.crop,
-        jitter: a.jitter,
-    };
+    let transform = settings.transform;
     tracing::info!(
         "training DFNet (Lite0 from stage {}{}) on {} training images, {} synthetic views, matching {} images ({} unlabelled) for {} epochs",
         cfg.from_stage,
@@ -183,7 +144,7 @@ pub fn run_train(a: &TrainJob, overwrite: bool) -> Result<()> {
         &data,
         &cfg,
         transform,
-        (weights != "none").then(|| Path::new(&weights)),
+        weights.as_deref(),
         &a.dataset.display().to_string(),
         &a.out,
         &device,
@@ -215,7 +176,7 @@ fn synthetic_views(
     let mut rng = StdRng::seed_from_u64(seed ^ 0x5157);
     let poses: Vec<Pose> = (0..s.views)
         .flat_map(|_| ds.train.iter().map(|f| f.pose).collect::<Vec<_>>())
-        .map(|p| perturb_view(&p, s.shift, s.turn, &mut rng))
+        .map(|p| perturb_view(&p, s.translation, s.rotation_deg, &mut rng))
         .collect();
     if poses.is_empty() {
         return Vec::new();
@@ -272,7 +233,7 @@ fn field_matcher(
 /// `hrapr predict --model DFNET`.
 pub fn run_predict(a: &PredictJob, model: &Path, overwrite: bool) -> Result<()> {
     if a.embeddings.is_some() || a.scene.is_some() {
-        bail!("a DFNet gives poses only: --embeddings and --scene are other models'");
+        bail!("a DFNet gives poses only: embeddings and scenes are other models'");
     }
     let record = a.record("predict")?;
     if record.reuse(&[a.out.as_path()], overwrite) {

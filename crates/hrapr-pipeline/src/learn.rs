@@ -1,8 +1,11 @@
 //! Training, prediction and extraction (`hrapr train|predict|extract`): the built-in E /
 //! PoseNet on a dataset folder, dispatching to DFNet and MS-Transformer.
 
-pub use crate::apr_args::{
-    resolve_weights, AprKind, DfnetOptions, Engine, PredictJob, SplitArg, TrainJob,
+pub use crate::predict_job::{Engine, PredictJob, SplitArg};
+pub use crate::train_settings::{
+    AprKind, DfnetSettings, EfficientNetKind, FeatureMatching, Heads, Holdout,
+    MsTransformerSettings, Optimisation, PoseLoss, PoseNetSettings, Synthesis, TrainJob, TrainMode,
+    TrainSettings, Weights,
 };
 use crate::util::{progress, Record};
 use anyhow::{bail, Context, Result};
@@ -13,8 +16,7 @@ use hrapr_learn::calibration::CalibrationDir;
 pub use hrapr_learn::data::ImageTransform;
 use hrapr_learn::data::PoseNormalizer;
 pub use hrapr_learn::dfnet::train::DfModelDir;
-use hrapr_learn::efficientnet::EfficientNetKind;
-use hrapr_learn::model::{ModelConfig, ModelDir, TrainMode, TrainedModel};
+use hrapr_learn::model::{ModelConfig, ModelDir, TrainedModel};
 pub use hrapr_learn::mstransformer::model::MsModel;
 use hrapr_learn::posenet::EMBED_DIM;
 use hrapr_learn::tract::TractPoseNet;
@@ -23,24 +25,24 @@ use std::path::{Path, PathBuf};
 
 /// Runs a training job (the built-in PoseNet, DFNet or MS-Transformer); a finished model of
 /// the same job is reused unless `overwrite`.
-pub fn train(a: &TrainJob, overwrite: bool) -> Result<()> {
-    if a.apr == AprKind::Mstransformer {
-        return crate::mstransformer::run_train(a, overwrite);
+pub fn train(job: &TrainJob, overwrite: bool) -> Result<()> {
+    job.validate()?;
+    match &job.settings {
+        TrainSettings::Posenet(s) => train_posenet(job, s, overwrite),
+        TrainSettings::Mstransformer(s) => crate::mstransformer::run_train(job, s, overwrite),
+        TrainSettings::Dfnet { field, settings } => {
+            crate::dfnet::run_train(job, field, settings, overwrite)
+        }
     }
-    if a.apr == AprKind::Dfnet {
-        return crate::dfnet::run_train(a, overwrite);
-    }
-    if a.dfnet.any() {
-        bail!("--field, --synthetic-*, --feature-*, --unlabelled and --no-match-train are DFNet's (--apr dfnet)");
-    }
-    if a.heads.is_some() || a.lr_step.is_some() {
-        bail!("--heads and --lr-step are MS-Transformer's (--apr mstransformer)");
-    }
-    let dir = ModelDir(a.out.clone());
-    let record = Record::inside(&a.out, "train", &a, &[("the dataset", &a.dataset)])?;
+}
+
+/// The built-in PoseNet's training.
+fn train_posenet(job: &TrainJob, s: &PoseNetSettings, overwrite: bool) -> Result<()> {
+    let dir = ModelDir(job.out.clone());
+    let record = Record::inside(&job.out, "train", job, &job.inputs())?;
     let mut outputs = vec![dir.config(), dir.head(), dir.backbone()];
-    if a.calibration_holdout.is_some() {
-        outputs.extend(CalibrationDir::of(&a.out).files());
+    if s.calibration_holdout.is_some() {
+        outputs.extend(CalibrationDir::of(&job.out).files());
     }
     if record.reuse(
         &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
@@ -52,58 +54,41 @@ pub fn train(a: &TrainJob, overwrite: bool) -> Result<()> {
         for f in [dir.config(), dir.head(), dir.backbone(), dir.history()] {
             let _ = std::fs::remove_file(f);
         }
-        let _ = std::fs::remove_dir_all(CalibrationDir::of(&a.out).0);
+        let _ = std::fs::remove_dir_all(CalibrationDir::of(&job.out).0);
     }
-    let kind = EfficientNetKind::parse(&a.backbone)
-        .with_context(|| format!("--backbone `{}`: expected lite0 or b0", a.backbone))?;
-    let ds = crate::dataset::open_dataset(&a.dataset, &a.read)?;
+    let ds = crate::dataset::open_dataset(&job.dataset, &job.read)?;
+    let o = &s.optimisation;
     let cfg = ModelConfig {
         format: ModelConfig::FORMAT,
-        backbone: kind,
-        weights: resolve_weights(&a.weights, kind)?,
-        mode: match (a.full, a.train_from_stage) {
-            (true, _) => TrainMode::Full,
-            (false, Some(k)) if a.adapt_bn => TrainMode::Adapted {
-                from_stage: k as usize,
-            },
-            (false, Some(k)) => TrainMode::Partial {
-                from_stage: k as usize,
-            },
-            (false, None) => TrainMode::Frozen,
-        },
-        transform: ImageTransform {
-            resize_short: a.resize,
-            crop: a.crop,
-            jitter: a.jitter,
-        },
+        backbone: s.backbone,
+        weights: s.weights.resolved_name(s.backbone)?,
+        mode: s.mode,
+        transform: s.transform,
         normalizer: PoseNormalizer {
             mean: [0.0; 3],
             scale: 1.0,
         },
-        epochs: a.epochs,
-        batch_size: a.batch_size,
-        lr: a.lr,
-        weight_decay: a.weight_decay,
-        learn_weights: !a.fixed_weights,
-        sx: a.sx,
-        sq: a.sq,
-        aug_copies: a.aug_copies,
-        seed: a.seed,
-        dataset: a.dataset.display().to_string(),
-        calibration_holdout: a.calibration_holdout.clone(),
+        epochs: o.epochs,
+        batch_size: o.batch_size,
+        lr: o.lr,
+        weight_decay: o.weight_decay,
+        learn_weights: s.learn_loss_weights,
+        sx: s.loss.sx,
+        sq: s.loss.sq,
+        aug_copies: s.aug_copies,
+        seed: job.seed,
+        dataset: job.dataset.display().to_string(),
+        calibration_holdout: s.calibration_holdout.as_ref().map(Holdout::to_string),
     };
-    if a.crop > a.resize {
-        bail!("--crop {} is larger than --resize {}", a.crop, a.resize);
-    }
-    let device = hrapr_learn::device::select(a.gpu)?;
+    let device = hrapr_learn::device::select(job.gpu)?;
     tracing::info!(
         "training {} ({:?}) on {} training images of {}",
-        kind.name(),
+        s.backbone.name(),
         cfg.mode,
         ds.train.len(),
-        a.dataset.display()
+        job.dataset.display()
     );
-    let report = hrapr_learn::train::train(&ds, cfg, &a.out, &device, Progress::Bars)?;
+    let report = hrapr_learn::train::train(&ds, cfg, &job.out, &device, Progress::Bars)?;
     let last = report.history.last().context("no epoch ran")?;
     tracing::info!(
         "trained in {:.0} s (backbone pass {:.0} s); final loss {:.3}, test median {:.3} m / {:.2}°; wrote {}",
@@ -112,7 +97,7 @@ pub fn train(a: &TrainJob, overwrite: bool) -> Result<()> {
         last.loss,
         last.val_median_t_m,
         last.val_median_r_deg,
-        a.out.display()
+        job.out.display()
     );
     record.done()
 }
@@ -143,7 +128,7 @@ fn infer(a: &PredictJob, poses: bool) -> Result<Inferred> {
                 dim: EMBED_DIM,
             })
         }
-        (None, None) => bail!("give --model or --onnx"),
+        (None, None) => bail!("a prediction needs a trained model or an ONNX graph"),
     }
 }
 
@@ -242,6 +227,7 @@ fn write_embeddings(
 /// Runs a prediction: the model's poses (and embeddings, when asked) of the split; finished
 /// outputs of the same job are reused unless `overwrite`.
 pub fn predict(a: &PredictJob, overwrite: bool) -> Result<()> {
+    a.validate()?;
     if let Some(model) = a.model.as_ref().filter(|m| DfModelDir::is_dfnet(m)) {
         return crate::dfnet::run_predict(a, model, overwrite);
     }
@@ -249,7 +235,7 @@ pub fn predict(a: &PredictJob, overwrite: bool) -> Result<()> {
         return crate::mstransformer::run_predict(a, model, overwrite);
     }
     if a.scene.is_some() {
-        bail!("--scene is for MS-Transformer models (a multi-scene --dataset)");
+        bail!("a scene is chosen only for an MS-Transformer model (over a multi-scene dataset)");
     }
     let mut outputs = vec![a.out.clone()];
     outputs.extend(a.embeddings.iter().cloned());
@@ -259,9 +245,6 @@ pub fn predict(a: &PredictJob, overwrite: bool) -> Result<()> {
         overwrite,
     ) {
         return Ok(());
-    }
-    if a.embeddings.is_some() && a.onnx.is_some() && a.onnx_io.embedding_output.is_none() {
-        bail!("--embeddings with --onnx needs --embedding-output NAME");
     }
     let inf = infer(a, true)?;
     let list = hrapr_io::dataset::frames_with_poses(&inf.frames, Some(&inf.poses))?;

@@ -19,7 +19,6 @@
 //! the stage in their context; the libraries below it use typed errors.
 #![deny(missing_docs)]
 
-pub mod apr_args;
 pub mod convert;
 pub mod dataset;
 pub mod db;
@@ -35,9 +34,11 @@ pub mod mstransformer;
 pub mod onnx;
 pub mod output_lock;
 pub mod perturb;
+pub mod predict_job;
 pub mod refine;
 pub mod refine_dir;
 pub mod reproduce;
 pub mod score;
 pub mod synth;
+pub mod train_settings;
 pub mod util;

@@ -18,22 +18,14 @@ use hrapr_learn::mstransformer::MsTransformerConfig;
 use hrapr_learn::train::median_errors;
 use indicatif::ProgressBar;
 
-use crate::apr_args::{resolve_weights, Engine, PredictJob, TrainJob};
+use crate::learn::{Engine, MsTransformerSettings, PredictJob, TrainJob};
 use crate::util::{progress, Record};
 
-/// `hrapr train --apr mstransformer`.
-pub fn run_train(a: &TrainJob, overwrite: bool) -> Result<()> {
-    if a.full || a.train_from_stage.is_some() || a.calibration_holdout.is_some() || a.fixed_weights
-    {
-        bail!(
-            "--apr mstransformer trains its transformers and heads on a fixed backbone: --full, \
-             --train-from-stage, --calibration-holdout and --fixed-weights are PoseNet's"
-        );
-    }
-    if a.crop > a.resize {
-        bail!("--crop {} is larger than --resize {}", a.crop, a.resize);
-    }
-    let record = Record::inside(&a.out, "train", &a, &[("the dataset", &a.dataset)])?;
+/// `hrapr train --apr mstransformer`: one network with `s` over every scene of the job's
+/// multi-scene dataset.
+pub fn run_train(a: &TrainJob, s: &MsTransformerSettings, overwrite: bool) -> Result<()> {
+    s.validate()?;
+    let record = Record::inside(&a.out, "train", a, &a.inputs())?;
     let outputs = hrapr_learn::mstransformer::model::MsModelDir(a.out.clone()).files();
     if record.reuse(
         &outputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
@@ -42,29 +34,23 @@ pub fn run_train(a: &TrainJob, overwrite: bool) -> Result<()> {
         return Ok(());
     }
     let scenes = open_scenes(&a.dataset)?;
-    let kind = EfficientNetKind::parse(&a.backbone)
-        .with_context(|| format!("--backbone `{}`: expected lite0 or b0", a.backbone))?;
-    let weights = resolve_weights(&a.weights, kind)?;
+    let kind = s.backbone;
+    let weights = s.weights.resolved_name(kind)?;
     let mut net = MsTransformerConfig::new(scenes.len());
     net.backbone = kind;
-    if a.heads.as_deref() == Some("shared") {
-        net.heads = Heads::Shared;
-    }
+    net.heads = s.heads;
+    let o = &s.optimisation;
     let train = MsTrainConfig {
-        epochs: a.epochs,
-        batch_size: a.batch_size,
-        lr: a.lr,
-        weight_decay: a.weight_decay,
-        lr_step: a.lr_step.unwrap_or(a.epochs.div_ceil(3)).max(1),
+        epochs: o.epochs,
+        batch_size: o.batch_size,
+        lr: o.lr,
+        weight_decay: o.weight_decay,
+        lr_step: s.lr_step(),
         lr_gamma: 0.1,
-        sx: a.sx,
-        sq: a.sq,
-        transform: ImageTransform {
-            resize_short: a.resize,
-            crop: a.crop,
-            jitter: a.jitter,
-        },
-        views: a.aug_copies + 1,
+        sx: s.loss.sx,
+        sq: s.loss.sq,
+        transform: s.transform,
+        views: s.aug_copies + 1,
         seed: a.seed,
     };
     let device = hrapr_learn::device::select(a.gpu)?;
@@ -106,7 +92,7 @@ pub fn run_train(a: &TrainJob, overwrite: bool) -> Result<()> {
     let engine = if a.gpu { Engine::Burn } else { Engine::Tract };
     let mut predictor = None;
     for (i, (name, ds)) in scenes.iter().enumerate() {
-        if ds.test.is_empty() || a.no_test_log {
+        if ds.test.is_empty() || !s.test_log {
             continue;
         }
         let p = predict(&model, engine, &mut predictor, &ds.test, 16, None)?;
@@ -153,13 +139,13 @@ fn predict(
 /// the file `--out`) or of every scene (into the folder `--out`).
 pub fn run_predict(a: &PredictJob, model_dir: &Path, overwrite: bool) -> Result<()> {
     if a.embeddings.is_some() {
-        bail!("--embeddings: an MS-Transformer gives no embeddings (E is the PoseNet's)");
+        bail!("an MS-Transformer gives no embeddings (E is the PoseNet's)");
     }
     let scenes = open_scenes(&a.dataset)?;
     let chosen: Vec<&(String, Dataset)> = match &a.scene {
         Some(name) => vec![scenes.iter().find(|(n, _)| n == name).with_context(|| {
             format!(
-                "--scene {name}: {} holds {}",
+                "scene {name}: {} holds {}",
                 a.dataset.display(),
                 scenes
                     .iter()

@@ -1,7 +1,7 @@
 //! The feature field (`hrapr field train`) and test-time pose refinement against it
 //! (`hrapr refine`): uniform, or with HR-APR's schedule, live; with a map, the geometric step.
 
-use crate::learn::{resolve_weights, SplitArg};
+use crate::learn::{SplitArg, Weights};
 use crate::refine_dir::{LiveRun, RefineDir};
 use crate::util::{given, progress, Record};
 use anyhow::{bail, Context, Result};
@@ -52,7 +52,7 @@ pub struct FieldFiles {
     /// A trained model folder whose backbone gives G (else `weights`).
     pub model: Option<PathBuf>,
     /// G's backbone weights without `model`: `pretrained` (Lite0) or a file.
-    pub weights: String,
+    pub weights: Weights,
     /// Output field folder.
     pub out: PathBuf,
 }
@@ -159,10 +159,9 @@ fn g_backbone(
         }
         None => {
             let kind = EfficientNetKind::Lite0;
-            let w = resolve_weights(&files.weights, kind)?;
             let mut net = EfficientNet::new(kind, device);
-            if w != "none" {
-                load_backbone(&mut net, Path::new(&w), kind.name())?;
+            if let Some(w) = files.weights.resolve(kind)? {
+                load_backbone(&mut net, &w, kind.name())?;
             }
             (net, kind)
         }

@@ -43,7 +43,7 @@ fn synth_field_and_refine_as_library_calls() {
         dataset: room.clone(),
         read: Default::default(),
         model: None,
-        weights: weights.display().to_string(),
+        weights: hrapr_pipeline::learn::Weights::File(weights),
         out: tmp.path().join("field"),
     };
     let bad = FieldTrainConfig {
@@ -99,6 +99,9 @@ fn defaults_validate_and_bad_values_are_refused_in_domain_terms() {
     use hrapr_pipeline::demo::DemoSettings;
     use hrapr_pipeline::eval::EvalSettings;
     use hrapr_pipeline::figures::{IterationsSettings, SweepSettings};
+    use hrapr_pipeline::learn::{
+        DfnetSettings, MsTransformerSettings, PoseNetSettings, PredictJob, TrainJob, TrainMode,
+    };
     use hrapr_pipeline::perturb::PerturbSettings;
     use hrapr_pipeline::score::ScoreSettings;
     EvalSettings::default().validate().unwrap();
@@ -110,6 +113,14 @@ fn defaults_validate_and_bad_values_are_refused_in_domain_terms() {
     RefineSettings::default().validate().unwrap();
     FieldTrainConfig::default().validate().unwrap();
     DemoSettings::default().validate().unwrap();
+    PoseNetSettings::default().validate().unwrap();
+    MsTransformerSettings::default().validate().unwrap();
+    DfnetSettings::default().validate().unwrap();
+    DfnetSettings::street().validate().unwrap();
+    TrainJob::new("d".into(), "o".into()).validate().unwrap();
+    PredictJob::new("m".into(), "d".into(), "o".into())
+        .validate()
+        .unwrap();
     let refused = [
         SweepSettings {
             intervals: 0,
@@ -134,6 +145,21 @@ fn defaults_validate_and_bad_values_are_refused_in_domain_terms() {
         RefineSettings {
             every: 0,
             ..Default::default()
+        }
+        .validate(),
+        PoseNetSettings {
+            mode: TrainMode::Partial { from_stage: 9 },
+            ..Default::default()
+        }
+        .validate(),
+        DfnetSettings {
+            from_stage: 0,
+            ..Default::default()
+        }
+        .validate(),
+        PredictJob {
+            batch: 0,
+            ..PredictJob::new("m".into(), "d".into(), "o".into())
         }
         .validate(),
     ];

@@ -473,7 +473,7 @@ fn run_dfnet(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<Demo
     stage(
         5,
         total,
-        if plan.dfnet.match_train {
+        if plan.dfnet.matching.match_train {
             "training DFNet: pose loss, the field's synthetic views, feature matching on the training and the test images"
         } else {
             "training DFNet: pose loss, the field's synthetic views, feature matching on the test images"
@@ -481,22 +481,22 @@ fn run_dfnet(d: &DemoPaths, plan: &DemoPlan, gpu: bool, ow: bool) -> Result<Demo
     );
     let dfnet = d.dfnet_model();
     let train = plan.train_dfnet(room.clone(), field, dfnet.clone(), gpu);
-    let r = &plan.dfnet;
+    let r = plan.dfnet_settings();
     let setup = format!(
         "DFNet on Lite0 (from stage {}), {} epochs of the pose loss on the training images and {} synthetic view(s) each (±{} m, ±{}°), then {} of feature matching against the field on {} (rate {:e}, weight {})",
-        train.train_from_stage.unwrap_or(8),
-        train.epochs,
-        train.dfnet.synthetic_views.unwrap_or(1),
-        r.synthetic_translation,
-        r.synthetic_rotation,
-        r.feature_epochs,
-        if r.match_train {
+        r.from_stage,
+        r.optimisation.epochs,
+        r.synthesis.views,
+        r.synthesis.translation,
+        r.synthesis.rotation_deg,
+        r.matching.epochs,
+        if r.matching.match_train {
             "the training and the test images"
         } else {
             "the test images"
         },
-        r.feature_lr,
-        r.feature_weight,
+        r.matching.lr,
+        r.matching.weight,
     );
     learn::train(&train, ow)?;
     stage(6, total, "DFNet's poses of the test images");

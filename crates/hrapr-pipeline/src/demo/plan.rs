@@ -1,7 +1,10 @@
 //! The sizes and settings of a demo run — the default plan and the quick one — and the demo's
 //! stages as the settings of the commands they are.
 
-use crate::learn::{SplitArg, TrainJob};
+use crate::learn::{
+    DfnetSettings, FeatureMatching, Holdout, ImageTransform, MsTransformerSettings, Optimisation,
+    PoseNetSettings, SplitArg, Synthesis, TrainJob, TrainMode, TrainSettings, Weights,
+};
 use crate::refine::{FieldFiles, RefineFiles, RefineSettings};
 use crate::synth::{Scenes, SynthSettings};
 use hrapr_io::dataset::Dataset;
@@ -95,61 +98,14 @@ pub struct DemoPlan {
     /// similar training image, refined uniformly and with the hierarchical rule.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub fallback: bool,
-    /// DFNet's recipe (`--apr dfnet`).
-    pub dfnet: DfnetRecipe,
+    /// DFNet's recipe (`--apr dfnet`): its synthetic views' perturbation and its feature
+    /// matching's length, rate and weight (the rest follows E's training).
+    pub dfnet: DfnetSettings,
     /// The user's dataset in place of the generated scene (`--dataset`), with how to read it.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub dataset: Option<PathBuf>,
     /// How to read `dataset`.
     pub read: hrapr_io::dataset::DatasetOptions,
-}
-
-/// DFNet's training against the field in a demo: the synthetic views' perturbation and the
-/// feature matching's length, rate and weight.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct DfnetRecipe {
-    /// Largest shift of a synthetic view's centre per axis (m).
-    pub synthetic_translation: f64,
-    /// Largest turn of a synthetic view about each camera axis (degrees).
-    pub synthetic_rotation: f64,
-    /// Epochs of feature matching after the pose epochs.
-    pub feature_epochs: usize,
-    /// Adam rate of the first matching epoch (falling to a tenth).
-    pub feature_lr: f64,
-    /// Weight of the matching loss against a labelled batch's pose loss.
-    pub feature_weight: f64,
-    /// Match the training images too, not only the unlabelled test images.
-    pub match_train: bool,
-}
-
-impl DfnetRecipe {
-    /// Indoors: the authors' perturbation (±0.2 m, ±10°), 10 matching epochs at 5e-4 on the
-    /// training and the test images (docs/results.md, "DFNet on the room").
-    pub fn indoor() -> Self {
-        DfnetRecipe {
-            synthetic_translation: 0.2,
-            synthetic_rotation: 10.0,
-            feature_epochs: 10,
-            feature_lr: 5e-4,
-            feature_weight: 1.0,
-            match_train: true,
-        }
-    }
-
-    /// Outdoors: ±1 m and ±5° synthetic views, 30 matching epochs at 1e-4 with weight 0.2 (at
-    /// the authors' Cambridge perturbation, ±3 m / 7.5°, and the indoor rate the matching
-    /// gradient, metres at street scale, threw the labelled fit off; docs/results.md, "DFNet
-    /// on the street").
-    pub fn street() -> Self {
-        DfnetRecipe {
-            synthetic_translation: 1.0,
-            synthetic_rotation: 5.0,
-            feature_epochs: 30,
-            feature_lr: 1e-4,
-            feature_weight: 0.2,
-            match_train: true,
-        }
-    }
 }
 
 impl DemoPlan {
@@ -238,7 +194,7 @@ impl DemoPlan {
             seed: 0,
             train_seed: 0,
             fallback: false,
-            dfnet: DfnetRecipe::indoor(),
+            dfnet: DfnetSettings::default(),
             dataset: None,
             read: Default::default(),
         }
@@ -328,7 +284,7 @@ impl DemoPlan {
             dth: 1.5,
             hs_steps: 30,
             escalate_at: 30,
-            dfnet: DfnetRecipe::street(),
+            dfnet: DfnetSettings::street(),
             // The street's APRs are off by 2–5 m along the repeated facades, beyond the
             // refiner's reach, where their most similar training image is within about 1 m
             // and 3° (docs/results.md, "The street").
@@ -426,22 +382,27 @@ impl MsDemoPlan {
 
     /// `hrapr train --apr mstransformer` over the scenes in `dataset`.
     pub fn train(&self, dataset: PathBuf, out: PathBuf, gpu: bool) -> TrainJob {
-        TrainJob {
-            apr: crate::learn::AprKind::Mstransformer,
-            heads: None,
-            train_from_stage: None,
-            adapt_bn: false,
-            epochs: self.ms_epochs,
+        let d = MsTransformerSettings::default();
+        let settings = MsTransformerSettings {
+            optimisation: Optimisation {
+                epochs: self.ms_epochs,
+                batch_size: self.ms_batch,
+                lr: self.ms_lr,
+                ..d.optimisation
+            },
             lr_step: Some(self.ms_lr_step),
-            batch_size: self.ms_batch,
-            lr: self.ms_lr,
-            weight_decay: 1e-4,
-            resize: self.ms_resize,
-            crop: self.ms_crop,
+            transform: ImageTransform {
+                resize_short: self.ms_resize,
+                crop: self.ms_crop,
+                ..d.transform
+            },
             aug_copies: self.ms_aug_copies,
-            calibration_holdout: None,
             // The demo's next stage predicts them.
-            no_test_log: true,
+            test_log: false,
+            ..d
+        };
+        TrainJob {
+            settings: TrainSettings::Mstransformer(settings),
             ..self.scene.train(dataset, out, gpu)
         }
     }
@@ -488,41 +449,45 @@ impl DemoPlan {
     pub fn train(&self, dataset: PathBuf, out: PathBuf, gpu: bool) -> TrainJob {
         TrainJob {
             dataset,
-            out,
-            apr: Default::default(),
-            heads: None,
-            lr_step: None,
-            backbone: "lite0".into(),
-            weights: "pretrained".into(),
-            full: false,
-            train_from_stage: self.train_from_stage.map(|k| k as u8),
-            adapt_bn: self.adapt_bn,
-            epochs: self.epochs,
-            batch_size: 64,
-            lr: self.lr,
-            weight_decay: 5e-4,
-            fixed_weights: false,
-            sx: 0.0,
-            sq: -3.0,
-            resize: self.resize,
-            crop: self.crop,
-            jitter: 0.3,
-            aug_copies: self.aug_copies,
-            seed: self.train_seed,
-            calibration_holdout: Some("last".into()),
-            gpu,
-            no_test_log: false,
-            dfnet: Default::default(),
             read: self.read.clone(),
+            out,
+            settings: TrainSettings::Posenet(self.posenet()),
+            seed: self.train_seed,
+            gpu,
+        }
+    }
+
+    /// E's and the APR's settings: Lite0 on ImageNet, the plan's mode, epochs, rate and images.
+    fn posenet(&self) -> PoseNetSettings {
+        let d = PoseNetSettings::default();
+        PoseNetSettings {
+            mode: match (self.train_from_stage, self.adapt_bn) {
+                (Some(from_stage), true) => TrainMode::Adapted { from_stage },
+                (Some(from_stage), false) => TrainMode::Partial { from_stage },
+                (None, _) => TrainMode::Frozen,
+            },
+            optimisation: Optimisation {
+                epochs: self.epochs,
+                lr: self.lr,
+                ..d.optimisation
+            },
+            transform: ImageTransform {
+                resize_short: self.resize,
+                crop: self.crop,
+                ..d.transform
+            },
+            aug_copies: self.aug_copies,
+            calibration_holdout: Some(Holdout::Last),
+            ..d
         }
     }
 
     /// `hrapr train --apr dfnet`: DFNet with its whole recipe against the field — the head
     /// convolution trained with the pose head (from stage 8) for half E's epochs at E's rate,
-    /// one synthetic view per training image at the authors' indoor perturbation (±0.2 m,
-    /// ±10°) rendered at half the image size, then 10 epochs of feature matching on the
-    /// training and the (unlabelled) test images, blurred at first as the refiner's. Training
-    /// the head convolution's weights beats re-estimating its BatchNorm statistics alone
+    /// one synthetic view per training image at the recipe's perturbation rendered at half the
+    /// image size, then the recipe's epochs of feature matching on the training and the
+    /// (unlabelled) test images, blurred at first as the refiner's. Training the head
+    /// convolution's weights beats re-estimating its BatchNorm statistics alone
     /// (docs/results.md, "DFNet on the room"), and half the epochs keep the demo within its
     /// time.
     pub fn train_dfnet(
@@ -532,27 +497,40 @@ impl DemoPlan {
         out: PathBuf,
         gpu: bool,
     ) -> TrainJob {
-        let mut a = self.train(dataset, out, gpu);
-        a.apr = crate::learn::AprKind::Dfnet;
-        a.epochs = (self.epochs / 2).max(1);
-        a.calibration_holdout = None;
-        a.train_from_stage = Some(8);
-        a.adapt_bn = false;
+        TrainJob {
+            settings: TrainSettings::Dfnet {
+                field,
+                settings: self.dfnet_settings(),
+            },
+            ..self.train(dataset, out, gpu)
+        }
+    }
+
+    /// DFNet's settings in [`DemoPlan::train_dfnet`].
+    pub fn dfnet_settings(&self) -> DfnetSettings {
+        let e = self.posenet();
         let r = &self.dfnet;
-        a.dfnet = crate::learn::DfnetOptions {
-            field: Some(field),
-            synthetic_views: Some(1),
-            synthetic_translation: Some(r.synthetic_translation),
-            synthetic_rotation: Some(r.synthetic_rotation),
-            synthetic_size: Some((self.size.1 as usize / 2, self.size.0 as usize / 2)),
-            feature_epochs: Some(r.feature_epochs),
-            feature_lr: Some(r.feature_lr),
-            feature_weight: Some(r.feature_weight),
-            feature_blur: Some(self.blur_sigma),
-            unlabelled: Some(SplitArg::Test),
-            no_match_train: !r.match_train,
-        };
-        a
+        DfnetSettings {
+            weights: e.weights,
+            from_stage: 8,
+            adapt_bn: false,
+            optimisation: Optimisation {
+                epochs: (self.epochs / 2).max(1),
+                ..e.optimisation
+            },
+            transform: e.transform,
+            aug_copies: e.aug_copies,
+            synthesis: Synthesis {
+                views: 1,
+                size: Some((self.size.1 as usize / 2, self.size.0 as usize / 2)),
+                ..r.synthesis
+            },
+            matching: FeatureMatching {
+                blur: self.blur_sigma,
+                unlabelled: Some(SplitArg::Test),
+                ..r.matching
+            },
+        }
     }
 
     /// The feature field's training, G from the model's backbone.
@@ -578,7 +556,7 @@ impl DemoPlan {
             dataset,
             read: self.read.clone(),
             model: Some(model),
-            weights: "pretrained".into(),
+            weights: Weights::Pretrained,
             out,
         };
         (cfg, files)
