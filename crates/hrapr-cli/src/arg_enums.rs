@@ -7,7 +7,7 @@ use clap::builder::{EnumValueParser, TypedValueParser};
 use clap::ValueEnum;
 use hrapr_pipeline::convert::PoseFormat;
 use hrapr_pipeline::dataset::Layout;
-use hrapr_pipeline::learn::{AprKind, EfficientNetKind, Engine, Heads, SplitArg};
+use hrapr_pipeline::learn::{AprKind, DatasetSplit, EfficientNetKind, Engine, Heads};
 use hrapr_pipeline::onnx::{Normalize, RotationFormat};
 
 /// `--layout`.
@@ -128,11 +128,11 @@ pub enum SplitFlag {
     Test,
 }
 
-impl From<SplitFlag> for SplitArg {
+impl From<SplitFlag> for DatasetSplit {
     fn from(f: SplitFlag) -> Self {
         match f {
-            SplitFlag::Train => SplitArg::Train,
-            SplitFlag::Test => SplitArg::Test,
+            SplitFlag::Train => DatasetSplit::Train,
+            SplitFlag::Test => DatasetSplit::Test,
         }
     }
 }
@@ -286,7 +286,7 @@ mod tests {
         }
         for f in SplitFlag::value_variants() {
             let name = f.to_possible_value().unwrap().get_name().to_string();
-            let json = serde_json::to_value(SplitArg::from(*f)).unwrap();
+            let json = serde_json::to_value(DatasetSplit::from(*f)).unwrap();
             assert_eq!(json.as_str().map(str::to_lowercase), Some(name));
         }
     }

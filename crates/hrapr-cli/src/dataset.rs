@@ -3,7 +3,7 @@
 
 use crate::arg_enums::{parser, LayoutFlag, SplitFlag};
 use clap::{Args, Subcommand};
-use hrapr_pipeline::dataset::{info, write_gt, DatasetOptions, Layout, Scale, SplitArg};
+use hrapr_pipeline::dataset::{info, write_gt, DatasetOptions, DatasetSplit, Layout, Scale};
 use std::path::PathBuf;
 
 /// How to read a dataset folder: flags beside every stage's `--dataset`.
@@ -141,8 +141,8 @@ pub struct DatasetGtArgs {
     #[command(flatten)]
     pub read: DatasetArgs,
     /// Which split.
-    #[arg(long, default_value = "test", value_parser = parser::<SplitFlag, SplitArg>())]
-    pub split: SplitArg,
+    #[arg(long, default_value = "test", value_parser = parser::<SplitFlag, DatasetSplit>())]
+    pub split: DatasetSplit,
     /// Output pose file.
     #[arg(long)]
     pub out: PathBuf,
@@ -156,7 +156,7 @@ pub fn run(c: DatasetCommand) -> anyhow::Result<String> {
             Ok(format!("{}\n", serde_json::to_string_pretty(&info)?))
         }
         DatasetCommand::Gt(a) => {
-            write_gt(&a.dataset, &a.read.options(), a.split.into(), &a.out)?;
+            write_gt(&a.dataset, &a.read.options(), a.split, &a.out)?;
             Ok(String::new())
         }
     }

@@ -8,9 +8,9 @@ use crate::arg_enums::{
 use crate::dataset::DatasetArgs;
 use clap::Args;
 use hrapr_pipeline::learn::{
-    AprKind, DfnetSettings, EfficientNetKind, Engine, FeatureMatching, Heads, Holdout,
-    ImageTransform, MsTransformerSettings, Optimisation, PoseLoss, PoseNetSettings, PredictJob,
-    SplitArg, Synthesis, TrainJob, TrainMode, TrainSettings, Weights,
+    AprKind, DatasetSplit, DfnetSettings, EfficientNetKind, Engine, FeatureMatching, Heads,
+    Holdout, ImageTransform, MsTransformerSettings, Optimisation, PoseLoss, PoseNetSettings,
+    PredictJob, Synthesis, TrainJob, TrainMode, TrainSettings, Weights,
 };
 use hrapr_pipeline::onnx::{Normalize, OnnxIo, RotationFormat};
 
@@ -329,8 +329,8 @@ pub struct DfnetArgs {
     pub feature_blur: Option<f64>,
     /// DFNet: also match the images of this split, without their labels (`test`: the queries,
     /// as the authors' DFNet_dm).
-    #[arg(long, value_parser = parser::<SplitFlag, SplitArg>())]
-    pub unlabelled: Option<SplitArg>,
+    #[arg(long, value_parser = parser::<SplitFlag, DatasetSplit>())]
+    pub unlabelled: Option<DatasetSplit>,
     /// DFNet: match only the --unlabelled images, not the training images.
     #[arg(long)]
     pub no_match_train: bool,
@@ -386,8 +386,8 @@ pub struct InferArgs {
     #[command(flatten)]
     pub read: DatasetArgs,
     /// Which split.
-    #[arg(long, default_value = "test", value_parser = parser::<SplitFlag, SplitArg>())]
-    pub split: SplitArg,
+    #[arg(long, default_value = "test", value_parser = parser::<SplitFlag, DatasetSplit>())]
+    pub split: DatasetSplit,
     /// Output file.
     #[arg(long)]
     pub out: PathBuf,

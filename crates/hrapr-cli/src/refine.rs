@@ -7,7 +7,7 @@ use crate::parse::GammaArg;
 use anyhow::{bail, Result};
 use clap::{Args, Subcommand};
 use hrapr_pipeline::dataset::open_checked;
-use hrapr_pipeline::dataset::SplitArg;
+use hrapr_pipeline::dataset::DatasetSplit;
 use hrapr_pipeline::learn::Weights;
 use hrapr_pipeline::refine::{
     default_grid, refine, train_field, FieldFiles, FieldTrainConfig, GeometricSettings,
@@ -175,8 +175,8 @@ pub struct RefineArgs {
     #[command(flatten)]
     pub read: DatasetArgs,
     /// Which split the predictions are for.
-    #[arg(long, default_value = "test", value_parser = parser::<SplitFlag, SplitArg>())]
-    pub split: SplitArg,
+    #[arg(long, default_value = "test", value_parser = parser::<SplitFlag, DatasetSplit>())]
+    pub split: DatasetSplit,
     /// APR predictions (HR-APR pose format).
     #[arg(long)]
     pub predictions: PathBuf,

@@ -135,7 +135,7 @@ impl Units {
 }
 
 /// Which part of a dataset.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 pub enum DatasetSplit {
     /// Training images.
     Train,

@@ -3,27 +3,9 @@
 
 use crate::util::progress;
 use anyhow::{Context, Result};
-use hrapr_io::dataset::{frames_with_poses, Dataset, DatasetSplit};
-pub use hrapr_io::dataset::{DatasetOptions, Layout, Scale};
+use hrapr_io::dataset::{frames_with_poses, Dataset};
+pub use hrapr_io::dataset::{DatasetOptions, DatasetSplit, Layout, Scale};
 use std::path::Path;
-
-/// Which split of a dataset.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-pub enum SplitArg {
-    /// Training images.
-    Train,
-    /// Test (query) images.
-    Test,
-}
-
-impl From<SplitArg> for DatasetSplit {
-    fn from(s: SplitArg) -> Self {
-        match s {
-            SplitArg::Train => DatasetSplit::Train,
-            SplitArg::Test => DatasetSplit::Test,
-        }
-    }
-}
 
 /// Opens a dataset as the stages use it: read with `options`, its warnings logged, every
 /// frame in [`Dataset::intrinsics`]' pinhole camera (remapped frames cached under

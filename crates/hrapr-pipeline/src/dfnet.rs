@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use hrapr_geometry::Pose;
-use hrapr_io::dataset::{frames_with_poses, load_rgb, Dataset, DatasetFrame, DatasetSplit};
+use hrapr_io::dataset::{frames_with_poses, load_rgb, Dataset, DatasetFrame};
 use hrapr_io::pose_file::write_pose_file;
 use hrapr_learn::dfnet::train::{train_dfnet, DfModel, DfTrainConfig, DfTrainData};
 use hrapr_learn::efficientnet::EfficientNetKind;
@@ -96,7 +96,7 @@ pub fn run_train(
 
     // Direct feature matching: G's maps of the matched images against the field.
     let unlabelled: &[DatasetFrame] = match d.unlabelled {
-        Some(s) => ds.frames(DatasetSplit::from(s)),
+        Some(s) => ds.frames(s),
         None => &ds.train[..0],
     };
     if !d.match_train && unlabelled.is_empty() {
@@ -242,7 +242,7 @@ pub fn run_predict(a: &PredictJob, model: &Path, overwrite: bool) -> Result<()> 
     let device = hrapr_learn::device::select(a.gpu)?;
     let net = DfModel::load(model, &device)?;
     let ds = crate::dataset::open_dataset(&a.dataset, &a.read)?;
-    let frames = ds.frames(a.split.into());
+    let frames = ds.frames(a.split);
     let poses = net.predict(frames, Progress::Bars)?;
     let list = frames_with_poses(frames, Some(&poses))?;
     write_pose_file(&a.out, &list)?;

@@ -1,7 +1,7 @@
 //! Training, prediction and extraction (`hrapr train|predict|extract`): the built-in E /
 //! PoseNet on a dataset folder, dispatching to DFNet and MS-Transformer.
 
-pub use crate::predict_job::{Engine, PredictJob, SplitArg};
+pub use crate::predict_job::{DatasetSplit, Engine, PredictJob};
 pub use crate::train_settings::{
     AprKind, DfnetSettings, EfficientNetKind, FeatureMatching, Heads, Holdout,
     MsTransformerSettings, Optimisation, PoseLoss, PoseNetSettings, Synthesis, TrainJob, TrainMode,
@@ -9,7 +9,7 @@ pub use crate::train_settings::{
 };
 use crate::util::{progress, Record};
 use anyhow::{bail, Context, Result};
-use hrapr_io::dataset::{DatasetFrame, DatasetSplit};
+use hrapr_io::dataset::DatasetFrame;
 use hrapr_io::npy::{write_npy_matrix, Matrix};
 use hrapr_io::pose_file::write_pose_file;
 use hrapr_learn::calibration::CalibrationDir;
@@ -105,7 +105,7 @@ fn train_posenet(job: &TrainJob, s: &PoseNetSettings, overwrite: bool) -> Result
 /// What the split gave: frames, poses (predict) and embeddings with their dimension, from the
 /// trained model or the ONNX graph.
 fn infer(a: &PredictJob, poses: bool) -> Result<Inferred> {
-    let split = a.split.into();
+    let split = a.split;
     match (&a.onnx, &a.model) {
         (Some(path), _) => {
             let config = a.onnx_io.config(poses, a.batch);

@@ -191,7 +191,7 @@ pub fn run_predict(a: &PredictJob, model_dir: &Path, overwrite: bool) -> Result<
         std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     }
     for (name, ds) in chosen {
-        let frames = ds.frames(a.split.into());
+        let frames = ds.frames(a.split);
         let pb = progress(frames.len() as u64, "images");
         let p = predict(&model, engine, &mut predictor, frames, a.batch, Some(&pb))?;
         pb.finish_and_clear();

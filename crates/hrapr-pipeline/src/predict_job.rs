@@ -2,7 +2,7 @@
 //! the built-in PoseNet's stages (`learn`) and DFNet's and MS-Transformer's (`dfnet`,
 //! `mstransformer`), which `learn` dispatches to.
 
-pub use crate::dataset::SplitArg;
+pub use crate::dataset::DatasetSplit;
 use crate::onnx::OnnxIo;
 use crate::util::{given, Record};
 use anyhow::{bail, Result};
@@ -54,7 +54,7 @@ pub struct PredictJob {
     #[serde(flatten)]
     pub read: hrapr_io::dataset::DatasetOptions,
     /// Which split.
-    pub split: SplitArg,
+    pub split: DatasetSplit,
     /// Output file (or folder: an MS-Transformer over every scene).
     pub out: PathBuf,
     /// Predict: also the embeddings, in the same pass.
@@ -83,7 +83,7 @@ impl PredictJob {
             onnx_io: Default::default(),
             dataset,
             read: Default::default(),
-            split: SplitArg::Test,
+            split: DatasetSplit::Test,
             out,
             embeddings: None,
             batch: Self::BATCH,

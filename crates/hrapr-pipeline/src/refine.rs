@@ -1,11 +1,11 @@
 //! The feature field (`hrapr field train`) and test-time pose refinement against it
 //! (`hrapr refine`): uniform, or with HR-APR's schedule, live; with a map, the geometric step.
 
-use crate::learn::{SplitArg, Weights};
+use crate::learn::{DatasetSplit, Weights};
 use crate::refine_dir::{LiveRun, RefineDir};
 use crate::util::{given, progress, Record};
 use anyhow::{bail, Context, Result};
-use hrapr_io::dataset::{load_rgb, DatasetOptions, DatasetSplit};
+use hrapr_io::dataset::{load_rgb, DatasetOptions};
 use hrapr_io::pose_file::{read_pose_file, write_pose_file, PoseList};
 use hrapr_io::similarity::read_similarity_file;
 use hrapr_learn::efficientnet::{EfficientNet, EfficientNetKind};
@@ -180,7 +180,7 @@ pub struct RefineSettings {
     /// Keep the initial pose when the loss got worse.
     pub verify: bool,
     /// Which split the predictions are for.
-    pub split: SplitArg,
+    pub split: DatasetSplit,
     /// Uniform run: the step counts whose poses are written (the run goes to the largest).
     pub steps: Vec<usize>,
     /// Refine every K-th query only.
@@ -216,7 +216,7 @@ impl RefineSettings {
             pose_mode,
             schedule,
             verify: false,
-            split: SplitArg::Test,
+            split: DatasetSplit::Test,
             steps: Self::STEPS.to_vec(),
             every: 1,
             limit: None,
@@ -464,7 +464,7 @@ impl RefineInputs {
             }
             None => None,
         };
-        let split = ds.frames(DatasetSplit::from(s.split));
+        let split = ds.frames(s.split);
         let frames = split
             .iter()
             .cloned()

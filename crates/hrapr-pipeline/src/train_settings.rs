@@ -3,7 +3,7 @@
 //! and a `validate()` in the domain's terms, joined in [`TrainSettings`]; [`TrainJob`] adds the
 //! dataset, the output folder, the seed and the device.
 
-pub use crate::dataset::SplitArg;
+pub use crate::dataset::DatasetSplit;
 use crate::util::serialize_hxw;
 use anyhow::{bail, Context, Result};
 pub use hrapr_learn::data::ImageTransform;
@@ -375,7 +375,7 @@ pub struct FeatureMatching {
     pub blur: f64,
     /// Also match this split's images, without their labels (the test split: the authors'
     /// DFNet_dm).
-    pub unlabelled: Option<SplitArg>,
+    pub unlabelled: Option<DatasetSplit>,
     /// Match the training images too.
     pub match_train: bool,
 }
@@ -648,7 +648,7 @@ mod tests {
         let mut d = DfnetSettings::default();
         d.matching.match_train = false;
         assert!(d.validate().unwrap_err().to_string().contains("nothing"));
-        d.matching.unlabelled = Some(SplitArg::Test);
+        d.matching.unlabelled = Some(DatasetSplit::Test);
         d.validate().unwrap();
         d.from_stage = 9;
         assert!(d.validate().is_err());

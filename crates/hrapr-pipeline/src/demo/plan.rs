@@ -2,8 +2,8 @@
 //! stages as the settings of the commands they are.
 
 use crate::learn::{
-    DfnetSettings, FeatureMatching, Holdout, ImageTransform, MsTransformerSettings, Optimisation,
-    PoseNetSettings, SplitArg, Synthesis, TrainJob, TrainMode, TrainSettings, Weights,
+    DatasetSplit, DfnetSettings, FeatureMatching, Holdout, ImageTransform, MsTransformerSettings,
+    Optimisation, PoseNetSettings, Synthesis, TrainJob, TrainMode, TrainSettings, Weights,
 };
 use crate::refine::{FieldFiles, RefineFiles, RefineSettings};
 use crate::synth::{Scenes, SynthSettings};
@@ -527,7 +527,7 @@ impl DemoPlan {
             },
             matching: FeatureMatching {
                 blur: self.blur_sigma,
-                unlabelled: Some(SplitArg::Test),
+                unlabelled: Some(DatasetSplit::Test),
                 ..r.matching
             },
         }
