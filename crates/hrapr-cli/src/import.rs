@@ -27,10 +27,10 @@ pub struct ImportArgs {
     #[arg(long, value_parser = parser::<BackboneFlag, EfficientNetKind>(), default_value = "b0")]
     pub backbone: EfficientNetKind,
     /// Shorter image side after resizing (theirs: 256).
-    #[arg(long, default_value_t = ImportSettings::authors(Vec::new()).resize)]
+    #[arg(long, default_value_t = ImportSettings::default().resize)]
     pub resize: u32,
     /// Side of the centred crop (theirs: 224).
-    #[arg(long, default_value_t = ImportSettings::authors(Vec::new()).crop)]
+    #[arg(long, default_value_t = ImportSettings::default().crop)]
     pub crop: u32,
     /// Output model folder, for `hrapr predict --model`.
     #[arg(long)]

@@ -481,6 +481,9 @@ pub fn train(a: TrainArgs) -> anyhow::Result<()> {
 
 /// Runs `hrapr predict`.
 pub fn predict(a: InferArgs) -> anyhow::Result<()> {
+    if a.embeddings.is_some() && a.onnx.is_some() && a.onnx_io.embedding_output.is_none() {
+        anyhow::bail!("--embeddings with --onnx needs --embedding-output NAME");
+    }
     hrapr_pipeline::learn::predict(&a.job(), a.overwrite)
 }
 

@@ -1,6 +1,7 @@
 //! docs/ARCHITECTURE.md's list of crate dependencies is the manifests' own: every workspace
 //! crate (and `python/`) is listed with exactly the hrapr crates its `[dependencies]` name, and
-//! each appears after everything it depends on (data flows one way).
+//! each appears after everything it depends on (data flows one way); clap is the binary's
+//! alone; no two files of a crate import each other.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -95,4 +96,107 @@ fn clap_is_the_binarys() {
     }
     let allowed = BTreeSet::from(["hrapr-cli".to_string()]);
     assert_eq!(with_clap, allowed, "the manifests that depend on clap");
+}
+
+/// A source file's module path within its crate (`demo::plan` for `src/demo/plan.rs`).
+fn module_of(src: &Path, file: &Path) -> Vec<String> {
+    let rel = file.strip_prefix(src).unwrap().with_extension("");
+    let mut parts: Vec<String> = rel
+        .components()
+        .map(|c| c.as_os_str().to_string_lossy().into_owned())
+        .collect();
+    if matches!(
+        parts.last().map(String::as_str),
+        Some("mod" | "lib" | "main")
+    ) {
+        parts.pop();
+    }
+    parts
+}
+
+/// The `.rs` files under `dir`.
+fn rust_files(dir: &Path, out: &mut Vec<std::path::PathBuf>) {
+    for e in std::fs::read_dir(dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_dir() {
+            rust_files(&p, out);
+        } else if p.extension().is_some_and(|x| x == "rs") {
+            out.push(p);
+        }
+    }
+}
+
+/// The module paths a file's code (not its comments or tests) names through `crate::` and
+/// `super::`.
+fn named_paths(text: &str, module: &[String]) -> Vec<Vec<String>> {
+    let code = text.split("#[cfg(test)]").next().unwrap();
+    let mut paths = Vec::new();
+    for line in code.lines().filter(|l| !l.trim_start().starts_with("//")) {
+        for (prefix, base) in [
+            ("crate::", Vec::new()),
+            ("super::", module[..module.len().saturating_sub(1)].to_vec()),
+        ] {
+            for (at, _) in line.match_indices(prefix) {
+                let rest = &line[at + prefix.len()..];
+                let end = rest
+                    .find(|c: char| !(c.is_ascii_alphanumeric() || c == '_' || c == ':'))
+                    .unwrap_or(rest.len());
+                let mut path = base.clone();
+                path.extend(
+                    rest[..end]
+                        .split("::")
+                        .filter(|s| !s.is_empty())
+                        .map(str::to_string),
+                );
+                paths.push(path);
+            }
+        }
+    }
+    paths
+}
+
+/// No two source files of a crate import each other (data flows one way inside a crate too).
+#[test]
+fn no_two_files_import_each_other() {
+    let mut circles = Vec::new();
+    for entry in std::fs::read_dir(root().join("crates")).unwrap() {
+        let src = entry.unwrap().path().join("src");
+        if !src.is_dir() {
+            continue;
+        }
+        let mut files = Vec::new();
+        rust_files(&src, &mut files);
+        let modules: BTreeSet<Vec<String>> = files.iter().map(|f| module_of(&src, f)).collect();
+        let mut uses: BTreeMap<Vec<String>, BTreeSet<Vec<String>>> = BTreeMap::new();
+        for f in &files {
+            let module = module_of(&src, f);
+            let text = std::fs::read_to_string(f).unwrap();
+            for path in named_paths(&text, &module) {
+                // The longest prefix that is a file's module.
+                let target = (1..=path.len())
+                    .rev()
+                    .map(|k| path[..k].to_vec())
+                    .find(|p| modules.contains(p));
+                if let Some(t) = target.filter(|t| *t != module) {
+                    uses.entry(module.clone()).or_default().insert(t);
+                }
+            }
+        }
+        for (a, targets) in &uses {
+            for b in targets {
+                if a < b && uses.get(b).is_some_and(|t| t.contains(a)) {
+                    circles.push(format!(
+                        "{}: {} <-> {}",
+                        src.display(),
+                        a.join("::"),
+                        b.join("::")
+                    ));
+                }
+            }
+        }
+    }
+    assert!(
+        circles.is_empty(),
+        "files that import each other: {circles:#?}"
+    );
 }

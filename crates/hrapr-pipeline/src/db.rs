@@ -2,7 +2,7 @@
 //! from a trained model run over a dataset's training split; described.
 
 use crate::util::Record;
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use hrapr_io::dataset::{DatasetOptions, DatasetSplit};
 use hrapr_io::features::read_features;
 use hrapr_io::npy::Matrix;
@@ -64,6 +64,24 @@ impl Default for FilesDbSettings {
     }
 }
 
+impl FilesDbSettings {
+    /// The names the database keeps: the extractor, its version and a given scene each a
+    /// non-empty line.
+    pub fn validate(&self) -> Result<()> {
+        let names = [
+            ("the extractor's name", Some(&self.extractor)),
+            ("the extractor's version", Some(&self.extractor_version)),
+            ("the scene's name", self.scene.as_ref()),
+        ];
+        for (what, v) in names {
+            if let Some(v) = v.filter(|v| v.trim().is_empty() || v.contains(['\n', '\r'])) {
+                bail!("{what} must be a non-empty line, got {v:?}");
+            }
+        }
+        Ok(())
+    }
+}
+
 /// `db build --poses P --features F|--features-dir D`: the database at `out` (reused when it
 /// was built from these files with these settings, unless `overwrite`).
 pub fn build_from_files(
@@ -73,6 +91,7 @@ pub fn build_from_files(
     out: &std::path::Path,
     overwrite: bool,
 ) -> Result<()> {
+    s.validate()?;
     let record = Record::beside(
         out,
         "db build",

@@ -22,7 +22,8 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 
-use crate::learn::{DfnetSettings, PredictJob, Synthesis, TrainJob};
+use crate::predict_job::PredictJob;
+use crate::train_settings::{DfnetSettings, Synthesis, TrainJob};
 use crate::util::{progress, Record};
 
 /// `pose` moved by a uniform draw in `±translation` metres per world axis and turned by a

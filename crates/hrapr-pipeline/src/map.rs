@@ -18,6 +18,13 @@ pub struct MapBuildSettings {
     pub read: DatasetOptions,
 }
 
+impl MapBuildSettings {
+    /// Checks the map's settings (SIFT, the ratio, triangulation, the depth edges).
+    pub fn validate(&self) -> Result<()> {
+        Ok(self.map.validate()?)
+    }
+}
+
 /// What a map build says of the map it wrote (or found).
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct MapBuilt {
@@ -41,7 +48,7 @@ pub fn build(
     out: &Path,
     overwrite: bool,
 ) -> Result<MapBuilt> {
-    s.map.validate()?;
+    s.validate()?;
     let record = Record::beside(
         out,
         "map build",

@@ -18,7 +18,8 @@ use hrapr_learn::mstransformer::MsTransformerConfig;
 use hrapr_learn::train::median_errors;
 use indicatif::ProgressBar;
 
-use crate::learn::{Engine, MsTransformerSettings, PredictJob, TrainJob};
+use crate::predict_job::{Engine, PredictJob};
+use crate::train_settings::{MsTransformerSettings, TrainJob};
 use crate::util::{progress, Record};
 
 /// `hrapr train --apr mstransformer`: one network with `s` over every scene of the job's
@@ -237,6 +238,25 @@ pub struct ImportSettings {
     pub resize: u32,
     /// Side of the centred crop.
     pub crop: u32,
+}
+
+impl Default for ImportSettings {
+    /// The authors' released 7Scenes checkpoint: its seven scenes in their order.
+    fn default() -> Self {
+        Self::authors(
+            [
+                "chess",
+                "fire",
+                "heads",
+                "office",
+                "pumpkin",
+                "redkitchen",
+                "stairs",
+            ]
+            .map(String::from)
+            .to_vec(),
+        )
+    }
 }
 
 impl ImportSettings {

@@ -283,7 +283,7 @@ impl RefineSettings {
 }
 
 /// The schedule's numbers within their ranges.
-fn check_schedule(schedule: &RefineSchedule) -> Result<()> {
+pub fn check_schedule(schedule: &RefineSchedule) -> Result<()> {
     match *schedule {
         RefineSchedule::Escalate {
             rule,

@@ -108,6 +108,12 @@ impl Default for SynthSettings {
 }
 
 impl SynthSettings {
+    /// Refuses what the generator cannot make: images under 8 × 8, fewer than 4 training or 3
+    /// test frames (one per sequence), a test sequence covering the training views.
+    pub fn validate(&self) -> Result<()> {
+        Ok(self.config(SceneKind::Room, self.seed).validate()?)
+    }
+
     /// The generator's configuration of `scene` at `seed`.
     fn config(&self, scene: SceneKind, seed: u64) -> SynthConfig {
         let mut cfg = SynthConfig::new(scene, self.train_frames, self.test_frames, seed);
@@ -169,6 +175,7 @@ fn scene_folders(scenes: &Scenes, out: &Path) -> Vec<(SceneKind, PathBuf)> {
 /// seeds counting up from `s.seed`); a dataset already there of the same settings is reused
 /// unless `overwrite`.
 pub fn synthesize(scenes: &Scenes, s: &SynthSettings, out: &Path, overwrite: bool) -> Result<()> {
+    s.validate()?;
     if !scenes.is_multi() {
         return write_one(scenes, s, out, overwrite);
     }

@@ -110,6 +110,9 @@ fn defaults_validate_and_bad_values_are_refused_in_domain_terms() {
     PerturbSettings::default().validate().unwrap();
     ScoreSettings::default().validate().unwrap();
     ModelDbSettings::default().validate().unwrap();
+    hrapr_pipeline::db::FilesDbSettings::default()
+        .validate()
+        .unwrap();
     RefineSettings::default().validate().unwrap();
     FieldTrainConfig::default().validate().unwrap();
     DemoSettings::default().validate().unwrap();
@@ -118,6 +121,18 @@ fn defaults_validate_and_bad_values_are_refused_in_domain_terms() {
     DfnetSettings::default().validate().unwrap();
     DfnetSettings::street().validate().unwrap();
     TrainJob::new("d".into(), "o".into()).validate().unwrap();
+    hrapr_pipeline::mstransformer::ImportSettings::default()
+        .validate()
+        .unwrap();
+    hrapr_pipeline::synth::SynthSettings::default()
+        .validate()
+        .unwrap();
+    hrapr_pipeline::map::MapBuildSettings::default()
+        .validate()
+        .unwrap();
+    hrapr_refine::refine::PoseModeConfig::default()
+        .validate()
+        .unwrap();
     PredictJob::new("m".into(), "d".into(), "o".into())
         .validate()
         .unwrap();
@@ -157,6 +172,16 @@ fn defaults_validate_and_bad_values_are_refused_in_domain_terms() {
             ..Default::default()
         }
         .validate(),
+        hrapr_pipeline::db::FilesDbSettings {
+            extractor: " ".into(),
+            ..Default::default()
+        }
+        .validate(),
+        hrapr_pipeline::synth::SynthSettings {
+            train_frames: 3,
+            ..Default::default()
+        }
+        .validate(),
         PredictJob {
             batch: 0,
             ..PredictJob::new("m".into(), "d".into(), "o".into())
@@ -167,4 +192,71 @@ fn defaults_validate_and_bad_values_are_refused_in_domain_terms() {
         let e = e.unwrap_err().to_string();
         assert!(!e.contains("--"), "a flag in a library error: {e}");
     }
+}
+
+/// `train` and `predict` on typed settings: a PoseNet trained for two epochs on a small room
+/// (refused settings write nothing), its poses and embeddings of the test images.
+#[test]
+fn train_and_predict_as_library_calls() {
+    use hrapr_pipeline::learn::{
+        predict, train, ImageTransform, Optimisation, PoseNetSettings, PredictJob, TrainJob,
+        TrainMode, TrainSettings, Weights,
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let room = tmp.path().join("room");
+    let synth = SynthSettings {
+        train_frames: 24,
+        test_frames: 6,
+        size: (80, 60),
+        ..Default::default()
+    };
+    synthesize(&Scenes::one(SceneKind::Room), &synth, &room, false).unwrap();
+    let weights = hrapr_learn::weights::fetch_lite0(&hrapr_learn::weights::cache_dir()).unwrap();
+    let d = PoseNetSettings::default();
+    let settings = PoseNetSettings {
+        weights: Weights::File(weights),
+        optimisation: Optimisation {
+            epochs: 2,
+            batch_size: 8,
+            ..d.optimisation
+        },
+        transform: ImageTransform {
+            resize_short: 48,
+            crop: 40,
+            jitter: 0.0,
+        },
+        aug_copies: 0,
+        ..d
+    };
+    let model = tmp.path().join("model");
+    let bad = TrainJob {
+        settings: TrainSettings::Posenet(PoseNetSettings {
+            mode: TrainMode::Partial { from_stage: 0 },
+            ..settings.clone()
+        }),
+        ..TrainJob::new(room.clone(), model.clone())
+    };
+    let e = train(&bad, false).unwrap_err().to_string();
+    assert!(e.contains("stage"), "{e}");
+    assert!(!model.exists(), "nothing written for refused settings");
+    let job = TrainJob {
+        settings: TrainSettings::Posenet(settings),
+        ..TrainJob::new(room.clone(), model.clone())
+    };
+    train(&job, false).unwrap();
+
+    let out = tmp.path().join("predictions.txt");
+    let embeddings = tmp.path().join("embeddings.npy");
+    let predict_job = PredictJob {
+        embeddings: Some(embeddings.clone()),
+        ..PredictJob::new(model, room, out.clone())
+    };
+    predict(&predict_job, false).unwrap();
+    let poses = read_pose_file(&out).unwrap();
+    assert_eq!(poses.len(), 6);
+    assert!(poses
+        .iter()
+        .all(|e| e.pose.centre.iter().all(|v| v.is_finite())));
+    let m = hrapr_io::npy::read_npy_matrix(&embeddings).unwrap();
+    assert_eq!(m.rows, 6);
 }

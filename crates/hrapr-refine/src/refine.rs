@@ -136,6 +136,13 @@ impl PoseOptimizer {
     pub const LM_MAX_TRANSLATION: f64 = 0.25;
 }
 
+impl Default for PoseModeConfig {
+    /// NeFeS's indoor preset ([`PoseModeConfig::indoor`]).
+    fn default() -> Self {
+        Self::indoor()
+    }
+}
+
 impl PoseModeConfig {
     /// Default translation under which a pose counts as still, when the early stop is on (m).
     pub const STOP_TRANSLATION: f64 = 0.005;

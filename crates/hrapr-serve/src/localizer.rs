@@ -101,6 +101,25 @@ pub struct LocalizerSettings {
     pub refinement: Option<RefinementSettings>,
 }
 
+impl LocalizerSettings {
+    /// Checks d_th and the angle limit, γ within 0..1, and the refinement's pose mode,
+    /// schedule and geometric step.
+    pub fn validate(&self) -> Result<()> {
+        hrapr_pipeline::score::score_config(self.score.dth_m, self.score.max_angle_deg)?;
+        if !(0.0..=1.0).contains(&self.gamma) {
+            anyhow::bail!("γ must lie within 0..1, got {}", self.gamma);
+        }
+        if let Some(r) = &self.refinement {
+            r.pose_mode.validate()?;
+            hrapr_pipeline::refine::check_schedule(&r.schedule)?;
+            if let Some(g) = &r.geometric {
+                g.settings.validate()?;
+            }
+        }
+        Ok(())
+    }
+}
+
 /// What `refine=` asks for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum RefineRequest {
@@ -232,6 +251,7 @@ pub struct Localizer {
 impl Localizer {
     /// Loads the models, the database and the field.
     pub fn load(settings: &LocalizerSettings) -> Result<Self> {
+        settings.validate()?;
         let (apr, description) = load_apr(&settings.apr)?;
         let db = FeatureDb::load(&settings.db)?;
         let dim = apr_embedding_dim(&apr);

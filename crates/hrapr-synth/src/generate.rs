@@ -53,6 +53,30 @@ pub struct SynthConfig {
 }
 
 impl SynthConfig {
+    /// Refuses an image under 8 × 8, a test sequence with the training coverage, fewer than 4
+    /// training frames (4 sequences) or 3 test frames (3 sequences).
+    pub fn validate(&self) -> Result<(), SynthError> {
+        if self.width < 8 || self.height < 8 {
+            return Err(SynthError::Config(format!(
+                "image size {}x{} is too small (at least 8x8)",
+                self.width, self.height
+            )));
+        }
+        if let Some(c) = self.test_coverage.iter().find(|c| **c == Coverage::Train) {
+            return Err(SynthError::Config(format!(
+                "a test sequence cannot have the coverage `{}`",
+                c.name()
+            )));
+        }
+        if self.train_frames < 4 || self.test_frames < 3 {
+            return Err(SynthError::Config(
+                "need at least 4 training frames (4 sequences) and 3 test frames (3 sequences)"
+                    .into(),
+            ));
+        }
+        Ok(())
+    }
+
     /// Defaults for a scene: 320×240, the scene's natural layout.
     pub fn new(scene: SceneKind, train_frames: usize, test_frames: usize, seed: u64) -> Self {
         let layout = if scene.is_indoor() {
@@ -216,23 +240,7 @@ pub fn generate(
     out: &Path,
     tick: &(dyn Fn() + Sync),
 ) -> Result<Vec<TestLabel>, SynthError> {
-    if cfg.width < 8 || cfg.height < 8 {
-        return Err(SynthError::Config(format!(
-            "image size {}x{} is too small (at least 8x8)",
-            cfg.width, cfg.height
-        )));
-    }
-    if let Some(c) = cfg.test_coverage.iter().find(|c| **c == Coverage::Train) {
-        return Err(SynthError::Config(format!(
-            "a test sequence cannot have the coverage `{}`",
-            c.name()
-        )));
-    }
-    if cfg.train_frames < 4 || cfg.test_frames < 3 {
-        return Err(SynthError::Config(
-            "need at least 4 training frames (4 sequences) and 3 test frames (3 sequences)".into(),
-        ));
-    }
+    cfg.validate()?;
     let scene = Scene::build(cfg.scene, cfg.seed);
     let k = cfg.intrinsics();
     let seqs = plan(cfg, &scene);

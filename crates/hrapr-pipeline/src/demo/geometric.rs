@@ -1,7 +1,6 @@
 //! The demo's geometric rows: the geometric step alone from the APR's poses and after the
 //! escalating schedule, their time per query, and the inliers as the final pose's confidence.
 
-use super::sequences::errors_of;
 use super::DemoPaths;
 use crate::refine::RefineRecord;
 use crate::refine_dir::LiveRun;
@@ -9,6 +8,8 @@ use anyhow::{Context, Result};
 use hrapr_eval::auroc::auroc;
 use hrapr_eval::metrics::Metrics;
 use hrapr_eval::scene::AlignedScene;
+use hrapr_geometry::PoseError;
+use hrapr_io::pose_file::read_pose_file;
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -27,16 +28,6 @@ pub struct GeometricRow {
     pub ms_per_query: f64,
     /// Queries whose geometric pose passed the inlier threshold.
     pub accepted: usize,
-}
-
-impl GeometricRow {
-    /// Its metrics and field steps, as the other refinement rows have them.
-    pub fn method(&self) -> super::summary::MethodRow {
-        super::summary::MethodRow {
-            metrics: self.metrics,
-            avg_steps: self.avg_steps,
-        }
-    }
 }
 
 /// The inlier count as the confidence of the final pose.
@@ -224,4 +215,19 @@ impl GeometricRuns {
             wrong: bad.iter().filter(|b| **b).count(),
         })
     }
+}
+/// The errors of a pose file's poses for `scene`'s queries, in its order.
+pub(super) fn errors_of(scene: &AlignedScene, path: &Path) -> Result<Vec<PoseError>> {
+    let poses = read_pose_file(path)?;
+    scene
+        .names
+        .iter()
+        .zip(&scene.gt)
+        .map(|(n, g)| {
+            let p = poses
+                .get(n)
+                .with_context(|| format!("{} has no pose for `{n}`", path.display()))?;
+            Ok(PoseError::between(p, g))
+        })
+        .collect()
 }

@@ -2,12 +2,11 @@
 //! from (`seq-02/…`), so that a report shows where refinement pays (a sequence near the
 //! training views) and where no start lies within the field's reach (one that leaves them).
 
-use super::geometric::{GeometricRow, GeometricRuns};
-use anyhow::{Context, Result};
+use super::geometric::{errors_of, GeometricRow, GeometricRuns};
+use anyhow::Result;
 use hrapr_eval::metrics::Metrics;
 use hrapr_eval::scene::{errors, sequence_of, AlignedScene};
 use hrapr_geometry::PoseError;
-use hrapr_io::pose_file::read_pose_file;
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -93,22 +92,6 @@ pub(super) fn sequence_rows(scene: &AlignedScene, runs: &SequenceRuns) -> Result
                 escalate_geometric: geo.map(|g| g.escalate),
                 hierarchical_geometric: geo.map(|g| g.hierarchical),
             })
-        })
-        .collect()
-}
-
-/// The errors of a pose file's poses for `scene`'s queries, in its order.
-pub(super) fn errors_of(scene: &AlignedScene, path: &Path) -> Result<Vec<PoseError>> {
-    let poses = read_pose_file(path)?;
-    scene
-        .names
-        .iter()
-        .zip(&scene.gt)
-        .map(|(n, g)| {
-            let p = poses
-                .get(n)
-                .with_context(|| format!("{} has no pose for `{n}`", path.display()))?;
-            Ok(PoseError::between(p, g))
         })
         .collect()
 }

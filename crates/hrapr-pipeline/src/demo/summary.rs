@@ -1,8 +1,9 @@
 //! The demo's evaluation: every number of its tables, computed from the stages' files and
 //! written to `summary.json`.
 
+use super::geometric::errors_of;
 use super::geometric::{GeometricConfidence, GeometricRow, GeometricRuns};
-use super::sequences::{errors_of, sequence_rows, SequenceRow, SequenceRuns};
+use super::sequences::{sequence_rows, SequenceRow, SequenceRuns};
 use super::{DemoPaths, DemoPlan};
 use crate::eval;
 use crate::learn::AprKind;
@@ -275,6 +276,16 @@ pub struct MethodRow {
     pub metrics: Metrics,
     /// Steps per query.
     pub avg_steps: f64,
+}
+
+impl GeometricRow {
+    /// Its metrics and field steps, as the other refinement rows have them.
+    pub fn method(&self) -> MethodRow {
+        MethodRow {
+            metrics: self.metrics,
+            avg_steps: self.avg_steps,
+        }
+    }
 }
 
 /// The APR's median errors over a group of test frames.
