@@ -15,7 +15,7 @@ import json
 import re
 import sys
 
-DEFAULT_IGNORE = r"(secs|seconds|_s$|wall|elapsed|_ms|ms_per|time|rss|mib|version)"
+DEFAULT_IGNORE = r"(secs|seconds|_s$|s_per|wall|elapsed|_ms|ms_per|time|timing|rss|mib|version)"
 
 
 def leaves(value, path=""):

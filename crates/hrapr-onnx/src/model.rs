@@ -67,7 +67,9 @@ thread_local! {
 
 /// Wraps the process's panic hook, once, so that a panic on a thread that is loading a graph is
 /// not printed; every other thread's panic reaches the hook as before (a server keeps its
-/// messages while a request loads a model).
+/// messages while a request loads a model). Wrapping takes the hook and sets the wrapper (std
+/// has no stable swap): a panic of another thread between the two, at the process's first
+/// load, meets Rust's default hook, which prints it.
 fn quiet_while_loading() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {

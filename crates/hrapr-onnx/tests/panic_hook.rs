@@ -15,6 +15,10 @@ fn other_threads_panics_still_reach_the_hook_while_a_graph_loads() {
         counter.fetch_add(1, Ordering::SeqCst);
     }));
     let graph = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/fuzz_tract_panic.onnx");
+    // The first load wraps the hook (take, then set: a panic elsewhere between the two meets
+    // the default hook); the loads that race the panics below find it wrapped.
+    let e = OnnxModel::load(&graph, &OnnxConfig::apr()).unwrap_err();
+    assert!(e.to_string().contains("tract stopped on it"), "{e}");
     let loader = std::thread::spawn(move || {
         for _ in 0..40 {
             let e = OnnxModel::load(&graph, &OnnxConfig::apr()).unwrap_err();

@@ -99,13 +99,39 @@ pub struct DemoPlan {
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub fallback: bool,
     /// DFNet's recipe (`--apr dfnet`): its synthetic views' perturbation and its feature
-    /// matching's length, rate and weight (the rest follows E's training).
+    /// matching's length, rate and weight (the rest follows E's training; summary.json's
+    /// `plan.dfnet` keeps these six).
+    #[serde(serialize_with = "serialize_recipe")]
     pub dfnet: DfnetSettings,
     /// The user's dataset in place of the generated scene (`--dataset`), with how to read it.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub dataset: Option<PathBuf>,
     /// How to read `dataset`.
     pub read: hrapr_io::dataset::DatasetOptions,
+}
+
+/// DFNet's recipe as `plan.dfnet` has it: the synthetic views' shift and turn, the feature
+/// matching's epochs, rate and weight, and whether it matches the training images.
+fn serialize_recipe<S: serde::Serializer>(d: &DfnetSettings, s: S) -> Result<S::Ok, S::Error> {
+    use serde::Serialize;
+    #[derive(Serialize)]
+    struct Recipe {
+        synthetic_translation: f64,
+        synthetic_rotation: f64,
+        feature_epochs: usize,
+        feature_lr: f64,
+        feature_weight: f64,
+        match_train: bool,
+    }
+    Recipe {
+        synthetic_translation: d.synthesis.translation,
+        synthetic_rotation: d.synthesis.rotation_deg,
+        feature_epochs: d.matching.epochs,
+        feature_lr: d.matching.lr,
+        feature_weight: d.matching.weight,
+        match_train: d.matching.match_train,
+    }
+    .serialize(s)
 }
 
 impl DemoPlan {
@@ -660,5 +686,40 @@ impl DemoPlan {
         settings.steps = vec![0];
         files.map = Some(map);
         (settings, files)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// summary.json's `plan.dfnet` keeps the recipe's six keys, from the settings the plan
+    /// trains DFNet with.
+    #[test]
+    fn the_plans_dfnet_recipe_serialises_as_its_six_keys() {
+        let plan = DemoPlan::new(false);
+        let v = serde_json::to_value(&plan).unwrap();
+        let keys: Vec<&str> = v["dfnet"]
+            .as_object()
+            .unwrap()
+            .keys()
+            .map(String::as_str)
+            .collect();
+        let mut expected = vec![
+            "synthetic_translation",
+            "synthetic_rotation",
+            "feature_epochs",
+            "feature_lr",
+            "feature_weight",
+            "match_train",
+        ];
+        let mut sorted = keys.clone();
+        sorted.sort_unstable();
+        expected.sort_unstable();
+        assert_eq!(sorted, expected);
+        let s = plan.dfnet_settings();
+        assert_eq!(v["dfnet"]["feature_epochs"], s.matching.epochs);
+        assert_eq!(v["dfnet"]["synthetic_rotation"], s.synthesis.rotation_deg);
+        s.validate().unwrap();
     }
 }
