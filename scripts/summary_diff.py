@@ -4,8 +4,8 @@
     python3 scripts/summary_diff.py A/summary.json B/summary.json [--ignore REGEX]
 
 Every leaf is named by its path (`refined.escalate.median_t`, `rows[3].steps`); the leaves
-whose path matches the ignore pattern (by default wall times, memory and the hrapr version:
-what two runs of the same computation may differ in) are left out. Prints each leaf present in
+whose own key matches the ignore pattern (by default wall times, memory and the hrapr
+version: what two runs of the same computation may differ in) are left out. Prints each leaf present in
 one file only or different in value, and the counts; exits 1 when any differ, 2 on an
 unreadable file.
 """
@@ -15,19 +15,19 @@ import json
 import re
 import sys
 
-DEFAULT_IGNORE = r"(secs|seconds|_s$|s_per|wall|elapsed|_ms|ms_per|time|timing|rss|mib|version)"
+DEFAULT_IGNORE = r"^(.*_secs?|.*seconds|.*_s|s_per_.*|ms_per_.*|.*_ms|wall.*|elapsed.*|.*rss.*|.*_mib|version)$"
 
 
-def leaves(value, path=""):
-    """(path, leaf) for every number, string, bool and null under `value`."""
+def leaves(value, path="", key=""):
+    """(path, key, leaf) for every number, string, bool and null under `value`."""
     if isinstance(value, dict):
         for k, v in value.items():
-            yield from leaves(v, f"{path}.{k}" if path else k)
+            yield from leaves(v, f"{path}.{k}" if path else k, k)
     elif isinstance(value, list):
         for i, v in enumerate(value):
-            yield from leaves(v, f"{path}[{i}]")
+            yield from leaves(v, f"{path}[{i}]", key)
     else:
-        yield path, value
+        yield path, key, value
 
 
 def load(path):
@@ -42,11 +42,11 @@ def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("a")
     p.add_argument("b")
-    p.add_argument("--ignore", default=DEFAULT_IGNORE, help="regex of leaf paths to leave out")
+    p.add_argument("--ignore", default=DEFAULT_IGNORE, help="regex of the keys whose leaves are left out")
     args = p.parse_args()
     ignore = re.compile(args.ignore, re.IGNORECASE)
-    a = {k: v for k, v in leaves(load(args.a)) if not ignore.search(k)}
-    b = {k: v for k, v in leaves(load(args.b)) if not ignore.search(k)}
+    a = {p: v for p, k, v in leaves(load(args.a)) if not ignore.search(k)}
+    b = {p: v for p, k, v in leaves(load(args.b)) if not ignore.search(k)}
     differ = 0
     for k in sorted(a.keys() | b.keys()):
         if k not in a or k not in b:
