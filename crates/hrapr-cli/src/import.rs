@@ -40,17 +40,46 @@ pub struct ImportArgs {
     pub overwrite: bool,
 }
 
+impl ImportArgs {
+    /// The settings the flags ask for.
+    fn settings(&self) -> ImportSettings {
+        ImportSettings {
+            heads: self.heads,
+            backbone: self.backbone,
+            resize: self.resize,
+            crop: self.crop,
+            ..ImportSettings::authors(self.scenes.clone())
+        }
+    }
+}
+
 /// Runs `hrapr import`.
 pub fn run(a: ImportArgs) -> anyhow::Result<()> {
     if a.crop > a.resize {
         anyhow::bail!("--crop {} is larger than --resize {}", a.crop, a.resize);
     }
-    let settings = ImportSettings {
-        heads: a.heads,
-        backbone: a.backbone,
-        resize: a.resize,
-        crop: a.crop,
-        ..ImportSettings::authors(a.scenes)
-    };
-    import(&settings, &a.checkpoint, &a.out, a.overwrite)
+    import(&a.settings(), &a.checkpoint, &a.out, a.overwrite)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    /// The flags left out are the authors' settings.
+    #[test]
+    fn the_flags_defaults_are_the_authors() {
+        #[derive(Parser)]
+        struct Cli {
+            #[command(flatten)]
+            import: ImportArgs,
+        }
+        let base = ["hrapr", "--apr", "mstransformer", "--checkpoint", "c.pth"];
+        let scenes = [
+            "--scenes",
+            "chess,fire,heads,office,pumpkin,redkitchen,stairs",
+        ];
+        let a = Cli::parse_from(base.iter().chain(&scenes).chain(&["--out", "o"])).import;
+        assert_eq!(a.settings(), ImportSettings::default());
+    }
 }

@@ -530,6 +530,88 @@ mod tests {
         );
     }
 
+    /// The per-APR defaults the help states are each settings type's `Default`.
+    #[test]
+    fn the_help_states_each_aprs_defaults() {
+        use clap::CommandFactory;
+        #[derive(Parser)]
+        struct Cli {
+            #[command(flatten)]
+            train: TrainArgs,
+        }
+        let cmd = Cli::command();
+        let help = |id: &str| {
+            let arg = cmd.get_arguments().find(|a| a.get_id() == id).unwrap();
+            arg.get_help().unwrap().to_string()
+        };
+        let (p, m, d) = (
+            PoseNetSettings::default(),
+            MsTransformerSettings::default(),
+            DfnetSettings::default(),
+        );
+        let (po, mo, dop) = (p.optimisation, m.optimisation, d.optimisation);
+        for (id, stated) in [
+            (
+                "epochs",
+                format!(
+                    "[default: {}; mstransformer {}; dfnet {}]",
+                    po.epochs, mo.epochs, dop.epochs
+                ),
+            ),
+            (
+                "batch_size",
+                format!(
+                    "[default: {}; mstransformer {}]",
+                    po.batch_size, mo.batch_size
+                ),
+            ),
+            ("lr", format!("[default: {:e}; dfnet {:e}]", po.lr, dop.lr)),
+            (
+                "weight_decay",
+                format!(
+                    "[default: {:e}; mstransformer {:e}]",
+                    po.weight_decay, mo.weight_decay
+                ),
+            ),
+            (
+                "aug_copies",
+                format!("[default: {}; dfnet {}", p.aug_copies, d.aug_copies),
+            ),
+            ("sx", format!("[default: {}]", p.loss.sx)),
+            ("sq", format!("[default: {}]", p.loss.sq)),
+            (
+                "synthetic_views",
+                format!("[default: {}]", d.synthesis.views),
+            ),
+            (
+                "synthetic_translation",
+                format!("[default: {},", d.synthesis.translation),
+            ),
+            (
+                "synthetic_rotation",
+                format!("[default: {}]", d.synthesis.rotation_deg),
+            ),
+            (
+                "feature_epochs",
+                format!("[default: {}]", d.matching.epochs),
+            ),
+            ("feature_lr", format!("[default: {:e}]", d.matching.lr)),
+            (
+                "feature_weight",
+                format!("[default: {}]", d.matching.weight),
+            ),
+            ("feature_blur", format!("[default: {}]", d.matching.blur)),
+        ] {
+            let h = help(id);
+            assert!(
+                h.replace('\n', " ").contains(&stated),
+                "--{id}: {h:?} lacks {stated:?}"
+            );
+        }
+        assert_eq!((m.loss, dop.batch_size), (p.loss, po.batch_size));
+        assert_eq!((dop.weight_decay, mo.lr), (po.weight_decay, po.lr));
+    }
+
     #[test]
     fn flags_become_typed_settings() {
         let job = args(&[

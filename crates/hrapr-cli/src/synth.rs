@@ -72,18 +72,24 @@ fn parse_layout(s: &str) -> Result<OutputLayout, String> {
     }
 }
 
+impl SynthArgs {
+    /// The settings the flags ask for.
+    fn settings(&self) -> SynthSettings {
+        SynthSettings {
+            train_frames: self.train_frames,
+            test_frames: self.test_frames,
+            test_coverage: self.test_coverage,
+            size: self.size,
+            seed: self.seed,
+            antialias: self.antialias,
+            layout: self.layout,
+        }
+    }
+}
+
 /// Runs `hrapr synth`.
 pub fn run(a: SynthArgs) -> anyhow::Result<()> {
-    let settings = SynthSettings {
-        train_frames: a.train_frames,
-        test_frames: a.test_frames,
-        test_coverage: a.test_coverage,
-        size: a.size,
-        seed: a.seed,
-        antialias: a.antialias,
-        layout: a.layout,
-    };
-    synthesize(&a.scene, &settings, &a.out, a.overwrite)?;
+    synthesize(&a.scene, &a.settings(), &a.out, a.overwrite)?;
     match &a.preview {
         Some(dir) => write_previews(&a.scene, &a.out, dir),
         None => Ok(()),
@@ -93,6 +99,19 @@ pub fn run(a: SynthArgs) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The flags left out are `SynthSettings::default()`.
+    #[test]
+    fn the_flags_defaults_are_the_librarys() {
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Cli {
+            #[command(flatten)]
+            synth: SynthArgs,
+        }
+        let a = Cli::parse_from(["hrapr", "--scene", "room", "--out", "o"]).synth;
+        assert_eq!(a.settings(), SynthSettings::default());
+    }
 
     #[test]
     fn test_coverage_names_three_known_roles() {
