@@ -152,6 +152,19 @@ pub struct PoseLoss {
     pub sq: f32,
 }
 
+impl PoseLoss {
+    fn validate(&self) -> Result<()> {
+        if !(self.sx.is_finite() && self.sq.is_finite()) {
+            bail!(
+                "the pose loss's sx and sq must be numbers, got {} and {}",
+                self.sx,
+                self.sq
+            );
+        }
+        Ok(())
+    }
+}
+
 impl Default for PoseLoss {
     /// PoseNet's (and MS-Transformer's) start: sx 0, sq −3.
     fn default() -> Self {
@@ -262,6 +275,7 @@ impl PoseNetSettings {
     pub fn validate(&self) -> Result<()> {
         self.weights.check(self.backbone)?;
         self.optimisation.validate()?;
+        self.loss.validate()?;
         check_transform(&self.transform)?;
         if let TrainMode::Partial { from_stage } | TrainMode::Adapted { from_stage } = self.mode {
             check_stage(from_stage)?;
@@ -340,6 +354,7 @@ impl MsTransformerSettings {
     pub fn validate(&self) -> Result<()> {
         self.weights.check(self.backbone)?;
         self.optimisation.validate()?;
+        self.loss.validate()?;
         check_transform(&self.transform)?;
         if self.lr_step == Some(0) {
             bail!("the learning rate cannot drop every 0 epochs");
@@ -643,6 +658,9 @@ mod tests {
         p.calibration_holdout = Some(Holdout::Last);
         assert!(p.validate().is_err());
         p.calibration_holdout = None;
+        p.loss.sx = f32::NAN;
+        assert!(p.validate().unwrap_err().to_string().contains("sx"));
+        p.loss = PoseLoss::default();
         p.transform.crop = 300;
         assert!(p.validate().unwrap_err().to_string().contains("crop"));
         let mut d = DfnetSettings::default();
