@@ -67,14 +67,14 @@ fn train_config(s: &DfnetSettings, seed: u64) -> DfTrainConfig {
     }
 }
 
-/// `hrapr train --apr dfnet`: DFNet with `settings` against the feature field in `field_dir`.
-pub fn run_train(
+/// `hrapr train --apr dfnet`: DFNet with `settings` (validated by [`crate::learn::train`])
+/// against the feature field in `field_dir`.
+pub(crate) fn run_train(
     a: &TrainJob,
     field_dir: &Path,
     settings: &DfnetSettings,
     overwrite: bool,
 ) -> Result<()> {
-    settings.validate()?;
     let cfg = train_config(settings, a.seed);
     let record = Record::inside(&a.out, "train", a, &a.inputs())?;
     let outputs = hrapr_learn::dfnet::train::DfModelDir(a.out.clone()).files();

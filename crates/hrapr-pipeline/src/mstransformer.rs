@@ -22,10 +22,9 @@ use crate::predict_job::{Engine, PredictJob};
 use crate::train_settings::{MsTransformerSettings, TrainJob};
 use crate::util::{progress, Record};
 
-/// `hrapr train --apr mstransformer`: one network with `s` over every scene of the job's
-/// multi-scene dataset.
-pub fn run_train(a: &TrainJob, s: &MsTransformerSettings, overwrite: bool) -> Result<()> {
-    s.validate()?;
+/// `hrapr train --apr mstransformer`: one network with `s` (validated by
+/// [`crate::learn::train`]) over every scene of the job's multi-scene dataset.
+pub(crate) fn run_train(a: &TrainJob, s: &MsTransformerSettings, overwrite: bool) -> Result<()> {
     let record = Record::inside(&a.out, "train", a, &a.inputs())?;
     let outputs = hrapr_learn::mstransformer::model::MsModelDir(a.out.clone()).files();
     if record.reuse(
